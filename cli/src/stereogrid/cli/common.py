@@ -1,0 +1,85 @@
+"""Arguments every bus-facing command shares, and their translation into runtime configs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+from stereogrid.runtime.bus import BusConfig
+from stereogrid.runtime.node import NodeConfig, node_config_from_env
+from stereogrid.runtime.recording import RecordingConfig
+
+
+def add_bus_args(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("bus")
+    g.add_argument(
+        "--zenoh", metavar="FILE", help="zenoh json5 config (e.g. deploy/zenoh/peer_loopback.json5)"
+    )
+    g.add_argument("--mode", choices=["peer", "client", "router"], help="zenoh mode")
+    g.add_argument("--listen", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447")
+    g.add_argument("--connect", action="append", metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447")
+    g.add_argument(
+        "--multicast", action="store_true", help="turn multicast scouting on (off by default)"
+    )
+    g.add_argument("--robot", default=None, help="robot name in the key space (default robot1)")
+
+
+def add_node_args(parser: argparse.ArgumentParser) -> None:
+    add_bus_args(parser)
+    g = parser.add_argument_group("node")
+    g.add_argument("--config", metavar="FILE", help="service config (json5) over the defaults")
+    g.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE", help="override one config field"
+    )
+    g.add_argument("--rerun", metavar="SINK", help="off, file:PATH.rrd or grpc:URL")
+    g.add_argument("--resolved-config", metavar="FILE", help="write the resolved config here")
+
+
+def bus_config(args: argparse.Namespace) -> BusConfig:
+    return BusConfig(
+        config_file=args.zenoh,
+        mode=args.mode,
+        listen=args.listen,
+        connect=args.connect,
+        multicast_scouting=True if args.multicast else (None if args.zenoh else False),
+    )
+
+
+def node_config(args: argparse.Namespace) -> NodeConfig:
+    rerun = RecordingConfig()
+    spec = getattr(args, "rerun", None)
+    if spec:
+        if spec == "off":
+            rerun = RecordingConfig(sink="off")
+        elif spec.startswith("file:"):
+            rerun = RecordingConfig(sink="file", path=spec[5:])
+        elif spec.startswith("grpc:"):
+            rerun = RecordingConfig(sink="grpc", url=spec[5:])
+        else:
+            raise SystemExit(f"--rerun {spec!r}: expected off, file:PATH or grpc:URL")
+    config = NodeConfig(
+        robot=args.robot or "robot1",
+        bus=bus_config(args),
+        rerun=rerun,
+        resolved_config_path=getattr(args, "resolved_config", None) or "",
+    )
+    resolved = node_config_from_env(config)
+    if args.robot:
+        resolved.robot = args.robot
+    return resolved
+
+
+def setup_logging(verbose: bool = False) -> None:
+    logging.basicConfig(
+        level=logging.DEBUG if verbose else logging.INFO,
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+
+
+def print_json(result: dict) -> None:
+    """The last line of every --json command: one JSON object."""
+    sys.stdout.flush()
+    print(json.dumps(result, sort_keys=True), flush=True)

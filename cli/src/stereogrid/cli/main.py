@@ -1,0 +1,250 @@
+"""The stereogrid command."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+
+log = logging.getLogger("stereogrid.cli")
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    from stereogrid.cli.common import node_config
+    from stereogrid.recorder import RecorderConfig, RecorderNode
+    from stereogrid.runtime.config import resolve
+
+    defaults = RecorderConfig(
+        output=args.output, key_expr=args.keys, flush_period_s=args.flush_period
+    )
+    recorder = resolve(defaults, args.config, args.set)
+    return RecorderNode(node_config(args), recorder).run()
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from stereogrid.cli.common import bus_config
+    from stereogrid.recorder import replay
+    from stereogrid.runtime.bus import open_session
+
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with open_session(bus_config(args)) as session:
+        time.sleep(args.wait)  # let subscribers' declarations arrive before the first message
+        result = replay(
+            session,
+            args.input,
+            rate=args.rate,
+            fast=args.fast,
+            loop=args.loop,
+            key_expr=args.keys,
+            stop=stop,
+        )
+    print(f"replayed {result.messages} messages on {result.keys} keys in {result.seconds:.2f} s")
+    return 0
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from stereogrid.runtime import graph as g
+
+    try:
+        graph = g.load(args.graph)
+    except g.GraphError as exc:
+        print(f"invalid: {exc}")
+        return 1
+    problems = g.validate(graph)
+    for p in problems:
+        print(f"problem: {p}")
+    if problems:
+        return 1
+    hosts = sorted({s.host for s in graph.services})
+    print(
+        f"{args.graph}: {len(graph.services)} services on {', '.join(hosts)}; every input has a producer"
+    )
+    return 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from stereogrid.runtime import graph as g
+    from stereogrid.runtime.bus import BusConfig, open_session
+
+    try:
+        graph = g.load(args.graph)
+    except g.GraphError as exc:
+        print(f"invalid: {exc}", file=sys.stderr)
+        return 1
+    problems = g.validate(graph)
+    if problems:
+        for p in problems:
+            print(f"problem: {p}", file=sys.stderr)
+        return 1
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    router = None
+    if graph.router and not args.no_router:
+        # The runner is the rendezvous point: every child connects to this endpoint.
+        router = open_session(
+            BusConfig(
+                config_file=graph.zenoh_config or None,
+                mode="router",
+                listen=[graph.router],
+                connect=[],
+                multicast_scouting=False,
+            )
+        )
+    supervisor = g.Supervisor(graph, host=args.host, run_dir=args.run_dir)
+    supervisor.start()
+    print(
+        f"running {len(supervisor.children)} services of {graph.name} on {args.host} "
+        f"(logs in {args.run_dir}); Ctrl-C stops them",
+        flush=True,
+    )
+    try:
+        deadline = time.monotonic() + args.duration if args.duration else None
+        while not stop.wait(0.1):
+            supervisor.poll()
+            if deadline and time.monotonic() > deadline:
+                break
+    finally:
+        codes = supervisor.stop()
+        if router is not None:
+            router.close()
+    print("stopped: " + ", ".join(f"{k} exit {v}" for k, v in codes.items()), flush=True)
+    return 0
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    from stereogrid.cli.common import bus_config
+    from stereogrid.runtime import keys
+    from stereogrid.runtime.bus import alive_keys, fetch_latest, open_session
+    from stereogrid.v1 import status_pb2
+
+    with open_session(bus_config(args)) as session:
+        time.sleep(0.3)
+        alive = alive_keys(session, keys.liveliness_all(args.robot or "*"), timeout=args.timeout)
+        statuses = fetch_latest(
+            session, keys.status_all(args.robot or "*"), status_pb2.NodeStatus, timeout=args.timeout
+        )
+    by_node = {(s.service, s.node_id): s for s in statuses.values()}
+    if not alive:
+        print("no live stereogrid services found")
+        return 1
+    print(
+        f"{'robot':10} {'service':10} {'node':18} {'state':9} {'recv':>7} {'done':>7} {'drop':>5} {'rej':>5} {'p50 ms':>7}  last error"
+    )
+    for key in alive:
+        k = keys.parse(key)
+        s = by_node.get((k.service, k.name))
+        if s is None:
+            print(f"{k.robot:10} {k.service:10} {k.name:18} {'(no status yet)'}")
+            continue
+        state = status_pb2.NodeState.Name(s.state).removeprefix("NODE_STATE_").lower()
+        print(
+            f"{k.robot:10} {k.service:10} {k.name:18} {state:9} {s.received:7d} {s.processed:7d} "
+            f"{s.dropped:5d} {s.rejected:5d} {s.latency_ms_p50:7.2f}  {s.last_error}"
+        )
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.stage == "bus":
+        from stereogrid.cli import bench_bus
+
+        return bench_bus.main(args)
+    raise SystemExit(f"unknown bench stage {args.stage!r}")
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    from stereogrid.cli import demo
+
+    return demo.main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from stereogrid.cli.common import add_bus_args, add_node_args
+    from stereogrid.runtime import keys
+
+    parser = argparse.ArgumentParser(
+        prog="stereogrid", description="stereo vision into 3D evidence grids"
+    )
+    parser.add_argument("-v", "--verbose", action="store_true")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("demo", help="the main job: what exists so far, over the bus, recorded")
+    p.add_argument("--out", default="out/demo", help="output folder")
+    p.add_argument("--frames", type=int, default=30)
+    p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("record", help="record bus messages to an MCAP file")
+    p.add_argument("output", help="the .mcap file to write")
+    p.add_argument(
+        "--keys", default=keys.ALL, help=f"key expression to record (default {keys.ALL})"
+    )
+    p.add_argument(
+        "--flush-period", type=float, default=1.0, help="close a chunk at least this often (s)"
+    )
+    add_node_args(p)
+    p.set_defaults(func=_cmd_record)
+
+    p = sub.add_parser("replay", help="publish an MCAP file back on its keys")
+    p.add_argument("input", help="the .mcap file to replay")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--rate", type=float, default=1.0, help="speed factor against the recorded spacing"
+    )
+    g.add_argument("--fast", action="store_true", help="as fast as possible")
+    p.add_argument("--loop", action="store_true", help="start again at the end")
+    p.add_argument("--keys", default=None, help="replay only keys that intersect this expression")
+    p.add_argument("--wait", type=float, default=0.5, help="seconds to wait for subscribers first")
+    add_bus_args(p)
+    p.set_defaults(func=_cmd_replay)
+
+    p = sub.add_parser("run", help="start a deploy graph's services for one host")
+    p.add_argument("graph", help="graph file, e.g. deploy/local.json5")
+    p.add_argument("--host", default="localhost")
+    p.add_argument("--run-dir", default="out/run", help="logs, pids and per-service configs")
+    p.add_argument(
+        "--duration", type=float, default=0.0, help="stop after this many seconds (0 = never)"
+    )
+    p.add_argument(
+        "--no-router", action="store_true", help="do not open the graph's router endpoint here"
+    )
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser(
+        "validate", help="check that every input of a graph has a producer of its type"
+    )
+    p.add_argument("graph")
+    p.set_defaults(func=_cmd_validate)
+
+    p = sub.add_parser("status", help="list live services and their last NodeStatus")
+    p.add_argument("--timeout", type=float, default=1.0)
+    add_bus_args(p)
+    p.set_defaults(func=_cmd_status)
+
+    p = sub.add_parser("bench", help="speed against a peer, last line JSON")
+    p.add_argument("stage", choices=["bus"])
+    p.add_argument(
+        "--json", action="store_true", help="print the result as one JSON line (always last)"
+    )
+    p.add_argument("--count", type=int, default=1000)
+    p.add_argument("--rate", type=float, default=30.0, help="paced rate for the latency phase (Hz)")
+    p.add_argument("--no-shm", action="store_true", help="skip the shared-memory phase")
+    p.set_defaults(func=_cmd_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    from stereogrid.cli.common import setup_logging
+
+    args = build_parser().parse_args(argv)
+    setup_logging(args.verbose)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,480 @@
+"""The zenoh bus: sessions, typed publishers and subscribers, procedures, latched values.
+
+Payloads are protobuf with encoding `application/protobuf;{full message name}`. Subscribers decode
+and validate; a message that fails is rejected with its reason and counted, and the node goes on.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import logging
+import socket
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Generic, TypeVar
+
+import json5
+import zenoh
+from google.protobuf.message import Message
+
+from stereogrid.runtime import codec
+from stereogrid.runtime.codec import MessageError
+from stereogrid.v1 import status_pb2
+
+log = logging.getLogger("stereogrid.bus")
+
+M = TypeVar("M", bound=Message)
+R = TypeVar("R", bound=Message)
+
+PROTOBUF = "application/protobuf"
+
+
+# ---------------------------------------------------------------- sessions
+
+
+@dataclass
+class BusConfig:
+    """How to open the zenoh session. A json5 file gives the base; the fields here override it."""
+
+    config_file: str | None = None
+    mode: str | None = None  # "peer", "client" or "router"
+    listen: list[str] | None = None
+    connect: list[str] | None = None
+    multicast_scouting: bool | None = False
+    # Extra zenoh settings as {"path/to/key": json value}.
+    extra: dict[str, object] = field(default_factory=dict)
+
+
+def zenoh_config(bus: BusConfig) -> zenoh.Config:
+    if bus.config_file:
+        path = Path(bus.config_file)
+        if not path.exists():
+            raise FileNotFoundError(f"zenoh config {path} does not exist")
+        # Parse with json5 first so a syntax error names the file rather than a zenoh internal.
+        json5.loads(path.read_text())
+        conf = zenoh.Config.from_file(str(path))
+    else:
+        conf = zenoh.Config()
+    if bus.mode is not None:
+        if bus.mode not in ("peer", "client", "router"):
+            raise ValueError(f"zenoh mode {bus.mode!r}: expected peer, client or router")
+        conf.insert_json5("mode", json.dumps(bus.mode))
+    if bus.listen is not None:
+        conf.insert_json5("listen/endpoints", json.dumps(list(bus.listen)))
+    if bus.connect is not None:
+        conf.insert_json5("connect/endpoints", json.dumps(list(bus.connect)))
+    if bus.multicast_scouting is not None:
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(bus.multicast_scouting)))
+    for key, value in bus.extra.items():
+        conf.insert_json5(key, json.dumps(value))
+    return conf
+
+
+def open_session(bus: BusConfig) -> zenoh.Session:
+    return zenoh.open(zenoh_config(bus))
+
+
+def free_port(host: str = "127.0.0.1") -> int:
+    """A TCP port that was free a moment ago (for tests and local graphs)."""
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+def loopback(port: int, *, listen: bool) -> BusConfig:
+    """A peer on loopback, multicast scouting off: the listener binds port, others connect to it."""
+    endpoint = f"tcp/127.0.0.1:{port}"
+    if listen:
+        return BusConfig(mode="peer", listen=[endpoint], connect=[])
+    return BusConfig(mode="peer", listen=["tcp/127.0.0.1:0"], connect=[endpoint])
+
+
+def encoding_for(message_cls: type[Message]) -> zenoh.Encoding:
+    return zenoh.Encoding.APPLICATION_PROTOBUF.with_schema(codec.schema_name(message_cls))
+
+
+def split_encoding(encoding: zenoh.Encoding | str | None) -> tuple[str, str | None]:
+    """('application/protobuf', 'stereogrid.v1.X') from an encoding; schema None when absent."""
+    text = str(encoding) if encoding is not None else ""
+    mime, _, schema = text.partition(";")
+    return mime, (schema or None)
+
+
+def timestamp_ns(sample_timestamp: zenoh.Timestamp | None) -> int | None:
+    if sample_timestamp is None:
+        return None
+    return int(sample_timestamp.get_time().timestamp() * 1e9)
+
+
+# ---------------------------------------------------------------- counters
+
+
+class Counters:
+    """Thread-safe message counters and a latency window, reported in NodeStatus."""
+
+    def __init__(self, latency_window: int = 256):
+        self._lock = threading.Lock()
+        self.received = 0
+        self.processed = 0
+        self.dropped = 0
+        self.rejected = 0
+        self.last_error = ""
+        self._latencies: collections.deque[float] = collections.deque(maxlen=latency_window)
+
+    def add(self, *, received: int = 0, processed: int = 0, dropped: int = 0) -> None:
+        with self._lock:
+            self.received += received
+            self.processed += processed
+            self.dropped += dropped
+
+    def reject(self, reason: str) -> None:
+        with self._lock:
+            self.rejected += 1
+            self.last_error = reason
+        log.warning("rejected: %s", reason)
+
+    def error(self, reason: str) -> None:
+        with self._lock:
+            self.last_error = reason
+        log.error("%s", reason)
+
+    def latency(self, ms: float) -> None:
+        with self._lock:
+            self._latencies.append(ms)
+
+    def fill(self, status: status_pb2.NodeStatus) -> None:
+        with self._lock:
+            status.received = self.received
+            status.processed = self.processed
+            status.dropped = self.dropped
+            status.rejected = self.rejected
+            status.last_error = self.last_error
+            if self._latencies:
+                ordered = sorted(self._latencies)
+                status.latency_ms_p50 = ordered[len(ordered) // 2]
+                status.latency_ms_max = ordered[-1]
+
+
+# ---------------------------------------------------------------- publish / subscribe
+
+
+class Publisher(Generic[M]):
+    """Publishes one message type on one key, with the protobuf schema in the encoding."""
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        message_cls: type[M],
+        *,
+        express: bool = False,
+        block_when_congested: bool = False,
+    ):
+        self.key = key
+        self.message_cls = message_cls
+        self._session = session
+        self._encoding = encoding_for(message_cls)
+        self._publisher = session.declare_publisher(
+            key,
+            encoding=self._encoding,
+            express=express,
+            congestion_control=zenoh.CongestionControl.BLOCK
+            if block_when_congested
+            else zenoh.CongestionControl.DROP,
+        )
+        self.sent = 0
+
+    def put(self, message: M) -> None:
+        if not isinstance(message, self.message_cls):
+            raise TypeError(
+                f"{self.key} carries {self.message_cls.__name__}, not {type(message).__name__}"
+            )
+        self.put_bytes(codec.encode(message))
+
+    def put_bytes(self, payload: bytes, attachment: bytes | None = None) -> None:
+        self._publisher.put(payload, attachment=attachment, timestamp=self._session.new_timestamp())
+        self.sent += 1
+
+    @property
+    def has_subscribers(self) -> bool:
+        return bool(self._publisher.matching_status)
+
+    def close(self) -> None:
+        self._publisher.undeclare()
+
+
+@dataclass
+class Received(Generic[M]):
+    key: str
+    message: M
+    recv_ns: int  # time.monotonic_ns() at arrival
+    publish_ns: int | None  # zenoh timestamp of the publisher, wall clock
+    attachment: bytes | None = None
+
+
+class Subscriber(Generic[M]):
+    """Decodes and validates one message type from a key expression.
+
+    With a callback, each valid message is handed over on zenoh's thread. Otherwise messages wait in a
+    bounded queue read by `get()`: policy "drop_oldest" keeps the newest (frames) and counts the
+    drops; policy "block" holds the publisher back instead (evidence that must not be lost).
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key_expr: str,
+        message_cls: type[M],
+        *,
+        counters: Counters | None = None,
+        callback: Callable[[Received[M]], None] | None = None,
+        queue_size: int = 8,
+        policy: str = "drop_oldest",
+        validate: Callable[[M], None] | None = None,
+    ):
+        if policy not in ("drop_oldest", "block"):
+            raise ValueError(f"queue policy {policy!r}: expected drop_oldest or block")
+        if queue_size < 1:
+            raise ValueError("queue_size must be at least 1")
+        self.key_expr = key_expr
+        self.message_cls = message_cls
+        self.counters = counters or Counters()
+        self._callback = callback
+        self._validate = validate
+        self._policy = policy
+        self._queue: collections.deque[Received[M]] = collections.deque()
+        self._queue_size = queue_size
+        self._cond = threading.Condition()
+        self._closed = False
+        self._schema = codec.schema_name(message_cls)
+        self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        recv_ns = time.monotonic_ns()
+        self.counters.add(received=1)
+        key = str(sample.key_expr)
+        try:
+            mime, schema = split_encoding(sample.encoding)
+            if mime != PROTOBUF:
+                raise MessageError(f"encoding is {mime or '(none)'!r}, expected {PROTOBUF}")
+            message = codec.decode(self.message_cls, sample.payload.to_bytes(), schema or "")
+            if self._validate is not None:
+                self._validate(message)
+        except MessageError as exc:
+            self.counters.reject(f"{key}: {exc}")
+            return
+        except Exception as exc:  # a validator bug must not kill zenoh's thread either
+            self.counters.reject(f"{key}: {type(exc).__name__}: {exc}")
+            return
+        attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
+        item = Received(key, message, recv_ns, timestamp_ns(sample.timestamp), attachment)
+        if self._callback is not None:
+            try:
+                self._callback(item)
+            except Exception as exc:
+                self.counters.error(f"{key}: handler failed: {type(exc).__name__}: {exc}")
+            return
+        with self._cond:
+            if self._policy == "block":
+                while len(self._queue) >= self._queue_size and not self._closed:
+                    self._cond.wait(0.1)
+            elif len(self._queue) >= self._queue_size:
+                self._queue.popleft()
+                self.counters.add(dropped=1)
+            self._queue.append(item)
+            self._cond.notify_all()
+
+    def get(self, timeout: float | None = None) -> Received[M] | None:
+        """The oldest queued message, waiting up to timeout seconds; None when none came."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cond:
+            while not self._queue:
+                remaining = None if deadline is None else deadline - time.monotonic()
+                if self._closed or (remaining is not None and remaining <= 0):
+                    return None
+                self._cond.wait(remaining)
+            item = self._queue.popleft()
+            self._cond.notify_all()
+            return item
+
+    def pending(self) -> int:
+        with self._cond:
+            return len(self._queue)
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+        self._subscriber.undeclare()
+
+
+class RawSubscriber:
+    """Every sample on a key expression, undecoded (for the recorder)."""
+
+    def __init__(
+        self, session: zenoh.Session, key_expr: str, callback: Callable[[zenoh.Sample], None]
+    ):
+        self._subscriber = session.declare_subscriber(key_expr, callback)
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+
+
+# ---------------------------------------------------------------- procedures
+
+
+class RpcError(RuntimeError):
+    """A procedure answered with an error reply, or did not answer."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(f"{code}: {message}")
+        self.code = code
+        self.message = message
+
+
+class BadRequest(RpcError):
+    def __init__(self, message: str):
+        super().__init__("bad_request", message)
+
+
+def _error_payload(code: str, message: str) -> bytes:
+    return codec.encode(status_pb2.ErrorReply(code=code, message=message))
+
+
+class Procedure(Generic[M, R]):
+    """Serves key with handler(request) -> reply; failures become ErrorReply error replies.
+
+    Raise RpcError (or BadRequest) in the handler to answer with that code and message.
+    """
+
+    def __init__(
+        self,
+        session: zenoh.Session,
+        key: str,
+        request_cls: type[M],
+        reply_cls: type[R],
+        handler: Callable[[M], R],
+        *,
+        counters: Counters | None = None,
+    ):
+        self.key = key
+        self._request_cls = request_cls
+        self._reply_cls = reply_cls
+        self._handler = handler
+        self._reply_encoding = encoding_for(reply_cls)
+        self._error_encoding = encoding_for(status_pb2.ErrorReply)
+        self.counters = counters or Counters()
+        self._queryable = session.declare_queryable(key, self._on_query)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        self.counters.add(received=1)
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            _, schema = split_encoding(query.encoding) if query.payload is not None else ("", None)
+            request = codec.decode(self._request_cls, payload, schema)
+            reply = self._handler(request)
+            if not isinstance(reply, self._reply_cls):
+                raise RpcError(
+                    "internal",
+                    f"handler returned {type(reply).__name__}, not {self._reply_cls.__name__}",
+                )
+            query.reply(self.key, codec.encode(reply), encoding=self._reply_encoding)
+            self.counters.add(processed=1)
+        except MessageError as exc:
+            self.counters.reject(f"{self.key}: {exc}")
+            query.reply_err(_error_payload("bad_request", str(exc)), encoding=self._error_encoding)
+        except RpcError as exc:
+            self.counters.reject(f"{self.key}: {exc}")
+            query.reply_err(_error_payload(exc.code, exc.message), encoding=self._error_encoding)
+        except Exception as exc:
+            self.counters.error(f"{self.key}: {type(exc).__name__}: {exc}")
+            query.reply_err(
+                _error_payload("internal", f"{type(exc).__name__}: {exc}"),
+                encoding=self._error_encoding,
+            )
+
+    def close(self) -> None:
+        self._queryable.undeclare()
+
+
+def call(
+    session: zenoh.Session,
+    key: str,
+    request: Message,
+    reply_cls: type[R],
+    *,
+    timeout: float = 5.0,
+) -> R:
+    """Ask a procedure; return its reply or raise RpcError (error reply, bad reply, or timeout)."""
+    replies = session.get(
+        key, payload=codec.encode(request), encoding=encoding_for(type(request)), timeout=timeout
+    )
+    for reply in replies:
+        if reply.ok is not None:
+            _, schema = split_encoding(reply.ok.encoding)
+            try:
+                return codec.decode(reply_cls, reply.ok.payload.to_bytes(), schema)
+            except MessageError as exc:
+                raise RpcError("bad_reply", str(exc)) from None
+        try:
+            err = codec.decode(status_pb2.ErrorReply, reply.err.payload.to_bytes())
+        except MessageError:
+            raise RpcError("error", reply.err.payload.to_bytes().decode(errors="replace")) from None
+        raise RpcError(err.code or "error", err.message)
+    raise RpcError("timeout", f"no reply from {key} within {timeout:g} s")
+
+
+class Latched(Generic[M]):
+    """A value published on key and also served there, so a late joiner can query the latest."""
+
+    def __init__(self, session: zenoh.Session, key: str, message_cls: type[M]):
+        self.key = key
+        self._publisher = Publisher(session, key, message_cls)
+        self._encoding = encoding_for(message_cls)
+        self._lock = threading.Lock()
+        self._latest: bytes | None = None
+        self._queryable = session.declare_queryable(key, self._on_query)
+
+    def put(self, message: M) -> None:
+        payload = codec.encode(message)
+        with self._lock:
+            self._latest = payload
+        self._publisher.put_bytes(payload)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        with self._lock:
+            latest = self._latest
+        if latest is not None:
+            query.reply(self.key, latest, encoding=self._encoding)
+
+    def close(self) -> None:
+        self._queryable.undeclare()
+        self._publisher.close()
+
+
+def fetch_latest(
+    session: zenoh.Session, key_expr: str, message_cls: type[M], *, timeout: float = 2.0
+) -> dict[str, M]:
+    """The latched values on key_expr, by key (invalid replies are skipped with a warning)."""
+    found: dict[str, M] = {}
+    for reply in session.get(key_expr, timeout=timeout):
+        if reply.ok is None:
+            continue
+        _, schema = split_encoding(reply.ok.encoding)
+        try:
+            found[str(reply.ok.key_expr)] = codec.decode(
+                message_cls, reply.ok.payload.to_bytes(), schema
+            )
+        except MessageError as exc:
+            log.warning("latched value on %s rejected: %s", reply.ok.key_expr, exc)
+    return found
+
+
+def alive_keys(session: zenoh.Session, key_expr: str, *, timeout: float = 1.0) -> list[str]:
+    return sorted(
+        str(r.ok.key_expr) for r in session.liveliness().get(key_expr, timeout=timeout) if r.ok
+    )

@@ -1,0 +1,293 @@
+"""Deploy graphs: which service runs where, what it consumes and produces.
+
+A graph is a json5 file (see deploy/local.json5). `validate` checks that every input has a producer
+of the right message type; `Supervisor` starts a host's services as processes, restarts a crashed one
+with back-off and stops them all on request.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import json5
+
+from stereogrid.runtime import codec, keys, node, recording
+
+log = logging.getLogger("stereogrid.graph")
+
+
+class GraphError(ValueError):
+    """A graph file that does not load or does not hold together."""
+
+
+@dataclass
+class ServiceSpec:
+    id: str
+    command: list[str]
+    host: str = "localhost"
+    # "{service id}/{output}" (or "*/*") -> expected message type (full name, or "*").
+    inputs: dict[str, str] = field(default_factory=dict)
+    # output name -> message type.
+    outputs: dict[str, str] = field(default_factory=dict)
+    config: dict = field(default_factory=dict)
+
+
+@dataclass
+class Graph:
+    name: str
+    robot: str
+    services: list[ServiceSpec]
+    router: str = ""  # endpoint the runner listens on; every child connects to it
+    zenoh_config: str = ""
+    rerun_dir: str = ""
+    path: Path | None = None
+
+    def for_host(self, host: str) -> list[ServiceSpec]:
+        return [s for s in self.services if s.host == host]
+
+
+def _type_name(name: str) -> str:
+    if name == "*":
+        return name
+    full = name if "." in name else f"stereogrid.v1.{name}"
+    if full not in codec.MESSAGE_TYPES:
+        raise GraphError(f"unknown message type {name!r}")
+    return full
+
+
+def load(path: str | Path) -> Graph:
+    path = Path(path)
+    if not path.exists():
+        raise GraphError(f"graph file {path} does not exist")
+    try:
+        data = json5.loads(path.read_text())
+    except ValueError as exc:
+        raise GraphError(f"{path} is not valid json5: {exc}") from None
+    if not isinstance(data, dict) or not isinstance(data.get("services"), list):
+        raise GraphError(f"{path}: expected a table with a 'services' list")
+    services = []
+    for i, raw in enumerate(data["services"]):
+        where = f"{path}: services[{i}]"
+        if not isinstance(raw, dict) or "id" not in raw or "command" not in raw:
+            raise GraphError(f"{where}: each service needs an 'id' and a 'command'")
+        command = raw["command"]
+        if isinstance(command, str):
+            command = shlex.split(command)
+        if not command or not all(isinstance(c, str) for c in command):
+            raise GraphError(
+                f"{where} ({raw['id']}): command must be a non-empty string or list of strings"
+            )
+        try:
+            keys._chunk(raw["id"], "service id")
+            inputs = {str(k): _type_name(str(v)) for k, v in (raw.get("inputs") or {}).items()}
+            outputs = {
+                keys._chunk(str(k), "output"): _type_name(str(v))
+                for k, v in (raw.get("outputs") or {}).items()
+            }
+        except (GraphError, keys.KeySpaceError) as exc:
+            raise GraphError(f"{where} ({raw['id']}): {exc}") from None
+        services.append(
+            ServiceSpec(
+                id=raw["id"],
+                command=command,
+                host=str(raw.get("host", "localhost")),
+                inputs=inputs,
+                outputs=outputs,
+                config=dict(raw.get("config") or {}),
+            )
+        )
+    zenoh_part = data.get("zenoh") or {}
+    return Graph(
+        name=str(data.get("name", path.stem)),
+        robot=str(data.get("robot", "robot1")),
+        services=services,
+        router=str(zenoh_part.get("router", "")),
+        zenoh_config=str(zenoh_part.get("config", "")),
+        rerun_dir=str((data.get("rerun") or {}).get("dir", "")),
+        path=path,
+    )
+
+
+def validate(graph: Graph) -> list[str]:
+    """Problems with the graph, as sentences; an empty list means it holds together."""
+    problems = []
+    ids = [s.id for s in graph.services]
+    for dup in sorted({i for i in ids if ids.count(i) > 1}):
+        problems.append(f"service id {dup!r} is used more than once")
+    produced = {(s.id, out): t for s in graph.services for out, t in s.outputs.items()}
+    for s in graph.services:
+        for source, want in s.inputs.items():
+            producer, sep, output = source.partition("/")
+            if not sep:
+                problems.append(f"{s.id}: input {source!r} is not of the form service/output")
+                continue
+            if producer == "*" or output == "*":
+                continue
+            if producer not in ids:
+                problems.append(
+                    f"{s.id}: input {source!r} names service {producer!r}, which is not in the graph"
+                )
+            elif (producer, output) not in produced:
+                outs = ", ".join(o for (p, o) in produced if p == producer) or "nothing"
+                problems.append(
+                    f"{s.id}: input {source!r}: {producer} does not produce {output!r} (it produces {outs})"
+                )
+            elif want != "*" and produced[(producer, output)] != want:
+                problems.append(
+                    f"{s.id}: input {source!r} expects {want}, but {producer} produces {produced[(producer, output)]}"
+                )
+    return problems
+
+
+def _resolve_command(command: list[str]) -> list[str]:
+    """`stereogrid ...` runs the stereogrid of this environment, whatever PATH says."""
+    if command and command[0] == "stereogrid":
+        beside = Path(sys.executable).with_name("stereogrid")
+        if beside.exists():
+            return [str(beside), *command[1:]]
+    return list(command)
+
+
+class _Child:
+    def __init__(self, spec: ServiceSpec):
+        self.spec = spec
+        self.proc: subprocess.Popen | None = None
+        self.started_at = 0.0
+        self.restarts = 0
+        self.backoff = 0.0
+        self.restart_at: float | None = None
+
+
+class Supervisor:
+    """Runs one host's part of a graph as child processes."""
+
+    def __init__(
+        self,
+        graph: Graph,
+        *,
+        host: str = "localhost",
+        run_dir: str | Path = "out/run",
+        recording_id: str | None = None,
+        min_backoff_s: float = 0.5,
+        max_backoff_s: float = 10.0,
+        stable_s: float = 30.0,
+        grace_s: float = 5.0,
+    ):
+        self.graph = graph
+        self.host = host
+        self.run_dir = Path(run_dir)
+        self.recording_id = recording_id or recording.new_recording_id()
+        self.min_backoff_s = min_backoff_s
+        self.max_backoff_s = max_backoff_s
+        self.stable_s = stable_s
+        self.grace_s = grace_s
+        self.children = [_Child(s) for s in graph.for_host(host)]
+        if not self.children:
+            raise GraphError(f"graph {graph.name!r} has no service on host {host!r}")
+        self._stopping = False
+
+    def _env(self, spec: ServiceSpec) -> dict[str, str]:
+        env = dict(os.environ)
+        env[node.ROBOT_ENV] = self.graph.robot
+        env[node.NODE_ID_ENV] = spec.id
+        env[recording.RECORDING_ID_ENV] = self.recording_id
+        if self.graph.router:
+            env[node.CONNECT_ENV] = self.graph.router
+        if self.graph.zenoh_config:
+            env[node.ZENOH_CONFIG_ENV] = self.graph.zenoh_config
+        if self.graph.rerun_dir:
+            env[recording.RERUN_ENV] = f"file:{Path(self.graph.rerun_dir) / (spec.id + '.rrd')}"
+        return env
+
+    def _spawn(self, child: _Child) -> None:
+        command = _resolve_command(child.spec.command)
+        if child.spec.config:
+            config_path = self.run_dir / f"{child.spec.id}.config.json"
+            config_path.write_text(json.dumps(child.spec.config, indent=2))
+            command += ["--config", str(config_path)]
+        log_path = self.run_dir / f"{child.spec.id}.log"
+        with open(log_path, "ab") as log_file:
+            child.proc = subprocess.Popen(
+                command,
+                env=self._env(child.spec),
+                stdout=log_file,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        child.started_at = time.monotonic()
+        child.restart_at = None
+        log.info("started %s (pid %d): %s", child.spec.id, child.proc.pid, shlex.join(command))
+        self._write_pids()
+
+    def _write_pids(self) -> None:
+        pids = {
+            c.spec.id: {"pid": c.proc.pid if c.proc else None, "restarts": c.restarts}
+            for c in self.children
+        }
+        tmp = self.run_dir / "pids.json.tmp"
+        tmp.write_text(json.dumps(pids))
+        tmp.replace(self.run_dir / "pids.json")
+
+    def start(self) -> None:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        if self.graph.rerun_dir:
+            Path(self.graph.rerun_dir).mkdir(parents=True, exist_ok=True)
+        for child in self.children:
+            self._spawn(child)
+
+    def poll(self) -> None:
+        now = time.monotonic()
+        for child in self.children:
+            if child.proc is None or self._stopping:
+                continue
+            code = child.proc.poll()
+            if code is None:
+                continue
+            if child.restart_at is None:
+                ran = now - child.started_at
+                child.backoff = (
+                    self.min_backoff_s
+                    if ran >= self.stable_s or child.backoff == 0
+                    else min(child.backoff * 2, self.max_backoff_s)
+                )
+                child.restart_at = now + child.backoff
+                log.warning(
+                    "%s exited with %s after %.1f s; restarting in %.1f s",
+                    child.spec.id,
+                    code,
+                    ran,
+                    child.backoff,
+                )
+            elif now >= child.restart_at:
+                child.restarts += 1
+                self._spawn(child)
+
+    def stop(self) -> dict[str, int | None]:
+        """SIGTERM every child, wait for the grace period, then SIGKILL; return the exit codes."""
+        self._stopping = True
+        for child in self.children:
+            if child.proc is not None and child.proc.poll() is None:
+                child.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + self.grace_s
+        codes = {}
+        for child in self.children:
+            if child.proc is None:
+                continue
+            try:
+                codes[child.spec.id] = child.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning(
+                    "%s did not stop within %.1f s; killing it", child.spec.id, self.grace_s
+                )
+                child.proc.kill()
+                codes[child.spec.id] = child.proc.wait()
+        return codes

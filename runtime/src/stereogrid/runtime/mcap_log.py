@@ -1,0 +1,146 @@
+"""Bus logs as MCAP: one channel per key, protobuf schemas as FileDescriptorSets.
+
+The writer is chunked and indexed; `flush()` closes the chunk in progress so that a process killed
+afterwards leaves a readable prefix. The reader reads such truncated files up to the last whole record.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from stereogrid.runtime import codec
+
+log = logging.getLogger("stereogrid.mcap")
+
+PROFILE = "stereogrid"
+
+
+@dataclass
+class LoggedMessage:
+    key: str
+    schema: str  # full protobuf message name, "" when the sender gave none
+    payload: bytes
+    log_time_ns: int
+    publish_time_ns: int
+    sequence: int
+
+
+class BusLogWriter:
+    """Writes bus messages to an MCAP file, registering each key's channel and schema on first use."""
+
+    def __init__(
+        self, path: str | Path, chunk_size: int = 4 * 1024 * 1024, compression: str = "zstd"
+    ):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        kind = {
+            "zstd": CompressionType.ZSTD,
+            "lz4": CompressionType.LZ4,
+            "none": CompressionType.NONE,
+        }
+        if compression not in kind:
+            raise ValueError(f"mcap compression {compression!r}: expected zstd, lz4 or none")
+        self._writer = Writer(self._file, chunk_size=chunk_size, compression=kind[compression])
+        self._writer.start(profile=PROFILE, library="stereogrid-recorder")
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[tuple[str, str], int] = {}
+        self._sequence: dict[int, int] = {}
+        self.messages = 0
+        self._closed = False
+
+    def _schema_id(self, schema: str) -> int:
+        if schema not in self._schemas:
+            if schema in codec.MESSAGE_TYPES:
+                data = build_file_descriptor_set(codec.MESSAGE_TYPES[schema]).SerializeToString()
+                self._schemas[schema] = self._writer.register_schema(schema, "protobuf", data)
+            else:
+                self._schemas[schema] = 0  # no schema: the payload is recorded as opaque bytes
+        return self._schemas[schema]
+
+    def write(
+        self, key: str, schema: str, payload: bytes, log_time_ns: int, publish_time_ns: int
+    ) -> None:
+        channel_key = (key, schema)
+        if channel_key not in self._channels:
+            schema_id = self._schema_id(schema)
+            self._channels[channel_key] = self._writer.register_channel(
+                topic=key,
+                message_encoding="protobuf" if schema_id else "",
+                schema_id=schema_id,
+                metadata={"schema": schema} if schema else {},
+            )
+        channel_id = self._channels[channel_key]
+        seq = self._sequence.get(channel_id, 0)
+        self._sequence[channel_id] = seq + 1
+        self._writer.add_message(
+            channel_id=channel_id,
+            log_time=int(log_time_ns),
+            publish_time=int(publish_time_ns),
+            data=payload,
+            sequence=seq,
+        )
+        self.messages += 1
+
+    def flush(self) -> None:
+        """Close the chunk in progress and push it to the file (survives a SIGKILL afterwards)."""
+        if not self._closed:
+            self._writer.flush()
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        self._writer.finish()
+        self._file.close()
+
+    def __enter__(self) -> BusLogWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def read_bus_log(path: str | Path, *, allow_truncated: bool = True) -> Iterator[LoggedMessage]:
+    """Messages in file order. A truncated file (a killed recorder) yields its readable prefix."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist")
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+    with open(path, "rb") as f:
+        reader = StreamReader(f, skip_magic=False)
+        try:
+            for record in reader.records:
+                if isinstance(record, Schema):
+                    schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    channels[record.id] = record
+                elif isinstance(record, Message):
+                    channel = channels.get(record.channel_id)
+                    if channel is None:
+                        continue
+                    schema = schemas.get(channel.schema_id)
+                    yield LoggedMessage(
+                        key=channel.topic,
+                        schema=schema.name if schema else channel.metadata.get("schema", ""),
+                        payload=record.data,
+                        log_time_ns=record.log_time,
+                        publish_time_ns=record.publish_time,
+                        sequence=record.sequence,
+                    )
+        except (McapError, EOFError, ValueError, OSError) as exc:
+            if not allow_truncated:
+                raise
+            log.warning(
+                "%s ends early (%s: %s); read its readable prefix", path, type(exc).__name__, exc
+            )

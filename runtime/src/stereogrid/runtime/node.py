@@ -1,0 +1,189 @@
+"""Node lifecycle: config, warm-up, liveliness, periodic NodeStatus, clean shutdown.
+
+A service subclasses Node and fills in `warm_up` (compile kernels before subscribing), `start`
+(declare its subscribers, publishers and procedures) and `step` (one unit of work from its queues).
+`run()` drives them until SIGINT or SIGTERM.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from stereogrid.runtime import bus, codec, keys, recording
+from stereogrid.runtime.bus import BusConfig, Counters, Latched
+from stereogrid.runtime.config import write_resolved
+from stereogrid.runtime.recording import RecordingConfig
+from stereogrid.v1 import status_pb2
+
+log = logging.getLogger("stereogrid.node")
+
+ROBOT_ENV = "SG_ROBOT"
+ZENOH_CONFIG_ENV = "SG_ZENOH_CONFIG"
+CONNECT_ENV = "SG_CONNECT"
+NODE_ID_ENV = "SG_NODE_ID"
+
+
+@dataclass
+class NodeConfig:
+    robot: str = "robot1"
+    node_id: str = ""  # empty: {service}_{pid}
+    status_period_s: float = 1.0
+    bus: BusConfig = field(default_factory=BusConfig)
+    rerun: RecordingConfig = field(default_factory=RecordingConfig)
+    # Where the resolved config is written at start ("" = nowhere).
+    resolved_config_path: str = ""
+
+
+def node_config_from_env(config: NodeConfig) -> NodeConfig:
+    """Fill what a graph runner hands down (robot, zenoh endpoints, rerun sink) into config."""
+    robot = os.environ.get(ROBOT_ENV, config.robot)
+    node_id = os.environ.get(NODE_ID_ENV, config.node_id)
+    bus_cfg = config.bus
+    if os.environ.get(ZENOH_CONFIG_ENV) and not bus_cfg.config_file:
+        bus_cfg = BusConfig(**{**bus_cfg.__dict__, "config_file": os.environ[ZENOH_CONFIG_ENV]})
+    if os.environ.get(CONNECT_ENV) and not bus_cfg.connect:
+        bus_cfg = BusConfig(
+            **{
+                **bus_cfg.__dict__,
+                "connect": os.environ[CONNECT_ENV].split(","),
+                "mode": bus_cfg.mode or "peer",
+            }
+        )
+        if bus_cfg.listen is None:
+            bus_cfg.listen = ["tcp/127.0.0.1:0"]
+    return NodeConfig(
+        robot=robot,
+        node_id=node_id,
+        status_period_s=config.status_period_s,
+        bus=bus_cfg,
+        rerun=recording.from_env(config.rerun),
+        resolved_config_path=config.resolved_config_path,
+    )
+
+
+class Node:
+    service: str = "node"
+
+    def __init__(self, config: NodeConfig, service_config: object | None = None):
+        self.config = config
+        self.service_config = service_config
+        self.node_id = config.node_id or f"{self.service}_{os.getpid()}"
+        self.robot = config.robot
+        self.counters = Counters()
+        self.metrics: dict[str, float] = {}
+        self.stop_event = threading.Event()
+        self.session: zenoh.Session | None = None
+        self.rec = None
+        self._status: Latched[status_pb2.NodeStatus] | None = None
+        self._token = None
+        self._started_ns = time.monotonic_ns()
+        self._state = status_pb2.NODE_STATE_STARTING
+        self._status_seq = 0
+
+    # ------------------------------------------------------------ hooks for services
+    def warm_up(self) -> None:
+        """Compile kernels and load anything slow, before any subscription exists."""
+
+    def start(self) -> None:
+        """Declare subscribers, publishers and procedures (self.session is open)."""
+
+    def step(self) -> bool:
+        """Do one unit of work; return False when there was nothing to do (the loop then waits)."""
+        return False
+
+    def stop(self) -> None:
+        """Release what start() declared and save what must survive (called once)."""
+
+    # ------------------------------------------------------------ helpers
+    def topic(self, output: str) -> str:
+        return keys.topic(self.robot, self.service, output)
+
+    def procedure(self, name: str) -> str:
+        return keys.procedure(self.robot, self.service, name)
+
+    @property
+    def source(self) -> str:
+        return f"{self.service}/{self.node_id}"
+
+    def status_message(self) -> status_pb2.NodeStatus:
+        msg = status_pb2.NodeStatus(service=self.service, node_id=self.node_id, state=self._state)
+        msg.header.CopyFrom(codec.header(time.time_ns(), self._status_seq, "", self.source))
+        self._status_seq += 1
+        self.counters.fill(msg)
+        msg.uptime_s = (time.monotonic_ns() - self._started_ns) * 1e-9
+        for name, value in self.metrics.items():
+            msg.metrics[name] = float(value)
+        return msg
+
+    def publish_status(self) -> None:
+        if self._status is None:
+            return
+        msg = self.status_message()
+        self._status.put(msg)
+        if self.rec is not None:
+            recording.set_time(self.rec, msg.header.stamp_ns)
+            for name in ("received", "processed", "dropped", "rejected"):
+                recording.log_stat(self.rec, self.service, name, getattr(msg, name))
+            for name, value in msg.metrics.items():
+                recording.log_stat(self.rec, self.service, name, value)
+
+    def request_stop(self, *_args) -> None:
+        self.stop_event.set()
+
+    # ------------------------------------------------------------ the loop
+    def run(self, install_signals: bool = True) -> int:
+        if install_signals:
+            signal.signal(signal.SIGINT, self.request_stop)
+            signal.signal(signal.SIGTERM, self.request_stop)
+        if self.config.resolved_config_path:
+            resolved = {"node": self.config, "service": self.service_config}
+            write_resolved(resolved, Path(self.config.resolved_config_path))
+        self.rec = recording.open_recording(self.config.rerun)
+        self.warm_up()
+        self.session = bus.open_session(self.config.bus)
+        stopped = False
+        try:
+            self._status = Latched(self.session, self.topic("status"), status_pb2.NodeStatus)
+            self._token = self.session.liveliness().declare_token(
+                keys.liveliness(self.robot, self.service, self.node_id)
+            )
+            self.start()
+            self._state = status_pb2.NODE_STATE_RUNNING
+            self.publish_status()
+            log.info("%s running on %s", self.source, self.robot)
+            next_status = time.monotonic() + self.config.status_period_s
+            while not self.stop_event.is_set():
+                worked = self.step()
+                now = time.monotonic()
+                if now >= next_status:
+                    self.publish_status()
+                    next_status = now + self.config.status_period_s
+                if not worked:
+                    self.stop_event.wait(0.01)
+            self._state = status_pb2.NODE_STATE_STOPPING
+            self.publish_status()
+            self.stop()
+            stopped = True
+        finally:
+            if not stopped:
+                try:
+                    self.stop()
+                except Exception:
+                    log.exception("stop() failed during shutdown")
+            if self._token is not None:
+                self._token.undeclare()
+            if self._status is not None:
+                self._status.close()
+            self.session.close()
+            if self.rec is not None:
+                self.rec.flush()
+                self.rec.disconnect()
+        return 0

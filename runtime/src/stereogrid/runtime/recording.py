@@ -1,0 +1,119 @@
+"""Rerun setup: one application id, one recording id per run shared by every process.
+
+Sinks: "off", "file" (an .rrd per process, merged afterwards) or "grpc" (a viewer). Entity paths
+follow coordinate frames (world/rig/left/image ...); per-service figures go to stats/{service}/{metric}.
+Timelines: capture_time (from the header's stamp_ns) and frame.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+APPLICATION_ID = "stereogrid"
+RECORDING_ID_ENV = "SG_RECORDING_ID"
+RERUN_ENV = "SG_RERUN"  # "off", "file:PATH" or "grpc:URL"
+
+
+@dataclass
+class RecordingConfig:
+    sink: str = "off"  # "off", "file" or "grpc"
+    path: str = ""  # .rrd path for the file sink
+    url: str = "rerun+http://127.0.0.1:9876/proxy"
+    recording_id: str = ""  # empty: from SG_RECORDING_ID, else a new one
+
+
+def new_recording_id() -> str:
+    return str(uuid.uuid4())
+
+
+def from_env(default: RecordingConfig | None = None) -> RecordingConfig:
+    """The recording a graph runner handed down through the environment, if any."""
+    config = default or RecordingConfig()
+    spec = os.environ.get(RERUN_ENV, "")
+    if spec.startswith("file:"):
+        config = RecordingConfig("file", spec[5:], config.url, config.recording_id)
+    elif spec.startswith("grpc:"):
+        config = RecordingConfig("grpc", config.path, spec[5:], config.recording_id)
+    elif spec == "off":
+        config = RecordingConfig("off", config.path, config.url, config.recording_id)
+    return config
+
+
+def open_recording(config: RecordingConfig) -> rr.RecordingStream | None:
+    """A recording stream for this process, or None when logging is off."""
+    if config.sink == "off":
+        return None
+    recording_id = config.recording_id or os.environ.get(RECORDING_ID_ENV) or new_recording_id()
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+    if config.sink == "file":
+        if not config.path:
+            raise ValueError("rerun file sink needs a path")
+        Path(config.path).parent.mkdir(parents=True, exist_ok=True)
+        rec.save(config.path)
+    elif config.sink == "grpc":
+        rec.connect_grpc(config.url)
+    else:
+        raise ValueError(f"rerun sink {config.sink!r}: expected off, file or grpc")
+    return rec
+
+
+def set_time(rec: rr.RecordingStream | None, stamp_ns: int, frame: int | None = None) -> None:
+    if rec is None:
+        return
+    rec.set_time("capture_time", timestamp=np.datetime64(int(stamp_ns), "ns"))
+    if frame is not None:
+        rec.set_time("frame", sequence=int(frame))
+
+
+def log_stat(rec: rr.RecordingStream | None, service: str, metric: str, value: float) -> None:
+    if rec is not None:
+        rec.log(f"stats/{service}/{metric}", rr.Scalars(float(value)))
+
+
+def log_image(rec: rr.RecordingStream | None, path: str, image: np.ndarray) -> None:
+    if rec is not None:
+        rec.log(path, rr.Image(image))
+
+
+def log_pose(rec: rr.RecordingStream | None, path: str, T_parent_child: np.ndarray) -> None:
+    if rec is not None:
+        T = np.asarray(T_parent_child, dtype=np.float64)
+        rec.log(path, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
+
+
+def merge_rrd(inputs: list[Path], output: Path) -> Path:
+    """Merge per-process .rrd files (same recording id) into one with `rerun rrd merge`."""
+    inputs = [p for p in inputs if p.exists() and p.stat().st_size > 0]
+    if not inputs:
+        raise FileNotFoundError("no .rrd files to merge")
+    subprocess.run(
+        [rerun_cli(), "rrd", "merge", *map(str, inputs), "-o", str(output)],
+        check=True,
+        capture_output=True,
+    )
+    return output
+
+
+def verify_rrd(path: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([rerun_cli(), "rrd", "verify", str(path)], capture_output=True, text=True)
+
+
+def rerun_cli() -> str:
+    """The `rerun` executable that came with the rerun-sdk in this environment."""
+    import shutil
+    import sys
+
+    beside = Path(sys.executable).with_name("rerun")
+    if beside.exists():
+        return str(beside)
+    found = shutil.which("rerun")
+    if found is None:
+        raise FileNotFoundError("the rerun command (from rerun-sdk) is not installed")
+    return found

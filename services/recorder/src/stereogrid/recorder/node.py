@@ -1,0 +1,153 @@
+"""recorder: every message on the bus into an MCAP file, and an MCAP file back onto the bus."""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+from stereogrid.runtime import bus, keys
+from stereogrid.runtime.mcap_log import BusLogWriter, read_bus_log
+from stereogrid.runtime.node import Node, NodeConfig
+
+log = logging.getLogger("stereogrid.recorder")
+
+
+@dataclass
+class RecorderConfig:
+    output: str = "out/bus.mcap"
+    key_expr: str = keys.ALL
+    # A chunk is closed at least this often, bounding what a SIGKILL can lose.
+    flush_period_s: float = 1.0
+    chunk_size: int = 4 * 1024 * 1024
+    compression: str = "zstd"
+
+
+class RecorderNode(Node):
+    service = "recorder"
+
+    def __init__(self, config: NodeConfig, recorder: RecorderConfig):
+        super().__init__(config, recorder)
+        self.recorder = recorder
+        self._pending: collections.deque[tuple[str, str, bytes, int, int]] = collections.deque()
+        self._lock = threading.Lock()
+        self._writer: BusLogWriter | None = None
+        self._subscriber: bus.RawSubscriber | None = None
+        self._next_flush = 0.0
+
+    def start(self) -> None:
+        self._writer = BusLogWriter(
+            self.recorder.output,
+            chunk_size=self.recorder.chunk_size,
+            compression=self.recorder.compression,
+        )
+        self._subscriber = bus.RawSubscriber(self.session, self.recorder.key_expr, self._on_sample)
+        self._next_flush = time.monotonic() + self.recorder.flush_period_s
+        log.info("recording %s to %s", self.recorder.key_expr, self.recorder.output)
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:
+        # Only queue here: compression and file writes happen on the node's own thread.
+        log_ns = time.time_ns()
+        if sample.kind != zenoh.SampleKind.PUT:
+            return
+        _, schema = bus.split_encoding(sample.encoding)
+        publish_ns = bus.timestamp_ns(sample.timestamp) or log_ns
+        item = (str(sample.key_expr), schema or "", sample.payload.to_bytes(), log_ns, publish_ns)
+        with self._lock:
+            self._pending.append(item)
+        self.counters.add(received=1)
+
+    def _drain(self) -> int:
+        with self._lock:
+            items = list(self._pending)
+            self._pending.clear()
+        for key, schema, payload, log_ns, publish_ns in items:
+            self._writer.write(key, schema, payload, log_ns, publish_ns)
+        self.counters.add(processed=len(items))
+        return len(items)
+
+    def step(self) -> bool:
+        written = self._drain()
+        now = time.monotonic()
+        if now >= self._next_flush:
+            self._writer.flush()
+            self._next_flush = now + self.recorder.flush_period_s
+            self.metrics["messages_written"] = float(self._writer.messages)
+        return written > 0
+
+    def stop(self) -> None:
+        if self._subscriber is not None:
+            self._subscriber.close()
+        if self._writer is not None:
+            self._drain()
+            self._writer.close()
+            log.info("wrote %d messages to %s", self._writer.messages, self.recorder.output)
+
+
+@dataclass
+class ReplayResult:
+    messages: int
+    seconds: float
+    keys: int
+
+
+def replay(
+    session: zenoh.Session,
+    path: str | Path,
+    *,
+    rate: float = 1.0,
+    fast: bool = False,
+    loop: bool = False,
+    key_expr: str | None = None,
+    stop: threading.Event | None = None,
+    on_message: Callable[[int], None] | None = None,
+) -> ReplayResult:
+    """Publish an MCAP bus log back on its keys, with the recorded spacing scaled by 1/rate."""
+    if rate <= 0:
+        raise ValueError(f"replay rate must be positive, got {rate}")
+    messages = sorted(read_bus_log(path), key=lambda m: (m.log_time_ns, m.sequence))
+    if key_expr is not None:
+        selector = zenoh.KeyExpr(key_expr)
+        messages = [m for m in messages if selector.intersects(zenoh.KeyExpr(m.key))]
+    publishers: dict[tuple[str, str], zenoh.Publisher] = {}
+    for m in messages:
+        if (m.key, m.schema) not in publishers:
+            encoding = (
+                zenoh.Encoding.APPLICATION_PROTOBUF.with_schema(m.schema)
+                if m.schema
+                else zenoh.Encoding.APPLICATION_OCTET_STREAM
+            )
+            publishers[(m.key, m.schema)] = session.declare_publisher(
+                m.key, encoding=encoding, congestion_control=zenoh.CongestionControl.BLOCK
+            )
+    stop = stop or threading.Event()
+    sent = 0
+    t0 = time.monotonic()
+    while True:
+        if not messages:
+            break
+        start_wall = time.monotonic()
+        first_log = messages[0].log_time_ns
+        for m in messages:
+            if stop.is_set():
+                break
+            if not fast:
+                due = start_wall + (m.log_time_ns - first_log) * 1e-9 / rate
+                delay = due - time.monotonic()
+                if delay > 0 and stop.wait(delay):
+                    break
+            publishers[(m.key, m.schema)].put(m.payload, timestamp=session.new_timestamp())
+            sent += 1
+            if on_message is not None:
+                on_message(sent)
+        if not loop or stop.is_set():
+            break
+    for p in publishers.values():
+        p.undeclare()
+    return ReplayResult(sent, time.monotonic() - t0, len({k for k, _ in publishers}))

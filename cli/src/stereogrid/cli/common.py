@@ -79,6 +79,14 @@ def setup_logging(verbose: bool = False) -> None:
     )
 
 
+def add_json_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--json",
+        action="store_true",
+        help="print only the result, as one JSON object on the last line",
+    )
+
+
 def print_json(result: dict) -> None:
     """The last line of every --json command: one JSON object."""
     sys.stdout.flush()

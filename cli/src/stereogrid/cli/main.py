@@ -150,14 +150,6 @@ def _cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_bench(args: argparse.Namespace) -> int:
-    if args.stage == "bus":
-        from stereogrid.cli import bench_bus
-
-        return bench_bus.main(args)
-    raise SystemExit(f"unknown bench stage {args.stage!r}")
-
-
 def _cmd_demo(args: argparse.Namespace) -> int:
     from stereogrid.cli import demo
 
@@ -165,7 +157,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from stereogrid.cli.common import add_bus_args, add_node_args
+    from stereogrid.cli.common import add_bus_args, add_json_arg, add_node_args
     from stereogrid.runtime import keys
 
     parser = argparse.ArgumentParser(
@@ -226,16 +218,49 @@ def build_parser() -> argparse.ArgumentParser:
     add_bus_args(p)
     p.set_defaults(func=_cmd_status)
 
-    p = sub.add_parser("bench", help="speed against a peer, last line JSON")
-    p.add_argument("stage", choices=["bus"])
-    p.add_argument(
-        "--json", action="store_true", help="print the result as one JSON line (always last)"
-    )
+    bench = sub.add_parser(
+        "bench", help="speed against a peer measured in the same run; last line JSON"
+    ).add_subparsers(dest="stage", required=True, metavar="STAGE")
+    evals = sub.add_parser(
+        "eval", help="accuracy against ground truth; last line JSON"
+    ).add_subparsers(dest="stage", required=True, metavar="STAGE")
+
+    from stereogrid.cli import bench_bus
+
+    p = bench.add_parser("bus", help="a 640×480 StereoFrame between two processes over zenoh")
+    add_json_arg(p)
     p.add_argument("--count", type=int, default=1000)
     p.add_argument("--rate", type=float, default=30.0, help="paced rate for the latency phase (Hz)")
     p.add_argument("--no-shm", action="store_true", help="skip the shared-memory phase")
-    p.set_defaults(func=_cmd_bench)
+    p.set_defaults(func=bench_bus.main)
+
+    for module in _plugins():
+        module.register(sub, bench, evals)
     return parser
+
+
+# Each service contributes its commands through `stereogrid.<service>.cli.register(commands, bench,
+# evals)`; a service that is not installed (or not built yet) contributes none.
+PLUGIN_MODULES = (
+    "stereogrid.camera.cli",
+    "stereogrid.calibrate.cli",
+    "stereogrid.stereo.cli",
+    "stereogrid.grid.cli",
+    "stereogrid.localize.cli",
+    "stereogrid.planner.cli",
+    "stereogrid.cli.mapping",
+)
+
+
+def _plugins():
+    import importlib
+
+    for name in PLUGIN_MODULES:
+        try:
+            yield importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name is None or not name.startswith(exc.name):
+                raise
 
 
 def main(argv: list[str] | None = None) -> int:

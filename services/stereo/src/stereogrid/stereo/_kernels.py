@@ -1,0 +1,420 @@
+"""numba kernels of the stereo stage (private: call them through the validated public modules).
+
+Conventions: images are float32 (H, W) grey levels, NaN where a pixel is unknown (outside the
+rectified field, masked). A window touching an unknown pixel or leaving the image has no value (NaN).
+Each kernel has a plain numpy reference in tests/stereo/.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# ---------------------------------------------------------------- sliding window sums
+
+
+@njit(cache=True)
+def box_sum(img, h):
+    """Sum over the (2h+1) x (2h+1) window centred on each pixel, by sliding sums.
+
+    float64 (H, W); NaN where the window leaves the image or holds a NaN pixel.
+    """
+    H, W = img.shape
+    out = np.full((H, W), np.nan)
+    side = 2 * h + 1
+    if side > H or side > W:
+        return out
+    col = np.zeros((H, W))  # vertical window sums, valid rows h .. H-h-1
+    bad = np.zeros((H, W), dtype=np.int32)
+    for x in range(W):
+        s = 0.0
+        nb = 0
+        for y in range(side):
+            v = img[y, x]
+            if math.isnan(v):
+                nb += 1
+            else:
+                s += v
+        col[h, x] = s
+        bad[h, x] = nb
+        for y in range(h + 1, H - h):
+            v_in = img[y + h, x]
+            v_out = img[y - h - 1, x]
+            if math.isnan(v_in):
+                nb += 1
+            else:
+                s += v_in
+            if math.isnan(v_out):
+                nb -= 1
+            else:
+                s -= v_out
+            col[y, x] = s
+            bad[y, x] = nb
+    for y in range(h, H - h):
+        s = 0.0
+        nb = 0
+        for x in range(side):
+            s += col[y, x]
+            nb += bad[y, x]
+        if nb == 0:
+            out[y, h] = s
+        for x in range(h + 1, W - h):
+            s += col[y, x + h] - col[y, x - h - 1]
+            nb += bad[y, x + h] - bad[y, x - h - 1]
+            if nb == 0:
+                out[y, x] = s
+    return out
+
+
+# ---------------------------------------------------------------- interest operator
+
+
+@njit(cache=True)
+def interest_raw(img, w, full):
+    """Raw interest of each non-overlapping w x w window: (H // w, W // w) float64.
+
+    Mean squared difference of adjacent pixels inside the window, horizontally (full=False) or the
+    minimum over the horizontal, vertical and two diagonal directions (full=True). NaN when the
+    window holds a NaN pixel.
+    """
+    H, W = img.shape
+    ny = H // w
+    nx = W // w
+    out = np.full((ny, nx), np.nan)
+    n_hv = w * (w - 1)
+    n_dg = (w - 1) * (w - 1)
+    for by in range(ny):
+        y0 = by * w
+        for bx in range(nx):
+            x0 = bx * w
+            sh = 0.0
+            for y in range(y0, y0 + w):
+                for x in range(x0, x0 + w - 1):
+                    d = img[y, x + 1] - img[y, x]
+                    sh += d * d
+            if math.isnan(sh):
+                continue
+            if not full:
+                out[by, bx] = sh / n_hv
+                continue
+            sv = 0.0
+            sd1 = 0.0
+            sd2 = 0.0
+            for y in range(y0, y0 + w - 1):
+                for x in range(x0, x0 + w):
+                    d = img[y + 1, x] - img[y, x]
+                    sv += d * d
+                for x in range(x0, x0 + w - 1):
+                    d1 = img[y + 1, x + 1] - img[y, x]
+                    d2 = img[y + 1, x] - img[y, x + 1]
+                    sd1 += d1 * d1
+                    sd2 += d2 * d2
+            v = sh / n_hv
+            v = min(v, sv / n_hv)
+            v = min(v, sd1 / n_dg)
+            v = min(v, sd2 / n_dg)
+            out[by, bx] = v
+    return out
+
+
+@njit(cache=True)
+def highpass(raw):
+    """Each window's raw interest minus the mean of its (up to 8) finite neighbours.
+
+    NaN where the window is NaN or has no finite neighbour.
+    """
+    ny, nx = raw.shape
+    out = np.full((ny, nx), np.nan)
+    for i in range(ny):
+        for j in range(nx):
+            v = raw[i, j]
+            if math.isnan(v):
+                continue
+            s = 0.0
+            n = 0
+            for di in range(-1, 2):
+                for dj in range(-1, 2):
+                    if di == 0 and dj == 0:
+                        continue
+                    ii = i + di
+                    jj = j + dj
+                    if 0 <= ii < ny and 0 <= jj < nx:
+                        u = raw[ii, jj]
+                        if not math.isnan(u):
+                            s += u
+                            n += 1
+            if n > 0:
+                out[i, j] = v - s / n
+    return out
+
+
+# ---------------------------------------------------------------- correlator
+
+
+@njit(cache=True)
+def match_curves(src, dst, sum_src, sum_dst, px, py, d_lo, n_d, sign, h, thr_sum, adjusted, out):
+    """Match curve of each feature over disparities d_lo .. d_lo + n_d - 1.
+
+    The feature's (2h+1)^2 window at (px[i], py[i]) in src is compared with the window at
+    (px[i] + sign * d, py[i]) in dst. out[i, k] (float32) = measure / n for d = d_lo + k:
+    adjusted: sum (a-b)^2 - (sum a - sum b)^2 / n; else sum (a-b)^2. NaN where not computed:
+    window outside dst, unknown pixels, or window sums differing by more than thr_sum (when
+    thr_sum > 0). Returns (computed, rejected by means, outside).
+    """
+    H, W = dst.shape
+    n = float((2 * h + 1) * (2 * h + 1))
+    computed = 0
+    rejected = 0
+    outside = 0
+    for i in range(px.shape[0]):
+        x = px[i]
+        y = py[i]
+        for k in range(n_d):
+            out[i, k] = np.nan
+        if y < h or y >= H - h or x < h or x >= src.shape[1] - h:
+            outside += n_d
+            continue
+        sa = sum_src[y, x]
+        if math.isnan(sa):
+            continue
+        for k in range(n_d):
+            xb = x + sign * (d_lo + k)
+            if xb < h or xb >= W - h:
+                outside += 1
+                continue
+            sb = sum_dst[y, xb]
+            if math.isnan(sb):
+                continue
+            if thr_sum > 0.0 and abs(sa - sb) > thr_sum:
+                rejected += 1
+                continue
+            ssd = 0.0
+            for dy in range(-h, h + 1):
+                for dx in range(-h, h + 1):
+                    diff = src[y + dy, x + dx] - dst[y + dy, xb + dx]
+                    ssd += diff * diff
+            if adjusted:
+                ds = sa - sb
+                ssd -= ds * ds / n
+                if ssd < 0.0:
+                    ssd = 0.0
+            out[i, k] = ssd / n
+            computed += 1
+    return computed, rejected, outside
+
+
+@njit(cache=True)
+def match_volume_2d(
+    src, dst, sum_src, sum_dst, px, py, d_lo, n_d, sign, h, max_dy, thr_sum, adjusted, out
+):
+    """The 2D correlator: out[i, k, j] = measure / n at disparity d_lo + k, vertical offset
+    j - max_dy (the dst window sits max_dy rows lower for j = 2 max_dy). NaN where not computed.
+    """
+    H, W = dst.shape
+    n = float((2 * h + 1) * (2 * h + 1))
+    ndy = 2 * max_dy + 1
+    for i in range(px.shape[0]):
+        x = px[i]
+        y = py[i]
+        for k in range(n_d):
+            for j in range(ndy):
+                out[i, k, j] = np.nan
+        if y < h or y >= src.shape[0] - h or x < h or x >= src.shape[1] - h:
+            continue
+        sa = sum_src[y, x]
+        if math.isnan(sa):
+            continue
+        for k in range(n_d):
+            xb = x + sign * (d_lo + k)
+            if xb < h or xb >= W - h:
+                continue
+            for j in range(ndy):
+                yb = y + j - max_dy
+                if yb < h or yb >= H - h:
+                    continue
+                sb = sum_dst[yb, xb]
+                if math.isnan(sb):
+                    continue
+                if thr_sum > 0.0 and abs(sa - sb) > thr_sum:
+                    continue
+                ssd = 0.0
+                for dy in range(-h, h + 1):
+                    for dx in range(-h, h + 1):
+                        diff = src[y + dy, x + dx] - dst[yb + dy, xb + dx]
+                        ssd += diff * diff
+                if adjusted:
+                    ds = sa - sb
+                    ssd -= ds * ds / n
+                    if ssd < 0.0:
+                        ssd = 0.0
+                out[i, k, j] = ssd / n
+
+
+# ---------------------------------------------------------------- peaks and probabilities
+
+
+@njit(cache=True)
+def extract_peaks(curves, d_lo, K, cscale, min_p, subpixel, out_d, out_w, out_m, out_npeaks):
+    """Peaks (local minima) of each match curve as up to K weighted hypotheses.
+
+    p_rel = exp(-(m/n) / cscale) for every peak, normalised over all peaks of the curve; the K most
+    probable with p >= min_p are kept, best first. out_d: disparity (parabolic sub-pixel when
+    subpixel and both neighbours exist), out_w: normalised probability, out_m: m/n at the peak,
+    out_npeaks: number of peaks found. Unused slots hold NaN (d, m) and 0 (w). Returns the number
+    of hypotheses per curve.
+    """
+    N, D = curves.shape
+    kept = np.zeros(N, dtype=np.int32)
+    pk = np.empty(D, dtype=np.int64)
+    pv = np.empty(D)
+    for i in range(N):
+        for s in range(K):
+            out_d[i, s] = np.nan
+            out_w[i, s] = 0.0
+            out_m[i, s] = np.nan
+        c = curves[i]
+        npk = 0
+        cmin = np.inf
+        for k in range(D):
+            v = c[k]
+            if math.isnan(v):
+                continue
+            left_ok = k == 0 or math.isnan(c[k - 1]) or v < c[k - 1]
+            right_ok = k == D - 1 or math.isnan(c[k + 1]) or v <= c[k + 1]
+            if left_ok and right_ok:
+                pk[npk] = k
+                pv[npk] = v
+                npk += 1
+                if v < cmin:
+                    cmin = v
+        out_npeaks[i] = npk
+        if npk == 0:
+            continue
+        total = 0.0
+        for p in range(npk):
+            total += math.exp(-(pv[p] - cmin) / cscale)
+        # selection of the K best (lowest measure), best first
+        nsel = 0
+        for _s in range(K):
+            best = -1
+            bestv = np.inf
+            for p in range(npk):
+                if pv[p] < bestv:
+                    bestv = pv[p]
+                    best = p
+            if best < 0:
+                break
+            w = math.exp(-(bestv - cmin) / cscale) / total
+            pv[best] = np.inf
+            if w < min_p:
+                break
+            k = pk[best]
+            d = float(d_lo + k)
+            if subpixel and 0 < k < D - 1:
+                a = c[k - 1]
+                b = c[k + 1]
+                if not (math.isnan(a) or math.isnan(b)):
+                    den = a - 2.0 * bestv + b
+                    if den > 0.0:
+                        off = 0.5 * (a - b) / den
+                        if off > 0.5:
+                            off = 0.5
+                        elif off < -0.5:
+                            off = -0.5
+                        d += off
+            out_d[i, nsel] = d
+            out_w[i, nsel] = w
+            out_m[i, nsel] = bestv
+            nsel += 1
+        kept[i] = nsel
+    return kept
+
+
+@njit(cache=True)
+def match_curves_shiftable(
+    src, dst, sum_src, sum_dst, px, py, d_lo, n_d, sign, h, sx, sy, thr_sum, adjusted, out
+):
+    """As match_curves, but each position's measure is the best over the windows of side 2h+1
+    that contain the feature pixel, offset by -sx .. sx columns and -sy .. sy rows (shiftable
+    windows: a window need not straddle a depth edge). Pre-rejection uses the centred windows.
+    """
+    H, W = dst.shape
+    ws = 2 * h + 1
+    n = float(ws * ws)
+    rx = h + sx
+    ry = h + sy
+    cols = 2 * rx + 1
+    rows = 2 * ry + 1
+    dif = np.empty((rows, cols))
+    colq = np.empty(cols)
+    cold = np.empty(cols)
+    computed = 0
+    rejected = 0
+    outside = 0
+    for i in range(px.shape[0]):
+        x = px[i]
+        y = py[i]
+        for k in range(n_d):
+            out[i, k] = np.nan
+        if y < ry or y >= H - ry or x < rx or x >= src.shape[1] - rx:
+            outside += n_d
+            continue
+        sa = sum_src[y, x]
+        if math.isnan(sa):
+            continue
+        for k in range(n_d):
+            xb = x + sign * (d_lo + k)
+            if xb < rx or xb >= W - rx:
+                outside += 1
+                continue
+            sb = sum_dst[y, xb]
+            if math.isnan(sb):
+                continue
+            if thr_sum > 0.0 and abs(sa - sb) > thr_sum:
+                rejected += 1
+                continue
+            bad = False
+            for dy in range(rows):
+                for dx in range(cols):
+                    v = src[y - ry + dy, x - rx + dx] - dst[y - ry + dy, xb - rx + dx]
+                    dif[dy, dx] = v
+                    if math.isnan(v):
+                        bad = True
+            if bad:
+                continue
+            best = np.inf
+            for c in range(cols):
+                q = 0.0
+                e = 0.0
+                for rr in range(ws):
+                    v = dif[rr, c]
+                    q += v * v
+                    e += v
+                colq[c] = q
+                cold[c] = e
+            for oy in range(2 * sy + 1):
+                if oy > 0:
+                    for c in range(cols):
+                        v_in = dif[oy + ws - 1, c]
+                        v_out = dif[oy - 1, c]
+                        colq[c] += v_in * v_in - v_out * v_out
+                        cold[c] += v_in - v_out
+                q = 0.0
+                e = 0.0
+                for c in range(ws):
+                    q += colq[c]
+                    e += cold[c]
+                for ox in range(2 * sx + 1):
+                    if ox > 0:
+                        q += colq[ox + ws - 1] - colq[ox - 1]
+                        e += cold[ox + ws - 1] - cold[ox - 1]
+                    m = q - e * e / n if adjusted else q
+                    if m < best:
+                        best = m
+            if best < 0.0:
+                best = 0.0
+            out[i, k] = best / n
+            computed += 1
+    return computed, rejected, outside

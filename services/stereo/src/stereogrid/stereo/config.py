@@ -1,0 +1,208 @@
+"""Typed settings of the stereo stage and the rectified pinhole geometry it works in.
+
+Defaults follow the 1996 report (crayfish): 8 x 8 interest windows, the horizontal-only interest
+operator, the half-image scheme, 7 x 7 means-adjusted correlation windows, window-mean pre-rejection at
+10 % of the brightness range, p_rel = exp(-(m/n)/Cscale) over the peaks, at most 4 hypotheses.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+INTEREST_DIRECTIONS = ("horizontal", "full")
+INTEREST_SCHEMES = ("half", "full_left", "full_both")
+MEASURES = ("adjusted", "ssd")
+
+
+@dataclass
+class InterestConfig:
+    # Side of the non-overlapping interest windows (pixels). The report used 8; 6 gives the
+    # >= 2,500 features per 640 x 480 pair that the acceptance asks for (see README).
+    window: int = 6
+    # "horizontal": horizontal differences only (routine stereo); "full": the minimum over the
+    # horizontal, vertical and both diagonal directions (vertical alignment).
+    directions: str = "horizontal"
+    # "half": the report's scheme (right half of the left image, left half of the right image,
+    # each matched in the other image); "full_left": every window of the left image;
+    # "full_both": every window of both images.
+    scheme: str = "half"
+    # Raw interest (mean squared difference per adjacent pair, grey levels^2) below which a window
+    # is never chosen, whatever its neighbours: keeps flat walls and sensor noise out.
+    min_raw: float = 1.0
+    # A feature is "strong" when its high-passed interest is at least this multiple of the median
+    # high-passed interest of the chosen windows (the report's X against its dots).
+    strong_factor: float = 2.0
+
+
+@dataclass
+class CorrelatorConfig:
+    # Side of the square correlation window (odd, pixels).
+    window: int = 7
+    # "adjusted": sum (a-b)^2 - (sum a - sum b)^2 / n (means removed); "ssd": plain sum (a-b)^2.
+    measure: str = "adjusted"
+    # Reject a position without the full sum when the window means differ by more than this
+    # fraction of the brightness range (<= 0 turns the pre-rejection off).
+    mean_reject_fraction: float = 0.10
+    # Brightness range of the images (grey levels) the fraction refers to.
+    brightness_range: float = 255.0
+    # p_rel = exp(-(m / n) / cscale); m / n in grey levels^2 per pixel.
+    cscale: float = 2.0
+    # At most this many hypotheses per feature.
+    max_hypotheses: int = 4
+    # Hypotheses whose normalised probability is below this are dropped.
+    min_probability: float = 0.02
+    # Parabolic sub-pixel interpolation of each peak.
+    subpixel: bool = True
+    # Shiftable windows: each position's measure is the best over windows offset by up to this
+    # many pixels that still contain the feature pixel (0: the report's centred window only).
+    window_shift: int = 3
+    # Vertical extent of the shifts (rows, at most window_shift).
+    window_shift_rows: int = 0
+    # Left-right check: the best match's window is searched back in the feature's image; a feature
+    # whose back-match lands more than cross_check_px from it is dropped (<= 0: no check).
+    cross_check_px: float = 1.0
+
+
+@dataclass
+class AlignmentConfig:
+    # Vertical extent of the 2D correlator: rows -max_dy .. +max_dy.
+    max_dy: int = 2
+    # Features sampled (full interest operator) per check.
+    sample: int = 400
+    # Histogram bin width of the sub-pixel vertical offsets (rows).
+    bin_px: float = 0.125
+    # Apply a correction when the estimate differs from the calibration's by more than this.
+    tolerance_px: float = 0.25
+    # Best matches whose m/n is above this are not counted (grey levels^2).
+    max_measure: float = 200.0
+    # The node runs the check every this many frames (0 = only on demand / the first frame).
+    every_n_frames: int = 50
+
+
+@dataclass
+class StereoConfig:
+    interest: InterestConfig = field(default_factory=InterestConfig)
+    correlator: CorrelatorConfig = field(default_factory=CorrelatorConfig)
+    alignment: AlignmentConfig = field(default_factory=AlignmentConfig)
+    # Depth range the grid covers (metres): bounds the disparity search from the geometry.
+    depth_min_m: float = 0.5
+    depth_max_m: float = 20.0
+    # Explicit disparity search range [min, max] in pixels; empty = from the depth range.
+    disparity_range: list[float] = field(default_factory=list)
+
+    def validate(self) -> None:
+        i, c, a = self.interest, self.correlator, self.alignment
+        if i.window < 3:
+            raise ValueError(f"interest.window {i.window} must be at least 3 pixels")
+        if i.directions not in INTEREST_DIRECTIONS:
+            raise ValueError(
+                f"interest.directions {i.directions!r}: expected one of {INTEREST_DIRECTIONS}"
+            )
+        if i.scheme not in INTEREST_SCHEMES:
+            raise ValueError(f"interest.scheme {i.scheme!r}: expected one of {INTEREST_SCHEMES}")
+        if c.window < 3 or c.window % 2 == 0:
+            raise ValueError(f"correlator.window {c.window} must be odd and at least 3")
+        if c.measure not in MEASURES:
+            raise ValueError(f"correlator.measure {c.measure!r}: expected one of {MEASURES}")
+        if not c.cscale > 0:
+            raise ValueError(f"correlator.cscale {c.cscale} must be positive")
+        if c.max_hypotheses < 1:
+            raise ValueError("correlator.max_hypotheses must be at least 1")
+        if not 0 <= c.min_probability < 1:
+            raise ValueError("correlator.min_probability must lie in [0, 1)")
+        if not c.brightness_range > 0:
+            raise ValueError("correlator.brightness_range must be positive")
+        if a.max_dy < 1:
+            raise ValueError("alignment.max_dy must be at least 1")
+        if not (0 < self.depth_min_m < self.depth_max_m):
+            raise ValueError(
+                f"depth range {self.depth_min_m} .. {self.depth_max_m} m must satisfy 0 < min < max"
+            )
+        if self.disparity_range:
+            if len(self.disparity_range) != 2:
+                raise ValueError("disparity_range must be [min, max] or empty")
+            lo, hi = self.disparity_range
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ValueError(f"disparity_range {lo} .. {hi} must be finite with min < max")
+
+
+@dataclass(frozen=True)
+class StereoGeometry:
+    """The rectified pinhole geometry both images share (pixels, metres).
+
+    The left rectified camera sits at T_rig_left in the rig; the right one is baseline_m along its x.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    baseline_m: float
+    width: int
+    height: int
+    T_rig_left: tuple = ()  # 4x4 as nested tuples; empty = identity
+
+    def __post_init__(self):
+        for name in ("fx", "fy", "cx", "cy", "baseline_m"):
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                raise ValueError(f"StereoGeometry.{name} is {value}; it must be finite")
+        if self.fx <= 0 or self.fy <= 0:
+            raise ValueError(f"focal lengths fx={self.fx}, fy={self.fy} must be positive")
+        if self.baseline_m <= 0:
+            raise ValueError(f"baseline {self.baseline_m} m must be positive")
+        if int(self.width) < 1 or int(self.height) < 1:
+            raise ValueError(f"image size {self.width} x {self.height} is empty")
+        if self.T_rig_left:
+            T = np.asarray(self.T_rig_left, dtype=np.float64)
+            if T.shape != (4, 4) or not np.isfinite(T).all():
+                raise ValueError("T_rig_left must be a finite 4x4 matrix")
+
+    @property
+    def rig_left(self) -> np.ndarray:
+        if not self.T_rig_left:
+            return np.eye(4)
+        return np.asarray(self.T_rig_left, dtype=np.float64)
+
+    def disparity_for_depth(self, depth_m: float) -> float:
+        return self.fx * self.baseline_m / depth_m
+
+    def depth_for_disparity(self, disparity_px):
+        d = np.asarray(disparity_px, dtype=np.float64)
+        with np.errstate(divide="ignore"):
+            return np.where(d > 0, self.fx * self.baseline_m / np.where(d > 0, d, 1.0), np.inf)
+
+    @staticmethod
+    def from_rig(rig) -> StereoGeometry:
+        """From any object with fx, fy, cx, cy, baseline_m, width, height (e.g. camera's StereoRig)."""
+        return StereoGeometry(
+            float(rig.fx),
+            float(rig.fy),
+            float(rig.cx),
+            float(rig.cy),
+            float(rig.baseline_m),
+            int(rig.width),
+            int(rig.height),
+        )
+
+
+def search_range(geom: StereoGeometry | None, config: StereoConfig) -> tuple[int, int]:
+    """Integer disparity search bounds [lo, hi]: explicit, else from the depth range."""
+    if config.disparity_range:
+        lo, hi = config.disparity_range
+        return math.floor(lo), math.ceil(hi)
+    if geom is None:
+        raise ValueError("a disparity range or a geometry with a depth range is needed")
+    lo = geom.disparity_for_depth(config.depth_max_m)
+    hi = geom.disparity_for_depth(config.depth_min_m)
+    lo_i = max(0, math.floor(lo))
+    hi_i = min(math.ceil(hi), int(geom.width) - 1)
+    if hi_i <= lo_i:
+        raise ValueError(
+            f"depth range {config.depth_min_m} .. {config.depth_max_m} m gives an empty "
+            f"disparity search {lo:.2f} .. {hi:.2f} px"
+        )
+    return lo_i, hi_i

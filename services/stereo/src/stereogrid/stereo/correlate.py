@@ -1,0 +1,307 @@
+"""The correlator (the report's "Correlation" section) and `match_pair`.
+
+Each chosen interest window is searched for along its row in the other image: a match curve of the
+means-adjusted (or plain) SSD over the disparity search, window-mean pre-rejection from sliding sums,
+the curve's peaks as distance hypotheses weighted by p_rel = exp(-(m/n)/Cscale) normalised over the
+peaks, at most K of them above a threshold, each interpolated to sub-pixel.
+
+Disparity d is positive: a left-image pixel x matches the right-image pixel x - d.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stereogrid.stereo import _kernels, interest
+from stereogrid.stereo.config import CorrelatorConfig, StereoConfig, StereoGeometry, search_range
+from stereogrid.stereo.images import check_pair
+from stereogrid.stereo.interest import Features
+
+LEFT = 0
+RIGHT = 1
+
+
+@dataclass
+class Curves:
+    """Match curves of a set of features: values[i, k] = m/n at disparity d_lo + k (NaN: not computed)."""
+
+    values: np.ndarray  # (F, D) float32
+    d_lo: int
+    computed: int = 0
+    rejected: int = 0
+    outside: int = 0
+
+    @property
+    def disparities(self) -> np.ndarray:
+        return self.d_lo + np.arange(self.values.shape[1])
+
+
+@dataclass
+class Hypotheses:
+    """Up to K hypotheses per feature, best first (unused slots: d NaN, w 0)."""
+
+    disparity: np.ndarray  # (F, K) float32
+    weight: np.ndarray  # (F, K) float32
+    measure: np.ndarray  # (F, K) float32 m/n at the peak
+    count: np.ndarray  # (F,) int32 kept hypotheses
+    peaks: np.ndarray  # (F,) int32 peaks found in the curve
+
+
+@dataclass
+class MatchResult:
+    """Features of both images and their weighted disparity hypotheses.
+
+    Per feature (F rows): feat_px (pixel in its own image), feat_source (0 left, 1 right),
+    feat_strength, feat_strong. Per hypothesis (N rows, best first within a feature): feature_id,
+    feature_px (the rectified LEFT-image pixel: for a right-image feature at x it is x + d),
+    disparity, weight, measure, rank.
+    """
+
+    feat_px: np.ndarray
+    feat_source: np.ndarray
+    feat_strength: np.ndarray
+    feat_strong: np.ndarray
+    feature_id: np.ndarray
+    feature_px: np.ndarray
+    disparity: np.ndarray
+    weight: np.ndarray
+    measure: np.ndarray
+    rank: np.ndarray
+    d_range: tuple[int, int]
+    k: int
+    curves: np.ndarray | None = None  # (F, D) float32 when asked for
+    stats: dict = field(default_factory=dict)
+
+    @property
+    def n_features(self) -> int:
+        return int(self.feat_px.shape[0])
+
+    @property
+    def n_matched(self) -> int:
+        return int(np.unique(self.feature_id).size)
+
+    def best(self) -> tuple[np.ndarray, np.ndarray]:
+        """(F,) best disparity per feature (NaN when it has no hypothesis) and (F,) its weight."""
+        d = np.full(self.n_features, np.nan, np.float32)
+        w = np.zeros(self.n_features, np.float32)
+        first = self.rank == 0
+        d[self.feature_id[first]] = self.disparity[first]
+        w[self.feature_id[first]] = self.weight[first]
+        return d, w
+
+
+def _check_features(px: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    px = np.asarray(px)
+    if px.ndim != 2 or px.shape[1] != 2:
+        raise ValueError(f"feature pixels have shape {px.shape}; expected (N, 2) (x, y)")
+    if px.size and (not np.isfinite(px).all()):
+        raise ValueError("feature pixels hold NaN or infinite values")
+    pxi = np.ascontiguousarray(np.round(px), dtype=np.int64)
+    if pxi.size and (
+        (pxi[:, 0] < 0).any()
+        or (pxi[:, 0] >= shape[1]).any()
+        or (pxi[:, 1] < 0).any()
+        or (pxi[:, 1] >= shape[0]).any()
+    ):
+        raise ValueError(f"feature pixels lie outside the {shape[1]} x {shape[0]} image")
+    return pxi
+
+
+def correlate(
+    src: np.ndarray,
+    dst: np.ndarray,
+    px: np.ndarray,
+    d_range: tuple[int, int],
+    config: CorrelatorConfig | None = None,
+    *,
+    sign: int = -1,
+    sums: tuple[np.ndarray, np.ndarray] | None = None,
+) -> Curves:
+    """Match curves for features px (N, 2) of src searched in dst at x + sign * d, d in d_range.
+
+    sign = -1 for left-image features searched in the right image, +1 for the reverse.
+    """
+    config = config or CorrelatorConfig()
+    a, b = check_pair(src, dst)
+    pxi = _check_features(px, a.shape)
+    lo, hi = int(d_range[0]), int(d_range[1])
+    if hi < lo:
+        raise ValueError(f"disparity range {lo} .. {hi} is empty")
+    if sign not in (-1, 1):
+        raise ValueError("sign must be -1 or +1")
+    h = config.window // 2
+    n = float(config.window * config.window)
+    if sums is None:
+        sums = (_kernels.box_sum(a, h), _kernels.box_sum(b, h))
+    thr = (
+        config.mean_reject_fraction * config.brightness_range * n
+        if config.mean_reject_fraction > 0
+        else 0.0
+    )
+    out = np.empty((pxi.shape[0], hi - lo + 1), np.float32)
+    args = (a, b, sums[0], sums[1], pxi[:, 0].copy(), pxi[:, 1].copy(), lo, hi - lo + 1)
+    adjusted = config.measure == "adjusted"
+    if config.window_shift > 0:
+        computed, rejected, outside = _kernels.match_curves_shiftable(
+            *args,
+            int(sign),
+            h,
+            int(config.window_shift),
+            int(min(config.window_shift_rows, config.window_shift)),
+            float(thr),
+            adjusted,
+            out,
+        )
+    else:
+        computed, rejected, outside = _kernels.match_curves(
+            *args, int(sign), h, float(thr), adjusted, out
+        )
+    return Curves(out, lo, int(computed), int(rejected), int(outside))
+
+
+def peaks(curves: Curves, config: CorrelatorConfig | None = None) -> Hypotheses:
+    """Weighted hypotheses from match curves (see the module text)."""
+    config = config or CorrelatorConfig()
+    values = np.ascontiguousarray(curves.values, dtype=np.float32)
+    if values.ndim != 2:
+        raise ValueError(f"match curves have shape {values.shape}; expected (F, D)")
+    F = values.shape[0]
+    K = int(config.max_hypotheses)
+    d = np.empty((F, K), np.float32)
+    w = np.empty((F, K), np.float32)
+    m = np.empty((F, K), np.float32)
+    npk = np.empty(F, np.int32)
+    kept = _kernels.extract_peaks(
+        values,
+        int(curves.d_lo),
+        K,
+        float(config.cscale),
+        float(config.min_probability),
+        bool(config.subpixel),
+        d,
+        w,
+        m,
+        npk,
+    )
+    return Hypotheses(d, w, m, kept.astype(np.int32), npk)
+
+
+def _cross_check(src, dst, px, hyp: Hypotheses, d_range, cc, sign, sums) -> int:
+    """Drop (in place) the hypotheses of features whose best match does not match back."""
+    has = hyp.count > 0
+    if not has.any():
+        return 0
+    idx = np.nonzero(has)[0]
+    d_best = hyp.disparity[idx, 0]
+    back = np.stack([px[idx, 0] + sign * np.round(d_best).astype(np.int64), px[idx, 1]], axis=1)
+    inside = (back[:, 0] >= 0) & (back[:, 0] < src.shape[1])
+    back = np.where(inside[:, None], back, px[idx])
+    curves = correlate(dst, src, back, d_range, cc, sign=-sign, sums=(sums[1], sums[0]))
+    one = CorrelatorConfig(**{**cc.__dict__, "max_hypotheses": 1, "min_probability": 0.0})
+    hb = peaks(curves, one)
+    ok = inside & (np.abs(hb.disparity[:, 0] - d_best) <= cc.cross_check_px)
+    bad = idx[~ok]
+    hyp.disparity[bad] = np.nan
+    hyp.weight[bad] = 0.0
+    hyp.measure[bad] = np.nan
+    hyp.count[bad] = 0
+    return int(bad.size)
+
+
+def half_image_features(
+    left: np.ndarray, right: np.ndarray, config: StereoConfig
+) -> tuple[Features, Features]:
+    """Interest features of the left and right images under the configured scheme."""
+    W = left.shape[1]
+    ic = config.interest
+    if ic.scheme == "half":
+        fl = interest.select(left, ic, x_range=(W // 2, W))
+        fr = interest.select(right, ic, x_range=(0, W // 2))
+    elif ic.scheme == "full_left":
+        fl = interest.select(left, ic)
+        fr = Features.empty()
+    else:
+        fl = interest.select(left, ic)
+        fr = interest.select(right, ic)
+    return fl, fr
+
+
+def match_pair(
+    left_rect: np.ndarray,
+    right_rect: np.ndarray,
+    geom: StereoGeometry | None,
+    config: StereoConfig | None = None,
+    *,
+    return_curves: bool = False,
+    features: tuple[Features, Features] | None = None,
+) -> MatchResult:
+    """Interest operator + correlator on a rectified pair: features and weighted hypotheses.
+
+    geom bounds the disparity search through config's depth range unless config.disparity_range
+    is set (geom may then be None). features overrides the interest operator's choice.
+    """
+    config = config or StereoConfig()
+    config.validate()
+    a, b = check_pair(left_rect, right_rect)
+    if geom is not None and (a.shape[1] != geom.width or a.shape[0] != geom.height):
+        raise ValueError(
+            f"images are {a.shape[1]} x {a.shape[0]} but the geometry is {geom.width} x {geom.height}"
+        )
+    lo, hi = search_range(geom, config)
+    fl, fr = features if features is not None else half_image_features(a, b, config)
+    cc = config.correlator
+    h = cc.window // 2
+    sums = (_kernels.box_sum(a, h), _kernels.box_sum(b, h))
+    cl = correlate(a, b, fl.px, (lo, hi), cc, sign=-1, sums=sums)
+    cr = correlate(b, a, fr.px, (lo, hi), cc, sign=+1, sums=(sums[1], sums[0]))
+    hl = peaks(cl, cc)
+    hr = peaks(cr, cc)
+    dropped = 0
+    if cc.cross_check_px > 0:
+        dropped += _cross_check(a, b, fl.px, hl, (lo, hi), cc, -1, sums)
+        dropped += _cross_check(b, a, fr.px, hr, (lo, hi), cc, +1, (sums[1], sums[0]))
+    F_l = len(fl)
+    feat_px = np.concatenate([fl.px, fr.px]).astype(np.int32)
+    feat_source = np.concatenate([np.zeros(F_l, np.uint8), np.ones(len(fr), np.uint8)])
+    K = cc.max_hypotheses
+    disp = np.concatenate([hl.disparity, hr.disparity])
+    wgt = np.concatenate([hl.weight, hr.weight])
+    meas = np.concatenate([hl.measure, hr.measure])
+    valid = np.isfinite(disp)
+    fid, rank = np.nonzero(valid)
+    d_rows = disp[fid, rank]
+    fx = feat_px[fid, 0].astype(np.float32)
+    fy = feat_px[fid, 1].astype(np.float32)
+    from_right = feat_source[fid] == RIGHT
+    fx = np.where(from_right, fx + d_rows, fx)
+    computed = cl.computed + cr.computed
+    rejected = cl.rejected + cr.rejected
+    result = MatchResult(
+        feat_px=feat_px,
+        feat_source=feat_source,
+        feat_strength=np.concatenate([fl.strength, fr.strength]).astype(np.float32),
+        feat_strong=np.concatenate([fl.strong, fr.strong]),
+        feature_id=fid.astype(np.uint32),
+        feature_px=np.stack([fx, fy], axis=1).astype(np.float32),
+        disparity=d_rows.astype(np.float32),
+        weight=wgt[fid, rank].astype(np.float32),
+        measure=meas[fid, rank].astype(np.float32),
+        rank=rank.astype(np.uint8),
+        d_range=(lo, hi),
+        k=K,
+        curves=np.concatenate([cl.values, cr.values]) if return_curves else None,
+        stats={
+            "features_left": F_l,
+            "features_right": len(fr),
+            "positions_computed": computed,
+            "positions_rejected_by_means": rejected,
+            "rejected_fraction": rejected / max(1, computed + rejected),
+            "cross_check_dropped": dropped,
+            "peaks_mean": float(np.mean(np.concatenate([hl.peaks, hr.peaks])))
+            if feat_px.shape[0]
+            else 0.0,
+        },
+    )
+    return result

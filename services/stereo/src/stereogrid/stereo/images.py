@@ -1,0 +1,43 @@
+"""Image validation and conversion shared by the stereo modules."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+
+def to_grey(image: np.ndarray, name: str = "image") -> np.ndarray:
+    """A float32 (H, W) grey image from uint8/uint16/float mono or RGB input; NaN kept (unknown)."""
+    image = np.asarray(image)
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[:, :, 0]
+    if image.ndim == 3 and image.shape[2] in (3, 4):
+        if image.dtype == np.uint8 or image.dtype == np.uint16 or image.dtype == np.float32:
+            image = cv2.cvtColor(image[:, :, :3], cv2.COLOR_RGB2GRAY)
+        else:
+            image = cv2.cvtColor(image[:, :, :3].astype(np.float32), cv2.COLOR_RGB2GRAY)
+    if image.ndim != 2:
+        raise ValueError(f"{name} has shape {image.shape}; expected (H, W) or (H, W, 3)")
+    if image.size == 0:
+        raise ValueError(f"{name} is empty ({image.shape[0]} x {image.shape[1]})")
+    if image.dtype.kind not in "uif":
+        raise ValueError(f"{name} has dtype {image.dtype}; expected an integer or float image")
+    out = np.ascontiguousarray(image, dtype=np.float32)
+    if np.isinf(out).any():
+        raise ValueError(f"{name} holds infinite pixels (NaN marks unknown pixels; inf is invalid)")
+    return out
+
+
+def check_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = to_grey(left, "left image")
+    b = to_grey(right, "right image")
+    if a.shape != b.shape:
+        raise ValueError(f"left image is {a.shape}, right image is {b.shape}; they must match")
+    return a, b
+
+
+def brightness_range(image: np.ndarray) -> float:
+    """Nominal brightness range of an image's type: 255 for 8-bit, 65535 for 16-bit, else 255."""
+    if image.dtype == np.uint16:
+        return 65535.0
+    return 255.0

@@ -1,0 +1,98 @@
+"""The interest operator (the report's "Interest Operator" section).
+
+The image is cut into non-overlapping w x w windows. Each window's raw interest is the mean squared
+difference of adjacent pixels horizontally (the routine, horizontal-only operator: it registers
+vertical edges) or the minimum over four directions (the full operator used for vertical alignment:
+neither a flat area nor a simple edge). A high-pass over the window array subtracts the mean of the 8
+neighbouring windows; windows that stay positive are chosen.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stereogrid.stereo import _kernels
+from stereogrid.stereo.config import INTEREST_DIRECTIONS, InterestConfig
+from stereogrid.stereo.images import to_grey
+
+
+@dataclass
+class Features:
+    """Chosen interest windows of one image: pixel centres, strengths, strong/weak."""
+
+    px: np.ndarray  # (F, 2) int32 (x, y): the pixel the correlation window is centred on
+    strength: np.ndarray  # (F,) float32 high-passed interest (> 0)
+    raw: np.ndarray  # (F,) float32 raw interest
+    strong: np.ndarray  # (F,) bool
+
+    def __len__(self) -> int:
+        return int(self.px.shape[0])
+
+    @staticmethod
+    def empty() -> Features:
+        return Features(
+            np.zeros((0, 2), np.int32),
+            np.zeros(0, np.float32),
+            np.zeros(0, np.float32),
+            np.zeros(0, bool),
+        )
+
+    def take(self, keep: np.ndarray) -> Features:
+        return Features(self.px[keep], self.strength[keep], self.raw[keep], self.strong[keep])
+
+
+def interest_map(image: np.ndarray, window: int = 8, directions: str = "horizontal") -> np.ndarray:
+    """Raw interest per window, (H // window, W // window) float64 (NaN: window holds unknown pixels)."""
+    img = to_grey(image)
+    if window < 2:
+        raise ValueError(f"interest window {window} must be at least 2 pixels")
+    if directions not in INTEREST_DIRECTIONS:
+        raise ValueError(f"directions {directions!r}: expected one of {INTEREST_DIRECTIONS}")
+    return _kernels.interest_raw(img, int(window), directions == "full")
+
+
+def highpass(raw: np.ndarray) -> np.ndarray:
+    """Raw interest minus the mean of the 8 neighbouring windows (NaN where undefined)."""
+    raw = np.asarray(raw, dtype=np.float64)
+    if raw.ndim != 2:
+        raise ValueError(f"interest array has shape {raw.shape}; expected 2D")
+    return _kernels.highpass(np.ascontiguousarray(raw))
+
+
+def select(
+    image: np.ndarray,
+    config: InterestConfig | None = None,
+    *,
+    x_range: tuple[int, int] | None = None,
+    directions: str | None = None,
+    centre_offset: int | None = None,
+) -> Features:
+    """Interest windows of image kept by the high-pass, optionally only those inside x_range.
+
+    The high-pass is computed over the whole window array (so a half-image's edge windows still
+    see their true neighbours); x_range = (x0, x1) keeps windows whose centre pixel lies in
+    [x0, x1). The centre pixel is window_origin + centre_offset (default (w - 1) // 2).
+    """
+    config = config or InterestConfig()
+    w = int(config.window)
+    raw = interest_map(image, w, directions or config.directions)
+    hp = highpass(raw)
+    with np.errstate(invalid="ignore"):
+        keep = (hp > 0) & (raw >= config.min_raw)
+    by, bx = np.nonzero(keep)
+    if by.size == 0:
+        return Features.empty()
+    off = (w - 1) // 2 if centre_offset is None else int(centre_offset)
+    px = np.stack([bx * w + off, by * w + off], axis=1).astype(np.int32)
+    strength = hp[by, bx].astype(np.float32)
+    rawv = raw[by, bx].astype(np.float32)
+    if x_range is not None:
+        inside = (px[:, 0] >= x_range[0]) & (px[:, 0] < x_range[1])
+        px, strength, rawv = px[inside], strength[inside], rawv[inside]
+    if strength.size:
+        strong = strength >= config.strong_factor * float(np.median(strength))
+    else:
+        strong = np.zeros(0, bool)
+    return Features(px, strength, rawv, strong)

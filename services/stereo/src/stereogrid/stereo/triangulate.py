@@ -1,0 +1,81 @@
+"""Hypotheses to 3D: endpoints in the world frame, both camera origins, the depth span of ±1 px."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stereogrid.stereo.config import StereoGeometry
+
+
+@dataclass
+class Evidence3D:
+    """One row per triangulated hypothesis (hypotheses with disparity <= 0 are left out)."""
+
+    endpoints: np.ndarray  # (N, 3) float64 world
+    left_origin: np.ndarray  # (3,) world
+    right_origin: np.ndarray  # (3,) world
+    depth: np.ndarray  # (N,) depth along the left optical axis (m)
+    depth_bounds: np.ndarray  # (N, 2): depth at disparity + 1 px, at disparity - 1 px (inf if <= 0)
+    feature_px: np.ndarray  # (N, 2) left rectified pixel
+    disparity: np.ndarray  # (N,)
+    weight: np.ndarray  # (N,)
+    feature_id: np.ndarray  # (N,)
+    dropped: int = 0  # hypotheses without a finite depth
+
+    def __len__(self) -> int:
+        return int(self.endpoints.shape[0])
+
+
+def _check_T(T: np.ndarray, name: str) -> np.ndarray:
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4) or not np.isfinite(T).all():
+        raise ValueError(f"{name} must be a finite 4x4 matrix, got shape {T.shape}")
+    R = T[:3, :3]
+    if not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or abs(T[3, 3] - 1) > 1e-9:
+        raise ValueError(f"{name} is not a rigid transform")
+    return T
+
+
+def points_in_left(
+    feature_px: np.ndarray, disparity: np.ndarray, geom: StereoGeometry
+) -> np.ndarray:
+    """(N, 3) points in the rectified left camera frame (x right, y down, z forward)."""
+    u = np.asarray(feature_px[:, 0], dtype=np.float64)
+    v = np.asarray(feature_px[:, 1], dtype=np.float64)
+    d = np.asarray(disparity, dtype=np.float64)
+    z = geom.fx * geom.baseline_m / d
+    return np.stack([(u - geom.cx) * z / geom.fx, (v - geom.cy) * z / geom.fy, z], axis=1)
+
+
+def triangulate(result, geom: StereoGeometry, T_world_rig: np.ndarray | None = None) -> Evidence3D:
+    """The 3D endpoint of every hypothesis of a MatchResult, in the world frame through T_world_rig."""
+    T_wr = _check_T(np.eye(4) if T_world_rig is None else T_world_rig, "T_world_rig")
+    T_wl = T_wr @ geom.rig_left
+    d = np.asarray(result.disparity, dtype=np.float64)
+    px = np.asarray(result.feature_px, dtype=np.float64).reshape(-1, 2)
+    if d.shape[0] != px.shape[0]:
+        raise ValueError("disparity and feature_px must have the same number of rows")
+    ok = np.isfinite(d) & (d > 0) & np.isfinite(px).all(axis=1)
+    d, px = d[ok], px[ok]
+    p_left = points_in_left(px, d, geom)
+    endpoints = p_left @ T_wl[:3, :3].T + T_wl[:3, 3]
+    fb = geom.fx * geom.baseline_m
+    near = fb / (d + 1.0)
+    with np.errstate(divide="ignore"):
+        far = np.where(d > 1.0, fb / np.maximum(d - 1.0, 1e-12), np.inf)
+    left_origin = T_wl[:3, 3].copy()
+    right_origin = T_wl[:3, :3] @ np.array([geom.baseline_m, 0.0, 0.0]) + T_wl[:3, 3]
+    return Evidence3D(
+        endpoints=endpoints,
+        left_origin=left_origin,
+        right_origin=right_origin,
+        depth=p_left[:, 2],
+        depth_bounds=np.stack([near, far], axis=1),
+        feature_px=px,
+        disparity=d,
+        weight=np.asarray(result.weight, dtype=np.float64)[ok],
+        feature_id=np.asarray(result.feature_id)[ok],
+        dropped=int((~ok).sum()),
+    )

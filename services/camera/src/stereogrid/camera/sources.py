@@ -1,0 +1,75 @@
+"""open_source: one spec string for every source.
+
+    sim:office  sim:lab  sim:office_moving  sim:office_fisheye     (seed=, and SimConfig fields)
+    kitti:PATH  kitti2015:PATH  euroc:PATH  middlebury:PATH/teddy  motorcycle  mynteye:PATH  folder:PATH
+
+Relative dataset paths are taken as given; `data:NAME` inside a path stands for the shared data
+folder (../shared/data beside the repository, or $SG_DATA).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from stereogrid.camera import datasets
+from stereogrid.camera.rig import SourceError
+from stereogrid.camera.sim import SCENES, SimConfig, SimSource
+
+KINDS = ("sim", "kitti", "kitti2015", "euroc", "middlebury", "motorcycle", "mynteye", "folder")
+
+
+def shared_data_dir() -> Path:
+    """The shared real-data folder: $SG_DATA, else ../shared/data relative to the repository."""
+    env = os.environ.get("SG_DATA")
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve()
+    for parent in here.parents:
+        if (parent / "pyproject.toml").exists() and (parent / "services").is_dir():
+            return parent.parent / "shared" / "data"
+    return Path("../shared/data")
+
+
+def _path(text: str) -> Path:
+    if text.startswith("data:"):
+        return shared_data_dir() / text[5:]
+    return Path(text).expanduser()
+
+
+def open_source(spec: str, seed: int = 0, **options):
+    """A source from its spec; options go to the loader (e.g. width=, frames= for sim;
+    disparity_scale= for middlebury). Raises SourceError with what is wrong."""
+    if not isinstance(spec, str) or not spec:
+        raise SourceError(
+            "source spec must be a non-empty string such as 'sim:office' or 'kitti:PATH'"
+        )
+    kind, _, arg = spec.partition(":")
+    kind = kind.lower()
+    if kind == "sim":
+        scene = arg or "office"
+        if scene not in SCENES:
+            raise SourceError(f"sim scene {scene!r} is unknown (known: {', '.join(SCENES)})")
+        fields = SimConfig.__dataclass_fields__
+        bad = [k for k in options if k not in fields]
+        if bad:
+            raise SourceError(f"sim options {bad} are unknown (known: {', '.join(sorted(fields))})")
+        return SimSource(SimConfig(scene=scene, seed=seed), **options)
+    if kind == "motorcycle":
+        return datasets.motorcycle()
+    loaders = {
+        "kitti": datasets.kitti,
+        "kitti2015": datasets.kitti2015,
+        "euroc": datasets.euroc,
+        "middlebury": datasets.middlebury,
+        "mynteye": datasets.mynteye,
+        "folder": datasets.folder,
+    }
+    if kind not in loaders:
+        raise SourceError(f"source kind {kind!r} is unknown (known: {', '.join(KINDS)})")
+    if not arg:
+        raise SourceError(f"source {spec!r} needs a path: {kind}:PATH")
+    try:
+        return loaders[kind](_path(arg), **options)
+    except TypeError as exc:
+        raise SourceError(f"{kind} loader: {exc}") from None

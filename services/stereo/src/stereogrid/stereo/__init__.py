@@ -1,1 +1,78 @@
-"""stereogrid stereo service."""
+"""stereogrid stereo service: rectification, vertical alignment, interest operator, multi-peak
+correlator and weighted 3D hypotheses (the 1996 report's crayfish stereo stage).
+
+    from stereogrid.stereo import StereoConfig, StereoGeometry, match_pair, triangulate
+    geom = StereoGeometry(fx, fy, cx, cy, baseline_m, width, height)
+    result = match_pair(left_rect, right_rect, geom, config)
+    ev = triangulate(result, geom, T_world_rig)
+
+Pure numpy/numba/OpenCV; the bus lives in node.py and the commands in cli.py.
+"""
+
+from stereogrid.stereo.align import Alignment, check_vertical_alignment
+from stereogrid.stereo.config import (
+    AlignmentConfig,
+    CorrelatorConfig,
+    InterestConfig,
+    StereoConfig,
+    StereoGeometry,
+    search_range,
+)
+from stereogrid.stereo.correlate import (
+    Curves,
+    Hypotheses,
+    MatchResult,
+    correlate,
+    match_pair,
+    peaks,
+)
+from stereogrid.stereo.interest import Features, highpass, interest_map, select
+from stereogrid.stereo.rectify import CameraParams, Rectifier, rectify_pair, shift_rows
+from stereogrid.stereo.triangulate import Evidence3D, points_in_left, triangulate
+
+
+def warm_up() -> None:
+    """Compile every kernel (numba caches them on disk) on a small textured pair."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    left = rng.uniform(0, 255, (48, 64)).astype(np.float32)
+    right = np.roll(left, -3, axis=1)
+    cfg = StereoConfig(disparity_range=[0, 8])
+    geom = StereoGeometry(50.0, 50.0, 32.0, 24.0, 0.1, 64, 48)
+    result = match_pair(left, right, geom, cfg, return_curves=True)
+    triangulate(result, geom)
+    check_vertical_alignment(left, right, geom, cfg)
+    shift_config = StereoConfig(disparity_range=[0, 8])
+    shift_config.correlator.window_shift = 0
+    match_pair(left, right, geom, shift_config)
+
+
+__all__ = [
+    "Alignment",
+    "AlignmentConfig",
+    "CameraParams",
+    "CorrelatorConfig",
+    "Curves",
+    "Evidence3D",
+    "Features",
+    "Hypotheses",
+    "InterestConfig",
+    "MatchResult",
+    "Rectifier",
+    "StereoConfig",
+    "StereoGeometry",
+    "check_vertical_alignment",
+    "correlate",
+    "highpass",
+    "interest_map",
+    "match_pair",
+    "peaks",
+    "points_in_left",
+    "rectify_pair",
+    "search_range",
+    "select",
+    "shift_rows",
+    "triangulate",
+    "warm_up",
+]

@@ -26,43 +26,38 @@ def box_sum(img, h):
     side = 2 * h + 1
     if side > H or side > W:
         return out
-    col = np.zeros((H, W))  # vertical window sums, valid rows h .. H-h-1
-    bad = np.zeros((H, W), dtype=np.int32)
-    for x in range(W):
-        s = 0.0
-        nb = 0
-        for y in range(side):
+    col = np.zeros(W)  # vertical window sums of the current row
+    bad = np.zeros(W, dtype=np.int32)  # NaN pixels inside them
+    for y in range(side):
+        for x in range(W):
             v = img[y, x]
             if math.isnan(v):
-                nb += 1
+                bad[x] += 1
             else:
-                s += v
-        col[h, x] = s
-        bad[h, x] = nb
-        for y in range(h + 1, H - h):
-            v_in = img[y + h, x]
-            v_out = img[y - h - 1, x]
-            if math.isnan(v_in):
-                nb += 1
-            else:
-                s += v_in
-            if math.isnan(v_out):
-                nb -= 1
-            else:
-                s -= v_out
-            col[y, x] = s
-            bad[y, x] = nb
+                col[x] += v
     for y in range(h, H - h):
+        if y > h:
+            for x in range(W):
+                v_in = img[y + h, x]
+                v_out = img[y - h - 1, x]
+                if math.isnan(v_in):
+                    bad[x] += 1
+                else:
+                    col[x] += v_in
+                if math.isnan(v_out):
+                    bad[x] -= 1
+                else:
+                    col[x] -= v_out
         s = 0.0
         nb = 0
         for x in range(side):
-            s += col[y, x]
-            nb += bad[y, x]
+            s += col[x]
+            nb += bad[x]
         if nb == 0:
             out[y, h] = s
         for x in range(h + 1, W - h):
-            s += col[y, x + h] - col[y, x - h - 1]
-            nb += bad[y, x + h] - bad[y, x - h - 1]
+            s += col[x + h] - col[x - h - 1]
+            nb += bad[x + h] - bad[x - h - 1]
             if nb == 0:
                 out[y, x] = s
     return out
@@ -330,6 +325,75 @@ def extract_peaks(curves, d_lo, K, cscale, min_p, subpixel, out_d, out_w, out_m,
             nsel += 1
         kept[i] = nsel
     return kept
+
+
+@njit(cache=True, fastmath={"reassoc", "contract", "arcp", "nsz"})
+def match_curves_shift_x(
+    src, dst, sum_src, sum_dst, px, py, d_lo, n_d, sign, h, sx, thr_sum, adjusted, out
+):
+    """match_curves_shiftable with horizontal shifts only (sy = 0), the fast path.
+
+    Column sums of squared differences are shared by the shifted windows; the window sums for the
+    means adjustment come from the sliding sums. A NaN pixel spoils the shifts from its column on.
+    """
+    H, W = dst.shape
+    ws = 2 * h + 1
+    n = float(ws * ws)
+    rx = h + sx
+    cols = 2 * rx + 1
+    colq = np.empty(cols, dtype=np.float32)
+    computed = 0
+    rejected = 0
+    outside = 0
+    for i in range(px.shape[0]):
+        x = px[i]
+        y = py[i]
+        for k in range(n_d):
+            out[i, k] = np.nan
+        if y < h or y >= H - h or x < rx or x >= src.shape[1] - rx:
+            outside += n_d
+            continue
+        sa = sum_src[y, x]
+        if math.isnan(sa):
+            continue
+        for k in range(n_d):
+            xb = x + sign * (d_lo + k)
+            if xb < rx or xb >= W - rx:
+                outside += 1
+                continue
+            sb = sum_dst[y, xb]
+            if math.isnan(sb):
+                continue
+            if thr_sum > 0.0 and abs(sa - sb) > thr_sum:
+                rejected += 1
+                continue
+            for c in range(cols):
+                colq[c] = 0.0
+            for r in range(ws):
+                ys = y - h + r
+                for c in range(cols):
+                    v = src[ys, x - rx + c] - dst[ys, xb - rx + c]
+                    colq[c] += v * v
+            q = 0.0
+            for c in range(ws):
+                q += colq[c]
+            best = np.inf
+            for ox in range(2 * sx + 1):
+                if ox > 0:
+                    q += colq[ox + ws - 1] - colq[ox - 1]
+                m = q
+                if adjusted:
+                    e = sum_src[y, x - sx + ox] - sum_dst[y, xb - sx + ox]
+                    m = q - e * e / n
+                if m < best:
+                    best = m
+            if best == np.inf:
+                continue
+            if best < 0.0:
+                best = 0.0
+            out[i, k] = best / n
+            computed += 1
+    return computed, rejected, outside
 
 
 @njit(cache=True)

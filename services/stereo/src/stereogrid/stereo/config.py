@@ -64,6 +64,8 @@ class CorrelatorConfig:
     # Left-right check: the best match's window is searched back in the feature's image; a feature
     # whose back-match lands more than cross_check_px from it is dropped (<= 0: no check).
     cross_check_px: float = 1.0
+    # Horizontal window shift of the back search (0: centred windows, the cheaper check).
+    cross_check_shift: int = 0
 
 
 @dataclass
@@ -143,7 +145,7 @@ class StereoGeometry:
     baseline_m: float
     width: int
     height: int
-    T_rig_left: tuple = ()  # 4x4 as nested tuples; empty = identity
+    T_rig_left: tuple = ()  # 4x4 as nested tuples (or an array); empty = identity
 
     def __post_init__(self):
         for name in ("fx", "fy", "cx", "cy", "baseline_m"):
@@ -156,14 +158,15 @@ class StereoGeometry:
             raise ValueError(f"baseline {self.baseline_m} m must be positive")
         if int(self.width) < 1 or int(self.height) < 1:
             raise ValueError(f"image size {self.width} x {self.height} is empty")
-        if self.T_rig_left:
+        if len(self.T_rig_left):
             T = np.asarray(self.T_rig_left, dtype=np.float64)
             if T.shape != (4, 4) or not np.isfinite(T).all():
                 raise ValueError("T_rig_left must be a finite 4x4 matrix")
+            object.__setattr__(self, "T_rig_left", tuple(map(tuple, T)))
 
     @property
     def rig_left(self) -> np.ndarray:
-        if not self.T_rig_left:
+        if not len(self.T_rig_left):
             return np.eye(4)
         return np.asarray(self.T_rig_left, dtype=np.float64)
 
@@ -178,6 +181,8 @@ class StereoGeometry:
     @staticmethod
     def from_rig(rig) -> StereoGeometry:
         """From any object with fx, fy, cx, cy, baseline_m, width, height (e.g. camera's StereoRig)."""
+        T = getattr(rig, "T_rig_left", None)
+        T_rig_left = () if T is None else tuple(map(tuple, np.asarray(T, dtype=np.float64)))
         return StereoGeometry(
             float(rig.fx),
             float(rig.fy),
@@ -186,6 +191,7 @@ class StereoGeometry:
             float(rig.baseline_m),
             int(rig.width),
             int(rig.height),
+            T_rig_left,
         )
 
 

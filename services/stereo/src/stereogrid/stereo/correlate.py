@@ -143,7 +143,11 @@ def correlate(
     out = np.empty((pxi.shape[0], hi - lo + 1), np.float32)
     args = (a, b, sums[0], sums[1], pxi[:, 0].copy(), pxi[:, 1].copy(), lo, hi - lo + 1)
     adjusted = config.measure == "adjusted"
-    if config.window_shift > 0:
+    if config.window_shift > 0 and config.window_shift_rows <= 0:
+        computed, rejected, outside = _kernels.match_curves_shift_x(
+            *args, int(sign), h, int(config.window_shift), float(thr), adjusted, out
+        )
+    elif config.window_shift > 0:
         computed, rejected, outside = _kernels.match_curves_shiftable(
             *args,
             int(sign),
@@ -198,8 +202,15 @@ def _cross_check(src, dst, px, hyp: Hypotheses, d_range, cc, sign, sums) -> int:
     back = np.stack([px[idx, 0] + sign * np.round(d_best).astype(np.int64), px[idx, 1]], axis=1)
     inside = (back[:, 0] >= 0) & (back[:, 0] < src.shape[1])
     back = np.where(inside[:, None], back, px[idx])
-    curves = correlate(dst, src, back, d_range, cc, sign=-sign, sums=(sums[1], sums[0]))
-    one = CorrelatorConfig(**{**cc.__dict__, "max_hypotheses": 1, "min_probability": 0.0})
+    one = CorrelatorConfig(
+        **{
+            **cc.__dict__,
+            "max_hypotheses": 1,
+            "min_probability": 0.0,
+            "window_shift": cc.cross_check_shift,
+        }
+    )
+    curves = correlate(dst, src, back, d_range, one, sign=-sign, sums=(sums[1], sums[0]))
     hb = peaks(curves, one)
     ok = inside & (np.abs(hb.disparity[:, 0] - d_best) <= cc.cross_check_px)
     bad = idx[~ok]

@@ -143,6 +143,21 @@ class Rectifier:
             b = shift_rows(b, self.vertical_shift_px)
         return a, b
 
+    def rectify_right(self, right: np.ndarray) -> np.ndarray:
+        """The right image alone (remap, then the vertical-shift correction)."""
+        b = to_grey(right, "right image")
+        if self.maps is not None:
+            rx, ry = self.maps[1]
+            b = cv2.remap(
+                b,
+                rx,
+                ry,
+                cv2.INTER_LINEAR,
+                borderMode=cv2.BORDER_CONSTANT,
+                borderValue=float("nan"),
+            )
+        return shift_rows(b, self.vertical_shift_px) if self.vertical_shift_px else b
+
 
 def rectify_pair(left, right, rectifier: Rectifier | None = None):
     """The rectified float32 grey pair (identity when no rectifier is given)."""

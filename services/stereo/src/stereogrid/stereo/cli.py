@@ -1,0 +1,362 @@
+"""stereogrid commands of the stereo service: `stereo` (the node), `eval stereo`, `bench stereo`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def register(commands, bench, evals) -> None:
+    from stereogrid.cli.common import add_json_arg, add_node_args
+
+    p = commands.add_parser("stereo", help="run the stereo node: frames + calibration -> evidence")
+    add_node_args(p)
+    p.add_argument("--camera", default="camera", help="service publishing frames and calibration")
+    p.set_defaults(func=_cmd_node)
+
+    p = evals.add_parser(
+        "stereo", help="features, bad-2 against SGBM, truth among hypotheses, weight calibration"
+    )
+    add_json_arg(p)
+    p.add_argument("--left", help="left image of a pair to evaluate (instead of the built-in set)")
+    p.add_argument("--right", help="right image")
+    p.add_argument("--gt", help="left-view ground-truth disparity")
+    p.add_argument("--gt-format", choices=["png", "pfm", "kitti"], default="png")
+    p.add_argument("--gt-scale", type=float, default=1.0, help="png: disparity = value / scale")
+    p.add_argument("--disp-range", type=float, nargs=2, metavar=("MIN", "MAX"))
+    p.add_argument("--no-office", action="store_true", help="skip the synthetic office")
+    p.add_argument("--office-pairs", type=int, default=4, help="office pairs to evaluate")
+    p.add_argument("--config", metavar="FILE", help="stereo config (json5) over the defaults")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--out", default="", help="write the resolved config and results here")
+    p.set_defaults(func=_cmd_eval)
+
+    p = bench.add_parser("stereo", help="our stage against OpenCV StereoSGBM (3-way, 2 threads)")
+    add_json_arg(p)
+    p.add_argument("--repeat", type=int, default=7, help="timed runs per pair (median)")
+    p.add_argument("--config", metavar="FILE")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.set_defaults(func=_cmd_bench)
+
+
+def _stereo_config(args):
+    from stereogrid.runtime.config import resolve
+    from stereogrid.stereo.config import StereoConfig
+
+    cfg = resolve(StereoConfig(), args.config, args.set)
+    cfg.validate()
+    return cfg
+
+
+# ---------------------------------------------------------------- the node
+
+
+def _cmd_node(args: argparse.Namespace) -> int:
+    from stereogrid.cli.common import node_config
+    from stereogrid.runtime.config import resolve
+    from stereogrid.stereo.node import StereoNode, StereoNodeConfig
+
+    settings = resolve(StereoNodeConfig(camera_service=args.camera), args.config, args.set)
+    settings.stereo.validate()
+    return StereoNode(node_config(args), settings).run()
+
+
+# ---------------------------------------------------------------- eval
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.4f}"
+    return str(v)
+
+
+def _goals(f: dict, scale_features: bool = True) -> dict:
+    feats = f["features_640x480_equiv"] if scale_features else f["features"]
+    return {
+        "features_ge_2500": bool(feats >= 2500),
+        "top1_le_sgbm": bool(f["top1_bad2"] <= f["sgbm_bad2_same_px"]),
+        "truth_in_hyp_ge_097": bool(f["truth_in_hyp"] >= 0.97),
+        "ece_le_005": bool(f["ece"] <= 0.05),
+    }
+
+
+def _print_table(rows: list[dict], title: str, quiet: bool) -> None:
+    if quiet:
+        return
+    print(f"  reliability ({title}): weight bin, hypotheses, mean weight, fraction within 1 px")
+    for r in rows:
+        print(
+            f"    [{r['lo']:.1f}, {r['hi']:.1f})  n={r['n']:6d}  p={_fmt(r['mean_p']):>7}  "
+            f"correct={_fmt(r['frac_correct']):>7}"
+        )
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from stereogrid.cli.common import print_json
+    from stereogrid.runtime.config import to_dict, write_resolved
+    from stereogrid.stereo import evaluate as E
+
+    cfg = _stereo_config(args)
+    quiet = args.json
+    pairs = []
+    if args.left or args.right or args.gt:
+        if not (args.left and args.right and args.gt):
+            raise SystemExit("--left, --right and --gt go together")
+        gt = E.load_gt(args.gt, args.gt_format, args.gt_scale)
+        pairs.append(
+            E.Pair(Path(args.left).stem, E.read_image(args.left), E.read_image(args.right), gt)
+        )
+    else:
+        pairs += E.middlebury_pairs()
+        pairs.append(E.motorcycle_pair())
+    d_range = tuple(args.disp_range) if args.disp_range else None
+    out: dict = {"pairs": {}, "config": to_dict(cfg), "sgbm": to_dict(E.SgbmParams())}
+    scored = []
+    for pair in pairs:
+        f, s, rows = E.evaluate_pair(pair, cfg, d_range)
+        f["goals"] = _goals(f)
+        out["pairs"][pair.name] = f
+        scored.append(s)
+        if not quiet:
+            print(
+                f"{pair.name:11s} {f['size'][0]}x{f['size'][1]} range {f['disp_range']} "
+                f"scheme {f['scheme']}: features {f['features']} "
+                f"({f['features_per_mp']:.0f}/MP, {f['features_640x480_equiv']:.0f} per 640x480) "
+                f"top1_bad2 {f['top1_bad2']:.4f} sgbm_bad2_same_px {f['sgbm_bad2_same_px']:.4f} "
+                f"truth_in_hyp {f['truth_in_hyp']:.4f} ece {f['ece']:.4f}"
+            )
+            _print_table(rows, pair.name, quiet)
+    overall, rows = E.metrics(scored)
+    total = sum(out["pairs"][p.name]["features"] for p in pairs)
+    mp = sum(p.left.size for p in pairs) / 1e6
+    overall.update(
+        {
+            "features": total,
+            "features_per_mp": total / mp,
+            "features_640x480_equiv": total / mp * 0.3072,
+            "reliability": rows,
+        }
+    )
+    overall["goals"] = _goals(overall)
+    out["overall"] = overall
+    if not quiet:
+        print(
+            f"overall: features {total} ({overall['features_640x480_equiv']:.0f} per 640x480) "
+            f"top1_bad2 {overall['top1_bad2']:.4f} sgbm_bad2_same_px "
+            f"{overall['sgbm_bad2_same_px']:.4f} truth_in_hyp {overall['truth_in_hyp']:.4f} "
+            f"ece {overall['ece']:.4f}"
+        )
+        _print_table(rows, "overall", quiet)
+    if not args.no_office and not args.left:
+        out["office"] = _office_eval(cfg, args.office_pairs, quiet)
+    if args.out:
+        write_resolved(cfg, Path(args.out) / "stereo_config.json")
+        (Path(args.out) / "eval_stereo.json").write_text(json.dumps(out, indent=2, default=float))
+    print_json(out)
+    return 0
+
+
+def _office_source():
+    """The synthetic office from stereogrid.camera, or (None, reason)."""
+    try:
+        from stereogrid.camera import open_source
+    except ImportError as exc:
+        return None, f"stereogrid.camera is not available ({exc})"
+    try:
+        return open_source("sim:office", seed=0), ""
+    except Exception as exc:  # the camera service is someone else's work in progress
+        return None, f"sim:office did not open: {type(exc).__name__}: {exc}"
+
+
+def _office_pairs(source, count: int):
+    pairs = []
+    it = iter(source)
+    for _ in range(count):
+        try:
+            pairs.append(next(it))
+        except StopIteration:
+            break
+    return pairs
+
+
+def _office_eval(cfg, count: int, quiet: bool) -> dict:
+    from stereogrid.stereo import evaluate as E
+    from stereogrid.stereo.config import StereoGeometry
+
+    source, why = _office_source()
+    if source is None:
+        if not quiet:
+            print(f"office: skipped: {why}")
+        return {"available": False, "reason": why}
+    geom = StereoGeometry.from_rig(source.rig)
+    frames = _office_pairs(source, count)
+    scored, per = [], []
+    floor = {"adjusted": 0, "ssd": 0}
+    for fr in frames:
+        pair = E.Pair(f"office_{len(per)}", fr.left, fr.right, np.asarray(fr.gt.disparity_left))
+        f, s, _ = E.evaluate_pair(pair, cfg)
+        per.append(f)
+        scored.append(s)
+    overall, rows = E.metrics(scored)
+    overall["features"] = int(np.mean([f["features"] for f in per])) if per else 0
+    overall["features_640x480_equiv"] = (
+        float(np.mean([f["features_640x480_equiv"] for f in per])) if per else 0.0
+    )
+    overall["pairs"] = len(per)
+    overall["goals"] = _goals(overall)
+    overall["reliability"] = rows
+    floor = office_floor_cells(cfg, geom, frames)
+    overall["floor_cells"] = floor
+    overall["floor_order_kept"] = bool(floor["adjusted"] > floor["ssd"])
+    if not quiet:
+        print(
+            f"office ({len(per)} pairs): features {overall['features']} top1_bad2 "
+            f"{overall['top1_bad2']:.4f} sgbm_bad2_same_px {overall['sgbm_bad2_same_px']:.4f} "
+            f"truth_in_hyp {overall['truth_in_hyp']:.4f} ece {overall['ece']:.4f}"
+        )
+        _print_table(rows, "office", quiet)
+        print(
+            f"office floor cells with evidence (2.34 cm): means-adjusted {floor['adjusted']}, "
+            f"plain SSD {floor['ssd']} (report: ~11,000 vs ~4,000 over 20 pairs)"
+        )
+    return {"available": True, **overall}
+
+
+def office_floor_cells(cfg, geom, frames, cell_m: float = 0.0234) -> dict:
+    """The report's sanity count: distinct floor-plane cells (|z| <= one cell) that receive
+    hypothesis endpoints of total weight >= 0.5, with the means-adjusted and the plain SSD
+    measure, over the same pairs and features."""
+    import dataclasses
+
+    from stereogrid.stereo.correlate import match_pair
+    from stereogrid.stereo.rectify import rectify_pair
+    from stereogrid.stereo.triangulate import triangulate
+
+    out = {}
+    for measure in ("adjusted", "ssd"):
+        c = dataclasses.replace(
+            cfg, correlator=dataclasses.replace(cfg.correlator, measure=measure)
+        )
+        cells: dict[tuple[int, int], float] = {}
+        for fr in frames:
+            left, right = rectify_pair(fr.left, fr.right)
+            ev = triangulate(match_pair(left, right, geom, c), geom, fr.T_world_rig)
+            on_floor = np.abs(ev.endpoints[:, 2]) <= cell_m
+            ij = np.floor(ev.endpoints[on_floor, :2] / cell_m).astype(np.int64)
+            for key, w in zip(map(tuple, ij), ev.weight[on_floor], strict=True):
+                cells[key] = cells.get(key, 0.0) + float(w)
+        out[measure] = int(sum(1 for w in cells.values() if w >= 0.5))
+    return out
+
+
+# ---------------------------------------------------------------- bench
+
+
+def _time_ms(fn, repeat: int) -> float:
+    fn()  # warm (compiled kernels, caches)
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return float(np.median(times))
+
+
+def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
+    """our_ms (rectify through full lookup tables + interest + correlate + triangulate, one
+    thread) against SGBM 3-way on two threads, same pair, same disparity search."""
+    import dataclasses
+
+    import cv2
+
+    from stereogrid.stereo import evaluate as E
+    from stereogrid.stereo.config import StereoGeometry
+    from stereogrid.stereo.correlate import match_pair
+    from stereogrid.stereo.rectify import Rectifier
+    from stereogrid.stereo.triangulate import triangulate
+
+    rng = E.common_range(*E.default_range(gt))
+    c = dataclasses.replace(cfg, disparity_range=[float(rng[0]), float(rng[1])])
+    H, W = left.shape[:2]
+    if geom is None:  # disparity-only data: a nominal geometry for the triangulation step
+        geom = StereoGeometry(1000.0, 1000.0, W / 2, H / 2, 0.1, W, H)
+    xs, ys = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    identity_maps = ((xs, ys), (xs.copy(), ys.copy()))
+    rectifier = Rectifier(identity_maps, (W, H))
+    holder = {}
+
+    def ours():
+        a, b = rectifier.rectify(left, right)
+        r = match_pair(a, b, geom, c)
+        holder["result"] = r
+        holder["ev"] = triangulate(r, geom)
+
+    def peer():
+        E.sgbm(left, right, rng)
+
+    threads = cv2.getNumThreads()
+    try:
+        cv2.setNumThreads(1)
+        our_ms = _time_ms(ours, repeat)
+        cv2.setNumThreads(2)
+        sgbm_ms = _time_ms(peer, repeat)
+    finally:
+        cv2.setNumThreads(threads)
+    r = holder["result"]
+    return {
+        "size": [W, H],
+        "disp_range": list(rng),
+        "our_ms": our_ms,
+        "sgbm_3way_ms": sgbm_ms,
+        "ratio": our_ms / sgbm_ms,
+        "features": r.n_matched,
+        "interest_features": r.n_features,
+        "hypotheses": len(holder["ev"]),
+        "k": c.correlator.max_hypotheses,
+    }
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from stereogrid.cli.common import print_json
+    from stereogrid.stereo import evaluate as E
+    from stereogrid.stereo.config import StereoGeometry
+
+    cfg = _stereo_config(args)
+    out = {"pairs": {}}
+    moto = E.motorcycle_pair()
+    geom = StereoGeometry(994.978, 994.978, 311.193, 254.877, 0.193001, 741, 500)
+    out["pairs"]["motorcycle"] = bench_pair(
+        "motorcycle", moto.left, moto.right, moto.gt, geom, cfg, args.repeat
+    )
+    source, why = _office_source()
+    if source is not None:
+        fr = _office_pairs(source, 1)[0]
+        out["pairs"]["office"] = bench_pair(
+            "office",
+            np.asarray(fr.left),
+            np.asarray(fr.right),
+            np.asarray(fr.gt.disparity_left, dtype=np.float32),
+            StereoGeometry.from_rig(source.rig),
+            cfg,
+            args.repeat,
+        )
+    else:
+        out["office"] = {"available": False, "reason": why}
+    for name, r in out["pairs"].items():
+        if not args.json:
+            print(
+                f"{name}: our_ms {r['our_ms']:.2f} sgbm_3way_ms {r['sgbm_3way_ms']:.2f} "
+                f"ratio {r['ratio']:.3f} features {r['features']} k {r['k']}"
+            )
+    ratios = [r["ratio"] for r in out["pairs"].values()]
+    out["ratio_max"] = max(ratios)
+    out["goal_ratio_le_0_5"] = bool(
+        all(r["ratio"] <= 0.5 and r["features"] >= 2500 for r in out["pairs"].values())
+    )
+    print_json(out)
+    return 0

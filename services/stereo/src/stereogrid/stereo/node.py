@@ -1,0 +1,551 @@
+"""The stereo node: StereoFrame + latched StereoCalibration in, StereoEvidence out.
+
+Frames are taken newest first: when the node falls behind, the older queued frames are dropped and
+counted. A frame that arrives before any calibration (or with a calibration id the node does not
+hold) is rejected with a status that says so. The vertical-alignment check runs on the first frame,
+every `alignment.every_n_frames` frames and on demand (procedure `check_alignment`); when its
+estimate differs from the calibration's, the correction is applied and reported as the NodeStatus
+metric `vertical_shift_px`.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stereogrid.runtime import bus, codec, keys, recording
+from stereogrid.runtime.codec import MessageError
+from stereogrid.runtime.node import Node, NodeConfig
+from stereogrid.stereo import warm_up as compile_kernels
+from stereogrid.stereo.align import Alignment, check_vertical_alignment
+from stereogrid.stereo.config import StereoConfig, StereoGeometry
+from stereogrid.stereo.correlate import RIGHT, MatchResult, match_pair
+from stereogrid.stereo.rectify import CameraParams, Rectifier
+from stereogrid.stereo.triangulate import Evidence3D, triangulate
+from stereogrid.v1 import calibration_pb2, evidence_pb2, status_pb2, stereo_frame_pb2
+
+log = logging.getLogger("stereogrid.stereo")
+
+FAR_CAP_M = 1.0e6  # depth_bounds' far value where disparity - 1 px <= 0 (an unbounded ray)
+
+
+@dataclass
+class StereoNodeConfig:
+    stereo: StereoConfig = field(default_factory=StereoConfig)
+    # Where frames and the calibration come from: keys.topic(robot, camera_service, output).
+    camera_service: str = "camera"
+    frames_output: str = "frames"
+    calibration_output: str = "calibration"
+    # Frames waiting beyond this many are dropped (oldest first) and counted.
+    queue_size: int = 2
+    # Correlation curves logged to rerun per frame (0 = none).
+    rerun_curves: int = 4
+    # Seconds to wait for a latched calibration at start.
+    calibration_fetch_s: float = 1.0
+
+
+# ---------------------------------------------------------------- calibration
+
+
+@dataclass
+class Calibration:
+    calibration_id: str
+    rig_id: str
+    geometry: StereoGeometry
+    rectifier: Rectifier
+    vertical_shift_px: float
+
+
+def _rotation(q, name: str) -> tuple:
+    w, x, y, z = q.w, q.x, q.y, q.z
+    norm = float(np.sqrt(w * w + x * x + y * y + z * z))
+    if norm == 0.0:
+        return ()  # unset: identity
+    if not np.isfinite(norm) or abs(norm - 1.0) > 1e-3:
+        raise MessageError(f"{name}: quaternion has norm {norm:.6f}, expected 1")
+    R = codec.quaternion_to_rotation(np.array([w, x, y, z]) / norm)
+    return tuple(map(tuple, R))
+
+
+def _camera(model: calibration_pb2.CameraModel, R: tuple, name: str) -> CameraParams:
+    kind = model.WhichOneof("distortion")
+    if kind is None:
+        kind_name, coeffs = "none", ()
+    elif kind == "radial_tangential":
+        kind_name, coeffs = "radial_tangential", tuple(model.radial_tangential.coefficients)
+    elif kind == "kannala_brandt":
+        kb = model.kannala_brandt
+        kind_name, coeffs = "kannala_brandt", (kb.k1, kb.k2, kb.k3, kb.k4)
+    else:
+        raise MessageError(
+            f"{name}: distortion model {kind} is not supported by the stereo node "
+            "(supported: none, radial_tangential, kannala_brandt)"
+        )
+    values = [model.fx, model.fy, model.cx, model.cy, *coeffs]
+    if not np.isfinite(values).all():
+        raise MessageError(f"{name}: intrinsics or coefficients hold NaN or infinite values")
+    return CameraParams(
+        int(model.width),
+        int(model.height),
+        model.fx,
+        model.fy,
+        model.cx,
+        model.cy,
+        kind_name,
+        coeffs,
+        R,
+    )
+
+
+def calibration_from_msg(msg: calibration_pb2.StereoCalibration) -> Calibration:
+    """The geometry and rectifier of a StereoCalibration; MessageError says what is wrong."""
+    r = msg.rectified
+    if r.width == 0 or r.height == 0:
+        raise MessageError("calibration: rectified geometry is missing (width or height is 0)")
+    try:
+        T_rig_left = (
+            codec.transform_to_matrix(msg.t_rig_left, name="t_rig_left")
+            if msg.HasField("t_rig_left")
+            else np.eye(4)
+        )
+        geom = StereoGeometry(
+            r.fx, r.fy, r.cx, r.cy, msg.baseline_m, int(r.width), int(r.height), T_rig_left
+        )
+    except ValueError as exc:
+        raise MessageError(f"calibration: {exc}") from None
+    if not np.isfinite(msg.vertical_shift_px) or abs(msg.vertical_shift_px) > 16:
+        raise MessageError(
+            f"calibration: vertical_shift_px {msg.vertical_shift_px} is outside ±16 rows"
+        )
+    size = (int(r.width), int(r.height))
+    rect_K = np.array([[r.fx, 0, r.cx], [0, r.fy, r.cy], [0, 0, 1]], np.float64)
+    if msg.HasField("left") and msg.HasField("right") and msg.left.width and msg.right.width:
+        left = _camera(msg.left, _rotation(r.r_rectleft_left, "r_rectleft_left"), "left camera")
+        right = _camera(
+            msg.right, _rotation(r.r_rectright_right, "r_rectright_right"), "right camera"
+        )
+        try:
+            rectifier = Rectifier.from_cameras(left, right, rect_K, size, msg.vertical_shift_px)
+        except ValueError as exc:
+            raise MessageError(f"calibration: {exc}") from None
+    else:
+        rectifier = Rectifier.identity(msg.vertical_shift_px)
+    return Calibration(msg.calibration_id, msg.rig_id, geom, rectifier, msg.vertical_shift_px)
+
+
+# ---------------------------------------------------------------- evidence
+
+
+def evidence_to_msg(
+    ev: Evidence3D,
+    *,
+    stamp_ns: int,
+    seq: int,
+    source: str,
+    rig_id: str,
+    T_world_rig: np.ndarray,
+    frame_index: int,
+) -> evidence_pb2.StereoEvidence:
+    msg = evidence_pb2.StereoEvidence(rig_id=rig_id, frame_index=int(frame_index))
+    msg.header.CopyFrom(codec.header(stamp_ns, seq, "world", source))
+    msg.t_world_rig.CopyFrom(codec.matrix_to_transform(T_world_rig))
+    msg.left_origin.CopyFrom(codec.vector_to_msg(ev.left_origin))
+    msg.right_origin.CopyFrom(codec.vector_to_msg(ev.right_origin))
+    bounds = np.minimum(ev.depth_bounds, FAR_CAP_M)
+    msg.feature_px.CopyFrom(codec.array_to_msg(ev.feature_px.astype(np.float32).reshape(-1, 2)))
+    msg.disparity.CopyFrom(codec.array_to_msg(ev.disparity.astype(np.float32)))
+    msg.weight.CopyFrom(codec.array_to_msg(ev.weight.astype(np.float32)))
+    msg.endpoint.CopyFrom(codec.array_to_msg(ev.endpoints.astype(np.float32).reshape(-1, 3)))
+    msg.feature_id.CopyFrom(codec.array_to_msg(ev.feature_id.astype(np.uint32)))
+    msg.depth_bounds.CopyFrom(codec.array_to_msg(bounds.astype(np.float32).reshape(-1, 2)))
+    return msg
+
+
+def msg_to_evidence(msg: evidence_pb2.StereoEvidence) -> dict:
+    """Validated arrays of a StereoEvidence (for consumers and tests)."""
+    n = None
+    out = {}
+    for name, cols, dtype in (
+        ("feature_px", 2, np.float32),
+        ("disparity", None, np.float32),
+        ("weight", None, np.float32),
+        ("endpoint", 3, np.float32),
+        ("feature_id", None, np.uint32),
+        ("depth_bounds", 2, np.float32),
+    ):
+        shape = (None,) if cols is None else (None, cols)
+        arr = codec.msg_to_array(
+            getattr(msg, name), name=name, dtype=dtype, shape=shape, finite=True
+        )
+        if n is None:
+            n = arr.shape[0]
+        elif arr.shape[0] != n:
+            raise MessageError(f"{name} has {arr.shape[0]} rows, expected {n}")
+        out[name] = arr
+    out["left_origin"] = codec.msg_to_vector(msg.left_origin, name="left_origin")
+    out["right_origin"] = codec.msg_to_vector(msg.right_origin, name="right_origin")
+    return out
+
+
+# ---------------------------------------------------------------- the node
+
+
+class StereoNode(Node):
+    service = "stereo"
+
+    def __init__(self, config: NodeConfig, stereo: StereoNodeConfig | None = None):
+        stereo = stereo or StereoNodeConfig()
+        super().__init__(config, stereo)
+        self.settings = stereo
+        stereo.stereo.validate()
+        self._lock = threading.Lock()
+        self.calibration: Calibration | None = None
+        self.vertical_correction_px = 0.0  # applied on top of the calibration's shift
+        self.last_alignment: Alignment | None = None
+        self._frames: bus.Subscriber | None = None
+        self._calib_sub: bus.Subscriber | None = None
+        self._evidence: bus.Publisher | None = None
+        self._align_rpc: bus.Procedure | None = None
+        self._frames_done = 0
+        self._align_requested = threading.Event()
+        self._last_pair: tuple[np.ndarray, np.ndarray] | None = None
+
+    # keys
+    @property
+    def frames_key(self) -> str:
+        s = self.settings
+        return keys.topic(self.robot, s.camera_service, s.frames_output)
+
+    @property
+    def calibration_key(self) -> str:
+        s = self.settings
+        return keys.topic(self.robot, s.camera_service, s.calibration_output)
+
+    @property
+    def evidence_key(self) -> str:
+        return self.topic("evidence")
+
+    # hooks
+    def warm_up(self) -> None:
+        compile_kernels()
+
+    def start(self) -> None:
+        self._evidence = bus.Publisher(
+            self.session, self.evidence_key, evidence_pb2.StereoEvidence, block_when_congested=True
+        )
+        self._calib_sub = bus.Subscriber(
+            self.session,
+            self.calibration_key,
+            calibration_pb2.StereoCalibration,
+            counters=self.counters,
+            callback=lambda item: self.set_calibration(item.message),
+        )
+        latest = bus.fetch_latest(
+            self.session,
+            self.calibration_key,
+            calibration_pb2.StereoCalibration,
+            timeout=self.settings.calibration_fetch_s,
+        )
+        for msg in latest.values():
+            self.set_calibration(msg)
+        self._frames = bus.Subscriber(
+            self.session,
+            self.frames_key,
+            stereo_frame_pb2.StereoFrame,
+            counters=self.counters,
+            queue_size=max(1, self.settings.queue_size),
+            policy="drop_oldest",
+        )
+        self._align_rpc = bus.Procedure(
+            self.session,
+            self.procedure("check_alignment"),
+            status_pb2.Empty,
+            status_pb2.NodeStatus,
+            self._on_check_alignment,
+            counters=self.counters,
+        )
+
+    def stop(self) -> None:
+        for thing in (self._align_rpc, self._frames, self._calib_sub, self._evidence):
+            if thing is not None:
+                thing.close()
+
+    def set_calibration(self, msg: calibration_pb2.StereoCalibration) -> bool:
+        try:
+            calib = calibration_from_msg(msg)
+        except MessageError as exc:
+            self.counters.reject(f"{self.calibration_key}: {exc}")
+            return False
+        with self._lock:
+            changed = self.calibration is None or (
+                self.calibration.calibration_id != calib.calibration_id
+            )
+            self.calibration = calib
+            if changed:
+                self.vertical_correction_px = 0.0
+        self.metrics["vertical_shift_px"] = calib.vertical_shift_px
+        log.info("calibration %r for rig %r", calib.calibration_id, calib.rig_id)
+        return True
+
+    def step(self) -> bool:
+        if self._frames is None:
+            return False
+        item = self._frames.get(timeout=0.05)
+        if item is None:
+            return False
+        # newest first: whatever queued up behind this one is newer; keep only the newest
+        skipped = 0
+        while True:
+            newer = self._frames.get(timeout=0)
+            if newer is None:
+                break
+            item = newer
+            skipped += 1
+        if skipped:
+            self.counters.add(dropped=skipped)
+        self.process(item.message, item.recv_ns)
+        return True
+
+    # the work
+    def process(self, msg: stereo_frame_pb2.StereoFrame, recv_ns: int | None = None) -> bool:
+        recv_ns = recv_ns or time.monotonic_ns()
+        where = f"{self.frames_key} frame {msg.frame_index}"
+        with self._lock:
+            calib = self.calibration
+            correction = self.vertical_correction_px
+        if calib is None:
+            self.counters.reject(
+                f"{where}: no calibration yet (waiting for {self.calibration_key}); frame rejected"
+            )
+            return False
+        if (
+            msg.calibration_id
+            and calib.calibration_id
+            and msg.calibration_id != calib.calibration_id
+        ):
+            self.counters.reject(
+                f"{where}: taken with calibration {msg.calibration_id!r}, but the node holds "
+                f"{calib.calibration_id!r}; frame rejected"
+            )
+            return False
+        try:
+            frame = codec.msg_to_stereo_frame(msg)
+        except MessageError as exc:
+            self.counters.reject(f"{where}: {exc}")
+            return False
+        g = calib.geometry
+        h, w = frame["left"].shape[:2]
+        if calib.rectifier.is_identity and (w, h) != (g.width, g.height):
+            self.counters.reject(
+                f"{where}: images are {w} x {h}, the calibration's rectified size is "
+                f"{g.width} x {g.height}; frame rejected"
+            )
+            return False
+        T_world_rig = frame["T_world_rig"] if frame["T_world_rig"] is not None else np.eye(4)
+        cfg = self.settings.stereo
+        t0 = time.perf_counter()
+        rectifier = Rectifier(
+            calib.rectifier.maps,
+            calib.rectifier.size,
+            calib.rectifier.vertical_shift_px + correction,
+        )
+        try:
+            left, right = rectifier.rectify(frame["left"], frame["right"])
+        except ValueError as exc:
+            self.counters.reject(f"{where}: {exc}")
+            return False
+        t_rect = time.perf_counter()
+        every = cfg.alignment.every_n_frames
+        if self._frames_done == 0 or (every > 0 and self._frames_done % every == 0):
+            self._align_requested.set()
+        if self._align_requested.is_set():
+            self._align_requested.clear()
+            left, right = self._run_alignment(left, right, g, calib, frame["right"], rectifier)
+        result = match_pair(left, right, g, cfg, return_curves=self.rec is not None)
+        t_match = time.perf_counter()
+        ev = triangulate(result, g, T_world_rig)
+        evidence = evidence_to_msg(
+            ev,
+            stamp_ns=frame["stamp_ns"],
+            seq=self._frames_done,
+            source=self.source,
+            rig_id=frame["rig_id"] or calib.rig_id,
+            T_world_rig=T_world_rig,
+            frame_index=frame["frame_index"],
+        )
+        self._evidence.put(evidence)
+        t_end = time.perf_counter()
+        self._frames_done += 1
+        self._last_pair = (left, right)
+        self.counters.add(processed=1)
+        self.counters.latency((time.monotonic_ns() - recv_ns) / 1e6)
+        self.metrics.update(
+            {
+                "features": result.n_features,
+                "matched_features": result.n_matched,
+                "hypotheses": len(ev),
+                "rectify_ms": (t_rect - t0) * 1e3,
+                "match_ms": (t_match - t_rect) * 1e3,
+                "stereo_ms": (t_end - t0) * 1e3,
+                "rejected_by_means": result.stats["rejected_fraction"],
+            }
+        )
+        if self.rec is not None:
+            self._log(frame, left, right, result, ev, g, T_world_rig)
+        return True
+
+    def _run_alignment(self, left, right, g, calib, raw_right, rectifier):
+        try:
+            al = check_vertical_alignment(left, right, g, self.settings.stereo)
+        except ValueError as exc:
+            self.counters.error(f"vertical alignment check failed: {exc}")
+            return left, right
+        self.last_alignment = al
+        tol = self.settings.stereo.alignment.tolerance_px
+        self.metrics["vertical_residual_px"] = al.offset_px if al.ok else float("nan")
+        self.metrics["alignment_matches"] = al.used
+        if al.differs_from(0.0, tol):
+            with self._lock:
+                self.vertical_correction_px += al.offset_px
+                total = calib.vertical_shift_px + self.vertical_correction_px
+            log.info(
+                "vertical alignment: residual %.2f rows; right image now shifted %.2f rows "
+                "(calibration says %.2f)",
+                al.offset_px,
+                total,
+                calib.vertical_shift_px,
+            )
+            right = Rectifier(rectifier.maps, rectifier.size, total).rectify_right(raw_right)
+        self.metrics["vertical_shift_px"] = calib.vertical_shift_px + self.vertical_correction_px
+        if self.rec is not None:
+            rec = self.rec
+            import rerun as rr
+
+            rec.log("stats/stereo/vertical_offsets", rr.BarChart(al.histogram.astype(np.float64)))
+            recording.log_stat(
+                rec, "stereo", "vertical_shift_px", self.metrics["vertical_shift_px"]
+            )
+        return left, right
+
+    def _on_check_alignment(self, _request: status_pb2.Empty) -> status_pb2.NodeStatus:
+        pair = self._last_pair
+        with self._lock:
+            calib = self.calibration
+        if pair is None or calib is None:
+            raise bus.RpcError("not_ready", "no frame has been processed yet")
+        al = check_vertical_alignment(pair[0], pair[1], calib.geometry, self.settings.stereo)
+        self.last_alignment = al
+        self._align_requested.set()  # the next frame applies it
+        status = self.status_message()
+        status.metrics["vertical_residual_px"] = al.offset_px if al.ok else float("nan")
+        status.metrics["alignment_matches"] = float(al.used)
+        return status
+
+    # rerun
+    def _log(self, frame, left, right, result: MatchResult, ev: Evidence3D, g, T_world_rig):
+        import rerun as rr
+
+        rec = self.rec
+        recording.set_time(rec, frame["stamp_ns"], frame["frame_index"])
+        recording.log_pose(rec, "world/rig", T_world_rig)
+        recording.log_pose(rec, "world/rig/left", g.rig_left)
+        T_rig_right = g.rig_left @ _translation(g.baseline_m)
+        recording.log_pose(rec, "world/rig/right", T_rig_right)
+        for side, img in (("left", left), ("right", right)):
+            rec.log(
+                f"world/rig/{side}",
+                rr.Pinhole(
+                    focal_length=[g.fx, g.fy],
+                    principal_point=[g.cx, g.cy],
+                    resolution=[g.width, g.height],
+                ),
+            )
+            rec.log(f"world/rig/{side}/image", rr.Image(_to_u8(img)))
+        for side, src in (("left", 0), ("right", RIGHT)):
+            sel = result.feat_source == src
+            if not sel.any():
+                rec.log(f"world/rig/{side}/features", rr.Clear(recursive=False))
+                continue
+            strong = result.feat_strong[sel]
+            colours = np.where(strong[:, None], [[255, 40, 40]], [[255, 220, 0]]).astype(np.uint8)
+            rec.log(
+                f"world/rig/{side}/features",
+                rr.Points2D(
+                    result.feat_px[sel] + 0.5,
+                    colors=colours,
+                    radii=np.where(strong, 2.5, 1.2),
+                ),
+            )
+        if len(ev):
+            rec.log(
+                "world/evidence",
+                rr.Points3D(ev.endpoints, colors=_weight_colours(ev.weight), radii=0.01),
+            )
+        self._log_curves(rec, result)
+        for name in ("features", "matched_features", "hypotheses", "match_ms", "stereo_ms"):
+            recording.log_stat(rec, "stereo", name, self.metrics[name])
+
+    def _log_curves(self, rec, result: MatchResult):
+        import rerun as rr
+
+        n = self.settings.rerun_curves
+        if n <= 0 or result.curves is None or result.n_features == 0:
+            return
+        counts = np.bincount(result.feature_id.astype(np.int64), minlength=result.n_features)
+        # the most ambiguous features (most hypotheses), then the strongest
+        order = np.lexsort((-result.feat_strength, -counts))[:n]
+        disparities = np.arange(result.d_range[0], result.d_range[1] + 1, dtype=np.float64)
+        for slot, f in enumerate(order):
+            curve = result.curves[f].astype(np.float64)
+            ok = np.isfinite(curve)
+            base = f"stats/stereo/curve_{slot}"
+            strips = _runs(disparities, -curve, ok)
+            rec.log(f"{base}/match", rr.LineStrips2D(strips, colors=[[200, 200, 200]]))
+            rows = result.feature_id == f
+            d, w = result.disparity[rows], result.weight[rows]
+            m = result.measure[rows]
+            labels = [f"d={di:.1f} p={wi:.2f}" for di, wi in zip(d, w, strict=True)]
+            rec.log(
+                f"{base}/peaks",
+                rr.Points2D(np.stack([d, -m], axis=1), labels=labels, colors=_weight_colours(w)),
+            )
+            prob = np.zeros(disparities.size)
+            idx = np.clip(np.round(d - result.d_range[0]).astype(np.int64), 0, prob.size - 1)
+            prob[idx] = w
+            rec.log(f"{base}/probability", rr.BarChart(prob))
+
+
+def _translation(x: float) -> np.ndarray:
+    T = np.eye(4)
+    T[0, 3] = x
+    return T
+
+
+def _to_u8(img: np.ndarray) -> np.ndarray:
+    return np.clip(np.nan_to_num(img, nan=0.0), 0, 255).astype(np.uint8)
+
+
+def _weight_colours(w: np.ndarray) -> np.ndarray:
+    """Weight 0 -> dark blue, 1 -> yellow (a short viridis-like ramp)."""
+    stops = np.array([[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]])
+    t = np.clip(np.asarray(w, np.float64), 0, 1) * (len(stops) - 1)
+    i = np.minimum(t.astype(np.int64), len(stops) - 2)
+    f = (t - i)[:, None]
+    return (stops[i] * (1 - f) + stops[i + 1] * f).astype(np.uint8)
+
+
+def _runs(x: np.ndarray, y: np.ndarray, ok: np.ndarray) -> list[np.ndarray]:
+    """Contiguous valid stretches of a curve as line strips (gaps: pre-rejected positions)."""
+    strips = []
+    start = None
+    for i, good in enumerate(np.append(ok, False)):
+        if good and start is None:
+            start = i
+        elif not good and start is not None:
+            strips.append(np.stack([x[start:i], y[start:i]], axis=1))
+            start = None
+    return strips

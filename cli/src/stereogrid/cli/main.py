@@ -120,16 +120,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_status(args: argparse.Namespace) -> int:
     from stereogrid.cli.common import bus_config
     from stereogrid.runtime import keys
-    from stereogrid.runtime.bus import alive_keys, fetch_latest, open_session
+    from stereogrid.runtime.bus import alive_keys, fetch_all, open_session
     from stereogrid.v1 import status_pb2
 
     with open_session(bus_config(args)) as session:
         time.sleep(0.3)
         alive = alive_keys(session, keys.liveliness_all(args.robot or "*"), timeout=args.timeout)
-        statuses = fetch_latest(
+        statuses = fetch_all(
             session, keys.status_all(args.robot or "*"), status_pb2.NodeStatus, timeout=args.timeout
         )
-    by_node = {(s.service, s.node_id): s for s in statuses.values()}
+    by_node = {(s.service, s.node_id): s for _, s in statuses}
     if not alive:
         print("no live stereogrid services found")
         return 1

@@ -203,6 +203,17 @@ class Publisher(Generic[M]):
     def has_subscribers(self) -> bool:
         return bool(self._publisher.matching_status)
 
+    def wait_for_subscribers(self, timeout: float = 5.0, settle: float = 0.05) -> bool:
+        """Wait until a subscriber matches. zenoh reports the match slightly before its routes
+        carry data (measured here: most puts right after the match were lost), hence `settle`."""
+        deadline = time.monotonic() + timeout
+        while not self._publisher.matching_status:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.005)
+        time.sleep(settle)
+        return True
+
     def close(self) -> None:
         self._publisher.undeclare()
 
@@ -456,22 +467,38 @@ class Latched(Generic[M]):
         self._publisher.close()
 
 
-def fetch_latest(
+def fetch_all(
     session: zenoh.Session, key_expr: str, message_cls: type[M], *, timeout: float = 2.0
-) -> dict[str, M]:
-    """The latched values on key_expr, by key (invalid replies are skipped with a warning)."""
-    found: dict[str, M] = {}
-    for reply in session.get(key_expr, timeout=timeout):
+) -> list[tuple[str, M]]:
+    """Every latched value on key_expr as (key, message); several nodes may answer on one key."""
+    found: list[tuple[str, M]] = []
+    replies = session.get(
+        key_expr,
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+        timeout=timeout,
+    )
+    for reply in replies:
         if reply.ok is None:
             continue
         _, schema = split_encoding(reply.ok.encoding)
         try:
-            found[str(reply.ok.key_expr)] = codec.decode(
-                message_cls, reply.ok.payload.to_bytes(), schema
+            found.append(
+                (
+                    str(reply.ok.key_expr),
+                    codec.decode(message_cls, reply.ok.payload.to_bytes(), schema),
+                )
             )
         except MessageError as exc:
             log.warning("latched value on %s rejected: %s", reply.ok.key_expr, exc)
     return found
+
+
+def fetch_latest(
+    session: zenoh.Session, key_expr: str, message_cls: type[M], *, timeout: float = 2.0
+) -> dict[str, M]:
+    """The latched value on each key matching key_expr (invalid replies are skipped with a warning)."""
+    return dict(fetch_all(session, key_expr, message_cls, timeout=timeout))
 
 
 def alive_keys(session: zenoh.Session, key_expr: str, *, timeout: float = 1.0) -> list[str]:

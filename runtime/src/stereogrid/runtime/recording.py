@@ -117,3 +117,15 @@ def rerun_cli() -> str:
     if found is None:
         raise FileNotFoundError("the rerun command (from rerun-sdk) is not installed")
     return found
+
+
+def rrd_contents(path: Path) -> tuple[set[str], set[str]]:
+    """(recording ids, entity paths) held by an .rrd file, read with `rerun rrd print`."""
+    import re
+
+    out = subprocess.run(
+        [rerun_cli(), "rrd", "print", str(path)], capture_output=True, text=True, check=True
+    )
+    ids = set(re.findall(r'Recording,\s*"([^"]+)"', out.stdout))
+    paths = set(re.findall(r" - (/\S+) - ", out.stdout))
+    return ids, paths

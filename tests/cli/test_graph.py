@@ -1,0 +1,144 @@
+"""Deploy graphs: validation, and `stereogrid run` supervising real processes on a real bus."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from stereogrid.runtime import bus, graph, keys
+from stereogrid.v1 import status_pb2
+from tests.conftest import REPO, wait_until
+
+STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
+
+
+def test_the_shipped_local_graph_validates():
+    result = subprocess.run(
+        [STEREOGRID, "validate", str(REPO / "deploy" / "local.json5")],
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stdout
+    assert "every input has a producer" in result.stdout
+
+
+def write_graph(tmp_path: Path, services: list[dict], router: str = "") -> Path:
+    path = tmp_path / "graph.json5"
+    path.write_text(
+        json.dumps(
+            {"name": "t", "robot": "robot1", "zenoh": {"router": router}, "services": services}
+        )
+    )
+    return path
+
+
+def test_validate_finds_missing_producers_and_type_mismatches(tmp_path):
+    path = write_graph(
+        tmp_path,
+        [
+            {"id": "camera", "command": "true", "outputs": {"frames": "StereoFrame"}},
+            {
+                "id": "stereo",
+                "command": "true",
+                "inputs": {"camera/frames": "StereoEvidence", "calib/current": "StereoCalibration"},
+            },
+            {"id": "grid", "command": "true", "inputs": {"stereo/evidence": "StereoEvidence"}},
+        ],
+    )
+    problems = graph.validate(graph.load(path))
+    assert any(
+        "expects stereogrid.v1.StereoEvidence, but camera produces stereogrid.v1.StereoFrame" in p
+        for p in problems
+    )
+    assert any("names service 'calib', which is not in the graph" in p for p in problems)
+    assert any("stereo does not produce 'evidence'" in p for p in problems)
+    result = subprocess.run([STEREOGRID, "validate", str(path)], capture_output=True, text=True)
+    assert result.returncode == 1 and "problem:" in result.stdout
+
+
+def test_load_rejects_unknown_types_and_bad_ids(tmp_path):
+    with pytest.raises(graph.GraphError, match="unknown message type 'Fram'"):
+        graph.load(
+            write_graph(
+                tmp_path, [{"id": "camera", "command": "true", "outputs": {"frames": "Fram"}}]
+            )
+        )
+    with pytest.raises(graph.GraphError, match="snake_case"):
+        graph.load(write_graph(tmp_path, [{"id": "Camera", "command": "true"}]))
+
+
+def test_run_restarts_a_killed_child_and_shuts_down_cleanly(tmp_path):
+    port = bus.free_port()
+    run_dir = tmp_path / "run"
+    path = write_graph(
+        tmp_path,
+        [
+            {
+                "id": "rec_a",
+                "command": ["stereogrid", "record", str(tmp_path / "a.mcap")],
+                "inputs": {"*/*": "*"},
+            },
+            {
+                "id": "rec_b",
+                "command": ["stereogrid", "record", str(tmp_path / "b.mcap")],
+                "inputs": {"*/*": "*"},
+            },
+        ],
+        router=f"tcp/127.0.0.1:{port}",
+    )
+    runner = subprocess.Popen(
+        [STEREOGRID, "run", str(path), "--run-dir", str(run_dir)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    client = bus.open_session(bus.loopback(port, listen=False))
+    try:
+        alive = lambda: bus.alive_keys(client, keys.liveliness_all("robot1"), timeout=0.3)  # noqa: E731
+        both = {
+            keys.liveliness("robot1", "recorder", "rec_a"),
+            keys.liveliness("robot1", "recorder", "rec_b"),
+        }
+        wait_until(lambda: both <= set(alive()), timeout=30)
+        pids = json.loads((run_dir / "pids.json").read_text())
+        os.kill(pids["rec_a"]["pid"], signal.SIGKILL)
+        restarted = lambda: (
+            json.loads((run_dir / "pids.json").read_text())["rec_a"]["restarts"] == 1
+        )  # noqa: E731
+        wait_until(restarted, timeout=20)
+        new_pid = json.loads((run_dir / "pids.json").read_text())["rec_a"]["pid"]
+        assert new_pid != pids["rec_a"]["pid"]
+        wait_until(lambda: both <= set(alive()), timeout=30)
+
+        # `stereogrid status` lists both with their last NodeStatus.
+        status = subprocess.run(
+            [STEREOGRID, "status", "--connect", f"tcp/127.0.0.1:{port}", "--robot", "robot1"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+        assert status.returncode == 0, status.stdout + status.stderr
+        rows = [line for line in status.stdout.splitlines() if "rec_a" in line or "rec_b" in line]
+        assert len(rows) == 2 and all(" running " in row for row in rows), status.stdout
+        statuses = bus.fetch_all(
+            client, keys.status_all("robot1"), status_pb2.NodeStatus, timeout=1
+        )
+        assert sorted(s.node_id for _, s in statuses) == ["rec_a", "rec_b"]
+    finally:
+        runner.send_signal(signal.SIGINT)
+        out, err = runner.communicate(timeout=30)
+        client.close()
+    assert runner.returncode == 0, err
+    assert "rec_a exit 0" in out and "rec_b exit 0" in out
+    assert "restarting" in err
+    for pid in json.loads((run_dir / "pids.json").read_text()).values():
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid["pid"], 0)
+    time.sleep(0.1)

@@ -1,0 +1,198 @@
+"""The recorder on a real bus and real MCAP files: record, replay byte for byte, survive SIGKILL."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from stereogrid.runtime import bus, keys, recording
+from stereogrid.runtime.mcap_log import read_bus_log
+from tests.conftest import REPO, wait_until
+from tests.recorder.publisher_process import expected_messages
+
+STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
+
+
+def start_recorder(port: int, path: Path, flush: float = 1.0) -> subprocess.Popen:
+    proc = subprocess.Popen(
+        [
+            STEREOGRID,
+            "record",
+            str(path),
+            "--listen",
+            f"tcp/127.0.0.1:{port}",
+            "--mode",
+            "peer",
+            "--flush-period",
+            str(flush),
+            "--robot",
+            "robot1",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    with bus.open_session(bus.loopback(port, listen=False)) as probe:
+        wait_until(
+            lambda: bus.alive_keys(probe, keys.liveliness_all("robot1"), timeout=0.3), timeout=20
+        )
+    return proc
+
+
+def publish_from_another_process(port: int, n: int, period: float = 0.002) -> None:
+    subprocess.run(
+        [
+            sys.executable,
+            str(REPO / "tests" / "recorder" / "publisher_process.py"),
+            str(port),
+            str(n),
+            str(period),
+        ],
+        check=True,
+        timeout=60,
+        cwd=REPO,
+    )
+
+
+def recorded(path: Path, prefix: str = "sg/@v1/robot1/") -> list:
+    # The recorder also records NodeStatus; keep the test's own keys.
+    return [m for m in read_bus_log(path) if m.key.startswith(prefix) and "/recorder/" not in m.key]
+
+
+def test_record_then_replay_byte_for_byte(tmp_path, bus_port):
+    path = tmp_path / "bus.mcap"
+    n = 30
+    rec = start_recorder(bus_port, path)
+    publish_from_another_process(bus_port, n)
+    rec.send_signal(signal.SIGTERM)
+    assert rec.wait(15) == 0
+    expected = expected_messages(n)
+    got = recorded(path)
+    assert [(m.key, m.payload) for m in got] == [(k, p) for k, _, p in expected]
+    assert [m.schema for m in got] == [c.DESCRIPTOR.full_name for _, c, _ in expected]
+    assert all(m.publish_time_ns > 0 and m.log_time_ns >= m.publish_time_ns - 10**9 for m in got)
+
+    # Replay into a fresh listener and compare what arrives.
+    port2 = bus.free_port()
+    received = []
+    with bus.open_session(bus.loopback(port2, listen=True)) as listener:
+        sub = bus.RawSubscriber(
+            listener,
+            "sg/@v1/robot1/*/*",
+            lambda s: received.append(
+                (str(s.key_expr), s.payload.to_bytes(), bus.split_encoding(s.encoding)[1])
+            ),
+        )
+        subprocess.run(
+            [
+                STEREOGRID,
+                "replay",
+                str(path),
+                "--fast",
+                "--connect",
+                f"tcp/127.0.0.1:{port2}",
+                "--keys",
+                "sg/@v1/robot1/test/**",
+                "--wait",
+                "1.0",
+            ],
+            check=True,
+            timeout=60,
+        )
+        subprocess.run(
+            [
+                STEREOGRID,
+                "replay",
+                str(path),
+                "--fast",
+                "--connect",
+                f"tcp/127.0.0.1:{port2}",
+                "--keys",
+                "sg/@v1/robot1/camera/**",
+                "--wait",
+                "1.0",
+            ],
+            check=True,
+            timeout=60,
+        )
+        wait_until(lambda: len(received) == n, timeout=10)
+        sub.close()
+    by_key = {}
+    for key, payload, schema in received:
+        by_key.setdefault(key, []).append((payload, schema))
+    for key in {k for k, _, _ in expected}:
+        assert by_key[key] == [(p, c.DESCRIPTOR.full_name) for k, c, p in expected if k == key]
+
+
+def test_replay_keeps_the_recorded_spacing(tmp_path, bus_port):
+    path = tmp_path / "bus.mcap"
+    rec = start_recorder(bus_port, path)
+    publish_from_another_process(bus_port, 6, period=0.2)
+    rec.send_signal(signal.SIGTERM)
+    assert rec.wait(15) == 0
+    span = lambda ts: (max(ts) - min(ts)) * 1e-9  # noqa: E731
+    recorded_span = span([m.log_time_ns for m in recorded(path)])
+    assert recorded_span > 0.9
+    port2 = bus.free_port()
+    arrivals = []
+    with bus.open_session(bus.loopback(port2, listen=True)) as listener:
+        bus.RawSubscriber(
+            listener, "sg/@v1/robot1/test/*", lambda s: arrivals.append(time.monotonic_ns())
+        )
+        subprocess.run(
+            [
+                STEREOGRID,
+                "replay",
+                str(path),
+                "--rate",
+                "2",
+                "--connect",
+                f"tcp/127.0.0.1:{port2}",
+                "--keys",
+                "sg/@v1/robot1/test/*",
+                "--wait",
+                "1.0",
+            ],
+            check=True,
+            timeout=60,
+        )
+        wait_until(lambda: len(arrivals) == 4, timeout=5)
+    # The test keys' messages spanned frames 1..5 of the recording: at rate 2 they take half as long.
+    test_span = span([m.log_time_ns for m in recorded(path) if "/test/" in m.key])
+    assert span(arrivals) == pytest.approx(test_span / 2, abs=0.12)
+
+
+def test_sigkill_leaves_a_readable_prefix(tmp_path, bus_port):
+    path = tmp_path / "killed.mcap"
+    rec = start_recorder(bus_port, path, flush=0.2)
+    publish_from_another_process(bus_port, 12)
+    time.sleep(1.0)  # several flush periods
+    rec.send_signal(signal.SIGKILL)
+    rec.wait(10)
+    got = recorded(path)
+    assert [m.payload for m in got] == [p for _, _, p in expected_messages(12)]
+
+
+def test_files_pass_rerun_mcap_check_and_convert(tmp_path, bus_port):
+    path = tmp_path / "bus.mcap"
+    rec = start_recorder(bus_port, path)
+    publish_from_another_process(bus_port, 9)
+    rec.send_signal(signal.SIGTERM)
+    assert rec.wait(15) == 0
+    check = subprocess.run(
+        [recording.rerun_cli(), "mcap", "check", str(path)], capture_output=True, text=True
+    )
+    assert check.returncode == 0, check.stderr
+    assert "PROBLEM" not in check.stdout and "sg/@v1/robot1/camera/frames" in check.stdout
+    rrd = tmp_path / "bus.rrd"
+    convert = subprocess.run(
+        [recording.rerun_cli(), "mcap", "convert", str(path), "-o", str(rrd)],
+        capture_output=True,
+        text=True,
+    )
+    assert convert.returncode == 0, convert.stderr
+    assert recording.verify_rrd(rrd).returncode == 0

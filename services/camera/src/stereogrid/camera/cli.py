@@ -1,0 +1,286 @@
+"""The camera service's commands: `stereogrid sim`, `stereogrid camera`, `bench sim`, `eval sim`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def _progress(done: int, total: int, label: str = "", width: int = 30) -> None:
+    filled = int(width * done / max(total, 1))
+    bar = "#" * filled + "-" * (width - filled)
+    sys.stderr.write(f"\r{label} [{bar}] {done}/{total}")
+    if done >= total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def _sim_options(args) -> dict:
+    opts = {}
+    for name in ("width", "height", "frames"):
+        v = getattr(args, name, None)
+        if v:
+            opts[name] = v
+    if getattr(args, "vertical_shift", 0.0):
+        opts["vertical_shift_px"] = args.vertical_shift
+    if getattr(args, "fisheye", ""):
+        opts["fisheye"] = args.fisheye
+        if args.fisheye_hfov:
+            opts["fisheye_hfov_deg"] = args.fisheye_hfov
+    if getattr(args, "noise", None) is not None:
+        opts["noise_sigma"] = args.noise
+    return opts
+
+
+# ----------------------------------------------------------------------- stereogrid sim
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from stereogrid.camera import open_source, write_folder
+    from stereogrid.runtime.config import write_resolved
+
+    src = open_source(f"sim:{args.scene}", seed=args.seed, **_sim_options(args))
+    out = Path(args.out)
+    t0 = time.perf_counter()
+    write_folder(
+        src,
+        out,
+        progress=None if args.quiet else lambda d, n: _progress(d, n, f"rendering {src.name}"),
+    )
+    render_s = time.perf_counter() - t0
+    result = {
+        "scene": args.scene,
+        "seed": args.seed,
+        "frames": len(src),
+        "out": str(out),
+        "render_s": render_s,
+    }
+    if args.grid_cell > 0:
+        scene = src.scene
+        lo, hi = scene.bounds
+        dims = np.ceil((hi - lo) / args.grid_cell).astype(int)
+        t1 = time.perf_counter()
+        occ, free, vis = scene.ground_truth_grid(lo, args.grid_cell, dims)
+        np.savez_compressed(
+            out / "truth_grid.npz",
+            occupied=occ,
+            free=free,
+            visible=vis,
+            origin=lo,
+            cell_size=args.grid_cell,
+            dims=dims,
+        )
+        result.update(
+            grid_dims=[int(d) for d in dims],
+            grid_occupied=int(occ.sum()),
+            grid_occupied_visible=int((occ & vis).sum()),
+            grid_free=int(free.sum()),
+            grid_unknown=int((~vis).sum()),
+            grid_s=time.perf_counter() - t1,
+        )
+    if args.rerun:
+        from stereogrid.camera.node import log_pair, log_truth_grid
+        from stereogrid.cli.common import node_config
+        from stereogrid.runtime import recording
+
+        rec = recording.open_recording(
+            node_config(argparse.Namespace(**{**_bus_defaults(), "rerun": args.rerun})).rerun
+        )
+        for pair in src:
+            log_pair(rec, src.rig, pair)
+        if args.grid_cell > 0:
+            log_truth_grid(
+                rec, src.scene.cell_centers_of(occ & vis, lo, args.grid_cell), args.grid_cell
+            )
+        if rec is not None:
+            rec.flush()
+            rec.disconnect()
+    write_resolved({"sim": src.config, "result": result}, out / "sim_config.json")
+    print(json.dumps(result, sort_keys=True))
+    return 0
+
+
+def _bus_defaults() -> dict:
+    return {
+        "zenoh": None,
+        "mode": None,
+        "listen": None,
+        "connect": None,
+        "multicast": False,
+        "robot": None,
+        "resolved_config": None,
+    }
+
+
+# ----------------------------------------------------------------------- stereogrid camera
+
+
+def _cmd_camera(args: argparse.Namespace) -> int:
+    from stereogrid.camera.node import CameraConfig, CameraNode
+    from stereogrid.cli.common import node_config
+    from stereogrid.runtime.config import resolve
+
+    overrides = list(args.set)
+    for name, value in (
+        ("source", args.source),
+        ("seed", args.seed),
+        ("rate_hz", args.rate),
+        ("count", args.count),
+        ("start", args.start),
+        ("width", args.width),
+    ):
+        if value is not None:
+            overrides.insert(0, f"{name}={json.dumps(value)}")
+    if args.loop:
+        overrides.insert(0, "loop=true")
+    if args.hold:
+        overrides.insert(0, "exit_at_end=false")
+    camera = resolve(CameraConfig(), args.config, overrides)
+    return CameraNode(node_config(args), camera).run()
+
+
+# ----------------------------------------------------------------------- bench / eval
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from stereogrid.camera import SimSource
+    from stereogrid.camera.evaluate import sgbm_disparity
+    from stereogrid.cli.common import print_json
+
+    # compile (or load cached) kernels on a tiny render first
+    SimSource(scene="office", width=32, height=24, frames=1)[0]
+    src = SimSource(scene="office", seed=args.seed, width=args.width, height=args.height)
+    times = []
+    for _ in range(args.repeat):
+        t = time.perf_counter()
+        pair = src.render_pair(0)
+        times.append(time.perf_counter() - t)
+    pair_s = min(times)
+    t = time.perf_counter()
+    sgbm_disparity(pair.left, pair.right)
+    sgbm_s = time.perf_counter() - t
+    t = time.perf_counter()
+    office = SimSource(scene="office", seed=args.seed, width=args.width, height=args.height)
+    frames = [office[i] for i in range(len(office))]
+    total_s = time.perf_counter() - t
+    result = {
+        "pair_render_s": pair_s,
+        "office_total_s": total_s,
+        "office_frames": len(frames),
+        "width": args.width,
+        "height": args.height,
+        "peer": "opencv_sgbm_pair_s",
+        "opencv_sgbm_pair_s": sgbm_s,
+        "render_over_sgbm": pair_s / sgbm_s if sgbm_s > 0 else None,
+        "pair_render_budget_s": 0.5,
+        "office_total_budget_s": 15.0,
+    }
+    if args.grid:
+        lo = office.scene.bounds[0]
+        t = time.perf_counter()
+        office.scene.ground_truth_grid(lo, 6.0 / 256, (256, 256, 64))
+        result["truth_grid_256x256x64_s"] = time.perf_counter() - t
+    if not args.json:
+        for k, v in result.items():
+            print(f"{k:28} {v}")
+    print_json(result)
+    return 0
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from stereogrid.camera import SimSource
+    from stereogrid.camera.evaluate import evaluate_sgbm
+    from stereogrid.cli.common import print_json
+
+    src = SimSource(scene=args.scene, seed=args.seed, width=args.width, height=args.height)
+    frames = range(len(src)) if not args.frames else range(min(args.frames, len(src)))
+    result = evaluate_sgbm(src, frames)
+    result.update(scene=args.scene, seed=args.seed, width=args.width, height=args.height)
+    if not args.json:
+        for k, v in result.items():
+            print(f"{k:28} {v}")
+    print_json(result)
+    return 0
+
+
+# ----------------------------------------------------------------------- registration
+
+
+def register(commands, bench, evals) -> None:
+    from stereogrid.camera.sim import SCENES
+    from stereogrid.cli.common import add_json_arg, add_node_args
+
+    p = commands.add_parser(
+        "sim", help="render a synthetic scene with exact ground truth to a folder"
+    )
+    p.add_argument("scene", nargs="?", default="office", choices=SCENES)
+    p.add_argument("--out", default="out/sim", help="output folder (the folder:PATH format)")
+    p.add_argument("--seed", type=int, default=0, help="textures, placement errors, noise")
+    p.add_argument("--width", type=int, default=0)
+    p.add_argument("--height", type=int, default=0)
+    p.add_argument("--frames", type=int, default=0, help="number of poses (0: all of the scene's)")
+    p.add_argument(
+        "--vertical-shift", type=float, default=0.0, help="right image this many rows lower"
+    )
+    p.add_argument("--fisheye", choices=["", "equidistant", "polynomial"], default="")
+    p.add_argument("--fisheye-hfov", type=float, default=0.0)
+    p.add_argument("--noise", type=float, default=None, help="grey-level noise sigma")
+    p.add_argument(
+        "--grid-cell",
+        type=float,
+        default=0.0,
+        help="also write truth_grid.npz at this cell size (m)",
+    )
+    p.add_argument("--rerun", metavar="SINK", help="off, file:PATH.rrd or grpc:URL")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=_cmd_sim)
+
+    p = commands.add_parser(
+        "camera", help="run the camera node: StereoFrames and a latched calibration"
+    )
+    p.add_argument(
+        "--source",
+        default=None,
+        help="e.g. sim:office, kitti:PATH, folder:PATH (data:NAME = shared data)",
+    )
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument(
+        "--rate",
+        type=float,
+        default=None,
+        help="frames per second (0: as fast as subscribers keep up)",
+    )
+    p.add_argument("--count", type=int, default=None, help="frames to publish (0: all)")
+    p.add_argument("--start", type=int, default=None)
+    p.add_argument("--width", type=int, default=None, help="sim image width")
+    p.add_argument("--loop", action="store_true", help="start again at the end")
+    p.add_argument(
+        "--hold", action="store_true", help="keep serving the calibration after the last frame"
+    )
+    add_node_args(p)
+    p.set_defaults(func=_cmd_camera)
+
+    p = bench.add_parser("sim", help="render speed: one 640×480 pair and the 20-pair office")
+    add_json_arg(p)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--grid", action="store_true", help="also time the 256×256×64 ground-truth grid")
+    p.set_defaults(func=_cmd_bench)
+
+    p = evals.add_parser("sim", help="OpenCV SGBM against the office's exact disparity")
+    add_json_arg(p)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--scene", default="office", choices=[s for s in SCENES if s != "office_fisheye"]
+    )
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--frames", type=int, default=0, help="frames to score (0: all)")
+    p.set_defaults(func=_cmd_eval)

@@ -1,0 +1,396 @@
+"""camera node: publishes StereoFrames from any source (sim or dataset) on
+sg/@v1/{robot}/camera/frames, and the source's StereoCalibration, latched, on
+sg/@v1/{robot}/camera/calibration (a late joiner fetches it with bus.fetch_latest).
+
+rate_hz > 0 paces the frames; rate_hz = 0 publishes as fast as the slowest subscriber keeps up
+(congestion control BLOCK: a full transport queue holds the publisher back).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from stereogrid.camera.lens import CameraModel
+from stereogrid.camera.rig import StereoPair, StereoRig
+from stereogrid.camera.sources import open_source
+from stereogrid.runtime import bus, codec, recording
+from stereogrid.runtime.node import Node, NodeConfig
+from stereogrid.v1 import calibration_pb2, geometry_pb2, stereo_frame_pb2
+
+log = logging.getLogger("stereogrid.camera")
+
+
+@dataclass
+class CameraConfig:
+    source: str = "sim:office"
+    seed: int = 0
+    rate_hz: float = 2.0  # 0: as fast as the slowest subscriber keeps up
+    loop: bool = False
+    start: int = 0
+    count: int = 0  # frames to publish (0: to the end of the source)
+    # Before the first frame, wait up to this long for a subscriber (0: do not wait).
+    wait_for_subscriber_s: float = 5.0
+    exit_at_end: bool = (
+        True  # stop the node when the source is done (else keep serving calibration)
+    )
+    # sim only: image size (0 = the scene's default)
+    width: int = 0
+    height: int = 0
+    # rerun: log the ground-truth occupied cells of a sim scene once, at this cell size (0: off)
+    truth_grid_cell_m: float = 0.0
+
+
+# ----------------------------------------------------------------------- calibration messages
+
+
+def _model_msg(m: CameraModel) -> calibration_pb2.CameraModel:
+    msg = calibration_pb2.CameraModel(
+        width=m.width, height=m.height, fx=m.fx, fy=m.fy, cx=m.cx, cy=m.cy, skew=m.skew
+    )
+    if m.model == "radtan":
+        msg.radial_tangential.coefficients.extend(m.params)
+    elif m.model == "equidistant":
+        k1, k2, k3, k4 = m.params
+        msg.kannala_brandt.CopyFrom(calibration_pb2.KannalaBrandt(k1=k1, k2=k2, k3=k3, k4=k4))
+    elif m.model == "flatfish":
+        msg.flatfish.CopyFrom(
+            calibration_pb2.FlatfishRadial(
+                axis_x_px=m.cx,
+                axis_y_px=m.cy,
+                aspect=m.fy / m.fx,
+                coefficients=list(m.params),
+                roll_rad=m.roll,
+            )
+        )
+    return msg
+
+
+def _model_from_msg(msg: calibration_pb2.CameraModel) -> CameraModel:
+    kind = msg.WhichOneof("distortion")
+    common = dict(
+        width=msg.width,
+        height=msg.height,
+        fx=msg.fx,
+        fy=msg.fy,
+        cx=msg.cx,
+        cy=msg.cy,
+        skew=msg.skew,
+    )
+    if kind == "radial_tangential":
+        return CameraModel(
+            **common, model="radtan", params=tuple(msg.radial_tangential.coefficients)
+        )
+    if kind == "kannala_brandt":
+        k = msg.kannala_brandt
+        return CameraModel(
+            **common,
+            model="equidistant",
+            params=(k.k1, k.k2, k.k3, k.k4),
+            max_angle_rad=math.radians(100),
+        )
+    if kind == "flatfish":
+        f = msg.flatfish
+        return CameraModel(
+            **common, model="flatfish", params=tuple(f.coefficients), roll=f.roll_rad
+        )
+    if kind is not None:
+        raise codec.MessageError(f"camera model with {kind} distortion is not supported here")
+    return CameraModel(**common)
+
+
+def rig_to_calibration(rig: StereoRig, header=None) -> calibration_pb2.StereoCalibration:
+    """The rig as a StereoCalibration message (rectified geometry, raw models when raw)."""
+    msg = calibration_pb2.StereoCalibration(
+        calibration_id=rig.calibration_id,
+        rig_id=rig.rig_id,
+        baseline_m=rig.baseline_m if math.isfinite(rig.baseline_m) else 0.0,
+        vertical_shift_px=rig.vertical_shift_px,
+        method=rig.method or "import",
+    )
+    if header is not None:
+        msg.header.CopyFrom(header)
+    fx = rig.fx if math.isfinite(rig.fx) else 0.0
+    fy = rig.fy if math.isfinite(rig.fy) else 0.0
+    msg.rectified.CopyFrom(
+        calibration_pb2.RectifiedGeometry(
+            width=rig.width,
+            height=rig.height,
+            fx=fx,
+            fy=fy,
+            cx=rig.cx,
+            cy=rig.cy,
+            hfov_deg=rig.hfov_deg if math.isfinite(rig.fx) else 0.0,
+        )
+    )
+    msg.t_rig_left.CopyFrom(codec.matrix_to_transform(rig.T_rig_left))
+    if rig.rectified:
+        cam = calibration_pb2.CameraModel(
+            width=rig.width, height=rig.height, fx=fx, fy=fy, cx=rig.cx, cy=rig.cy
+        )
+        msg.left.CopyFrom(cam)
+        right = calibration_pb2.CameraModel()
+        right.CopyFrom(cam)
+        right.cy = rig.cy + rig.vertical_shift_px
+        msg.right.CopyFrom(right)
+        T_lr = np.eye(4)
+        T_lr[0, 3] = rig.baseline_m if math.isfinite(rig.baseline_m) else 0.0
+        msg.t_left_right.CopyFrom(codec.matrix_to_transform(T_lr))
+        for field in (msg.rectified.r_rectleft_left, msg.rectified.r_rectright_right):
+            field.CopyFrom(geometry_pb2.Quaternion(w=1.0))
+    else:
+        msg.left.CopyFrom(_model_msg(rig.left_model))
+        msg.right.CopyFrom(_model_msg(rig.right_model))
+        msg.t_left_right.CopyFrom(codec.matrix_to_transform(rig.T_left_right))
+        for field, R in (
+            (msg.rectified.r_rectleft_left, rig.R_rect_left),
+            (msg.rectified.r_rectright_right, rig.R_rect_right),
+        ):
+            q = codec.rotation_to_quaternion(R)
+            field.CopyFrom(geometry_pb2.Quaternion(w=q[0], x=q[1], y=q[2], z=q[3]))
+    return msg
+
+
+def calibration_to_rig(msg: calibration_pb2.StereoCalibration) -> StereoRig:
+    """A StereoRig from a StereoCalibration message (raises codec.MessageError when it is unusable)."""
+    r = msg.rectified
+    if r.width == 0 or r.height == 0:
+        raise codec.MessageError("calibration: rectified geometry has no size")
+    nan = float("nan")
+    common = dict(
+        width=r.width,
+        height=r.height,
+        fx=r.fx or nan,
+        fy=r.fy or nan,
+        cx=r.cx,
+        cy=r.cy,
+        baseline_m=msg.baseline_m or nan,
+        T_rig_left=codec.transform_to_matrix(msg.t_rig_left, name="t_rig_left"),
+        vertical_shift_px=msg.vertical_shift_px,
+        rig_id=msg.rig_id,
+        calibration_id=msg.calibration_id,
+        method=msg.method,
+    )
+    raw = (
+        msg.left.WhichOneof("distortion") is not None
+        or msg.right.WhichOneof("distortion") is not None
+    )
+    if not raw:
+        return StereoRig(**common, rectified=True)
+    try:
+        left, right = _model_from_msg(msg.left), _model_from_msg(msg.right)
+    except ValueError as exc:
+        raise codec.MessageError(f"calibration: {exc}") from None
+    qs = []
+    for q in (r.r_rectleft_left, r.r_rectright_right):
+        qs.append(codec.quaternion_to_rotation(np.array([q.w, q.x, q.y, q.z])))
+    return StereoRig(
+        **common,
+        rectified=False,
+        left_model=left,
+        right_model=right,
+        T_left_right=codec.transform_to_matrix(msg.t_left_right, name="t_left_right"),
+        R_rect_left=qs[0],
+        R_rect_right=qs[1],
+    )
+
+
+def pair_to_frame(
+    pair: StereoPair, rig: StereoRig, seq: int, source: str
+) -> stereo_frame_pb2.StereoFrame:
+    header = codec.header(pair.stamp_ns, seq, "rig", source)
+    return codec.stereo_frame_to_msg(
+        pair.left,
+        pair.right,
+        header=header,
+        T_world_rig=pair.T_world_rig,
+        T_world_rig_truth=pair.T_world_rig_truth,
+        rig_id=rig.rig_id,
+        calibration_id=rig.calibration_id,
+        frame_index=pair.index,
+    )
+
+
+# ----------------------------------------------------------------------- rerun
+
+
+def log_pair(rec, rig: StereoRig, pair: StereoPair) -> None:
+    """Images, ground-truth depth and rig poses (odometry at world/rig, truth at world/rig_truth)."""
+    if rec is None:
+        return
+    import rerun as rr
+
+    recording.set_time(rec, pair.stamp_ns, pair.index)
+    if pair.T_world_rig is not None:
+        recording.log_pose(rec, "world/rig", pair.T_world_rig)
+    if pair.T_world_rig_truth is not None:
+        recording.log_pose(rec, "world/rig_truth", pair.T_world_rig_truth)
+    for which, img, depth in (
+        ("left", pair.left, None if pair.gt is None else pair.gt.depth_left),
+        ("right", pair.right, None if pair.gt is None else pair.gt.depth_right),
+    ):
+        T = rig.T_rig_left if which == "left" else rig.T_rig_right
+        recording.log_pose(rec, f"world/rig/{which}", T)
+        if math.isfinite(rig.fx):
+            cam = (
+                rig.rectified_camera(which)
+                if rig.rectified
+                else (rig.left_model if which == "left" else rig.right_model)
+            )
+            rec.log(
+                f"world/rig/{which}/image",
+                rr.Pinhole(
+                    focal_length=[cam.fx, cam.fy],
+                    principal_point=[cam.cx, cam.cy],
+                    width=cam.width,
+                    height=cam.height,
+                ),
+            )
+        recording.log_image(rec, f"world/rig/{which}/image", img)
+        if depth is not None:
+            rec.log(
+                f"world/rig/{which}/image/depth_truth",
+                rr.DepthImage(np.nan_to_num(depth, nan=0.0), meter=1.0),
+            )
+
+
+def log_truth_grid(
+    rec, centers: np.ndarray, cell_m: float, path: str = "world/truth/occupied"
+) -> None:
+    if rec is None:
+        return
+    import rerun as rr
+
+    rec.log(
+        path,
+        rr.Boxes3D(centers=centers, half_sizes=np.full((len(centers), 3), cell_m / 2.0)),
+        static=True,
+    )
+
+
+# ----------------------------------------------------------------------- the node
+
+
+class CameraNode(Node):
+    service = "camera"
+
+    def __init__(self, config: NodeConfig, camera: CameraConfig, source=None):
+        super().__init__(config, camera)
+        self.camera = camera
+        self.src = source
+        self._frames: bus.Publisher | None = None
+        self._calibration: bus.Latched | None = None
+        self._next_index = camera.start
+        self._published = 0
+        self._seq = 0
+        self._next_due = 0.0
+        self._waited = False
+        self._t_first = 0.0
+
+    @property
+    def source_label(self) -> str:
+        return self.source  # "{service}/{node_id}" (Node.source)
+
+    def warm_up(self) -> None:
+        if self.src is None:
+            opts = {}
+            if self.camera.source.startswith("sim") and self.camera.width:
+                opts = {
+                    "width": self.camera.width,
+                    "height": self.camera.height or self.camera.width * 3 // 4,
+                }
+            self.src = open_source(self.camera.source, seed=self.camera.seed, **opts)
+        if len(self.src) == 0:
+            raise ValueError(f"source {self.camera.source} has no frames")
+        if not 0 <= self.camera.start < len(self.src):
+            raise ValueError(f"start frame {self.camera.start} is outside 0..{len(self.src) - 1}")
+        # render / read one frame now: compiles the kernels, catches a bad folder before subscribing
+        self.src[self.camera.start]
+        if (
+            self.rec is not None
+            and self.camera.truth_grid_cell_m > 0
+            and getattr(self.src, "scene", None) is not None
+        ):
+            scene = self.src.scene
+            lo, hi = scene.bounds
+            cell = self.camera.truth_grid_cell_m
+            dims = np.ceil((hi - lo) / cell).astype(int)
+            occ, _, vis = scene.ground_truth_grid(lo, cell, dims)
+            log_truth_grid(self.rec, scene.cell_centers_of(occ & vis, lo, cell), cell)
+
+    def start(self) -> None:
+        block = self.camera.rate_hz <= 0
+        self._frames = bus.Publisher(
+            self.session,
+            self.topic("frames"),
+            stereo_frame_pb2.StereoFrame,
+            block_when_congested=block,
+        )
+        self._calibration = bus.Latched(
+            self.session, self.topic("calibration"), calibration_pb2.StereoCalibration
+        )
+        header = codec.header(time.time_ns(), 0, "rig", self.source_label)
+        self._calibration.put(rig_to_calibration(self.src.rig, header))
+        self.metrics["frames_published"] = 0.0
+        self._wait_deadline = time.monotonic() + self.camera.wait_for_subscriber_s
+
+    def step(self) -> bool:
+        if self._frames is None:
+            return False
+        if not self._waited:
+            if not self._frames.has_subscribers and time.monotonic() < self._wait_deadline:
+                return False
+            self._waited = True
+            self._t_first = time.monotonic()
+            self._next_due = self._t_first
+        if self.camera.count > 0 and self._published >= self.camera.count:
+            return self._finish()
+        if self._next_index >= len(self.src):
+            if not self.camera.loop:
+                return self._finish()
+            self._next_index = 0
+        if self.camera.rate_hz > 0:
+            now = time.monotonic()
+            if now < self._next_due:
+                self.stop_event.wait(min(self._next_due - now, 0.05))
+                return True
+            self._next_due = max(
+                self._next_due + 1.0 / self.camera.rate_hz, now - 1.0 / self.camera.rate_hz
+            )
+        t0 = time.perf_counter()
+        pair = self.src[self._next_index]
+        msg = pair_to_frame(pair, self.src.rig, self._seq, self.source_label)
+        self._frames.put(msg)
+        self.counters.add(processed=1)
+        self.counters.latency((time.perf_counter() - t0) * 1e3)
+        log_pair(self.rec, self.src.rig, pair)
+        self._seq += 1
+        self._published += 1
+        self._next_index += 1
+        elapsed = time.monotonic() - self._t_first
+        self.metrics["frames_published"] = float(self._published)
+        if elapsed > 0:
+            self.metrics["publish_hz"] = self._published / elapsed
+        return True
+
+    def _finish(self) -> bool:
+        if self.camera.exit_at_end and not self.stop_event.is_set():
+            log.info("camera: %d frames published; source done", self._published)
+            self.request_stop()
+        return False
+
+    def stop(self) -> None:
+        if self._frames is not None:
+            self._frames.close()
+            self._frames = None
+        if self._calibration is not None:
+            self._calibration.close()
+            self._calibration = None
+
+    @property
+    def published(self) -> int:
+        return self._published

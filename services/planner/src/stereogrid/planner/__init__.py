@@ -1,0 +1,1 @@
+"""stereogrid planner service."""

@@ -334,7 +334,7 @@ def match_curves_shift_x(
     """match_curves_shiftable with horizontal shifts only (sy = 0), the fast path.
 
     Column sums of squared differences are shared by the shifted windows; the window sums for the
-    means adjustment come from the sliding sums. A NaN pixel spoils the shifts from its column on.
+    means adjustment come from the sliding sums. A window holding a NaN pixel is skipped.
     """
     H, W = dst.shape
     ws = 2 * h + 1
@@ -374,13 +374,11 @@ def match_curves_shift_x(
                 for c in range(cols):
                     v = src[ys, x - rx + c] - dst[ys, xb - rx + c]
                     colq[c] += v * v
-            q = 0.0
-            for c in range(ws):
-                q += colq[c]
             best = np.inf
             for ox in range(2 * sx + 1):
-                if ox > 0:
-                    q += colq[ox + ws - 1] - colq[ox - 1]
+                q = 0.0
+                for c in range(ox, ox + ws):
+                    q += colq[c]
                 m = q
                 if adjusted:
                     e = sum_src[y, x - sx + ox] - sum_dst[y, xb - sx + ox]
@@ -402,7 +400,8 @@ def match_curves_shiftable(
 ):
     """As match_curves, but each position's measure is the best over the windows of side 2h+1
     that contain the feature pixel, offset by -sx .. sx columns and -sy .. sy rows (shiftable
-    windows: a window need not straddle a depth edge). Pre-rejection uses the centred windows.
+    windows: a window need not straddle a depth edge). Pre-rejection uses the centred windows;
+    windows holding a NaN pixel are skipped.
     """
     H, W = dst.shape
     ws = 2 * h + 1
@@ -439,44 +438,31 @@ def match_curves_shiftable(
             if thr_sum > 0.0 and abs(sa - sb) > thr_sum:
                 rejected += 1
                 continue
-            bad = False
             for dy in range(rows):
                 for dx in range(cols):
-                    v = src[y - ry + dy, x - rx + dx] - dst[y - ry + dy, xb - rx + dx]
-                    dif[dy, dx] = v
-                    if math.isnan(v):
-                        bad = True
-            if bad:
-                continue
+                    dif[dy, dx] = src[y - ry + dy, x - rx + dx] - dst[y - ry + dy, xb - rx + dx]
             best = np.inf
-            for c in range(cols):
-                q = 0.0
-                e = 0.0
-                for rr in range(ws):
-                    v = dif[rr, c]
-                    q += v * v
-                    e += v
-                colq[c] = q
-                cold[c] = e
             for oy in range(2 * sy + 1):
-                if oy > 0:
-                    for c in range(cols):
-                        v_in = dif[oy + ws - 1, c]
-                        v_out = dif[oy - 1, c]
-                        colq[c] += v_in * v_in - v_out * v_out
-                        cold[c] += v_in - v_out
-                q = 0.0
-                e = 0.0
-                for c in range(ws):
-                    q += colq[c]
-                    e += cold[c]
+                for c in range(cols):
+                    q = 0.0
+                    e = 0.0
+                    for rr in range(oy, oy + ws):
+                        v = dif[rr, c]
+                        q += v * v
+                        e += v
+                    colq[c] = q
+                    cold[c] = e
                 for ox in range(2 * sx + 1):
-                    if ox > 0:
-                        q += colq[ox + ws - 1] - colq[ox - 1]
-                        e += cold[ox + ws - 1] - cold[ox - 1]
+                    q = 0.0
+                    e = 0.0
+                    for c in range(ox, ox + ws):
+                        q += colq[c]
+                        e += cold[c]
                     m = q - e * e / n if adjusted else q
                     if m < best:
                         best = m
+            if best == np.inf:
+                continue
             if best < 0.0:
                 best = 0.0
             out[i, k] = best / n

@@ -1,0 +1,165 @@
+"""Plain numpy references of the stereo kernels (slow, obvious, for comparison only)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def box_sum(img: np.ndarray, h: int) -> np.ndarray:
+    img = np.asarray(img, np.float64)
+    H, W = img.shape
+    side = 2 * h + 1
+    out = np.full((H, W), np.nan)
+    if side > H or side > W:
+        return out
+    win = np.lib.stride_tricks.sliding_window_view(img, (side, side))
+    out[h : H - h, h : W - h] = win.sum(axis=(2, 3))
+    return out
+
+
+def interest_raw(img: np.ndarray, w: int, full: bool) -> np.ndarray:
+    img = np.asarray(img, np.float64)
+    ny, nx = img.shape[0] // w, img.shape[1] // w
+    out = np.full((ny, nx), np.nan)
+    for by in range(ny):
+        for bx in range(nx):
+            a = img[by * w : (by + 1) * w, bx * w : (bx + 1) * w]
+            if np.isnan(a).any():
+                continue
+            hz = np.mean(np.diff(a, axis=1) ** 2)
+            if not full:
+                out[by, bx] = hz
+                continue
+            vt = np.mean(np.diff(a, axis=0) ** 2)
+            d1 = np.mean((a[1:, 1:] - a[:-1, :-1]) ** 2)
+            d2 = np.mean((a[1:, :-1] - a[:-1, 1:]) ** 2)
+            out[by, bx] = min(hz, vt, d1, d2)
+    return out
+
+
+def highpass(raw: np.ndarray) -> np.ndarray:
+    ny, nx = raw.shape
+    out = np.full((ny, nx), np.nan)
+    for i in range(ny):
+        for j in range(nx):
+            if np.isnan(raw[i, j]):
+                continue
+            nb = raw[max(0, i - 1) : i + 2, max(0, j - 1) : j + 2].astype(np.float64).copy()
+            ci, cj = i - max(0, i - 1), j - max(0, j - 1)
+            nb[ci, cj] = np.nan
+            vals = nb[np.isfinite(nb)]
+            if vals.size:
+                out[i, j] = raw[i, j] - vals.mean()
+    return out
+
+
+def _measure(a: np.ndarray, b: np.ndarray, adjusted: bool) -> float:
+    n = a.size
+    m = float(np.sum((a - b) ** 2))
+    if adjusted:
+        m -= float((a.sum() - b.sum()) ** 2) / n
+        m = max(m, 0.0)
+    return m / n
+
+
+def match_curves(src, dst, px, py, d_lo, n_d, sign, h, thr_sum, adjusted, sx=0, sy=0):
+    """Curves by direct window extraction; shifts sx, sy give the shiftable-window measure."""
+    src = np.asarray(src, np.float64)
+    dst = np.asarray(dst, np.float64)
+    H, W = dst.shape
+    out = np.full((len(px), n_d), np.nan)
+    rx, ry = h + sx, h + sy
+    for i, (x, y) in enumerate(zip(px, py, strict=True)):
+        if y < ry or y >= H - ry or x < rx or x >= src.shape[1] - rx:
+            continue
+        ca = src[y - h : y + h + 1, x - h : x + h + 1]
+        if np.isnan(ca).any():
+            continue
+        for k in range(n_d):
+            xb = x + sign * (d_lo + k)
+            if xb < rx or xb >= W - rx:
+                continue
+            cb = dst[y - h : y + h + 1, xb - h : xb + h + 1]
+            if np.isnan(cb).any():
+                continue
+            if thr_sum > 0 and abs(ca.sum() - cb.sum()) > thr_sum:
+                continue
+            best = math.inf
+            for oy in range(-sy, sy + 1):
+                for ox in range(-sx, sx + 1):
+                    a = src[y + oy - h : y + oy + h + 1, x + ox - h : x + ox + h + 1]
+                    b = dst[y + oy - h : y + oy + h + 1, xb + ox - h : xb + ox + h + 1]
+                    if np.isnan(a).any() or np.isnan(b).any():
+                        continue
+                    best = min(best, _measure(a, b, adjusted))
+            if best < math.inf:
+                out[i, k] = best
+    return out
+
+
+def match_volume_2d(src, dst, px, py, d_lo, n_d, sign, h, max_dy, thr_sum, adjusted):
+    src = np.asarray(src, np.float64)
+    dst = np.asarray(dst, np.float64)
+    H, W = dst.shape
+    out = np.full((len(px), n_d, 2 * max_dy + 1), np.nan)
+    for i, (x, y) in enumerate(zip(px, py, strict=True)):
+        if y < h or y >= src.shape[0] - h or x < h or x >= src.shape[1] - h:
+            continue
+        a = src[y - h : y + h + 1, x - h : x + h + 1]
+        if np.isnan(a).any():
+            continue
+        for k in range(n_d):
+            xb = x + sign * (d_lo + k)
+            if xb < h or xb >= W - h:
+                continue
+            for j in range(2 * max_dy + 1):
+                yb = y + j - max_dy
+                if yb < h or yb >= H - h:
+                    continue
+                b = dst[yb - h : yb + h + 1, xb - h : xb + h + 1]
+                if np.isnan(b).any():
+                    continue
+                if thr_sum > 0 and abs(a.sum() - b.sum()) > thr_sum:
+                    continue
+                out[i, k, j] = _measure(a, b, adjusted)
+    return out
+
+
+def extract_peaks(curves, d_lo, K, cscale, min_p, subpixel):
+    """(disparity, weight, measure, count, npeaks) as lists per curve, best first."""
+    results = []
+    for c in np.asarray(curves, np.float64):
+        D = c.size
+        peaks = []
+        for k in range(D):
+            v = c[k]
+            if np.isnan(v):
+                continue
+            left_ok = k == 0 or np.isnan(c[k - 1]) or v < c[k - 1]
+            right_ok = k == D - 1 or np.isnan(c[k + 1]) or v <= c[k + 1]
+            if left_ok and right_ok:
+                peaks.append((v, k))
+        if not peaks:
+            results.append(([], [], [], 0))
+            continue
+        vals = np.array([p[0] for p in peaks])
+        p_rel = np.exp(-(vals - vals.min()) / cscale)
+        p = p_rel / p_rel.sum()
+        order = sorted(range(len(peaks)), key=lambda j: (vals[j], j))[:K]
+        ds, ws, ms = [], [], []
+        for j in order:
+            if p[j] < min_p:
+                break
+            k = peaks[j][1]
+            d = float(d_lo + k)
+            if subpixel and 0 < k < D - 1 and np.isfinite(c[k - 1]) and np.isfinite(c[k + 1]):
+                den = c[k - 1] - 2 * c[k] + c[k + 1]
+                if den > 0:
+                    d += float(np.clip(0.5 * (c[k - 1] - c[k + 1]) / den, -0.5, 0.5))
+            ds.append(d)
+            ws.append(p[j])
+            ms.append(vals[j])
+        results.append((ds, ws, ms, len(peaks)))
+    return results

@@ -1,0 +1,230 @@
+"""Every numba kernel against its plain numpy reference, on ordinary and hostile inputs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stereogrid.stereo import _kernels
+from tests.stereo import reference as ref
+
+RNG = np.random.default_rng(7)
+
+
+def _textured(h=40, w=56, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.round(rng.uniform(0, 255, (h, w))).astype(np.float32)
+
+
+def _images():
+    """(name, image): ordinary texture, NaN holes, textureless, saturated, tiny."""
+    tex = _textured()
+    holes = tex.copy()
+    holes[5:9, 10:13] = np.nan
+    holes[:, -2:] = np.nan
+    flat = np.full((40, 56), 128, np.float32)
+    sat = tex.copy()
+    sat[sat > 150] = 255
+    sat[sat < 60] = 0
+    tiny = tex[:5, :6].copy()
+    return [("textured", tex), ("nan", holes), ("flat", flat), ("saturated", sat), ("tiny", tiny)]
+
+
+IMAGES = _images()
+
+
+@pytest.mark.parametrize("name,img", IMAGES, ids=[n for n, _ in IMAGES])
+@pytest.mark.parametrize("h", [1, 3])
+def test_box_sum(name, img, h):
+    got = _kernels.box_sum(img, h)
+    want = ref.box_sum(img, h)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-9, atol=1e-6)
+
+
+def test_box_sum_empty():
+    got = _kernels.box_sum(np.zeros((0, 0), np.float32), 3)
+    assert got.shape == (0, 0)
+
+
+@pytest.mark.parametrize("name,img", IMAGES, ids=[n for n, _ in IMAGES])
+@pytest.mark.parametrize("w,full", [(8, False), (8, True), (6, False), (5, True)])
+def test_interest_raw(name, img, w, full):
+    got = _kernels.interest_raw(img, w, full)
+    want = ref.interest_raw(img, w, full)
+    assert got.shape == want.shape
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-9, atol=1e-9)
+
+
+def test_interest_full_rejects_simple_edges():
+    """A vertical edge has horizontal but no vertical variation: full interest 0, horizontal > 0."""
+    img = np.zeros((16, 16), np.float32)
+    img[:, 3:] = 200
+    assert _kernels.interest_raw(img, 8, False)[0, 0] > 0
+    assert _kernels.interest_raw(img, 8, True)[0, 0] == 0
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [
+        RNG.uniform(0, 100, (7, 9)),
+        np.array([[5.0]]),
+        np.where(RNG.uniform(size=(6, 6)) < 0.3, np.nan, RNG.uniform(0, 50, (6, 6))),
+        np.zeros((0, 4)),
+    ],
+    ids=["ordinary", "single", "nan", "empty"],
+)
+def test_highpass(raw):
+    got = _kernels.highpass(np.ascontiguousarray(raw, np.float64))
+    want = ref.highpass(raw)
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-12)
+
+
+def _pair(kind: str):
+    left = _textured(48, 80, seed=3)
+    right = np.roll(left, -5, axis=1) + 12  # shift 5 px and a brightness offset
+    if kind == "nan":
+        left[10:13, 40:44] = np.nan
+        right[20:24, 5:9] = np.nan
+    elif kind == "flat":
+        left[:] = 90
+        right[:] = 90
+    elif kind == "saturated":
+        left = np.clip(left * 3, 0, 255)
+        right = np.clip(right * 3, 0, 255)
+    return left.astype(np.float32), right.astype(np.float32)
+
+
+FEATURES = (
+    np.array([40, 60, 3, 79, 10, 0, 25, 41, 70]),
+    np.array([20, 30, 20, 10, 2, 0, 47, 11, 24]),
+)
+
+
+@pytest.mark.parametrize("kind", ["textured", "nan", "flat", "saturated"])
+@pytest.mark.parametrize("adjusted", [True, False])
+@pytest.mark.parametrize("thr", [0.0, 0.1 * 255 * 49])
+def test_match_curves(kind, adjusted, thr):
+    a, b = _pair(kind)
+    px, py = FEATURES
+    out = np.empty((px.size, 16), np.float32)
+    _kernels.match_curves(
+        a,
+        b,
+        _kernels.box_sum(a, 3),
+        _kernels.box_sum(b, 3),
+        px,
+        py,
+        0,
+        16,
+        -1,
+        3,
+        thr,
+        adjusted,
+        out,
+    )
+    want = ref.match_curves(a, b, px, py, 0, 16, -1, 3, thr, adjusted)
+    np.testing.assert_array_equal(np.isnan(out), np.isnan(want))
+    np.testing.assert_allclose(out[~np.isnan(out)], want[~np.isnan(want)], rtol=1e-5, atol=1e-3)
+
+
+@pytest.mark.parametrize("kind", ["textured", "nan", "flat", "saturated"])
+@pytest.mark.parametrize("adjusted", [True, False])
+@pytest.mark.parametrize("sx,sy", [(3, 0), (2, 1)])
+def test_match_curves_shiftable(kind, adjusted, sx, sy):
+    a, b = _pair(kind)
+    px, py = FEATURES
+    thr = 0.1 * 255 * 49
+    sums = (_kernels.box_sum(a, 3), _kernels.box_sum(b, 3))
+    out = np.empty((px.size, 12), np.float32)
+    want = ref.match_curves(a, b, px, py, 2, 12, -1, 3, thr, adjusted, sx=sx, sy=sy)
+    _kernels.match_curves_shiftable(a, b, *sums, px, py, 2, 12, -1, 3, sx, sy, thr, adjusted, out)
+    np.testing.assert_array_equal(np.isnan(out), np.isnan(want))
+    np.testing.assert_allclose(out[~np.isnan(out)], want[~np.isnan(want)], rtol=1e-5, atol=1e-3)
+    if sy == 0:
+        fast = np.empty_like(out)
+        _kernels.match_curves_shift_x(a, b, *sums, px, py, 2, 12, -1, 3, sx, thr, adjusted, fast)
+        np.testing.assert_array_equal(np.isnan(fast), np.isnan(want))
+        np.testing.assert_allclose(
+            fast[~np.isnan(fast)], want[~np.isnan(want)], rtol=1e-4, atol=1e-2
+        )
+
+
+def test_match_curves_right_to_left_and_true_shift_is_best():
+    a, b = _pair("textured")
+    px, py = np.array([20, 30, 50]), np.array([10, 20, 30])
+    out = np.empty((3, 12), np.float32)
+    # right-image features searched in the left image at x + d
+    _kernels.match_curves(
+        b, a, _kernels.box_sum(b, 3), _kernels.box_sum(a, 3), px, py, 0, 12, 1, 3, 0.0, True, out
+    )
+    want = ref.match_curves(b, a, px, py, 0, 12, 1, 3, 0.0, True)
+    np.testing.assert_allclose(out, want, rtol=1e-5, atol=1e-3)
+    assert (np.nanargmin(out, axis=1) == 5).all()
+    assert np.nanmin(out, axis=1).max() < 1e-3  # the brightness offset is removed
+
+
+@pytest.mark.parametrize("kind", ["textured", "nan", "flat"])
+def test_match_volume_2d(kind):
+    a, b = _pair(kind)
+    b = np.roll(b, 1, axis=0)
+    px, py = FEATURES
+    thr = 0.1 * 255 * 49
+    out = np.empty((px.size, 10, 5), np.float32)
+    _kernels.match_volume_2d(
+        a,
+        b,
+        _kernels.box_sum(a, 3),
+        _kernels.box_sum(b, 3),
+        px,
+        py,
+        0,
+        10,
+        -1,
+        3,
+        2,
+        thr,
+        True,
+        out,
+    )
+    want = ref.match_volume_2d(a, b, px, py, 0, 10, -1, 3, 2, thr, True)
+    np.testing.assert_array_equal(np.isnan(out), np.isnan(want))
+    np.testing.assert_allclose(out[~np.isnan(out)], want[~np.isnan(want)], rtol=1e-5, atol=1e-3)
+
+
+def _curves():
+    rng = np.random.default_rng(11)
+    c = rng.uniform(5, 100, (6, 30)).astype(np.float32)
+    c[1, :] = np.nan  # nothing computed
+    c[2, ::3] = np.nan  # gaps (pre-rejected positions)
+    c[3, :] = 7.0  # a flat curve: plateau
+    c[4, 10] = 0.0  # one sharp peak
+    c[5, [0, 29]] = 1.0  # minima on both ends of the search
+    return c
+
+
+@pytest.mark.parametrize(
+    "K,cscale,min_p,subpixel", [(4, 2.0, 0.02, True), (1, 0.5, 0.0, False), (4, 50.0, 0.1, True)]
+)
+def test_extract_peaks(K, cscale, min_p, subpixel):
+    c = _curves()
+    F = c.shape[0]
+    d = np.empty((F, K), np.float32)
+    w = np.empty((F, K), np.float32)
+    m = np.empty((F, K), np.float32)
+    npk = np.empty(F, np.int32)
+    kept = _kernels.extract_peaks(c, 3, K, cscale, min_p, subpixel, d, w, m, npk)
+    want = ref.extract_peaks(c, 3, K, cscale, min_p, subpixel)
+    for i, (ds, ws, ms, n) in enumerate(want):
+        assert kept[i] == len(ds)
+        assert npk[i] == n
+        np.testing.assert_allclose(d[i, : len(ds)], ds, rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(w[i, : len(ds)], ws, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(m[i, : len(ds)], ms, rtol=1e-6)
+        assert np.isnan(d[i, len(ds) :]).all() and (w[i, len(ds) :] == 0).all()
+    assert kept[1] == 0
+    assert d[4, 0] == pytest.approx(13.0, abs=0.5)
+    if cscale <= 2.0:  # a sharp peak dominates when Cscale is small against the gap
+        assert w[4, 0] > 0.9

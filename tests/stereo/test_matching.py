@@ -1,0 +1,201 @@
+"""The public core: interest schemes, known shifts recovered, alignment, validation, Middlebury."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from stereogrid.stereo import (
+    Rectifier,
+    StereoConfig,
+    StereoGeometry,
+    check_vertical_alignment,
+    interest_map,
+    match_pair,
+    select,
+    shift_rows,
+)
+from stereogrid.stereo import evaluate as E
+from stereogrid.stereo.config import InterestConfig, search_range
+
+
+def texture(h=240, w=320, seed=0, blur=1.2):
+    rng = np.random.default_rng(seed)
+    img = rng.uniform(0, 255, (h, w)).astype(np.float32)
+    img = cv2.GaussianBlur(img, (0, 0), blur)
+    img = (img - img.min()) / (img.max() - img.min()) * 230 + 10
+    return img.astype(np.float32)
+
+
+def shifted(img, dx, dy=0.0):
+    """Content moved dx px left and dy rows down (so a left pixel x matches right x - dx)."""
+    M = np.array([[1, 0, -dx], [0, 1, dy]], np.float32)
+    return cv2.warpAffine(
+        img, M, (img.shape[1], img.shape[0]), flags=cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT
+    )
+
+
+def cfg(lo=0, hi=31, **corr):
+    c = StereoConfig(disparity_range=[lo, hi])
+    for k, v in corr.items():
+        setattr(c.correlator, k, v)
+    return c
+
+
+@pytest.mark.parametrize("d", [7.0, 12.4, 20.75])
+@pytest.mark.parametrize("measure", ["adjusted", "ssd"])
+def test_known_shift_recovered(d, measure):
+    left = texture()
+    right = shifted(left, d)
+    r = match_pair(left, right, None, cfg(measure=measure))
+    best, w = r.best()
+    ok = np.isfinite(best)
+    assert ok.sum() > 400
+    err = np.abs(best[ok] - d)
+    assert np.median(err) < 0.15
+    assert (err <= 1.0).mean() > 0.97
+    assert np.median(w[ok]) > 0.8
+
+
+def test_both_half_images_are_used_and_map_to_left_pixels():
+    left = texture()
+    right = shifted(left, 9.0)
+    r = match_pair(left, right, None, cfg())
+    W = left.shape[1]
+    src = r.feat_source
+    assert (r.feat_px[src == 0, 0] >= W // 2).all()
+    assert (r.feat_px[src == 1, 0] < W // 2).all()
+    assert (src == 0).sum() > 100 and (src == 1).sum() > 100
+    # a right-image feature's left pixel is x_r + d
+    first = r.rank == 0
+    fid = r.feature_id[first]
+    from_right = r.feat_source[fid] == 1
+    np.testing.assert_allclose(
+        r.feature_px[first][from_right, 0],
+        r.feat_px[fid[from_right], 0] + r.disparity[first][from_right],
+        atol=1e-4,
+    )
+
+
+def test_means_adjustment_survives_a_gain_and_offset_change():
+    left = texture()
+    right = shifted(left, 10.0) * 0.9 + 15
+    adj = match_pair(left, right, None, cfg(measure="adjusted", mean_reject_fraction=0.2))
+    best, _ = adj.best()
+    assert (np.abs(best[np.isfinite(best)] - 10) <= 1).mean() > 0.95
+
+
+def test_multiple_hypotheses_on_a_repetitive_pattern():
+    x = np.arange(320)
+    row = 128 + 100 * np.sign(np.sin(2 * np.pi * x / 8.0))
+    left = np.tile(row, (240, 1)).astype(np.float32)
+    left += texture(seed=4) * 0.02
+    right = shifted(left, 6.0)
+    r = match_pair(left, right, None, cfg(lo=0, hi=31, cross_check_px=0.0))
+    counts = np.bincount(r.feature_id.astype(int), minlength=r.n_features)
+    assert (counts[counts > 0] >= 2).mean() > 0.5  # period 8 in a 32 px search: ambiguous
+    assert r.weight.max() <= 1.0 and r.weight.min() >= r.k * 0 + 0.02 - 1e-6
+
+
+def test_textureless_pair_has_no_features():
+    flat = np.full((120, 160), 128, np.float32)
+    r = match_pair(flat, flat, None, cfg())
+    assert r.n_features == 0 and r.disparity.size == 0
+
+
+def test_full_interest_is_stricter_than_horizontal():
+    img = texture()
+    img[:, 100:] = np.where(np.arange(220)[None, :] % 16 < 8, 50, 200)  # vertical stripes
+    hz = interest_map(img, 8, "horizontal")
+    full = interest_map(img, 8, "full")
+    assert (full <= hz + 1e-9).all()
+    stripes = slice(100 // 8 + 1, None)
+    assert np.nanmax(full[:, stripes]) < 1e-6 < np.nanmin(hz[:, stripes])
+
+
+def test_interest_schemes_and_window_size():
+    img = texture()
+    n8 = len(select(img, InterestConfig(window=8)))
+    n6 = len(select(img, InterestConfig(window=6)))
+    assert n6 > n8 > 0
+    left, right = img, shifted(img, 5)
+    counts = {}
+    for scheme in ("half", "full_left", "full_both"):
+        c = cfg()
+        c.interest.scheme = scheme
+        counts[scheme] = match_pair(left, right, None, c).n_features
+    assert counts["half"] < counts["full_both"]
+    assert counts["full_left"] < counts["full_both"]
+
+
+@pytest.mark.parametrize("true_dy", [0.75, -1.25, 0.0])
+def test_vertical_alignment_recovered(true_dy):
+    left = texture(seed=2)
+    right = shifted(left, 8.0, true_dy)
+    al = check_vertical_alignment(left, right, None, cfg())
+    assert al.used >= 50
+    assert al.offset_px == pytest.approx(true_dy, abs=0.15)
+    assert al.histogram.sum() == al.used
+    # shifting the right image by the estimate removes the offset
+    fixed = Rectifier.identity(al.offset_px).rectify(left, right)[1]
+    again = check_vertical_alignment(left, fixed, None, cfg())
+    assert abs(again.offset_px) < 0.15
+    assert again.differs_from(0.0, 0.25) is False
+    assert al.differs_from(0.0, 0.25) is (abs(true_dy) > 0.25)
+
+
+def test_shift_rows_moves_content_and_marks_the_edge_unknown():
+    img = texture(60, 80)
+    out = shift_rows(img, 2.0)
+    np.testing.assert_allclose(out[:-2], img[2:], atol=1e-3)
+    assert np.isnan(out[-1]).all()
+
+
+def test_rectifier_with_maps_remaps_and_marks_outside_nan():
+    img = texture(60, 80)
+    xs, ys = np.meshgrid(np.arange(80, dtype=np.float32), np.arange(60, dtype=np.float32))
+    maps = ((xs + 3, ys), (xs, ys))
+    a, b = Rectifier(maps, (80, 60)).rectify(img, img)
+    np.testing.assert_allclose(a[:-1, :-4], img[:-1, 3:-1], atol=1e-3)
+    assert np.isnan(a[:, -1]).all()
+    np.testing.assert_allclose(b[:-1, :-1], img[:-1, :-1], atol=1e-3)
+
+
+def test_validation_errors_say_what_is_wrong():
+    a = texture(60, 80)
+    with pytest.raises(ValueError, match="must match"):
+        match_pair(a, a[:, :70], None, cfg())
+    with pytest.raises(ValueError, match="geometry"):
+        match_pair(a, a, StereoGeometry(100, 100, 40, 30, 0.1, 64, 48), cfg())
+    with pytest.raises(ValueError, match="empty"):
+        match_pair(np.zeros((0, 0)), np.zeros((0, 0)), None, cfg())
+    with pytest.raises(ValueError, match="infinite"):
+        bad = a.copy()
+        bad[3, 3] = np.inf
+        match_pair(bad, a, None, cfg())
+    c = cfg()
+    c.correlator.window = 6
+    with pytest.raises(ValueError, match="odd"):
+        match_pair(a, a, None, c)
+    with pytest.raises(ValueError, match="baseline"):
+        StereoGeometry(100, 100, 40, 30, 0.0, 80, 60)
+
+
+def test_search_range_from_geometry_and_depth():
+    g = StereoGeometry(500.0, 500.0, 320, 240, 0.156, 640, 480)
+    c = StereoConfig(depth_min_m=1.0, depth_max_m=10.0)
+    lo, hi = search_range(g, c)
+    assert lo == int(np.floor(500 * 0.156 / 10)) and hi == int(np.ceil(500 * 0.156 / 1.0))
+
+
+def test_middlebury_tsukuba_accuracy_smoke():
+    pair = E.middlebury_pairs()[0]
+    assert pair.name == "tsukuba"
+    f, s, rows = E.evaluate_pair(pair, StereoConfig())
+    assert f["features"] > 600
+    assert f["top1_bad2"] < 0.10
+    assert f["truth_in_hyp"] > 0.9
+    assert f["ece"] < 0.15
+    assert sum(r["n"] for r in rows) == s.hyp_weight.size
+    assert 0 <= f["sgbm_bad2_same_px"] < 0.2

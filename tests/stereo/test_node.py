@@ -1,0 +1,204 @@
+"""The stereo node over a real zenoh session on loopback."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from stereogrid.runtime import bus, codec, keys
+from stereogrid.runtime.node import NodeConfig
+from stereogrid.stereo.node import StereoNode, StereoNodeConfig, msg_to_evidence
+from stereogrid.v1 import calibration_pb2, evidence_pb2, status_pb2, stereo_frame_pb2
+from tests.conftest import wait_connected, wait_until
+from tests.stereo.test_matching import shifted, texture
+
+ROBOT = "robot1"
+FX, BASE, DISP = 200.0, 0.1, 8.0  # depth = FX * BASE / DISP = 2.5 m
+
+
+def calibration(calibration_id="cal1", baseline=BASE, shift=0.0):
+    msg = calibration_pb2.StereoCalibration(
+        calibration_id=calibration_id, rig_id="rig1", baseline_m=baseline, method="test"
+    )
+    msg.rectified.CopyFrom(
+        calibration_pb2.RectifiedGeometry(width=320, height=240, fx=FX, fy=FX, cx=160, cy=120)
+    )
+    msg.vertical_shift_px = shift
+    return msg
+
+
+def frame(index, dy=0.0, calibration_id="cal1"):
+    left = texture(seed=index % 3)
+    right = shifted(left, DISP, dy)
+    to8 = lambda im: np.clip(np.round(im), 0, 255).astype(np.uint8)  # noqa: E731
+    T = np.eye(4)
+    T[:3, 3] = [1.0, 2.0, 0.0]
+    return codec.stereo_frame_to_msg(
+        to8(left),
+        to8(right),
+        header=codec.header(1_000_000_000 + index, index, "rig", "test"),
+        T_world_rig=T,
+        rig_id="rig1",
+        calibration_id=calibration_id,
+        frame_index=index,
+    )
+
+
+class Running:
+    """A StereoNode on its own thread, listening on the port; a client session connected to it."""
+
+    def __init__(self, port, settings=None):
+        config = NodeConfig(robot=ROBOT, bus=bus.loopback(port, listen=True), status_period_s=0.1)
+        self.node = StereoNode(config, settings or StereoNodeConfig(calibration_fetch_s=0.5))
+        self.thread = threading.Thread(target=self.node.run, kwargs={"install_signals": False})
+
+    def __enter__(self):
+        self.thread.start()
+        wait_until(lambda: self.node._frames is not None, timeout=30)
+        return self.node
+
+    def __exit__(self, *exc):
+        self.node.request_stop()
+        self.thread.join(10)
+        assert not self.thread.is_alive()
+
+
+@pytest.fixture
+def client(bus_port):
+    holder = {}
+
+    def connect():
+        s = bus.open_session(bus.loopback(bus_port, listen=False))
+        wait_connected(s)
+        holder["s"] = s
+        return s
+
+    yield connect
+    if "s" in holder:
+        holder["s"].close()
+
+
+def _evidence_sink(session):
+    got = []
+    sub = bus.Subscriber(
+        session,
+        keys.topic(ROBOT, "stereo", "evidence"),
+        evidence_pb2.StereoEvidence,
+        queue_size=64,
+        policy="block",
+    )
+    return sub, got
+
+
+def _frames_pub(session):
+    pub = bus.Publisher(
+        session,
+        keys.topic(ROBOT, "camera", "frames"),
+        stereo_frame_pb2.StereoFrame,
+        block_when_congested=True,
+    )
+    wait_until(lambda: pub.has_subscribers, timeout=5)
+    return pub
+
+
+def test_frame_without_calibration_is_rejected_then_evidence_flows(bus_port, client):
+    with Running(bus_port) as node:
+        session = client()
+        sub, _ = _evidence_sink(session)
+        frames = _frames_pub(session)
+        frames.put(frame(0))
+        wait_until(lambda: node.counters.rejected >= 1, timeout=10)
+        assert "no calibration" in node.counters.last_error
+        assert keys.topic(ROBOT, "camera", "calibration") in node.counters.last_error
+        # a bad calibration is refused with its reason; a good one is taken
+        latched = bus.Latched(
+            session, keys.topic(ROBOT, "camera", "calibration"), calibration_pb2.StereoCalibration
+        )
+        time.sleep(0.2)
+        latched.put(calibration(baseline=0.0))
+        wait_until(lambda: "baseline" in node.counters.last_error, timeout=5)
+        assert node.calibration is None
+        latched.put(calibration())
+        wait_until(lambda: node.calibration is not None, timeout=5)
+        frames.put(frame(1))
+        item = sub.get(timeout=20)
+        assert item is not None
+        ev = msg_to_evidence(item.message)
+        assert item.message.frame_index == 1 and item.message.header.stamp_ns == 1_000_000_001
+        assert ev["disparity"].size > 200
+        assert (ev["weight"] > 0).all() and (ev["weight"] <= 1).all()
+        # the rig is at (1, 2, 0) with identity rotation: z of the endpoints is the depth, 2.5 m
+        best = np.abs(ev["disparity"] - DISP) < 0.5
+        assert best.mean() > 0.9
+        assert np.median(ev["endpoint"][best, 2]) == pytest.approx(2.5, abs=0.05)
+        np.testing.assert_allclose(ev["left_origin"], [1, 2, 0])
+        np.testing.assert_allclose(ev["right_origin"], [1.1, 2, 0])
+        assert (ev["depth_bounds"][:, 0] < ev["endpoint"][:, 2] + 1e-4).all()
+        # a frame from another calibration is refused and says so
+        frames.put(frame(2, calibration_id="other"))
+        wait_until(lambda: "other" in node.counters.last_error, timeout=10)
+
+        def latest_status():
+            found = bus.fetch_latest(
+                session, keys.topic(ROBOT, "stereo", "status"), status_pb2.NodeStatus
+            )
+            return [s for s in found.values() if s.rejected >= 3]
+
+        (s,) = wait_until(latest_status, timeout=5)
+        assert s.processed >= 1 and "other" in s.last_error
+        assert s.metrics["hypotheses"] > 200
+        sub.close()
+        latched.close()
+        frames.close()
+
+
+def test_latched_calibration_newest_first_drops_and_alignment(bus_port, client):
+    # the calibration is latched before the node starts: the node fetches it at start
+    pre = bus.open_session(bus.loopback(bus_port, listen=False))
+    try:
+        with Running(bus_port, StereoNodeConfig(queue_size=2, calibration_fetch_s=0.5)) as node:
+            session = client()
+            latched = bus.Latched(
+                session,
+                keys.topic(ROBOT, "camera", "calibration"),
+                calibration_pb2.StereoCalibration,
+            )
+            latched.put(calibration())
+            wait_until(lambda: node.calibration is not None, timeout=5)
+            sub, _ = _evidence_sink(session)
+            frames = _frames_pub(session)
+            # the right image sits one row lower than the calibration says
+            burst = [frame(i, dy=1.0) for i in range(12)]
+            for msg in burst:
+                frames.put(msg)
+            seen = []
+            while True:
+                item = sub.get(timeout=8)
+                if item is None:
+                    break
+                seen.append(item.message.frame_index)
+                if item.message.frame_index == 11:
+                    break
+            assert seen and seen[-1] == 11  # the newest frame is always processed
+            assert seen == sorted(seen)
+            assert node.counters.dropped >= 1  # it fell behind: older frames dropped, counted
+            assert node.counters.dropped + node.counters.processed == 12
+            assert node.metrics["vertical_shift_px"] == pytest.approx(1.0, abs=0.2)
+            # on demand: after the correction the residual is small
+            reply = bus.call(
+                session,
+                keys.procedure(ROBOT, "stereo", "check_alignment"),
+                status_pb2.Empty(),
+                status_pb2.NodeStatus,
+                timeout=10,
+            )
+            assert abs(reply.metrics["vertical_residual_px"]) < 0.2
+            assert reply.metrics["vertical_shift_px"] == pytest.approx(1.0, abs=0.2)
+            sub.close()
+            frames.close()
+            latched.close()
+    finally:
+        pre.close()

@@ -202,3 +202,53 @@ def test_latched_calibration_newest_first_drops_and_alignment(bus_port, client):
             latched.close()
     finally:
         pre.close()
+
+
+def test_rerun_recording_holds_the_stage(bus_port, client, tmp_path):
+    import subprocess
+
+    from stereogrid.runtime import recording
+
+    path = tmp_path / "stereo.rrd"
+    config = NodeConfig(
+        robot=ROBOT,
+        bus=bus.loopback(bus_port, listen=True),
+        status_period_s=0.1,
+        rerun=recording.RecordingConfig(sink="file", path=str(path), recording_id="t1"),
+    )
+    node = StereoNode(config, StereoNodeConfig(calibration_fetch_s=0.3))
+    thread = threading.Thread(target=node.run, kwargs={"install_signals": False})
+    thread.start()
+    try:
+        wait_until(lambda: node._frames is not None, timeout=30)
+        session = client()
+        latched = bus.Latched(
+            session, keys.topic(ROBOT, "camera", "calibration"), calibration_pb2.StereoCalibration
+        )
+        latched.put(calibration())
+        wait_until(lambda: node.calibration is not None, timeout=5)
+        frames = _frames_pub(session)
+        frames.put(frame(0))
+        wait_until(lambda: node.counters.processed >= 1, timeout=20)
+        frames.close()
+        latched.close()
+    finally:
+        node.request_stop()
+        thread.join(10)
+    assert recording.verify_rrd(path).returncode == 0
+    printed = subprocess.run(
+        [recording.rerun_cli(), "rrd", "print", str(path)], capture_output=True, text=True
+    ).stdout
+    for entity in (
+        "/world/rig/left/image",
+        "/world/rig/right/image",
+        "/world/rig/left/features",
+        "/world/rig/right/features",
+        "/world/evidence",
+        "/stats/stereo/curve_0/match",
+        "/stats/stereo/curve_0/peaks",
+        "/stats/stereo/curve_0/probability",
+        "/stats/stereo/vertical_offsets",
+        "/stats/stereo/hypotheses",
+    ):
+        assert f"- {entity} -" in printed, entity

@@ -101,7 +101,10 @@ def test_run_restarts_a_killed_child_and_shuts_down_cleanly(tmp_path):
     )
     client = bus.open_session(bus.loopback(port, listen=False))
     try:
-        alive = lambda: bus.alive_keys(client, keys.liveliness_all("robot1"), timeout=0.3)  # noqa: E731
+
+        def alive():
+            return bus.alive_keys(client, keys.liveliness_all("robot1"), timeout=0.3)
+
         both = {
             keys.liveliness("robot1", "recorder", "rec_a"),
             keys.liveliness("robot1", "recorder", "rec_b"),
@@ -109,9 +112,10 @@ def test_run_restarts_a_killed_child_and_shuts_down_cleanly(tmp_path):
         wait_until(lambda: both <= set(alive()), timeout=30)
         pids = json.loads((run_dir / "pids.json").read_text())
         os.kill(pids["rec_a"]["pid"], signal.SIGKILL)
-        restarted = lambda: (
-            json.loads((run_dir / "pids.json").read_text())["rec_a"]["restarts"] == 1
-        )  # noqa: E731
+
+        def restarted():
+            return json.loads((run_dir / "pids.json").read_text())["rec_a"]["restarts"] == 1
+
         wait_until(restarted, timeout=20)
         new_pid = json.loads((run_dir / "pids.json").read_text())["rec_a"]["pid"]
         assert new_pid != pids["rec_a"]["pid"]

@@ -90,7 +90,7 @@ def test_kitti_bad_inputs(data_dir, tmp_path):
     (root / "poses.txt").unlink()
     # left/right count mismatch
     (root / "image_1" / "000002.png").unlink()
-    with pytest.raises(SourceError, match="3 images but .* has 2"):
+    with pytest.raises(SourceError, match=r"3 images but .* has 2"):
         open_source(f"kitti:{root}")
     # left/right size mismatch
     cv2.imwrite(str(root / "image_1" / "000002.png"), np.zeros((100, 200), np.uint8))
@@ -259,7 +259,7 @@ def test_middlebury_formats_and_bad_inputs(data_dir, tmp_path):
     mystery = tmp_path / "mystery"
     for f in ("im2.png", "im6.png", "disp2.png"):
         _link(teddy / f, mystery / f)
-    with pytest.raises(SourceError, match="scale .* unknown"):
+    with pytest.raises(SourceError, match=r"scale .* unknown"):
         open_source(f"middlebury:{mystery}")
     d = open_source(f"middlebury:{mystery}", disparity_scale=4)[0].gt.disparity_left
     assert np.nanmax(d) == pytest.approx(52.75)
@@ -320,7 +320,7 @@ def test_mynteye_fisheye_pair(data_dir, tmp_path):
     bad = tmp_path / "mynt"
     for f in ("left_fisheye_img_0.png", "right_fisheye_img_0.png", "left_sensor_fisheye.yaml"):
         _link(root / f, bad / f)
-    with pytest.raises(SourceError, match="right_sensor_fisheye.yaml: sensor yaml is missing"):
+    with pytest.raises(SourceError, match=r"right_sensor_fisheye\.yaml: sensor yaml is missing"):
         open_source(f"mynteye:{bad}")
 
 
@@ -366,13 +366,13 @@ def test_folder_bad_inputs(tmp_path):
         open_source(f"folder:{root}")
     (root / "right" / "000009.png").rename(root / "right" / "000001.png")
     cv2.imwrite(str(root / "left" / "000000.png"), np.zeros((10, 10), np.uint8))
-    with pytest.raises(SourceError, match="the calibration says 64×48|must match"):
+    with pytest.raises(SourceError, match=r"the calibration says 64×48|must match"):
         open_source(f"folder:{root}")
     (root / "rig.yaml").write_text("width: 64\n")
     with pytest.raises(SourceError, match="malformed"):
         open_source(f"folder:{root}")
     (root / "rig.yaml").unlink()
-    with pytest.raises(SourceError, match="rig.yaml is missing"):
+    with pytest.raises(SourceError, match=r"rig\.yaml is missing"):
         open_source(f"folder:{root}")
 
 

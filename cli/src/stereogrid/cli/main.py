@@ -248,7 +248,7 @@ PLUGIN_MODULES = (
     "stereogrid.grid.cli",
     "stereogrid.localize.cli",
     "stereogrid.planner.cli",
-    "stereogrid.cli.mapping",
+    "stereogrid.pipeline.cli",
 )
 
 

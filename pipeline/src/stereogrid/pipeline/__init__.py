@@ -1,0 +1,1 @@
+"""stereogrid pipeline: camera → stereo → grid cores in one process, and their evaluation."""

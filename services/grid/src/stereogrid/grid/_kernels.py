@@ -1,0 +1,580 @@
+"""Private numba kernels behind stereogrid.grid's validated public API.
+
+Geometry is in cell units: a point g = (x - origin) / cell_size, so cell (i, j, k) spans
+[i, i+1) x [j, j+1) x [k, k+1) and its centre is (i + 0.5, j + 0.5, k + 0.5).
+
+Every kernel takes a slab [x_lo, x_hi) of the grid's first axis and touches only cells inside it.
+A thread per slab, each going through all rays in their order, gives every cell the same sequence of
+saturating additions as one thread over the whole grid: results are identical for any thread count
+and any slab boundaries.
+
+Thin rays: exact voxel traversal (Amanatides & Woo). Boundary crossings of axis a happen at
+t_a(b) = (b - g0_a) * inv_a for integer planes b (computed fresh, never accumulated), events are
+merged in t order with ties broken x, then y, then z; a traversal restarted at a slab boundary
+recomputes the state the full traversal has there, with the same formula.
+
+Fat rays: a sweep over the cell planes perpendicular to the ray's dominant axis (the one that
+makes the sections of the evidence cylinder least eccentric). On each plane only the rows and
+columns inside the section's ellipse, bounded by the model's per-distance radius profile, are
+visited; each visited cell's (d, r) is computed exactly from its centre and looked up in the model's
+(d, r) table.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+INF = np.inf
+
+
+# ---------------------------------------------------------------- cell update
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _decayed(v, keep):
+    """v with a proportion trimmed: |v| * keep / 65536 rounded toward zero (keep < 65536)."""
+    if v >= 0:
+        return (v * keep) >> 16
+    return -(((-v) * keep) >> 16)
+
+
+# ---------------------------------------------------------------- thin-ray traversal state
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _index_at(g0, d, inv, t, n, inclusive):
+    """Cell index on one axis at ray parameter t, having applied the crossings before t.
+
+    inclusive: crossings at exactly t count as done (the start of a traversal); otherwise only
+    crossings strictly before t (a restart at another axis's crossing, which wins ties).
+    """
+    p = g0 + t * d
+    if d > 0.0:
+        b = math.floor(p)
+        if inclusive:
+            while (b + 1 - g0) * inv <= t:
+                b += 1
+            while (b - g0) * inv > t:
+                b -= 1
+        else:
+            while (b + 1 - g0) * inv < t:
+                b += 1
+            while (b - g0) * inv >= t:
+                b -= 1
+        c = b
+    elif d < 0.0:
+        b = math.floor(p) + 1
+        if inclusive:
+            while (b - 1 - g0) * inv <= t:
+                b -= 1
+            while (b - g0) * inv > t:
+                b += 1
+        else:
+            while (b - 1 - g0) * inv < t:
+                b -= 1
+            while (b - g0) * inv >= t:
+                b += 1
+        c = b - 1
+    else:
+        c = math.floor(g0)
+    if c < 0:
+        c = 0
+    elif c >= n:
+        c = n - 1
+    return c
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _clip(g0, d, n, t0, t1):
+    """Clip [t0, t1] to the slab [0, n] of one axis; returns (t0, t1), t0 > t1 when missed."""
+    if d == 0.0:
+        if g0 < 0.0 or g0 >= n:
+            return 1.0, 0.0
+        return t0, t1
+    inv = 1.0 / d
+    ta = (0.0 - g0) * inv
+    tb = (n - g0) * inv
+    if ta > tb:
+        ta, tb = tb, ta
+    if ta > t0:
+        t0 = ta
+    if tb < t1:
+        t1 = tb
+    return t0, t1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _next_t(g0, d, inv, c):
+    if d > 0.0:
+        return (c + 1 - g0) * inv
+    if d < 0.0:
+        return (c - g0) * inv
+    return INF
+
+
+# ---------------------------------------------------------------- thin rays
+
+
+@njit(cache=True, nogil=True, inline="always")
+def add_plain(flat, mflat, idx, value, lo, hi, keep, stamp):
+    """Saturating add (no forgetting)."""
+    v = np.int32(flat[idx]) + value
+    if v < lo:
+        v = lo
+    elif v > hi:
+        v = hi
+    flat[idx] = v
+
+
+@njit(cache=True, nogil=True, inline="always")
+def add_forgetting(flat, mflat, idx, value, lo, hi, keep, stamp):
+    """Saturating add after trimming the cell's old evidence on its first touch this sensing."""
+    v = np.int32(flat[idx])
+    if mflat[idx] != stamp:
+        mflat[idx] = stamp
+        v = _decayed(v, keep)
+    v += value
+    if v < lo:
+        v = lo
+    elif v > hi:
+        v = hi
+    flat[idx] = v
+
+
+@njit(cache=True, nogil=True)
+def thin_rays(
+    add,
+    grid,
+    mark,
+    g0s,
+    g1s,
+    mode,
+    values,
+    lo,
+    hi,
+    keep,
+    stamp,
+    x_lo,
+    x_hi,
+    # mode 0 (points): values = [miss, hit]; hit_ok[r] says whether the last cell may get the hit.
+    hit_ok,
+    # mode 1 (model): per ray a level, a row of table1 (levels x d bins) and a bin scale.
+    table1,
+    lvl,
+    row_start,
+    row_len,
+    kd,
+    dirs,
+):
+    """Throw thin rays g0 -> g1 (cell units); returns the number of cell updates made.
+
+    Mode 0: every visited cell but the last gets values[0]; the last gets values[1] when the ray
+    ends inside the grid (and hit_ok), else values[0]. Mode 1: a cell whose centre projects to
+    distance d >= 0 along the ray gets table1[lvl, row_start + floor(d * kd)] inside the row.
+    """
+    nx, ny, nz = grid.shape
+    flat = grid.reshape(-1)
+    mflat = mark.reshape(-1)
+    stx = ny * nz
+    sty = nz
+    updates = 0
+    for r in range(g0s.shape[0]):
+        ox = g0s[r, 0]
+        oy = g0s[r, 1]
+        oz = g0s[r, 2]
+        dx = g1s[r, 0] - ox
+        dy = g1s[r, 1] - oy
+        dz = g1s[r, 2] - oz
+        if dx == 0.0 and dy == 0.0 and dz == 0.0:
+            # A zero-length ray: only its own cell, and only in points mode (a hit there).
+            if mode == 0 and hit_ok[r]:
+                ci = math.floor(ox)
+                cj = math.floor(oy)
+                ck = math.floor(oz)
+                if 0 <= ci < nx and 0 <= cj < ny and 0 <= ck < nz and x_lo <= ci < x_hi:
+                    add(flat, mflat, ci * stx + cj * sty + ck, values[1], lo, hi, keep, stamp)
+                    updates += 1
+            continue
+        t0, t1 = _clip(ox, dx, nx, 0.0, 1.0)
+        t0, t1 = _clip(oy, dy, ny, t0, t1)
+        t0, t1 = _clip(oz, dz, nz, t0, t1)
+        if t0 >= t1:
+            continue
+        # The endpoint's own cell gets the hit only when the grid did not cut the ray short.
+        ends_inside = t1 == 1.0
+        if ends_inside:
+            ends_inside = 0.0 <= g1s[r, 0] < nx and 0.0 <= g1s[r, 1] < ny and 0.0 <= g1s[r, 2] < nz
+        invx = 1.0 / dx if dx != 0.0 else 0.0
+        invy = 1.0 / dy if dy != 0.0 else 0.0
+        invz = 1.0 / dz if dz != 0.0 else 0.0
+        i = _index_at(ox, dx, invx, t0, nx, True)
+        if i < x_lo or i >= x_hi:
+            # Restart where the full traversal enters this slab, if it does.
+            if dx > 0.0 and i < x_lo:
+                ts = (x_lo - ox) * invx
+                i = x_lo
+            elif dx < 0.0 and i >= x_hi:
+                ts = (x_hi - ox) * invx
+                i = x_hi - 1
+            else:
+                continue
+            if ts >= t1:
+                continue
+            j = _index_at(oy, dy, invy, ts, ny, False)
+            k = _index_at(oz, dz, invz, ts, nz, False)
+        else:
+            j = _index_at(oy, dy, invy, t0, ny, True)
+            k = _index_at(oz, dz, invz, t0, nz, True)
+        # Where the traversal stops: at t1, or where it leaves the slab (an x crossing, which
+        # wins ties, so y and z count only their crossings strictly before it).
+        te = t1
+        last_here = True
+        if dx > 0.0 and x_hi < nx:
+            tl = (x_hi - ox) * invx
+            if tl < t1:
+                te = tl
+                last_here = False
+        elif dx < 0.0 and x_lo > 0:
+            tl = (x_lo - ox) * invx
+            if tl < t1:
+                te = tl
+                last_here = False
+        ie = (
+            _index_at(ox, dx, invx, te, nx, False)
+            if last_here
+            else (x_hi - 1 if dx > 0.0 else x_lo)
+        )
+        je = _index_at(oy, dy, invy, te, ny, False)
+        ke = _index_at(oz, dz, invz, te, nz, False)
+        steps = abs(ie - i) + abs(je - j) + abs(ke - k)
+        sx = 1 if dx > 0.0 else -1
+        sy = 1 if dy > 0.0 else -1
+        sz = 1 if dz > 0.0 else -1
+        # Next crossing of each axis: plane c + 1 going up, plane c going down.
+        bx = i + (1 if dx > 0.0 else 0)
+        by = j + (1 if dy > 0.0 else 0)
+        bz = k + (1 if dz > 0.0 else 0)
+        tx = (bx - ox) * invx if dx != 0.0 else INF
+        ty = (by - oy) * invy if dy != 0.0 else INF
+        tz = (bz - oz) * invz if dz != 0.0 else INF
+        idx = i * stx + j * sty + k
+        ssx = sx * stx
+        ssy = sy * sty
+        if mode == 0:
+            miss = values[0]
+            for _ in range(steps):
+                add(flat, mflat, idx, miss, lo, hi, keep, stamp)
+                if tx <= ty and tx <= tz:
+                    idx += ssx
+                    bx += sx
+                    tx = (bx - ox) * invx
+                elif ty <= tz:
+                    idx += ssy
+                    by += sy
+                    ty = (by - oy) * invy
+                else:
+                    idx += sz
+                    bz += sz
+                    tz = (bz - oz) * invz
+            value = values[1] if (last_here and ends_inside and hit_ok[r]) else miss
+            add(flat, mflat, idx, value, lo, hi, keep, stamp)
+            updates += steps + 1
+        else:
+            ux = dirs[r, 0]
+            uy = dirs[r, 1]
+            uz = dirs[r, 2]
+            rs = row_start[r]
+            rl = row_len[r]
+            kr = kd[r]
+            q = lvl[r]
+            ci = i
+            cj = j
+            ck = k
+            for s in range(steps + 1):
+                dd = (ci + 0.5 - ox) * ux + (cj + 0.5 - oy) * uy + (ck + 0.5 - oz) * uz
+                if dd >= 0.0:
+                    db = math.floor(dd * kr)
+                    if db < rl:
+                        value = table1[q, rs + db]
+                        if value != 0:
+                            add(flat, mflat, idx, value, lo, hi, keep, stamp)
+                            updates += 1
+                if s == steps:
+                    break
+                if tx <= ty and tx <= tz:
+                    idx += ssx
+                    ci += sx
+                    bx += sx
+                    tx = (bx - ox) * invx
+                elif ty <= tz:
+                    idx += ssy
+                    cj += sy
+                    by += sy
+                    ty = (by - oy) * invy
+                else:
+                    idx += sz
+                    ck += sz
+                    bz += sz
+                    tz = (bz - oz) * invz
+    return updates
+
+
+@njit(cache=True, nogil=True)
+def traverse_one(g0, g1, nx, ny, nz, out):
+    """The cells one thin ray g0 -> g1 visits, in order, into out (K x 3); returns K."""
+    ox, oy, oz = g0[0], g0[1], g0[2]
+    dx, dy, dz = g1[0] - ox, g1[1] - oy, g1[2] - oz
+    if dx == 0.0 and dy == 0.0 and dz == 0.0:
+        ci, cj, ck = math.floor(ox), math.floor(oy), math.floor(oz)
+        if 0 <= ci < nx and 0 <= cj < ny and 0 <= ck < nz:
+            out[0, 0], out[0, 1], out[0, 2] = ci, cj, ck
+            return 1
+        return 0
+    t0, t1 = _clip(ox, dx, nx, 0.0, 1.0)
+    t0, t1 = _clip(oy, dy, ny, t0, t1)
+    t0, t1 = _clip(oz, dz, nz, t0, t1)
+    if t0 >= t1:
+        return 0
+    invx = 1.0 / dx if dx != 0.0 else 0.0
+    invy = 1.0 / dy if dy != 0.0 else 0.0
+    invz = 1.0 / dz if dz != 0.0 else 0.0
+    i = _index_at(ox, dx, invx, t0, nx, True)
+    j = _index_at(oy, dy, invy, t0, ny, True)
+    k = _index_at(oz, dz, invz, t0, nz, True)
+    sx = 1 if dx > 0.0 else -1
+    sy = 1 if dy > 0.0 else -1
+    sz = 1 if dz > 0.0 else -1
+    tx = _next_t(ox, dx, invx, i)
+    ty = _next_t(oy, dy, invy, j)
+    tz = _next_t(oz, dz, invz, k)
+    n = 0
+    while n < out.shape[0]:
+        out[n, 0], out[n, 1], out[n, 2] = i, j, k
+        n += 1
+        if tx <= ty and tx <= tz:
+            if tx >= t1:
+                break
+            i += sx
+            tx = _next_t(ox, dx, invx, i)
+        elif ty <= tz:
+            if ty >= t1:
+                break
+            j += sy
+            ty = _next_t(oy, dy, invy, j)
+        else:
+            if tz >= t1:
+                break
+            k += sz
+            tz = _next_t(oz, dz, invz, k)
+    return n
+
+
+# ---------------------------------------------------------------- fat rays
+
+
+@njit(cache=True, nogil=True)
+def fat_rays(
+    add,
+    grid,
+    mark,
+    g0s,
+    dirs,
+    lengths,
+    table2,
+    lvl,
+    nr_prof,
+    r_prefix,
+    row_start,
+    row_len,
+    kd,
+    kr,
+    r_ray,
+    lo,
+    hi,
+    keep,
+    stamp,
+    x_lo,
+    x_hi,
+):
+    """Throw fat rays: origin g0s, unit direction dirs, a row of the (level, d, r) table per ray.
+
+    With the ray's axes ordered (a, b, c) = dominant first (ties to the lower axis) and w = the
+    cell centre minus g0 in that order: d = (wa*ua + wb*ub) + wc*uc, s = (wa*wa + wb*wb) + wc*wc,
+    r2 = max(s - d*d, 0). The cell is in the beam when 0 <= d, db = floor(d * kd) < row_len and
+    r2 * kr^2 < nr_prof[db]^2; it then gets table2[level, row_start + db, rb] with
+    rb = min(floor(sqrt(r2 * kr^2)), nr_prof[db] - 1). r_prefix (running max of nr_prof along a
+    row) and r_ray (the ray's largest radius, cells) bound the sweep.
+    """
+    nx, ny, nz = grid.shape
+    flat = grid.reshape(-1)
+    mflat = mark.reshape(-1)
+    updates = 0
+    for r in range(g0s.shape[0]):
+        ux = dirs[r, 0]
+        uy = dirs[r, 1]
+        uz = dirs[r, 2]
+        ax = abs(ux)
+        ay = abs(uy)
+        az = abs(uz)
+        # (a, b, c): the sweep axis first. Strides in cells of the flat C-order grid.
+        if ax >= ay and ax >= az:
+            ga, gb, gc = g0s[r, 0], g0s[r, 1], g0s[r, 2]
+            ua, ub, uc = ux, uy, uz
+            na, nb, nc = nx, ny, nz
+            sa, sb, sc = ny * nz, nz, 1
+            xaxis = 0
+        elif ay >= az:
+            ga, gb, gc = g0s[r, 1], g0s[r, 0], g0s[r, 2]
+            ua, ub, uc = uy, ux, uz
+            na, nb, nc = ny, nx, nz
+            sa, sb, sc = nz, ny * nz, 1
+            xaxis = 1
+        else:
+            ga, gb, gc = g0s[r, 2], g0s[r, 0], g0s[r, 1]
+            ua, ub, uc = uz, ux, uy
+            na, nb, nc = nz, nx, ny
+            sa, sb, sc = 1, ny * nz, nz
+            xaxis = 1
+        aua = abs(ua)
+        rs = row_start[r]
+        rl = row_len[r]
+        q = lvl[r]
+        kdr = kd[r]
+        krr = kr[r]
+        kr2 = krr * krr
+        length = lengths[r]
+        rmax = r_ray[r] * (1.0 + 1e-9) + 1e-7
+        sina = math.sqrt(max(0.0, 1.0 - ua * ua))
+        h = rmax * sina / aua
+        a0 = ga
+        a1 = ga + ua * length
+        amin = min(a0, a1) - rmax * sina - 1e-7
+        amax = max(a0, a1) + rmax * sina + 1e-7
+        p_lo = max(0, math.ceil(amin - 0.5))
+        p_hi = min(na - 1, math.floor(amax - 0.5))
+        b_lo_cap = 0
+        b_hi_cap = nb - 1
+        if xaxis == 0:
+            p_lo = max(p_lo, x_lo)
+            p_hi = min(p_hi, x_hi - 1)
+        else:
+            # x is the b axis in both other orderings
+            b_lo_cap = x_lo
+            b_hi_cap = min(b_hi_cap, x_hi - 1)
+        # Half-extents of a plane's section ellipse per unit radius: sqrt(1 - u_c^2) / |u_a| along
+        # b, sqrt(1 - u_b^2) / |u_a| along c.
+        inv_ua = 1.0 / ua
+        eb_scale = math.sqrt(max(0.0, 1.0 - uc * uc)) / aua
+        ec_scale = math.sqrt(max(0.0, 1.0 - ub * ub)) / aua
+        inv_kr = 1.0 / krr
+        for p in range(p_lo, p_hi + 1):
+            wa = p + 0.5 - ga
+            tp = wa * inv_ua
+            if tp + h < 0.0 or tp - h >= length:
+                continue
+            dbt = math.floor((tp + h) * kdr)
+            if dbt >= rl:
+                dbt = rl - 1
+            if dbt < 0:
+                continue
+            rp = r_prefix[rs + dbt]
+            if rp == 0:
+                continue
+            R = (rp * inv_kr) * (1.0 + 1e-9) + 1e-7
+            qb = gb + tp * ub
+            qc = gc + tp * uc
+            eb = R * eb_scale
+            ec = R * ec_scale
+            jb_lo = max(b_lo_cap, math.ceil(qb - eb - 0.5 - 1e-9))
+            jb_hi = min(b_hi_cap, math.floor(qb + eb - 0.5 + 1e-9))
+            kc_lo = max(0, math.ceil(qc - ec - 0.5 - 1e-9))
+            kc_hi = min(nc - 1, math.floor(qc + ec - 0.5 + 1e-9))
+            waua = wa * ua
+            wawa = wa * wa
+            for jb in range(jb_lo, jb_hi + 1):
+                wb = jb + 0.5 - gb
+                dab = waua + wb * ub
+                sab = wawa + wb * wb
+                base = p * sa + jb * sb
+                for kc in range(kc_lo, kc_hi + 1):
+                    wc = kc + 0.5 - gc
+                    dd = dab + wc * uc
+                    if dd < 0.0:
+                        continue
+                    db = math.floor(dd * kdr)
+                    if db >= rl:
+                        continue
+                    r2 = (sab + wc * wc) - dd * dd
+                    if r2 < 0.0:
+                        r2 = 0.0
+                    np_ = nr_prof[rs + db]
+                    x2 = r2 * kr2
+                    if x2 >= np_ * np_:
+                        continue
+                    rb = int(math.sqrt(x2))
+                    if rb >= np_:
+                        rb = np_ - 1
+                    value = table2[q, rs + db, rb]
+                    if value != 0:
+                        add(flat, mflat, base + kc * sc, value, lo, hi, keep, stamp)
+                        updates += 1
+    return updates
+
+
+# ---------------------------------------------------------------- forgetting
+
+
+@njit(cache=True, nogil=True)
+def decay_unmarked(grid, mark, stamp, keep, x_lo, x_hi):
+    """Trim every cell not marked in this sensing (mark != stamp); returns cells changed."""
+    _, ny, nz = grid.shape
+    changed = 0
+    for i in range(x_lo, x_hi):
+        for j in range(ny):
+            for k in range(nz):
+                v = np.int32(grid[i, j, k])
+                if v != 0 and mark[i, j, k] != stamp:
+                    nv = _decayed(v, keep)
+                    if nv != v:
+                        grid[i, j, k] = nv
+                        changed += 1
+    return changed
+
+
+@njit(cache=True, nogil=True)
+def decay_all(grid, keep, x_lo, x_hi):
+    _, ny, nz = grid.shape
+    for i in range(x_lo, x_hi):
+        for j in range(ny):
+            for k in range(nz):
+                v = np.int32(grid[i, j, k])
+                if v != 0:
+                    grid[i, j, k] = _decayed(v, keep)
+
+
+@njit(cache=True, nogil=True)
+def blur6(src, dst, weight, x_lo, x_hi):
+    """dst = src blended toward the mean of its 6 face neighbours (missing ones count as the cell
+    itself): v + (mean - v) * weight / 65536, rounded toward v."""
+    nx, ny, nz = src.shape
+    for i in range(x_lo, x_hi):
+        for j in range(ny):
+            for k in range(nz):
+                v = np.int32(src[i, j, k])
+                s = np.int32(0)
+                s += np.int32(src[i - 1, j, k]) if i > 0 else v
+                s += np.int32(src[i + 1, j, k]) if i < nx - 1 else v
+                s += np.int32(src[i, j - 1, k]) if j > 0 else v
+                s += np.int32(src[i, j + 1, k]) if j < ny - 1 else v
+                s += np.int32(src[i, j, k - 1]) if k > 0 else v
+                s += np.int32(src[i, j, k + 1]) if k < nz - 1 else v
+                diff = np.int64(s) - 6 * np.int64(v)  # 6 * (mean - v)
+                step = (
+                    diff * weight // (6 * 65536)
+                    if diff >= 0
+                    else -((-diff) * weight // (6 * 65536))
+                )
+                dst[i, j, k] = v + step

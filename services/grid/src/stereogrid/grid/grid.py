@@ -1,0 +1,572 @@
+"""EvidenceGrid: a dense 3D evidence grid of saturating integer log-odds.
+
+Scale: a cell holds ``round(log_odds * EVIDENCE_SCALE)`` as int16 with ``EVIDENCE_SCALE = 256`` per
+nat, where log_odds = ln(p / (1 - p)); 0 = no evidence (p = 1/2). Additions saturate at the clamp
+(by default the int16 range, +-32767, i.e. +-128 nats); a tighter clamp keeps a map responsive.
+Evidence is added per ray in ray order, so a cell's result is the same whatever the thread count.
+
+Forgetting (off by default here, on in the live node): each sensing first trims a proportion of the
+old evidence of the cells it touches, cells it does not touch decay at another rate, and old
+evidence can be blurred spatially every few sensings.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+
+from stereogrid.grid import _kernels as K
+from stereogrid.grid.model import EVIDENCE_SCALE, SensorModel, log_odds_to_units
+from stereogrid.grid.spec import GridSpec
+
+INT16_LIMIT = 32767
+
+
+@dataclass
+class Forgetting:
+    """How old evidence fades. Fractions are per sensing, in [0, 1)."""
+
+    enabled: bool = False
+    per_sensing: float = 0.1  # trimmed from touched cells' old evidence before each sensing adds
+    unsensed: float = 0.0  # trimmed from every other cell after each sensing
+    blur: float = 0.0  # weight toward the 6-neighbour mean, in [0, 1]
+    blur_every: int = 0  # blur old evidence every this many sensings (0 = never)
+
+    def validate(self) -> None:
+        for name in ("per_sensing", "unsensed"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and 0.0 <= v < 1.0):
+                raise ValueError(f"forgetting.{name} must lie in [0, 1), got {v!r}")
+        if not (math.isfinite(self.blur) and 0.0 <= self.blur <= 1.0):
+            raise ValueError(f"forgetting.blur must lie in [0, 1], got {self.blur!r}")
+        if self.blur_every < 0:
+            raise ValueError(f"forgetting.blur_every must be >= 0, got {self.blur_every!r}")
+
+    @staticmethod
+    def keep(fraction: float) -> int:
+        """The kernels' fixed-point keep factor: round((1 - fraction) * 65536)."""
+        return round((1.0 - fraction) * 65536)
+
+
+@dataclass
+class InsertStats:
+    rays: int = 0  # rays thrown
+    skipped: int = 0  # hypotheses or rays left out (zero weight, no evidence, out of range)
+    cell_updates: int = 0
+
+
+def _points(name: str, value, n: int | None = None) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 3:
+        raise ValueError(f"{name} must be an (N, 3) array of points, got shape {a.shape}")
+    if n is not None and a.shape[0] != n:
+        raise ValueError(f"{name} has {a.shape[0]} rows, expected {n}")
+    if not np.isfinite(a).all():
+        bad = int((~np.isfinite(a).all(axis=1)).sum())
+        raise ValueError(f"{name}: {bad} of {a.shape[0]} points hold NaN or infinite values")
+    return a
+
+
+def _point(name: str, value) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64).reshape(-1)
+    if a.shape != (3,) or not np.isfinite(a).all():
+        raise ValueError(f"{name} must be three finite numbers, got {value!r}")
+    return a
+
+
+def _vector(name: str, value, n: int) -> np.ndarray:
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape != (n,):
+        raise ValueError(f"{name} must be a ({n},) array, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name}: {int((~np.isfinite(a)).sum())} values are NaN or infinite")
+    return a
+
+
+class EvidenceGrid:
+    def __init__(
+        self,
+        spec: GridSpec,
+        *,
+        clamp: tuple[int, int] = (-INT16_LIMIT, INT16_LIMIT),
+        forgetting: Forgetting | None = None,
+        hit_log_odds: float = 0.85,
+        miss_log_odds: float = -0.4,
+    ):
+        if not isinstance(spec, GridSpec):
+            raise ValueError(f"spec must be a GridSpec, got {type(spec).__name__}")
+        lo, hi = int(clamp[0]), int(clamp[1])
+        if not (-INT16_LIMIT <= lo <= 0 <= hi <= INT16_LIMIT):
+            raise ValueError(f"clamp must satisfy -32767 <= lo <= 0 <= hi <= 32767, got {clamp}")
+        self.spec = spec
+        self.clamp = (lo, hi)
+        self.forgetting = forgetting or Forgetting()
+        self.forgetting.validate()
+        self.hit = log_odds_to_units(hit_log_odds)
+        self.miss = log_odds_to_units(miss_log_odds)
+        self.data = np.full(spec.dims, 0, dtype=np.int16)  # touched now, not mid-insert
+        self.updates = 0  # sensings folded in
+        self._mark: np.ndarray | None = None
+        self._stamp = 0
+        self._pool: ThreadPoolExecutor | None = None
+        self._pool_size = 0
+        self._lock = threading.RLock()
+
+    # ------------------------------------------------------------ basics
+    scale = EVIDENCE_SCALE
+
+    @property
+    def memory_bytes(self) -> int:
+        """Bytes held per grid: the int16 evidence, plus one byte per cell while forgetting."""
+        extra = self._mark.nbytes if self._mark is not None else 0
+        return int(self.data.nbytes + extra)
+
+    def copy(self) -> EvidenceGrid:
+        g = EvidenceGrid(
+            self.spec, clamp=self.clamp, forgetting=Forgetting(**vars(self.forgetting))
+        )
+        g.hit, g.miss = self.hit, self.miss
+        g.data = self.data.copy()
+        g.updates = self.updates
+        return g
+
+    def clear(self) -> None:
+        with self._lock:
+            self.data.fill(0)
+            self.updates = 0
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
+    def __del__(self):  # pragma: no cover - best effort
+        pool = getattr(self, "_pool", None)
+        if pool is not None:
+            pool.shutdown(wait=False)
+
+    # ------------------------------------------------------------ threads
+    def _run_slabs(self, threads: int, bounds: list[tuple[int, int]], fn) -> int:
+        if threads == 1 or len(bounds) == 1:
+            return sum(fn(lo, hi) for lo, hi in bounds)
+        if self._pool is None or self._pool_size != threads:
+            if self._pool is not None:
+                self._pool.shutdown(wait=True)
+            self._pool = ThreadPoolExecutor(threads, thread_name_prefix="grid")
+            self._pool_size = threads
+        return sum(f.result() for f in [self._pool.submit(fn, lo, hi) for lo, hi in bounds])
+
+    def _slabs(self, threads: int, g0: np.ndarray, g1: np.ndarray) -> list[tuple[int, int]]:
+        """Split the first axis into `threads` slabs of about equal work (cells along the rays).
+        The split only affects speed: every cell gets its updates in ray order regardless."""
+        nx = self.spec.dims[0]
+        if threads <= 1 or nx < 2 or len(g0) == 0:
+            return [(0, nx)]
+        t = np.linspace(0.0, 1.0, 9)
+        xs = g0[:, None, 0] + (g1[:, None, 0] - g0[:, None, 0]) * t[None, :]
+        weight = np.repeat(np.linalg.norm(g1 - g0, axis=1), len(t))
+        cells = np.clip(np.floor(xs.reshape(-1)), 0, nx - 1).astype(np.int64)
+        work = np.bincount(cells, weights=weight, minlength=nx).cumsum()
+        if work[-1] <= 0:
+            return [(0, nx)]
+        cuts = [0]
+        for q in range(1, threads):
+            c = int(np.searchsorted(work, work[-1] * q / threads)) + 1
+            cuts.append(min(max(c, cuts[-1]), nx))
+        cuts.append(nx)
+        return [(a, b) for a, b in itertools.pairwise(cuts) if b > a]
+
+    @staticmethod
+    def _threads(threads: int) -> int:
+        if not isinstance(threads, (int, np.integer)) or threads < 1:
+            raise ValueError(f"threads must be a positive integer, got {threads!r}")
+        return int(threads)
+
+    # ------------------------------------------------------------ sensing bookkeeping
+    def _begin_sensing(self) -> tuple[np.ndarray, int, int]:
+        f = self.forgetting
+        if not f.enabled or (f.per_sensing == 0.0 and f.unsensed == 0.0):
+            return _NO_MARK, 65536, 0
+        if self._mark is None:
+            self._mark = np.zeros(self.spec.dims, dtype=np.uint8)
+        self._stamp += 1
+        if self._stamp > 255:
+            self._mark.fill(0)
+            self._stamp = 1
+        return self._mark, Forgetting.keep(f.per_sensing), self._stamp
+
+    def _even_slabs(self, threads: int) -> list[tuple[int, int]]:
+        nx = self.spec.dims[0]
+        step = -(-nx // max(1, threads))
+        return [(a, min(a + step, nx)) for a in range(0, nx, step)]
+
+    def _end_sensing(self, threads: int) -> None:
+        f = self.forgetting
+        self.updates += 1
+        if not f.enabled:
+            return
+        bounds = self._even_slabs(threads)
+        if f.unsensed > 0.0:
+            keep = Forgetting.keep(f.unsensed)
+            if self._mark is None:
+                self._run_slabs(
+                    threads, bounds, lambda lo, hi: K.decay_all(self.data, keep, lo, hi) or 0
+                )
+            else:
+                mark, stamp = self._mark, self._stamp
+                self._run_slabs(
+                    threads,
+                    bounds,
+                    lambda lo, hi: K.decay_unmarked(self.data, mark, stamp, keep, lo, hi),
+                )
+        if f.blur > 0.0 and f.blur_every > 0 and self.updates % f.blur_every == 0:
+            self.blur(f.blur, threads=threads)
+
+    # ------------------------------------------------------------ rays
+    def insert_points(
+        self,
+        origin,
+        endpoints,
+        *,
+        max_range: float | None = None,
+        threads: int = 1,
+    ) -> InsertStats:
+        """Plain thin rays from one origin (the OctoMap insertPointCloud path): every cell a ray
+        crosses before its endpoint gets the miss evidence, the endpoint's cell the hit (rays
+        longer than max_range are cut there and get no hit). One call = one sensing."""
+        threads = self._threads(threads)
+        o = _point("origin", origin)
+        p = _points("endpoints", endpoints)
+        hit_ok = np.ones(len(p), dtype=np.bool_)
+        if max_range is not None:
+            if not (math.isfinite(max_range) and max_range > 0):
+                raise ValueError(f"max_range must be a positive number, got {max_range!r}")
+            v = p - o
+            dist = np.linalg.norm(v, axis=1)
+            far = dist > max_range
+            if far.any():
+                p = p.copy()
+                p[far] = o + v[far] * (max_range / dist[far])[:, None]
+                hit_ok[far] = False
+        g0 = np.ascontiguousarray(np.broadcast_to(self.spec.to_cell_units(o[None]), p.shape))
+        g1 = np.ascontiguousarray(self.spec.to_cell_units(p))
+        with self._lock:
+            mark, keep, stamp = self._begin_sensing()
+            add = K.add_plain if keep >= 65536 else K.add_forgetting
+            values = np.array([self.miss, self.hit], dtype=np.int32)
+            lo, hi = self.clamp
+            bounds = self._slabs(threads, g0, g1)
+
+            def run(x_lo, x_hi):
+                return K.thin_rays(
+                    add, self.data, mark, g0, g1, 0, values, lo, hi, keep, stamp, x_lo, x_hi,
+                    hit_ok, _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64, _EMPTY_F64,
+                    _EMPTY_P,
+                )  # fmt: skip
+
+            n = self._run_slabs(threads, bounds, run) if len(p) else 0
+            self._end_sensing(threads)
+        return InsertStats(rays=len(p), skipped=0, cell_updates=int(n))
+
+    def insert_stereo(
+        self,
+        left_origin,
+        right_origin,
+        endpoints,
+        weights,
+        disparities,
+        model: SensorModel,
+        *,
+        rays: str = "fat",
+        threads: int = 1,
+    ) -> InsertStats:
+        """One stereo pair: two evidence rays per hypothesis, one from each camera centre to its
+        endpoint, shaped by the model's pattern for its disparity and weighted by its weight
+        (one of the model's probability-scaled copies). One call = one sensing."""
+        lo_o = _point("left_origin", left_origin)
+        ro_o = _point("right_origin", right_origin)
+        p = _points("endpoints", endpoints)
+        n = len(p)
+        w = _vector("weights", weights, n)
+        d = _vector("disparities", disparities, n)
+        origins = np.concatenate([np.broadcast_to(lo_o, p.shape), np.broadcast_to(ro_o, p.shape)])
+        return self.insert_rays(
+            origins, np.concatenate([p, p]), np.concatenate([w, w]), np.concatenate([d, d]),
+            model, rays=rays, threads=threads,
+        )  # fmt: skip
+
+    def insert_rays(
+        self,
+        origins,
+        endpoints,
+        weights,
+        disparities,
+        model: SensorModel,
+        *,
+        rays: str = "fat",
+        threads: int = 1,
+    ) -> InsertStats:
+        """Sensor-model rays, one per row: origin (N, 3) or one (3,) -> endpoint. One sensing."""
+        threads = self._threads(threads)
+        if rays not in ("fat", "thin"):
+            raise ValueError(f"rays must be 'fat' or 'thin', got {rays!r}")
+        if not isinstance(model, SensorModel):
+            raise ValueError(f"model must be a SensorModel, got {type(model).__name__}")
+        p = _points("endpoints", endpoints)
+        n = len(p)
+        o = np.asarray(origins, dtype=np.float64)
+        o = _points("origins", np.broadcast_to(o, p.shape) if o.shape == (3,) else o, n)
+        w = _vector("weights", weights, n)
+        disp = _vector("disparities", disparities, n)
+        if ((w < 0) | (w > 1)).any():
+            raise ValueError("weights must lie in [0, 1]")
+        if (disp <= 0).any():
+            raise ValueError(
+                f"disparities must be positive, {int((disp <= 0).sum())} of {n} are not"
+            )
+        plan = plan_model_rays(self.spec, model, o, p, w, disp)
+        t = plan.tables
+        count = len(plan.g0)
+        g0, g1 = plan.g0, plan.g0 + plan.dirs * plan.lengths[:, None]
+        with self._lock:
+            mark, keep, stamp = self._begin_sensing()
+            add = K.add_plain if keep >= 65536 else K.add_forgetting
+            lo, hi = self.clamp
+            bounds = self._slabs(threads, g0, g1)
+            if rays == "thin":
+
+                def run(x_lo, x_hi):
+                    return K.thin_rays(
+                        add, self.data, mark, g0, g1, 1, _EMPTY_I32, lo, hi, keep, stamp, x_lo, x_hi,
+                        _EMPTY_B, t.thin, plan.level, plan.row_start, plan.row_len, plan.kd,
+                        plan.dirs,
+                    )  # fmt: skip
+
+            else:
+
+                def run(x_lo, x_hi):
+                    return K.fat_rays(
+                        add, self.data, mark, g0, plan.dirs, plan.lengths, t.fat, plan.level,
+                        t.nr_prof, t.r_prefix, plan.row_start, plan.row_len, plan.kd, plan.kr,
+                        plan.r_ray, lo, hi, keep, stamp, x_lo, x_hi,
+                    )  # fmt: skip
+
+            total = self._run_slabs(threads, bounds, run) if count else 0
+            self._end_sensing(threads)
+        return InsertStats(rays=count, skipped=n - count, cell_updates=int(total))
+
+    # ------------------------------------------------------------ forgetting by hand
+    def decay(self, fraction: float, *, threads: int = 1) -> None:
+        """Trim a proportion of every cell's evidence (rounded toward zero)."""
+        if not (math.isfinite(fraction) and 0.0 <= fraction <= 1.0):
+            raise ValueError(f"decay fraction must lie in [0, 1], got {fraction!r}")
+        keep = Forgetting.keep(fraction)
+        with self._lock:
+            if keep <= 0:
+                self.data.fill(0)
+                return
+            threads = self._threads(threads)
+            self._run_slabs(
+                threads,
+                self._even_slabs(threads),
+                lambda lo, hi: K.decay_all(self.data, keep, lo, hi) or 0,
+            )
+
+    def blur(self, weight: float, *, threads: int = 1) -> None:
+        """Blend every cell toward the mean of its six face neighbours by `weight` in [0, 1]."""
+        if not (math.isfinite(weight) and 0.0 <= weight <= 1.0):
+            raise ValueError(f"blur weight must lie in [0, 1], got {weight!r}")
+        w = round(weight * 65536)
+        with self._lock:
+            src = self.data.copy()
+            threads = self._threads(threads)
+            self._run_slabs(
+                threads,
+                self._even_slabs(threads),
+                lambda lo, hi: K.blur6(src, self.data, w, lo, hi) or 0,
+            )
+
+    # ------------------------------------------------------------ queries
+    @property
+    def log_odds(self) -> np.ndarray:
+        return self.data.astype(np.float32) / np.float32(EVIDENCE_SCALE)
+
+    @staticmethod
+    def units_to_probability(units: np.ndarray) -> np.ndarray:
+        return 1.0 / (1.0 + np.exp(-np.asarray(units, dtype=np.float64) / EVIDENCE_SCALE))
+
+    @staticmethod
+    def probability_to_units(p: float) -> float:
+        if not (0.0 < p < 1.0):
+            raise ValueError(f"probability threshold must lie in (0, 1), got {p!r}")
+        return math.log(p / (1.0 - p)) * EVIDENCE_SCALE
+
+    def cell_probability(self, cells) -> np.ndarray:
+        """Occupancy probability of integer cells (N, 3); 0.5 for cells outside the grid."""
+        c = np.asarray(cells, dtype=np.int64)
+        if c.ndim != 2 or c.shape[1] != 3:
+            raise ValueError(f"cells must be an (N, 3) integer array, got shape {c.shape}")
+        inside = self.spec.contains_cell(c)
+        units = np.zeros(len(c), dtype=np.int32)
+        ci = c[inside]
+        units[inside] = self.data[ci[:, 0], ci[:, 1], ci[:, 2]]
+        return self.units_to_probability(units)
+
+    def probability(self, points) -> np.ndarray:
+        """Occupancy probability at world points (N, 3); 0.5 (unknown) outside the grid."""
+        p = _points("points", points)
+        return self.cell_probability(self.spec.world_to_cell(p))
+
+    def classify(self, occ_thresh: float = 0.7, free_thresh: float = 0.3) -> np.ndarray:
+        """int8 per cell: 1 occupied (p >= occ_thresh), -1 free (p <= free_thresh), 0 unknown."""
+        if not (0.0 < free_thresh < occ_thresh < 1.0):
+            raise ValueError(
+                f"need 0 < free_thresh < occ_thresh < 1, got {free_thresh!r}, {occ_thresh!r}"
+            )
+        occ_u = self.probability_to_units(occ_thresh)
+        free_u = self.probability_to_units(free_thresh)
+        out = np.zeros(self.spec.dims, dtype=np.int8)
+        out[self.data >= occ_u] = 1
+        out[self.data <= free_u] = -1
+        return out
+
+    def counts(self, occ_thresh: float = 0.7, free_thresh: float = 0.3) -> dict[str, int]:
+        c = self.classify(occ_thresh, free_thresh)
+        occ = int((c == 1).sum())
+        free = int((c == -1).sum())
+        return {"occupied": occ, "free": free, "unknown": int(c.size - occ - free)}
+
+    def region_cells(self, min_corner, max_corner) -> tuple[tuple[int, int, int], np.ndarray]:
+        """(offset, evidence copy) of the cells overlapping the world box [min, max]."""
+        lo = _point("min_corner", min_corner)
+        hi = _point("max_corner", max_corner)
+        if (hi < lo).any():
+            raise ValueError(f"region max corner {hi} is below its min corner {lo}")
+        a = np.clip(self.spec.world_to_cell(lo[None])[0], 0, np.array(self.spec.dims))
+        b = np.clip(
+            np.ceil(self.spec.to_cell_units(hi[None])[0]).astype(np.int64),
+            0,
+            np.array(self.spec.dims),
+        )
+        b = np.maximum(a, b)
+        view = self.data[a[0] : b[0], a[1] : b[1], a[2] : b[2]].copy()
+        return (int(a[0]), int(a[1]), int(a[2])), view
+
+    def region(self, min_corner, max_corner) -> tuple[GridSpec, np.ndarray]:
+        """The sub-grid (its own GridSpec, evidence copy) covering the world box."""
+        offset, view = self.region_cells(min_corner, max_corner)
+        origin = np.asarray(self.spec.origin) + np.asarray(offset) * self.spec.cell_size
+        dims = tuple(max(1, s) for s in view.shape)
+        return GridSpec(tuple(origin), self.spec.cell_size, dims), view
+
+    def slice(self, axis: int, index: int) -> np.ndarray:
+        """Evidence of one plane of cells perpendicular to axis (0 x, 1 y, 2 z) at index."""
+        if axis not in (0, 1, 2):
+            raise ValueError(f"axis must be 0, 1 or 2, got {axis!r}")
+        n = self.spec.dims[axis]
+        if not (0 <= int(index) < n):
+            raise ValueError(f"slice index {index} is outside 0..{n - 1} on axis {axis}")
+        return np.take(self.data, int(index), axis=axis).copy()
+
+    def occupied_cells(self, occ_thresh: float = 0.7) -> tuple[np.ndarray, np.ndarray]:
+        """(cells (M, 3), evidence units (M,)) of cells at or above the occupied threshold."""
+        idx = np.argwhere(self.data >= self.probability_to_units(occ_thresh))
+        return idx, self.data[idx[:, 0], idx[:, 1], idx[:, 2]]
+
+    # ------------------------------------------------------------ persistence
+    def save(self, path) -> None:
+        from stereogrid.grid.persist import save_grid
+
+        save_grid(self, path)
+
+    @classmethod
+    def load(cls, path) -> EvidenceGrid:
+        from stereogrid.grid.persist import load_grid
+
+        return load_grid(path)
+
+
+# ---------------------------------------------------------------- ray planning
+
+
+@dataclass
+class RayPlan:
+    """Validated model rays in cell units, with each ray's row of the model tables."""
+
+    tables: object
+    g0: np.ndarray  # (M, 3) origins, cell units
+    dirs: np.ndarray  # (M, 3) unit directions
+    lengths: np.ndarray  # (M,) cells: the stretched pattern length
+    row_start: np.ndarray
+    row_len: np.ndarray
+    kd: np.ndarray  # d bins per cell (1 / stretch)
+    kr: np.ndarray  # r bins per cell (r_bins_per_cell / stretch)
+    r_ray: np.ndarray  # largest beam radius of the ray, cells
+    level: np.ndarray  # (M,) probability level (index into the tables' first axis)
+
+
+def plan_model_rays(
+    spec: GridSpec,
+    model: SensorModel,
+    origins: np.ndarray,
+    endpoints: np.ndarray,
+    weights: np.ndarray,
+    disparities: np.ndarray,
+) -> RayPlan:
+    """Which pattern, stretch and length each model ray gets; rays with no evidence are dropped."""
+    t = model.tables(spec.cell_size)
+    D = model.disparity_index(disparities)
+    q = model.level_index(weights)
+    v = endpoints - origins
+    dist = np.linalg.norm(v, axis=1)
+    keep = (q > 0) & (t.max_disparity >= D) & (dist > 0)
+    D, q, v, dist = D[keep], q[keep], v[keep], dist[keep]
+    o = origins[keep]
+    stretch = dist / t.nominal_range_m[D]
+    # A disparity that disagrees with its endpoint by more than 4x is not a stereo hypothesis.
+    ok = (stretch > 0.25) & (stretch < 4.0)
+    D, q, v, dist, stretch, o = D[ok], q[ok], v[ok], dist[ok], stretch[ok], o[ok]
+    dirs = v / dist[:, None]
+    row_len = t.row_len[D]
+    row_start = t.row_start[D]
+    lengths = row_len * stretch
+    kd = 1.0 / stretch
+    kr = t.r_bins_per_cell / stretch
+    last = row_start + row_len - 1
+    r_ray = t.r_prefix[last] / kr
+    return RayPlan(
+        tables=t,
+        g0=np.ascontiguousarray(spec.to_cell_units(o)),
+        dirs=np.ascontiguousarray(dirs),
+        lengths=np.ascontiguousarray(lengths),
+        row_start=np.ascontiguousarray(row_start),
+        row_len=np.ascontiguousarray(row_len),
+        kd=np.ascontiguousarray(kd),
+        kr=np.ascontiguousarray(kr),
+        r_ray=np.ascontiguousarray(r_ray),
+        level=np.ascontiguousarray(q),
+    )
+
+
+def traverse(spec: GridSpec, origin, endpoint) -> np.ndarray:
+    """The cells (K, 3) a thin ray from origin to endpoint (world) visits, in order."""
+    o = spec.to_cell_units(_point("origin", origin)[None])[0]
+    p = spec.to_cell_units(_point("endpoint", endpoint)[None])[0]
+    bound = int(np.abs(np.floor(p) - np.floor(o)).sum()) + 4 + sum(spec.dims)
+    out = np.zeros((min(bound, 3 * sum(spec.dims) + 4), 3), dtype=np.int64)
+    n = K.traverse_one(o, p, spec.dims[0], spec.dims[1], spec.dims[2], out)
+    return out[:n].copy()
+
+
+_NO_MARK = np.zeros((1, 1, 1), dtype=np.uint8)
+_EMPTY_I16_2 = np.zeros((0, 0), dtype=np.int16)
+_EMPTY_I32 = np.zeros(0, dtype=np.int32)
+_EMPTY_I64 = np.zeros(0, dtype=np.int64)
+_EMPTY_F64 = np.zeros(0, dtype=np.float64)
+_EMPTY_B = np.zeros(0, dtype=np.bool_)
+_EMPTY_P = np.zeros((0, 3), dtype=np.float64)

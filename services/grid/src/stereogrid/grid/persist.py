@@ -1,0 +1,140 @@
+"""Grid checkpoints: one file, written atomically, checksummed; a damaged one is refused.
+
+Layout: the magic line ``SGGRID 1\\n``, an 8-byte little-endian header length, a JSON header (spec,
+scale, clamp, updates, dtype, shape, payload length and the SHA-256 of the payload), then the payload
+(the int16 evidence, zlib-compressed). The file is written to a temporary name beside the target,
+flushed and fsync'd, renamed over the target and the folder fsync'd, so a crash leaves either the
+old file or the new one, never half of one.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from stereogrid.grid.model import EVIDENCE_SCALE
+from stereogrid.grid.spec import GridSpec
+
+MAGIC = b"SGGRID 1\n"
+MAX_HEADER = 1 << 20
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that is missing, truncated, damaged or of another format."""
+
+
+def encode_grid(grid) -> bytes:
+    raw = np.ascontiguousarray(grid.data, dtype="<i2").tobytes()
+    payload = zlib.compress(raw, 1)
+    header = {
+        "format": "stereogrid.grid",
+        "version": 1,
+        "spec": grid.spec.to_dict(),
+        "evidence_scale": EVIDENCE_SCALE,
+        "clamp": list(grid.clamp),
+        "updates": int(grid.updates),
+        "dtype": "<i2",
+        "shape": list(grid.data.shape),
+        "compression": "zlib",
+        "payload_bytes": len(payload),
+        "payload_sha256": hashlib.sha256(payload).hexdigest(),
+        "raw_sha256": hashlib.sha256(raw).hexdigest(),
+    }
+    head = json.dumps(header, sort_keys=True).encode()
+    return MAGIC + struct.pack("<Q", len(head)) + head + payload
+
+
+def write_atomic(path: str | Path, data: bytes) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    fd = os.open(path.parent, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    return path
+
+
+def save_grid(grid, path: str | Path) -> Path:
+    return write_atomic(path, encode_grid(grid))
+
+
+def decode_grid(blob: bytes, where: str = "checkpoint"):
+    """(header, evidence array) from checkpoint bytes, or CheckpointError saying what is wrong."""
+    if not blob.startswith(MAGIC):
+        raise CheckpointError(f"{where}: not a stereogrid grid checkpoint (bad magic)")
+    pos = len(MAGIC)
+    if len(blob) < pos + 8:
+        raise CheckpointError(f"{where}: truncated before its header length")
+    (hlen,) = struct.unpack_from("<Q", blob, pos)
+    pos += 8
+    if hlen > MAX_HEADER or len(blob) < pos + hlen:
+        raise CheckpointError(f"{where}: truncated or damaged header ({hlen} bytes claimed)")
+    try:
+        header = json.loads(blob[pos : pos + hlen])
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{where}: header is not valid JSON: {exc}") from None
+    pos += hlen
+    if header.get("format") != "stereogrid.grid" or header.get("version") != 1:
+        raise CheckpointError(
+            f"{where}: unknown format {header.get('format')!r} v{header.get('version')!r}"
+        )
+    payload = blob[pos:]
+    if len(payload) != header.get("payload_bytes"):
+        raise CheckpointError(
+            f"{where}: payload is {len(payload)} bytes, header says {header.get('payload_bytes')} "
+            "(truncated or appended to)"
+        )
+    if hashlib.sha256(payload).hexdigest() != header.get("payload_sha256"):
+        raise CheckpointError(f"{where}: payload checksum does not match (the file is damaged)")
+    try:
+        spec = GridSpec.from_dict(header["spec"])
+        shape = tuple(int(s) for s in header["shape"])
+    except (KeyError, ValueError, TypeError) as exc:
+        raise CheckpointError(f"{where}: bad spec or shape in header: {exc}") from None
+    if shape != spec.dims or header.get("dtype") != "<i2":
+        raise CheckpointError(
+            f"{where}: shape {shape} / dtype {header.get('dtype')} do not fit the spec"
+        )
+    if header.get("evidence_scale") != EVIDENCE_SCALE:
+        raise CheckpointError(
+            f"{where}: evidence scale {header.get('evidence_scale')} differs from {EVIDENCE_SCALE}"
+        )
+    try:
+        raw = zlib.decompress(payload)
+    except zlib.error as exc:
+        raise CheckpointError(f"{where}: payload does not decompress: {exc}") from None
+    if len(raw) != spec.n_cells * 2 or hashlib.sha256(raw).hexdigest() != header.get("raw_sha256"):
+        raise CheckpointError(f"{where}: evidence does not match its checksum")
+    data = np.frombuffer(raw, dtype="<i2").reshape(shape).astype(np.int16)
+    return header, spec, data
+
+
+def load_grid(path: str | Path, **grid_kwargs):
+    from stereogrid.grid.grid import EvidenceGrid
+
+    path = Path(path)
+    if not path.exists():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    header, spec, data = decode_grid(path.read_bytes(), str(path))
+    clamp = tuple(int(v) for v in header.get("clamp", (-32767, 32767)))
+    grid = EvidenceGrid(spec, clamp=grid_kwargs.pop("clamp", clamp), **grid_kwargs)
+    grid.data = data
+    grid.updates = int(header.get("updates", 0))
+    return grid

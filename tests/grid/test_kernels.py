@@ -1,0 +1,201 @@
+"""The ray kernels against the plain numpy references in reference.py: exact equality."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from stereogrid.grid import EvidenceGrid, GridSpec, SensorModel, plan_model_rays, traverse
+from stereogrid.grid import _kernels as K
+from stereogrid.grid.grid import _EMPTY_F64, _EMPTY_I16_2, _EMPTY_I64, _EMPTY_P, _NO_MARK
+
+from . import reference as ref
+
+SPEC = GridSpec((-0.5, -0.6, -0.1), 0.05, (24, 22, 20))
+
+
+def random_segments(rng, n, spec, spread=1.4):
+    dims = np.array(spec.dims, float)
+    g0 = rng.uniform(-0.2, 1.2, (n, 3)) * dims
+    g1 = g0 + rng.normal(0, 1, (n, 3)) * dims * spread / 2
+    return g0, g1
+
+
+def test_traversal_visits_exactly_the_reference_cells():
+    rng = np.random.default_rng(1)
+    g0, g1 = random_segments(rng, 400, SPEC)
+    nonempty = 0
+    for a, b in zip(g0, g1, strict=True):
+        origin = SPEC.origin + a * SPEC.cell_size
+        end = SPEC.origin + b * SPEC.cell_size
+        got = traverse(SPEC, origin, end)
+        want = ref.traverse(
+            SPEC.to_cell_units(origin[None])[0], SPEC.to_cell_units(end[None])[0], SPEC.dims
+        )
+        np.testing.assert_array_equal(got, want)
+        nonempty += len(want) > 0
+        if len(got) > 1:  # face neighbours, one axis step at a time
+            assert (np.abs(np.diff(got, axis=0)).sum(axis=1) == 1).all()
+    assert nonempty > 200
+
+
+def test_traversal_axis_aligned_and_tie_cases():
+    spec = GridSpec((0, 0, 0), 1.0, (10, 10, 10))
+    np.testing.assert_array_equal(
+        traverse(spec, (0.5, 0.5, 0.5), (3.5, 0.5, 0.5)),
+        [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]],
+    )
+    # Going down from exactly a cell boundary starts in the cell below, with no zero-length visit.
+    np.testing.assert_array_equal(
+        traverse(spec, (2.0, 0.5, 0.5), (0.5, 0.5, 0.5)), [[1, 0, 0], [0, 0, 0]]
+    )
+    # An exact diagonal through a cell corner: ties break x first, so (1, 0) comes before (1, 1).
+    np.testing.assert_array_equal(
+        traverse(spec, (0.5, 0.5, 0.5), (1.5, 1.5, 0.5)), [[0, 0, 0], [1, 0, 0], [1, 1, 0]]
+    )
+    # Entering from outside and leaving: clipped to the grid.
+    got = traverse(spec, (-5.0, 4.5, 4.5), (15.0, 4.5, 4.5))
+    np.testing.assert_array_equal(got[:, 0], np.arange(10))
+    # Entirely outside, or zero length outside.
+    assert len(traverse(spec, (-1, -1, -1), (-5, 20, -1))) == 0
+    assert len(traverse(spec, (20, 0, 0), (20, 0, 0))) == 0
+    np.testing.assert_array_equal(traverse(spec, (3.2, 4.7, 9.9), (3.2, 4.7, 9.9)), [[3, 4, 9]])
+
+
+def _points_kernel(grid, g0, g1, hit_ok, miss, hit, x_bounds):
+    vals = np.array([miss, hit], np.int32)
+    n = 0
+    for lo, hi in x_bounds:
+        n += K.thin_rays(
+            K.add_plain, grid, _NO_MARK, g0, g1, 0, vals, -32767, 32767, 65536, 0, lo, hi,
+            hit_ok, _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64, _EMPTY_F64, _EMPTY_P,
+        )  # fmt: skip
+    return n
+
+
+def test_points_kernel_equals_reference_and_any_slab_split():
+    rng = np.random.default_rng(2)
+    g0, g1 = random_segments(rng, 300, SPEC)
+    hit_ok = rng.random(300) > 0.2
+    want = np.zeros(SPEC.dims, np.int16)
+    ref.insert_points(want, g0, g1, -104, 217, hit_ok)
+    assert (want != 0).sum() > 1000
+    nx = SPEC.dims[0]
+    for bounds in ([(0, nx)], [(0, 7), (7, nx)], [(0, 1), (1, 2), (2, 13), (13, 23), (23, nx)]):
+        got = np.zeros(SPEC.dims, np.int16)
+        _points_kernel(got, g0, g1, hit_ok, -104, 217, bounds)
+        np.testing.assert_array_equal(got, want)
+
+
+def test_points_saturation_matches_reference():
+    rng = np.random.default_rng(3)
+    g0, g1 = random_segments(rng, 200, SPEC)
+    g1 = np.ascontiguousarray(g1[rng.integers(0, 10, 200)])  # shared endpoints pile up hits
+    # Huge values and a tight clamp: order of saturating adds matters, and must match.
+    want = np.zeros(SPEC.dims, np.int16)
+    ref.insert_points(want, g0, g1, -9000, 20000, None, lo=-30000, hi=25000)
+    got = np.zeros(SPEC.dims, np.int16)
+    vals = np.array([-9000, 20000], np.int32)
+    K.thin_rays(
+        K.add_plain, got, _NO_MARK, g0, g1, 0, vals, -30000, 25000, 65536, 0, 0, SPEC.dims[0],
+        np.ones(200, bool), _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64, _EMPTY_F64, _EMPTY_P,
+    )  # fmt: skip
+    np.testing.assert_array_equal(got, want)
+    assert (got == 25000).any() and (got == -30000).any()
+
+
+def _model_rays(rng, n, spec, model):
+    dims = np.array(spec.dims, float)
+    o = spec.origin + rng.uniform(0.0, 1.0, (n, 3)) * dims * spec.cell_size
+    direction = rng.normal(size=(n, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    dist = rng.uniform(0.15, 0.5, n)
+    p = o + direction * dist[:, None]
+    disp = model.fb / dist * rng.uniform(0.8, 1.2, n)
+    w = rng.uniform(0.0, 1.0, n)
+    return o, p, w, disp
+
+
+MODEL = SensorModel(
+    focal_px=400.0, baseline_m=0.12, window_px=9, levels=8, max_range_m=2.0, min_range_m=0.1
+)
+
+
+@pytest.mark.parametrize("rays", ["thin", "fat"])
+def test_model_rays_equal_reference(rays):
+    rng = np.random.default_rng(4)
+    o, p, w, disp = _model_rays(rng, 150, SPEC, MODEL)
+    plan = plan_model_rays(SPEC, MODEL, o, p, w, disp)
+    assert len(plan.g0) > 100
+    want = np.zeros(SPEC.dims, np.int16)
+    (ref.insert_thin_model if rays == "thin" else ref.insert_fat_model)(want, plan)
+    assert (want > 0).sum() > 40 and (want < 0).sum() > 500
+    for threads in (1, 2):
+        grid = EvidenceGrid(SPEC)
+        stats = grid.insert_rays(o, p, w, disp, MODEL, rays=rays, threads=threads)
+        assert stats.rays == len(plan.g0)
+        np.testing.assert_array_equal(grid.data, want)
+
+
+def test_fat_slab_split_equals_one_slab():
+    rng = np.random.default_rng(5)
+    o, p, w, disp = _model_rays(rng, 120, SPEC, MODEL)
+    plan = plan_model_rays(SPEC, MODEL, o, p, w, disp)
+    t = plan.tables
+
+    def run(bounds):
+        g = np.zeros(SPEC.dims, np.int16)
+        for lo, hi in bounds:
+            K.fat_rays(
+                K.add_plain, g, _NO_MARK, plan.g0, plan.dirs, plan.lengths, t.fat, plan.level,
+                t.nr_prof, t.r_prefix, plan.row_start, plan.row_len, plan.kd, plan.kr, plan.r_ray,
+                -32767, 32767, 65536, 0, lo, hi,
+            )  # fmt: skip
+        return g
+
+    one = run([(0, SPEC.dims[0])])
+    np.testing.assert_array_equal(run([(0, 5), (5, 6), (6, 17), (17, SPEC.dims[0])]), one)
+
+
+def test_fat_ray_covers_every_cell_its_thin_ray_crosses():
+    rng = np.random.default_rng(6)
+    o, p, w, disp = _model_rays(rng, 60, SPEC, MODEL)
+    w[:] = 1.0
+    plan = plan_model_rays(SPEC, MODEL, o, p, w, disp)
+    for r in range(len(plan.g0)):
+        cells, _ = ref.fat_cells(SPEC.dims, plan, r)
+        fat = {tuple(c) for c in cells}
+        g1 = plan.g0[r] + plan.dirs[r] * plan.lengths[r]
+        thin = ref.traverse(plan.g0[r], g1, SPEC.dims)
+        c = thin.astype(float) + 0.5 - plan.g0[r]
+        d = c @ plan.dirs[r]
+        # cells whose centre lies ahead of the origin and inside the pattern
+        inside = (d >= 0) & (np.floor(d * plan.kd[r]) < plan.row_len[r])
+        missing = [tuple(x) for x in thin[inside] if tuple(x) not in fat]
+        assert not missing, f"ray {r}: fat ray misses thin cells {missing[:3]}"
+
+
+def test_parallel_points_equal_serial_on_a_stereo_cloud():
+    rng = np.random.default_rng(7)
+    spec = GridSpec((-0.1, -1.5, -0.1), 0.03, (110, 100, 60))
+    o = np.array([0.0, 0.0, 1.25])
+    n = 3000
+    az = rng.uniform(-0.5, 0.5, n)
+    el = rng.uniform(-0.6, 0.2, n)
+    r = rng.uniform(0.5, 3.5, n)
+    p = o + np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], 1) * r[:, None]
+    grids = []
+    for threads in (1, 2, 3):
+        g = EvidenceGrid(spec)
+        g.insert_points(o, p, threads=threads)
+        grids.append(g.data)
+    want = np.zeros(spec.dims, np.int16)
+    ref.insert_points(
+        want,
+        np.broadcast_to(spec.to_cell_units(o[None]), p.shape),
+        spec.to_cell_units(p),
+        EvidenceGrid(spec).miss,
+        EvidenceGrid(spec).hit,
+    )
+    for g in grids:
+        np.testing.assert_array_equal(g, want)

@@ -35,6 +35,8 @@ class CameraConfig:
     count: int = 0  # frames to publish (0: to the end of the source)
     # Before the first frame, wait up to this long for a subscriber (0: do not wait).
     wait_for_subscriber_s: float = 5.0
+    # Once a subscriber is matched, wait this long before frame 0 (its routes settle).
+    settle_s: float = 0.25
     exit_at_end: bool = (
         True  # stop the node when the source is done (else keep serving calibration)
     )
@@ -344,6 +346,8 @@ class CameraNode(Node):
         if not self._waited:
             if not self._frames.has_subscribers and time.monotonic() < self._wait_deadline:
                 return False
+            if self._frames.has_subscribers and self.camera.settle_s > 0:
+                self.stop_event.wait(self.camera.settle_s)
             self._waited = True
             self._t_first = time.monotonic()
             self._next_due = self._t_first

@@ -1,0 +1,204 @@
+"""The camera node over a real zenoh loopback session: frames, pacing, back-pressure, the latched
+calibration a late joiner fetches, and its rerun recording."""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from stereogrid.camera import SimSource, SourceError, open_source
+from stereogrid.camera.node import CameraConfig, CameraNode, calibration_to_rig, rig_to_calibration
+from stereogrid.runtime import bus, codec, keys, recording
+from stereogrid.runtime.node import NodeConfig
+from stereogrid.runtime.recording import RecordingConfig
+from stereogrid.v1 import calibration_pb2, stereo_frame_pb2
+
+ROBOT = "robot1"
+
+
+def _start(camera: CameraConfig, source, rerun: RecordingConfig | None = None):
+    port = bus.free_port()
+    cfg = NodeConfig(
+        robot=ROBOT, node_id="cam_test", bus=bus.loopback(port, listen=True), status_period_s=0.2
+    )
+    if rerun is not None:
+        cfg.rerun = rerun
+    node = CameraNode(cfg, camera, source=source)
+    result = {}
+
+    def run():
+        try:
+            result["rc"] = node.run(install_signals=False)
+        except Exception as exc:  # surfaced by the test
+            result["error"] = exc
+
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    # connect only once the node listens (after warm-up)
+    deadline = time.monotonic() + 60
+    while node._frames is None and t.is_alive() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return node, port, t, result
+
+
+def _stop(node, t, result):
+    node.request_stop()
+    t.join(10)
+    assert not t.is_alive(), "camera node did not stop"
+    assert "error" not in result, result.get("error")
+
+
+def _receive(sub, n, timeout=20.0):
+    got = []
+    deadline = time.monotonic() + timeout
+    while len(got) < n and time.monotonic() < deadline:
+        item = sub.get(timeout=0.5)
+        if item is not None:
+            got.append(item)
+    return got
+
+
+def test_node_publishes_frames_and_a_latched_calibration_for_late_joiners():
+    src = SimSource(scene="office", width=64, height=48, frames=5)
+    node, port, t, result = _start(
+        CameraConfig(rate_hz=50, exit_at_end=False, wait_for_subscriber_s=10), src
+    )
+    try:
+        with bus.open_session(bus.loopback(port, listen=False)) as session:
+            sub = bus.Subscriber(
+                session,
+                keys.topic(ROBOT, "camera", "frames"),
+                stereo_frame_pb2.StereoFrame,
+                queue_size=16,
+            )
+            got = _receive(sub, 5)
+            assert len(got) == 5
+            for k, item in enumerate(got):
+                f = codec.msg_to_stereo_frame(item.message)
+                want = src[k]
+                assert f["frame_index"] == k and item.message.header.seq == k
+                assert (f["left"] == want.left).all() and (f["right"] == want.right).all()
+                assert f["stamp_ns"] == want.stamp_ns
+                np.testing.assert_allclose(f["T_world_rig"], want.T_world_rig, atol=1e-9)
+                np.testing.assert_allclose(
+                    f["T_world_rig_truth"], want.T_world_rig_truth, atol=1e-9
+                )
+                assert (
+                    f["calibration_id"] == src.rig.calibration_id and f["rig_id"] == src.rig.rig_id
+                )
+            assert sub.counters.rejected == 0
+            sub.close()
+        # a late joiner: a new session, after the frames, asks for the latched calibration
+        with bus.open_session(bus.loopback(port, listen=False)) as late:
+            time.sleep(0.3)
+            found = bus.fetch_latest(
+                late, keys.topic(ROBOT, "camera", "calibration"), calibration_pb2.StereoCalibration
+            )
+            assert list(found) == [keys.topic(ROBOT, "camera", "calibration")]
+            rig = calibration_to_rig(next(iter(found.values())))
+            assert rig.calibration_id == src.rig.calibration_id
+            assert (rig.width, rig.height) == (64, 48)
+            assert rig.fx == pytest.approx(src.rig.fx) and rig.baseline_m == pytest.approx(0.156)
+            np.testing.assert_allclose(rig.T_rig_left, src.rig.T_rig_left, atol=1e-9)
+        assert node.published == 5
+    finally:
+        _stop(node, t, result)
+
+
+def test_node_paces_frames_at_the_set_rate():
+    src = SimSource(scene="office", width=32, height=24, frames=6)
+    node, port, t, result = _start(
+        CameraConfig(rate_hz=10, exit_at_end=False, wait_for_subscriber_s=10), src
+    )
+    try:
+        with bus.open_session(bus.loopback(port, listen=False)) as session:
+            sub = bus.Subscriber(
+                session,
+                keys.topic(ROBOT, "camera", "frames"),
+                stereo_frame_pb2.StereoFrame,
+                queue_size=16,
+            )
+            got = _receive(sub, 6)
+            assert len(got) == 6
+            span = (got[-1].recv_ns - got[0].recv_ns) * 1e-9
+            assert 0.4 < span < 1.2, f"6 frames at 10 Hz took {span:.2f} s"
+            sub.close()
+    finally:
+        _stop(node, t, result)
+
+
+def test_unpaced_node_waits_for_the_slowest_subscriber():
+    src = SimSource(scene="office", width=32, height=24, frames=12)
+    node, port, t, result = _start(
+        CameraConfig(rate_hz=0, exit_at_end=False, wait_for_subscriber_s=10), src
+    )
+    try:
+        with bus.open_session(bus.loopback(port, listen=False)) as session:
+            sub = bus.Subscriber(
+                session,
+                keys.topic(ROBOT, "camera", "frames"),
+                stereo_frame_pb2.StereoFrame,
+                queue_size=2,
+                policy="block",
+            )
+            got = []
+            deadline = time.monotonic() + 20
+            while len(got) < 12 and time.monotonic() < deadline:
+                item = sub.get(timeout=0.5)
+                if item is not None:
+                    got.append(item)
+                    time.sleep(0.03)  # a slow consumer
+            assert [g.message.frame_index for g in got] == list(range(12))
+            assert sub.counters.dropped == 0
+            sub.close()
+    finally:
+        _stop(node, t, result)
+
+
+def test_node_ends_with_its_source_and_records_to_rerun(tmp_path):
+    rrd = tmp_path / "camera.rrd"
+    src = SimSource(scene="office", width=48, height=36, frames=3)
+    cam = CameraConfig(rate_hz=0, exit_at_end=True, wait_for_subscriber_s=0, truth_grid_cell_m=0.2)
+    node, port, t, result = _start(
+        cam, src, RecordingConfig(sink="file", path=str(rrd), recording_id="test-rec")
+    )
+    t.join(60)
+    assert not t.is_alive() and result.get("rc") == 0, result
+    assert node.published == 3
+    assert rrd.exists() and rrd.stat().st_size > 10_000
+    assert recording.verify_rrd(rrd).returncode == 0
+
+
+def test_bad_source_fails_before_subscribing(tmp_path):
+    node, port, t, result = _start(CameraConfig(source=f"folder:{tmp_path / 'none'}"), None)
+    t.join(20)
+    assert isinstance(result.get("error"), SourceError)
+    assert node.session is None  # warm_up failed before the bus was opened
+
+
+@pytest.mark.parametrize("spec", ["sim:office_fisheye", "sim:office", "motorcycle"])
+def test_calibration_message_round_trip(spec):
+    src = open_source(
+        spec, **({"width": 64, "height": 48, "frames": 1} if spec.startswith("sim") else {})
+    )
+    rig = src.rig
+    msg = rig_to_calibration(rig, codec.header(5, 0, "rig", "camera/test"))
+    back = calibration_to_rig(codec.decode(calibration_pb2.StereoCalibration, codec.encode(msg)))
+    assert back.rectified == rig.rectified and back.calibration_id == rig.calibration_id
+    assert back.fx == pytest.approx(rig.fx) and back.baseline_m == pytest.approx(rig.baseline_m)
+    if not rig.rectified:
+        assert back.left_model == rig.left_model
+        np.testing.assert_allclose(back.R_rect_left, rig.R_rect_left, atol=1e-9)
+        np.testing.assert_allclose(back.T_left_right, rig.T_left_right, atol=1e-9)
+    flat = SimSource(scene="office", width=64, height=48, frames=1, fisheye="polynomial")
+    back = calibration_to_rig(rig_to_calibration(flat.rig))
+    assert back.left_model.model == "flatfish"
+    assert back.left_model.params == pytest.approx(flat.rig.left_model.params)
+    assert math.isclose(back.left_model.hfov_deg, flat.rig.left_model.hfov_deg, rel_tol=1e-9)
+    empty = calibration_pb2.StereoCalibration()
+    with pytest.raises(codec.MessageError, match="no size"):
+        calibration_to_rig(empty)

@@ -42,6 +42,16 @@ def test_box_sum(name, img, h):
     np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-9, atol=1e-6)
 
 
+@pytest.mark.parametrize("name,img", IMAGES, ids=[n for n, _ in IMAGES])
+def test_box_sum_rows(name, img):
+    rows = np.array([0, 3, 3, 7, 20, img.shape[0] - 1, img.shape[0] - 4], np.int64)
+    rows = rows[(rows >= 0) & (rows < img.shape[0])]
+    got = _kernels.box_sum_rows(img, 3, rows)[rows]
+    want = ref.box_sum(img, 3)[rows]
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-9, atol=1e-6)
+
+
 def test_box_sum_empty():
     got = _kernels.box_sum(np.zeros((0, 0), np.float32), 3)
     assert got.shape == (0, 0)
@@ -128,6 +138,25 @@ def test_match_curves(kind, adjusted, thr):
     want = ref.match_curves(a, b, px, py, 0, 16, -1, 3, thr, adjusted)
     np.testing.assert_array_equal(np.isnan(out), np.isnan(want))
     np.testing.assert_allclose(out[~np.isnan(out)], want[~np.isnan(want)], rtol=1e-5, atol=1e-3)
+    strip = np.empty_like(out)
+    _kernels.match_curves_strip(
+        a,
+        b,
+        _kernels.box_sum(a, 3),
+        _kernels.box_sum(b, 3),
+        px,
+        py,
+        0,
+        16,
+        -1,
+        3,
+        0,
+        thr,
+        adjusted,
+        strip,
+    )
+    np.testing.assert_array_equal(np.isnan(strip), np.isnan(want))
+    np.testing.assert_allclose(strip[~np.isnan(strip)], want[~np.isnan(want)], rtol=1e-4, atol=1e-2)
 
 
 @pytest.mark.parametrize("kind", ["textured", "nan", "flat", "saturated"])
@@ -144,6 +173,22 @@ def test_match_curves_shiftable(kind, adjusted, sx, sy):
     np.testing.assert_array_equal(np.isnan(out), np.isnan(want))
     np.testing.assert_allclose(out[~np.isnan(out)], want[~np.isnan(want)], rtol=1e-5, atol=1e-3)
     if sy == 0:
+        strip = np.empty_like(out)
+        _kernels.match_curves_strip(a, b, *sums, px, py, 2, 12, -1, 3, sx, thr, adjusted, strip)
+        np.testing.assert_array_equal(np.isnan(strip), np.isnan(want))
+        np.testing.assert_allclose(
+            strip[~np.isnan(strip)], want[~np.isnan(want)], rtol=1e-4, atol=1e-2
+        )
+        # searching right-image features in the left image (x + d)
+        strip_r = np.empty_like(out)
+        _kernels.match_curves_strip(
+            b, a, *sums[::-1], px, py, 2, 12, 1, 3, sx, thr, adjusted, strip_r
+        )
+        want_r = ref.match_curves(b, a, px, py, 2, 12, 1, 3, thr, adjusted, sx=sx)
+        np.testing.assert_array_equal(np.isnan(strip_r), np.isnan(want_r))
+        np.testing.assert_allclose(
+            strip_r[~np.isnan(strip_r)], want_r[~np.isnan(want_r)], rtol=1e-4, atol=1e-2
+        )
         fast = np.empty_like(out)
         _kernels.match_curves_shift_x(a, b, *sums, px, py, 2, 12, -1, 3, sx, thr, adjusted, fast)
         np.testing.assert_array_equal(np.isnan(fast), np.isnan(want))
@@ -228,3 +273,17 @@ def test_extract_peaks(K, cscale, min_p, subpixel):
     assert d[4, 0] == pytest.approx(13.0, abs=0.5)
     if cscale <= 2.0:  # a sharp peak dominates when Cscale is small against the gap
         assert w[4, 0] > 0.9
+
+
+@pytest.mark.parametrize("subpixel", [True, False])
+def test_curve_argmin_is_the_first_hypothesis(subpixel):
+    c = _curves()
+    F = c.shape[0]
+    got = np.empty(F)
+    _kernels.curve_argmin(c, 3, subpixel, got)
+    want = ref.extract_peaks(c, 3, 1, 1.0, 0.0, subpixel)
+    for i, (ds, _, _, _) in enumerate(want):
+        if ds:
+            assert got[i] == pytest.approx(ds[0], abs=1e-5)
+        else:
+            assert np.isnan(got[i])

@@ -63,6 +63,56 @@ def box_sum(img, h):
     return out
 
 
+@njit(cache=True)
+def box_sum_rows(img, h, rows):
+    """box_sum on the listed rows only: the correlator needs the sums on the feature rows alone.
+
+    rows: int64 row indices (any order, repeats allowed). Listed rows hold box_sum's values (NaN
+    where undefined); the other rows are left uninitialised and must not be read.
+    """
+    H, W = img.shape
+    out = np.empty((H, W))
+    side = 2 * h + 1
+    for j in range(rows.shape[0]):
+        y = rows[j]
+        if 0 <= y < H:
+            out[y, :] = np.nan
+    if side > H or side > W:
+        return out
+    col = np.empty(W)
+    bad = np.empty(W)
+    done = np.zeros(H, dtype=np.bool_)
+    for j in range(rows.shape[0]):
+        y = rows[j]
+        if y < h or y >= H - h or done[y]:
+            continue
+        done[y] = True
+        for x in range(W):
+            col[x] = 0.0
+            bad[x] = 0.0
+        for r in range(y - h, y + h + 1):
+            row = img[r]
+            for x in range(W):
+                v = row[x]
+                isn = v != v
+                col[x] += 0.0 if isn else v
+                bad[x] += 1.0 if isn else 0.0
+        s = 0.0
+        nb = 0.0
+        for x in range(side):
+            s += col[x]
+            nb += bad[x]
+        o = out[y]
+        if nb == 0.0:
+            o[h] = s
+        for x in range(h + 1, W - h):
+            s += col[x + h] - col[x - h - 1]
+            nb += bad[x + h] - bad[x - h - 1]
+            if nb == 0.0:
+                o[x] = s
+    return out
+
+
 # ---------------------------------------------------------------- interest operator
 
 
@@ -289,7 +339,9 @@ def extract_peaks(curves, d_lo, K, cscale, min_p, subpixel, out_d, out_w, out_m,
             continue
         total = 0.0
         for p in range(npk):
-            total += math.exp(-(pv[p] - cmin) / cscale)
+            z = (pv[p] - cmin) / cscale
+            if z < 40.0:  # exp(-40) ~ 4e-18: beyond float32 resolution of the sum
+                total += math.exp(-z)
         # selection of the K best (lowest measure), best first
         nsel = 0
         for _s in range(K):
@@ -468,3 +520,142 @@ def match_curves_shiftable(
             out[i, k] = best / n
             computed += 1
     return computed, rejected, outside
+
+
+@njit(cache=True, fastmath={"reassoc", "contract", "arcp", "nsz"})
+def match_curves_strip(
+    src, dst, sum_src, sum_dst, px, py, d_lo, n_d, sign, h, sx, thr_sum, adjusted, out
+):
+    """The production correlator: match_curves_shiftable with horizontal shifts 0 .. sx, computed
+    along the search strip so the inner loops run over consecutive candidate positions (SIMD).
+
+    For each feature, the squared differences are accumulated per window column for all candidate
+    positions at once (the candidate windows of one column are a contiguous run of the dst row);
+    then each shifted window's measure, its means adjustment from the sliding sums, the window-mean
+    pre-rejection and the minimum over shifts. Same values and NaN rules as match_curves_shiftable
+    (sy = 0); sx = 0 is the report's centred window (match_curves). sum_src and sum_dst may be
+    float32 (exact for integer images).
+    """
+    H, W = dst.shape
+    ws = 2 * h + 1
+    n = np.float32(ws * ws)
+    inv_n = np.float32(1.0) / n
+    rx = h + sx
+    cols = 2 * rx + 1
+    colq = np.empty((cols, n_d), dtype=np.float32)
+    acc = np.empty(n_d, dtype=np.float32)
+    best = np.empty(n_d, dtype=np.float32)
+    thr = np.float32(thr_sum)
+    computed = 0
+    rejected = 0
+    outside = 0
+    for i in range(px.shape[0]):
+        x = px[i]
+        y = py[i]
+        for k in range(n_d):
+            out[i, k] = np.nan
+        if y < h or y >= H - h or x < rx or x >= src.shape[1] - rx:
+            outside += n_d
+            continue
+        sa = np.float32(sum_src[y, x])
+        if math.isnan(sa):
+            continue
+        # candidate centres xb(t) = x0 + t, t = 0 .. n_d - 1, ascending
+        x0 = x - (d_lo + n_d - 1) if sign < 0 else x + d_lo
+        t_lo = max(0, rx - x0)
+        t_hi = min(n_d, W - rx - x0)  # exclusive
+        if t_hi <= t_lo:
+            outside += n_d
+            continue
+        nt = t_hi - t_lo
+        outside += n_d - nt
+        xs0 = x0 + t_lo  # centre of the first valid candidate
+        for c in range(cols):
+            cq = colq[c, :nt]
+            for t in range(nt):
+                cq[t] = 0.0
+        for r in range(ws):
+            ys = y - h + r
+            srow = src[ys]
+            drow = dst[ys, xs0 - rx : xs0 - rx + nt + cols - 1]
+            for c in range(cols):
+                s = srow[x - rx + c]
+                seg = drow[c : c + nt]
+                cq = colq[c, :nt]
+                for t in range(nt):
+                    v = s - seg[t]
+                    cq[t] += v * v
+        bst = best[:nt]
+        for t in range(nt):
+            bst[t] = np.inf
+        ac = acc[:nt]
+        for ox in range(2 * sx + 1):
+            for t in range(nt):
+                ac[t] = 0.0
+            for c in range(ox, ox + ws):
+                cq = colq[c, :nt]
+                for t in range(nt):
+                    ac[t] += cq[t]
+            if adjusted:
+                ea = np.float32(sum_src[y, x - sx + ox])
+                sd = sum_dst[y, xs0 - sx + ox : xs0 - sx + ox + nt]
+                for t in range(nt):
+                    e = ea - np.float32(sd[t])
+                    m = ac[t] - e * e * inv_n
+                    bst[t] = m if m < bst[t] else bst[t]
+            else:
+                for t in range(nt):
+                    m = ac[t]
+                    bst[t] = m if m < bst[t] else bst[t]
+        sdc = sum_dst[y, xs0 : xs0 + nt]
+        for t in range(nt):
+            tt = t + t_lo
+            k = (n_d - 1 - tt) if sign < 0 else tt
+            sb = np.float32(sdc[t])
+            if math.isnan(sb):
+                continue
+            if thr > 0.0 and abs(sa - sb) > thr:
+                rejected += 1
+                continue
+            b = bst[t]
+            if b == np.inf:
+                continue
+            if b < 0.0:
+                b = 0.0
+            out[i, k] = b * inv_n
+            computed += 1
+    return computed, rejected, outside
+
+
+@njit(cache=True)
+def curve_argmin(curves, d_lo, subpixel, out):
+    """The best (lowest) position of each match curve as a disparity (parabolic sub-pixel when
+    asked and both neighbours exist); NaN for a curve with no value. The same disparity as
+    extract_peaks' first hypothesis."""
+    N, D = curves.shape
+    for i in range(N):
+        c = curves[i]
+        best = np.inf
+        kb = -1
+        for k in range(D):
+            v = c[k]
+            if v < best:
+                best = v
+                kb = k
+        if kb < 0:
+            out[i] = np.nan
+            continue
+        d = float(d_lo + kb)
+        if subpixel and 0 < kb < D - 1:
+            a = c[kb - 1]
+            b = c[kb + 1]
+            if not (math.isnan(a) or math.isnan(b)):
+                den = a - 2.0 * best + b
+                if den > 0.0:
+                    off = 0.5 * (a - b) / den
+                    if off > 0.5:
+                        off = 0.5
+                    elif off < -0.5:
+                        off = -0.5
+                    d += off
+        out[i] = d

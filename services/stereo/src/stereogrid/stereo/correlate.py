@@ -131,6 +131,11 @@ def correlate(
         raise ValueError(f"disparity range {lo} .. {hi} is empty")
     if sign not in (-1, 1):
         raise ValueError("sign must be -1 or +1")
+    return _correlate(a, b, pxi, lo, hi, config, sign, sums)
+
+
+def _correlate(a, b, pxi, lo, hi, config: CorrelatorConfig, sign: int, sums) -> Curves:
+    """correlate() on validated float32 images and int64 feature pixels."""
     h = config.window // 2
     n = float(config.window * config.window)
     if sums is None:
@@ -143,8 +148,8 @@ def correlate(
     out = np.empty((pxi.shape[0], hi - lo + 1), np.float32)
     args = (a, b, sums[0], sums[1], pxi[:, 0].copy(), pxi[:, 1].copy(), lo, hi - lo + 1)
     adjusted = config.measure == "adjusted"
-    if config.window_shift > 0 and config.window_shift_rows <= 0:
-        computed, rejected, outside = _kernels.match_curves_shift_x(
+    if config.window_shift_rows <= 0:
+        computed, rejected, outside = _kernels.match_curves_strip(
             *args, int(sign), h, int(config.window_shift), float(thr), adjusted, out
         )
     elif config.window_shift > 0:
@@ -210,9 +215,12 @@ def _cross_check(src, dst, px, hyp: Hypotheses, d_range, cc, sign, sums) -> int:
             "window_shift": cc.cross_check_shift,
         }
     )
-    curves = correlate(dst, src, back, d_range, one, sign=-sign, sums=(sums[1], sums[0]))
-    hb = peaks(curves, one)
-    ok = inside & (np.abs(hb.disparity[:, 0] - d_best) <= cc.cross_check_px)
+    curves = _correlate(
+        dst, src, back.astype(np.int64), d_range[0], d_range[1], one, -sign, (sums[1], sums[0])
+    )
+    d_back = np.empty(idx.size, np.float64)
+    _kernels.curve_argmin(curves.values, int(d_range[0]), bool(cc.subpixel), d_back)
+    ok = inside & (np.abs(d_back - d_best) <= cc.cross_check_px)
     bad = idx[~ok]
     hyp.disparity[bad] = np.nan
     hyp.weight[bad] = 0.0
@@ -264,9 +272,13 @@ def match_pair(
     fl, fr = features if features is not None else half_image_features(a, b, config)
     cc = config.correlator
     h = cc.window // 2
-    sums = (_kernels.box_sum(a, h), _kernels.box_sum(b, h))
-    cl = correlate(a, b, fl.px, (lo, hi), cc, sign=-1, sums=sums)
-    cr = correlate(b, a, fr.px, (lo, hi), cc, sign=+1, sums=(sums[1], sums[0]))
+    # sliding sums only on the feature rows: every search stays on its row
+    rows = np.unique(np.concatenate([fl.px[:, 1], fr.px[:, 1]])).astype(np.int64)
+    sums = (_kernels.box_sum_rows(a, h, rows), _kernels.box_sum_rows(b, h, rows))
+    pl = fl.px.astype(np.int64)
+    pr = fr.px.astype(np.int64)
+    cl = _correlate(a, b, pl, lo, hi, cc, -1, sums)
+    cr = _correlate(b, a, pr, lo, hi, cc, +1, (sums[1], sums[0]))
     hl = peaks(cl, cc)
     hr = peaks(cr, cc)
     dropped = 0

@@ -77,15 +77,27 @@ def select(
     """
     config = config or InterestConfig()
     w = int(config.window)
-    raw = interest_map(image, w, directions or config.directions)
+    img = to_grey(image)
+    # only the windows of x_range and one ring of neighbours are needed for the high-pass
+    x_off = 0
+    if x_range is not None:
+        first = max(0, int(x_range[0]) // w - 1)
+        last = min(img.shape[1] // w, -(-int(x_range[1]) // w) + 1)
+        x_off = first * w
+        img = img[:, x_off : last * w]
+    raw = interest_map(img, w, directions or config.directions)
     hp = highpass(raw)
+    if x_range is not None and x_off > 0:
+        hp[:, 0] = np.nan  # the crop's edge windows lack neighbours: never chosen
+    if x_range is not None and x_off + raw.shape[1] * w < (image.shape[1] // w) * w:
+        hp[:, -1] = np.nan
     with np.errstate(invalid="ignore"):
         keep = (hp > 0) & (raw >= config.min_raw)
     by, bx = np.nonzero(keep)
     if by.size == 0:
         return Features.empty()
     off = (w - 1) // 2 if centre_offset is None else int(centre_offset)
-    px = np.stack([bx * w + off, by * w + off], axis=1).astype(np.int32)
+    px = np.stack([bx * w + off + x_off, by * w + off], axis=1).astype(np.int32)
     strength = hp[by, bx].astype(np.float32)
     rawv = raw[by, bx].astype(np.float32)
     if x_range is not None:

@@ -120,42 +120,30 @@ class Rectifier:
         if a.shape != b.shape:
             raise ValueError(f"left image is {a.shape}, right image is {b.shape}; they must match")
         if self.maps is not None:
-            (lx, ly), (rx, ry) = self.maps
-            if lx.shape != (self.size[1], self.size[0]):
+            if self.maps[0][0].shape != (self.size[1], self.size[0]):
                 raise ValueError("rectification maps do not match their size")
-            a = cv2.remap(
-                a,
-                lx,
-                ly,
-                cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT,
-                borderValue=float("nan"),
-            )
-            b = cv2.remap(
-                b,
-                rx,
-                ry,
-                cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT,
-                borderValue=float("nan"),
-            )
+            a = self._remap(a, 0)
+            b = self._remap(b, 1)
         if self.vertical_shift_px:
             b = shift_rows(b, self.vertical_shift_px)
         return a, b
+
+    def _remap(self, img: np.ndarray, side: int) -> np.ndarray:
+        m1, m2 = self.maps[side]
+        return cv2.remap(
+            img,
+            m1,
+            m2,
+            cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=float("nan"),
+        )
 
     def rectify_right(self, right: np.ndarray) -> np.ndarray:
         """The right image alone (remap, then the vertical-shift correction)."""
         b = to_grey(right, "right image")
         if self.maps is not None:
-            rx, ry = self.maps[1]
-            b = cv2.remap(
-                b,
-                rx,
-                ry,
-                cv2.INTER_LINEAR,
-                borderMode=cv2.BORDER_CONSTANT,
-                borderValue=float("nan"),
-            )
+            b = self._remap(b, 1)
         return shift_rows(b, self.vertical_shift_px) if self.vertical_shift_px else b
 
 

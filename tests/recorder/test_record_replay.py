@@ -58,6 +58,23 @@ def publish_from_another_process(port: int, n: int, period: float = 0.002) -> No
     )
 
 
+def replay(path: Path, port: int, *options: str) -> None:
+    subprocess.run(
+        [
+            STEREOGRID,
+            "replay",
+            str(path),
+            "--connect",
+            f"tcp/127.0.0.1:{port}",
+            "--wait",
+            "1.0",
+            *options,
+        ],
+        check=True,
+        timeout=60,
+    )
+
+
 def recorded(path: Path, prefix: str = "sg/@v1/robot1/") -> list:
     # The recorder also records NodeStatus; keep the test's own keys.
     return [m for m in read_bus_log(path) if m.key.startswith(prefix) and "/recorder/" not in m.key]
@@ -87,39 +104,9 @@ def test_record_then_replay_byte_for_byte(tmp_path, bus_port):
                 (str(s.key_expr), s.payload.to_bytes(), bus.split_encoding(s.encoding)[1])
             ),
         )
-        subprocess.run(
-            [
-                STEREOGRID,
-                "replay",
-                str(path),
-                "--fast",
-                "--connect",
-                f"tcp/127.0.0.1:{port2}",
-                "--keys",
-                "sg/@v1/robot1/test/**",
-                "--wait",
-                "1.0",
-            ],
-            check=True,
-            timeout=60,
-        )
-        subprocess.run(
-            [
-                STEREOGRID,
-                "replay",
-                str(path),
-                "--fast",
-                "--connect",
-                f"tcp/127.0.0.1:{port2}",
-                "--keys",
-                "sg/@v1/robot1/camera/**",
-                "--wait",
-                "1.0",
-            ],
-            check=True,
-            timeout=60,
-        )
-        wait_until(lambda: len(received) == n, timeout=10)
+        replay(path, port2, "--fast", "--keys", "sg/@v1/robot1/**")
+        wait_until(lambda: len([r for r in received if "/recorder/" not in r[0]]) == n, timeout=10)
+        received = [r for r in received if "/recorder/" not in r[0]]
         sub.close()
     by_key = {}
     for key, payload, schema in received:
@@ -143,23 +130,7 @@ def test_replay_keeps_the_recorded_spacing(tmp_path, bus_port):
         bus.RawSubscriber(
             listener, "sg/@v1/robot1/test/*", lambda s: arrivals.append(time.monotonic_ns())
         )
-        subprocess.run(
-            [
-                STEREOGRID,
-                "replay",
-                str(path),
-                "--rate",
-                "2",
-                "--connect",
-                f"tcp/127.0.0.1:{port2}",
-                "--keys",
-                "sg/@v1/robot1/test/*",
-                "--wait",
-                "1.0",
-            ],
-            check=True,
-            timeout=60,
-        )
+        replay(path, port2, "--rate", "2", "--keys", "sg/@v1/robot1/test/*")
         wait_until(lambda: len(arrivals) == 4, timeout=5)
     # The test keys' messages spanned frames 1..5 of the recording: at rate 2 they take half as long.
     test_span = span([m.log_time_ns for m in recorded(path) if "/test/" in m.key])

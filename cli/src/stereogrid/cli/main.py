@@ -21,7 +21,10 @@ def _cmd_record(args: argparse.Namespace) -> int:
         output=args.output, key_expr=args.keys, flush_period_s=args.flush_period
     )
     recorder = resolve(defaults, args.config, args.set)
-    return RecorderNode(node_config(args), recorder).run()
+    config = node_config(args)
+    # The resolved config goes beside the result unless told otherwise.
+    config.resolved_config_path = config.resolved_config_path or f"{recorder.output}.config.json"
+    return RecorderNode(config, recorder).run()
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:

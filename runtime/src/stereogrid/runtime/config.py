@@ -105,16 +105,22 @@ def parse_override(text: str) -> dict[str, Any]:
     return out
 
 
+def read_json5(path: str | Path, what: str = "config file") -> Any:
+    """The contents of a json5 file; ConfigError naming the file when it is missing or invalid."""
+    path = Path(path)
+    if not path.exists():
+        raise ConfigError(f"{what} {path} does not exist")
+    try:
+        return json5.loads(path.read_text())
+    except ValueError as exc:
+        raise ConfigError(f"{what} {path} is not valid json5: {exc}") from None
+
+
 def resolve(defaults: C, file: str | Path | None = None, overrides: list[str] | None = None) -> C:
     config = defaults
     if file is not None:
         path = Path(file)
-        if not path.exists():
-            raise ConfigError(f"config file {path} does not exist")
-        try:
-            values = json5.loads(path.read_text())
-        except ValueError as exc:
-            raise ConfigError(f"config file {path} is not valid json5: {exc}") from None
+        values = read_json5(path)
         if not isinstance(values, dict):
             raise ConfigError(f"config file {path} must hold a table of fields")
         config = merge(config, values, str(path))

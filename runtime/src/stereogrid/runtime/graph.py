@@ -18,9 +18,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import json5
-
 from stereogrid.runtime import codec, keys, node, recording
+from stereogrid.runtime.config import ConfigError, read_json5
 
 log = logging.getLogger("stereogrid.graph")
 
@@ -66,12 +65,10 @@ def _type_name(name: str) -> str:
 
 def load(path: str | Path) -> Graph:
     path = Path(path)
-    if not path.exists():
-        raise GraphError(f"graph file {path} does not exist")
     try:
-        data = json5.loads(path.read_text())
-    except ValueError as exc:
-        raise GraphError(f"{path} is not valid json5: {exc}") from None
+        data = read_json5(path, "graph file")
+    except ConfigError as exc:
+        raise GraphError(str(exc)) from None
     if not isinstance(data, dict) or not isinstance(data.get("services"), list):
         raise GraphError(f"{path}: expected a table with a 'services' list")
     services = []

@@ -3,7 +3,9 @@ calibration a late joiner fetches, and its rerun recording."""
 
 from __future__ import annotations
 
+import itertools
 import math
+import subprocess
 import threading
 import time
 
@@ -62,25 +64,35 @@ def _receive(sub, n, timeout=20.0):
     return got
 
 
+def _consecutive(frames, n):
+    """Frame indices follow each other (modulo the source length n) and seq numbers too: frames
+    published before a joiner's routes were up may be missing at the start, none after."""
+    idx = [f.message.frame_index for f in frames]
+    seq = [f.message.header.seq for f in frames]
+    return all((b - a) % n == 1 for a, b in itertools.pairwise(idx)) and all(
+        b - a == 1 for a, b in itertools.pairwise(seq)
+    )
+
+
+def _frames_sub(session, **kw):
+    return bus.Subscriber(
+        session, keys.topic(ROBOT, "camera", "frames"), stereo_frame_pb2.StereoFrame, **kw
+    )
+
+
 def test_node_publishes_frames_and_a_latched_calibration_for_late_joiners():
     src = SimSource(scene="office", width=64, height=48, frames=5)
     node, port, t, result = _start(
-        CameraConfig(rate_hz=50, exit_at_end=False, wait_for_subscriber_s=10), src
+        CameraConfig(rate_hz=50, loop=True, wait_for_subscriber_s=10), src
     )
     try:
         with bus.open_session(bus.loopback(port, listen=False)) as session:
-            sub = bus.Subscriber(
-                session,
-                keys.topic(ROBOT, "camera", "frames"),
-                stereo_frame_pb2.StereoFrame,
-                queue_size=16,
-            )
-            got = _receive(sub, 5)
-            assert len(got) == 5
-            for k, item in enumerate(got):
+            sub = _frames_sub(session, queue_size=16)
+            got = _receive(sub, 8)
+            assert len(got) == 8 and _consecutive(got, 5)
+            for item in got:
                 f = codec.msg_to_stereo_frame(item.message)
-                want = src[k]
-                assert f["frame_index"] == k and item.message.header.seq == k
+                want = src[f["frame_index"]]
                 assert (f["left"] == want.left).all() and (f["right"] == want.right).all()
                 assert f["stamp_ns"] == want.stamp_ns
                 np.testing.assert_allclose(f["T_world_rig"], want.T_world_rig, atol=1e-9)
@@ -104,7 +116,7 @@ def test_node_publishes_frames_and_a_latched_calibration_for_late_joiners():
             assert (rig.width, rig.height) == (64, 48)
             assert rig.fx == pytest.approx(src.rig.fx) and rig.baseline_m == pytest.approx(0.156)
             np.testing.assert_allclose(rig.T_rig_left, src.rig.T_rig_left, atol=1e-9)
-        assert node.published == 5
+        assert node.published >= 8
     finally:
         _stop(node, t, result)
 
@@ -112,20 +124,15 @@ def test_node_publishes_frames_and_a_latched_calibration_for_late_joiners():
 def test_node_paces_frames_at_the_set_rate():
     src = SimSource(scene="office", width=32, height=24, frames=6)
     node, port, t, result = _start(
-        CameraConfig(rate_hz=10, exit_at_end=False, wait_for_subscriber_s=10), src
+        CameraConfig(rate_hz=10, loop=True, wait_for_subscriber_s=10), src
     )
     try:
         with bus.open_session(bus.loopback(port, listen=False)) as session:
-            sub = bus.Subscriber(
-                session,
-                keys.topic(ROBOT, "camera", "frames"),
-                stereo_frame_pb2.StereoFrame,
-                queue_size=16,
-            )
-            got = _receive(sub, 6)
-            assert len(got) == 6
-            span = (got[-1].recv_ns - got[0].recv_ns) * 1e-9
-            assert 0.4 < span < 1.2, f"6 frames at 10 Hz took {span:.2f} s"
+            sub = _frames_sub(session, queue_size=16)
+            got = _receive(sub, 7)
+            assert len(got) == 7 and _consecutive(got, 6)
+            span = (got[-1].recv_ns - got[1].recv_ns) * 1e-9  # five intervals
+            assert 0.35 < span < 1.0, f"5 intervals at 10 Hz took {span:.2f} s"
             sub.close()
     finally:
         _stop(node, t, result)
@@ -134,25 +141,20 @@ def test_node_paces_frames_at_the_set_rate():
 def test_unpaced_node_waits_for_the_slowest_subscriber():
     src = SimSource(scene="office", width=32, height=24, frames=12)
     node, port, t, result = _start(
-        CameraConfig(rate_hz=0, exit_at_end=False, wait_for_subscriber_s=10), src
+        CameraConfig(rate_hz=0, loop=True, wait_for_subscriber_s=10), src
     )
     try:
         with bus.open_session(bus.loopback(port, listen=False)) as session:
-            sub = bus.Subscriber(
-                session,
-                keys.topic(ROBOT, "camera", "frames"),
-                stereo_frame_pb2.StereoFrame,
-                queue_size=2,
-                policy="block",
-            )
+            sub = _frames_sub(session, queue_size=2, policy="block")
             got = []
             deadline = time.monotonic() + 20
-            while len(got) < 12 and time.monotonic() < deadline:
+            while len(got) < 16 and time.monotonic() < deadline:
                 item = sub.get(timeout=0.5)
                 if item is not None:
                     got.append(item)
                     time.sleep(0.03)  # a slow consumer
-            assert [g.message.frame_index for g in got] == list(range(12))
+            # held back, not dropped: every frame after the first arrives, in order
+            assert len(got) == 16 and _consecutive(got, 12)
             assert sub.counters.dropped == 0
             sub.close()
     finally:
@@ -163,7 +165,7 @@ def test_node_ends_with_its_source_and_records_to_rerun(tmp_path):
     rrd = tmp_path / "camera.rrd"
     src = SimSource(scene="office", width=48, height=36, frames=3)
     cam = CameraConfig(rate_hz=0, exit_at_end=True, wait_for_subscriber_s=0, truth_grid_cell_m=0.2)
-    node, port, t, result = _start(
+    node, _port, t, result = _start(
         cam, src, RecordingConfig(sink="file", path=str(rrd), recording_id="test-rec")
     )
     t.join(60)
@@ -171,10 +173,23 @@ def test_node_ends_with_its_source_and_records_to_rerun(tmp_path):
     assert node.published == 3
     assert rrd.exists() and rrd.stat().st_size > 10_000
     assert recording.verify_rrd(rrd).returncode == 0
+    printed = subprocess.run(
+        [recording.rerun_cli(), "rrd", "print", str(rrd)], capture_output=True, text=True
+    ).stdout
+    for path in (
+        "world/rig",
+        "world/rig_truth",
+        "world/rig/left/image",
+        "world/rig/right/image",
+        "world/rig/left/image/depth_truth",
+        "world/truth/occupied",
+        "stats/camera/processed",
+    ):
+        assert path in printed, path
 
 
 def test_bad_source_fails_before_subscribing(tmp_path):
-    node, port, t, result = _start(CameraConfig(source=f"folder:{tmp_path / 'none'}"), None)
+    node, _port, t, result = _start(CameraConfig(source=f"folder:{tmp_path / 'none'}"), None)
     t.join(20)
     assert isinstance(result.get("error"), SourceError)
     assert node.session is None  # warm_up failed before the bus was opened

@@ -166,12 +166,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     sgbm_s = time.perf_counter() - t
     t = time.perf_counter()
     office = SimSource(scene="office", seed=args.seed, width=args.width, height=args.height)
-    frames = [office[i] for i in range(len(office))]
+    n_frames = sum(1 for _ in office)
     total_s = time.perf_counter() - t
     result = {
         "pair_render_s": pair_s,
         "office_total_s": total_s,
-        "office_frames": len(frames),
+        "office_frames": n_frames,
         "width": args.width,
         "height": args.height,
         "peer": "opencv_sgbm_pair_s",

@@ -27,6 +27,10 @@ def sgbm_disparity(
 ) -> np.ndarray:
     """OpenCV StereoSGBM disparity (float32 px, NaN where SGBM gives none)."""
     nd = max(16, int(np.ceil(num_disparities / 16.0)) * 16)
+    # SGBM needs the image wider than the search plus half a window
+    nd = min(nd, max(16, (left.shape[1] - block) // 2 // 16 * 16))
+    if left.shape[1] - nd <= block // 2:
+        raise ValueError(f"image width {left.shape[1]} is too small for SGBM")
     m = cv2.StereoSGBM_create(
         minDisparity=0,
         numDisparities=nd,

@@ -170,6 +170,76 @@ def test_fbm_fades_to_its_mean_beyond_the_pixel_footprint():
     assert fine.std() > 0.05
 
 
+def _fade(wavelength, footprint):
+    return min(1.0, max(0.0, (wavelength / max(footprint, 1e-12) - 2.0) / 2.0))
+
+
+def ref_texture(kind, u, v, contrast, scale, seed, param, footprint):
+    """numpy twin of _kernels.texture, vectorised over (u, v)."""
+    s = max(scale, 1e-6)
+    fp = footprint / s
+    x, y = u / s, v / s
+    if kind == K.TEX_PLAIN:
+        return 1.0 + contrast * 2.0 * (ref_fbm(x, y, seed, 3, fp) - 0.5)
+    if kind == K.TEX_NOISE:
+        return 1.0 + contrast * 2.0 * (ref_fbm(x, y, seed, 5, fp) - 0.5)
+    if kind == K.TEX_CARPET:
+        fine = ref_fbm(x, y, seed, 4, fp) - 0.5
+        coarse = ref_fbm(x * 0.05, y * 0.05, seed + 7, 2, fp * 0.05) - 0.5
+        return 1.0 + contrast * 2.0 * fine + contrast * 0.6 * coarse
+    if kind == K.TEX_TILES:
+        ix, iy = np.floor(x), np.floor(y)
+        tile = ref_hash(ix.astype(np.int64), iy.astype(np.int64), seed) - 0.5
+        grout = param / s
+        fx, fy = x - ix, y - iy
+        dxg, dyg = np.minimum(fx, 1 - fx), np.minimum(fy, 1 - fy)
+        half = 0.5 * max(fp, 1e-9)
+        gx = np.clip((grout * 0.5 - (dxg - half)) / (2 * half), 0, 1)
+        gy = np.clip((grout * 0.5 - (dyg - half)) / (2 * half), 0, 1)
+        g = np.maximum(gx, gy)
+        body = (
+            1.0 + contrast * 2.0 * tile + 0.05 * (ref_fbm(x * 4, y * 4, seed + 3, 3, fp * 4) - 0.5)
+        )
+        return body * (1 - g) + 0.55 * g
+    if kind == K.TEX_COAT:
+        band = 0.5 * _fade(1.0, fp) * np.sin(2 * np.pi * x) + 0.5 * _fade(0.7, fp) * np.sin(
+            2 * np.pi * y / 0.7
+        )
+        n = ref_fbm(x * 3, y * 3, seed, 5, fp * 3) - 0.5
+        return 1.0 + contrast * (0.8 * band + 1.6 * n)
+    if kind == K.TEX_WOOD:
+        warp = ref_fbm(x * 0.3, y * 3, seed, 3, fp * 3)
+        grain = _fade(1.0, fp) * np.sin(2 * np.pi * (x + 4 * warp))
+        n = ref_fbm(x * 2, y * 8, seed + 1, 4, fp * 8) - 0.5
+        return 1.0 + contrast * (0.6 * grain + 1.0 * n)
+    cell = ref_hash(np.floor(x).astype(np.int64), np.floor(y).astype(np.int64), seed) - 0.5
+    n = ref_fbm(x * 3, y * 3, seed + 5, 3, fp * 3) - 0.5
+    return 1.0 + contrast * 2.0 * cell + 0.3 * contrast * n
+
+
+ALL_TEXTURES = [
+    K.TEX_PLAIN,
+    K.TEX_NOISE,
+    K.TEX_CARPET,
+    K.TEX_TILES,
+    K.TEX_COAT,
+    K.TEX_WOOD,
+    K.TEX_CHECKER,
+]
+
+
+@pytest.mark.parametrize("kind", ALL_TEXTURES)
+def test_every_texture_matches_its_numpy_twin(kind):
+    rng = np.random.default_rng(100 + kind)
+    # ordinary points, lattice points, negative and far-away coordinates
+    u = np.concatenate([rng.uniform(-3, 3, 300), np.arange(-3, 4) * 0.05, [1e5, -1e5, 0.0]])
+    v = np.concatenate([rng.uniform(-3, 3, 300), np.arange(-3, 4) * 0.05, [-1e5, 3e4, 0.0]])
+    for footprint in (1e-5, 0.003, 0.05, 5.0):
+        got = K._texture_grid(kind, u, v, 0.3, 0.05, 11, 0.006, footprint)
+        want = ref_texture(kind, u, v, 0.3, 0.05, 11, 0.006, footprint)
+        np.testing.assert_allclose(got, want, atol=1e-9)
+
+
 @pytest.mark.parametrize(
     "kind",
     [K.TEX_PLAIN, K.TEX_NOISE, K.TEX_CARPET, K.TEX_TILES, K.TEX_COAT, K.TEX_WOOD, K.TEX_CHECKER],

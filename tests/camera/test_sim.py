@@ -123,6 +123,11 @@ def test_ground_truth_grid_holds_the_floor_and_the_furniture(office):
     i0, i1 = int(3.3 / cell), int(3.9 / cell)
     j0, j1 = int(4.6 / cell), int(5.1 / cell)
     assert occ[i0:i1, j0:j1, 20:22].any(axis=2).all()
+    # a GridSpec-like object gives the same grid
+    from types import SimpleNamespace
+
+    spec = SimpleNamespace(origin=(0.0, 0.0, 0.0), cell_size=cell, dims=dims)
+    np.testing.assert_array_equal(scene.occupied(spec), occ)
     # free and visible: free space is seen space without surfaces
     assert not (free & occ).any() and not (free & ~vis).any()
     assert free[60, 60, 10]  # the air in front of the cameras was seen

@@ -256,8 +256,9 @@ class Scene:
         )
 
     # ------------------------------------------------------------------ ground truth
-    def occupied(self, origin, cell_size: float, dims) -> np.ndarray:
-        """Cells (nx, ny, nz) that some surface passes through, exactly from the primitives."""
+    def occupied(self, origin, cell_size: float | None = None, dims=None) -> np.ndarray:
+        """Cells (nx, ny, nz) that some surface passes through, exactly from the primitives.
+        `origin` may also be a GridSpec-like object (origin, cell_size, dims attributes)."""
         origin, cell_size, dims = _check_grid(origin, cell_size, dims)
         return K.occupied_cells(self.prims, self._cache["aabb"], origin, cell_size, dims)
 
@@ -265,7 +266,7 @@ class Scene:
         self, origin, cell_size: float, dims, poses=None, rig=None, scale: float = 0.5
     ):
         """(occupied, free, visible) bool arrays of shape dims for the grid whose cell (0,0,0) has its
-        corner at origin.
+        corner at origin (or of the GridSpec-like object passed as `origin`).
 
         occupied: cells a surface passes through (all geometry, seen or not); visible: cells whose
         centre is in the image of at least one camera (left and right of every pose in `poses`,
@@ -311,6 +312,15 @@ class Scene:
 
 
 def _check_grid(origin, cell_size, dims):
+    if (
+        cell_size is None
+        and dims is None
+        and hasattr(origin, "cell_size")
+        and hasattr(origin, "dims")
+    ):
+        origin, cell_size, dims = origin.origin, origin.cell_size, origin.dims
+    if cell_size is None or dims is None:
+        raise ValueError("give a grid as (origin, cell_size, dims) or as one GridSpec")
     origin = np.asarray(origin, dtype=np.float64).reshape(-1)
     if origin.shape != (3,) or not np.isfinite(origin).all():
         raise ValueError(f"grid origin must be 3 finite numbers, got {origin}")

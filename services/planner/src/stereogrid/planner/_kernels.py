@@ -251,8 +251,8 @@ def check_poses(
     for q in range(poses.shape[0]):
         out_kind[q] = KIND_NONE
     for q in range(poses.shape[0]):
-        i = int(math.floor((poses[q, 0] - ox) / cs))
-        j = int(math.floor((poses[q, 1] - oy) / cs))
+        i = math.floor((poses[q, 0] - ox) / cs)
+        j = math.floor((poses[q, 1] - oy) / cs)
         h = heading_index(poses[q, 2], nh)
         s, kind, lv = pose_eval(
             i, j, h, mode, t_log, slack, eps_col, L3, P3, prior, kg,
@@ -285,7 +285,7 @@ def edge_check(
     way, first pose excluded. Returns (blocked, lowest S seen, poses evaluated)."""
     dth = (th1 - th0 + math.pi) % (2.0 * math.pi) - math.pi
     dist = math.hypot(x1 - x0, y1 - y0)
-    n = int(math.ceil((dist + radius * abs(dth)) / spacing - 1e-12))
+    n = math.ceil((dist + radius * abs(dth)) / spacing - 1e-12)
     if n < 1:
         n = 1
     smin = 0.0
@@ -294,10 +294,10 @@ def edge_check(
         x = x0 + (x1 - x0) * f
         y = y0 + (y1 - y0) * f
         th = th0 + dth * f
-        i = int(math.floor((x - ox) / cs))
-        j = int(math.floor((y - oy) / cs))
+        i = math.floor((x - ox) / cs)
+        j = math.floor((y - oy) / cs)
         h = heading_index(th, nh)
-        s, kind, lv = pose_eval(
+        s, kind, _lv = pose_eval(
             i, j, h, 0, t_log, slack, eps_col, L3, P3, prior, kg,
             col_start, col_di, col_dj, col_k0, col_n, col_rs, col_m, r,
             band, lv_off, lv_ny, pad, nlev, c_base, c_start, c_ci, c_cj, c_m, nh,
@@ -393,7 +393,7 @@ def astar(
             state[1] = exp
             state[3] = 3
             return 3
-        f, s, size = _heap_pop(hf, hs, size)
+        _f, s, size = _heap_pop(hf, hs, size)
         if closed[s]:
             continue
         closed[s] = 1
@@ -407,7 +407,6 @@ def astar(
         if math.hypot(gx - x, gy - y) <= goal_tol:
             # final connection: face the goal, drive to it, turn to the goal heading
             ok = True
-            extra = 0.0
             cur = yaws[d]
             dist = math.hypot(gx - x, gy - y)
             if dist > 1e-9:
@@ -429,7 +428,7 @@ def astar(
                     state[4] += npose
                     ok = not blocked
                     smin = min(smin, smin2)
-                extra = dist - risk_weight * smin
+
                 cur = face
             if ok:
                 blocked, smin, npose = edge_check(

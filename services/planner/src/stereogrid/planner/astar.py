@@ -92,10 +92,10 @@ def plan(checker: Checker, start, goal, options: PlanOptions | None = None) -> P
     tol = opt.goal_tolerance if opt.goal_tolerance > 0 else 0.75 * step
     lo = cm.spec.min_corner
     hi = cm.spec.max_corner
-    u0 = int(math.floor((sx - lo[0]) / step))
-    v0 = int(math.floor((sy - lo[1]) / step))
-    nu = u0 + int(math.floor((hi[0] - sx) / step)) + 1
-    nv = v0 + int(math.floor((hi[1] - sy) / step)) + 1
+    u0 = math.floor((sx - lo[0]) / step)
+    v0 = math.floor((sy - lo[1]) / step)
+    nu = u0 + math.floor((hi[0] - sx) / step) + 1
+    nv = v0 + math.floor((hi[1] - sy) / step) + 1
     n_states = nu * nv * len(_DIRS)
     if n_states > 50_000_000:
         raise ValueError(f"lattice of {n_states} states is too large; use a larger step")

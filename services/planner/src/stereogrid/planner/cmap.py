@@ -90,7 +90,7 @@ class CollisionMap:
         if not math.isfinite(gz):
             raise ValueError(f"ground_z must be finite, got {ground_z!r}")
         self.ground_z = gz
-        self.kg = int(round((gz - spec.origin[2]) / spec.cell_size))
+        self.kg = round((gz - spec.origin[2]) / spec.cell_size)
         self._bands: dict[tuple, Band] = {}
         self._lock = threading.Lock()
 
@@ -167,8 +167,8 @@ class CollisionMap:
         """A one-layer map holding the max probability of each column over world z in
         [z_lo, z_hi): the 2D occupancy map a planar planner sees."""
         cs, oz = self.spec.cell_size, self.spec.origin[2]
-        a = max(0, int(math.floor((z_lo - oz) / cs)))
-        b = min(self.dims[2], int(math.ceil((z_hi - oz) / cs)))
+        a = max(0, math.floor((z_lo - oz) / cs))
+        b = min(self.dims[2], math.ceil((z_hi - oz) / cs))
         if b <= a:
             raise ValueError(f"z range [{z_lo}, {z_hi}) holds no layer of the map")
         flat = self.p[:, :, a:b].max(axis=2, keepdims=True).astype(np.float32)

@@ -76,7 +76,7 @@ def wrap(a):
 
 
 def _count(dist: float, turn: float, radius: float, spacing: float) -> int:
-    n = int(math.ceil((abs(dist) + radius * abs(turn)) / spacing - 1e-12))
+    n = math.ceil((abs(dist) + radius * abs(turn)) / spacing - 1e-12)
     return max(n, 1)
 
 

@@ -106,7 +106,7 @@ class RobotShape:
                         clearance + height,
                         probability,
                     ]
-                ]  # fmt: skip
+                ]
             ),
             name=name,
         )
@@ -142,7 +142,7 @@ class RobotShape:
                     (-t.radius_cells - 0.5) * cell_size,
                     (-t.radius_cells - 0.5) * cell_size,
                     t.kz0 * cell_size,
-                ]  # fmt: skip
+                ]
             ),
         )
 
@@ -157,7 +157,7 @@ class RobotShape:
                     np.maximum(np.abs(b[:, 0]), np.abs(b[:, 3])),
                     np.maximum(np.abs(b[:, 1]), np.abs(b[:, 4])),
                 ],
-                axis=1,  # fmt: skip
+                axis=1,
             )
             rad = max(rad, float(np.hypot(corners[:, 0], corners[:, 1]).max()))
             zlo, zhi = min(zlo, float(b[:, 2].min())), max(zhi, float(b[:, 5].max()))
@@ -215,9 +215,9 @@ class RobotShape:
         rad, zlo, zhi = self.extent()
         if zlo < 0:
             raise ValueError(f"the robot reaches {zlo:.3f} m, below the ground (z = 0)")
-        R = int(math.ceil(rad / cs)) + 1
-        kz0 = int(math.floor(zlo / cs))
-        nzr = max(1, int(math.ceil(zhi / cs)) - kz0)
+        R = math.ceil(rad / cs) + 1
+        kz0 = math.floor(zlo / cs)
+        nzr = max(1, math.ceil(zhi / cs) - kz0)
         W = 2 * R + 1
         if W * W * nzr * n_headings > 400_000_000:
             raise ValueError(
@@ -310,7 +310,7 @@ class RobotTemplates:
     @classmethod
     def from_dense(cls, dense: np.ndarray, cs: float, R: int, kz0: int, levels: int,
                    name: str = "robot", key: str = "", radius_m: float = 0.0) -> RobotTemplates:  # fmt: skip
-        nh, W, _, nzr = dense.shape
+        nh, _W, _, nzr = dense.shape
         occ = dense > 0
         if not occ.any():
             raise ValueError(

@@ -257,7 +257,7 @@ class EvidenceGrid:
         g1 = np.ascontiguousarray(self.spec.to_cell_units(p))
         with self._lock:
             mark, keep, stamp = self._begin_sensing()
-            add = K.add_plain if keep >= 65536 else K.add_forgetting
+            add = K.add_plain if stamp == 0 else K.add_forgetting
             values = np.array([self.miss, self.hit], dtype=np.int32)
             lo, hi = self.clamp
             bounds = self._slabs(threads, g0, g1)
@@ -335,7 +335,7 @@ class EvidenceGrid:
         g0, g1 = plan.g0, plan.g0 + plan.dirs * plan.lengths[:, None]
         with self._lock:
             mark, keep, stamp = self._begin_sensing()
-            add = K.add_plain if keep >= 65536 else K.add_forgetting
+            add = K.add_plain if stamp == 0 else K.add_forgetting
             lo, hi = self.clamp
             bounds = self._slabs(threads, g0, g1)
             if rays == "thin":
@@ -443,6 +443,10 @@ class EvidenceGrid:
 
     def region_cells(self, min_corner, max_corner) -> tuple[tuple[int, int, int], np.ndarray]:
         """(offset, evidence copy) of the cells overlapping the world box [min, max]."""
+        with self._lock:
+            return self._region_cells(min_corner, max_corner)
+
+    def _region_cells(self, min_corner, max_corner):
         lo = _point("min_corner", min_corner)
         hi = _point("max_corner", max_corner)
         if (hi < lo).any():
@@ -485,10 +489,11 @@ class EvidenceGrid:
         save_grid(self, path)
 
     @classmethod
-    def load(cls, path) -> EvidenceGrid:
+    def load(cls, path, **kwargs) -> EvidenceGrid:
+        """The grid saved at path; CheckpointError when it is missing, damaged or foreign."""
         from stereogrid.grid.persist import load_grid
 
-        return load_grid(path)
+        return load_grid(path, **kwargs)
 
 
 # ---------------------------------------------------------------- ray planning

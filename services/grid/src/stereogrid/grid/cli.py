@@ -1,0 +1,120 @@
+"""The grid service's stereogrid commands.
+
+stereogrid grid [--config FILE] [--set key=value] ...   run the grid node
+stereogrid grid-export CHECKPOINT --out DIR [--slices] [--ply] [--bt] [--spotlights FILE]
+stereogrid grid-model --out model.png                    the sensor-model picture (figure 10)
+stereogrid bench rays [--json]                           our rays against OctoMap's
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+
+def _cmd_grid(args: argparse.Namespace) -> int:
+    from stereogrid.cli.common import node_config
+    from stereogrid.grid.node import GridNode, GridNodeConfig
+    from stereogrid.runtime.config import ConfigError, resolve
+
+    try:
+        cfg = resolve(GridNodeConfig(), args.config, args.set)
+        node = GridNode(node_config(args), cfg)
+    except (ConfigError, ValueError) as exc:
+        print(f"grid: {exc}", file=sys.stderr)
+        return 2
+    return node.run()
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from stereogrid.grid import export
+    from stereogrid.grid.grid import EvidenceGrid
+    from stereogrid.grid.persist import CheckpointError
+
+    try:
+        grid = EvidenceGrid.load(args.checkpoint)
+    except CheckpointError as exc:
+        print(f"grid-export: {exc}", file=sys.stderr)
+        return 1
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    everything = not (args.slices or args.ply or args.bt)
+    spotlights = export.load_spotlights(args.spotlights) if args.spotlights else None
+    report: dict[str, object] = {"grid": grid.spec.describe(), "sensings": grid.updates}
+    report.update(grid.counts(args.occ, args.free))
+    if args.slices or everything:
+        report["slices"] = [str(p) for p in export.export_slices(grid, out, scale=args.scale)]
+    if args.ply or everything:
+        n = export.export_ply(grid, out / "occupied.ply", args.occ, spotlights)
+        report["ply"] = str(out / "occupied.ply")
+        report["ply_points"] = n
+    if args.bt or everything:
+        report["octomap"] = str(out / "grid.bt")
+        report["octomap_cells"] = export.export_octomap(grid, out / "grid.bt", args.occ, args.free)
+    print(json.dumps(report, sort_keys=True))
+    return 0
+
+
+def _cmd_model(args: argparse.Namespace) -> int:
+    from stereogrid.grid import export
+    from stereogrid.grid.model import SensorModel
+
+    model = SensorModel(
+        focal_px=args.focal, baseline_m=args.baseline, window_px=args.window,
+        beam_px=args.beam or None, max_range_m=args.max_range,
+    )  # fmt: skip
+    img = model.picture(args.cell)
+    export.write_png(args.out, img)
+    print(f"wrote {args.out}: {img.shape[1]} x {img.shape[0]}, {model.max_disparity} disparities")
+    return 0
+
+
+def _cmd_bench_rays(args: argparse.Namespace) -> int:
+    from stereogrid.cli.common import print_json
+    from stereogrid.grid import bench
+
+    result = bench.run(args.rays, args.rays_large, reps=args.reps)
+    if not args.json:
+        for key in sorted(result):
+            print(f"{key:32} {result[key]}")
+    print_json(result)
+    return 0
+
+
+def register(commands, bench, evals) -> None:
+    from stereogrid.cli.common import add_json_arg, add_node_args
+
+    p = commands.add_parser("grid", help="run the grid node: StereoEvidence in, GridSnapshot out")
+    add_node_args(p)
+    p.set_defaults(func=_cmd_grid)
+
+    p = commands.add_parser("grid-export", help="slices (PNG), occupied cells (PLY), OctoMap .bt")
+    p.add_argument("checkpoint", help="a grid checkpoint (.sggrid) written by the node or save()")
+    p.add_argument("--out", default="out/grid_export")
+    p.add_argument("--slices", action="store_true", help="X, Y and Z slice montages")
+    p.add_argument("--ply", action="store_true", help="occupied cells as coloured points")
+    p.add_argument("--bt", action="store_true", help="OctoMap binary tree")
+    p.add_argument("--spotlights", help="json5 list of {name, min, max, color} boxes for the PLY")
+    p.add_argument("--occ", type=float, default=0.7, help="occupied threshold (probability)")
+    p.add_argument("--free", type=float, default=0.3, help="free threshold (probability)")
+    p.add_argument("--scale", type=int, default=2, help="pixels per cell in the slices")
+    p.set_defaults(func=_cmd_export)
+
+    p = commands.add_parser("grid-model", help="the stereo sensor model as a picture (PNG)")
+    p.add_argument("--out", default="out/sensor_model.png")
+    p.add_argument("--focal", type=float, default=665.0, help="focal length, pixels")
+    p.add_argument("--baseline", type=float, default=0.156, help="baseline, metres")
+    p.add_argument("--window", type=int, default=7, help="correlation window, pixels")
+    p.add_argument("--beam", type=float, default=0.0, help="beam width in pixels (0 = window)")
+    p.add_argument("--cell", type=float, default=6.0 / 256, help="cell size, metres")
+    p.add_argument("--max-range", type=float, default=8.0)
+    p.set_defaults(func=_cmd_model)
+
+    p = bench.add_parser("rays", help="thin and fat evidence rays against OctoMap insertPointCloud")
+    add_json_arg(p)
+    p.add_argument("--rays", type=int, default=50_000)
+    p.add_argument("--rays-large", type=int, default=200_000)
+    p.add_argument("--reps", type=int, default=3)
+    p.set_defaults(func=_cmd_bench_rays)

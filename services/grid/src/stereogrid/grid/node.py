@@ -1,0 +1,494 @@
+"""grid node: StereoEvidence in (FIFO, bounded, never dropped), GridSnapshot out (compressed,
+rate-limited), a snapshot procedure, periodic and final checkpoints restored at start, rerun views.
+
+    sg/@v1/{robot}/stereo/evidence      StereoEvidence   in (evidence_topic overrides)
+    sg/@v1/{robot}/grid/snapshot        GridSnapshot     out, at most every snapshot_period_s
+    sg/@v1/{robot}/grid/@rpc/snapshot   GridRegionQuery -> GridSnapshot
+    sg/@v1/{robot}/grid/status          NodeStatus (metrics: rays_per_s, sensings, ...)
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stereogrid.grid import export
+from stereogrid.grid.grid import EvidenceGrid, Forgetting
+from stereogrid.grid.model import EVIDENCE_SCALE, SensorModel
+from stereogrid.grid.persist import CheckpointError
+from stereogrid.grid.spec import GridSpec
+from stereogrid.runtime import bus, codec, keys, recording
+from stereogrid.runtime.codec import MessageError
+from stereogrid.runtime.node import Node, NodeConfig
+from stereogrid.v1 import array_pb2, evidence_pb2, geometry_pb2, grid_pb2
+
+log = logging.getLogger("stereogrid.grid")
+
+
+@dataclass
+class ModelConfig:
+    """SensorModel constants (the focal length and baseline come from here; the baseline is
+    checked against the distance between the message's camera centres)."""
+
+    focal_px: float = 665.0
+    baseline_m: float = 0.156
+    window_px: int = 7
+    beam_px: float = 0.0  # 0 = the correlation window
+    disparity_sigma_px: float = 1.0
+    empty_log_odds: float = -0.12
+    occupied_log_odds: float = 5.0
+    occupied_cap_log_odds: float = 1.5
+    min_range_m: float = 0.3
+    max_range_m: float = 12.0
+    min_radius_cells: float = 0.87
+    levels: int = 16
+
+    def build(self) -> SensorModel:
+        return SensorModel(
+            focal_px=self.focal_px,
+            baseline_m=self.baseline_m,
+            window_px=self.window_px,
+            beam_px=self.beam_px or None,
+            disparity_sigma_px=self.disparity_sigma_px,
+            empty_log_odds=self.empty_log_odds,
+            occupied_log_odds=self.occupied_log_odds,
+            occupied_cap_log_odds=self.occupied_cap_log_odds,
+            min_range_m=self.min_range_m,
+            max_range_m=self.max_range_m,
+            min_radius_cells=self.min_radius_cells,
+            levels=self.levels,
+        )
+
+
+def _live_forgetting() -> Forgetting:
+    return Forgetting(enabled=True, per_sensing=0.05, unsensed=0.0, blur=0.0, blur_every=0)
+
+
+@dataclass
+class GridNodeConfig:
+    origin: list[float] = field(default_factory=lambda: [0.0, -3.0, 0.0])
+    cell_size: float = 6.0 / 256
+    dims: list[int] = field(default_factory=lambda: [256, 256, 64])
+    rays: str = "fat"  # "fat" or "thin"
+    threads: int = 1
+    clamp: list[int] = field(default_factory=lambda: [-32767, 32767])
+    model: ModelConfig = field(default_factory=ModelConfig)
+    forgetting: Forgetting = field(default_factory=_live_forgetting)  # on in the live node
+    evidence_topic: str = ""  # "" = sg/@v1/{robot}/stereo/evidence
+    queue_size: int = 16
+    map_id: str = "map"
+    snapshot_period_s: float = 1.0  # at most one GridSnapshot per period ("0" = none published)
+    snapshot_compression: str = "zstd"  # "zstd", "zlib" or "none"
+    checkpoint_path: str = ""  # "" = no checkpoints
+    checkpoint_period_s: float = 10.0
+    on_corrupt_checkpoint: str = (
+        "fail"  # "fail" (refuse to start) or "fresh" (set aside, start empty)
+    )
+    rerun_period_s: float = 2.0
+    occ_thresh: float = 0.7
+    free_thresh: float = 0.3
+    baseline_tolerance: float = 0.2  # relative mismatch between message and model baselines
+
+    def spec(self) -> GridSpec:
+        return GridSpec(tuple(self.origin), self.cell_size, tuple(self.dims))
+
+    def validate(self) -> None:
+        if self.rays not in ("fat", "thin"):
+            raise ValueError(f"grid.rays must be 'fat' or 'thin', got {self.rays!r}")
+        if self.snapshot_compression not in _COMPRESSION:
+            raise ValueError(f"grid.snapshot_compression must be one of {sorted(_COMPRESSION)}")
+        if self.on_corrupt_checkpoint not in ("fail", "fresh"):
+            raise ValueError("grid.on_corrupt_checkpoint must be 'fail' or 'fresh'")
+        if self.threads < 1 or self.queue_size < 1:
+            raise ValueError("grid.threads and grid.queue_size must be at least 1")
+        self.forgetting.validate()
+        self.spec()
+
+
+_COMPRESSION = {
+    "zstd": array_pb2.COMPRESSION_ZSTD,
+    "zlib": array_pb2.COMPRESSION_ZLIB,
+    "none": array_pb2.COMPRESSION_NONE,
+}
+
+
+# ---------------------------------------------------------------- message <-> core
+
+
+def spec_to_msg(spec: GridSpec) -> grid_pb2.GridSpec:
+    return grid_pb2.GridSpec(
+        origin=geometry_pb2.Vector3(x=spec.origin[0], y=spec.origin[1], z=spec.origin[2]),
+        cell_size_m=spec.cell_size,
+        nx=spec.dims[0],
+        ny=spec.dims[1],
+        nz=spec.dims[2],
+    )
+
+
+def msg_to_spec(msg: grid_pb2.GridSpec) -> GridSpec:
+    try:
+        return GridSpec(
+            tuple(codec.msg_to_vector(msg.origin, name="grid origin")),
+            msg.cell_size_m,
+            (msg.nx, msg.ny, msg.nz),
+        )
+    except ValueError as exc:
+        raise MessageError(f"grid spec: {exc}") from None
+
+
+def snapshot_to_msg(
+    spec: GridSpec,
+    evidence: np.ndarray,
+    *,
+    header,
+    updates: int,
+    map_id: str,
+    offset=(0, 0, 0),
+    compression: int = array_pb2.COMPRESSION_ZSTD,
+) -> grid_pb2.GridSnapshot:
+    msg = grid_pb2.GridSnapshot(
+        evidence_scale=EVIDENCE_SCALE,
+        updates=int(updates),
+        map_id=map_id,
+        offset_i=int(offset[0]),
+        offset_j=int(offset[1]),
+        offset_k=int(offset[2]),
+    )
+    msg.header.CopyFrom(header)
+    msg.spec.CopyFrom(spec_to_msg(spec))
+    msg.evidence.CopyFrom(codec.array_to_msg(evidence.astype(np.int16), compression=compression))
+    return msg
+
+
+def msg_to_snapshot(msg: grid_pb2.GridSnapshot) -> tuple[GridSpec, np.ndarray]:
+    """(spec of the region, int16 evidence) of a GridSnapshot, validated."""
+    spec = msg_to_spec(msg.spec)
+    data = codec.msg_to_array(msg.evidence, name="evidence", dtype=np.int16, shape=spec.dims)
+    if msg.evidence_scale != EVIDENCE_SCALE:
+        raise MessageError(f"evidence_scale {msg.evidence_scale} differs from {EVIDENCE_SCALE}")
+    return spec, data
+
+
+@dataclass
+class Evidence:
+    left_origin: np.ndarray
+    right_origin: np.ndarray
+    endpoints: np.ndarray
+    weights: np.ndarray
+    disparities: np.ndarray
+    stamp_ns: int
+    frame_index: int
+
+
+def decode_evidence(msg: evidence_pb2.StereoEvidence) -> Evidence:
+    """Validated arrays of a StereoEvidence, or MessageError saying what is wrong."""
+    if not msg.HasField("endpoint"):
+        raise MessageError("stereo evidence: endpoint array is missing")
+    endpoints = codec.msg_to_array(
+        msg.endpoint, name="endpoint", dtype=np.float32, shape=(None, 3), finite=True
+    )
+    n = endpoints.shape[0]
+    weights = codec.msg_to_array(
+        msg.weight, name="weight", dtype=np.float32, shape=(n,), finite=True
+    )
+    disp = codec.msg_to_array(
+        msg.disparity, name="disparity", dtype=np.float32, shape=(n,), finite=True
+    )
+    if n and ((weights < 0) | (weights > 1)).any():
+        raise MessageError(
+            f"weight: {int(((weights < 0) | (weights > 1)).sum())} values outside [0, 1]"
+        )
+    if n and (disp <= 0).any():
+        raise MessageError(f"disparity: {int((disp <= 0).sum())} values are not positive")
+    if not msg.HasField("left_origin") or not msg.HasField("right_origin"):
+        raise MessageError("stereo evidence: left_origin or right_origin is missing")
+    lo = codec.msg_to_vector(msg.left_origin, name="left_origin")
+    ro = codec.msg_to_vector(msg.right_origin, name="right_origin")
+    return Evidence(
+        lo, ro, endpoints.astype(np.float64), weights.astype(np.float64),
+        disp.astype(np.float64), msg.header.stamp_ns, msg.frame_index,
+    )  # fmt: skip
+
+
+def evidence_to_msg(
+    left_origin, right_origin, endpoints, weights, disparities, *, header, frame_index=0
+) -> evidence_pb2.StereoEvidence:
+    """A StereoEvidence message (for tests, benches and tools that feed the grid)."""
+    msg = evidence_pb2.StereoEvidence(frame_index=frame_index)
+    msg.header.CopyFrom(header)
+    msg.left_origin.CopyFrom(codec.vector_to_msg(left_origin))
+    msg.right_origin.CopyFrom(codec.vector_to_msg(right_origin))
+    msg.endpoint.CopyFrom(codec.array_to_msg(np.asarray(endpoints, np.float32).reshape(-1, 3)))
+    msg.weight.CopyFrom(codec.array_to_msg(np.asarray(weights, np.float32)))
+    msg.disparity.CopyFrom(codec.array_to_msg(np.asarray(disparities, np.float32)))
+    return msg
+
+
+# ---------------------------------------------------------------- the node
+
+
+class GridNode(Node):
+    service = "grid"
+
+    def __init__(self, config: NodeConfig, grid_config: GridNodeConfig):
+        grid_config.validate()
+        super().__init__(config, grid_config)
+        self.cfg = grid_config
+        self.spec = grid_config.spec()
+        self.model = grid_config.model.build()
+        self.grid: EvidenceGrid | None = None
+        self._sub = None
+        self._snap_pub = None
+        self._proc = None
+        self._dirty_snapshot = False
+        self._dirty_checkpoint = False
+        self._next_snapshot = 0.0
+        self._next_checkpoint = 0.0
+        self._next_rerun = 0.0
+        self._rays_total = 0
+        self._ray_seconds = 0.0
+        self._last_stamp = 0
+        self._checkpoints = 0
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------ lifecycle
+    def warm_up(self) -> None:
+        # Compile every kernel on a scratch grid before subscribing.
+        cs = self.spec.cell_size
+        for forgetting in (Forgetting(), Forgetting(enabled=True, unsensed=0.01)):
+            scratch = EvidenceGrid(GridSpec((0, 0, 0), cs, (4, 4, 4)), forgetting=forgetting)
+            pts = np.array([[3.5, 2.5, 1.5]]) * cs
+            scratch.insert_points((0.01, 0.01, 0.01), pts)
+            d = self.model.fb / self.model.min_range_m * 0.9
+            for rays in ("thin", "fat"):
+                scratch.insert_stereo(
+                    (0.01, 0.01, 0.01), (0.02, 0.01, 0.01), pts, [1.0], [d], self.model, rays=rays
+                )
+        self.grid = self._restore()
+        self.metrics.update(
+            grid_cells=float(self.spec.n_cells),
+            grid_bytes=float(self.grid.memory_bytes),
+            checkpoints_written=0.0,
+        )
+
+    def _new_grid(self) -> EvidenceGrid:
+        return EvidenceGrid(
+            self.spec,
+            clamp=tuple(self.cfg.clamp),
+            forgetting=Forgetting(**vars(self.cfg.forgetting)),
+        )
+
+    def _restore(self) -> EvidenceGrid:
+        path = Path(self.cfg.checkpoint_path) if self.cfg.checkpoint_path else None
+        if path is None or not path.exists():
+            return self._new_grid()
+        try:
+            grid = EvidenceGrid.load(path, forgetting=Forgetting(**vars(self.cfg.forgetting)))
+            if grid.spec != self.spec:
+                raise CheckpointError(
+                    f"checkpoint {path} holds a grid {grid.spec.describe()}, but this node is "
+                    f"configured for {self.spec.describe()}"
+                )
+        except CheckpointError as exc:
+            if self.cfg.on_corrupt_checkpoint == "fail":
+                log.error("refusing to start: %s", exc)
+                raise SystemExit(f"grid: refusing to start: {exc}") from None
+            aside = path.with_name(f"{path.name}.corrupt-{int(time.time())}")
+            os.replace(path, aside)
+            reason = f"checkpoint not loaded ({exc}); set aside as {aside.name}, starting empty"
+            self.counters.error(reason)
+            self.metrics["checkpoint_rejected"] = 1.0
+            return self._new_grid()
+        log.info("restored %s from %s (%d sensings)", grid.spec.describe(), path, grid.updates)
+        self.metrics["restored_sensings"] = float(grid.updates)
+        return grid
+
+    def start(self) -> None:
+        topic = self.cfg.evidence_topic or keys.topic(self.robot, "stereo", "evidence")
+        self._snap_pub = bus.Publisher(self.session, self.topic("snapshot"), grid_pb2.GridSnapshot)
+        self._proc = bus.Procedure(
+            self.session,
+            self.procedure("snapshot"),
+            grid_pb2.GridRegionQuery,
+            grid_pb2.GridSnapshot,
+            self._on_query,
+            counters=self.counters,
+        )
+        self._sub = bus.Subscriber(
+            self.session,
+            topic,
+            evidence_pb2.StereoEvidence,
+            counters=self.counters,
+            queue_size=self.cfg.queue_size,
+            policy="block",
+        )
+        now = time.monotonic()
+        self._next_checkpoint = now + self.cfg.checkpoint_period_s
+        self._next_snapshot = now
+        if self.rec is not None:
+            self._log_model_picture()
+        log.info("grid: %s; evidence from %s", self.spec.describe(), topic)
+
+    def step(self) -> bool:
+        item = self._sub.get(timeout=0.005)
+        worked = False
+        if item is not None:
+            self._handle(item)
+            worked = True
+        now = time.monotonic()
+        if self.cfg.snapshot_period_s > 0 and self._dirty_snapshot and now >= self._next_snapshot:
+            self._publish_snapshot()
+            self._next_snapshot = now + self.cfg.snapshot_period_s
+        if self.cfg.checkpoint_path and self._dirty_checkpoint and now >= self._next_checkpoint:
+            self.checkpoint()
+            self._next_checkpoint = now + self.cfg.checkpoint_period_s
+        if self.rec is not None and now >= self._next_rerun and self._dirty_rerun:
+            self._log_rerun()
+            self._next_rerun = now + self.cfg.rerun_period_s
+        self.metrics["queue_pending"] = float(self._sub.pending())
+        return worked
+
+    _dirty_rerun = False
+
+    def stop(self) -> None:
+        if self._sub is not None:
+            self._sub.close()
+        if self._proc is not None:
+            self._proc.close()
+        if self.grid is not None and self.cfg.checkpoint_path and self._dirty_checkpoint:
+            self.checkpoint()
+        if self._snap_pub is not None:
+            self._snap_pub.close()
+        if self.grid is not None:
+            self.grid.close()
+
+    # ------------------------------------------------------------ work
+    def _handle(self, item) -> None:
+        t0 = time.perf_counter()
+        try:
+            ev = decode_evidence(item.message)
+            baseline = float(np.linalg.norm(ev.right_origin - ev.left_origin))
+            want = self.model.baseline_m
+            if abs(baseline - want) > self.cfg.baseline_tolerance * want:
+                raise MessageError(
+                    f"camera centres are {baseline:.4f} m apart; the sensor model's baseline is "
+                    f"{want:.4f} m"
+                )
+            with self._lock:
+                stats = self.grid.insert_stereo(
+                    ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities,
+                    self.model, rays=self.cfg.rays, threads=self.cfg.threads,
+                )  # fmt: skip
+        except (MessageError, ValueError) as exc:
+            self.counters.reject(f"{item.key}: {exc}")
+            return
+        dt = time.perf_counter() - t0
+        self._rays_total += stats.rays
+        self._ray_seconds += dt
+        self._last_stamp = ev.stamp_ns
+        self._dirty_snapshot = self._dirty_checkpoint = self._dirty_rerun = True
+        self.counters.add(processed=1)
+        self.counters.latency((time.monotonic_ns() - item.recv_ns) * 1e-6)
+        self.metrics.update(
+            rays_per_s=stats.rays / dt if dt > 0 else 0.0,
+            rays_per_s_mean=self._rays_total / self._ray_seconds if self._ray_seconds else 0.0,
+            rays_total=float(self._rays_total),
+            rays_last=float(stats.rays),
+            hypotheses_skipped=float(stats.skipped),
+            cell_updates_last=float(stats.cell_updates),
+            sensings=float(self.grid.updates),
+            insert_ms=dt * 1e3,
+        )
+        if self.rec is not None:
+            recording.set_time(self.rec, ev.stamp_ns, ev.frame_index)
+
+    def checkpoint(self) -> None:
+        t0 = time.perf_counter()
+        with self._lock:
+            blob_grid = self.grid.copy()
+        blob_grid.save(self.cfg.checkpoint_path)
+        self._dirty_checkpoint = False
+        self._checkpoints += 1
+        self.metrics.update(
+            checkpoints_written=float(self._checkpoints),
+            checkpoint_ms=(time.perf_counter() - t0) * 1e3,
+            checkpoint_sensings=float(blob_grid.updates),
+        )
+
+    def _snapshot(
+        self, min_corner=None, max_corner=None, compression=None
+    ) -> grid_pb2.GridSnapshot:
+        with self._lock:
+            if min_corner is None:
+                spec, data, offset = self.spec, self.grid.data.copy(), (0, 0, 0)
+            else:
+                offset, data = self.grid.region_cells(min_corner, max_corner)
+                origin = np.asarray(self.spec.origin) + np.asarray(offset) * self.spec.cell_size
+                dims = tuple(data.shape)
+                if min(dims) == 0:
+                    raise bus.BadRequest(
+                        f"region {list(min_corner)} .. {list(max_corner)} lies outside the grid"
+                    )
+                spec = GridSpec(tuple(origin), self.spec.cell_size, dims)
+            updates = self.grid.updates
+        header = codec.header(self._last_stamp or time.time_ns(), updates, "world", self.source)
+        return snapshot_to_msg(
+            spec, data, header=header, updates=updates, map_id=self.cfg.map_id, offset=offset,
+            compression=_COMPRESSION[self.cfg.snapshot_compression] if compression is None else compression,
+        )  # fmt: skip
+
+    def _publish_snapshot(self) -> None:
+        msg = self._snapshot()
+        self._snap_pub.put(msg)
+        self._dirty_snapshot = False
+        self.metrics["snapshot_bytes"] = float(len(msg.evidence.data))
+
+    def _on_query(self, query: grid_pb2.GridRegionQuery) -> grid_pb2.GridSnapshot:
+        compression = query.compression or array_pb2.COMPRESSION_ZSTD
+        if compression not in _COMPRESSION.values():
+            raise bus.BadRequest(f"compression {compression} is not supported")
+        lo = codec.msg_to_vector(query.min_corner, name="min_corner")
+        hi = codec.msg_to_vector(query.max_corner, name="max_corner")
+        if not (query.HasField("min_corner") or query.HasField("max_corner")) or (
+            not lo.any() and not hi.any()
+        ):
+            return self._snapshot(compression=compression)
+        if (hi < lo).any():
+            raise bus.BadRequest(f"max_corner {hi.tolist()} is below min_corner {lo.tolist()}")
+        return self._snapshot(lo, hi, compression)
+
+    # ------------------------------------------------------------ rerun
+    def _log_model_picture(self) -> None:
+        import rerun as rr
+
+        img = self.model.picture(self.spec.cell_size)
+        self.rec.log("world/grid/sensor_model", rr.Image(img), static=True)
+
+    def _log_rerun(self) -> None:
+        import rerun as rr
+
+        with self._lock:
+            view = self.grid.copy()
+        xyz, rgb, _ = export.occupied_points(view, self.cfg.occ_thresh)
+        self.rec.log(
+            "world/grid/occupied",
+            rr.Boxes3D(
+                centers=xyz.astype(np.float32),
+                half_sizes=np.full((len(xyz), 3), self.spec.cell_size / 2, np.float32),
+                colors=rgb,
+            ),
+        )
+        for axis, name in enumerate("xyz"):
+            idx = self.spec.dims[axis] // 2
+            self.rec.log(f"world/grid/slices/{name}", rr.Image(export.slice_image(view, axis, idx)))
+        counts = view.counts(self.cfg.occ_thresh, self.cfg.free_thresh)
+        for key, value in counts.items():
+            recording.log_stat(self.rec, "grid", f"{key}_cells", value)
+        self.metrics.update({f"{k}_cells": float(v) for k, v in counts.items()})
+        self._dirty_rerun = False

@@ -127,8 +127,8 @@ def match_volume_2d(src, dst, px, py, d_lo, n_d, sign, h, max_dy, thr_sum, adjus
     return out
 
 
-def extract_peaks(curves, d_lo, K, cscale, min_p, subpixel):
-    """(disparity, weight, measure, count, npeaks) as lists per curve, best first."""
+def extract_peaks(curves, d_lo, K, cscale, min_p, subpixel, null_measure=-1.0, merge_px=0):
+    """(disparity, weight, measure, npeaks) per curve, best first."""
     results = []
     for c in np.asarray(curves, np.float64):
         D = c.size
@@ -144,22 +144,31 @@ def extract_peaks(curves, d_lo, K, cscale, min_p, subpixel):
         if not peaks:
             results.append(([], [], [], 0))
             continue
-        vals = np.array([p[0] for p in peaks])
-        p_rel = np.exp(-(vals - vals.min()) / cscale)
-        p = p_rel / p_rel.sum()
-        order = sorted(range(len(peaks)), key=lambda j: (vals[j], j))[:K]
+        vmin = min(v for v, _ in peaks)
+        groups = []  # [k, v, mass] in order of measure
+        total = 0.0
+        for v, k in sorted(peaks):
+            pr = np.exp(-(v - vmin) / cscale)
+            total += pr
+            near = [g for g in groups if abs(g[0] - k) <= merge_px] if merge_px > 0 else []
+            if near:
+                min(near, key=lambda g: abs(g[0] - k))[2] += pr
+            else:
+                groups.append([k, v, pr])
+        if null_measure > 0:
+            total += np.exp(-(null_measure - vmin) / cscale)
         ds, ws, ms = [], [], []
-        for j in order:
-            if p[j] < min_p:
+        for k, v, mass in groups[:K]:
+            p = mass / total
+            if p < min_p:
                 break
-            k = peaks[j][1]
             d = float(d_lo + k)
             if subpixel and 0 < k < D - 1 and np.isfinite(c[k - 1]) and np.isfinite(c[k + 1]):
                 den = c[k - 1] - 2 * c[k] + c[k + 1]
                 if den > 0:
                     d += float(np.clip(0.5 * (c[k - 1] - c[k + 1]) / den, -0.5, 0.5))
             ds.append(d)
-            ws.append(p[j])
-            ms.append(vals[j])
+            ws.append(p)
+            ms.append(v)
         results.append((ds, ws, ms, len(peaks)))
     return results

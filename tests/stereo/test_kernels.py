@@ -107,9 +107,9 @@ def _pair(kind: str):
     return left.astype(np.float32), right.astype(np.float32)
 
 
-FEATURES = (
-    np.array([40, 60, 3, 79, 10, 0, 25, 41, 70]),
-    np.array([20, 30, 20, 10, 2, 0, 47, 11, 24]),
+FEATURES = (  # several share rows (as interest windows do), some at or past the borders
+    np.array([40, 60, 3, 79, 10, 0, 25, 41, 70, 46, 52, 20]),
+    np.array([20, 30, 20, 10, 2, 0, 47, 11, 24, 20, 20, 30]),
 )
 
 
@@ -251,17 +251,25 @@ def _curves():
 
 
 @pytest.mark.parametrize(
-    "K,cscale,min_p,subpixel", [(4, 2.0, 0.02, True), (1, 0.5, 0.0, False), (4, 50.0, 0.1, True)]
+    "K,cscale,min_p,subpixel,null,merge",
+    [
+        (4, 2.0, 0.02, True, -1.0, 0),
+        (1, 0.5, 0.0, False, -1.0, 0),
+        (4, 50.0, 0.1, True, -1.0, 0),
+        (4, 2.0, 0.0, True, 20.0, 0),
+        (3, 4.0, 0.05, True, 1.0, 2),
+        (4, 30.0, 0.0, True, -1.0, 3),
+    ],
 )
-def test_extract_peaks(K, cscale, min_p, subpixel):
+def test_extract_peaks(K, cscale, min_p, subpixel, null, merge):
     c = _curves()
     F = c.shape[0]
     d = np.empty((F, K), np.float32)
     w = np.empty((F, K), np.float32)
     m = np.empty((F, K), np.float32)
     npk = np.empty(F, np.int32)
-    kept = _kernels.extract_peaks(c, 3, K, cscale, min_p, subpixel, d, w, m, npk)
-    want = ref.extract_peaks(c, 3, K, cscale, min_p, subpixel)
+    kept = _kernels.extract_peaks(c, 3, K, cscale, min_p, subpixel, d, w, m, npk, null, merge)
+    want = ref.extract_peaks(c, 3, K, cscale, min_p, subpixel, null, merge)
     for i, (ds, ws, ms, n) in enumerate(want):
         assert kept[i] == len(ds)
         assert npk[i] == n
@@ -271,7 +279,12 @@ def test_extract_peaks(K, cscale, min_p, subpixel):
         assert np.isnan(d[i, len(ds) :]).all() and (w[i, len(ds) :] == 0).all()
     assert kept[1] == 0
     assert d[4, 0] == pytest.approx(13.0, abs=0.5)
-    if cscale <= 2.0:  # a sharp peak dominates when Cscale is small against the gap
+    if merge:  # folded peaks: hypotheses lie more than merge_px apart
+        for i in range(F):
+            ds = d[i, : kept[i]]
+            gaps = [abs(ds[a] - ds[b]) for a in range(ds.size) for b in range(a)]
+            assert all(g > merge - 1 for g in gaps)
+    if cscale <= 2.0 and null < 0:  # a sharp peak dominates when Cscale is small against the gap
         assert w[4, 0] > 0.9
 
 

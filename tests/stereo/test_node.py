@@ -172,11 +172,16 @@ def test_latched_calibration_newest_first_drops_and_alignment(bus_port, client):
             frames = _frames_pub(session)
             # the right image sits one row lower than the calibration says
             burst = [frame(i, dy=1.0) for i in range(12)]
-            for msg in burst:
-                frames.put(msg)
+            frames.put(burst[0])
+            wait_until(lambda: node.counters.processed >= 1, timeout=30)
+            # hold the node (as a slow frame would) while the rest arrive: it falls behind
+            with node._lock:
+                for msg in burst[1:]:
+                    frames.put(msg)
+                wait_until(lambda: node.counters.received >= 12, timeout=10)
             seen = []
             while True:
-                item = sub.get(timeout=8)
+                item = sub.get(timeout=30)
                 if item is None:
                     break
                 seen.append(item.message.frame_index)
@@ -185,7 +190,8 @@ def test_latched_calibration_newest_first_drops_and_alignment(bus_port, client):
             assert seen and seen[-1] == 11  # the newest frame is always processed
             assert seen == sorted(seen)
             assert node.counters.dropped >= 1  # it fell behind: older frames dropped, counted
-            assert node.counters.dropped + node.counters.processed == 12
+            # every frame is either processed or counted as dropped (the counters follow the put)
+            wait_until(lambda: node.counters.dropped + node.counters.processed == 12, timeout=5)
             assert node.metrics["vertical_shift_px"] == pytest.approx(1.0, abs=0.2)
             # on demand: after the correction the residual is small
             reply = bus.call(

@@ -301,7 +301,20 @@ def match_volume_2d(
 
 
 @njit(cache=True)
-def extract_peaks(curves, d_lo, K, cscale, min_p, subpixel, out_d, out_w, out_m, out_npeaks):
+def extract_peaks(
+    curves,
+    d_lo,
+    K,
+    cscale,
+    min_p,
+    subpixel,
+    out_d,
+    out_w,
+    out_m,
+    out_npeaks,
+    null_measure=-1.0,
+    merge_px=0,
+):
     """Peaks (local minima) of each match curve as up to K weighted hypotheses.
 
     p_rel = exp(-(m/n) / cscale) for every peak, normalised over all peaks of the curve; the K most
@@ -309,11 +322,19 @@ def extract_peaks(curves, d_lo, K, cscale, min_p, subpixel, out_d, out_w, out_m,
     subpixel and both neighbours exist), out_w: normalised probability, out_m: m/n at the peak,
     out_npeaks: number of peaks found. Unused slots hold NaN (d, m) and 0 (w). Returns the number
     of hypotheses per curve.
+
+    null_measure > 0 adds a "no true match among the peaks" term exp(-null_measure / cscale) to the
+    normalisation, so a feature whose best match is poor keeps less than all of its probability.
+    merge_px > 0 folds a peak lying within merge_px positions of a better peak into that peak
+    (its p_rel is added to it): two minima a pixel or two apart are one distance hypothesis.
     """
     N, D = curves.shape
     kept = np.zeros(N, dtype=np.int32)
     pk = np.empty(D, dtype=np.int64)
     pv = np.empty(D)
+    acc_k = np.empty(D, dtype=np.int64)
+    acc_v = np.empty(D)
+    acc_w = np.empty(D)
     for i in range(N):
         for s in range(K):
             out_d[i, s] = np.nan
@@ -338,34 +359,46 @@ def extract_peaks(curves, d_lo, K, cscale, min_p, subpixel, out_d, out_w, out_m,
         if npk == 0:
             continue
         total = 0.0
-        for p in range(npk):
+        order = np.argsort(pv[:npk], kind="mergesort")
+        nacc = 0
+        for o in range(npk):
+            p = order[o]
             z = (pv[p] - cmin) / cscale
-            if z < 40.0:  # exp(-40) ~ 4e-18: beyond float32 resolution of the sum
-                total += math.exp(-z)
-        # selection of the K best (lowest measure), best first
+            pr = math.exp(-z) if z < 40.0 else 0.0  # exp(-40): beyond float32 resolution
+            total += pr
+            target = -1
+            if merge_px > 0:
+                dist = merge_px + 1
+                for a in range(nacc):
+                    dd = abs(acc_k[a] - pk[p])
+                    if dd <= merge_px and dd < dist:
+                        dist = dd
+                        target = a
+            if target >= 0:
+                acc_w[target] += pr
+            else:
+                acc_k[nacc] = pk[p]
+                acc_v[nacc] = pv[p]
+                acc_w[nacc] = pr
+                nacc += 1
+        if null_measure > 0.0:
+            z = (null_measure - cmin) / cscale
+            total += math.exp(-z) if z > -40.0 else math.exp(40.0)
         nsel = 0
-        for _s in range(K):
-            best = -1
-            bestv = np.inf
-            for p in range(npk):
-                if pv[p] < bestv:
-                    bestv = pv[p]
-                    best = p
-            if best < 0:
-                break
-            w = math.exp(-(bestv - cmin) / cscale) / total
-            pv[best] = np.inf
+        for a in range(min(K, nacc)):
+            w = acc_w[a] / total
             if w < min_p:
                 break
-            k = pk[best]
+            k = acc_k[a]
+            bestv = acc_v[a]
             d = float(d_lo + k)
             if subpixel and 0 < k < D - 1:
-                a = c[k - 1]
-                b = c[k + 1]
-                if not (math.isnan(a) or math.isnan(b)):
-                    den = a - 2.0 * bestv + b
+                lft = c[k - 1]
+                rgt = c[k + 1]
+                if not (math.isnan(lft) or math.isnan(rgt)):
+                    den = lft - 2.0 * bestv + rgt
                     if den > 0.0:
-                        off = 0.5 * (a - b) / den
+                        off = 0.5 * (lft - rgt) / den
                         if off > 0.5:
                             off = 0.5
                         elif off < -0.5:

@@ -19,9 +19,10 @@ MEASURES = ("adjusted", "ssd")
 
 @dataclass
 class InterestConfig:
-    # Side of the non-overlapping interest windows (pixels). The report used 8; 6 gives the
-    # >= 2,500 features per 640 x 480 pair that the acceptance asks for (see README).
-    window: int = 6
+    # Side of the non-overlapping interest windows (pixels). The report used 8 (about 2,500
+    # features on its 768 x 576 pairs); 5 gives >= 2,500 matched features per 640 x 480 pair
+    # after the left-right check (see README).
+    window: int = 5
     # "horizontal": horizontal differences only (routine stereo); "full": the minimum over the
     # horizontal, vertical and both diagonal directions (vertical alignment).
     directions: str = "horizontal"
@@ -50,6 +51,11 @@ class CorrelatorConfig:
     brightness_range: float = 255.0
     # p_rel = exp(-(m / n) / cscale); m / n in grey levels^2 per pixel.
     cscale: float = 2.0
+    # m/n (grey levels^2) of the "none of the peaks is the true match" term in the normalisation
+    # (<= 0: off, the report's normalisation over the peaks alone).
+    null_measure: float = 40.0
+    # A peak within this many pixels of a better one is folded into it (0: every minimum counts).
+    peak_merge_px: int = 2
     # At most this many hypotheses per feature.
     max_hypotheses: int = 4
     # Hypotheses whose normalised probability is below this are dropped.

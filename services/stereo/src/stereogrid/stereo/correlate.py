@@ -193,6 +193,8 @@ def peaks(curves: Curves, config: CorrelatorConfig | None = None) -> Hypotheses:
         w,
         m,
         npk,
+        float(config.null_measure),
+        int(config.peak_merge_px),
     )
     return Hypotheses(d, w, m, kept.astype(np.int32), npk)
 

@@ -181,12 +181,13 @@ def common_range(lo: float, hi: float) -> tuple[int, int]:
 @dataclass
 class SgbmParams:
     """OpenCV StereoSGBM as tuned for this comparison (see README): grey images, 3-way mode,
-    block 5, P1 = 8 * 25, P2 = 32 * 25, no uniqueness, speckle or left-right filters, so SGBM
-    answers at every pixel of its search; the best of the small grid in README on dense bad-2."""
+    block 3, P1 = 8 * 9, P2 = 64 * 9, no uniqueness, speckle or left-right filters, so SGBM
+    answers at every pixel of its search. The best of a grid (block 3/5/7/9, P2 factor
+    32/64/128, uniqueness 0/5) on dense bad-2 over the five real pairs."""
 
-    block: int = 5
+    block: int = 3
     p1_factor: int = 8
-    p2_factor: int = 32
+    p2_factor: int = 64
     uniqueness: int = 0
     speckle_window: int = 0
     speckle_range: int = 0

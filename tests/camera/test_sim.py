@@ -270,3 +270,25 @@ def test_bad_sim_requests_are_refused():
         open_source("sim:office", width=4, height=3)
     with pytest.raises(IndexError):
         SimSource(scene="office", width=32, height=24, frames=2)[2]
+
+
+@pytest.mark.parametrize("scene", ["office", "lab"])
+def test_every_camera_stands_in_free_space_with_room_to_see(scene):
+    from stereogrid.camera import _kernels as K
+
+    src = SimSource(scene=scene, width=80, height=60)
+    p = src.scene.prims
+    for i in range(len(src)):
+        for T in src.camera_poses(i):
+            c = T[:3, 3]
+            local = np.einsum(
+                "nji,nj->ni", p[:, K.R00 : K.R00 + 9].reshape(-1, 3, 3), c - p[:, K.CX : K.CZ + 1]
+            )
+            inside = np.all(np.abs(local) <= p[:, K.HX : K.HZ + 1] + 0.1, axis=1)
+            assert not inside.any(), (
+                f"{scene} pose {i}: camera within 10 cm of {src.scene.labels[int(np.argmax(inside))]}"
+            )
+        z, _, _ = src.scene.render(
+            src.camera_poses(i)[0], src.rig.rectified_camera("left"), shade=False
+        )
+        assert np.isfinite(z).all() and np.nanmin(z) > 0.3

@@ -385,3 +385,39 @@ def test_open_source_refuses_bad_specs(tmp_path):
         open_source("")
     with pytest.raises(SourceError, match="folder is missing"):
         open_source(f"euroc:{tmp_path / 'none'}")
+
+
+def test_other_layouts_middlebury_2006_euroc_asl_kitti_times_and_data_prefix(data_dir, tmp_path):
+    teddy = data_dir / "middlebury_2001_2003" / "teddy"
+    m06 = tmp_path / "Aloe"
+    _link(teddy / "im2.png", m06 / "view1.png")
+    _link(teddy / "im6.png", m06 / "view5.png")
+    raw = np.zeros((375, 450), np.uint8)
+    raw[50:, :] = 40
+    cv2.imwrite(str(m06 / "disp1.png"), raw)
+    d = open_source(f"middlebury:{m06}")[0].gt.disparity_left
+    assert np.nanmax(d) == 40.0 and np.isnan(d[:50]).all()  # 2005/2006: scale 1, 0 = unknown
+    # the standard EuRoC (ASL) layout: mav0/cam0/data/*.png and mav0/cam0/sensor.yaml
+    src = data_dir / "euroc_v101_static"
+    asl = tmp_path / "V1_01" / "mav0"
+    stamps = (src / "timestamps_ns.txt").read_text().split()[:2]
+    for k in (0, 1):
+        for s in stamps:
+            _link(src / f"cam{k}" / f"{s}.png", asl / f"cam{k}" / "data" / f"{s}.png")
+        _link(src / f"cam{k}_sensor.yaml", asl / f"cam{k}" / "sensor.yaml")
+    e = open_source(f"euroc:{asl.parent}")
+    assert (
+        len(e) == 2
+        and e.rig.baseline_m == pytest.approx(0.1101, abs=2e-4)
+        and e[0].T_world_rig is None
+    )
+    # KITTI times.txt gives the stamps; a wrong count is refused
+    root = _kitti_copy(data_dir, tmp_path)
+    (root / "times.txt").write_text("0.0\n0.103\n0.207\n")
+    k = open_source(f"kitti:{root}")
+    assert [k[i].stamp_ns for i in range(3)] == [0, 103_000_000, 207_000_000]
+    (root / "times.txt").write_text("0.0\n")
+    with pytest.raises(SourceError, match="1 times for 3 frames"):
+        open_source(f"kitti:{root}")
+    # data:NAME stands for the shared data folder
+    assert len(open_source("middlebury:data:middlebury_2001_2003/cones")) == 1

@@ -258,3 +258,42 @@ def test_rerun_recording_holds_the_stage(bus_port, client, tmp_path):
         "/stats/stereo/hypotheses",
     ):
         assert f"- {entity} -" in printed, entity
+
+
+def test_calibration_messages_to_rectifiers():
+    from stereogrid.runtime.codec import MessageError
+    from stereogrid.stereo.node import calibration_from_msg
+
+    # a rectified rig: identity, whether the right model carries the residual shift or not
+    msg = calibration(shift=0.75)
+    cam = calibration_pb2.CameraModel(width=320, height=240, fx=FX, fy=FX, cx=160, cy=120)
+    msg.left.CopyFrom(cam)
+    cam.cy = 120.75
+    msg.right.CopyFrom(cam)
+    msg.rectified.r_rectleft_left.w = 1.0
+    msg.rectified.r_rectright_right.w = 1.0
+    cal = calibration_from_msg(msg)
+    assert cal.rectifier.is_identity and cal.rectifier.vertical_shift_px == 0.75
+    assert cal.geometry.baseline_m == BASE and cal.geometry.fx == FX
+    # a raw rig with radial-tangential lenses: real maps
+    raw = calibration()
+    lens = calibration_pb2.CameraModel(width=320, height=240, fx=210, fy=210, cx=158, cy=121)
+    lens.radial_tangential.coefficients.extend([-0.2, 0.05, 0.0, 0.0])
+    raw.left.CopyFrom(lens)
+    raw.right.CopyFrom(lens)
+    cal = calibration_from_msg(raw)
+    assert not cal.rectifier.is_identity
+    a, _ = cal.rectifier.rectify(texture(), texture())
+    assert a.shape == (240, 320) and np.isfinite(a[100:140, 140:180]).all()
+    # what is wrong is said
+    bad = calibration()
+    bad.rectified.width = 0
+    with pytest.raises(MessageError, match="rectified geometry"):
+        calibration_from_msg(bad)
+    fisheye = calibration()
+    omni = calibration_pb2.CameraModel(width=320, height=240, fx=200, fy=200, cx=160, cy=120)
+    omni.omnidirectional.c = 1.0
+    fisheye.left.CopyFrom(omni)
+    fisheye.right.CopyFrom(omni)
+    with pytest.raises(MessageError, match="not supported"):
+        calibration_from_msg(fisheye)

@@ -30,7 +30,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--gt-scale", type=float, default=1.0, help="png: disparity = value / scale")
     p.add_argument("--disp-range", type=float, nargs=2, metavar=("MIN", "MAX"))
     p.add_argument("--no-office", action="store_true", help="skip the synthetic office")
-    p.add_argument("--office-pairs", type=int, default=4, help="office pairs to evaluate")
+    p.add_argument("--office-pairs", type=int, default=20, help="office pairs to evaluate")
     p.add_argument("--config", metavar="FILE", help="stereo config (json5) over the defaults")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default="", help="write the resolved config and results here")
@@ -100,9 +100,11 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from stereogrid.cli.common import print_json
     from stereogrid.runtime.config import to_dict, write_resolved
     from stereogrid.stereo import evaluate as E
+    from stereogrid.stereo import warm_up
 
     cfg = _stereo_config(args)
     quiet = args.json
+    warm_up()  # our_ms per pair then times the work, not loading the compiled kernels
     pairs = []
     if args.left or args.right or args.gt:
         if not (args.left and args.right and args.gt):
@@ -221,16 +223,21 @@ def _office_eval(cfg, count: int, quiet: bool) -> dict:
         )
         _print_table(rows, "office", quiet)
         print(
-            f"office floor cells with evidence (2.34 cm): means-adjusted {floor['adjusted']}, "
-            f"plain SSD {floor['ssd']} (report: ~11,000 vs ~4,000 over 20 pairs)"
+            f"office floor cells with evidence (2.34 cm, {len(frames)} pairs): means-adjusted "
+            f"{floor['adjusted']} (weight >= 0.5: {floor['adjusted_w05']}, correct hypotheses "
+            f"{floor['adjusted_correct']}), plain SSD {floor['ssd']} (weight >= 0.5: "
+            f"{floor['ssd_w05']}, correct {floor['ssd_correct']}); the report: ~11,000 against "
+            "~4,000 positive floor cells over 20 pairs"
         )
     return {"available": True, **overall}
 
 
 def office_floor_cells(cfg, geom, frames, cell_m: float = 0.0234) -> dict:
-    """The report's sanity count: distinct floor-plane cells (|z| <= one cell) that receive
-    hypothesis endpoints of total weight >= 0.5, with the means-adjusted and the plain SSD
-    measure, over the same pairs and features."""
+    """The report's sanity count without a grid: distinct floor-plane cells (|z| <= one cell,
+    2.34 cm) that receive hypothesis endpoints, with the means-adjusted and the plain SSD measure,
+    over the same pairs, features and search (the rig geometry and depth range). "adjusted" and
+    "ssd" count cells hit by any hypothesis; the "_w05" variants count cells whose summed weight
+    reaches 0.5; "_correct" the hypotheses on the floor within 1 px of the true disparity."""
     import dataclasses
 
     from stereogrid.stereo.correlate import match_pair
@@ -243,6 +250,7 @@ def office_floor_cells(cfg, geom, frames, cell_m: float = 0.0234) -> dict:
             cfg, correlator=dataclasses.replace(cfg.correlator, measure=measure)
         )
         cells: dict[tuple[int, int], float] = {}
+        correct = 0
         for fr in frames:
             left, right = rectify_pair(fr.left, fr.right)
             ev = triangulate(match_pair(left, right, geom, c), geom, fr.T_world_rig)
@@ -250,7 +258,14 @@ def office_floor_cells(cfg, geom, frames, cell_m: float = 0.0234) -> dict:
             ij = np.floor(ev.endpoints[on_floor, :2] / cell_m).astype(np.int64)
             for key, w in zip(map(tuple, ij), ev.weight[on_floor], strict=True):
                 cells[key] = cells.get(key, 0.0) + float(w)
-        out[measure] = int(sum(1 for w in cells.values() if w >= 0.5))
+            gt = np.asarray(fr.gt.disparity_left)
+            u = np.clip(np.round(ev.feature_px[on_floor, 0]).astype(np.int64), 0, gt.shape[1] - 1)
+            v = np.clip(np.round(ev.feature_px[on_floor, 1]).astype(np.int64), 0, gt.shape[0] - 1)
+            with np.errstate(invalid="ignore"):
+                correct += int((np.abs(ev.disparity[on_floor] - gt[v, u]) <= 1.0).sum())
+        out[measure] = len(cells)
+        out[f"{measure}_w05"] = int(sum(1 for w in cells.values() if w >= 0.5))
+        out[f"{measure}_correct"] = correct
     return out
 
 

@@ -128,6 +128,14 @@ def calibration_from_msg(msg: calibration_pb2.StereoCalibration) -> Calibration:
         right = _camera(
             msg.right, _rotation(r.r_rectright_right, "r_rectright_right"), "right camera"
         )
+        if (
+            msg.vertical_shift_px
+            and right.model == "none"
+            and abs((right.cy - r.cy) - msg.vertical_shift_px) < 1e-6
+        ):
+            # a rectified rig whose right model carries the residual shift in its cy (as the
+            # camera service writes it): the shift is applied once, by the row correction
+            right = CameraParams(**{**right.__dict__, "cy": r.cy})
         try:
             rectifier = Rectifier.from_cameras(left, right, rect_K, size, msg.vertical_shift_px)
         except ValueError as exc:

@@ -85,6 +85,7 @@ class CollisionMap:
         np.minimum(p32, np.float32(P_MAX), out=p32)
         self.p = np.ascontiguousarray(p32)
         self.L = np.log1p(-self.p.astype(np.float64))
+        self.unknown = np.ascontiguousarray(unknown)
         self.unknown_fraction = float(unknown.mean()) if unknown.size else 0.0
         gz = spec.origin[2] if ground_z is None else float(ground_z)
         if not math.isfinite(gz):
@@ -164,15 +165,20 @@ class CollisionMap:
         return band
 
     def projected(self, z_lo: float, z_hi: float) -> CollisionMap:
-        """A one-layer map holding the max probability of each column over world z in
-        [z_lo, z_hi): the 2D occupancy map a planar planner sees."""
+        """The 2D occupancy map a planar planner sees, as a one-layer map: each column's largest
+        probability over its known cells with world z in [z_lo, z_hi) (a column with no known cell
+        there stays unknown and takes the prior)."""
         cs, oz = self.spec.cell_size, self.spec.origin[2]
         a = max(0, math.floor((z_lo - oz) / cs))
         b = min(self.dims[2], math.ceil((z_hi - oz) / cs))
         if b <= a:
             raise ValueError(f"z range [{z_lo}, {z_hi}) holds no layer of the map")
-        flat = self.p[:, :, a:b].max(axis=2, keepdims=True).astype(np.float32)
-        spec = GridSpec((self.spec.origin[0], self.spec.origin[1], self.ground_z), cs,
-                        (self.dims[0], self.dims[1], 1))  # fmt: skip
-        return CollisionMap(flat, spec, unknown_prior=self.prior,
-                            unknown=np.zeros(flat.shape, dtype=bool))  # fmt: skip
+        known = ~self.unknown[:, :, a:b]
+        flat = np.where(known, self.p[:, :, a:b], np.float32(0)).max(axis=2, keepdims=True)
+        unknown = ~known.any(axis=2, keepdims=True)
+        spec = GridSpec(
+            (self.spec.origin[0], self.spec.origin[1], self.ground_z), cs,
+            (self.dims[0], self.dims[1], 1),
+        )  # fmt: skip
+        return CollisionMap(flat.astype(np.float32), spec, unknown_prior=self.prior,
+                            unknown=unknown)  # fmt: skip

@@ -1,0 +1,264 @@
+"""The mapping pipeline over the bus: the local graph's camera, stereo, grid (and recorder) started
+as separate processes by the runtime's Supervisor on a loopback router, watched from here.
+
+The watcher subscribes to the camera's frames (when each was published) and to the grid's
+snapshots (each carries the stamp of the last evidence folded in and the number of sensings), so
+it measures the latency from frame published to grid updated, the sustained rate, and it keeps the
+last snapshot: the map the services built.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from stereogrid.grid import GridSpec
+from stereogrid.pipeline.config import PipelineConfig
+from stereogrid.runtime import keys, recording
+from stereogrid.runtime.bus import (
+    BusConfig,
+    Subscriber,
+    alive_keys,
+    fetch_all,
+    free_port,
+    loopback,
+    open_session,
+)
+from stereogrid.runtime.config import to_dict
+from stereogrid.runtime.graph import Graph, ServiceSpec, Supervisor
+from stereogrid.v1 import grid_pb2, status_pb2, stereo_frame_pb2
+
+ROBOT = "robot1"
+SERVICES = ("camera", "stereo", "grid")
+
+
+def node_configs(
+    config: PipelineConfig,
+    spec: GridSpec,
+    rig,
+    *,
+    source: str = "sim:office",
+    seed: int = 0,
+    rate_hz: float = 0.0,
+    count: int = 0,
+    width: int = 0,
+    snapshot_period_s: float = 0.05,
+) -> dict[str, dict]:
+    """The camera, stereo and grid node configs that run the in-process pipeline's settings."""
+    m = config.model
+    return {
+        "camera": {
+            "source": source,
+            "seed": seed,
+            "rate_hz": rate_hz,
+            "count": count,
+            "width": width,
+            "height": width * 3 // 4 if width else 0,
+            "wait_for_subscriber_s": 20.0,
+            "exit_at_end": False,  # keep serving the calibration until the graph stops
+        },
+        "stereo": {"stereo": to_dict(config.stereo), "queue_size": 64, "rerun_curves": 2},
+        "grid": {
+            "origin": list(spec.origin),
+            "cell_size": spec.cell_size,
+            "dims": list(spec.dims),
+            "rays": config.rays,
+            "threads": config.threads,
+            "model": {
+                "focal_px": float(rig.fx),
+                "baseline_m": float(rig.baseline_m),
+                "window_px": m.window_px,
+                "beam_px": m.beam_px,
+                "disparity_sigma_px": m.disparity_sigma_px,
+                "empty_log_odds": m.empty_log_odds,
+                "occupied_log_odds": m.occupied_log_odds,
+                "occupied_cap_log_odds": m.occupied_cap_log_odds,
+                "min_range_m": m.min_range_m,
+                "max_range_m": m.max_range_m,
+                "levels": m.levels,
+            },
+            # the map keeps everything it saw, as the in-process pipeline does
+            "forgetting": {"enabled": False},
+            "queue_size": 64,
+            "snapshot_period_s": snapshot_period_s,
+            "snapshot_compression": "zstd",
+            "rerun_period_s": 1.0,
+            "occ_thresh": config.occupied_threshold,
+            "free_thresh": config.free_threshold,
+        },
+    }
+
+
+def local_graph(
+    endpoint: str, out: Path, configs: dict[str, dict], *, recorder: bool = True
+) -> Graph:
+    services = [
+        ServiceSpec(
+            id="camera",
+            command=["stereogrid", "camera"],
+            outputs={"frames": "StereoFrame", "calibration": "StereoCalibration"},
+            config=configs["camera"],
+        ),
+        ServiceSpec(
+            id="stereo",
+            command=["stereogrid", "stereo"],
+            inputs={"camera/frames": "StereoFrame", "camera/calibration": "StereoCalibration"},
+            outputs={"evidence": "StereoEvidence"},
+            config=configs["stereo"],
+        ),
+        ServiceSpec(
+            id="grid",
+            command=["stereogrid", "grid"],
+            inputs={"stereo/evidence": "StereoEvidence"},
+            outputs={"snapshot": "GridSnapshot"},
+            config=configs["grid"],
+        ),
+    ]
+    if recorder:
+        services.append(
+            ServiceSpec(
+                id="recorder",
+                command=["stereogrid", "record", str(out / "bus.mcap")],
+                inputs={"*/*": "*"},
+                outputs={"status": "NodeStatus"},
+            )
+        )
+    return Graph(
+        name="local", robot=ROBOT, router=endpoint, rerun_dir=str(out / "rerun"), services=services
+    )
+
+
+@dataclass
+class BusRun:
+    frames_published: int = 0
+    sensings: int = 0
+    latencies_ms: list[float] = field(default_factory=list)
+    first_update_s: float = 0.0
+    last_update_s: float = 0.0
+    elapsed_s: float = 0.0
+    snapshot: grid_pb2.GridSnapshot | None = None
+    statuses: dict[str, status_pb2.NodeStatus] = field(default_factory=dict)
+    exit_codes: dict[str, int | None] = field(default_factory=dict)
+    alive: list[str] = field(default_factory=list)
+
+    @property
+    def pairs_per_s(self) -> float:
+        span = self.last_update_s - self.first_update_s
+        return (self.sensings - 1) / span if self.sensings > 1 and span > 0 else 0.0
+
+    @property
+    def latency_p50_ms(self) -> float:
+        return float(np.median(self.latencies_ms)) if self.latencies_ms else float("nan")
+
+
+class _Watcher:
+    """Frames published (stamp -> wall time) and grid snapshots (stamp of the last evidence)."""
+
+    def __init__(self, session):
+        self.published: dict[int, int] = {}
+        self.latencies: list[float] = []
+        self.sensings = 0
+        self.first_update = 0.0
+        self.last_update = 0.0
+        self.snapshot = None
+        self._lock = threading.Lock()
+        self._frames = Subscriber(
+            session,
+            keys.topic(ROBOT, "camera", "frames"),
+            stereo_frame_pb2.StereoFrame,
+            callback=self._on_frame,
+        )
+        self._snaps = Subscriber(
+            session,
+            keys.topic(ROBOT, "grid", "snapshot"),
+            grid_pb2.GridSnapshot,
+            callback=self._on_snapshot,
+        )
+
+    def _on_frame(self, item) -> None:
+        with self._lock:
+            self.published[item.message.header.stamp_ns] = item.recv_ns
+
+    def _on_snapshot(self, item) -> None:
+        msg = item.message
+        with self._lock:
+            sent = self.published.get(msg.header.stamp_ns)
+            if msg.updates > self.sensings:
+                now = time.monotonic()
+                if self.sensings == 0:
+                    self.first_update = now
+                self.last_update = now
+                if sent is not None:
+                    self.latencies.append((item.recv_ns - sent) * 1e-6)
+                self.sensings = int(msg.updates)
+            self.snapshot = msg
+
+    def close(self) -> None:
+        self._frames.close()
+        self._snaps.close()
+
+
+def run_graph(
+    out: Path,
+    configs: dict[str, dict],
+    *,
+    expected: int,
+    recording_id: str | None = None,
+    recorder: bool = True,
+    timeout_s: float = 110.0,
+    on_progress=None,
+) -> BusRun:
+    """Start the graph, wait until the grid has folded in `expected` pairs (or timeout), stop it."""
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in [out / "bus.mcap", *(out / "rerun").glob("*.rrd")]:
+        stale.unlink(missing_ok=True)
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    graph = local_graph(endpoint, out, configs, recorder=recorder)
+    router = open_session(
+        BusConfig(mode="router", listen=[endpoint], connect=[], multicast_scouting=False)
+    )
+    supervisor = Supervisor(graph, run_dir=out / "run", recording_id=recording_id)
+    result = BusRun()
+    t0 = time.monotonic()
+    watcher = None
+    try:
+        with open_session(loopback(port, listen=False)) as session:
+            watcher = _Watcher(session)
+            supervisor.start()
+            deadline = t0 + timeout_s
+            done = -1
+            while time.monotonic() < deadline:
+                supervisor.poll()
+                if watcher.sensings != done:
+                    done = watcher.sensings
+                    if on_progress is not None:
+                        on_progress(done)
+                if watcher.sensings >= expected:
+                    break
+                time.sleep(0.05)
+            result.elapsed_s = time.monotonic() - t0
+            time.sleep(1.2)  # the last NodeStatus of every service reaches the bus and the files
+            for _, status in fetch_all(session, keys.status_all(ROBOT), status_pb2.NodeStatus):
+                result.statuses[status.service] = status
+            result.alive = alive_keys(session, keys.liveliness_all(ROBOT))
+            watcher.close()
+    finally:
+        result.exit_codes = supervisor.stop()
+        router.close()
+    result.frames_published = len(watcher.published) if watcher else 0
+    result.sensings = watcher.sensings if watcher else 0
+    result.latencies_ms = list(watcher.latencies) if watcher else []
+    result.first_update_s = watcher.first_update if watcher else 0.0
+    result.last_update_s = watcher.last_update if watcher else 0.0
+    result.snapshot = watcher.snapshot if watcher else None
+    return result
+
+
+def merge_recordings(out: Path, name: str) -> Path:
+    """Every process's .rrd (one recording id) merged into out/name."""
+    return recording.merge_rrd(sorted((out / "rerun").glob("*.rrd")), out / name)

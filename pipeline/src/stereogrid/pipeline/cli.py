@@ -1,0 +1,156 @@
+"""The pipeline's commands: `stereogrid map`, `eval map`, `eval heldout`, `bench pipeline`."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+KITTI_DEFAULT = "kitti:data:kitti_odom_a"
+
+
+def _config(args, source: str):
+    from stereogrid.pipeline.config import defaults_for
+    from stereogrid.runtime.config import resolve
+
+    cfg = resolve(defaults_for(source), getattr(args, "config", None), getattr(args, "set", []))
+    if getattr(args, "grid", None):
+        cfg.grid = args.grid
+    if getattr(args, "poses", None):
+        cfg.poses = args.poses
+    cfg.validate()
+    return cfg
+
+
+def _cmd_map(args: argparse.Namespace) -> int:
+    from stereogrid.camera import SourceError
+    from stereogrid.pipeline.core import PipelineError
+    from stereogrid.pipeline.grids import GridSpecError
+    from stereogrid.pipeline.mapping import format_summary, run_map
+    from stereogrid.runtime.config import ConfigError
+
+    try:
+        cfg = _config(args, args.source)
+        out = Path(args.out or f"out/map/{args.source.replace(':', '_').replace('/', '_')}")
+        summary = run_map(
+            args.source,
+            out,
+            cfg,
+            seed=args.seed,
+            frames=args.frames,
+            progress=not args.quiet,
+            rerun=not args.no_rerun,
+        )
+    except (SourceError, PipelineError, GridSpecError, ConfigError, ValueError) as exc:
+        print(f"map: {exc}", file=sys.stderr)
+        return 2
+    print(format_summary(summary))
+    print(f"took {summary['wall_s']:.1f} s; summary in {out / 'summary.json'}")
+    return 0
+
+
+def _cmd_eval_map(args: argparse.Namespace) -> int:
+    from stereogrid.cli.common import print_json
+    from stereogrid.pipeline.runs import eval_map
+
+    cfg = _config(args, "sim:office")
+    result = eval_map(args.seed, args.poses or "odometry", cfg, frames=args.frames)
+    if not args.json:
+        print(
+            f"office seed {result['seed']} ({result['poses']} poses, {result['pairs']} pairs): "
+            f"F1 {result['f1']:.3f} vs SGBM+OctoMap {result['baseline_f1']:.3f}; free-space "
+            f"accuracy {result['free_acc']:.3f} vs {result['baseline_free_acc']:.3f}"
+        )
+    print_json(result)
+    return 0
+
+
+def _cmd_eval_heldout(args: argparse.Namespace) -> int:
+    from stereogrid.cli.common import print_json
+    from stereogrid.pipeline.runs import eval_heldout
+
+    cfg = _config(args, args.source)
+    if not args.poses:
+        cfg.poses = "truth"  # a dataset's poses are its ground truth
+    result = eval_heldout(args.source, cfg, every=args.every, frames=args.frames)
+    if not args.json:
+        print(
+            f"{args.source}: held-out points in/next to occupied {result['heldout_hit']:.3f} "
+            f"(SGBM+OctoMap {result['baseline_hit']:.3f}), in empty cells "
+            f"{result['heldout_contradict']:.3f} ({result['baseline_contradict']:.3f}); "
+            f"{result['ms_per_frame']:.1f} ms per frame"
+        )
+    print_json(result)
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from stereogrid.cli.common import print_json
+    from stereogrid.pipeline.runs import bench_pipeline
+
+    kitti = None if args.no_kitti else args.kitti
+    result = bench_pipeline(kitti, bus=not args.no_bus, count=args.count, out=Path(args.out))
+    if not args.json:
+        for k, v in result.items():
+            print(f"{k:28} {v}")
+    print_json(result)
+    return 0
+
+
+def _add_config_args(p) -> None:
+    p.add_argument("--config", metavar="FILE", help="pipeline config (json5) over the defaults")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+
+
+def register(commands, bench, evals) -> None:
+    from stereogrid.cli.common import add_json_arg
+
+    p = commands.add_parser(
+        "map", help="camera -> stereo -> grid in one process: grid, slices, PLY, .rrd, summary"
+    )
+    p.add_argument("source", help="sim:office, sim:lab, kitti:PATH, folder:PATH ... (data:NAME)")
+    p.add_argument(
+        "--grid", default=None, help="auto, a name, a cell size, or x0,y0,z0:CELL:nx,ny,nz"
+    )
+    p.add_argument("--poses", choices=["odometry", "truth"], default=None)
+    p.add_argument("--out", default=None, help="output folder (default out/map/SOURCE)")
+    p.add_argument("--seed", type=int, default=0, help="sim scenes: textures, placement, noise")
+    p.add_argument("--frames", type=int, default=0, help="sim scenes: number of poses (0: all)")
+    p.add_argument("--no-rerun", action="store_true", help="skip the .rrd")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_config_args(p)
+    p.set_defaults(func=_cmd_map)
+
+    p = evals.add_parser(
+        "map", help="office map vs exact ground truth, beside OpenCV SGBM + OctoMap"
+    )
+    add_json_arg(p)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--poses", choices=["odometry", "truth"], default=None)
+    p.add_argument("--frames", type=int, default=0, help="office poses to use (0: all 20)")
+    p.add_argument("--grid", default=None, help="grid (default: the office at 4.7 cm cells)")
+    _add_config_args(p)
+    p.set_defaults(func=_cmd_eval_map)
+
+    p = evals.add_parser(
+        "heldout", help="a real sequence: held-out frames' SGBM points against the map"
+    )
+    add_json_arg(p)
+    p.add_argument("source", nargs="?", default=KITTI_DEFAULT, help="e.g. kitti:PATH")
+    p.add_argument("--every", type=int, default=5, help="hold out every N-th frame")
+    p.add_argument("--frames", type=int, default=0, help="first N frames only (0: all)")
+    p.add_argument("--poses", choices=["odometry", "truth"], default=None)
+    p.add_argument("--grid", default=None)
+    _add_config_args(p)
+    p.set_defaults(func=_cmd_eval_heldout)
+
+    p = bench.add_parser(
+        "pipeline", help="ms per pair per stage in process (office, KITTI) and over the bus"
+    )
+    add_json_arg(p)
+    p.add_argument("--kitti", default=KITTI_DEFAULT)
+    p.add_argument("--no-kitti", action="store_true")
+    p.add_argument("--no-bus", action="store_true")
+    p.add_argument("--count", type=int, default=10, help="pairs timed in process")
+    p.add_argument("--out", default="out/bench_pipeline")
+    p.set_defaults(func=_cmd_bench)

@@ -1,0 +1,93 @@
+"""Typed settings of the in-process pipeline: the stereo stage, the sensor model, the grid, the
+classification thresholds, and the defaults each kind of source starts from.
+
+The defaults were chosen on the synthetic office (seeds 0-2, odometry poses, 4.7 cm cells): every
+5 x 5 interest window of both images, sub-pixel disparities trusted to 0.3 px, one-pixel (thin) evidence rays, a cell called occupied from p = 0.55.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+from stereogrid.stereo import StereoConfig
+
+POSES = ("odometry", "truth")
+
+
+def _office_stereo() -> StereoConfig:
+    cfg = StereoConfig()
+    cfg.interest.scheme = "full_both"
+    cfg.interest.window = 5
+    return cfg
+
+
+@dataclass
+class ModelConfig:
+    """The stereo sensor model's constants (stereogrid.grid.SensorModel) other than the rig's
+    focal length and baseline."""
+
+    window_px: int = 7
+    beam_px: float = 1.0
+    disparity_sigma_px: float = 0.3
+    empty_log_odds: float = -0.12
+    occupied_log_odds: float = 5.0
+    occupied_cap_log_odds: float = 1.5
+    min_range_m: float = 0.3
+    max_range_m: float = 12.0
+    levels: int = 16
+
+
+@dataclass
+class PipelineConfig:
+    stereo: StereoConfig = field(default_factory=_office_stereo)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    # "auto" (from the source: a sim scene's bounds, a dataset's poses), a name, a cell size in
+    # metres, or "x0,y0,z0:cell:nx,ny,nz" (see grids.parse_grid).
+    grid: str = "auto"
+    # Cell size "auto" uses for a sim scene: its longest side over this many cells.
+    auto_cells: int = 128
+    # Cell size "auto" uses for a dataset (metres), and the margin around its poses.
+    dataset_cell_m: float = 0.2
+    dataset_margin_m: float = 20.0
+    rays: str = "thin"  # "thin" (one cell wide) or "fat" (the model's cone)
+    occupied_threshold: float = 0.55
+    free_threshold: float = 0.45
+    threads: int = 1
+    poses: str = "odometry"
+
+    def validate(self) -> None:
+        self.stereo.validate()
+        if self.rays not in ("thin", "fat"):
+            raise ValueError(f"rays {self.rays!r}: expected 'thin' or 'fat'")
+        if not 0.0 < self.free_threshold < self.occupied_threshold < 1.0:
+            raise ValueError(
+                f"thresholds: need 0 < free_threshold ({self.free_threshold}) < "
+                f"occupied_threshold ({self.occupied_threshold}) < 1"
+            )
+        if self.poses not in POSES:
+            raise ValueError(f"poses {self.poses!r}: expected one of {', '.join(POSES)}")
+        if self.threads < 1:
+            raise ValueError("threads must be at least 1")
+        if self.auto_cells < 8:
+            raise ValueError("auto_cells must be at least 8")
+        if not self.dataset_cell_m > 0:
+            raise ValueError("dataset_cell_m must be positive")
+
+
+def defaults_for(source_spec: str) -> PipelineConfig:
+    """The starting config for a source: the office tuning for sim scenes; for road-scale
+    datasets (KITTI) 0.2 m cells, a 4-40 m depth range, evidence out to 40 m and the report's
+    half-image interest scheme (the speed budget is 10 pairs/s on 1226 x 370 images)."""
+    kind = source_spec.partition(":")[0].lower()
+    cfg = PipelineConfig()
+    if kind in ("kitti", "kitti2015"):
+        stereo = StereoConfig()
+        stereo.depth_min_m = 4.0
+        stereo.depth_max_m = 40.0
+        cfg = dataclasses.replace(
+            cfg,
+            stereo=stereo,
+            model=dataclasses.replace(cfg.model, min_range_m=2.0, max_range_m=40.0),
+        )
+    return cfg

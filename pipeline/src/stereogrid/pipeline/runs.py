@@ -1,0 +1,215 @@
+"""The measured runs behind `eval map`, `eval heldout` and `bench pipeline`."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from stereogrid.pipeline.config import PipelineConfig, defaults_for
+from stereogrid.pipeline.core import STAGES, Mapper, map_pairs, pose_of, warm_up
+from stereogrid.pipeline.evaluate import (
+    baseline_map,
+    heldout_scores,
+    score_map,
+    sgbm_matcher,
+    sgbm_points,
+)
+from stereogrid.pipeline.grids import parse_grid
+from stereogrid.stereo import StereoGeometry, search_range
+
+
+def eval_map(seed: int = 0, poses: str = "odometry", config: PipelineConfig | None = None,
+             frames: int = 0, width: int = 0) -> dict:  # fmt: skip
+    """Our map and the SGBM + OctoMap map of the synthetic office against its exact ground truth."""
+    from stereogrid.camera import open_source
+
+    config = dataclasses.replace(config or PipelineConfig(), poses=poses)
+    options = {}
+    if frames:
+        options["frames"] = frames
+    if width:
+        options.update(width=width, height=width * 3 // 4)
+    source = open_source("sim:office", seed=seed, **options)
+    spec = parse_grid(config.grid, source, config)
+    pairs = list(source)
+    warm_up()
+    t0 = time.perf_counter()
+    mapper = Mapper(source.rig, spec, config)
+    run = map_pairs(mapper, pairs)
+    ours_s = time.perf_counter() - t0
+    occ, free, vis = source.scene.ground_truth_grid(spec.origin, spec.cell_size, spec.dims)
+    c = mapper.classes()
+    ours = score_map(c == 1, c == -1, occ, free, vis)
+    geom = StereoGeometry.from_rig(source.rig)
+    t1 = time.perf_counter()
+    base, base_ms = baseline_map(
+        pairs,
+        source.rig,
+        spec,
+        [pose_of(p, poses) for p in pairs],
+        search_range(geom, config.stereo),
+        config.model.max_range_m,
+    )
+    bc = base.classes()
+    baseline = score_map(bc == 1, bc == -1, occ, free, vis)
+    base_s = time.perf_counter() - t1
+    return {
+        "scene": "office",
+        "seed": seed,
+        "poses": poses,
+        "pairs": len(pairs),
+        "grid": spec.to_dict(),
+        "f1": ours["f1"],
+        "precision": ours["precision"],
+        "recall": ours["recall"],
+        "free_acc": ours["free_acc"],
+        "free_coverage": ours["free_coverage"],
+        "occupied_cells": ours["occupied_cells"],
+        "truth_occupied_cells": ours["truth_occupied_cells"],
+        "baseline": "opencv_sgbm+octomap_insertPointCloud",
+        "baseline_f1": baseline["f1"],
+        "baseline_precision": baseline["precision"],
+        "baseline_recall": baseline["recall"],
+        "baseline_free_acc": baseline["free_acc"],
+        "baseline_free_coverage": baseline["free_coverage"],
+        "baseline_occupied_cells": baseline["occupied_cells"],
+        "f1_margin": ours["f1"] - baseline["f1"],
+        "goal_f1_margin": 0.05,
+        "goal_met": bool(ours["f1"] >= baseline["f1"] + 0.05),
+        "ms_per_pair": run.ms_per_pair(),
+        "baseline_ms_per_pair": base_ms,
+        "ours_s": ours_s,
+        "baseline_s": base_s,
+    }
+
+
+def eval_heldout(source_spec: str, config: PipelineConfig | None = None, every: int = 5,
+                 frames: int = 0) -> dict:  # fmt: skip
+    """Leave every `every`-th frame out of the map; score SGBM points of those frames against our
+    map and against the SGBM + OctoMap map of the other frames."""
+    from stereogrid.camera import open_source
+
+    config = config or dataclasses.replace(defaults_for(source_spec), poses="truth")
+    source = open_source(source_spec)
+    n = len(source) if not frames else min(frames, len(source))
+    pairs = [source[i] for i in range(n)]
+    spec = parse_grid(config.grid, source, config)
+    held = [p for p in pairs if p.index % every == 0]
+    mapped = [p for p in pairs if p.index % every != 0]
+    if not held or not mapped:
+        raise ValueError(f"{source_spec}: {n} frames leave nothing to hold out every {every}")
+    warm_up()
+    mapper = Mapper(source.rig, spec, config)
+    run = map_pairs(mapper, mapped)
+    geom = StereoGeometry.from_rig(source.rig)
+    d_range = search_range(geom, config.stereo)
+    max_range = config.model.max_range_m
+    base, base_ms = baseline_map(
+        mapped, source.rig, spec, [pose_of(p, config.poses) for p in mapped], d_range, max_range
+    )
+    matcher = sgbm_matcher(d_range)
+    points = [
+        sgbm_points(matcher, p.left, p.right, source.rig, pose_of(p, config.poses), max_range)[0]
+        for p in held
+    ]
+    pts = np.concatenate(points) if points else np.zeros((0, 3))
+    ours = heldout_scores(pts, mapper.classes(), spec)
+    theirs = heldout_scores(pts, base.classes(), spec)
+    ms = run.ms_per_pair()
+    return {
+        "source": source_spec,
+        "frames": n,
+        "mapped": len(mapped),
+        "heldout": len(held),
+        "grid": spec.to_dict(),
+        "heldout_hit": ours["hit"],
+        "heldout_contradict": ours["contradict"],
+        "heldout_points": ours["points"],
+        "baseline_hit": theirs["hit"],
+        "baseline_contradict": theirs["contradict"],
+        "ms_per_frame": ms.get("total", 0.0),
+        "ms_per_frame_stages": {k: v for k, v in ms.items() if k in STAGES},
+        "baseline_ms_per_frame": base_ms["sgbm_ms"] + base_ms["octomap_ms"],
+        "cells": mapper.counts(),
+    }
+
+
+def _one_core():
+    """Pin OpenCV and numba to one thread for the in-process figures; return a restore function."""
+    import numba
+
+    cv_threads = cv2.getNumThreads()
+    nb_threads = numba.get_num_threads()
+    cv2.setNumThreads(1)
+    numba.set_num_threads(1)
+
+    def restore():
+        cv2.setNumThreads(cv_threads)
+        numba.set_num_threads(nb_threads)
+
+    return restore
+
+
+def time_in_process(source, config: PipelineConfig, count: int, repeat: int = 1) -> dict:
+    """Median ms per pair of each stage over `count` pairs (read/rendered beforehand), one core."""
+    pairs = [source[i] for i in range(min(count, len(source)))]
+    spec = parse_grid(config.grid, source, config)
+    restore = _one_core()
+    try:
+        best = None
+        for _ in range(repeat):
+            mapper = Mapper(source.rig, spec, config)
+            run = map_pairs(mapper, pairs)
+            ms = run.ms_per_pair()
+            if best is None or ms["total"] < best["total"]:
+                best = ms
+    finally:
+        restore()
+    return {**best, "pairs": len(pairs), "size": [source.rig.width, source.rig.height]}
+
+
+def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pairs: int = 20,
+                   out: Path = Path("out/bench_pipeline")) -> dict:  # fmt: skip
+    from stereogrid.camera import open_source
+
+    warm_up()
+    result: dict = {}
+    office = open_source("sim:office", seed=0)
+    sim_cfg = PipelineConfig()
+    sim = time_in_process(office, sim_cfg, count, repeat=2)
+    result["sim_ms_per_pair"] = sim["total"]
+    result["sim_stages_ms"] = {k: sim[k] for k in STAGES}
+    result["sim_render_ms_per_pair"] = sim.get("source")
+    result["goal_sim_ms_per_pair"] = 50.0
+    if kitti:
+        src = open_source(kitti)
+        k = time_in_process(src, defaults_for(kitti), count)
+        result["kitti_ms_per_pair"] = k["total"]
+        result["kitti_stages_ms"] = {s: k[s] for s in STAGES}
+        result["kitti_pairs_per_s"] = 1000.0 / k["total"] if k["total"] > 0 else 0.0
+        result["goal_kitti_pairs_per_s"] = 10.0
+    if bus:
+        from stereogrid.pipeline import bus_run
+
+        spec = parse_grid(sim_cfg.grid, office, sim_cfg)
+        paced = bus_run.node_configs(
+            sim_cfg, spec, office.rig, rate_hz=2.0, count=min(bus_pairs, len(office))
+        )
+        lat = bus_run.run_graph(
+            out / "paced", paced, expected=min(bus_pairs, len(office)), recorder=False
+        )
+        result["bus_latency_p50_ms"] = lat.latency_p50_ms
+        result["bus_latency_samples"] = len(lat.latencies_ms)
+        flood = bus_run.node_configs(sim_cfg, spec, office.rig, rate_hz=0.0, count=len(office))
+        rate = bus_run.run_graph(out / "flood", flood, expected=len(office), recorder=False)
+        result["bus_pairs_per_s"] = rate.pairs_per_s
+        result["bus_pairs_folded"] = rate.sensings
+        in_process = sim["total"]
+        result["bus_overhead_ms"] = result["bus_latency_p50_ms"] - in_process
+        result["bus_overhead_fraction"] = result["bus_overhead_ms"] / in_process
+        result["goal_bus_overhead_fraction"] = 0.10
+    return result

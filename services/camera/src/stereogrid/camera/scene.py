@@ -7,6 +7,7 @@ moving-object variant). Pure numpy in front of the numba kernels in _kernels.py.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -226,11 +227,7 @@ class Scene:
 
     # ------------------------------------------------------------------ rendering
     def _rays(self, camera: CameraModel):
-        key = ("rays", camera)
-        if key not in self._cache:
-            rays, ok = camera.pixel_rays()
-            self._cache[key] = (np.ascontiguousarray(np.nan_to_num(rays)), ok)
-        return self._cache[key]
+        return _camera_rays(camera)
 
     def render(self, T_world_cam: np.ndarray, camera: CameraModel, shade: bool = True):
         """Cast a ray through every pixel: (z-depth float32 NaN = no hit, radiance float32, primitive id int32)."""
@@ -309,6 +306,16 @@ class Scene:
     def cell_centers_of(self, mask: np.ndarray, origin, cell_size: float) -> np.ndarray:
         idx = np.argwhere(mask)
         return np.asarray(origin, dtype=np.float64) + (idx + 0.5) * float(cell_size)
+
+
+@functools.lru_cache(maxsize=16)
+def _camera_rays(camera: CameraModel):
+    """Unit rays of every pixel of a camera (shared by every scene; read-only)."""
+    rays, ok = camera.pixel_rays()
+    rays = np.ascontiguousarray(np.nan_to_num(rays))
+    rays.flags.writeable = False
+    ok.flags.writeable = False
+    return rays, ok
 
 
 def _check_grid(origin, cell_size, dims):

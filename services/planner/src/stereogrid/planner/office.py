@@ -107,7 +107,7 @@ def random_free_poses(checker, n: int, rng: np.random.Generator, threshold: floa
                 rng.uniform(lo[0], hi[0], 256),
                 rng.uniform(lo[1], hi[1], 256),
                 rng.uniform(-math.pi, math.pi, 256),
-            ]  # fmt: skip
+            ]
         )
         r = checker.check_poses(cand, threshold)
         out.extend(cand[~r.conflict])

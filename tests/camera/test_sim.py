@@ -292,3 +292,13 @@ def test_every_camera_stands_in_free_space_with_room_to_see(scene):
             src.camera_poses(i)[0], src.rig.rectified_camera("left"), shade=False
         )
         assert np.isfinite(z).all() and np.nanmin(z) > 0.3
+
+
+def test_rendering_stays_fast(office):
+    """A loose guard (the machine is shared): `stereogrid bench sim` measures the 0.5 s budget."""
+    import time
+
+    office[0]
+    t = time.perf_counter()
+    office.render_pair(1)
+    assert time.perf_counter() - t < 1.5

@@ -216,7 +216,7 @@ def pinhole(width: int, height: int, hfov_deg: float) -> CameraModel:
 
 
 def fisheye(
-    width: int, height: int, hfov_deg: float, kind: str = "equidistant", seed_params=None
+    width: int, height: int, hfov_deg: float, kind: str = "equidistant", k=None
 ) -> CameraModel:
     """A synthetic fisheye lens spanning hfov_deg across the image width (60 to 120 degrees).
 
@@ -228,7 +228,7 @@ def fisheye(
     half = math.radians(hfov_deg) / 2.0
     cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
     if kind == "equidistant":
-        k = tuple(seed_params) if seed_params is not None else (-0.02, -0.006, 0.002, -0.001)
+        k = tuple(k) if k is not None else (-0.02, -0.006, 0.002, -0.001)
         theta_d = half * (1 + k[0] * half**2 + k[1] * half**4 + k[2] * half**6 + k[3] * half**8)
         f = (width / 2.0) / theta_d
         return CameraModel(

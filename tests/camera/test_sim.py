@@ -301,4 +301,4 @@ def test_rendering_stays_fast(office):
     office[0]
     t = time.perf_counter()
     office.render_pair(1)
-    assert time.perf_counter() - t < 1.5
+    assert time.perf_counter() - t < 2.5

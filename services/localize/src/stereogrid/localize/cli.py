@@ -1,0 +1,81 @@
+"""stereogrid commands of the localize service: `localize` (the node), `eval localize`, `bench localize`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def _log(quiet: bool):
+    if quiet:
+        return None
+    return lambda text: print(text, file=sys.stderr, flush=True)
+
+
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from stereogrid.cli.common import print_json
+    from stereogrid.localize import evaluate
+
+    log = _log(args.json)
+    result = {}
+    if not args.skip_office:
+        result.update(evaluate.office_eval(trials=args.trials, seed=args.seed, log=log))
+    for source in args.sources:
+        kind, _, path = source.partition(":")
+        if kind != "kitti" or not path:
+            raise SystemExit(f"eval localize: source {source!r} must be kitti:PATH")
+        result.update(evaluate.kitti_eval(path, seed=args.seed, log=log))
+    result["local_grids"] = "stereo (match_pair + triangulate) thrown by the grid's SensorModel"
+    if args.json:
+        print_json(result)
+    else:
+        print(json.dumps(result, indent=2, sort_keys=True))
+    return 0
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from stereogrid.cli.common import print_json
+    from stereogrid.localize import evaluate
+
+    result = evaluate.bench(repeats=args.repeats, log=_log(args.json))
+    if args.json:
+        print_json(result)
+    else:
+        print(json.dumps(result, indent=2, sort_keys=True))
+    return 0
+
+
+def _cmd_node(args: argparse.Namespace) -> int:
+    from stereogrid.cli.common import node_config
+    from stereogrid.localize.node import LocalizeNode, LocalizeNodeConfig
+    from stereogrid.runtime.config import resolve
+
+    settings = resolve(LocalizeNodeConfig(map_file=args.map or ""), args.config, args.set)
+    return LocalizeNode(node_config(args), settings).run()
+
+
+def register(commands, bench, evals) -> None:
+    from stereogrid.cli.common import add_json_arg, add_node_args
+
+    p = evals.add_parser(
+        "localize", help="continuous localization, grid-to-grid vs GICP, KITTI teach and repeat"
+    )
+    add_json_arg(p)
+    p.add_argument("sources", nargs="*", default=[], help="extra real sequences: kitti:PATH")
+    p.add_argument("--trials", type=int, default=40, help="random grid-to-grid registrations")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--skip-office", action="store_true", help="only the sources given")
+    p.set_defaults(func=_cmd_eval)
+
+    p = bench.add_parser("localize", help="c2f 3-DoF search and 6-DoF refinement vs small_gicp")
+    add_json_arg(p)
+    p.add_argument("--repeats", type=int, default=12)
+    p.set_defaults(func=_cmd_bench)
+
+    p = commands.add_parser(
+        "localize", help="the localize node: StereoEvidence + map in, PoseEstimate out"
+    )
+    p.add_argument("--map", help="a map file (.sggrid) instead of the grid service's snapshots")
+    add_node_args(p)
+    p.set_defaults(func=_cmd_node)

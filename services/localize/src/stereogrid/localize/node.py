@@ -1,0 +1,343 @@
+"""The localize node: StereoEvidence (with its odometry pose) and a map in, PoseEstimate out.
+
+    in   keys.topic(robot, "stereo", "evidence")   StereoEvidence (t_world_rig = odometry)
+         keys.topic(robot, "grid", "snapshot")     GridSnapshot (whole map or regions), unless
+                                                   a map file is given
+    out  keys.topic(robot, "localize", "pose")     PoseEstimate per frame
+    rpc  keys.procedure(robot, "localize", "relocalize")   RelocalizeRequest -> PoseEstimate
+
+A snapshot whose spec or evidence scale differs from the map's, an empty map, or evidence that does
+not decode is rejected with its reason and counted; the node keeps running. The relocalize procedure
+searches around the request's prior (its window, or the defaults) or, without a prior, the whole
+map at every heading, from the newest local grid; the continuous track restarts from its answer.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stereogrid.grid import EVIDENCE_SCALE, EvidenceGrid, GridSpec, SensorModel
+from stereogrid.localize import viz
+from stereogrid.localize.continuous import ContinuousConfig, ContinuousLocalizer, Estimate
+from stereogrid.localize.local import FrameEvidence
+from stereogrid.localize.pyramid import MapPyramid
+from stereogrid.localize.search import global_localize, register, score_surfaces
+from stereogrid.runtime import bus, codec, keys, recording
+from stereogrid.runtime.bus import BadRequest, RpcError
+from stereogrid.runtime.codec import MessageError
+from stereogrid.runtime.node import Node, NodeConfig
+from stereogrid.v1 import evidence_pb2, grid_pb2, pose_pb2
+
+log = logging.getLogger("stereogrid.localize")
+
+
+@dataclass
+class LocalizeNodeConfig:
+    localize: ContinuousConfig = field(default_factory=ContinuousConfig)
+    evidence_service: str = "stereo"
+    evidence_output: str = "evidence"
+    grid_service: str = "grid"
+    snapshot_output: str = "snapshot"
+    map_file: str = ""  # a .sggrid file instead of snapshots
+    queue_size: int = 4
+    relocalize_window_m: float = 1.0  # defaults when a request names a prior but no window
+    relocalize_window_deg: float = 30.0
+    surfaces_every: int = 10  # log the score surfaces every this many frames (0 = never)
+
+
+def snapshot_to_arrays(
+    msg: grid_pb2.GridSnapshot,
+) -> tuple[GridSpec, np.ndarray, tuple[int, int, int]]:
+    """(spec of the whole map, region evidence int16, region offset) of a GridSnapshot."""
+    o = msg.spec.origin
+    try:
+        spec = GridSpec(
+            (o.x, o.y, o.z), msg.spec.cell_size_m, (msg.spec.nx, msg.spec.ny, msg.spec.nz)
+        )
+    except ValueError as exc:
+        raise MessageError(f"snapshot spec: {exc}") from None
+    if msg.evidence_scale and abs(msg.evidence_scale - EVIDENCE_SCALE) > 1e-9:
+        raise MessageError(
+            f"snapshot evidence scale is {msg.evidence_scale}, expected {EVIDENCE_SCALE} units per nat"
+        )
+    ev = codec.msg_to_array(
+        msg.evidence, name="snapshot evidence", dtype=np.int16, shape=(None, None, None)
+    )
+    offset = (int(msg.offset_i), int(msg.offset_j), int(msg.offset_k))
+    if any(a + b > d for a, b, d in zip(offset, ev.shape, spec.dims, strict=True)):
+        raise MessageError(
+            f"snapshot region {ev.shape} at {offset} does not fit the map dims {spec.dims}"
+        )
+    return spec, ev, offset
+
+
+def snapshot_message(grid: EvidenceGrid, *, stamp_ns: int = 0, map_id: str = "", source: str = ""):
+    """A whole-grid GridSnapshot (what the grid service publishes), for tests and tools."""
+    msg = grid_pb2.GridSnapshot(
+        evidence_scale=EVIDENCE_SCALE, updates=int(grid.updates), map_id=map_id
+    )
+    msg.header.CopyFrom(codec.header(stamp_ns, 0, "world", source))
+    s = grid.spec
+    msg.spec.origin.CopyFrom(codec.vector_to_msg(s.origin))
+    msg.spec.cell_size_m = s.cell_size
+    msg.spec.nx, msg.spec.ny, msg.spec.nz = s.dims
+    msg.evidence.CopyFrom(
+        codec.array_to_msg(grid.data, compression=codec.array_pb2.COMPRESSION_ZSTD)
+    )
+    return msg
+
+
+def model_from_evidence(ev: dict) -> SensorModel:
+    """The stereo sensor model implied by a StereoEvidence: baseline from the camera origins,
+    focal length from the depth at disparity + 1 px (depth_bounds[:, 0] = f b / (d + 1))."""
+    b = float(np.linalg.norm(ev["right_origin"] - ev["left_origin"]))
+    if not (b > 0 and math.isfinite(b)):
+        raise MessageError("evidence: left and right camera origins coincide (no baseline)")
+    d = ev["disparity"].astype(np.float64)
+    near = ev["depth_bounds"][:, 0].astype(np.float64)
+    ok = (d > 0) & (near > 0) & np.isfinite(near)
+    if not ok.any():
+        raise MessageError("evidence: no hypothesis with a positive disparity and depth bound")
+    fb = float(np.median(near[ok] * (d[ok] + 1.0)))
+    return SensorModel(focal_px=fb / b, baseline_m=b)
+
+
+def estimate_message(est: Estimate, *, seq: int, source: str, map_id: str) -> pose_pb2.PoseEstimate:
+    msg = pose_pb2.PoseEstimate(
+        score=float(est.score), converged=bool(est.converged), map_id=map_id,
+        frame_index=int(est.frame_index),
+    )  # fmt: skip
+    msg.header.CopyFrom(codec.header(est.stamp_ns, seq, "world", source))
+    msg.prior.CopyFrom(codec.matrix_to_transform(est.prior))
+    msg.estimate.CopyFrom(codec.matrix_to_transform(est.pose))
+    cov = np.asarray(est.covariance, dtype=np.float64)
+    if np.isfinite(cov).all():
+        msg.covariance.extend(cov.reshape(-1).tolist())
+    return msg
+
+
+class LocalizeNode(Node):
+    service = "localize"
+
+    def __init__(self, config: NodeConfig, settings: LocalizeNodeConfig | None = None):
+        settings = settings or LocalizeNodeConfig()
+        super().__init__(config, settings)
+        self.settings = settings
+        settings.localize.validate()
+        self._lock = threading.Lock()
+        self.pyramid: MapPyramid | None = None
+        self.localizer: ContinuousLocalizer | None = None
+        self.model: SensorModel | None = None
+        self._pending_snapshots: list[grid_pb2.GridSnapshot] = []
+        self._evidence: bus.Subscriber | None = None
+        self._snapshots: bus.Subscriber | None = None
+        self._pose: bus.Publisher | None = None
+        self._rpc: bus.Procedure | None = None
+        self._seq = 0
+        self.frames_done = 0
+        self.trails: dict[str, list[np.ndarray]] = {"odometry": [], "corrected": []}
+        self.last_estimate: Estimate | None = None
+
+    # keys
+    @property
+    def evidence_key(self) -> str:
+        s = self.settings
+        return keys.topic(self.robot, s.evidence_service, s.evidence_output)
+
+    @property
+    def snapshot_key(self) -> str:
+        s = self.settings
+        return keys.topic(self.robot, s.grid_service, s.snapshot_output)
+
+    @property
+    def pose_key(self) -> str:
+        return self.topic("pose")
+
+    # ------------------------------------------------------------ lifecycle
+    def warm_up(self) -> None:
+        from stereogrid.localize import warm_up
+
+        warm_up()
+        if self.settings.map_file:
+            grid = EvidenceGrid.load(self.settings.map_file)
+            self.set_map(grid.spec, grid.data, map_id=self.settings.map_file)
+
+    def start(self) -> None:
+        self._pose = bus.Publisher(self.session, self.pose_key, pose_pb2.PoseEstimate)
+        self._evidence = bus.Subscriber(
+            self.session, self.evidence_key, evidence_pb2.StereoEvidence,
+            counters=self.counters, queue_size=self.settings.queue_size,
+        )  # fmt: skip
+        if not self.settings.map_file:
+            self._snapshots = bus.Subscriber(
+                self.session, self.snapshot_key, grid_pb2.GridSnapshot, counters=self.counters,
+                callback=self._on_snapshot,
+            )  # fmt: skip
+        self._rpc = bus.Procedure(
+            self.session, self.procedure("relocalize"), pose_pb2.RelocalizeRequest,
+            pose_pb2.PoseEstimate, self._relocalize, counters=self.counters,
+        )  # fmt: skip
+
+    def stop(self) -> None:
+        for h in (self._rpc, self._snapshots, self._evidence, self._pose):
+            if h is not None:
+                h.close()
+
+    # ------------------------------------------------------------ the map
+    def set_map(
+        self, spec: GridSpec, evidence: np.ndarray, offset=(0, 0, 0), map_id: str = ""
+    ) -> None:
+        """Fold a map (or a region of it) in; raises ValueError for an empty or mismatched map."""
+        with self._lock:
+            if self.pyramid is None:
+                if tuple(offset) != (0, 0, 0) or evidence.shape != spec.dims:
+                    raise ValueError(
+                        f"the first snapshot must hold the whole map ({spec.dims}), got a region "
+                        f"{evidence.shape} at {tuple(offset)}"
+                    )
+                if not (evidence != 0).any():
+                    raise ValueError("map is empty: every cell holds zero evidence")
+                self.pyramid = MapPyramid(spec, evidence, map_id=map_id)
+                self.localizer = (
+                    ContinuousLocalizer(self.pyramid, self.model, self.settings.localize)
+                    if self.model is not None
+                    else None
+                )
+                viz.log_map(self.rec, self.pyramid)
+                log.info("map %s: %s", map_id or "(unnamed)", spec.describe())
+                return
+            if spec != self.pyramid.spec:
+                raise ValueError(
+                    f"map mismatch: snapshot spec {spec.describe()} at origin {spec.origin} differs "
+                    f"from the map's {self.pyramid.spec.describe()} at {self.pyramid.spec.origin}"
+                )
+            self.pyramid.update(evidence, offset)
+            if map_id:
+                self.pyramid.map_id = map_id
+
+    def _on_snapshot(self, item) -> None:
+        with self._lock:
+            self._pending_snapshots.append(item.message)
+
+    def _apply_snapshots(self) -> bool:
+        with self._lock:
+            pending, self._pending_snapshots = self._pending_snapshots, []
+        for msg in pending:
+            try:
+                spec, ev, offset = snapshot_to_arrays(msg)
+                self.set_map(spec, ev, offset, msg.map_id)
+            except (MessageError, ValueError) as exc:
+                self.counters.reject(f"{self.snapshot_key}: {exc}")
+        return bool(pending)
+
+    # ------------------------------------------------------------ frames
+    def step(self) -> bool:
+        worked = self._apply_snapshots()
+        item = self._evidence.get(timeout=0.0) if self._evidence is not None else None
+        if item is None:
+            return worked
+        try:
+            self.handle_evidence(item.message)
+        except MessageError as exc:
+            self.counters.reject(f"{self.evidence_key}: {exc}")
+        return True
+
+    def handle_evidence(self, msg: evidence_pb2.StereoEvidence) -> Estimate | None:
+        from stereogrid.stereo.node import msg_to_evidence
+
+        if not msg.HasField("t_world_rig"):
+            raise MessageError("evidence has no t_world_rig (odometry pose)")
+        T_odom = codec.transform_to_matrix(msg.t_world_rig, name="t_world_rig")
+        ev = msg_to_evidence(msg)
+        if len(ev["disparity"]) and (ev["disparity"] <= 0).any():
+            raise MessageError("evidence: disparities must be positive")
+        if len(ev["weight"]) and ((ev["weight"] < 0) | (ev["weight"] > 1)).any():
+            raise MessageError("evidence: weights must lie in [0, 1]")
+        frame = FrameEvidence(
+            ev["endpoint"], ev["left_origin"], ev["right_origin"], ev["weight"], ev["disparity"],
+            T_odom, msg.header.stamp_ns, msg.frame_index,
+        )  # fmt: skip
+        with self._lock:
+            if self.model is None and len(frame):
+                self.model = model_from_evidence(ev)
+            if self.pyramid is None:
+                raise MessageError("no map yet: waiting for a grid snapshot (or a map file)")
+            if self.localizer is None:
+                self.localizer = ContinuousLocalizer(
+                    self.pyramid, self.model, self.settings.localize
+                )
+            est = self.localizer.step(frame)
+            map_id = self.pyramid.map_id
+        self._pose.put(estimate_message(est, seq=self._seq, source=self.source, map_id=map_id))
+        self._seq += 1
+        self.frames_done += 1
+        self.counters.add(processed=1)
+        self.counters.latency(est.ms)
+        self.metrics["score"] = est.score
+        self.metrics["converged"] = float(est.converged)
+        self.last_estimate = est
+        self._log(est)
+        return est
+
+    def _log(self, est: Estimate) -> None:
+        if self.rec is None:
+            return
+        self.trails["odometry"].append(est.odometry)
+        self.trails["corrected"].append(est.pose)
+        recording.set_time(self.rec, est.stamp_ns, est.frame_index)
+        cloud = None
+        if self.localizer.builder.last_grid is not None:
+            from stereogrid.localize.cloud import cloud_from_grid
+
+            g = self.localizer.builder.last_grid
+            cloud = cloud_from_grid(g.spec, g.data, free_weight=0.0)
+        viz.log_estimate(self.rec, est, self.pyramid, cloud, trails=self.trails)
+        every = self.settings.surfaces_every
+        if every and cloud is not None and cloud.n_occupied and self.frames_done % every == 1:
+            viz.log_surfaces(self.rec, score_surfaces(self.pyramid, cloud, est.pose, window_m=0.5))
+
+    # ------------------------------------------------------------ relocalize
+    def _relocalize(self, req: pose_pb2.RelocalizeRequest) -> pose_pb2.PoseEstimate:
+        with self._lock:
+            if self.pyramid is None:
+                raise RpcError("no_map", "no map yet: the localize node has had no grid snapshot")
+            if self.localizer is None or not self.localizer.builder.frames:
+                raise RpcError("no_evidence", "no stereo evidence yet: nothing to match to the map")
+            _, cloud = self.localizer.builder.build()
+            if cloud.n_occupied == 0:
+                raise RpcError("no_evidence", "the newest local grid has no occupied cells")
+            frame = self.localizer.builder.frames[-1]
+            s = self.settings
+            if req.HasField("prior"):
+                try:
+                    prior = codec.transform_to_matrix(req.prior, name="prior")
+                except MessageError as exc:
+                    raise BadRequest(str(exc)) from None
+                wm = req.window_m or s.relocalize_window_m
+                wd = req.window_deg or s.relocalize_window_deg
+                if not (
+                    math.isfinite(wm) and 0 < wm <= 1e3 and math.isfinite(wd) and 0 < wd <= 180
+                ):
+                    raise BadRequest(
+                        f"window {wm} m / {wd} deg must be positive and finite (<= 180 deg)"
+                    )
+                reg = register(self.pyramid, cloud, prior, window_m=wm, window_deg=wd)
+            else:
+                prior = frame.T_world_rig
+                reg = global_localize(self.pyramid, cloud, hint=prior)
+            self.localizer.reset(reg.pose)
+            self.localizer.last_estimate = reg.pose
+            self.localizer.last_odometry = frame.T_world_rig
+            est = Estimate(
+                frame_index=frame.frame_index, stamp_ns=frame.stamp_ns, prior=reg.prior,
+                pose=reg.pose, odometry=frame.T_world_rig, score=reg.score,
+                covariance=reg.covariance, converged=reg.converged, registration=reg,
+                local_points=len(cloud), ms=0.0,
+            )  # fmt: skip
+            map_id = self.pyramid.map_id
+        return estimate_message(est, seq=self._seq, source=self.source, map_id=map_id)

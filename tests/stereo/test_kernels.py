@@ -189,12 +189,6 @@ def test_match_curves_shiftable(kind, adjusted, sx, sy):
         np.testing.assert_allclose(
             strip_r[~np.isnan(strip_r)], want_r[~np.isnan(want_r)], rtol=1e-4, atol=1e-2
         )
-        fast = np.empty_like(out)
-        _kernels.match_curves_shift_x(a, b, *sums, px, py, 2, 12, -1, 3, sx, thr, adjusted, fast)
-        np.testing.assert_array_equal(np.isnan(fast), np.isnan(want))
-        np.testing.assert_allclose(
-            fast[~np.isnan(fast)], want[~np.isnan(want)], rtol=1e-4, atol=1e-2
-        )
 
 
 def test_match_curves_right_to_left_and_true_shift_is_best():

@@ -332,12 +332,82 @@ def test_primitive_intersection_matches_numpy_on_random_and_hostile_rays():
         np.testing.assert_allclose(got[~both_inf], ref[~both_inf], rtol=1e-9, atol=1e-9)
 
 
+def ref_detail(prim, o, d, t):
+    """World normal and texture coordinates at distance t (numpy twin of _hit_detail)."""
+    c = prim[K.CX : K.CZ + 1]
+    R = prim[K.R00 : K.R00 + 9].reshape(3, 3)
+    h = prim[K.HX : K.HZ + 1]
+    lp = (o + t[:, None] * d - c) @ R
+    n = np.zeros_like(lp)
+    uv = np.zeros((len(lp), 2))
+    kind = int(prim[K.KIND])
+    if kind == K.BOX:
+        e = np.abs(np.abs(lp) - h)
+        ax = np.where(
+            (e[:, 0] <= e[:, 1]) & (e[:, 0] <= e[:, 2]), 0, np.where(e[:, 1] <= e[:, 2], 1, 2)
+        )
+        rows = np.arange(len(lp))
+        n[rows, ax] = np.where(lp[rows, ax] > 0, 1.0, -1.0)
+        other = np.array([[1, 2], [0, 2], [0, 1]])[ax]
+        uv = np.stack([lp[rows, other[:, 0]], lp[rows, other[:, 1]]], axis=1)
+    elif kind == K.CYLINDER:
+        rr = np.hypot(lp[:, 0], lp[:, 1])
+        cap = np.abs(np.abs(lp[:, 2]) - h[2]) < np.abs(rr - h[0])
+        n[:, 2] = np.where(cap, np.sign(lp[:, 2]), 0.0)
+        n[:, 0] = np.where(cap, 0.0, lp[:, 0] / np.maximum(rr, 1e-12))
+        n[:, 1] = np.where(cap, 0.0, lp[:, 1] / np.maximum(rr, 1e-12))
+        uv[:, 0] = np.where(cap, lp[:, 0], np.arctan2(lp[:, 1], lp[:, 0]) * h[0])
+        uv[:, 1] = np.where(cap, lp[:, 1], lp[:, 2])
+    else:
+        n = lp / h[0]
+        uv[:, 0] = np.arctan2(lp[:, 1], lp[:, 0]) * h[0]
+        uv[:, 1] = np.arcsin(np.clip(lp[:, 2] / h[0], -1, 1)) * h[0]
+    return n @ R.T, uv
+
+
+def ref_radiance(sc, o, d, t, ids, pix_angle):
+    out = np.zeros(len(d))
+    for i in np.unique(ids[ids >= 0]):
+        sel = ids == i
+        p = sc.prims[i]
+        n, uv = ref_detail(p, o[sel], d[sel], t[sel])
+        cosi = np.sum(n * d[sel], axis=1)
+        n = np.where((cosi > 0)[:, None], -n, n)
+        cosi = -np.abs(cosi)
+        fp = t[sel] * pix_angle / np.maximum(-cosi, 0.2)
+        tex = np.array(
+            [
+                K.texture(
+                    int(p[K.TEX]), u, v, p[K.CONTRAST], p[K.SCALE], int(p[K.SEED]), p[K.PARAM], f
+                )
+                for (u, v), f in zip(uv, fp, strict=True)
+            ]
+        )
+        hit = o[sel] + t[sel][:, None] * d[sel]
+        light = np.full(len(hit), sc.ambient)
+        for lx, ly, lz, power in sc.lights:
+            L = np.array([lx, ly, lz]) - hit
+            d2 = np.sum(L * L, axis=1)
+            ndl = np.sum(n * L, axis=1) / np.sqrt(d2)
+            light += np.where(ndl > 0, power * ndl / (1 + d2 / 9.0), 0.0)
+        out[sel] = p[K.ALBEDO] * np.maximum(tex, 0) * light
+    return out
+
+
+def _look_at(eye, target):
+    f = np.subtract(target, eye, dtype=float)
+    f /= np.linalg.norm(f)
+    x = np.cross(f, (0.0, 0.0, 1.0))
+    x /= np.linalg.norm(x)
+    return geometry.transform(np.stack([x, np.cross(f, x), f], axis=1), eye)
+
+
 def test_render_depth_and_ids_match_a_numpy_ray_caster():
     sc = _scene()
-    cam = lens.pinhole(40, 30, 70)
-    T = geometry.transform(geometry.rot_x(-2.0), (0.0, 0.0, 3.0))  # looking down from above
-    T[:3, :3] = geometry.orthonormalize(T[:3, :3])
+    cam = lens.pinhole(60, 45, 80)
+    T = _look_at((0.4, -3.2, 2.2), (0.0, 0.0, 0.0))
     z, rad, pid = sc.render(T, cam)
+    assert set(np.unique(pid)) >= {0, 1, 2, 3, 4}  # every primitive is in view
     rays, _ = cam.pixel_rays()
     rc = rays.reshape(-1, 3)
     dw = rc @ T[:3, :3].T
@@ -349,6 +419,9 @@ def test_render_depth_and_ids_match_a_numpy_ray_caster():
     np.testing.assert_array_equal(pid.ravel(), ids)
     np.testing.assert_allclose(z.ravel(), zref, rtol=1e-5, equal_nan=True)
     assert (rad.ravel()[ids >= 0] > 0).all() and (rad.ravel()[ids < 0] == 0).all()
+    # shading: normals, texture coordinates, band-limited texture and lights, as numpy does it
+    want = ref_radiance(sc, ow, dw, np.where(np.isfinite(best), best, 0.0), ids, 1.0 / cam.fx)
+    np.testing.assert_allclose(rad.ravel(), want, rtol=1e-4, atol=1e-6)
     # a NaN ray (outside a lens's field) is skipped, not cast
     bad = rays.copy()
     bad[0, 0] = np.nan

@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from stereogrid.camera import open_source
@@ -65,6 +66,32 @@ def test_sim_command_writes_a_readable_folder_with_truth_grid(tmp_path, capsys):
         "sim"
     ]["seed"] == 2
     assert rrd.exists() and rrd.stat().st_size > 0
+
+
+def test_sim_command_writes_spot_targets_through_the_fisheye_lenses(tmp_path, capsys):
+    out = tmp_path / "fish"
+    argv = [
+        "sim",
+        "office_fisheye",
+        "--out",
+        str(out),
+        "--frames",
+        "1",
+        "--width",
+        "96",
+        "--height",
+        "72",
+    ]
+    assert main([*argv, "--quiet", "--target-distance", "0.6", "--target-spacings", "17"]) == 0
+    truth = json.loads((out / "targets" / "truth.json").read_text())
+    src = open_source(f"folder:{out}")
+    assert truth["left"]["lens"]["model"] == "equidistant" == src.rig.left_model.model
+    assert truth["left"]["lens"]["params"] == list(src.rig.left_model.params)
+    assert truth["left"]["distance_m"] == 0.6 and truth["left"]["spacings"] == 17
+    img = cv2.imread(str(out / "targets" / "left.png"), cv2.IMREAD_GRAYSCALE)
+    u, v = truth["left"]["spot_px"][0]  # the centre spot is dark in the image
+    assert img.shape == (72, 96) and img[round(v), round(u)] < 100
+    assert _last_json(capsys.readouterr().out)["targets"].endswith("targets")
 
 
 def test_bench_sim_json_last_line():

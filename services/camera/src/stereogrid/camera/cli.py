@@ -83,6 +83,10 @@ def _cmd_sim(args: argparse.Namespace) -> int:
             grid_unknown=int((~vis).sum()),
             grid_s=time.perf_counter() - t1,
         )
+    if args.target_distance > 0:
+        result["targets"] = _write_targets(
+            src.rig, out / "targets", args.target_distance, args.target_spacings, args.seed
+        )
     if args.rerun:
         from stereogrid.camera.node import log_pair, log_truth_grid
         from stereogrid.cli.common import node_config
@@ -103,6 +107,50 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     write_resolved({"sim": src.config, "result": result}, out / "sim_config.json")
     print(json.dumps(result, sort_keys=True))
     return 0
+
+
+def _write_targets(rig, folder: Path, distance: float, spacings: int, seed: int) -> str:
+    """flatfish spot targets through the rig's two lenses, with their truth (targets/truth.json)."""
+    import cv2
+
+    from stereogrid.camera import render_spot_target_pair
+
+    left = rig.left_model if not rig.rectified else rig.rectified_camera("left")
+    right = rig.right_model if not rig.rectified else rig.rectified_camera("right")
+    img_l, img_r, tl, tr = render_spot_target_pair(
+        left, right, rig.baseline_m, distance, spacings=spacings, seed=seed
+    )
+    folder.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(folder / "left.png"), img_l)
+    cv2.imwrite(str(folder / "right.png"), img_r)
+
+    def describe(t):
+        m = t.camera
+        return {
+            "lens": {
+                "model": m.model,
+                "width": m.width,
+                "height": m.height,
+                "fx": m.fx,
+                "fy": m.fy,
+                "cx": m.cx,
+                "cy": m.cy,
+                "params": list(m.params),
+                "roll": m.roll,
+            },
+            "distance_m": t.distance_m,
+            "spacing_m": t.spacing_m,
+            "diameter_m": t.diameter_m,
+            "spacings": t.spacings,
+            "aim": list(t.aim),
+            "spot_coords": t.spot_coords.tolist(),
+            "spot_px": [[None if v != v else float(v) for v in row] for row in t.spot_px],
+        }
+
+    (folder / "truth.json").write_text(
+        json.dumps({"left": describe(tl), "right": describe(tr), "baseline_m": rig.baseline_m})
+    )
+    return str(folder)
 
 
 def _bus_defaults() -> dict:
@@ -235,6 +283,15 @@ def register(commands, bench, evals) -> None:
         type=float,
         default=0.0,
         help="also write truth_grid.npz at this cell size (m)",
+    )
+    p.add_argument(
+        "--target-distance",
+        type=float,
+        default=0.0,
+        help="also write flatfish spot targets through both lenses at this distance (m) to targets/",
+    )
+    p.add_argument(
+        "--target-spacings", type=int, default=25, help="spot pattern width in spacings (15..35)"
     )
     p.add_argument("--rerun", metavar="SINK", help="off, file:PATH.rrd or grpc:URL")
     p.add_argument("--quiet", action="store_true", help="no progress bar")

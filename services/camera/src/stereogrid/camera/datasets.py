@@ -659,7 +659,10 @@ def motorcycle() -> FileSource:
     lg, rg = to_grey(left), to_grey(right)
 
     def read(i: int) -> StereoPair:
-        return StereoPair(0, 0, lg.copy(), rg.copy(), None, None, gt, "motorcycle")
+        truth = GroundTruth(
+            disparity_left=gt.disparity_left.copy(), depth_left=gt.depth_left.copy()
+        )
+        return StereoPair(0, 0, lg.copy(), rg.copy(), None, None, truth, "motorcycle")
 
     return FileSource("motorcycle", rig, 1, read)
 

@@ -2,8 +2,8 @@
 
 Input: probabilities float (nx, ny, nz) in [0, 1] and the grid's GridSpec. Unknown cells (those in
 `unknown`, by default those whose probability is exactly 0.5, i.e. log-odds 0: no evidence) and
-everything outside the grid take `unknown_prior`. Probabilities are clamped to at most
-1 - 1e-12 so that log(1 - p) stays finite.
+everything outside the grid take `unknown_prior`. A cell of probability 1 has log(1 - p) = -inf:
+any robot voxel on it makes P = 1 exactly (the kernels never form 0 * inf: robot masses are > 0).
 
 Prepared per map: p (float32) and L = log(1 - p) (float64). Prepared per map and robot height band
 (`band(templates)`, cached): B0[i, j] = max p over the robot's layers in column (i, j), padded by
@@ -22,8 +22,6 @@ import numpy as np
 from stereogrid.grid import GridSpec
 from stereogrid.planner import _kernels as K
 from stereogrid.planner.robot import RobotTemplates
-
-P_MAX = 1.0 - 1e-12
 
 
 @dataclass
@@ -80,11 +78,11 @@ class CollisionMap:
             if unknown.shape != spec.dims:
                 raise ValueError(f"unknown mask has shape {unknown.shape}, expected {spec.dims}")
         self.spec = spec
-        self.prior = float(np.float32(min(prior, P_MAX)))
+        self.prior = float(np.float32(prior))
         p32 = np.where(unknown, np.float32(self.prior), p).astype(np.float32)
-        np.minimum(p32, np.float32(P_MAX), out=p32)
         self.p = np.ascontiguousarray(p32)
-        self.L = np.log1p(-self.p.astype(np.float64))
+        with np.errstate(divide="ignore"):
+            self.L = np.log1p(-self.p.astype(np.float64))
         self.unknown = np.ascontiguousarray(unknown)
         self.unknown_fraction = float(unknown.mean()) if unknown.size else 0.0
         gz = spec.origin[2] if ground_z is None else float(ground_z)
@@ -152,7 +150,8 @@ class CollisionMap:
         offs = np.zeros(len(levels), dtype=np.int64)
         for i in range(1, len(levels)):
             offs[i] = offs[i - 1] + levels[i - 1].size
-        flat = np.concatenate([np.log1p(-lv.astype(np.float64)).reshape(-1) for lv in levels])
+        with np.errstate(divide="ignore"):
+            flat = np.concatenate([np.log1p(-lv.astype(np.float64)).reshape(-1) for lv in levels])
         band = Band(
             k_lo, k_hi, pad, t.levels, np.ascontiguousarray(flat), offs,
             np.array([lv.shape[0] for lv in levels], dtype=np.int64),

@@ -199,3 +199,23 @@ def test_middlebury_tsukuba_accuracy_smoke():
     assert f["ece"] < 0.15
     assert sum(r["n"] for r in rows) == s.hyp_weight.size
     assert 0 <= f["sgbm_bad2_same_px"] < 0.2
+
+
+def test_sixteen_bit_and_rgb_images_match_like_eight_bit():
+    left = texture()
+    right = shifted(left, 9.0)
+    base = match_pair(left, right, None, cfg())
+    sixteen = match_pair(
+        (left * 257).astype(np.uint16), (right * 257).astype(np.uint16), None, cfg()
+    )
+    rgb = match_pair(
+        np.repeat(left[:, :, None], 3, 2).astype(np.uint8),
+        np.repeat(right[:, :, None], 3, 2).astype(np.uint8),
+        None,
+        cfg(),
+    )
+    for r in (sixteen, rgb):
+        best, _ = r.best()
+        ok = np.isfinite(best)
+        assert ok.sum() > 0.9 * base.n_matched
+        assert (np.abs(best[ok] - 9.0) <= 1).mean() > 0.97

@@ -7,8 +7,14 @@ import numpy as np
 
 
 def to_grey(image: np.ndarray, name: str = "image") -> np.ndarray:
-    """A float32 (H, W) grey image from uint8/uint16/float mono or RGB input; NaN kept (unknown)."""
+    """A float32 (H, W) grey image from uint8/uint16/float mono or RGB input; NaN kept (unknown).
+
+    Grey levels are on the 8-bit scale whatever the input (uint16 is divided by 257), so the
+    correlator's thresholds and Cscale (grey levels) mean the same for every camera.
+    """
     image = np.asarray(image)
+    if image.dtype == np.uint16:
+        image = image.astype(np.float32) / np.float32(257.0)
     if image.ndim == 3 and image.shape[2] == 1:
         image = image[:, :, 0]
     if image.ndim == 3 and image.shape[2] in (3, 4):
@@ -34,10 +40,3 @@ def check_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndar
     if a.shape != b.shape:
         raise ValueError(f"left image is {a.shape}, right image is {b.shape}; they must match")
     return a, b
-
-
-def brightness_range(image: np.ndarray) -> float:
-    """Nominal brightness range of an image's type: 255 for 8-bit, 65535 for 16-bit, else 255."""
-    if image.dtype == np.uint16:
-        return 65535.0
-    return 255.0

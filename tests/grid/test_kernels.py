@@ -67,7 +67,7 @@ def _points_kernel(grid, g0, g1, hit_ok, miss, hit, x_bounds):
     n = 0
     for lo, hi in x_bounds:
         n += K.thin_rays(
-            K.add_plain, grid, _NO_MARK, g0, g1, 0, vals, -32767, 32767, 65536, 0, lo, hi,
+            grid, _NO_MARK, g0, g1, 0, vals, -32767, 32767, 65536, 0, lo, hi,
             hit_ok, _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64, _EMPTY_F64, _EMPTY_P,
         )  # fmt: skip
     return n
@@ -97,7 +97,7 @@ def test_points_saturation_matches_reference():
     got = np.zeros(SPEC.dims, np.int16)
     vals = np.array([-9000, 20000], np.int32)
     K.thin_rays(
-        K.add_plain, got, _NO_MARK, g0, g1, 0, vals, -30000, 25000, 65536, 0, 0, SPEC.dims[0],
+        got, _NO_MARK, g0, g1, 0, vals, -30000, 25000, 65536, 0, 0, SPEC.dims[0],
         np.ones(200, bool), _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64, _EMPTY_F64, _EMPTY_P,
     )  # fmt: skip
     np.testing.assert_array_equal(got, want)
@@ -147,7 +147,7 @@ def test_fat_slab_split_equals_one_slab():
         g = np.zeros(SPEC.dims, np.int16)
         for lo, hi in bounds:
             K.fat_rays(
-                K.add_plain, g, _NO_MARK, plan.g0, plan.dirs, plan.lengths, t.fat, plan.level,
+                g, _NO_MARK, plan.g0, plan.dirs, plan.lengths, t.fat, plan.level,
                 t.nr_prof, t.r_prefix, plan.row_start, plan.row_len, plan.kd, plan.kr, plan.r_ray,
                 -32767, 32767, 65536, 0, lo, hi,
             )  # fmt: skip

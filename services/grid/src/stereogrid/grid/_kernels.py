@@ -146,7 +146,6 @@ def add_forgetting(flat, mflat, idx, value, lo, hi, keep, stamp):
 
 @njit(cache=True, nogil=True)
 def thin_rays(
-    add,
     grid,
     mark,
     g0s,
@@ -171,10 +170,15 @@ def thin_rays(
 ):
     """Throw thin rays g0 -> g1 (cell units); returns the number of cell updates made.
 
+    With a 3D mark (forgetting), a cell's old evidence is trimmed on its first touch this sensing.
+
     Mode 0: every visited cell but the last gets values[0]; the last gets values[1] when the ray
     ends inside the grid (and hit_ok), else values[0]. Mode 1: a cell whose centre projects to
     distance d >= 0 along the ray gets table1[lvl, row_start + floor(d * kd)] inside the row.
     """
+    # Forgetting is decided by mark's type (3D: one stamp per cell; 1D: none), so each case
+    # compiles to its own loop without a per-cell branch.
+    forgetting = mark.ndim == 3
     nx, ny, nz = grid.shape
     flat = grid.reshape(-1)
     mflat = mark.reshape(-1)
@@ -195,7 +199,14 @@ def thin_rays(
                 cj = math.floor(oy)
                 ck = math.floor(oz)
                 if 0 <= ci < nx and 0 <= cj < ny and 0 <= ck < nz and x_lo <= ci < x_hi:
-                    add(flat, mflat, ci * stx + cj * sty + ck, values[1], lo, hi, keep, stamp)
+                    if forgetting:
+                        add_forgetting(
+                            flat, mflat, ci * stx + cj * sty + ck, values[1], lo, hi, keep, stamp
+                        )
+                    else:
+                        add_plain(
+                            flat, mflat, ci * stx + cj * sty + ck, values[1], lo, hi, keep, stamp
+                        )
                     updates += 1
             continue
         t0, t1 = _clip(ox, dx, nx, 0.0, 1.0)
@@ -266,7 +277,10 @@ def thin_rays(
         if mode == 0:
             miss = values[0]
             for _ in range(steps):
-                add(flat, mflat, idx, miss, lo, hi, keep, stamp)
+                if forgetting:
+                    add_forgetting(flat, mflat, idx, miss, lo, hi, keep, stamp)
+                else:
+                    add_plain(flat, mflat, idx, miss, lo, hi, keep, stamp)
                 if tx <= ty and tx <= tz:
                     idx += ssx
                     bx += sx
@@ -280,7 +294,10 @@ def thin_rays(
                     bz += sz
                     tz = (bz - oz) * invz
             value = values[1] if (last_here and ends_inside and hit_ok[r]) else miss
-            add(flat, mflat, idx, value, lo, hi, keep, stamp)
+            if forgetting:
+                add_forgetting(flat, mflat, idx, value, lo, hi, keep, stamp)
+            else:
+                add_plain(flat, mflat, idx, value, lo, hi, keep, stamp)
             updates += steps + 1
         else:
             ux = dirs[r, 0]
@@ -300,7 +317,10 @@ def thin_rays(
                     if db < rl:
                         value = table1[q, rs + db]
                         if value != 0:
-                            add(flat, mflat, idx, value, lo, hi, keep, stamp)
+                            if forgetting:
+                                add_forgetting(flat, mflat, idx, value, lo, hi, keep, stamp)
+                            else:
+                                add_plain(flat, mflat, idx, value, lo, hi, keep, stamp)
                             updates += 1
                 if s == steps:
                     break
@@ -377,7 +397,6 @@ def traverse_one(g0, g1, nx, ny, nz, out):
 
 @njit(cache=True, nogil=True)
 def fat_rays(
-    add,
     grid,
     mark,
     g0s,
@@ -408,6 +427,9 @@ def fat_rays(
     rb = min(floor(sqrt(r2 * kr^2)), nr_prof[db] - 1). r_prefix (running max of nr_prof along a
     row) and r_ray (the ray's largest radius, cells) bound the sweep.
     """
+    # Forgetting is decided by mark's type (3D: one stamp per cell; 1D: none), so each case
+    # compiles to its own loop without a per-cell branch.
+    forgetting = mark.ndim == 3
     nx, ny, nz = grid.shape
     flat = grid.reshape(-1)
     mflat = mark.reshape(-1)
@@ -519,7 +541,10 @@ def fat_rays(
                         rb = np_ - 1
                     value = table2[q, rs + db, rb]
                     if value != 0:
-                        add(flat, mflat, base + kc * sc, value, lo, hi, keep, stamp)
+                        if forgetting:
+                            add_forgetting(flat, mflat, base + kc * sc, value, lo, hi, keep, stamp)
+                        else:
+                            add_plain(flat, mflat, base + kc * sc, value, lo, hi, keep, stamp)
                         updates += 1
     return updates
 

@@ -257,14 +257,13 @@ class EvidenceGrid:
         g1 = np.ascontiguousarray(self.spec.to_cell_units(p))
         with self._lock:
             mark, keep, stamp = self._begin_sensing()
-            add = K.add_plain if stamp == 0 else K.add_forgetting
             values = np.array([self.miss, self.hit], dtype=np.int32)
             lo, hi = self.clamp
             bounds = self._slabs(threads, g0, g1)
 
             def run(x_lo, x_hi):
                 return K.thin_rays(
-                    add, self.data, mark, g0, g1, 0, values, lo, hi, keep, stamp, x_lo, x_hi,
+                    self.data, mark, g0, g1, 0, values, lo, hi, keep, stamp, x_lo, x_hi,
                     hit_ok, _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64, _EMPTY_F64,
                     _EMPTY_P,
                 )  # fmt: skip
@@ -335,14 +334,13 @@ class EvidenceGrid:
         g0, g1 = plan.g0, plan.g0 + plan.dirs * plan.lengths[:, None]
         with self._lock:
             mark, keep, stamp = self._begin_sensing()
-            add = K.add_plain if stamp == 0 else K.add_forgetting
             lo, hi = self.clamp
             bounds = self._slabs(threads, g0, g1)
             if rays == "thin":
 
                 def run(x_lo, x_hi):
                     return K.thin_rays(
-                        add, self.data, mark, g0, g1, 1, _EMPTY_I32, lo, hi, keep, stamp, x_lo, x_hi,
+                        self.data, mark, g0, g1, 1, _EMPTY_I32, lo, hi, keep, stamp, x_lo, x_hi,
                         _EMPTY_B, t.thin, plan.level, plan.row_start, plan.row_len, plan.kd,
                         plan.dirs,
                     )  # fmt: skip
@@ -351,7 +349,7 @@ class EvidenceGrid:
 
                 def run(x_lo, x_hi):
                     return K.fat_rays(
-                        add, self.data, mark, g0, plan.dirs, plan.lengths, t.fat, plan.level,
+                        self.data, mark, g0, plan.dirs, plan.lengths, t.fat, plan.level,
                         t.nr_prof, t.r_prefix, plan.row_start, plan.row_len, plan.kd, plan.kr,
                         plan.r_ray, lo, hi, keep, stamp, x_lo, x_hi,
                     )  # fmt: skip
@@ -568,7 +566,7 @@ def traverse(spec: GridSpec, origin, endpoint) -> np.ndarray:
     return out[:n].copy()
 
 
-_NO_MARK = np.zeros((1, 1, 1), dtype=np.uint8)
+_NO_MARK = np.zeros(1, dtype=np.uint8)  # no forgetting: nothing to mark
 _EMPTY_I16_2 = np.zeros((0, 0), dtype=np.int16)
 _EMPTY_I32 = np.zeros(0, dtype=np.int32)
 _EMPTY_I64 = np.zeros(0, dtype=np.int64)

@@ -1,0 +1,240 @@
+"""The grid node as a real process on a real zenoh loopback session: evidence in, snapshots out,
+SIGKILL and restart from the last checkpoint, corrupt checkpoints refused, bad messages rejected."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stereogrid.grid import EvidenceGrid
+from stereogrid.grid.node import evidence_to_msg, msg_to_snapshot
+from stereogrid.runtime import bus, codec, keys
+from stereogrid.v1 import array_pb2, evidence_pb2, grid_pb2, status_pb2
+
+FB = 665.0 * 0.156
+GRID_ARGS = ["--set", "dims=[60,60,30]", "--set", "cell_size=0.05", "--set", "origin=[0,-1.5,0]"]
+
+
+def stereogrid_cmd() -> list[str]:
+    exe = Path(sys.executable).with_name("stereogrid")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "stereogrid.cli.main"]
+
+
+def start_node(port, tmp_path, ckpt, *extra, name="node"):
+    log = open(tmp_path / f"{name}.log", "w")  # noqa: SIM115 - closed by the caller via proc
+    cmd = [
+        *stereogrid_cmd(), "grid", "--mode", "peer", "--listen", "tcp/127.0.0.1:0",
+        "--connect", f"tcp/127.0.0.1:{port}", *GRID_ARGS,
+        "--set", f"checkpoint_path={ckpt}", "--set", "checkpoint_period_s=0.3",
+        "--set", "snapshot_period_s=0.2", *extra,
+    ]  # fmt: skip
+    proc = subprocess.Popen(
+        cmd, stdout=log, stderr=subprocess.STDOUT, env=os.environ | {"SG_RERUN": "off"}
+    )
+    proc.log_path = tmp_path / f"{name}.log"
+    return proc
+
+
+def wait_ready(session, proc, timeout=60.0) -> grid_pb2.GridSnapshot:
+    key = keys.procedure("robot1", "grid", "snapshot")
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise AssertionError(
+                f"node exited with {proc.returncode}:\n{proc.log_path.read_text()}"
+            )
+        try:
+            return bus.call(
+                session, key, grid_pb2.GridRegionQuery(), grid_pb2.GridSnapshot, timeout=1.0
+            )
+        except bus.RpcError:
+            time.sleep(0.2)
+    raise AssertionError(f"node not ready in {timeout} s:\n{proc.log_path.read_text()}")
+
+
+def snapshot(session, query=None):
+    return bus.call(
+        session, keys.procedure("robot1", "grid", "snapshot"), query or grid_pb2.GridRegionQuery(),
+        grid_pb2.GridSnapshot, timeout=5.0,
+    )  # fmt: skip
+
+
+def evidence(rng, seq, n=200):
+    lo, ro = np.array([0.1, 0.078, 0.75]), np.array([0.1, -0.078, 0.75])
+    ends = np.stack(
+        [rng.uniform(1.0, 2.5, n), rng.uniform(-1.0, 1.0, n), rng.uniform(0.2, 1.3, n)], 1
+    )
+    disp = FB / (ends[:, 0] - 0.1)
+    return evidence_to_msg(
+        lo,
+        ro,
+        ends,
+        rng.uniform(0.2, 1.0, n),
+        disp,
+        header=codec.header(time.time_ns(), seq, "world", "test"),
+        frame_index=seq,
+    )
+
+
+def status(session) -> status_pb2.NodeStatus:
+    found = bus.fetch_latest(
+        session, keys.topic("robot1", "grid", "status"), status_pb2.NodeStatus, timeout=2.0
+    )
+    assert found, "no NodeStatus from the grid node"
+    return next(iter(found.values()))
+
+
+def stop(proc, sig=signal.SIGTERM, timeout=30):
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        proc.wait(timeout)
+
+
+class Bus:
+    def __init__(self):
+        self.port = bus.free_port()
+        self.session = bus.open_session(bus.loopback(self.port, listen=True))
+
+
+@pytest.fixture
+def loop():
+    b = Bus()
+    yield b
+    b.session.close()
+
+
+def test_sigkill_restart_restores_the_last_checkpoint_exactly(loop, tmp_path):
+    session = loop.session
+    ckpt = tmp_path / "grid.sggrid"
+    rng = np.random.default_rng(0)
+    pub = bus.Publisher(
+        session,
+        keys.topic("robot1", "stereo", "evidence"),
+        evidence_pb2.StereoEvidence,
+        block_when_congested=True,
+    )
+    a = start_node(loop.port, tmp_path, ckpt, name="a")
+    try:
+        first = wait_ready(session, a)
+        spec, data = msg_to_snapshot(first)
+        assert spec.dims == (60, 60, 30) and not data.any()
+        sent = 0
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            pub.put(evidence(rng, sent))
+            sent += 1
+            time.sleep(0.03)
+            if ckpt.exists() and sent >= 40:
+                break
+        assert ckpt.exists(), a.log_path.read_text()
+        for _ in range(10):  # keep evidence flowing while the node is killed
+            pub.put(evidence(rng, sent))
+            sent += 1
+            time.sleep(0.02)
+        live = msg_to_snapshot(snapshot(session))[1]
+        assert (live > 0).sum() > 100 and (live < 0).sum() > 1000
+        a.send_signal(signal.SIGKILL)
+        a.wait(10)
+        killed_at = time.time()
+    finally:
+        stop(a, signal.SIGKILL)
+    assert a.returncode == -signal.SIGKILL
+    last = EvidenceGrid.load(ckpt)
+    assert 0 < last.updates <= sent
+    assert killed_at - ckpt.stat().st_mtime < 0.3 + 2.0  # at most about one interval old
+    b = start_node(loop.port, tmp_path, ckpt, name="b")
+    try:
+        restored = wait_ready(session, b)
+        spec, data = msg_to_snapshot(restored)
+        assert restored.updates == last.updates
+        np.testing.assert_array_equal(data, last.data)
+        assert status(session).metrics["restored_sensings"] == last.updates
+        # Bad input is rejected and counted; the grid is untouched.
+        raw = session.declare_publisher(keys.topic("robot1", "stereo", "evidence"))
+        raw.put(
+            b"\x08\x96\x01 not protobuf", encoding=bus.encoding_for(evidence_pb2.StereoEvidence)
+        )
+        bad = evidence(rng, 999)
+        bad.weight.CopyFrom(codec.array_to_msg(np.full(200, np.nan, np.float32)))
+        pub.put(bad)
+        short = evidence(rng, 1000)
+        short.disparity.CopyFrom(codec.array_to_msg(np.ones(3, np.float32)))
+        pub.put(short)
+        far = evidence(rng, 1001)
+        far.right_origin.CopyFrom(
+            codec.vector_to_msg([0.1, -2.0, 0.75])
+        )  # not the model's baseline
+        pub.put(far)
+        deadline = time.monotonic() + 10
+        while status(session).rejected < 4 and time.monotonic() < deadline:
+            time.sleep(0.3)
+        st = status(session)
+        assert st.rejected >= 4, st
+        assert b.poll() is None
+        np.testing.assert_array_equal(msg_to_snapshot(snapshot(session))[1], last.data)
+        # A region query answers with its offset; a backwards box is a bad request.
+        q = grid_pb2.GridRegionQuery(compression=array_pb2.COMPRESSION_ZLIB)
+        q.min_corner.CopyFrom(codec.vector_to_msg([1.0, -0.5, 0.25]))
+        q.max_corner.CopyFrom(codec.vector_to_msg([1.5, 0.5, 0.5]))
+        region = snapshot(session, q)
+        rspec, rdata = msg_to_snapshot(region)
+        assert (region.offset_i, region.offset_j, region.offset_k) == (20, 20, 5)
+        np.testing.assert_array_equal(rdata, last.data[20:30, 20:40, 5:10])
+        q.max_corner.CopyFrom(codec.vector_to_msg([0.0, -0.5, 0.25]))
+        with pytest.raises(bus.RpcError, match="bad_request"):
+            snapshot(session, q)
+        # One more sensing, then SIGTERM: the shutdown checkpoint holds it.
+        pub.put(evidence(rng, 2000))
+        deadline = time.monotonic() + 10
+        while snapshot(session).updates == last.updates and time.monotonic() < deadline:
+            time.sleep(0.1)
+        final = msg_to_snapshot(snapshot(session))[1]
+        stop(b)
+        assert b.returncode == 0, b.log_path.read_text()
+        after = EvidenceGrid.load(ckpt)
+        assert after.updates == last.updates + 1
+        np.testing.assert_array_equal(after.data, final)
+    finally:
+        stop(b, signal.SIGKILL)
+
+
+def test_corrupt_checkpoint_is_reported_never_loaded(loop, tmp_path):
+    session = loop.session
+    ckpt = tmp_path / "grid.sggrid"
+    grid = EvidenceGrid(msg_to_snapshot_spec())
+    grid.data[3, 4, 5] = 1234
+    grid.save(ckpt)
+    blob = bytearray(ckpt.read_bytes())
+    blob[-5] ^= 0x55
+    ckpt.write_bytes(bytes(blob))
+    a = start_node(loop.port, tmp_path, ckpt, name="fail")
+    try:
+        a.wait(60)
+    finally:
+        stop(a, signal.SIGKILL)
+    log = a.log_path.read_text()
+    assert a.returncode != 0 and "checksum" in log and "refusing to start" in log, log
+    assert ckpt.read_bytes() == bytes(blob)  # left alone for a person to look at
+    b = start_node(loop.port, tmp_path, ckpt, "--set", "on_corrupt_checkpoint=fresh", name="fresh")
+    try:
+        snap = wait_ready(session, b)
+        assert not msg_to_snapshot(snap)[1].any() and snap.updates == 0
+        st = status(session)
+        assert "checksum" in st.last_error and st.metrics["checkpoint_rejected"] == 1.0
+        aside = [p for p in tmp_path.iterdir() if p.name.startswith("grid.sggrid.corrupt-")]
+        assert len(aside) == 1 and aside[0].read_bytes() == bytes(blob)
+    finally:
+        stop(b, signal.SIGKILL)
+
+
+def msg_to_snapshot_spec():
+    from stereogrid.grid import GridSpec
+
+    return GridSpec((0.0, -1.5, 0.0), 0.05, (60, 60, 30))

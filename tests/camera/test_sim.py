@@ -302,3 +302,15 @@ def test_rendering_stays_fast(office):
     t = time.perf_counter()
     office.render_pair(1)
     assert time.perf_counter() - t < 2.5
+
+
+def test_supersampling_softens_edges_and_keeps_the_truth():
+    kw = dict(scene="office", width=96, height=72, frames=1, noise_sigma=0.0)
+    one = SimSource(**kw)[0]
+    three = SimSource(supersample=3, **kw)[0]
+    # ground truth is that of the pixel centre either way
+    np.testing.assert_allclose(three.gt.depth_left, one.gt.depth_left, rtol=1e-6, equal_nan=True)
+    d = np.abs(three.left.astype(int) - one.left.astype(int))
+    assert np.median(d) <= 2 and d.max() > 10  # the same image, except at edges
+    with pytest.raises(SourceError, match="odd"):
+        SimSource(supersample=2, **kw)

@@ -32,6 +32,8 @@ def _sim_options(args) -> dict:
             opts["fisheye_hfov_deg"] = args.fisheye_hfov
     if getattr(args, "noise", None) is not None:
         opts["noise_sigma"] = args.noise
+    if getattr(args, "supersample", 1) > 1:
+        opts["supersample"] = args.supersample
     return opts
 
 
@@ -245,10 +247,22 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from stereogrid.camera.evaluate import evaluate_sgbm
     from stereogrid.cli.common import print_json
 
-    src = SimSource(scene=args.scene, seed=args.seed, width=args.width, height=args.height)
+    src = SimSource(
+        scene=args.scene,
+        seed=args.seed,
+        width=args.width,
+        height=args.height,
+        supersample=args.supersample,
+    )
     frames = range(len(src)) if not args.frames else range(min(args.frames, len(src)))
     result = evaluate_sgbm(src, frames)
-    result.update(scene=args.scene, seed=args.seed, width=args.width, height=args.height)
+    result.update(
+        scene=args.scene,
+        seed=args.seed,
+        width=args.width,
+        height=args.height,
+        supersample=args.supersample,
+    )
     if not args.json:
         for k, v in result.items():
             print(f"{k:28} {v}")
@@ -278,6 +292,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--fisheye", choices=["", "equidistant", "polynomial"], default="")
     p.add_argument("--fisheye-hfov", type=float, default=0.0)
     p.add_argument("--noise", type=float, default=None, help="grey-level noise sigma")
+    p.add_argument("--supersample", type=int, default=1, help="k × k rays per pixel (odd k)")
     p.add_argument(
         "--grid-cell",
         type=float,
@@ -340,4 +355,5 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--frames", type=int, default=0, help="frames to score (0: all)")
+    p.add_argument("--supersample", type=int, default=1, help="k × k rays per pixel (odd k)")
     p.set_defaults(func=_cmd_eval)

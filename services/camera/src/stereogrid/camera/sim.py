@@ -41,6 +41,9 @@ class SimConfig:
     fisheye: str = ""  # "", "equidistant" or "polynomial" (office_fisheye defaults to equidistant)
     fisheye_hfov_deg: float = 100.0
     vignetting: float = 0.35  # fisheye brightness fall-off at the image corner
+    # anti-aliasing: k × k rays per pixel (odd k; 1 = one ray through the pixel centre). Ground
+    # truth stays that of the pixel centre.
+    supersample: int = 1
     frame_period_ns: int = 1_000_000_000
     start_ns: int = 1_600_000_000_000_000_000
 
@@ -64,6 +67,8 @@ class SimSource:
             )
         if cfg.baseline_m <= 0:
             raise SourceError("sim baseline must be positive")
+        if cfg.supersample < 1 or cfg.supersample % 2 == 0:
+            raise SourceError(f"sim supersample must be an odd number >= 1, got {cfg.supersample}")
         if cfg.scene == "office_fisheye" and not cfg.fisheye:
             cfg = replace(cfg, fisheye="equidistant")
         self.config = cfg
@@ -192,8 +197,8 @@ class SimSource:
         cfg = self.config
         scene = self.scene_at(i)
         T_wl, T_wr = self.camera_poses(i)
-        zl, rl, _ = scene.render(T_wl, self._left_model)
-        zr, rr, _ = scene.render(T_wr, self._right_model)
+        zl, rl = self._render(scene, T_wl, self._left_model)
+        zr, rr = self._render(scene, T_wr, self._right_model)
         rng = _rng(cfg.seed, 3, i)
         left = self._expose(rl, 0, rng)
         right = self._expose(rr, 1, rng)
@@ -215,6 +220,19 @@ class SimSource:
             gt=gt,
             name=f"{i:06d}",
         )
+
+    def _render(
+        self, scene: Scene, T_world_cam: np.ndarray, model
+    ) -> tuple[np.ndarray, np.ndarray]:
+        k = self.config.supersample
+        if k == 1:
+            z, rad, _ = scene.render(T_world_cam, model)
+            return z, rad
+        z, rad, _ = scene.render(T_world_cam, model.scaled(k))
+        H, W = model.height, model.width
+        rad = rad[: H * k, : W * k].reshape(H, k, W, k).mean(axis=(1, 3), dtype=np.float32)
+        # the centre sub-ray of each pixel goes through the pixel centre: its depth is the truth
+        return np.ascontiguousarray(z[k // 2 :: k, k // 2 :: k][:H, :W]), rad
 
     def _vignetting(self, which: int) -> np.ndarray | None:
         if not self.config.fisheye or self.config.vignetting <= 0:

@@ -185,6 +185,7 @@ def test_sigkill_restart_restores_the_last_checkpoint_exactly(loop, tmp_path):
         q.max_corner.CopyFrom(codec.vector_to_msg([1.5, 0.5, 0.5]))
         region = snapshot(session, q)
         rspec, rdata = msg_to_snapshot(region)
+        assert rspec.dims == (10, 20, 5) and rspec.origin == pytest.approx((1.0, -0.5, 0.25))
         assert (region.offset_i, region.offset_j, region.offset_k) == (20, 20, 5)
         np.testing.assert_array_equal(rdata, last.data[20:30, 20:40, 5:10])
         q.max_corner.CopyFrom(codec.vector_to_msg([0.0, -0.5, 0.25]))

@@ -58,7 +58,7 @@ def pose_log_free(p_eff, prior, dense_h, R, kz0, kg, i, j):
 
 
 def heading_index(yaw, nh):
-    return int(math.floor(yaw * nh / (2 * math.pi) + 0.5)) % nh
+    return math.floor(yaw * nh / (2 * math.pi) + 0.5) % nh
 
 
 def max_pool2(a):

@@ -75,9 +75,16 @@ def wrap(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
 
 
+def _room(total: int, k: int) -> None:
+    if total + k > MAX_POSES:
+        raise ValueError(f"path samples to more than {MAX_POSES} poses; split it")
+
+
 def _count(dist: float, turn: float, radius: float, spacing: float) -> int:
-    n = math.ceil((abs(dist) + radius * abs(turn)) / spacing - 1e-12)
-    return max(n, 1)
+    q = (abs(dist) + radius * abs(turn)) / spacing
+    if not q < MAX_POSES:
+        raise ValueError(f"path samples to more than {MAX_POSES} poses; split it")
+    return max(math.ceil(q - 1e-12), 1)
 
 
 def sample_path(path: Path, spacing: float, radius: float) -> tuple[np.ndarray, np.ndarray]:
@@ -97,6 +104,7 @@ def sample_path(path: Path, spacing: float, radius: float) -> tuple[np.ndarray, 
             dth = float(wrap(eth - th))
             dist = math.hypot(ex - x, ey - y)
             k = _count(dist, dth, radius, spacing)
+            _room(total, k)
             t = np.arange(1, k + 1) / k
             pts = np.stack([x + (ex - x) * t, y + (ey - y) * t, th + dth * t], axis=1)
             pts[-1] = (ex, ey, th + dth)
@@ -104,6 +112,7 @@ def sample_path(path: Path, spacing: float, radius: float) -> tuple[np.ndarray, 
         else:
             L, tau = float(seg.length_m), float(seg.turn_rad)
             k = _count(L, tau, radius, spacing)
+            _room(total, k)
             s = np.arange(1, k + 1) / k * L
             if abs(L) < 1e-12:
                 ang = th + tau * np.arange(1, k + 1) / k
@@ -120,8 +129,6 @@ def sample_path(path: Path, spacing: float, radius: float) -> tuple[np.ndarray, 
                 pts = np.stack([px, py, ang], axis=1)
             x, y, th = (float(v) for v in pts[-1])
         total += len(pts)
-        if total > MAX_POSES:
-            raise ValueError(f"path samples to more than {MAX_POSES} poses; split it")
         parts.append(pts)
         seg_of.append(np.full(len(pts), n))
     poses = np.concatenate(parts)

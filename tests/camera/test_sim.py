@@ -215,6 +215,11 @@ def test_fisheye_variant_gives_raw_images_that_rectify_to_the_pinhole_view():
     b = ref.left[4:-4, 4:-4].astype(float)
     assert np.median(np.abs(a - b)) < 3.0
     assert np.corrcoef(a.ravel(), b.ravel())[0, 1] > 0.95
+    # the rectified ground truth of the raw rig is the pinhole rig's ground truth
+    rect = fe.rectified_truth(0)
+    np.testing.assert_allclose(
+        rect.disparity_left, ref.gt.disparity_left, rtol=1e-6, equal_nan=True
+    )
     poly = open_source("sim:office", fisheye="polynomial", fisheye_hfov_deg=120, **kw)
     assert (
         poly.rig.left_model.model == "flatfish"

@@ -221,6 +221,19 @@ class SimSource:
             name=f"{i:06d}",
         )
 
+    def rectified_truth(self, i: int) -> GroundTruth:
+        """Ground truth of frame i in the rig's rectified pinhole geometry (for a fisheye rig: what
+        its images show after rectification with R_rect = identity)."""
+        scene = self.scene_at(i)
+        T_wl, T_wr = self.camera_poses(i)
+        zl, _, _ = scene.render(T_wl, self.rig.rectified_camera("left"), shade=False)
+        zr, _, _ = scene.render(T_wr, self.rig.rectified_camera("right"), shade=False)
+        fb = np.float32(self.rig.fx * self.rig.baseline_m)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return GroundTruth(
+                disparity_left=fb / zl, depth_left=zl, disparity_right=fb / zr, depth_right=zr
+            )
+
     def _render(
         self, scene: Scene, T_world_cam: np.ndarray, model
     ) -> tuple[np.ndarray, np.ndarray]:

@@ -217,3 +217,12 @@ def test_calibration_message_round_trip(spec):
     empty = calibration_pb2.StereoCalibration()
     with pytest.raises(codec.MessageError, match="no size"):
         calibration_to_rig(empty)
+
+
+def test_uncalibrated_rig_round_trips_as_unknown(data_dir):
+    src = open_source(f"middlebury:{data_dir / 'middlebury_2001_2003' / 'venus'}")
+    msg = rig_to_calibration(src.rig)
+    assert msg.rectified.fx == 0.0 and msg.baseline_m == 0.0  # unknown travels as 0
+    back = calibration_to_rig(msg)
+    assert not back.metric and math.isnan(back.fx) and math.isnan(back.baseline_m)
+    assert (back.width, back.height) == (434, 383)

@@ -175,8 +175,8 @@ def sim_stereo(
         aim_right=tr.aim,
     )
     rl, rr = rectification_maps(cal).remap(img_l, img_r)
-    il, fl, cl = rectified_grid_residuals(rl, L, tl.spot_coords)
-    ir, fr, cr = rectified_grid_residuals(rr, R, tr.spot_coords)
+    _il, fl, cl = rectified_grid_residuals(rl, L, tl.spot_coords)
+    _ir, fr, cr = rectified_grid_residuals(rr, R, tr.spot_coords)
     common = {tuple(c): i for i, c in enumerate(cl)}
     dys = [fl[common[tuple(c)], 1] - fr[j, 1] for j, c in enumerate(cr) if tuple(c) in common]
     dy = float(np.sqrt(np.mean(np.square(dys)))) if dys else float("nan")

@@ -57,7 +57,7 @@ class FlatfishParams:
     oa_search_px: float = 0.12  # coarse optical-axis search half-width, fraction of the width
     polish: bool = True  # the joint 2D least-squares step
     ideal_centroids: bool = True  # re-centroid each spot in the model's flat pattern plane
-    centre_ratio: float = 0.85  # centre spot: 4th-neighbour distance / radius below this × median
+    centre_ratio: float = 0.82  # centre spot: its neighbours' distance / their own spacing (1/√2)
 
 
 @dataclass
@@ -174,21 +174,27 @@ def find_centre(cat: SpotCatalogue, params: FlatfishParams) -> int:
         )
     tree = cKDTree(cat.xy)
     d, idx = tree.query(cat.xy, k=5)
+    # the report's criterion ranks the candidates: closest to four others relative to spot size
     ratio = d[:, 4] / np.maximum(cat.radius, 0.5)
     med = float(np.median(ratio))
     order = np.argsort(ratio)
-    for i in order[:5]:
-        if ratio[i] > params.centre_ratio * med:
-            break
-        # the four neighbours must sit in four different diagonal directions, about equally far
+    for i in order[:8]:
+        # the check: its four neighbours sit at about 1/sqrt(2) of their own grid spacing, in four
+        # different diagonal directions, about equally far
+        own = np.median(d[idx[i, 1:], 4])
+        local = d[i, 1:].mean() / max(own, 1e-9)
         v = cat.xy[idx[i, 1:]] - cat.xy[i]
         ang = np.sort(np.mod(np.degrees(np.arctan2(v[:, 1], v[:, 0])), 360.0))
         gaps = np.diff(np.concatenate([ang, ang[:1] + 360.0]))
-        if np.all(np.abs(gaps - 90.0) < 30.0) and d[i, 4] < 1.35 * d[i, 1]:
+        if (
+            local < params.centre_ratio
+            and np.all(np.abs(gaps - 90.0) < 30.0)
+            and d[i, 4] < 1.35 * d[i, 1]
+        ):
             return int(i)
     raise CalibrationError(
         f"found {n} spots but no centre spot (no spot has four neighbours clearly closer than "
-        f"the grid spacing; best ratio {ratio[order[0]]:.2f} against a median of {med:.2f})"
+        f"the grid spacing; best 4th-neighbour distance / radius {ratio[order[0]]:.2f}, median {med:.2f})"
     )
 
 
@@ -641,6 +647,7 @@ def calibrate_camera(
     if not all(math.isfinite(a) for a in aim):
         raise CalibrationError(f"aim point {aim} is not finite")
     img = _as_grey(image)
+    rectified_pinhole(img.shape[1], img.shape[0], hfov_deg)  # refuse a bad field of view first
     H, W = img.shape
     cat, sp = catalogue(img, params.spots)
     centre = find_centre(cat, params)

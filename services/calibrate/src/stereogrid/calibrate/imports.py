@@ -26,7 +26,7 @@ def import_kitti(
     """KITTI odometry calib.txt (P0 and P1, with or without their prefixes): rectified already."""
     path = Path(calib_path)
     try:
-        P0, P1 = datasets._kitti_calib(path)  # noqa: SLF001  (the one KITTI parser of the project)
+        P0, P1 = datasets._kitti_calib(path)
     except SourceError as exc:
         raise CalibrationError(str(exc)) from None
     fx, fy, cx, cy = P0[0, 0], P0[1, 1], P0[0, 2], P0[1, 2]

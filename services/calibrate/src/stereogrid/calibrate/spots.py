@@ -34,8 +34,8 @@ class SpotParams:
     ratio: float = 1.25  # between successive radii (the annulus radii are ladder rungs too)
     gap_steps: int = 1  # annulus inner edge: this many rungs above the interior radius
     outer_steps: int = 3  # annulus outer edge: this many rungs above (1.25^3 ≈ 2 × radius)
-    inner_frac: float = 1.0
-    outer_frac: float = 0.5
+    inner_frac: float = 2.0
+    outer_frac: float = 1.0
     min_score: float = 0.0
     min_contrast: float = 8.0  # grey levels between annulus and interior at a spot
 

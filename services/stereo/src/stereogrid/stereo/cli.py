@@ -38,7 +38,7 @@ def register(commands, bench, evals) -> None:
 
     p = bench.add_parser("stereo", help="our stage against OpenCV StereoSGBM (3-way, 2 threads)")
     add_json_arg(p)
-    p.add_argument("--repeat", type=int, default=7, help="timed runs per pair (median)")
+    p.add_argument("--repeat", type=int, default=15, help="timed runs per pair (median)")
     p.add_argument("--config", metavar="FILE")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.set_defaults(func=_cmd_bench)
@@ -272,16 +272,6 @@ def office_floor_cells(cfg, geom, frames, cell_m: float = 0.0234) -> dict:
 # ---------------------------------------------------------------- bench
 
 
-def _time_ms(fn, repeat: int) -> float:
-    fn()  # warm (compiled kernels, caches)
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append((time.perf_counter() - t0) * 1e3)
-    return float(np.median(times))
-
-
 def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
     """our_ms (rectify through full lookup tables + interest + correlate + triangulate, one
     thread) against SGBM 3-way on two threads, same pair, same disparity search."""
@@ -315,13 +305,23 @@ def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
         E.sgbm(left, right, rng)
 
     threads = cv2.getNumThreads()
+    # interleaved, so that a change of machine load between the two does not bias the ratio
+    ours_t, peer_t = [], []
     try:
-        cv2.setNumThreads(1)
-        our_ms = _time_ms(ours, repeat)
-        cv2.setNumThreads(2)
-        sgbm_ms = _time_ms(peer, repeat)
+        for i in range(repeat + 1):
+            cv2.setNumThreads(1)
+            t0 = time.perf_counter()
+            ours()
+            t1 = time.perf_counter()
+            cv2.setNumThreads(2)
+            peer()
+            t2 = time.perf_counter()
+            if i:  # the first round warms caches
+                ours_t.append((t1 - t0) * 1e3)
+                peer_t.append((t2 - t1) * 1e3)
     finally:
         cv2.setNumThreads(threads)
+    our_ms, sgbm_ms = float(np.median(ours_t)), float(np.median(peer_t))
     r = holder["result"]
     return {
         "size": [W, H],

@@ -159,7 +159,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return demo.main(args)
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentParser:
+    """The whole command line; `plugins` limits which service modules are imported (all by default)."""
     from stereogrid.cli.common import add_bus_args, add_json_arg, add_node_args
     from stereogrid.runtime import keys
 
@@ -237,7 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-shm", action="store_true", help="skip the shared-memory phase")
     p.set_defaults(func=bench_bus.main)
 
-    for module in _plugins():
+    for module in _plugins(PLUGIN_MODULES if plugins is None else plugins):
         module.register(sub, bench, evals)
     return parser
 
@@ -255,10 +256,51 @@ PLUGIN_MODULES = (
 )
 
 
-def _plugins():
+# Which plugin provides which command, so that a command imports only its own service (the services
+# import numba, OpenCV and SciPy, seconds of start-up). tests/cli/test_startup.py keeps it true.
+PLUGIN_COMMANDS: dict[str, tuple[str, ...]] = {
+    "stereogrid.camera.cli": ("camera", "sim"),
+    "stereogrid.calibrate.cli": ("calibrate",),
+    "stereogrid.stereo.cli": ("stereo",),
+    "stereogrid.grid.cli": ("grid", "grid-export", "grid-model"),
+    "stereogrid.localize.cli": ("localize",),
+    "stereogrid.planner.cli": ("planner",),
+    "stereogrid.pipeline.cli": ("map",),
+}
+PLUGIN_STAGES: dict[str, tuple[str, ...]] = {  # "bench STAGE" and "eval STAGE"
+    "stereogrid.camera.cli": ("bench sim", "eval sim"),
+    "stereogrid.calibrate.cli": ("bench calibrate", "eval calibrate"),
+    "stereogrid.stereo.cli": ("bench stereo", "eval stereo"),
+    "stereogrid.grid.cli": ("bench rays",),
+    "stereogrid.localize.cli": ("bench localize", "eval localize"),
+    "stereogrid.planner.cli": ("bench planner", "eval planner"),
+    "stereogrid.pipeline.cli": ("bench pipeline", "eval heldout", "eval map"),
+}
+CORE_COMMANDS = ("demo", "record", "replay", "run", "validate", "status")
+
+
+def plugins_for(argv: list[str]) -> tuple[str, ...] | None:
+    """The plugin modules a command line needs: () for core commands, None (all) when unsure."""
+    words = [a for a in argv if not a.startswith("-")]
+    if not words or any(a in ("-h", "--help") for a in argv):
+        return None
+    command = words[0]
+    if command in ("bench", "eval"):
+        if len(words) < 2:
+            return None
+        stage = f"{command} {words[1]}"
+        if stage == "bench bus":
+            return ()
+        return tuple(m for m, stages in PLUGIN_STAGES.items() if stage in stages) or None
+    if command in CORE_COMMANDS:
+        return ()
+    return tuple(m for m, commands in PLUGIN_COMMANDS.items() if command in commands) or None
+
+
+def _plugins(names: tuple[str, ...]):
     import importlib
 
-    for name in PLUGIN_MODULES:
+    for name in names:
         try:
             yield importlib.import_module(name)
         except ModuleNotFoundError as exc:
@@ -269,7 +311,8 @@ def _plugins():
 def main(argv: list[str] | None = None) -> int:
     from stereogrid.cli.common import setup_logging
 
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = build_parser(plugins_for(argv)).parse_args(argv)
     setup_logging(args.verbose)
     return int(args.func(args) or 0)
 

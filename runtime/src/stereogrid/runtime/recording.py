@@ -12,9 +12,12 @@ import subprocess
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import rerun as rr
+
+if TYPE_CHECKING:  # rerun takes about a second to import; only processes that log pay for it
+    import rerun as rr
 
 APPLICATION_ID = "stereogrid"
 RECORDING_ID_ENV = "SG_RECORDING_ID"
@@ -50,6 +53,8 @@ def open_recording(config: RecordingConfig) -> rr.RecordingStream | None:
     """A recording stream for this process, or None when logging is off."""
     if config.sink == "off":
         return None
+    import rerun as rr
+
     recording_id = config.recording_id or os.environ.get(RECORDING_ID_ENV) or new_recording_id()
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
     if config.sink == "file":
@@ -74,16 +79,22 @@ def set_time(rec: rr.RecordingStream | None, stamp_ns: int, frame: int | None = 
 
 def log_stat(rec: rr.RecordingStream | None, service: str, metric: str, value: float) -> None:
     if rec is not None:
+        import rerun as rr
+
         rec.log(f"stats/{service}/{metric}", rr.Scalars(float(value)))
 
 
 def log_image(rec: rr.RecordingStream | None, path: str, image: np.ndarray) -> None:
     if rec is not None:
+        import rerun as rr
+
         rec.log(path, rr.Image(image))
 
 
 def log_pose(rec: rr.RecordingStream | None, path: str, T_parent_child: np.ndarray) -> None:
     if rec is not None:
+        import rerun as rr
+
         T = np.asarray(T_parent_child, dtype=np.float64)
         rec.log(path, rr.Transform3D(translation=T[:3, 3], mat3x3=T[:3, :3]))
 

@@ -20,6 +20,7 @@ right-view disparity comes from SGBM run on the mirrored pair.
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,7 +32,11 @@ from stereogrid.stereo.config import StereoConfig
 from stereogrid.stereo.correlate import RIGHT, MatchResult, match_pair
 from stereogrid.stereo.images import check_pair
 
-DATA_ROOT = Path(__file__).resolve().parents[5].parent / "shared" / "data"
+# The shared real-data folder: $SG_DATA (as the camera service reads it), else ../shared/data
+# beside the repository.
+DATA_ROOT = Path(
+    os.environ.get("SG_DATA") or Path(__file__).resolve().parents[5].parent / "shared" / "data"
+)
 MIDDLEBURY = (
     ("tsukuba", "im3.png", "im4.png", "disp3.pgm", 16.0),
     ("venus", "im2.png", "im6.png", "disp2.pgm", 8.0),

@@ -86,7 +86,7 @@ def test_risk_weight_keeps_away_from_uncertain_cells():
 
 
 def test_failures_say_why(world):
-    cm, low, _ = world
+    _, low, _ = world
     r = plan(low, (1.55, 0.4, 0.0), GOAL)
     assert not r.found and "start pose" in r.reason
     r = plan(low, START, (1.55, 0.4, 0.0))

@@ -30,7 +30,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from stereogrid.runtime.config import write_resolved
 
     cfg = EvalConfig(paths=args.paths, seed=args.seed, threshold=args.threshold,
-                     unknown_prior=args.unknown_prior, ray_map=not args.no_ray_map)  # fmt: skip
+                     unknown_prior=args.unknown_prior, ray_map=not args.no_ray_map,
+                     random_plans=args.random_plans)  # fmt: skip
     result = run_eval(cfg, progress=None if args.json else _progress)
     plans = result.pop("_plans")
     if args.rerun:
@@ -104,6 +105,8 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threshold", type=float, default=0.5)
     p.add_argument("--unknown-prior", type=float, default=0.5)
+    p.add_argument("--random-plans", type=int, default=8,
+                   help="plans between random free poses per robot, for plan_ms_median")  # fmt: skip
     p.add_argument("--no-ray-map", action="store_true", help="skip the ray-inserted office map")
     p.add_argument("--rerun", metavar="SINK", help="file:PATH.rrd or grpc:URL: log the table plans")
     p.add_argument("--out", default="", help="folder for eval_planner.json (config + result)")

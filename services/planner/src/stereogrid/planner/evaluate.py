@@ -13,7 +13,7 @@ from stereogrid.planner import office
 from stereogrid.planner.astar import PlanOptions, plan
 from stereogrid.planner.check import Checker, _t_log
 from stereogrid.planner.cmap import CollisionMap
-from stereogrid.planner.path import Arc, Line, Path
+from stereogrid.planner.path import Arc, Line, Path, sample_path
 from stereogrid.planner.robot import RobotShape
 
 LOW = RobotShape.box(0.4, 0.4, 0.75, clearance=0.05, name="low")  # top at 0.80 m
@@ -34,7 +34,7 @@ class EvalConfig:
 
 
 def random_path(rng: np.random.Generator, cmap: CollisionMap, margin: float = 0.05) -> Path:
-    """1-3 segments (lines and arcs) from a random pose, kept inside the grid."""
+    """1-3 segments (lines and arcs, some turning in place) from a random pose, inside the grid."""
     lo = cmap.spec.min_corner[:2] + margin
     hi = cmap.spec.max_corner[:2] - margin
     while True:
@@ -45,7 +45,6 @@ def random_path(rng: np.random.Generator, cmap: CollisionMap, margin: float = 0.
         )
         segs = []
         x, y, th = start
-        ok = True
         for _ in range(int(rng.integers(1, 4))):
             if rng.uniform() < 0.5:
                 d = rng.uniform(0.1, 1.5)
@@ -54,19 +53,10 @@ def random_path(rng: np.random.Generator, cmap: CollisionMap, margin: float = 0.
                 th = float(rng.uniform(-math.pi, math.pi)) if rng.uniform() < 0.3 else a
                 segs.append(Line((x, y, th)))
             else:
-                L = rng.uniform(0.0, 1.5)
-                tau = rng.uniform(-math.pi / 2, math.pi / 2)
-                segs.append(Arc(L, tau))
-            p = Path(start, list(segs))
-            end = p.length()  # validates
-            del end
+                segs.append(Arc(rng.uniform(0.0, 1.5), rng.uniform(-math.pi / 2, math.pi / 2)))
+                x, y, th = (float(v) for v in sample_path(Path(start, segs), math.inf, 0.0)[0][-1])
         path = Path(start, segs)
-        from stereogrid.planner.path import sample_path
-
-        poses, _ = sample_path(path, 1.0, 0.0)
-        fine, _ = sample_path(path, 0.05, 0.0)
-        ok = bool(cmap.inside(fine[:, :2]).all()) and bool(cmap.inside(poses[:, :2]).all())
-        if ok:
+        if cmap.inside(sample_path(path, 0.02, 0.0)[0][:, :2]).all():
             return path
 
 

@@ -208,10 +208,11 @@ def ref_texture(kind, u, v, contrast, scale, seed, param, footprint):
         n = ref_fbm(x * 3, y * 3, seed, 5, fp * 3) - 0.5
         return 1.0 + contrast * (0.8 * band + 1.6 * n)
     if kind == K.TEX_WOOD:
-        warp = ref_fbm(x * 0.3, y * 3, seed, 3, fp * 3)
-        grain = _fade(1.0, fp) * np.sin(2 * np.pi * (x + 4 * warp))
-        n = ref_fbm(x * 2, y * 8, seed + 1, 4, fp * 8) - 0.5
-        return 1.0 + contrast * (0.6 * grain + 1.0 * n)
+        warp = ref_fbm(x, y * 0.4, seed, 3, fp)
+        strength = 0.4 + ref_fbm(x * 0.5, y * 0.3, seed + 2, 2, fp * 0.5)
+        grain = _fade(0.3, fp) * strength * np.sin(2 * np.pi * (x + 0.8 * warp))
+        n = ref_fbm(x * 3, y * 6, seed + 1, 4, fp * 6) - 0.5
+        return 1.0 + contrast * (0.5 * grain + 1.2 * n)
     cell = ref_hash(np.floor(x).astype(np.int64), np.floor(y).astype(np.int64), seed) - 0.5
     n = ref_fbm(x * 3, y * 3, seed + 5, 3, fp * 3) - 0.5
     return 1.0 + contrast * 2.0 * cell + 0.3 * contrast * n

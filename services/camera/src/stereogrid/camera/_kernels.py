@@ -286,12 +286,13 @@ def texture(kind, u, v, contrast, scale, seed, param, footprint):
         n = fbm(x * 3.0, y * 3.0, seed, 5, fp * 3.0) - 0.5
         return 1.0 + contrast * (0.8 * band + 1.6 * n)
     if kind == TEX_WOOD:
-        warp = fbm(x * 0.3, y * 3.0, seed, 3, fp * 3.0)
-        phase = x + 4.0 * warp
-        w = _fade(1.0, fp)
-        grain = w * math.sin(2.0 * math.pi * phase)
-        n = fbm(x * 2.0, y * 8.0, seed + 1, 4, fp * 8.0) - 0.5
-        return 1.0 + contrast * (0.6 * grain + 1.0 * n)
+        # irregular grain: stripes whose spacing and strength wander (not a periodic pattern)
+        warp = fbm(x, y * 0.4, seed, 3, fp)
+        strength = 0.4 + fbm(x * 0.5, y * 0.3, seed + 2, 2, fp * 0.5)
+        w = _fade(0.3, fp)
+        grain = w * strength * math.sin(2.0 * math.pi * (x + 0.8 * warp))
+        n = fbm(x * 3.0, y * 6.0, seed + 1, 4, fp * 6.0) - 0.5
+        return 1.0 + contrast * (0.5 * grain + 1.2 * n)
     # checker: per-cell random albedo (books, boxes, labels)
     cell = _hash(np.int64(math.floor(x)), np.int64(math.floor(y)), seed) - 0.5
     n = fbm(x * 3.0, y * 3.0, seed + 5, 3, fp * 3.0) - 0.5

@@ -88,7 +88,7 @@ def scatter_figure(rho, R, rms, title: str, curve=None, size=(480, 360)) -> np.n
         (0, 0, 0),
         1,
     )
-    cv2.putText(img, "pixel radius", (2, m - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
+    cv2.putText(img, "pixel radius", (m + 6, m + 10), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1)
     return img
 
 

@@ -2,7 +2,8 @@
 
 The cloud is stereo-like: a camera 1.25 m above the floor, tilted 14 degrees down, a 60 x 46 degree
 field of view (768 x 576 px, f = 665 px, baseline 15.6 cm, the report's rig); each pixel's ray ends
-at a range drawn from 0.5-6 m, or earlier where it meets the floor. Cells are 2.34 cm (the report's
+at a range drawn from 0.5-6 m, or earlier where it meets the floor; endpoints come in raster order
+(rows of 8-pixel windows), as a stereo matcher emits them. Cells are 2.34 cm (the report's
 6 m / 256). Thin rays: our insert_points (miss along the ray, hit at the end, like OctoMap).
 Fat rays: the same rays as sensor-model rays (the pattern for each endpoint's disparity, full
 weight), one per endpoint. Timings are the best of a few runs on fresh grids / trees.
@@ -30,6 +31,9 @@ def stereo_cloud(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndar
     rng = np.random.default_rng(seed)
     u = rng.uniform(0, WIDTH_PX, n) - WIDTH_PX / 2
     v = rng.uniform(0, HEIGHT_PX, n) - HEIGHT_PX / 2
+    # In raster order (8-pixel rows of windows, left to right), as a stereo matcher emits them.
+    order = np.lexsort((u, np.floor(v / 8)))
+    u, v = u[order], v[order]
     # Camera frame (x right, y down, z forward) -> world (x forward, y left, z up), tilted down.
     ray_c = np.stack([u / FOCAL_PX, v / FOCAL_PX, np.ones(n)], 1)
     ray_c /= np.linalg.norm(ray_c, axis=1, keepdims=True)

@@ -1,39 +1,59 @@
-"""`stereogrid demo` end to end: separate processes, one rerun recording, MCAP read back."""
+"""`stereogrid demo` end to end: the camera, stereo, grid and recorder as separate processes on a
+real bus, the map scored against ground truth, the bus in MCAP, every stage in one rerun recording."""
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
 
+from stereogrid.cli.demo import EXPECTED_PATHS
+from stereogrid.grid import EvidenceGrid
 from stereogrid.runtime import recording
 from stereogrid.runtime.mcap_log import read_bus_log
 
 STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
 
 
-def test_demo_records_the_bus_and_one_rerun_recording(tmp_path):
+def test_demo_maps_the_office_over_the_bus_into_one_recording(tmp_path):
     out = tmp_path / "demo"
+    frames = 3
     result = subprocess.run(
-        [STEREOGRID, "demo", "--out", str(out), "--frames", "6"],
+        [STEREOGRID, "demo", "--out", str(out), "--frames", str(frames)],
         capture_output=True,
         text=True,
-        timeout=120,
+        timeout=280,
     )
-    assert result.returncode == 0, result.stdout + result.stderr
-    assert "byte-identical: True" in result.stdout
-    assert "not built yet" in result.stdout  # the demo says what it is
-    frames = [m for m in read_bus_log(out / "bus.mcap") if m.key == "sg/@v1/robot1/demo/frames"]
-    assert len(frames) == 6
+    assert result.returncode == 0, result.stdout + result.stderr[-4000:]
+    text = result.stdout
+    assert f"{frames} published, {frames} folded into the grid" in text
+    assert f"rerun {out / 'demo.rrd'}" in text  # it says how to open the recording
+    f1 = float(re.search(r"map vs ground truth\s+F1 ([0-9.]+)", text).group(1))
+    assert f1 > 0.2, text
+    # the bus, recorded: every frame, every pair's evidence, the grid's snapshots
+    keys = [m.key for m in read_bus_log(out / "bus.mcap")]
+    assert keys.count("sg/@v1/robot1/camera/frames") == frames
+    assert keys.count("sg/@v1/robot1/stereo/evidence") == frames
+    assert keys.count("sg/@v1/robot1/grid/snapshot") >= 1
+    assert "sg/@v1/robot1/camera/calibration" in keys
+    # the map the services built, saved and matching the printed counts
+    grid = EvidenceGrid.load(out / "map.sggrid")
+    counts = grid.counts(0.51, 0.3)
+    assert f"occupied {counts['occupied']:,}," in text
+    assert counts["occupied"] > 100
+    # one recording, every stage of every service under the documented paths
     rrd = out / "demo.rrd"
     assert recording.verify_rrd(rrd).returncode == 0
     ids, paths = recording.rrd_contents(rrd)
     assert len(ids) == 1, f"every process should share one recording id, got {ids}"
-    for expected in (
-        "/world/rig",
-        "/world/rig/left/image",
-        "/world/rig/right/image",
-        "/stats/demo/round_trip_ms",
-        "/stats/recorder/received",
-    ):
+    for expected in EXPECTED_PATHS:
         assert expected in paths, f"{expected} missing from {sorted(paths)}"
+    for service in ("camera", "stereo", "grid", "recorder"):
+        assert (out / "rerun" / f"{service}.rrd").exists(), service
+    blueprints = subprocess.run(
+        [recording.rerun_cli(), "rrd", "print", str(rrd)],
+        capture_output=True,
+        text=True,
+    )
+    assert "Blueprint" in blueprints.stdout, "the default blueprint travels with the recording"

@@ -1,168 +1,219 @@
-"""`stereogrid demo`: what exists so far, end to end over the bus.
+"""`stereogrid demo` (`make demo`): the synthetic office mapped by the real services over the bus.
 
-The mapping pipeline (camera → stereo → grid) is not built yet. Until it is, the demo runs the
-foundation: a graph runner starts the recorder as its own process, stereo frames go round the bus on
-loopback, the recorder writes them to MCAP, every process logs into one rerun recording, and the MCAP
-file is read back and checked byte for byte.
+The runtime's graph Supervisor starts the local graph's camera, stereo, grid and recorder as
+separate processes on a zenoh router on loopback. The camera renders the office's stereo pairs,
+stereo turns them into weighted 3D hypotheses, grid throws the evidence rays into a 3D evidence
+grid and publishes snapshots, the recorder writes the bus to MCAP, and every process logs its stage
+into one rerun recording (one recording id; the per-process .rrd files are merged at the end, with
+the default blueprint). The demo then scores the grid the services built against the office's
+exact ground truth and prints where everything is.
 """
 
 from __future__ import annotations
 
 import argparse
 import subprocess
+import sys
 import time
 from pathlib import Path
 
-import numpy as np
-from tqdm import tqdm
-
-from stereogrid.runtime import codec, keys, recording
-from stereogrid.runtime.bus import (
-    BusConfig,
-    Publisher,
-    Subscriber,
-    alive_keys,
-    free_port,
-    loopback,
-    open_session,
-)
-from stereogrid.runtime.graph import Graph, ServiceSpec, Supervisor
+from stereogrid.runtime import recording
 from stereogrid.runtime.mcap_log import read_bus_log
 from stereogrid.runtime.recording import RecordingConfig
-from stereogrid.v1 import stereo_frame_pb2
 
-ROBOT = "robot1"
+# Every stage of every service, under the documented paths (checked in the merged recording).
+EXPECTED_PATHS = (
+    "/world/rig",
+    "/world/rig/left/image",
+    "/world/rig/right/image",
+    "/world/rig/left/features",
+    "/world/evidence",
+    "/world/grid/occupied",
+    "/world/truth/occupied",
+    "/stats/camera/processed",
+    "/stats/stereo/features",
+    "/stats/stereo/match_ms",
+    "/stats/grid/occupied_cells",
+    "/stats/recorder/received",
+)
 
 
-def pattern_pair(index: int, width: int = 640, height: int = 480) -> tuple[np.ndarray, np.ndarray]:
-    """A textured test pair: the right image is the left shifted by a disparity that varies by row."""
-    rng = np.random.default_rng(index)
-    base = rng.integers(40, 216, (height // 4, (width + 64) // 4), dtype=np.uint8)
-    texture = np.kron(base, np.ones((4, 4), dtype=np.uint8))[:height, : width + 64]
-    shift = (index * 3) % 32
-    left = texture[:, shift : shift + width]
-    rows = np.arange(height)
-    disparity = (8 + 24 * rows / height).astype(int)
-    cols = np.clip(np.arange(width)[None, :] + disparity[:, None] + shift, 0, width + 63)
-    right = texture[rows[:, None], cols]
-    return np.ascontiguousarray(left), np.ascontiguousarray(right)
+def _grid_from_snapshot(msg):
+    from stereogrid.grid import EvidenceGrid
+    from stereogrid.grid.node import msg_to_snapshot
+
+    spec, data = msg_to_snapshot(msg)
+    grid = EvidenceGrid(spec)
+    grid.data[...] = data
+    grid.updates = int(msg.updates)
+    return grid
+
+
+def _stage_ms(statuses: dict) -> dict[str, float]:
+    """ms per pair of each stage as its service reports it (p50 over its recent pairs)."""
+    out = {}
+    cam = statuses.get("camera")
+    if cam is not None:
+        out["camera (render + publish)"] = cam.latency_ms_p50
+    st = statuses.get("stereo")
+    if st is not None:
+        out["stereo (received -> evidence out)"] = st.latency_ms_p50
+        if "match_ms" in st.metrics:
+            out["  of which match (last pair)"] = st.metrics["match_ms"]
+    gr = statuses.get("grid")
+    if gr is not None:
+        out["grid (received -> rays thrown)"] = gr.latency_ms_p50
+        if "insert_ms" in gr.metrics:
+            out["  of which rays (last pair)"] = gr.metrics["insert_ms"]
+    return out
 
 
 def main(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    rerun_dir = out / "rerun"
-    mcap_path = out / "bus.mcap"
-    for stale in [mcap_path, *rerun_dir.glob("*.rrd")]:
-        stale.unlink(missing_ok=True)
-    out.mkdir(parents=True, exist_ok=True)
-    recording_id = recording.new_recording_id()
-    port = free_port()
-    endpoint = f"tcp/127.0.0.1:{port}"
-    graph = Graph(
-        name="demo",
-        robot=ROBOT,
-        router=endpoint,
-        rerun_dir=str(rerun_dir),
-        services=[
-            ServiceSpec(
-                id="recorder", command=["stereogrid", "record", str(mcap_path)], inputs={"*/*": "*"}
-            )
-        ],
-    )
-    print("stereogrid demo: the mapping pipeline (camera → stereo → grid) is not built yet.")
-    print("This demo runs what exists: a graph with the recorder, stereo frames round the bus on")
-    print(
-        "loopback, the bus recorded to MCAP, and every process logged into one rerun recording.\n"
-    )
+    from stereogrid.camera import open_source
+    from stereogrid.pipeline import bus_run, record
+    from stereogrid.pipeline.config import PipelineConfig
+    from stereogrid.pipeline.evaluate import score_map
+    from stereogrid.pipeline.grids import parse_grid
 
-    rec = recording.open_recording(
-        RecordingConfig(sink="file", path=str(rerun_dir / "demo.rrd"), recording_id=recording_id)
-    )
-    router = open_session(
-        BusConfig(mode="router", listen=[endpoint], connect=[], multicast_scouting=False)
-    )
-    supervisor = Supervisor(graph, run_dir=out / "run", recording_id=recording_id)
-    frames_key = keys.topic(ROBOT, "demo", "frames")
-    sent: list[bytes] = []
-    latencies: list[float] = []
     t_start = time.monotonic()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for stale in (out / "demo.rrd", out / "bus.mcap"):
+        stale.unlink(missing_ok=True)
+    config = PipelineConfig()
+    office = open_source("sim:office", seed=0)
+    frames = max(1, min(int(args.frames), len(office)))
+    spec = parse_grid(config.grid, office, config)
+    recording_id = recording.new_recording_id()
+
+    print("stereogrid demo: the synthetic office (the 1996 report's set-up) mapped by the real")
+    print("services over zenoh on loopback: camera -> stereo -> grid, with the recorder, each its")
+    print("own process started by the graph supervisor; every stage logs into one rerun recording.")
+    print(f"grid: {spec.describe()}\n")
+
+    # The demo's own part of the recording: the layout (blueprint) and a note on what it holds.
+    rec = recording.open_recording(
+        RecordingConfig(
+            sink="file", path=str(out / "rerun" / "demo.rrd"), recording_id=recording_id
+        )
+    )
+    record.send_blueprint(rec)
+
+    configs = bus_run.node_configs(
+        config, spec, office.rig, source="sim:office", seed=0, rate_hz=args_rate(args), count=frames
+    )
+    configs["camera"]["truth_grid_cell_m"] = spec.cell_size
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=frames, desc="pairs folded into the grid", unit="pair")
+
+    def progress(done: int) -> None:
+        bar.update(max(0, min(done, frames) - bar.n))
+
     try:
-        supervisor.start()
-        with open_session(loopback(port, listen=False)) as session:
-            deadline = time.monotonic() + 20
-            while not alive_keys(
-                session, keys.liveliness(ROBOT, "recorder", "recorder"), timeout=0.5
-            ):
-                if time.monotonic() > deadline:
-                    raise RuntimeError(
-                        f"the recorder did not come up; see {out / 'run' / 'recorder.log'}"
-                    )
-            publisher = Publisher(session, frames_key, stereo_frame_pb2.StereoFrame)
-            subscriber = Subscriber(
-                session, frames_key, stereo_frame_pb2.StereoFrame, queue_size=args.frames
-            )
-            time.sleep(0.3)
-            for i in tqdm(range(args.frames), desc="frames round the bus", unit="pair"):
-                left, right = pattern_pair(i)
-                stamp = time.time_ns()
-                T = np.eye(4)
-                T[:3, 3] = (0.05 * i, 0.0, 1.25)
-                msg = codec.stereo_frame_to_msg(
-                    left,
-                    right,
-                    header=codec.header(stamp, i, "rig", "demo/publisher"),
-                    T_world_rig=T,
-                    rig_id="demo",
-                    calibration_id="demo",
-                    frame_index=i,
-                )
-                payload = codec.encode(msg)
-                t0 = time.monotonic_ns()
-                publisher.put_bytes(payload)
-                got = subscriber.get(timeout=2.0)
-                if got is None:
-                    raise RuntimeError(f"frame {i} did not come back over the bus")
-                latencies.append((got.recv_ns - t0) * 1e-6)
-                sent.append(payload)
-                frame = codec.msg_to_stereo_frame(got.message)
-                recording.set_time(rec, frame["stamp_ns"], i)
-                recording.log_pose(rec, "world/rig", frame["T_world_rig"])
-                recording.log_image(rec, "world/rig/left/image", frame["left"])
-                recording.log_image(rec, "world/rig/right/image", frame["right"])
-                recording.log_stat(rec, "demo", "round_trip_ms", latencies[-1])
-                time.sleep(1 / 30)
-            time.sleep(1.5)  # let the recorder's status reach the recording too
+        run = bus_run.run_graph(
+            out, configs, expected=frames, recording_id=recording_id, on_progress=progress
+        )
     finally:
-        codes = supervisor.stop()
-        router.close()
+        bar.close()
         if rec is not None:
             rec.flush()
             rec.disconnect()
 
-    frames_logged = [m for m in read_bus_log(mcap_path) if m.key == frames_key]
-    identical = [m.payload for m in frames_logged] == sent
+    problems = []
+    if run.snapshot is None:
+        problems.append("no grid snapshot arrived")
+    if run.sensings < frames:
+        problems.append(f"the grid folded in {run.sensings} of {frames} pairs")
+    for service in (*bus_run.SERVICES, "recorder"):
+        code = run.exit_codes.get(service)
+        if code not in (0, None):
+            problems.append(
+                f"{service} exited with {code} (log: {out / 'run' / (service + '.log')})"
+            )
+
+    quality = counts = None
+    if run.snapshot is not None:
+        grid = _grid_from_snapshot(run.snapshot)
+        counts = grid.counts(config.occupied_threshold, config.free_threshold)
+        occ, free, vis = office.scene.ground_truth_grid(spec.origin, spec.cell_size, spec.dims)
+        c = grid.classify(config.occupied_threshold, config.free_threshold)
+        quality = score_map(c == 1, c == -1, occ, free, vis)
+        grid.save(out / "map.sggrid")
+        from stereogrid.grid import export
+
+        export.export_slices(grid, out)
+        export.export_ply(grid, out / "occupied.ply", config.occupied_threshold)
+
+    mcap_path = out / "bus.mcap"
+    messages = list(read_bus_log(mcap_path)) if mcap_path.exists() else []
+    by_key: dict[str, int] = {}
+    for m in messages:
+        by_key[m.key] = by_key.get(m.key, 0) + 1
     check = subprocess.run(
         [recording.rerun_cli(), "mcap", "check", str(mcap_path)], capture_output=True, text=True
     )
-    merged = recording.merge_rrd(sorted(rerun_dir.glob("*.rrd")), out / "demo.rrd")
+    merged = bus_run.merge_recordings(out, "demo.rrd")
     verify = recording.verify_rrd(merged)
+    ids, paths = recording.rrd_contents(merged)
+    missing = [p for p in EXPECTED_PATHS if p not in paths]
+    if verify.returncode != 0:
+        problems.append("rerun rrd verify failed: " + verify.stderr.strip()[:200])
+    if len(ids) != 1:
+        problems.append(f"the recording holds {len(ids)} recording ids, expected one")
+    if missing:
+        problems.append("missing from the recording: " + ", ".join(missing))
     elapsed = time.monotonic() - t_start
-    p50 = float(np.median(latencies))
+
+    def count(service: str, output: str) -> int:
+        return by_key.get(f"sg/@v1/robot1/{service}/{output}", 0)
+
+    print()
     print(
-        f"\npairs sent and received      {len(sent)} (640 × 480 mono8, {len(sent[0]):,} bytes each)"
+        f"pairs                 {run.frames_published} published, {run.sensings} folded into the grid"
     )
-    print(f"bus round trip (loopback)    p50 {p50:.2f} ms, max {max(latencies):.2f} ms")
-    print(f"recorded to MCAP             {len(frames_logged)} frames, byte-identical: {identical}")
+    for name, ms in _stage_ms(run.statuses).items():
+        print(f"  {name:34} {ms:7.1f} ms per pair")
     print(
-        f"rerun mcap check             {'passed' if check.returncode == 0 and 'PROBLEM' not in check.stdout else 'FAILED'}"
+        f"bus                   frame published -> grid updated p50 {run.latency_p50_ms:.0f} ms; "
+        f"{run.pairs_per_s:.1f} pairs/s"
+    )
+    if counts is not None:
+        print(
+            f"cells                 occupied {counts['occupied']:,}, empty {counts['free']:,}, "
+            f"unknown {counts['unknown']:,} (of {spec.n_cells:,})"
+        )
+    if quality is not None:
+        print(
+            f"map vs ground truth   F1 {quality['f1']:.3f} (precision {quality['precision']:.3f}, "
+            f"recall {quality['recall']:.3f}; 1-cell tolerance, visible cells), "
+            f"free-space accuracy {quality['free_acc']:.3f}"
+        )
+    print(
+        f"recorded to MCAP      {len(messages)} messages: frames {count('camera', 'frames')}, "
+        f"evidence {count('stereo', 'evidence')}, grid snapshots {count('grid', 'snapshot')}; "
+        f"rerun mcap check {'passed' if check.returncode == 0 and 'PROBLEM' not in check.stdout else 'FAILED'}"
     )
     print(
-        f"rerun rrd verify             {'passed' if verify.returncode == 0 else 'FAILED: ' + verify.stderr.strip()[:200]}"
+        f"rerun recording       {len(paths)} entity paths, one recording id: {len(ids) == 1}; "
+        f"rrd verify {'passed' if verify.returncode == 0 else 'FAILED'}"
     )
-    print(f"recorder exit                {codes.get('recorder')}")
-    print(f"took                         {elapsed:.1f} s\n")
+    print(f"exit codes            {', '.join(f'{k} {v}' for k, v in run.exit_codes.items())}")
+    print(f"took                  {elapsed:.1f} s\n")
     print("outputs:")
-    print(f"  {mcap_path}    replay with: stereogrid replay {mcap_path}")
-    print(f"  {merged}       open with:   rerun {merged}")
-    ok = identical and verify.returncode == 0 and codes.get("recorder") == 0
-    return 0 if ok else 1
+    print(f"  {merged}           open with:   rerun {merged}")
+    print(f"  {mcap_path}           replay with: stereogrid replay {mcap_path}")
+    print(
+        f"  {out / 'map.sggrid'}         export:      stereogrid grid-export {out / 'map.sggrid'}"
+    )
+    print(f"  {out}/slices_[xyz].png, {out / 'occupied.ply'}")
+    print(f"  {out / 'run'}/*.log, *.config.json  each service's log and resolved config")
+    for p in problems:
+        print(f"problem: {p}", file=sys.stderr)
+    return 1 if problems else 0
+
+
+def args_rate(args: argparse.Namespace) -> float:
+    """Camera pace: frames per second (0 = as fast as the pipeline takes them)."""
+    return float(getattr(args, "rate", 0.0) or 2.0)

@@ -144,6 +144,7 @@ class BusRun:
     statuses: dict[str, status_pb2.NodeStatus] = field(default_factory=dict)
     exit_codes: dict[str, int | None] = field(default_factory=dict)
     alive: list[str] = field(default_factory=list)
+    startup_s: float = 0.0
 
     @property
     def pairs_per_s(self) -> float:
@@ -210,35 +211,68 @@ def run_graph(
     recording_id: str | None = None,
     recorder: bool = True,
     timeout_s: float = 110.0,
+    idle_s: float = 5.0,
     on_progress=None,
 ) -> BusRun:
-    """Start the graph, wait until the grid has folded in `expected` pairs (or timeout), stop it."""
+    """Start the graph, wait until the grid has folded in `expected` pairs (or every frame is
+    published and the grid has been quiet for idle_s, or timeout_s), then stop it."""
     out.mkdir(parents=True, exist_ok=True)
-    for stale in [out / "bus.mcap", *(out / "rerun").glob("*.rrd")]:
-        stale.unlink(missing_ok=True)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     graph = local_graph(endpoint, out, configs, recorder=recorder)
+    # this graph's files from an earlier run (the caller's own .rrd beside them stays)
+    for stale in [out / "bus.mcap", *(out / "rerun" / f"{s.id}.rrd" for s in graph.services)]:
+        stale.unlink(missing_ok=True)
+    recording_id = recording_id or recording.new_recording_id()
+    # The consumers first: the camera starts once stereo, grid (and the recorder) are alive, so
+    # that no frame or evidence is published before its subscriber exists.
+    consumers = Graph(**{**graph.__dict__, "services": graph.services[1:]})
+    producer = Graph(**{**graph.__dict__, "services": graph.services[:1]})
     router = open_session(
         BusConfig(mode="router", listen=[endpoint], connect=[], multicast_scouting=False)
     )
-    supervisor = Supervisor(graph, run_dir=out / "run", recording_id=recording_id)
+    supervisors = [
+        Supervisor(consumers, run_dir=out / "run", recording_id=recording_id),
+        Supervisor(producer, run_dir=out / "run", recording_id=recording_id),
+    ]
     result = BusRun()
     t0 = time.monotonic()
+    deadline = t0 + timeout_s
     watcher = None
+    started = []
     try:
         with open_session(loopback(port, listen=False)) as session:
             watcher = _Watcher(session)
-            supervisor.start()
-            deadline = t0 + timeout_s
+            supervisors[0].start()
+            started.append(supervisors[0])
+            wanted = {s.id for s in consumers.services}
+            while time.monotonic() < deadline:
+                supervisors[0].poll()
+                alive = {
+                    keys.parse(k).service
+                    for k in alive_keys(session, keys.liveliness_all(ROBOT), timeout=0.5)
+                }
+                if wanted <= alive:
+                    break
+            result.startup_s = time.monotonic() - t0
+            supervisors[1].start()
+            started.append(supervisors[1])
             done = -1
             while time.monotonic() < deadline:
-                supervisor.poll()
+                for sup in started:
+                    sup.poll()
                 if watcher.sensings != done:
                     done = watcher.sensings
                     if on_progress is not None:
                         on_progress(done)
                 if watcher.sensings >= expected:
+                    break
+                # every frame is out and the grid has gone quiet: some were dropped on the way
+                if (
+                    len(watcher.published) >= expected
+                    and watcher.sensings > 0
+                    and time.monotonic() - watcher.last_update > idle_s
+                ):
                     break
                 time.sleep(0.05)
             result.elapsed_s = time.monotonic() - t0
@@ -248,7 +282,8 @@ def run_graph(
             result.alive = alive_keys(session, keys.liveliness_all(ROBOT))
             watcher.close()
     finally:
-        result.exit_codes = supervisor.stop()
+        for sup in reversed(started):
+            result.exit_codes.update(sup.stop())
         router.close()
     result.frames_published = len(watcher.published) if watcher else 0
     result.sensings = watcher.sensings if watcher else 0

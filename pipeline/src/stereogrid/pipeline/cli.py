@@ -38,6 +38,7 @@ def _cmd_map(args: argparse.Namespace) -> int:
             cfg,
             seed=args.seed,
             frames=args.frames,
+            width=args.width,
             progress=not args.quiet,
             rerun=not args.no_rerun,
         )
@@ -54,7 +55,9 @@ def _cmd_eval_map(args: argparse.Namespace) -> int:
     from stereogrid.pipeline.runs import eval_map
 
     cfg = _config(args, "sim:office")
-    result = eval_map(args.seed, args.poses or "odometry", cfg, frames=args.frames)
+    result = eval_map(
+        args.seed, args.poses or "odometry", cfg, frames=args.frames, width=args.width
+    )
     if not args.json:
         print(
             f"office seed {result['seed']} ({result['poses']} poses, {result['pairs']} pairs): "
@@ -116,6 +119,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--out", default=None, help="output folder (default out/map/SOURCE)")
     p.add_argument("--seed", type=int, default=0, help="sim scenes: textures, placement, noise")
     p.add_argument("--frames", type=int, default=0, help="sim scenes: number of poses (0: all)")
+    p.add_argument("--width", type=int, default=0, help="sim scenes: image width (0: 640)")
     p.add_argument("--no-rerun", action="store_true", help="skip the .rrd")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_config_args(p)
@@ -128,6 +132,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--poses", choices=["odometry", "truth"], default=None)
     p.add_argument("--frames", type=int, default=0, help="office poses to use (0: all 20)")
+    p.add_argument("--width", type=int, default=0, help="image width (0: 640)")
     p.add_argument("--grid", default=None, help="grid (default: the office at 4.7 cm cells)")
     _add_config_args(p)
     p.set_defaults(func=_cmd_eval_map)

@@ -2,7 +2,8 @@
 classification thresholds, and the defaults each kind of source starts from.
 
 The defaults were chosen on the synthetic office (seeds 0-2, odometry poses, 4.7 cm cells): every
-5 x 5 interest window of both images, sub-pixel disparities trusted to 0.3 px, one-pixel (thin) evidence rays, a cell called occupied from p = 0.55.
+5 x 5 interest window of both images, sub-pixel disparities trusted to 0.3 px, one-pixel (thin) evidence rays with -0.35 nats of empty
+evidence per cell crossed, a cell called occupied from p = 0.51 and empty from p = 0.3.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ class ModelConfig:
     window_px: int = 7
     beam_px: float = 1.0
     disparity_sigma_px: float = 0.3
-    empty_log_odds: float = -0.12
+    empty_log_odds: float = -0.35
     occupied_log_odds: float = 5.0
     occupied_cap_log_odds: float = 1.5
     min_range_m: float = 0.3
@@ -51,8 +52,8 @@ class PipelineConfig:
     dataset_cell_m: float = 0.2
     dataset_margin_m: float = 20.0
     rays: str = "thin"  # "thin" (one cell wide) or "fat" (the model's cone)
-    occupied_threshold: float = 0.55
-    free_threshold: float = 0.45
+    occupied_threshold: float = 0.51
+    free_threshold: float = 0.3
     threads: int = 1
     poses: str = "odometry"
 

@@ -24,12 +24,16 @@ from stereogrid.runtime import recording
 from stereogrid.runtime.config import write_resolved
 
 
-def open_source(spec: str, seed: int = 0, frames: int = 0):
+def open_source(spec: str, seed: int = 0, frames: int = 0, width: int = 0):
+    """A camera source; for sim scenes `frames` poses and `width` x 3/4 width images (0: theirs)."""
     from stereogrid.camera import open_source as camera_open
 
     options = {}
-    if frames and spec.startswith("sim"):
-        options["frames"] = frames
+    if spec.startswith("sim"):
+        if frames:
+            options["frames"] = frames
+        if width:
+            options.update(width=width, height=width * 3 // 4)
     return camera_open(spec, seed=seed, **options)
 
 
@@ -64,6 +68,7 @@ def run_map(
     *,
     seed: int = 0,
     frames: int = 0,
+    width: int = 0,
     progress: bool = True,
     rerun: bool = True,
     recording_id: str | None = None,
@@ -72,7 +77,7 @@ def run_map(
     t_start = time.perf_counter()
     config.validate()
     out.mkdir(parents=True, exist_ok=True)
-    source = open_source(source_spec, seed=seed, frames=frames)
+    source = open_source(source_spec, seed=seed, frames=frames, width=width)
     spec = parse_grid(config.grid, source, config)
     warm_up()
     mapper = Mapper(source.rig, spec, config)

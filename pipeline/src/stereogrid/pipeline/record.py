@@ -2,7 +2,7 @@
 default blueprint every stereogrid recording is sent with.
 
     world/rig (odometry pose), world/rig_truth, world/rig/{left,right} (camera + Pinhole),
-    world/rig/{left,right}/image, world/rig/{left,right}/features, world/evidence,
+    world/rig/{left,right}/image, world/rig/{left,right}/features (as the stereo node logs them), world/evidence,
     world/grid/occupied, world/truth/occupied, stats/{camera,stereo,grid,pipeline}/{metric}
 Timelines: capture_time (the pair's stamp) and frame.
 """
@@ -22,8 +22,8 @@ def blueprint():
         rrb.Horizontal(
             rrb.Spatial3DView(name="world: grid, evidence, rig", origin="/world"),
             rrb.Vertical(
-                rrb.Spatial2DView(name="left image + features", origin="/world/rig/left/image"),
-                rrb.Spatial2DView(name="right image + features", origin="/world/rig/right/image"),
+                rrb.Spatial2DView(name="left image + features", origin="/world/rig/left"),
+                rrb.Spatial2DView(name="right image + features", origin="/world/rig/right"),
                 rrb.TimeSeriesView(name="stats", origin="/stats"),
                 row_shares=[2, 2, 3],
             ),
@@ -66,7 +66,7 @@ def log_step(rec, rig, pair, step) -> None:
         recording.log_pose(rec, f"world/rig/{side}", T)
         cam = rig.rectified_camera(side)
         rec.log(
-            f"world/rig/{side}/image",
+            f"world/rig/{side}",
             rr.Pinhole(
                 focal_length=[cam.fx, cam.fy],
                 principal_point=[cam.cx, cam.cy],
@@ -80,7 +80,7 @@ def log_step(rec, rig, pair, step) -> None:
         strong = result.feat_strong[sel]
         colours = np.where(strong[:, None], [[255, 40, 40]], [[255, 220, 0]]).astype(np.uint8)
         rec.log(
-            f"world/rig/{side}/image/features",
+            f"world/rig/{side}/features",
             rr.Points2D(
                 result.feat_px[sel] + 0.5, colors=colours, radii=np.where(strong, 2.0, 1.0)
             ),

@@ -1,0 +1,77 @@
+"""The pipeline over the bus: camera, stereo and grid as processes on a loopback router build the
+same map as the cores in one process; deploy/local.json5 runs the same settings."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from stereogrid.camera import open_source
+from stereogrid.cli.demo import _grid_from_snapshot
+from stereogrid.pipeline import Mapper, PipelineConfig, bus_run, map_pairs
+from stereogrid.pipeline.grids import parse_grid
+from stereogrid.runtime import graph
+from tests.conftest import REPO
+
+
+def test_the_services_build_the_in_process_map(tmp_path):
+    cfg = PipelineConfig(grid="0.1")
+    src = open_source("sim:office", seed=0, width=320, height=240, frames=3)
+    spec = parse_grid(cfg.grid, src, cfg)
+    configs = bus_run.node_configs(cfg, spec, src.rig, rate_hz=2.0, count=3, width=320)
+    configs["camera"]["source"] = "sim:office"
+    run = bus_run.run_graph(tmp_path / "bus", configs, expected=3, recorder=False, timeout_s=200)
+    logs = {p.name: p.read_text()[-1500:] for p in (tmp_path / "bus" / "run").glob("*.log")}
+    assert run.sensings == 3, logs
+    assert run.frames_published == 3
+    assert run.latencies_ms and all(0 < ms < 60_000 for ms in run.latencies_ms)
+    assert set(run.exit_codes) == {"camera", "stereo", "grid"}
+    assert all(code == 0 for code in run.exit_codes.values()), (run.exit_codes, logs)
+    over_bus = _grid_from_snapshot(run.snapshot)
+    assert over_bus.spec == spec and over_bus.updates == 3
+    # the same frames through the same cores in this process (the first 3 of a 3-frame source)
+    local = Mapper(src.rig, spec, cfg)
+    map_pairs(local, src)
+    a = over_bus.classify(cfg.occupied_threshold, cfg.free_threshold)
+    b = local.classes()
+    assert (b == 1).sum() > 100
+    agree = float((a == b).mean())
+    assert agree > 0.99, f"bus and in-process maps agree on {agree:.4f} of the cells"
+    occ_a, occ_b = (a == 1), (b == 1)
+    jaccard = (occ_a & occ_b).sum() / max((occ_a | occ_b).sum(), 1)
+    assert jaccard > 0.8, f"occupied cells overlap {jaccard:.3f}"
+    assert np.isfinite(run.latency_p50_ms)
+
+
+def test_deploy_local_graph_runs_the_pipeline_settings():
+    shipped = graph.load(REPO / "deploy" / "local.json5")
+    assert graph.validate(shipped) == []
+    src = open_source("sim:office", frames=1, width=64, height=48)
+    cfg = PipelineConfig()
+    spec = parse_grid(cfg.grid, src, cfg)
+    full = open_source("sim:office", frames=1)
+    expected = bus_run.node_configs(cfg, spec, full.rig)
+    built = bus_run.local_graph("tcp/127.0.0.1:1", REPO / "out", expected)
+    by_id = {s.id: s for s in shipped.services}
+    assert set(by_id) == {s.id for s in built.services}
+    for service in built.services:
+        got = by_id[service.id]
+        assert got.inputs == service.inputs, service.id
+        assert set(service.outputs) <= set(got.outputs), service.id
+    grid = by_id["grid"].config
+    assert (grid["origin"], grid["cell_size"], grid["dims"]) == (
+        list(spec.origin),
+        spec.cell_size,
+        list(spec.dims),
+    )
+    assert grid["rays"] == cfg.rays
+    assert (grid["occ_thresh"], grid["free_thresh"]) == (cfg.occupied_threshold, cfg.free_threshold)
+    model = grid["model"]
+    assert (
+        abs(model["focal_px"] - full.rig.fx) < 1e-6 and model["baseline_m"] == full.rig.baseline_m
+    )
+    for key in ("beam_px", "disparity_sigma_px"):
+        assert model[key] == getattr(cfg.model, key), key
+    assert model["empty_log_odds"] == cfg.model.empty_log_odds
+    stereo = by_id["stereo"].config["stereo"]["interest"]
+    assert stereo == {"scheme": cfg.stereo.interest.scheme, "window": cfg.stereo.interest.window}
+    assert by_id["camera"].config["truth_grid_cell_m"] == spec.cell_size

@@ -193,11 +193,12 @@ def _trilinear(field, x, y, z, grad):
 
 
 @njit(cache=True)
-def score_points(occ, free, pts, weights, kinds, R, t, lam, trilinear, per_point):
+def score_points(occ, free, pts, weights, kinds, R, t, lam, trilinear, free_reward, per_point):
     """Agreement of points (rig frame) with the fields under x_world = R p + t, where t is already in
     cell units and R includes the 1 / cell_size scale. kinds: 1 occupied, 0 free. An occupied point
-    scores occ - lam * free at its position, a free point free - lam * occ. Returns the weighted sum;
-    per_point (len N, or len 0) receives each point's unweighted value."""
+    scores occ - lam * free at its position, a free point free - lam * occ (without free_reward
+    only -lam * occ). Returns the weighted sum; per_point (len N, or len 0) receives each point's
+    unweighted value."""
     g = np.zeros(3)
     total = 0.0
     store = per_point.shape[0] == pts.shape[0]
@@ -212,7 +213,12 @@ def score_points(occ, free, pts, weights, kinds, R, t, lam, trilinear, per_point
         else:
             o = _nearest(occ, x, y, z)
             f = _nearest(free, x, y, z)
-        v = o - lam * f if kinds[n] == 1 else f - lam * o
+        if kinds[n] == 1:
+            v = o - lam * f
+        elif free_reward:
+            v = f - lam * o
+        else:
+            v = -lam * o
         if store:
             per_point[n] = v
         total += weights[n] * v
@@ -220,8 +226,9 @@ def score_points(occ, free, pts, weights, kinds, R, t, lam, trilinear, per_point
 
 
 @njit(cache=True)
-def gauss_newton_system(occ, free, pts, weights, kinds, R, t, lam, H, g):
-    """Residuals r_n = 1 - value_n of every point under (R, t) (cell units, as in score_points) and
+def gauss_newton_system(occ, free, pts, weights, kinds, R, t, lam, free_reward, H, g):
+    """Residuals r_n = target_n - value_n of every point under (R, t) (cell units, as in
+    score_points; target 1, or 0 for a free sample without free_reward) and
     the normal equations of a left perturbation (dt, dw) about the rig position t: x' = x + dt +
     dw x (x - t). Fills H (6 x 6) = sum w J^T J and g (6) = sum w J^T r with J = -dvalue/d(dt, dw),
     returns (sum w r^2, score = sum w value, points with a gradient)."""
@@ -247,14 +254,19 @@ def gauss_newton_system(occ, free, pts, weights, kinds, R, t, lam, H, g):
             dx = go[0] - lam * gf[0]
             dy = go[1] - lam * gf[1]
             dz = go[2] - lam * gf[2]
-        else:
+        elif free_reward:
             v = f - lam * o
             dx = gf[0] - lam * go[0]
             dy = gf[1] - lam * go[1]
             dz = gf[2] - lam * go[2]
+        else:
+            v = -lam * o
+            dx = -lam * go[0]
+            dy = -lam * go[1]
+            dz = -lam * go[2]
         w = weights[n]
         score += w * v
-        r = 1.0 - v
+        r = (1.0 if kinds[n] == 1 or free_reward else 0.0) - v
         sse += w * r * r
         if dx == 0.0 and dy == 0.0 and dz == 0.0:
             continue

@@ -47,6 +47,12 @@ class StereoFrameSet:
     name: str
 
 
+# The grid sensor model's range uncertainty: +-1 px (its default) smears a single frame's positive
+# evidence over tens of centimetres at a few metres, and a one-frame local grid and a many-frame map
+# then disagree by about a cell along the view; the sub-pixel correlator is better than that.
+DISPARITY_SIGMA_PX = 0.25
+
+
 def stereo_frames(spec: str, *, seed: int = 0, indices=None, depth_max_m: float = 8.0, log=None):
     """Run the stereo core on a source's frames; evidence placed with the true poses."""
     from stereogrid.camera import open_source
@@ -56,7 +62,10 @@ def stereo_frames(spec: str, *, seed: int = 0, indices=None, depth_max_m: float 
     geom = StereoGeometry.from_rig(src.rig)
     cfg = StereoConfig(depth_max_m=depth_max_m)
     model = SensorModel(
-        focal_px=src.rig.fx, baseline_m=src.rig.baseline_m, max_range_m=depth_max_m * 1.5
+        focal_px=src.rig.fx,
+        baseline_m=src.rig.baseline_m,
+        max_range_m=depth_max_m * 1.5,
+        disparity_sigma_px=DISPARITY_SIGMA_PX,
     )
     frames, truth = [], []
     for i in range(len(src)) if indices is None else indices:
@@ -136,13 +145,15 @@ def office_eval(*, trials: int = 40, seed: int = 0, log=None) -> dict:
     odo = drifting_odometry(truth)
     # continuous localization
     loc = ContinuousLocalizer(pyr, route.model, ContinuousConfig(), initial=truth[0])
-    err_cm, err_deg, odo_cm, ms = [], [], [], []
+    err_cm, err_deg, odo_cm, odo_deg, ms = [], [], [], [], []
     for f, T_true, T_odo in zip(route.frames, truth, odo, strict=True):
         est = loc.step(relocate(f, T_true, T_odo))
         e = errors(est.pose, T_true)
         err_cm.append(e[0] * 100)
         err_deg.append(e[1])
-        odo_cm.append(errors(T_odo, T_true)[0] * 100)
+        eo = errors(T_odo, T_true)
+        odo_cm.append(eo[0] * 100)
+        odo_deg.append(eo[1])
         ms.append(est.ms)
         if log:
             log(f"office frame {f.frame_index}: err {e[0] * 100:.2f} cm {e[1]:.3f} deg, odometry "
@@ -180,6 +191,7 @@ def office_eval(*, trials: int = 40, seed: int = 0, log=None) -> dict:
         "office_mean_err_cm": round(float(np.mean(err_cm)), 3),
         "office_max_err_deg": round(max(err_deg), 3),
         "odom_max_err_cm": round(max(odo_cm), 3),
+        "odom_max_err_deg": round(max(odo_deg), 3),
         "office_cell_cm": round(cell * 100, 3),
         "office_ms_per_frame": round(float(np.median(ms)), 1),
         "pairs": trials,

@@ -71,11 +71,11 @@ class LocalGridConfig:
     """The local grid's box in the rig frame (x forward, y left, z up; metres) and its samples."""
 
     frames: int = 3  # the last N frames go into a local grid
-    x_range: tuple[float, float] = (-1.0, 8.0)
-    y_range: tuple[float, float] = (-5.0, 5.0)
-    z_range: tuple[float, float] = (-2.0, 1.5)
+    x_range: tuple[float, float] = (-0.5, 8.0)
+    y_range: tuple[float, float] = (-4.0, 4.0)
+    z_range: tuple[float, float] = (-1.5, 0.5)
     cell_size: float | None = None  # None: the map's
-    rays: str = "fat"
+    rays: str = "thin"  # one cell wide: the positive evidence stays concentrated at the endpoint
     occ_thresh: float = 0.7
     free_thresh: float = 0.3
     free_weight: float = 0.05

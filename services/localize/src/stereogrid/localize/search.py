@@ -59,6 +59,9 @@ class RefineConfig:
     sigma_tilt_deg: float = 1.0
     prior_weight: float = 0.02  # the prior counts as this fraction of the samples with a gradient
     min_score: float = 0.05  # normalised score below which the result is not converged
+    # free samples rewarded for landing in map free space too (off: they only count against
+    # occupied cells; the free field's slope follows ray density, not geometry, and biases)
+    free_reward: bool = False
     seed: int = 0
 
     def validate(self) -> None:
@@ -86,6 +89,7 @@ class SearchResult:
     rotations_expanded: int
     rotations: int
     leaf_level: int
+    yaws: np.ndarray = field(default_factory=lambda: np.zeros(0))  # searched, relative to the prior
 
 
 @dataclass
@@ -148,9 +152,11 @@ def score_pose(
     trilinear: bool = True,
     lam: float = 0.5,
     per_point: bool = False,
+    free_reward: bool = True,
 ):
     """Normalised agreement of the cloud with the map's level-`level` mean fields under a pose.
-    With per_point, also each sample's unweighted value."""
+    With per_point, also each sample's unweighted value. Without free_reward a free sample only
+    counts against occupied map cells (the search's and the refinement's objective)."""
     _check(pyramid, cloud)
     T = check_pose(T_world_rig, "T_world_rig")
     h = _level(pyramid, level)
@@ -160,7 +166,7 @@ def score_pose(
     out = np.zeros(len(cloud) if per_point else 0)
     total = K.score_points(
         pyramid.occ_mean[h], pyramid.free_mean[h], cloud.points, cloud.weights, cloud.kinds,
-        R, t, float(lam), bool(trilinear), out,
+        R, t, float(lam), bool(trilinear), bool(free_reward), out,
     )  # fmt: skip
     wsum = float(cloud.weights.sum())
     s = total / wsum if wsum > 0 else 0.0
@@ -248,6 +254,7 @@ def search_3dof(
         rotations_expanded=int(stats[2]),
         rotations=len(yaws),
         leaf_level=L,
+        yaws=yaws,
     )
 
 
@@ -315,14 +322,14 @@ def refine_6dof(
     H = np.zeros((6, 6))
     g = np.zeros(6)
     its = 0
-    start_score = score_pose(pyramid, sub, T, lam=cfg.lam)
+    start_score = score_pose(pyramid, sub, T, lam=cfg.lam, free_reward=cfg.free_reward)
     active = 0
 
     def system(level, T):
         R, t = _cell_frame(pyramid, T, level)
         sse, score, active = K.gauss_newton_system(
             pyramid.occ_mean[level], pyramid.free_mean[level], sub.points, sub.weights,
-            sub.kinds, R, t, float(cfg.lam), H, g,
+            sub.kinds, R, t, float(cfg.lam), bool(cfg.free_reward), H, g,
         )  # fmt: skip
         c = pyramid.cell(level)
         kp = cfg.prior_weight * max(active, 1)
@@ -373,7 +380,7 @@ def refine_6dof(
                 mu *= 8
                 if mu > 1e4:
                     break
-    final = score_pose(pyramid, sub, T, lam=cfg.lam)
+    final = score_pose(pyramid, sub, T, lam=cfg.lam, free_reward=cfg.free_reward)
     # covariance at level 0 (the last level of a usual schedule; recomputed if it was not)
     cost, _, active, Hp, gp = system(0, T)
     dof = max(active - 6, 1)
@@ -386,8 +393,11 @@ def refine_6dof(
     S = np.zeros((6, 6))
     S[:3, :3] = np.eye(3) * c0
     S[3:, 3:] = T[:3, :3].T  # world-axes small rotation into rig axes (roll, pitch, yaw)
-    cov = S @ C @ S.T
-    cov = (cov + cov.T) / 2
+    if np.isfinite(C).all():
+        cov = S @ C @ S.T
+        cov = (cov + cov.T) / 2
+    else:
+        cov = np.full((6, 6), np.inf)
     converged = bool(active >= 6 and final >= cfg.min_score and np.isfinite(cov).all())
     return RefineResult(
         pose=T,

@@ -1,0 +1,200 @@
+"""The localize node over a real zenoh loopback session: snapshots and evidence in, PoseEstimate out,
+the relocalize procedure, and the rejections (no map, empty map, mismatched map, bad evidence)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from stereogrid.grid import EvidenceGrid, GridSpec, SensorModel
+from stereogrid.localize import errors, perturb, pose
+from stereogrid.localize.node import LocalizeNode, LocalizeNodeConfig, snapshot_message
+from stereogrid.runtime import bus, codec, keys
+from stereogrid.runtime.bus import RpcError
+from stereogrid.runtime.node import NodeConfig
+from stereogrid.stereo import Evidence3D
+from stereogrid.stereo.node import evidence_to_msg
+from stereogrid.v1 import evidence_pb2, grid_pb2, pose_pb2
+
+from .test_search import _stereo_like_frame
+from .world import SPEC, room_evidence, room_occupancy
+
+ROBOT = "robot1"
+
+
+def _evidence_msg(frame, model: SensorModel, seq: int) -> evidence_pb2.StereoEvidence:
+    d = frame.disparities
+    fb = model.fb
+    ev = Evidence3D(
+        endpoints=frame.endpoints, left_origin=frame.left_origin, right_origin=frame.right_origin,
+        depth=fb / d, depth_bounds=np.stack([fb / (d + 1), fb / (d - 1)], axis=1),
+        feature_px=np.zeros((len(d), 2)), disparity=d, weight=frame.weights,
+        feature_id=np.arange(len(d), dtype=np.uint32),
+    )  # fmt: skip
+    return evidence_to_msg(
+        ev, stamp_ns=1_000 + seq, seq=seq, source="test", rig_id="room", T_world_rig=frame.T_world_rig,
+        frame_index=seq,
+    )  # fmt: skip
+
+
+def _wait(predicate, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(0.02)
+    return False
+
+
+@pytest.fixture(scope="module")
+def running():
+    port = bus.free_port()
+    node = LocalizeNode(
+        NodeConfig(robot=ROBOT, bus=bus.loopback(port, listen=True)), LocalizeNodeConfig()
+    )
+    thread = threading.Thread(target=node.run, kwargs={"install_signals": False}, daemon=True)
+    thread.start()
+    assert _wait(lambda: node._rpc is not None, 120), "the node did not start"
+    session = bus.open_session(bus.loopback(port, listen=False))
+    yield node, session
+    session.close()
+    node.request_stop()
+    thread.join(20)
+    assert not thread.is_alive()
+
+
+def test_node_end_to_end(running):
+    node, session = running
+    occ = room_occupancy()
+    model = SensorModel(focal_px=500.0, baseline_m=0.15)
+    relocalize = keys.procedure(ROBOT, "localize", "relocalize")
+    # nothing to localize against yet
+    time.sleep(0.3)
+    with pytest.raises(RpcError) as exc:
+        bus.call(
+            session, relocalize, pose_pb2.RelocalizeRequest(), pose_pb2.PoseEstimate, timeout=10
+        )
+    assert exc.value.code == "no_map"
+
+    snaps = bus.Publisher(
+        session,
+        keys.topic(ROBOT, "grid", "snapshot"),
+        grid_pb2.GridSnapshot,
+        block_when_congested=True,
+    )
+    evid = bus.Publisher(
+        session,
+        keys.topic(ROBOT, "stereo", "evidence"),
+        evidence_pb2.StereoEvidence,
+        block_when_congested=True,
+    )
+    poses: list[pose_pb2.PoseEstimate] = []
+    sub = bus.Subscriber(
+        session,
+        keys.topic(ROBOT, "localize", "pose"),
+        pose_pb2.PoseEstimate,
+        callback=lambda r: poses.append(r.message),
+    )
+    assert snaps.wait_for_subscribers(10) and evid.wait_for_subscribers(10)
+    time.sleep(0.2)
+    rng = np.random.default_rng(0)
+    truth = [pose(1.4 + 0.1 * k, 1.6 + 0.05 * k, 0.6, yaw=0.3 + 0.04 * k) for k in range(4)]
+
+    # evidence before any map: rejected with a reason
+    r0 = node.counters.rejected
+    evid.put(_evidence_msg(_stereo_like_frame(occ, truth[0], truth[0], model, rng), model, 0))
+    assert _wait(lambda: node.counters.rejected > r0)
+    assert "no map yet" in node.counters.last_error
+
+    # an empty map is refused
+    r0 = node.counters.rejected
+    snaps.put(snapshot_message(EvidenceGrid(SPEC), map_id="empty"))
+    assert _wait(lambda: node.counters.rejected > r0)
+    assert "empty" in node.counters.last_error and node.pyramid is None
+
+    # the real map
+    grid = EvidenceGrid(SPEC)
+    grid.data[:] = room_evidence(occ)
+    snaps.put(snapshot_message(grid, map_id="room"))
+    assert _wait(lambda: node.pyramid is not None)
+
+    # a map of another shape is refused, the map kept
+    r0 = node.counters.rejected
+    other = EvidenceGrid(GridSpec((0.0, 0.0, 0.0), 0.05, (48, 48, 24)))
+    other.data[:] = 300
+    snaps.put(snapshot_message(other, map_id="other"))
+    assert _wait(lambda: node.counters.rejected > r0)
+    assert "mismatch" in node.counters.last_error and node.pyramid.spec == SPEC
+
+    # a region snapshot updates the map in place
+    region = grid_pb2.GridSnapshot(
+        evidence_scale=256.0, map_id="room", offset_i=10, offset_j=10, offset_k=0
+    )
+    region.spec.CopyFrom(snapshot_message(grid).spec)
+    region.evidence.CopyFrom(codec.array_to_msg(grid.data[10:20, 10:20, :]))
+    updates = node.pyramid.updates
+    snaps.put(region)
+    assert _wait(lambda: node.pyramid.updates > updates)
+
+    # frames with odometry off by a few centimetres and a degree: estimates near the truth
+    for k, T in enumerate(truth):
+        T_odo = perturb(T, 0.03, -0.02, np.radians(1.0))
+        evid.put(_evidence_msg(_stereo_like_frame(occ, T, T_odo, model, rng), model, k + 1))
+    assert _wait(lambda: len(poses) >= len(truth), 60), f"{len(poses)} estimates"
+    for k, msg in enumerate(poses[-len(truth) :]):
+        T_est = codec.transform_to_matrix(msg.estimate)
+        assert msg.map_id == "room" and msg.frame_index == k + 1
+        assert msg.converged and len(msg.covariance) == 36
+        dt, dang, _ = errors(T_est, truth[k])
+        assert dt < SPEC.cell_size and dang < 1.0, (k, dt, dang)
+
+    # relocalize around a prior, then with none (whole map, every heading)
+    T = truth[-1]
+    req = pose_pb2.RelocalizeRequest(window_m=0.5, window_deg=20.0)
+    req.prior.CopyFrom(codec.matrix_to_transform(perturb(T, 0.3, -0.25, np.radians(12))))
+    reply = bus.call(session, relocalize, req, pose_pb2.PoseEstimate, timeout=30)
+    assert errors(codec.transform_to_matrix(reply.estimate), T)[0] < SPEC.cell_size
+    reply = bus.call(
+        session, relocalize, pose_pb2.RelocalizeRequest(), pose_pb2.PoseEstimate, timeout=60
+    )
+    assert errors(codec.transform_to_matrix(reply.estimate), T)[0] < 2 * SPEC.cell_size
+    # a bad window is a bad request
+    req.window_deg = 400.0
+    with pytest.raises(RpcError) as exc:
+        bus.call(session, relocalize, req, pose_pb2.PoseEstimate, timeout=10)
+    assert exc.value.code == "bad_request"
+    sub.close()
+    snaps.close()
+    evid.close()
+
+
+def test_node_with_a_map_file(tmp_path):
+    occ = room_occupancy()
+    grid = EvidenceGrid(SPEC)
+    grid.data[:] = room_evidence(occ)
+    path = tmp_path / "room.sggrid"
+    grid.save(path)
+    port = bus.free_port()
+    node = LocalizeNode(
+        NodeConfig(robot=ROBOT, bus=bus.loopback(port, listen=True)),
+        LocalizeNodeConfig(map_file=str(path)),
+    )
+    thread = threading.Thread(target=node.run, kwargs={"install_signals": False}, daemon=True)
+    thread.start()
+    try:
+        assert _wait(lambda: node._rpc is not None, 120)
+        assert node.pyramid is not None and node.pyramid.spec == SPEC
+        assert node._snapshots is None  # no snapshot subscription with a map file
+        # a message that is not StereoEvidence is rejected, the node keeps running
+        with bus.open_session(bus.loopback(port, listen=False)) as session:
+            pub = session.declare_publisher(keys.topic(ROBOT, "stereo", "evidence"))
+            time.sleep(0.5)
+            r0 = node.counters.rejected
+            pub.put(b"\x01\x02garbage", encoding=bus.encoding_for(evidence_pb2.StereoEvidence))
+            assert _wait(lambda: node.counters.rejected > r0)
+    finally:
+        node.request_stop()
+        thread.join(20)

@@ -1,0 +1,172 @@
+"""Registration on a synthetic room with exact geometry: search, refinement, covariance, global mode,
+score surfaces, and continuous localization with drifting odometry through the grid's ray code."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+
+from stereogrid.grid import SensorModel
+from stereogrid.localize import (
+    ContinuousConfig,
+    ContinuousLocalizer,
+    FrameEvidence,
+    LocalGridConfig,
+    MapPyramid,
+    errors,
+    global_localize,
+    perturb,
+    pose,
+    refine_6dof,
+    register,
+    score_pose,
+    score_surfaces,
+)
+from stereogrid.localize.evaluate import drifting_odometry
+
+from .world import SPEC, local_cloud_from_truth, room_evidence, room_occupancy
+
+CELL = SPEC.cell_size
+
+
+@pytest.fixture(scope="module")
+def room():
+    occ = room_occupancy()
+    return occ, MapPyramid(SPEC, room_evidence(occ), map_id="room")
+
+
+def test_register_recovers_pose_from_large_initial_errors(room):
+    occ, pyr = room
+    rng = np.random.default_rng(0)
+    for k in range(6):
+        T = pose(*rng.uniform(1.6, 3.2, 2), 0.6, yaw=rng.uniform(-math.pi, math.pi))
+        cloud = local_cloud_from_truth(occ, T, noise=0.01, seed=k)
+        guess = perturb(T, *rng.uniform(-0.5, 0.5, 2), math.radians(rng.uniform(-20, 20)))
+        reg = register(pyr, cloud, guess, window_m=0.5, window_deg=20.0)
+        dt, dang, _ = errors(reg.pose, T)
+        assert reg.converged
+        assert dt < 0.5 * CELL and dang < 0.25, (k, dt, dang)
+        # the search alone is within a cell and a yaw step; refinement improves on it
+        ds, dsang, _ = errors(reg.search.pose, T)
+        assert ds <= 1.5 * CELL and dsang <= reg.search.yaw_step_deg + 1e-6
+        assert dt <= ds + 1e-9
+        assert reg.search.leaves < reg.search.rotations * (2 * reg.search.window_cells + 1) ** 2
+
+
+def test_refinement_is_sub_cell_and_covariance_is_sane(room):
+    occ, pyr = room
+    T = pose(2.4, 2.3, 0.6, 0.0, 0.0, 0.7)
+    cloud = local_cloud_from_truth(occ, T)
+    start = T.copy()
+    start[0, 3] += 0.4 * CELL
+    start[1, 3] -= 0.3 * CELL
+    r = refine_6dof(pyr, cloud, start)
+    dt, dang, _ = errors(r.pose, T)
+    assert dt < 0.1 * CELL and dang < 0.1
+    assert r.score > score_pose(pyr, cloud, start, free_reward=False) - 1e-12
+    cov = r.covariance
+    assert cov.shape == (6, 6) and np.allclose(cov, cov.T)
+    w = np.linalg.eigvalsh(cov)
+    assert (w > 0).all()
+    # translation uncertainty well below a cell for an exact map
+    assert math.sqrt(cov[0, 0]) < 0.2 * CELL and math.sqrt(cov[1, 1]) < 0.2 * CELL
+    # the score is smooth below a cell: trilinear values change continuously with the pose
+    s = [score_pose(pyr, cloud, perturb(T, d * CELL, 0, 0)) for d in np.linspace(-0.5, 0.5, 11)]
+    assert max(abs(a - b) for a, b in itertools.pairwise(s)) < 0.05
+    assert int(np.argmax(s)) in (4, 5, 6)
+
+
+def test_wrong_map_region_scores_lower_and_does_not_converge_on_nothing(room):
+    occ, pyr = room
+    T = pose(2.4, 2.3, 0.6, yaw=0.3)
+    cloud = local_cloud_from_truth(occ, T)
+    good = score_pose(pyr, cloud, T)
+    assert good > 0.5
+    assert score_pose(pyr, cloud, perturb(T, 0.6, -0.4, 0.5)) < good - 0.2
+    # entirely outside the map: everything unknown, no agreement, no convergence
+    far = pose(50.0, 50.0, 0.6)
+    r = refine_6dof(pyr, cloud, far)
+    assert not r.converged and r.score == 0.0
+
+
+def test_global_localize_finds_a_lost_robot(room):
+    occ, pyr = room
+    T = pose(3.1, 1.7, 0.6, yaw=2.2)
+    cloud = local_cloud_from_truth(occ, T, radius=2.6, noise=0.005)
+    reg = global_localize(pyr, cloud, z=0.6)
+    dt, dang, _ = errors(reg.pose, T)
+    assert dt < CELL and dang < 0.5, (dt, dang)
+
+
+def test_score_surfaces_peak_at_the_truth_on_every_level(room):
+    occ, pyr = room
+    T = pose(2.4, 2.3, 0.6, yaw=-0.4)
+    cloud = local_cloud_from_truth(occ, T)
+    prior = perturb(T, 0.2, -0.1, 0.0)
+    surfaces = score_surfaces(pyr, cloud, prior, window_m=0.5, levels=[0, 1, 2, 3])
+    W = math.ceil(0.5 / CELL - 1e-9)
+    for h, s in surfaces.items():
+        n = -(-(2 * W + 1) // (1 << h))
+        assert s.shape == (n, n)
+        mx, my = np.unravel_index(np.argmax(s), s.shape)
+        # the peak's offset (cells) is the truth's offset from the prior: (-0.2, +0.1) m
+        off = (np.array([mx, my]) * (1 << h) + ((1 << h) - 1) / 2 - W) * CELL
+        assert np.abs(off - np.array([-0.2, 0.1])).max() <= (1 << h) * CELL + 1e-9, (h, off)
+
+
+def _stereo_like_frame(occ, T_true, T_placed, model, rng, n=1500):
+    """Evidence as stereo would give it: rays from both cameras to visible surface cells within
+    range, disparity from the depth, placed with T_placed (what the robot believes)."""
+    baseline = model.baseline_m
+    idx = np.argwhere(occ)
+    pts = SPEC.cell_to_world(idx)
+    rel = pts - T_true[:3, 3]
+    fwd = T_true[:3, 0]
+    depth = rel @ fwd
+    ang = np.degrees(
+        np.arccos(np.clip(depth / np.maximum(np.linalg.norm(rel, axis=1), 1e-9), -1, 1))
+    )
+    ok = (depth > 0.4) & (depth < 3.0) & (ang < 30)
+    pick = rng.choice(np.flatnonzero(ok), size=min(n, int(ok.sum())), replace=False)
+    p = pts[pick] + rng.normal(0, 0.003, (len(pick), 3))
+    left = T_true[:3, 3]
+    right = left - T_true[:3, 1] * baseline  # rig y is left: the right camera sits at -y
+    disp = model.fb / depth[pick]
+    M = T_placed @ np.linalg.inv(T_true)
+    return FrameEvidence(
+        p @ M[:3, :3].T + M[:3, 3], M[:3, :3] @ left + M[:3, 3], M[:3, :3] @ right + M[:3, 3],
+        np.full(len(pick), 0.9), disp, T_placed,
+    )  # fmt: skip
+
+
+def test_continuous_localization_beats_drifting_odometry(room):
+    occ, pyr = room
+    model = SensorModel(focal_px=500.0, baseline_m=0.15, disparity_sigma_px=0.25, max_range_m=5.0)
+    truth = [pose(1.2 + 0.12 * k, 1.5 + 0.06 * k, 0.6, yaw=0.3 + 0.05 * k) for k in range(14)]
+    odo = drifting_odometry(truth, scale_error=0.05, yaw_deg_per_m=3.0)
+    cfg = ContinuousConfig(
+        window_m=0.2, window_deg=5.0, local=LocalGridConfig(frames=2, z_range=(-0.7, 0.7))
+    )
+    loc = ContinuousLocalizer(pyr, model, cfg, initial=truth[0])
+    rng = np.random.default_rng(3)
+    worst, worst_odo = 0.0, 0.0
+    for T, To in zip(truth, odo, strict=True):
+        est = loc.step(_stereo_like_frame(occ, T, To, model, rng))
+        worst = max(worst, errors(est.pose, T)[0])
+        worst_odo = max(worst_odo, errors(To, T)[0])
+        assert est.converged
+        # short rays (<= 3 m) in 5 cm cells: half a cell at 3 m is 0.5 deg
+        assert errors(est.pose, T)[1] < 1.0
+    assert worst <= CELL
+    assert worst_odo > 3 * CELL  # the odometry really drifted
+    assert np.allclose(loc.correction() @ odo[-1], loc.history[-1].pose)
+
+
+def test_continuous_localizer_refuses_an_empty_map():
+    with pytest.raises(ValueError, match="empty"):
+        ContinuousLocalizer(
+            MapPyramid(SPEC, np.zeros(SPEC.dims, np.int16)), SensorModel(500.0, 0.15)
+        )

@@ -102,12 +102,16 @@ def rectification_maps(
     """The maps of a calibration, from the memory cache, the disk cache or built (then cached)."""
     rig = _rig(cal)
     key = map_key(rig)
+    path = Path(cache_dir) / f"maps_{key}.npz" if cache_dir else None
+    maps = None
     with _LOCK:
         if key in _CACHE:
             _CACHE.move_to_end(key)
-            return _CACHE[key]
-    maps = None
-    path = Path(cache_dir) / f"maps_{key}.npz" if cache_dir else None
+            maps = _CACHE[key]
+    if maps is not None:
+        if path is not None and not path.exists():
+            _write(maps, path)
+        return maps
     if path is not None and path.exists():
         try:
             z = np.load(path)
@@ -119,25 +123,29 @@ def rectification_maps(
     if maps is None:
         maps = _build(rig, key)
         if path is not None:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(".tmp.npz")
-            np.savez(
-                tmp,
-                lx=maps.left_x,
-                ly=maps.left_y,
-                rx=maps.right_x,
-                ry=maps.right_y,
-                l1=maps.left_fixed[0],
-                l2=maps.left_fixed[1],
-                r1=maps.right_fixed[0],
-                r2=maps.right_fixed[1],
-            )
-            tmp.replace(path)
+            _write(maps, path)
     with _LOCK:
         _CACHE[key] = maps
         while len(_CACHE) > _CACHE_SIZE:
             _CACHE.popitem(last=False)
     return maps
+
+
+def _write(maps: RectificationMaps, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(
+        tmp,
+        lx=maps.left_x,
+        ly=maps.left_y,
+        rx=maps.right_x,
+        ry=maps.right_y,
+        l1=maps.left_fixed[0],
+        l2=maps.left_fixed[1],
+        r1=maps.right_fixed[0],
+        r2=maps.right_fixed[1],
+    )
+    tmp.replace(path)
 
 
 def rectify(cal: Calibration | StereoRig, left: np.ndarray, right: np.ndarray, **kw):

@@ -106,3 +106,29 @@ def test_failures_say_why(world):
         plan(low, (math.nan, 1.0, 0.0), GOAL)
     with pytest.raises(ValueError, match="threshold"):
         plan(low, START, GOAL, PlanOptions(threshold=0.0))
+
+
+def test_lattice_heuristic_is_admissible_and_fails_fast(world):
+    _, low, tall = world
+    for ch in (low, tall):
+        a = plan(ch, START, GOAL)
+        b = plan(ch, START, GOAL, PlanOptions(heuristic="lattice"))
+        assert a.found and b.found
+        assert b.cost == pytest.approx(a.cost, rel=1e-9)  # both optimal on the lattice
+        assert b.expanded <= a.expanded
+    # the lattice heuristic never exceeds the true cost-to-go from the start
+    from stereogrid.planner.astar import lattice_heuristic
+
+    step = 4 * SPEC.cell_size
+    nu, nv = 15, 11
+    h = lattice_heuristic(tall, nu, nv, 2, 5, step, START[:2], GOAL[:2], 0.75 * step, 0.5)
+    assert h[2 * nv + 5] <= plan(tall, START, GOAL).cost + 1e-9
+    assert h[2 * nv + 5] > math.hypot(GOAL[0] - START[0], GOAL[1] - START[1]) + 0.3
+    p = _wall_map()
+    p[44:56, 14:26, :] = 0.99
+    p[46:54, 16:24, 1:] = 1e-9
+    boxed = Checker(CollisionMap(p, SPEC), low.t)
+    r = plan(boxed, START, (2.5, 1.0, 0.0), PlanOptions(heuristic="lattice"))
+    assert not r.found and r.expanded == 0 and "no path" in r.reason
+    with pytest.raises(ValueError, match="heuristic"):
+        plan(low, START, GOAL, PlanOptions(heuristic="manhattan"))

@@ -355,12 +355,13 @@ def astar(
     col_start, col_di, col_dj, col_k0, col_n, col_rs, col_m, r,
     band, lv_off, lv_ny, pad, nlev,
     c_base, c_start, c_ci, c_cj, c_m, nh,
-    g, parent, closed, hf, hs, state,
+    g, parent, closed, hf, hs, state, htab,
 ):  # fmt: skip  # pragma: no cover - compiled
     """A* over lattice states (u, v, d): position (sx + (u - u0) step, sy + (v - v0) step),
     heading yaws[d] along dirs[d]. Actions: one lattice step forward along dirs[d], or a turn in
     place to d +- 1. Edge cost: length + turn_cost |turn| + risk_weight * (-log(1 - P_max)); an
-    edge with a pose at or above the threshold is not taken.
+    edge with a pose at or above the threshold is not taken. htab[u * nv + v]: an admissible
+    cost-to-go per lattice position (inf: the goal cannot be reached from there).
 
     Resumable: `state` holds [heap size, expansions, goal state, status, poses checked, started];
     status 0 running, 1 found, 2 exhausted, 3 budget spent. Returns the status."""
@@ -384,8 +385,9 @@ def astar(
             if cost < g[s]:
                 g[s] = cost
                 parent[s] = -1
-                hval = h_weight * math.hypot(gx - sx, gy - sy)
-                size = _heap_push(hf, hs, size, cost + hval, s)
+                hval = h_weight * htab[u0 * nv + v0]
+                if hval < math.inf:
+                    size = _heap_push(hf, hs, size, cost + hval, s)
     budget = exp + max_expansions
     while size > 0:
         if exp >= budget:
@@ -479,9 +481,49 @@ def astar(
             if cost < g[s1]:
                 g[s1] = cost
                 parent[s1] = s
-                hval = h_weight * math.hypot(gx - x1, gy - y1)
-                size = _heap_push(hf, hs, size, cost + hval, s1)
+                hval = h_weight * htab[nu_ * nv + nv_]
+                if hval < math.inf:
+                    size = _heap_push(hf, hs, size, cost + hval, s1)
     state[0] = size
     state[1] = exp
     state[3] = 2
     return 2
+
+
+@njit(cache=True)
+def lattice_heuristic(free, dirs, step, sx, sy, u0, v0, gx, gy, tol, out, hf, hs):
+    """Cost-to-go on the relaxed problem: positions (u, v) that `free` marks as possibly free at
+    some heading, joined by the lattice's forward moves (length only; turns and intermediate poses
+    ignored), from the goal region (positions within tol of the goal, starting at their straight
+    distance). A lower bound of every true plan's remaining cost; at least the straight distance."""
+    nu, nv = free.shape
+    nd = dirs.shape[0]
+    out[:] = math.inf
+    size = 0
+    for u in range(nu):
+        for v in range(nv):
+            if free[u, v]:
+                d = math.hypot(gx - (sx + (u - u0) * step), gy - (sy + (v - v0) * step))
+                if d <= tol:
+                    out[u * nv + v] = d
+                    size = _heap_push(hf, hs, size, d, u * nv + v)
+    while size > 0:
+        f, s, size = _heap_pop(hf, hs, size)
+        if f > out[s]:
+            continue
+        u = s // nv
+        v = s % nv
+        for k in range(nd):
+            a = u + dirs[k, 0]
+            b = v + dirs[k, 1]
+            if a < 0 or b < 0 or a >= nu or b >= nv or not free[a, b]:
+                continue
+            nf = f + step * math.hypot(dirs[k, 0], dirs[k, 1])
+            if nf < out[a * nv + b]:
+                out[a * nv + b] = nf
+                size = _heap_push(hf, hs, size, nf, a * nv + b)
+    for u in range(nu):
+        for v in range(nv):
+            d = math.hypot(gx - (sx + (u - u0) * step), gy - (sy + (v - v0) * step))
+            if out[u * nv + v] < d:
+                out[u * nv + v] = d

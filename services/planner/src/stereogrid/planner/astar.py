@@ -39,6 +39,10 @@ class PlanOptions:
     turn_cost: float = 0.05  # metres per radian turned in place
     step: float = 0.0  # lattice step in metres (0: 4 cells)
     heuristic_weight: float = 1.0  # > 1: weighted A*, faster, within this factor of optimal
+    # "euclid": straight distance; "lattice": shortest lattice distance through positions where
+    # the robot's heading-independent core is free (tighter, fails fast on unreachable goals,
+    # costs one core check per lattice position up front)
+    heuristic: str = "euclid"
     goal_tolerance: float = 0.0  # metres (0: 0.75 lattice steps)
     max_expansions: int = 500_000
     timeout_s: float = 5.0
@@ -55,6 +59,8 @@ class PlanOptions:
             raise ValueError(
                 f"max_expansions must be a positive integer, got {self.max_expansions!r}"
             )
+        if self.heuristic not in ("euclid", "lattice"):
+            raise ValueError(f"heuristic must be 'euclid' or 'lattice', got {self.heuristic!r}")
         if not (math.isfinite(self.timeout_s) and self.timeout_s > 0):
             raise ValueError(f"timeout_s must be positive, got {self.timeout_s!r}")
 
@@ -121,6 +127,12 @@ def plan(checker: Checker, start, goal, options: PlanOptions | None = None) -> P
     hf = np.empty(cap, dtype=np.float64)
     hs = np.empty(cap, dtype=np.int64)
     state = np.zeros(6, dtype=np.int64)
+    if opt.heuristic == "lattice":
+        htab = lattice_heuristic(checker, nu, nv, u0, v0, step, (sx, sy), (gx, gy), tol, thr)
+    else:
+        us = sx + (np.arange(nu) - u0) * step
+        vs = sy + (np.arange(nv) - v0) * step
+        htab = np.hypot(gx - us[:, None], gy - vs[None, :]).reshape(-1)
     chunk = 4000
     status = 0
     deadline = t0 + opt.timeout_s
@@ -134,7 +146,7 @@ def plan(checker: Checker, start, goal, options: PlanOptions | None = None) -> P
             tp.col_start, tp.col_di, tp.col_dj, tp.col_k0, tp.col_n, tp.col_rs, tp.col_m, tp.r,
             b.band, b.lv_off, b.lv_ny, b.pad, b.levels,
             tp.c_base, tp.c_start, tp.c_ci, tp.c_cj, tp.c_m, tp.n_headings,
-            g, parent, closed, hf, hs, state,
+            g, parent, closed, hf, hs, state, htab,
         )  # fmt: skip
         if status != 3:
             break
@@ -178,6 +190,29 @@ def plan(checker: Checker, start, goal, options: PlanOptions | None = None) -> P
         True, poses, path_length(poses), cost, check.max_probability, expanded, checked, "",
         time.perf_counter() - t0, explored,
     )  # fmt: skip
+
+
+def lattice_heuristic(checker: Checker, nu: int, nv: int, u0: int, v0: int, step: float,
+                      start, goal, tol: float, threshold: float) -> np.ndarray:  # fmt: skip
+    """Admissible cost-to-go per lattice position (u * nv + v): shortest lattice distance to the goal
+    through positions where the robot's heading-independent core does not conflict (a position
+    where the core conflicts is blocked at every heading), never below the straight distance."""
+    sx, sy = start
+    cm = checker.cmap
+    lo, hi = cm.spec.min_corner, cm.spec.max_corner
+    us, vs = np.meshgrid(np.arange(nu), np.arange(nv), indexing="ij")
+    xs = sx + (us - u0) * step
+    ys = sy + (vs - v0) * step
+    free = (xs >= lo[0]) & (xs < hi[0]) & (ys >= lo[1]) & (ys < hi[1])
+    core = checker.core()
+    if core is not None:
+        poses = np.column_stack([xs[free], ys[free], np.zeros(int(free.sum()))])
+        free[free] = ~core.check_poses(poses, threshold).conflict
+    out = np.empty(nu * nv, dtype=np.float64)
+    cap = 17 * nu * nv + 16
+    K.lattice_heuristic(free, _DIRS, step, sx, sy, u0, v0, goal[0], goal[1], tol, out,
+                        np.empty(cap), np.empty(cap, dtype=np.int64))  # fmt: skip
+    return out
 
 
 def _dedupe(p: np.ndarray) -> np.ndarray:

@@ -112,6 +112,15 @@ class Checker:
             raise ValueError(f"pose spacing must lie in (0, cell size {cs}], got {spacing!r}")
         self.radius = max(templates.radius_m, cs)
         self.cols_per_heading = max(1.0, (len(templates.col_m)) / templates.n_headings)
+        self._core: Checker | bool | None = None
+
+    def core(self) -> Checker | None:
+        """A checker of the robot's heading-independent core (see RobotTemplates.core): where it
+        conflicts, the robot conflicts at every heading. Cached; None when the core is empty."""
+        if self._core is None:
+            c = self.t.core()
+            self._core = Checker(self.cmap, c, spacing=self.spacing) if c is not None else False
+        return self._core or None
 
     # ------------------------------------------------------------ poses
     def validate_poses(self, poses) -> np.ndarray:

@@ -147,6 +147,8 @@ def run_eval(cfg: EvalConfig | None = None, progress=None) -> dict:
     # ---------------------------------------------------------------- 3D matters: the table
     opt = PlanOptions(threshold=thr)
     s, g = office.TABLE_START, office.TABLE_GOAL
+    # steady state, as in the node (which compiles its kernels before it serves): one untimed plan
+    plan(checkers["low"], s, (s[0], s[1] + 0.3, s[2]), opt)
     low, low_r = _plan_case(checkers["low"], s, g, opt)
     tall, tall_r = _plan_case(checkers["tall"], s, g, opt)
     result["under_table_ok"] = bool(low["found"] and low["under_table"])

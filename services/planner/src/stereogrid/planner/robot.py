@@ -270,6 +270,24 @@ class RobotTemplates:
     name: str = "robot"
     key: str = ""
     radius_m: float = 0.0
+    _core: object = field(default=None, repr=False, compare=False)
+
+    def core(self) -> RobotTemplates | None:
+        """One template holding, per voxel, the least occupancy over all headings: it lies inside
+        the robot at every heading, so its collision probability bounds every heading's from
+        below (None when no voxel is common to all headings). Cached."""
+        if self._core is None:
+            m = self.dense(0)
+            for h in range(1, self.n_headings):
+                np.minimum(m, self.dense(h), out=m)
+            try:
+                self._core = RobotTemplates.from_dense(
+                    m[None], self.cell_size, self.radius_cells, self.kz0, self.levels,
+                    name=f"{self.name}_core", key=f"{self.key}_core", radius_m=self.radius_m,
+                )  # fmt: skip
+            except ValueError:
+                self._core = False
+        return self._core or None
 
     @property
     def k_band(self) -> tuple[int, int]:

@@ -187,3 +187,11 @@ def test_snapshot_decoding_rejects_bad_messages():
     bad.spec.cell_size_m = -1.0
     with pytest.raises(MessageError, match="grid spec"):
         decode_snapshot(bad)
+
+
+def test_bad_node_configs_are_refused():
+    cfg = NodeConfig(robot="robot1")
+    for bad in (dict(threshold=0.0), dict(unknown_prior=2.0), dict(heuristic="bfs"),
+                dict(n_headings=0), dict(ground_z=math.nan)):  # fmt: skip
+        with pytest.raises(ValueError):
+            PlannerNode(cfg, PlannerConfig(**bad))

@@ -49,6 +49,8 @@ class PlannerConfig:
     step_m: float = 0.0  # A* lattice step (0: 4 cells)
     timeout_s: float = 5.0
     max_expansions: int = 500_000
+    heuristic: str = "euclid"  # or "lattice" (see PlanOptions)
+    heuristic_weight: float = 1.0
     n_headings: int = 64
     levels: int = 4
     ground_z: float = 0.0  # world z of the floor the robot stands on
@@ -207,8 +209,21 @@ class PlannerNode(Node):
         self._checkers = _LRU(8)
         self._sub = None
         self._procs = []
+        self._validate_config()
         self._default_robot = self._load_default_robot()
         self.metrics.update(maps=0, checks=0, plans=0)
+
+    def _validate_config(self) -> None:
+        c = self.cfg
+        PlanOptions(threshold=c.threshold, risk_weight=c.risk_weight, turn_cost=c.turn_cost,
+                    step=c.step_m, max_expansions=c.max_expansions, heuristic=c.heuristic,
+                    heuristic_weight=c.heuristic_weight, timeout_s=c.timeout_s).validate()  # fmt: skip
+        if not (0.0 <= c.unknown_prior <= 1.0):
+            raise ValueError(f"unknown_prior must lie in [0, 1], got {c.unknown_prior!r}")
+        if not (1 <= c.n_headings <= 1024 and 0 <= c.levels <= 8):
+            raise ValueError("n_headings must lie in 1..1024 and levels in 0..8")
+        if not math.isfinite(c.ground_z):
+            raise ValueError(f"ground_z must be finite, got {c.ground_z!r}")
 
     def _load_default_robot(self) -> RobotShape:
         if self.cfg.robot_file:
@@ -393,6 +408,7 @@ class PlannerNode(Node):
         ch = self.checker(q.robot, prior)
         opt = PlanOptions(threshold=thr, risk_weight=risk, turn_cost=self.cfg.turn_cost,
                           step=self.cfg.step_m, max_expansions=self.cfg.max_expansions,
+                          heuristic=self.cfg.heuristic, heuristic_weight=self.cfg.heuristic_weight,
                           timeout_s=timeout)  # fmt: skip
         try:
             r = plan(ch, start, goal, opt)

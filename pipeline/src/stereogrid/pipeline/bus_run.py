@@ -93,6 +93,11 @@ def node_configs(
     }
 
 
+def _T(name: str) -> str:
+    """The full message type name, as graph files resolve them."""
+    return f"stereogrid.v1.{name}"
+
+
 def local_graph(
     endpoint: str, out: Path, configs: dict[str, dict], *, recorder: bool = True
 ) -> Graph:
@@ -100,21 +105,24 @@ def local_graph(
         ServiceSpec(
             id="camera",
             command=["stereogrid", "camera"],
-            outputs={"frames": "StereoFrame", "calibration": "StereoCalibration"},
+            outputs={"frames": _T("StereoFrame"), "calibration": _T("StereoCalibration")},
             config=configs["camera"],
         ),
         ServiceSpec(
             id="stereo",
             command=["stereogrid", "stereo"],
-            inputs={"camera/frames": "StereoFrame", "camera/calibration": "StereoCalibration"},
-            outputs={"evidence": "StereoEvidence"},
+            inputs={
+                "camera/frames": _T("StereoFrame"),
+                "camera/calibration": _T("StereoCalibration"),
+            },
+            outputs={"evidence": _T("StereoEvidence")},
             config=configs["stereo"],
         ),
         ServiceSpec(
             id="grid",
             command=["stereogrid", "grid"],
-            inputs={"stereo/evidence": "StereoEvidence"},
-            outputs={"snapshot": "GridSnapshot"},
+            inputs={"stereo/evidence": _T("StereoEvidence")},
+            outputs={"snapshot": _T("GridSnapshot")},
             config=configs["grid"],
         ),
     ]
@@ -124,7 +132,7 @@ def local_graph(
                 id="recorder",
                 command=["stereogrid", "record", str(out / "bus.mcap")],
                 inputs={"*/*": "*"},
-                outputs={"status": "NodeStatus"},
+                outputs={"status": _T("NodeStatus")},
             )
         )
     return Graph(

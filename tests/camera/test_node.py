@@ -226,3 +226,30 @@ def test_uncalibrated_rig_round_trips_as_unknown(data_dir):
     back = calibration_to_rig(msg)
     assert not back.metric and math.isnan(back.fx) and math.isnan(back.baseline_m)
     assert (back.width, back.height) == (434, 383)
+
+
+def test_an_unreadable_frame_is_skipped_and_counted(tmp_path):
+    from stereogrid.camera import write_folder
+    from stereogrid.v1 import status_pb2
+
+    root = write_folder(SimSource(scene="office", width=32, height=24, frames=4), tmp_path / "seq")
+    (root / "left" / "000002.png").write_bytes(b"broken")
+    src = open_source(f"folder:{root}")
+    node, port, t, result = _start(
+        CameraConfig(rate_hz=40, loop=True, wait_for_subscriber_s=10), src
+    )
+    try:
+        with bus.open_session(bus.loopback(port, listen=False)) as session:
+            sub = _frames_sub(session, queue_size=16)
+            got = _receive(sub, 9)
+            indices = [g.message.frame_index for g in got]
+            assert len(indices) == 9 and 2 not in indices and {0, 1, 3} <= set(indices)
+            assert node.counters.rejected >= 1 and "000002.png" in node.counters.last_error
+            time.sleep(0.5)  # the next NodeStatus carries the count
+            status = bus.fetch_latest(
+                session, keys.topic(ROBOT, "camera", "status"), status_pb2.NodeStatus
+            )
+            assert next(iter(status.values())).rejected >= 1
+            sub.close()
+    finally:
+        _stop(node, t, result)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereogrid.camera.lens import CameraModel
-from stereogrid.camera.rig import StereoPair, StereoRig
+from stereogrid.camera.rig import SourceError, StereoPair, StereoRig
 from stereogrid.camera.sources import open_source
 from stereogrid.runtime import bus, codec, recording
 from stereogrid.runtime.node import Node, NodeConfig
@@ -366,7 +366,13 @@ class CameraNode(Node):
                 self._next_due + 1.0 / self.camera.rate_hz, now - 1.0 / self.camera.rate_hz
             )
         t0 = time.perf_counter()
-        pair = self.src[self._next_index]
+        try:
+            pair = self.src[self._next_index]
+        except SourceError as exc:
+            # an unreadable frame is skipped, counted and logged; the camera keeps going
+            self.counters.reject(f"frame {self._next_index}: {exc}")
+            self._next_index += 1
+            return True
         msg = pair_to_frame(pair, self.src.rig, self._seq, self.source_label)
         self._frames.put(msg)
         self.counters.add(processed=1)

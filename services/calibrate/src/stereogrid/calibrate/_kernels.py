@@ -233,11 +233,13 @@ def radial_inverse(u, v, ax, ay, aspect, coeffs, roll, s0x, s0y, iters):
     cr = math.cos(roll)
     sr = math.sin(roll)
     for y in range(H):
+        prev = -1.0
         for x in range(W):
             du = u[y, x] - ax
             dv = (v[y, x] - ay) / aspect
             R = math.sqrt(du * du + dv * dv)
-            rho = R / coeffs[0]
+            # start from the previous pixel's answer (neighbours differ little), else linear
+            rho = prev if prev >= 0.0 else R / coeffs[0]
             for _ in range(iters):
                 val = 0.0
                 der = 0.0
@@ -246,7 +248,10 @@ def radial_inverse(u, v, ax, ay, aspect, coeffs, roll, s0x, s0y, iters):
                     der = der * rho + (i + 1) * coeffs[i]
                 if abs(der) < 1e-12:
                     break
-                rho -= (val - R) / der
+                step = (val - R) / der
+                rho -= step
+                if abs(step) < 1e-12 * (1.0 + rho):
+                    break
             val = 0.0
             der = 0.0
             for i in range(n - 1, -1, -1):
@@ -255,7 +260,9 @@ def radial_inverse(u, v, ax, ay, aspect, coeffs, roll, s0x, s0y, iters):
             if not (abs(val - R) < 1e-6 * (1.0 + R)) or der <= 0.0 or rho < 0.0:
                 sx[y, x] = np.nan
                 sy[y, x] = np.nan
+                prev = -1.0
                 continue
+            prev = rho
             if R > 1e-12:
                 ux = du / R
                 uy = dv / R

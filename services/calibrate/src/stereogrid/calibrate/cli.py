@@ -7,6 +7,7 @@ import argparse
 import glob
 import json
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -332,11 +333,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     flatfish.calibrate_camera(
         img, distance_m=2.0, spacing_m=truth.spacing_m, hfov_deg=90.0
     )  # compile
-    times = []
+    times, cpu = [], []
     for _ in range(args.repeat):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         flatfish.calibrate_camera(img, distance_m=2.0, spacing_m=truth.spacing_m, hfov_deg=90.0)
         times.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
     from stereogrid.calibrate import spots
 
     t0 = time.perf_counter()
@@ -373,12 +375,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     result = {
         "flatfish_s": float(np.median(times)),
         "flatfish_s_min": float(np.min(times)),
+        # CPU seconds of this process (all its threads): what a target costs on a shared machine
+        "flatfish_cpu_s": float(np.median(cpu)),
+        "load_average_1min": os.getloadavg()[0],
+        "cpu_count": os.cpu_count(),
         "spot_operator_s": op_s,
-        "remap_ms": fixed_ms,
-        "remap_ms_median": float(np.median(fixed_t)),
-        "remap_float_maps_ms": float_ms,
-        "remap_float_maps_ms_median": float(np.median(float_t)),
-        "remap_speedup_vs_float_maps": float_ms / fixed_ms if fixed_ms > 0 else math.nan,
+        # remap_ms: the default path (float maps); p10 of single-pair timings, medians beside
+        "remap_ms": float_ms,
+        "remap_ms_median": float(np.median(float_t)),
+        "remap_fixed_point_ms": fixed_ms,
+        "remap_fixed_point_ms_median": float(np.median(fixed_t)),
+        "remap_fixed_point_speedup": float_ms / fixed_ms if fixed_ms > 0 else math.nan,
         "maps_build_ms": build_ms,
         "maps_cached_ms": cached_ms,
         "cv2_threads": cv2.getNumThreads(),

@@ -2,7 +2,8 @@
 
 For each rectified pixel the tables hold the raw-image coordinates it comes from (float32 maps for
 cv2.remap, and OpenCV's fixed-point CV_16SC2 + interpolation-table variant made by cv2.convertMaps,
-which remaps about twice as fast). Maps are cached in memory by the calibration's content and,
+a quarter of the memory; which one remaps faster depends on the CPU: on the AVX-512 machine of
+`stereogrid bench calibrate` the float maps were ~10 % faster, so they are the default). Maps are cached in memory by the calibration's content and,
 when given a folder, on disk as .npz.
 """
 
@@ -47,7 +48,7 @@ class RectificationMaps:
         left: np.ndarray,
         right: np.ndarray,
         *,
-        fixed: bool = True,
+        fixed: bool = False,
         interpolation=cv2.INTER_LINEAR,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Both raw images in the rectified geometry (0 outside the raw images)."""
@@ -173,9 +174,16 @@ def kept_hfov_deg(cal: Calibration | StereoRig, maps: RectificationMaps | None =
     maps = maps or rectification_maps(rig)
     row = rig.height // 2
     ok = maps.valid("left")[row] & maps.valid("right")[row]
-    if not ok.any():
+    centre = round(rig.cx)
+    if not 0 <= centre < len(ok) or not ok[centre]:
         return 0.0
-    cols = np.flatnonzero(ok)
-    a = math.atan2(cols[0] - 0.5 - rig.cx, rig.fx)
-    b = math.atan2(cols[-1] + 0.5 - rig.cx, rig.fx)
+    # the unbroken run of valid columns through the centre
+    lo = centre
+    while lo > 0 and ok[lo - 1]:
+        lo -= 1
+    hi = centre
+    while hi < len(ok) - 1 and ok[hi + 1]:
+        hi += 1
+    a = math.atan2(lo - 0.5 - rig.cx, rig.fx)
+    b = math.atan2(hi + 0.5 - rig.cx, rig.fx)
     return math.degrees(b - a)

@@ -113,6 +113,8 @@ class Checker:
         self.radius = max(templates.radius_m, cs)
         self.cols_per_heading = max(1.0, (len(templates.col_m)) / templates.n_headings)
         self._core: Checker | bool | None = None
+        self._lo = cmap.spec.min_corner[:2]
+        self._hi = cmap.spec.max_corner[:2]
 
     def core(self) -> Checker | None:
         """A checker of the robot's heading-independent core (see RobotTemplates.core): where it
@@ -123,6 +125,15 @@ class Checker:
         return self._core or None
 
     # ------------------------------------------------------------ poses
+    def _inside_fast(self, p: np.ndarray) -> bool:
+        """All of the finite poses p inside the grid (four comparisons on the extremes)."""
+        if len(p) == 0:
+            return True
+        lo, hi = self._lo, self._hi
+        mn = p[:, :2].min(axis=0)
+        mx = p[:, :2].max(axis=0)
+        return bool(mn[0] >= lo[0] and mn[1] >= lo[1] and mx[0] < hi[0] and mx[1] < hi[1])
+
     def validate_poses(self, poses) -> np.ndarray:
         p = np.asarray(poses, dtype=np.float64)
         if p.ndim == 1 and p.shape == (3,):
@@ -195,8 +206,8 @@ class Checker:
                    stop_at_first: bool = False) -> PathCheckResult:  # fmt: skip
         """The swept volume of the robot along the path: every sampled pose's collision probability,
         its maximum and the first pose at or above the threshold."""
-        poses, seg = self.sample(path)
-        p = self.validate_poses(poses)
+        poses, seg = self.sample(path)  # finite: the path was validated
+        p = poses if self._inside_fast(poses) else self.validate_poses(poses)
         s, prob, kind, level, first, thr = self._run(p, threshold, method, exact, stop_at_first)
         return PathCheckResult(p, prob, s, kind, level, thr, first, seg)
 

@@ -294,17 +294,23 @@ def run_bench(cfg: BenchConfig | None = None) -> dict:
     fcl_best = math.inf
     fcl_hits = []
     zc = cmap.ground_z + 0.05 + 0.6
+    # rotations and translations prepared outside the timed loop: FCL is timed on setTransform
+    # and collide only
+    frames = []
+    for ps in poses:
+        c, s = np.cos(ps[:, 2]), np.sin(ps[:, 2])
+        R = np.zeros((len(ps), 3, 3))
+        R[:, 0, 0], R[:, 0, 1], R[:, 1, 0], R[:, 1, 1], R[:, 2, 2] = c, -s, s, c, 1.0
+        T = np.column_stack([ps[:, 0], ps[:, 1], np.full(len(ps), zc)])
+        frames.append((R, T))
     for _ in range(cfg.repeats):
         fcl_hits = []
         t0 = time.perf_counter()
-        for ps in poses:
-            hits = np.zeros(len(ps), dtype=bool)
-            for q in range(len(ps)):
-                c, s = math.cos(ps[q, 2]), math.sin(ps[q, 2])
-                R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-                box.setTransform(fcl.Transform(R, np.array([ps[q, 0], ps[q, 1], zc])))
-                res = fcl.CollisionResult()
-                hits[q] = fcl.collide(box, tree_obj, req, res) > 0
+        for R, T in frames:
+            hits = np.zeros(len(T), dtype=bool)
+            for q in range(len(T)):
+                box.setTransform(fcl.Transform(R[q], T[q]))
+                hits[q] = fcl.collide(box, tree_obj, req, fcl.CollisionResult()) > 0
             fcl_hits.append(hits)
         fcl_best = min(fcl_best, time.perf_counter() - t0)
     ours_conf = np.concatenate([r.conflict for r in ours])

@@ -35,15 +35,13 @@ class Path:
     segments: list = field(default_factory=list)
 
     def validate(self) -> None:
-        s = np.asarray(self.start, dtype=np.float64).reshape(-1)
-        if s.shape != (3,) or not np.isfinite(s).all():
+        if not _three_finite(self.start):
             raise ValueError(
                 f"path start must be three finite numbers x, y, yaw, got {self.start!r}"
             )
         for n, seg in enumerate(self.segments):
             if isinstance(seg, Line):
-                e = np.asarray(seg.end, dtype=np.float64).reshape(-1)
-                if e.shape != (3,) or not np.isfinite(e).all():
+                if not _three_finite(seg.end):
                     raise ValueError(f"segment {n}: line end must be three finite numbers")
             elif isinstance(seg, Arc):
                 if not (math.isfinite(seg.length_m) and math.isfinite(seg.turn_rad)):
@@ -69,6 +67,14 @@ class Path:
             else:
                 total += abs(seg.length_m)
         return total
+
+
+def _three_finite(v) -> bool:
+    try:
+        x = [float(c) for c in v]
+    except (TypeError, ValueError):
+        return False
+    return len(x) == 3 and all(math.isfinite(c) for c in x)
 
 
 def wrap(a):
@@ -101,7 +107,7 @@ def sample_path(path: Path, spacing: float, radius: float) -> tuple[np.ndarray, 
     for n, seg in enumerate(path.segments):
         if isinstance(seg, Line):
             ex, ey, eth = (float(v) for v in seg.end)
-            dth = float(wrap(eth - th))
+            dth = (eth - th + math.pi) % (2 * math.pi) - math.pi
             dist = math.hypot(ex - x, ey - y)
             k = _count(dist, dth, radius, spacing)
             _room(total, k)

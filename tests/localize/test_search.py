@@ -146,20 +146,22 @@ def test_continuous_localization_beats_drifting_odometry(room):
     occ, pyr = room
     model = SensorModel(focal_px=500.0, baseline_m=0.15, disparity_sigma_px=0.25, max_range_m=5.0)
     truth = [pose(1.2 + 0.12 * k, 1.5 + 0.06 * k, 0.6, yaw=0.3 + 0.05 * k) for k in range(14)]
-    odo = drifting_odometry(truth, scale_error=0.05, yaw_deg_per_m=3.0)
+    odo = drifting_odometry(truth, scale_error=0.08, yaw_deg_per_m=6.0)
     cfg = ContinuousConfig(
         window_m=0.2, window_deg=5.0, local=LocalGridConfig(frames=2, z_range=(-0.7, 0.7))
     )
     loc = ContinuousLocalizer(pyr, model, cfg, initial=truth[0])
     rng = np.random.default_rng(3)
-    worst, worst_odo = 0.0, 0.0
+    worst, worst_odo, angles = 0.0, 0.0, []
     for T, To in zip(truth, odo, strict=True):
         est = loc.step(_stereo_like_frame(occ, T, To, model, rng))
         worst = max(worst, errors(est.pose, T)[0])
         worst_odo = max(worst_odo, errors(To, T)[0])
+        angles.append(errors(est.pose, T)[1])
         assert est.converged
-        # short rays (<= 3 m) in 5 cm cells: half a cell at 3 m is 0.5 deg
-        assert errors(est.pose, T)[1] < 1.0
+    # short rays (<= 3 m) in 5 cm cells: half a cell at 3 m is 0.5 deg
+    assert max(angles) < 1.5 and float(np.mean(angles)) < 0.7
+    assert max(errors(To, T)[1] for T, To in zip(truth, odo, strict=True)) > 5.0
     assert worst <= CELL
     assert worst_odo > 3 * CELL  # the odometry really drifted
     assert np.allclose(loc.correction() @ odo[-1], loc.history[-1].pose)

@@ -5,7 +5,7 @@ triangulation on the camera service's images, thrown into grids by the grid serv
 (no ground-truth depth, no scene ground truth). Poses: maps are built with the true poses (a taught
 pass); local grids with odometry.
 
-office  map: the 20 report poses of sim:office seed 0 (true poses). Route: the same 20 vertices of
+office  map: the 20 report poses of sim:office seed 0 (true poses), thin rays. Route: the same 20 vertices of
         sim:office seed 1 (other textures, noise and hand-placement errors) driven as a serpentine;
         odometry = the true increments with 2 % of distance too long and 0.5 deg/m of yaw drift.
         Continuous localization with 3-frame local grids.
@@ -30,7 +30,7 @@ from stereogrid.localize.cloud import cloud_from_grid
 from stereogrid.localize.continuous import ContinuousConfig, ContinuousLocalizer
 from stereogrid.localize.local import FrameEvidence, LocalGridConfig, local_grid
 from stereogrid.localize.poses import errors, invert, perturb, rot_z
-from stereogrid.localize.pyramid import MapPyramid
+from stereogrid.localize.pyramid import FieldConfig, MapPyramid
 from stereogrid.localize.search import SearchConfig, refine_6dof, search_3dof
 
 OFFICE_SPEC = GridSpec((0.0, 0.0, 0.0), 6.0 / 256, (256, 256, 64))
@@ -81,13 +81,20 @@ def stereo_frames(spec: str, *, seed: int = 0, indices=None, depth_max_m: float 
     return StereoFrameSet(frames, truth, model, spec)
 
 
-def build_map(frames, spec: GridSpec, model: SensorModel) -> EvidenceGrid:
+# The office map: thin rays and a field that saturates only at 6 nats, so that a surface seen by many
+# frames keeps a peak where most rays agree instead of a flat plateau the width of the range smear
+# (measured: max continuous error 4.0 -> 2.8 cm). KITTI keeps the grid's fat rays and occ_hi 2.
+OFFICE_MAP_RAYS = "thin"
+OFFICE_FIELDS = FieldConfig(occ_hi=6.0)
+
+
+def build_map(frames, spec: GridSpec, model: SensorModel, rays: str = "fat") -> EvidenceGrid:
     grid = EvidenceGrid(spec)
     for f in frames:
         if len(f):
             grid.insert_stereo(
                 f.left_origin, f.right_origin, f.endpoints, np.clip(f.weights, 0, 1),
-                f.disparities, model,
+                f.disparities, model, rays=rays,
             )  # fmt: skip
     return grid
 
@@ -120,26 +127,30 @@ def single_cloud(frame: FrameEvidence, T: np.ndarray, model, cell, lcfg: LocalGr
     return grid, cloud
 
 
-def gicp(target_pts, source_pts, init, cell, *, max_corr=0.5, target=None):
-    """small_gicp GICP of source onto target from init; returns (T, ms) (target preprocessing
-    excluded when `target` (points, tree) is given)."""
+def gicp(target_pts, source_pts, init, cell, *, max_corr=(1.0, 0.1), target=None):
+    """small_gicp GICP of source onto target from init, coarse to fine over the correspondence
+    distances max_corr; returns (T, ms) (target preprocessing excluded when `target` (points,
+    tree) is given)."""
     import small_gicp
 
     if target is None:
         target = small_gicp.preprocess_points(target_pts, downsampling_resolution=cell)
     t = time.perf_counter()
     src, _ = small_gicp.preprocess_points(source_pts, downsampling_resolution=cell)
-    r = small_gicp.align(
-        target[0], src, target[1], init_T_target_source=init, registration_type="GICP",
-        max_correspondence_distance=max_corr, max_iterations=50,
-    )  # fmt: skip
-    return np.asarray(r.T_target_source), (time.perf_counter() - t) * 1e3
+    T = np.asarray(init, dtype=np.float64)
+    for d in max_corr:
+        r = small_gicp.align(
+            target[0], src, target[1], init_T_target_source=T, registration_type="GICP",
+            max_correspondence_distance=d, max_iterations=50,
+        )  # fmt: skip
+        T = np.asarray(r.T_target_source)
+    return T, (time.perf_counter() - t) * 1e3
 
 
 def office_eval(*, trials: int = 40, seed: int = 0, log=None) -> dict:
     taught = stereo_frames("sim:office", seed=0, log=log)
-    grid = build_map(taught.frames, OFFICE_SPEC, taught.model)
-    pyr = MapPyramid.from_grid(grid, map_id="office_taught")
+    grid = build_map(taught.frames, OFFICE_SPEC, taught.model, OFFICE_MAP_RAYS)
+    pyr = MapPyramid.from_grid(grid, map_id="office_taught", config=OFFICE_FIELDS)
     route = stereo_frames("sim:office", seed=1, indices=SERPENTINE, log=log)
     truth = route.truth
     odo = drifting_odometry(truth)
@@ -249,9 +260,9 @@ def bench(*, repeats: int = 10, seed: int = 0, log=None) -> dict:
     """c2f 3-DoF search (+-0.5 m, +-20 deg) and 6-DoF refinement on the 256 x 256 x 64 office map,
     beside small_gicp GICP on the same occupied cells from the same guesses."""
     taught = stereo_frames("sim:office", seed=0, log=log)
-    grid = build_map(taught.frames, OFFICE_SPEC, taught.model)
+    grid = build_map(taught.frames, OFFICE_SPEC, taught.model, OFFICE_MAP_RAYS)
     t = time.perf_counter()
-    pyr = MapPyramid.from_grid(grid)
+    pyr = MapPyramid.from_grid(grid, config=OFFICE_FIELDS)
     pyr_ms = (time.perf_counter() - t) * 1e3
     route = stereo_frames("sim:office", seed=1, indices=[2, 7, 12, 17], log=log)
     cell = OFFICE_SPEC.cell_size

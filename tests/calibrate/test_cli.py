@@ -126,3 +126,34 @@ def test_eval_bench_and_node_commands_are_registered():
     assert p.parse_args(["eval", "calibrate", "--json"]).func.__name__ == "_cmd_eval"
     assert p.parse_args(["bench", "calibrate", "--json"]).func.__name__ == "_cmd_bench"
     assert p.parse_args(["calibrate", "node"]).func.__name__ == "_cmd_node"
+
+
+def test_flatfish_trace_goes_to_rerun(tmp_path, target90, capsys):
+    from stereogrid.runtime import recording
+
+    img, truth = target90
+    cv2.imwrite(str(tmp_path / "t.png"), img)
+    rrd = tmp_path / "trace.rrd"
+    rc = main(
+        [
+            "calibrate",
+            "flatfish",
+            str(tmp_path / "t.png"),
+            "--distance",
+            "2.0",
+            "--spacing",
+            str(truth.spacing_m),
+            "--aim",
+            "0.3",
+            "-0.2",
+            "--rerun",
+            str(rrd),
+            "--json",
+        ]
+    )
+    assert rc == 0
+    capsys.readouterr()
+    assert rrd.exists() and rrd.stat().st_size > 10_000
+    _, entities = recording.rrd_contents(rrd)
+    assert any("calibration/b_spotness_grid" in e for e in entities)
+    assert any("scatter_optimum" in e for e in entities)

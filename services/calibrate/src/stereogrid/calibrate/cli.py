@@ -106,6 +106,7 @@ def _cmd_flatfish(args: argparse.Namespace) -> int:
             trace.log_rerun(rec, figs, ff, which)
         if rec is not None:
             rec.flush()
+            rec.disconnect()
     return _finish(cal, args, {"trace_pngs": len(written)})
 
 

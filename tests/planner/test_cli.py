@@ -38,3 +38,15 @@ def test_bench_planner_json():
     assert r["our_ms_per_path"] > 0 and r["fcl_ms_per_path"] > 0
     assert r["speedup"] == pytest.approx(r["fcl_ms_per_path"] / r["our_ms_per_path"], rel=1e-6)
     assert r["path_agreement"] >= 0.9
+
+
+def test_colours_run_green_to_red():
+    import numpy as np
+
+    from stereogrid.planner.viz import colours
+
+    c = colours(np.array([0.0, 0.25, 0.5, 0.9, np.nan]), 0.5)
+    assert c.dtype == np.uint8 and c.shape == (5, 3)
+    assert tuple(c[0][:2]) == (0, 255) and tuple(c[2][:2]) == (255, 0)
+    assert np.all(np.diff(c[:3, 0].astype(int)) >= 0) and np.all(np.diff(c[:3, 1].astype(int)) <= 0)
+    assert tuple(c[3]) == tuple(c[2]) == tuple(c[4])  # at or over the threshold, and unknown: red

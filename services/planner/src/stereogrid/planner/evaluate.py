@@ -151,8 +151,13 @@ def run_eval(cfg: EvalConfig | None = None, progress=None) -> dict:
     plan(checkers["low"], s, (s[0], s[1] + 0.3, s[2]), opt)
     low, low_r = _plan_case(checkers["low"], s, g, opt)
     tall, tall_r = _plan_case(checkers["tall"], s, g, opt)
-    result["under_table_ok"] = bool(low["found"] and low["under_table"])
-    result["tall_robot_ok"] = bool(tall["found"] and not tall["under_table"])
+    # a plan counts only if its own 3D check (done by plan()) keeps it below the threshold
+    result["under_table_ok"] = bool(
+        low["found"] and low["under_table"] and low["max_probability"] < thr
+    )
+    result["tall_robot_ok"] = bool(
+        tall["found"] and not tall["under_table"] and tall["max_probability"] < thr
+    )
     # a 2D footprint check: the map projected over every height above the floor (a 2D occupancy
     # grid), the robots' plan-view footprints
     proj = cmap.projected(0.05, truth.spec.max_corner[2])

@@ -7,11 +7,9 @@ watches the office from one pose (13) with the chair at its start, then the chai
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
+from stereogrid import camera  # the camera service (a workspace member)
 from stereogrid.grid import EvidenceGrid, Forgetting, GridSpec, SensorModel
-
-camera = pytest.importorskip("stereogrid.camera")
 
 SPEC = GridSpec((0.0, 0.0, 0.0), 0.05, (120, 120, 40))
 POSE = 13  # a pose that sees the chair at both its start and its end

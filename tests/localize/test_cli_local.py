@@ -34,7 +34,7 @@ def test_eval_refuses_an_unknown_source():
 def test_drifting_odometry_drifts_as_asked():
     truth = [pose(0.5 * k, 0.0, 1.0) for k in range(21)]  # 10 m straight
     odo = drifting_odometry(truth, scale_error=0.02, yaw_deg_per_m=0.5)
-    dt, dang, dyaw = errors(odo[-1], truth[-1])
+    dt, _dang, dyaw = errors(odo[-1], truth[-1])
     assert dyaw == pytest.approx(5.0, abs=1e-6)  # 0.5 deg/m over 10 m
     assert dt > 0.2  # the scale error alone is 20 cm
     assert errors(odo[0], truth[0])[0] == 0.0
@@ -58,7 +58,7 @@ def test_local_grid_builder_keeps_the_last_frames_in_the_rig_frame():
         right = left - T[:3, 1] * 0.15
         b.add(FrameEvidence(p, left, right, np.full(300, 0.9), np.full(300, model.fb / 3.0), T))
     assert len(b.frames) == 2
-    grid, cloud = b.build()
+    _grid, cloud = b.build()
     assert cloud.n_occupied > 50 and cloud.n_free > 50
     occ = cloud.occupied_points
     # in the rig frame of the newest frame the walls sit at x = 3.0 (newest) and 3.2 (previous)

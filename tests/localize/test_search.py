@@ -24,8 +24,10 @@ from stereogrid.localize import (
     register,
     score_pose,
     score_surfaces,
+    search_3dof,
 )
 from stereogrid.localize.evaluate import drifting_odometry
+from stereogrid.localize.search import SearchConfig
 
 from .world import SPEC, local_cloud_from_truth, room_evidence, room_occupancy
 
@@ -54,6 +56,24 @@ def test_register_recovers_pose_from_large_initial_errors(room):
         assert ds <= 1.5 * CELL and dsang <= reg.search.yaw_step_deg + 1e-6
         assert dt <= ds + 1e-9
         assert reg.search.leaves < reg.search.rotations * (2 * reg.search.window_cells + 1) ** 2
+
+
+def test_coarse_to_fine_search_agrees_with_the_single_search(room):
+    occ, pyr = room
+    rng = np.random.default_rng(4)
+    for k in range(4):
+        T = pose(*rng.uniform(1.6, 3.2, 2), 0.6, yaw=rng.uniform(-math.pi, math.pi))
+        cloud = local_cloud_from_truth(occ, T, noise=0.01, seed=10 + k)
+        guess = perturb(T, *rng.uniform(-0.5, 0.5, 2), math.radians(rng.uniform(-20, 20)))
+        c2f = search_3dof(pyr, cloud, guess, config=SearchConfig(coarse_level=1))
+        one = search_3dof(pyr, cloud, guess, config=SearchConfig(coarse_level=0))
+        assert c2f.leaf_level == 0 and c2f.rotations > one.rotations // 4
+        ds, dang, _ = errors(c2f.pose, T)
+        assert ds <= 1.5 * CELL and dang <= c2f.yaw_step_deg + 1e-6
+        # the two lattices' optima differ by a cell at most; both refine to the truth
+        assert errors(c2f.pose, one.pose)[0] <= 2 * CELL
+        r = refine_6dof(pyr, cloud, c2f.pose, prior=guess)
+        assert errors(r.pose, T)[0] < 0.5 * CELL and errors(r.pose, T)[1] < 0.25
 
 
 def test_refinement_is_sub_cell_and_covariance_is_sane(room):

@@ -17,7 +17,7 @@ T = Trans(t_prior + (dx, dy, 0)) Rz(yaw) R_prior.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -35,6 +35,12 @@ class SearchConfig:
     yaw_step_deg: float | None = None  # None: one cell at the 90th-percentile sample radius
     keep: int = 1  # best leaves kept (global mode keeps more)
     seed: int = 0
+    # coarse to fine: a first branch and bound with leaves at coarse_level and a yaw step
+    # coarse_yaw times longer keeps coarse_keep candidates; each is searched again at full
+    # resolution within one coarse leaf and yaw step (0 = one full-resolution search)
+    coarse_level: int = 2
+    coarse_yaw: int = 4
+    coarse_keep: int = 4
 
     def validate(self) -> None:
         if not (math.isfinite(self.lam) and 0 <= self.lam <= 10):
@@ -45,6 +51,8 @@ class SearchConfig:
             raise ValueError(f"yaw_step_deg must lie in (0, 30], got {self.yaw_step_deg!r}")
         if self.keep < 1:
             raise ValueError("keep must be at least 1")
+        if self.coarse_level < 0 or self.coarse_yaw < 1 or self.coarse_keep < 1:
+            raise ValueError("coarse_level must be >= 0, coarse_yaw and coarse_keep >= 1")
 
 
 @dataclass(frozen=True)
@@ -52,8 +60,8 @@ class RefineConfig:
     lam: float = 0.5
     levels: tuple[int, ...] = (1, 0)  # mean-pyramid levels, coarse to fine
     iterations: int = 12  # per level
-    max_occupied: int = 6000
-    max_free: int = 3000
+    max_occupied: int = 3000
+    max_free: int = 1500
     # small extents of the off-floor degrees of freedom: a prior around the start pose
     sigma_z_m: float = 0.05
     sigma_tilt_deg: float = 1.0
@@ -182,7 +190,7 @@ def _yaw_step(cloud: LocalCloud, cell: float) -> float:
     return 2.0 * math.asin(min(1.0, cell / (2.0 * max(r90, cell))))
 
 
-def search_3dof(
+def _search(
     pyramid: MapPyramid,
     cloud: LocalCloud,
     prior,
@@ -192,14 +200,11 @@ def search_3dof(
     leaf_level: int = 0,
     config: SearchConfig | None = None,
     full_turn: bool = False,
+    yaw_step: float | None = None,
 ) -> SearchResult:
-    """Best (x, y, yaw) within +-window_m and +-window_deg of the prior (or every heading with
-    full_turn) by branch and bound over the pyramid, likeliest first. Leaves sit at leaf_level:
-    offsets of 2^leaf_level cells scored with that level's mean fields (0 = full resolution)."""
-    _check(pyramid, cloud)
-    cfg = config or SearchConfig()
-    cfg.validate()
-    P = check_pose(prior, "prior")
+    """One branch and bound (see search_3dof)."""
+    cfg = config
+    P = prior
     L = _level(pyramid, leaf_level)
     if not (math.isfinite(window_m) and 0 <= window_m <= 1e4):
         raise ValueError(f"window_m must be a finite number of metres >= 0, got {window_m!r}")
@@ -209,7 +214,11 @@ def search_3dof(
         raise ValueError("the local cloud has no occupied samples to register")
     sub = cloud.subsample(cfg.max_occupied, cfg.max_free, cfg.seed)
     cell = pyramid.cell_size
-    step = math.radians(cfg.yaw_step_deg) if cfg.yaw_step_deg else _yaw_step(sub, pyramid.cell(L))
+    if yaw_step is None:
+        yaw_step = (
+            math.radians(cfg.yaw_step_deg) if cfg.yaw_step_deg else _yaw_step(sub, pyramid.cell(0))
+        )
+    step = yaw_step
     if full_turn:
         n = max(1, math.ceil(2 * math.pi / step))
         yaws = np.arange(n) * (2 * math.pi / n)
@@ -256,6 +265,70 @@ def search_3dof(
         leaf_level=L,
         yaws=yaws,
     )
+
+
+def search_3dof(
+    pyramid: MapPyramid,
+    cloud: LocalCloud,
+    prior,
+    *,
+    window_m: float = 0.5,
+    window_deg: float = 20.0,
+    leaf_level: int = 0,
+    config: SearchConfig | None = None,
+    full_turn: bool = False,
+) -> SearchResult:
+    """Best (x, y, yaw) within +-window_m and +-window_deg of the prior (or every heading with
+    full_turn) by branch and bound over the pyramid, likeliest first. Leaves sit at leaf_level:
+    offsets of 2^leaf_level cells scored with that level's mean fields (0 = full resolution).
+
+    With config.coarse_level above leaf_level (and a window wider than a few coarse cells) the
+    search runs coarse to fine: leaves at coarse_level with a yaw step coarse_yaw times longer
+    first, keeping coarse_keep candidates, then each candidate's neighbourhood (one coarse leaf,
+    one coarse yaw step) at leaf_level. The result's counters sum both stages."""
+    _check(pyramid, cloud)
+    cfg = config or SearchConfig()
+    cfg.validate()
+    P = check_pose(prior, "prior")
+    L = _level(pyramid, leaf_level)
+    if not (math.isfinite(window_m) and 0 <= window_m <= 1e4):
+        raise ValueError(f"window_m must be a finite number of metres >= 0, got {window_m!r}")
+    if not full_turn and not (math.isfinite(window_deg) and 0 <= window_deg <= 180):
+        raise ValueError(f"window_deg must lie in [0, 180], got {window_deg!r}")
+    if len(cloud) == 0 or cloud.n_occupied == 0:
+        raise ValueError("the local cloud has no occupied samples to register")
+    C = min(cfg.coarse_level, pyramid.levels - 1)
+    W = math.ceil(window_m / pyramid.cell_size - 1e-9)
+    sub = cloud.subsample(cfg.max_occupied, cfg.max_free, cfg.seed)
+    fine_step = (
+        math.radians(cfg.yaw_step_deg) if cfg.yaw_step_deg else _yaw_step(sub, pyramid.cell(L))
+    )
+    if C <= L or W < 4 * (1 << C):
+        return _search(pyramid, cloud, P, window_m=window_m, window_deg=window_deg, leaf_level=L,
+                       config=cfg, full_turn=full_turn, yaw_step=fine_step)  # fmt: skip
+    coarse_cfg = replace(cfg, keep=max(cfg.keep, cfg.coarse_keep))
+    coarse_step = fine_step * cfg.coarse_yaw
+    first = _search(pyramid, cloud, P, window_m=window_m, window_deg=window_deg, leaf_level=C,
+                    config=coarse_cfg, full_turn=full_turn, yaw_step=coarse_step)  # fmt: skip
+    fine_cfg = replace(cfg, keep=cfg.keep)
+    results = []
+    nodes = leaves = expanded = rotations = 0
+    for _, cand in first.candidates:
+        r = _search(
+            pyramid, cloud, cand, window_m=pyramid.cell(C) * 0.75,
+            window_deg=math.degrees(coarse_step) * 0.75, leaf_level=L, config=fine_cfg,
+            yaw_step=fine_step,
+        )  # fmt: skip
+        nodes, leaves = nodes + r.nodes, leaves + r.leaves
+        expanded, rotations = expanded + r.rotations_expanded, rotations + r.rotations
+        results.append(r)
+    cands = sorted((c for r in results for c in r.candidates), key=lambda c: -c[0])[: cfg.keep]
+    return SearchResult(
+        pose=cands[0][1], score=cands[0][0], candidates=cands, yaw_step_deg=math.degrees(fine_step),
+        window_cells=W, nodes=first.nodes + nodes, leaves=first.leaves + leaves,
+        rotations_expanded=first.rotations_expanded + expanded,
+        rotations=first.rotations + rotations, leaf_level=L, yaws=first.yaws,
+    )  # fmt: skip
 
 
 def score_surfaces(

@@ -167,3 +167,20 @@ def test_bad_set_up_values_are_refused(target90):
             aim_left=(0, 0),
             aim_right=(0, 0),
         )
+
+
+def test_aspect_ratio_off_centre_axis_roll_and_vignetting_are_recovered():
+    import dataclasses
+
+    cam = fisheye(640, 480, 90.0)
+    cam = dataclasses.replace(cam, fy=cam.fx * 1.03, cx=cam.cx + 7.3, cy=cam.cy - 4.1)
+    img, truth = render_spot_target(
+        cam, DISTANCE, roll_rad=0.08, aim=(0.1, 0.4), vignetting=0.3, supersample=2, seed=2
+    )
+    ff = flatfish.calibrate_camera(
+        img, distance_m=DISTANCE, spacing_m=truth.spacing_m, hfov_deg=90.0, aim=(0.1, 0.4)
+    )
+    assert abs(ff.fit.aspect - 1.03) < 1e-3
+    assert abs(ff.fit.roll_rad - 0.08) < 1e-3
+    r = evaluate.score_camera(ff, img, truth, 90.0, 90.0, 0.0)
+    assert r.oa_err_px < 0.05 and r.rect_rms_px < 0.2 and r.fov_err_deg < 0.2

@@ -247,6 +247,27 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             "rect_rms_px": r.rect_rms_px,
         }
     out["sim_noise_sensitivity_90deg"] = noise
+    # a harder set-up: non-square pixels, an off-centre axis, more roll, vignetting (not gated)
+    import dataclasses
+
+    from stereogrid.camera.lens import fisheye as _fisheye
+    from stereogrid.camera.targets import render_spot_target as _render
+
+    cam = _fisheye(640, 480, 90.0)
+    cam = dataclasses.replace(cam, fy=cam.fx * 1.03, cx=cam.cx + 7.3, cy=cam.cy - 4.1)
+    img, truth = _render(cam, 2.0, roll_rad=0.08, aim=(0.1, 0.4), vignetting=0.3, seed=2)
+    from stereogrid.calibrate import flatfish as _ff
+
+    t0 = time.perf_counter()
+    ff = _ff.calibrate_camera(
+        img, distance_m=2.0, spacing_m=truth.spacing_m, hfov_deg=90.0, aim=(0.1, 0.4)
+    )
+    hard = evaluate.score_camera(ff, img, truth, 90.0, 90.0, time.perf_counter() - t0)
+    out["sim_hard_90deg"] = {
+        **hard.__dict__,
+        "aspect_err": abs(ff.fit.aspect - 1.03),
+        "roll_err_rad": abs(ff.fit.roll_rad - 0.08),
+    }
     dy, db, _ = evaluate.sim_stereo()
     out["sim_stereo_dy_rms_px"] = dy
     out["sim_stereo_baseline_err_m"] = db

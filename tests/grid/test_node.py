@@ -120,6 +120,11 @@ def test_sigkill_restart_restores_the_last_checkpoint_exactly(loop, tmp_path):
         evidence_pb2.StereoEvidence,
         block_when_congested=True,
     )
+    published = []
+    snap_sub = bus.Subscriber(
+        session, keys.topic("robot1", "grid", "snapshot"), grid_pb2.GridSnapshot,
+        callback=lambda item: published.append((time.monotonic(), item.message.updates)),
+    )  # fmt: skip
     a = start_node(loop.port, tmp_path, ckpt, name="a")
     try:
         first = wait_ready(session, a)
@@ -139,12 +144,17 @@ def test_sigkill_restart_restores_the_last_checkpoint_exactly(loop, tmp_path):
             sent += 1
             time.sleep(0.02)
         live = msg_to_snapshot(snapshot(session))[1]
+        # Snapshots were published while evidence flowed, no more often than every 0.2 s.
+        assert len(published) >= 3 and published[-1][1] > 0, published
+        gaps = np.diff([t for t, _ in published])
+        assert gaps.min() > 0.15, gaps
         assert (live > 0).sum() > 100 and (live < 0).sum() > 1000
         a.send_signal(signal.SIGKILL)
         a.wait(10)
         killed_at = time.time()
     finally:
         stop(a, signal.SIGKILL)
+    snap_sub.close()
     assert a.returncode == -signal.SIGKILL
     last = EvidenceGrid.load(ckpt)
     assert 0 < last.updates <= sent

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from stereogrid.grid import EvidenceGrid, GridSpec, export
 
@@ -133,3 +134,21 @@ def test_rerun_views_of_the_grid(tmp_path):
         "stats/grid/occupied_cells",
     ):
         assert path in printed, printed[:2000]
+
+
+def test_bench_rays_prints_the_issue_keys():
+    r = stereogrid(
+        "bench", "rays", "--json", "--rays", "3000", "--rays-large", "6000", "--reps", "1"
+    )
+    assert r.returncode == 0, r.stderr
+    result = json.loads(r.stdout.strip().splitlines()[-1])
+    keys = ["rays", "cells_per_ray", "our_thin_rays_per_s", "our_fat_rays_per_s",
+            "octomap_rays_per_s", "thin_speedup", "fat_speedup", "bytes_per_cell"]  # fmt: skip
+    for key in keys:
+        assert result[key] > 0 and result[key + "_200k"] > 0, key
+    assert result["rays"] == 3000 and result["rays_200k"] == 6000 and result["threads"] == 1
+    assert result["bytes_per_cell"] == 2.0 and result["parallel_identical"] is True
+    assert result["thin_speedup"] == pytest.approx(
+        result["our_thin_rays_per_s"] / result["octomap_rays_per_s"], rel=0.01
+    )
+    assert result["example_grids_mib"]["report_office"] == 8.0

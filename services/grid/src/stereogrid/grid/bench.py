@@ -6,7 +6,7 @@ at a range drawn from 0.5-6 m, or earlier where it meets the floor; endpoints co
 (rows of 8-pixel windows), as a stereo matcher emits them. Cells are 2.34 cm (the report's
 6 m / 256). Thin rays: our insert_points (miss along the ray, hit at the end, like OctoMap).
 Fat rays: the same rays as sensor-model rays (the pattern for each endpoint's disparity, full
-weight), one per endpoint. Timings are the best of a few runs on fresh grids / trees.
+weight), one per endpoint. Timings are the best of a few interleaved runs on fresh grids / trees.
 """
 
 from __future__ import annotations
@@ -60,19 +60,7 @@ def bench_spec(points: np.ndarray, origin: np.ndarray) -> GridSpec:
     return GridSpec(tuple(lo), CELL, dims)
 
 
-def _best(fn, reps: int) -> tuple[float, object]:
-    best, out = math.inf, None
-    for _ in range(reps):
-        setup = fn()
-        t0 = time.perf_counter()
-        out = setup()
-        best = min(best, time.perf_counter() - t0)
-    return best, out
-
-
-def run(
-    n_small: int = 50_000, n_large: int = 200_000, reps: int = 3, octomap_reps: int = 2
-) -> dict:
+def run(n_small: int = 50_000, n_large: int = 200_000, reps: int = 3) -> dict:
     import pyoctomap
 
     model = SensorModel(focal_px=FOCAL_PX, baseline_m=BASELINE_M, window_px=7)
@@ -95,28 +83,34 @@ def run(
         disp = model.fb / depth
         w = np.ones(n)
 
-        def octo(pts=pts, o=o):
-            tree = pyoctomap.OcTree(CELL)
-            return lambda: tree.insertPointCloud(pts, o)
-
-        t_oct, _ = _best(octo, octomap_reps if suffix == "" else 1)
-        figures = {}
+        # Interleaved repetitions (OctoMap, then ours, in turn) so that load from other processes
+        # falls on every contender alike; each figure is its best repetition.
+        best = {}
         grids = {}
-        for threads in (1, 2):
-
-            def thin(threads=threads, pts=pts, o=o, grids=grids):
-                g = EvidenceGrid(spec)
-                grids[("thin", threads)] = g
-                return lambda: g.insert_points(o, pts, threads=threads)
-
-            def fat(threads=threads, pts=pts, o=o, grids=grids, w=w, disp=disp):
-                g = EvidenceGrid(spec)
-                grids[("fat", threads)] = g
-                return lambda: g.insert_rays(o, pts, w, disp, model, rays="fat", threads=threads)
-
-            t_thin, s_thin = _best(thin, reps)
-            t_fat, s_fat = _best(fat, reps)
-            figures[threads] = (t_thin, t_fat, s_thin, s_fat)
+        stats = {}
+        for _ in range(reps):
+            tree = pyoctomap.OcTree(CELL)
+            t0 = time.perf_counter()
+            tree.insertPointCloud(pts, o)
+            best["octo"] = min(best.get("octo", math.inf), time.perf_counter() - t0)
+            del tree
+            for threads in (1, 2):
+                for kind in ("thin", "fat"):
+                    g = EvidenceGrid(spec)
+                    t0 = time.perf_counter()
+                    if kind == "thin":
+                        s = g.insert_points(o, pts, threads=threads)
+                    else:
+                        s = g.insert_rays(o, pts, w, disp, model, rays="fat", threads=threads)
+                    dt = time.perf_counter() - t0
+                    key = (kind, threads)
+                    best[key] = min(best.get(key, math.inf), dt)
+                    grids[key], stats[key] = g, s
+        t_oct = best["octo"]
+        figures = {
+            t: (best[("thin", t)], best[("fat", t)], stats[("thin", t)], stats[("fat", t)])
+            for t in (1, 2)
+        }
         for kind in ("thin", "fat"):
             identical &= bool(np.array_equal(grids[(kind, 1)].data, grids[(kind, 2)].data))
         t_thin, t_fat, s_thin, s_fat = figures[1]

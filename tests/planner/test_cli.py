@@ -21,8 +21,21 @@ def _run(*args, timeout=240):
 
 @pytest.mark.timeout(300)
 def test_eval_planner_json():
-    r = _run("eval", "planner", "--json", "--paths", "150", "--no-ray-map", "--random-plans", "1")
+    r = _run(
+        "eval",
+        "planner",
+        "--json",
+        "--paths",
+        "150",
+        "--no-ray-map",
+        "--random-plans",
+        "1",
+        "--sweep-paths",
+        "60",
+    )
     assert r["paths"] == 150 and r["false_negatives"] == 0
+    assert r["false_negatives_all_settings"] == 0 and len(r["sweep"]) == 3
+    assert all(v["paths"] == 60 for v in r["sweep"].values())
     assert r["paths_above_threshold"] > 0 and r["false_positives"] >= 0
     assert r["under_table_ok"] is True
     assert r["tall_robot_ok"] is True

@@ -31,7 +31,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
     cfg = EvalConfig(paths=args.paths, seed=args.seed, threshold=args.threshold,
                      unknown_prior=args.unknown_prior, ray_map=not args.no_ray_map,
-                     random_plans=args.random_plans)  # fmt: skip
+                     random_plans=args.random_plans, sweep_paths=args.sweep_paths)  # fmt: skip
     result = run_eval(cfg, progress=None if args.json else _progress)
     plans = result.pop("_plans")
     if args.rerun:
@@ -42,7 +42,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         print_json(result)
     else:
         print(json.dumps(result, indent=2, sort_keys=True))
-    return 0 if result["false_negatives"] == 0 else 1
+    return 0 if result["false_negatives_all_settings"] == 0 else 1
 
 
 def _log_eval(sink: str, result: dict, plans: dict, cfg) -> None:
@@ -107,6 +107,8 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--unknown-prior", type=float, default=0.5)
     p.add_argument("--random-plans", type=int, default=8,
                    help="plans between random free poses per robot, for plan_ms_median")  # fmt: skip
+    p.add_argument("--sweep-paths", type=int, default=1000,
+                   help="paths per extra (threshold, prior) setting of the no-miss check")  # fmt: skip
     p.add_argument("--no-ray-map", action="store_true", help="skip the ray-inserted office map")
     p.add_argument("--rerun", metavar="SINK", help="file:PATH.rrd or grpc:URL: log the table plans")
     p.add_argument("--out", default="", help="folder for eval_planner.json (config + result)")

@@ -31,6 +31,9 @@ class EvalConfig:
     levels: int = 4
     random_plans: int = 8
     ray_map: bool = True
+    # (threshold, unknown prior) settings checked on sweep_paths more paths each
+    sweep: tuple = ((0.05, 0.0), (0.2, 0.02), (0.9, 0.5))
+    sweep_paths: int = 1000
 
 
 def random_path(rng: np.random.Generator, cmap: CollisionMap, margin: float = 0.05) -> Path:
@@ -58,6 +61,55 @@ def random_path(rng: np.random.Generator, cmap: CollisionMap, margin: float = 0.
         path = Path(start, segs)
         if cmap.inside(sample_path(path, 0.02, 0.0)[0][:, :2]).all():
             return path
+
+
+def compare_c2f_dense(checkers: dict, cmap: CollisionMap, thr: float, n_paths: int,
+                      rng: np.random.Generator, levels: int, progress=None) -> dict:  # fmt: skip
+    """Coarse to fine against dense brute force on random paths, robots taken in turn."""
+    names = list(checkers)
+    fn = fp = above = first_mismatch = 0
+    poses_total = 0
+    t_c2f = t_dense = 0.0
+    level_hist = np.zeros(levels + 1, dtype=np.int64)
+    exact_poses = 0
+    t_log = _t_log(thr)
+    for k in range(n_paths):
+        ch = checkers[names[k % len(names)]]
+        path = random_path(rng, cmap)
+        a = time.perf_counter()
+        c = ch.check_path(path, thr, method="c2f")
+        b = time.perf_counter()
+        d = ch.check_path(path, thr, method="dense")
+        e = time.perf_counter()
+        t_c2f += b - a
+        t_dense += e - b
+        poses_total += len(c.poses)
+        dense_conf = d.log_free <= t_log  # P >= threshold, no slack
+        dense_hit = bool(dense_conf.any())
+        c2f_hit = not c.collision_free
+        above += dense_hit
+        fn += dense_hit and not c2f_hit
+        fp += c2f_hit and not dense_hit
+        dense_first = int(np.argmax(dense_conf)) if dense_hit else -1
+        first_mismatch += dense_first != c.first_conflict
+        level_hist += np.bincount(c.level.astype(np.int64), minlength=levels + 1)
+        exact_poses += int((c.kind == 1).sum())
+        if progress and (k + 1) % 500 == 0:
+            progress(k + 1, n_paths)
+    n = max(n_paths, 1)
+    return dict(
+        paths=n_paths,
+        poses=poses_total,
+        paths_above_threshold=above,
+        false_negatives=fn,
+        false_positives=fp,
+        first_conflict_mismatches=first_mismatch,
+        c2f_ms_per_path=t_c2f / n * 1e3,
+        dense_ms_per_path=t_dense / n * 1e3,
+        c2f_speedup_vs_dense=t_dense / max(t_c2f, 1e-12),
+        c2f_decided_at_level={str(i): int(v) for i, v in enumerate(level_hist)},
+        c2f_exact_poses=exact_poses,
+    )
 
 
 def _maps(cfg: EvalConfig):
@@ -100,48 +152,28 @@ def run_eval(cfg: EvalConfig | None = None, progress=None) -> dict:
 
     # ---------------------------------------------------------------- c2f against dense
     rng = np.random.default_rng(cfg.seed)
-    names = list(checkers)
-    fn = fp = above = first_mismatch = 0
-    poses_total = 0
-    t_c2f = t_dense = 0.0
-    level_hist = np.zeros(cfg.levels + 1, dtype=np.int64)
-    exact_poses = 0
-    t_log = _t_log(thr)
-    for k in range(cfg.paths):
-        ch = checkers[names[k % len(names)]]
-        path = random_path(rng, cmap)
-        a = time.perf_counter()
-        c = ch.check_path(path, thr, method="c2f")
-        b = time.perf_counter()
-        d = ch.check_path(path, thr, method="dense")
-        e = time.perf_counter()
-        t_c2f += b - a
-        t_dense += e - b
-        poses_total += len(c.poses)
-        dense_conf = d.log_free <= t_log  # P >= threshold, no slack
-        dense_hit = bool(dense_conf.any())
-        c2f_hit = not c.collision_free
-        above += dense_hit
-        fn += dense_hit and not c2f_hit
-        fp += c2f_hit and not dense_hit
-        dense_first = int(np.argmax(dense_conf)) if dense_hit else -1
-        first_mismatch += dense_first != c.first_conflict
-        level_hist += np.bincount(c.level.astype(np.int64), minlength=cfg.levels + 1)
-        exact_poses += int((c.kind == 1).sum())
-        if progress and (k + 1) % 500 == 0:
-            progress(k + 1, cfg.paths)
-    result.update(
-        paths=cfg.paths,
-        poses=poses_total,
-        paths_above_threshold=above,
-        false_negatives=fn,
-        false_positives=fp,
-        first_conflict_mismatches=first_mismatch,
-        c2f_ms_per_path=t_c2f / cfg.paths * 1e3,
-        dense_ms_per_path=t_dense / cfg.paths * 1e3,
-        c2f_speedup_vs_dense=t_dense / max(t_c2f, 1e-12),
-        c2f_decided_at_level={str(i): int(v) for i, v in enumerate(level_hist)},
-        c2f_exact_poses=exact_poses,
+    main = compare_c2f_dense(checkers, cmap, thr, cfg.paths, rng, cfg.levels, progress)
+    result.update(main)
+    # more settings, fewer paths each: thresholds and priors that put more poses near the line
+    sweep = {}
+    for t_s, prior in cfg.sweep:
+        cm_s = CollisionMap(truth.probability, truth.spec, unknown_prior=prior,
+                            unknown=truth.unknown)  # fmt: skip
+        ch_s = {n: Checker(cm_s, t) for n, t in robots.items()}
+        r = compare_c2f_dense(ch_s, cm_s, t_s, cfg.sweep_paths, rng, cfg.levels)
+        sweep[f"threshold={t_s:g},prior={prior:g}"] = {
+            k: r[k]
+            for k in (
+                "paths",
+                "paths_above_threshold",
+                "false_negatives",
+                "false_positives",
+                "first_conflict_mismatches",
+            )
+        }
+    result["sweep"] = sweep
+    result["false_negatives_all_settings"] = main["false_negatives"] + sum(
+        v["false_negatives"] for v in sweep.values()
     )
 
     # ---------------------------------------------------------------- 3D matters: the table

@@ -149,7 +149,7 @@ def test_node_end_to_end(running):
         assert msg.map_id == "room" and msg.frame_index == k + 1
         assert msg.converged and len(msg.covariance) == 36
         dt, dang, _ = errors(T_est, truth[k])
-        assert dt < SPEC.cell_size and dang < 1.0, (k, dt, dang)
+        assert dt < SPEC.cell_size and dang < 1.5, (k, dt, dang)  # 3 m rays in 5 cm cells
 
     # relocalize around a prior, then with none (whole map, every heading)
     T = truth[-1]

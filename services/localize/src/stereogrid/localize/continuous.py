@@ -21,6 +21,9 @@ class ContinuousConfig:
     window_m: float = 0.25  # search window about the odometry prediction
     window_deg: float = 6.0
     min_occupied: int = 40  # a local grid with fewer occupied samples is not registered
+    # where the older frames of a local grid sit: "estimates" (their corrected poses, so that
+    # odometry drift within the window does not smear the local grid) or "odometry" (as measured)
+    place_with: str = "estimates"
     local: LocalGridConfig = field(default_factory=LocalGridConfig)
     search: SearchConfig = field(default_factory=SearchConfig)
     refine: RefineConfig = field(default_factory=RefineConfig)
@@ -30,6 +33,10 @@ class ContinuousConfig:
             raise ValueError(f"window_m must be >= 0, got {self.window_m!r}")
         if not (math.isfinite(self.window_deg) and 0 <= self.window_deg <= 180):
             raise ValueError(f"window_deg must lie in [0, 180], got {self.window_deg!r}")
+        if self.place_with not in ("estimates", "odometry"):
+            raise ValueError(
+                f"place_with must be 'estimates' or 'odometry', got {self.place_with!r}"
+            )
         self.local.validate()
         self.search.validate()
         self.refine.validate()
@@ -55,7 +62,9 @@ class ContinuousLocalizer:
 
     The prior of a frame is the last estimate moved by the odometry since then
     (T_est_prev inv(T_odom_prev) T_odom); the first frame's prior is `initial` (default: its
-    odometry). A registration that does not converge leaves the prior as the estimate."""
+    odometry). A registration that does not converge leaves the prior as the estimate. The local
+    grid holds the last N frames, the older ones at their estimates (place_with="estimates") or
+    where odometry put them relative to the newest ("odometry")."""
 
     def __init__(
         self,
@@ -85,10 +94,12 @@ class ContinuousLocalizer:
         self.pyramid = pyramid
 
     def reset(self, pose=None) -> None:
-        """Forget the track (relocalization); the next frame starts from pose (or odometry)."""
+        """Forget the track and the buffered frames (relocalization); the next frame starts from
+        pose (or its odometry)."""
         self.initial = None if pose is None else check_pose(pose, "pose")
         self.last_estimate = None
         self.last_odometry = None
+        self.builder.clear()
 
     def predict(self, T_odom: np.ndarray) -> np.ndarray:
         if self.last_estimate is None:
@@ -106,6 +117,8 @@ class ContinuousLocalizer:
         c = self.config
         T_odom = frame.T_world_rig
         prior = self.predict(T_odom)
+        if c.place_with == "estimates":
+            frame = frame.moved(prior @ invert(T_odom))  # odometry world -> map, at the prediction
         self.builder.add(frame)
         _, cloud = self.builder.build()
         reg = None
@@ -119,6 +132,8 @@ class ContinuousLocalizer:
                 pose, score, cov, ok = reg.pose, reg.score, reg.covariance, True
             else:
                 score = reg.score
+        if c.place_with == "estimates":
+            self.builder.frames[-1] = frame.moved(pose @ invert(prior))
         self.last_estimate = pose
         self.last_odometry = T_odom
         est = Estimate(

@@ -70,7 +70,7 @@ class FrameEvidence:
 class LocalGridConfig:
     """The local grid's box in the rig frame (x forward, y left, z up; metres) and its samples."""
 
-    frames: int = 3  # the last N frames go into a local grid
+    frames: int = 2  # the last N frames go into a local grid
     x_range: tuple[float, float] = (-0.5, 8.0)
     y_range: tuple[float, float] = (-4.0, 4.0)
     z_range: tuple[float, float] = (-1.5, 0.5)

@@ -328,14 +328,15 @@ class LocalizeNode(Node):
                     )
                 reg = register(self.pyramid, cloud, prior, window_m=wm, window_deg=wd)
             else:
-                prior = frame.T_world_rig
-                reg = global_localize(self.pyramid, cloud, hint=prior)
-            self.localizer.reset(reg.pose)
+                reg = global_localize(self.pyramid, cloud, hint=frame.T_world_rig)
+            odo = self.localizer.last_odometry
+            odo = frame.T_world_rig if odo is None else odo
+            self.localizer.reset(reg.pose)  # the buffered frames sat at the old track: dropped
             self.localizer.last_estimate = reg.pose
-            self.localizer.last_odometry = frame.T_world_rig
+            self.localizer.last_odometry = odo
             est = Estimate(
                 frame_index=frame.frame_index, stamp_ns=frame.stamp_ns, prior=reg.prior,
-                pose=reg.pose, odometry=frame.T_world_rig, score=reg.score,
+                pose=reg.pose, odometry=odo, score=reg.score,
                 covariance=reg.covariance, converged=reg.converged, registration=reg,
                 local_points=len(cloud), ms=0.0,
             )  # fmt: skip

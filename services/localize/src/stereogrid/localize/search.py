@@ -64,7 +64,7 @@ class RefineConfig:
     max_free: int = 1500
     # small extents of the off-floor degrees of freedom: a prior around the start pose
     sigma_z_m: float = 0.05
-    sigma_tilt_deg: float = 1.0
+    sigma_tilt_deg: float = 0.3  # a level floor and odometry that measures tilt well
     prior_weight: float = 0.02  # the prior counts as this fraction of the samples with a gradient
     min_score: float = 0.05  # normalised score below which the result is not converged
     # free samples rewarded for landing in map free space too (off: they only count against

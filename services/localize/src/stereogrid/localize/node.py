@@ -331,7 +331,9 @@ class LocalizeNode(Node):
                 reg = global_localize(self.pyramid, cloud, hint=frame.T_world_rig)
             odo = self.localizer.last_odometry
             odo = frame.T_world_rig if odo is None else odo
-            self.localizer.reset(reg.pose)  # the buffered frames sat at the old track: dropped
+            # the older buffered frames sat on the old track: only the newest stays, at the answer
+            self.localizer.reset(reg.pose)
+            self.localizer.builder.add(frame.moved(reg.pose @ np.linalg.inv(frame.T_world_rig)))
             self.localizer.last_estimate = reg.pose
             self.localizer.last_odometry = odo
             est = Estimate(

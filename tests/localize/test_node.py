@@ -198,3 +198,58 @@ def test_node_with_a_map_file(tmp_path):
     finally:
         node.request_stop()
         thread.join(20)
+
+
+def test_rerun_recording_holds_the_stage(tmp_path):
+    import subprocess
+
+    from stereogrid.runtime import recording
+
+    occ = room_occupancy()
+    grid = EvidenceGrid(SPEC)
+    grid.data[:] = room_evidence(occ)
+    grid.save(tmp_path / "room.sggrid")
+    path = tmp_path / "localize.rrd"
+    port = bus.free_port()
+    config = NodeConfig(
+        robot=ROBOT,
+        bus=bus.loopback(port, listen=True),
+        rerun=recording.RecordingConfig(sink="file", path=str(path), recording_id="t1"),
+    )
+    node = LocalizeNode(
+        config, LocalizeNodeConfig(map_file=str(tmp_path / "room.sggrid"), surfaces_every=1)
+    )
+    thread = threading.Thread(target=node.run, kwargs={"install_signals": False}, daemon=True)
+    thread.start()
+    model = SensorModel(focal_px=500.0, baseline_m=0.15)
+    rng = np.random.default_rng(1)
+    try:
+        assert _wait(lambda: node._rpc is not None, 120)
+        with bus.open_session(bus.loopback(port, listen=False)) as session:
+            pub = bus.Publisher(
+                session, keys.topic(ROBOT, "stereo", "evidence"), evidence_pb2.StereoEvidence
+            )
+            assert pub.wait_for_subscribers(10)
+            for k in range(2):
+                T = pose(1.5 + 0.1 * k, 1.6, 0.6, yaw=0.3)
+                pub.put(_evidence_msg(_stereo_like_frame(occ, T, T, model, rng), model, k))
+            assert _wait(lambda: node.frames_done >= 2, 60)
+            pub.close()
+    finally:
+        node.request_stop()
+        thread.join(20)
+    assert recording.verify_rrd(path).returncode == 0
+    printed = subprocess.run(
+        [recording.rerun_cli(), "rrd", "print", str(path)], capture_output=True, text=True
+    ).stdout
+    for entity in (
+        "/world/localize/map",
+        "/world/localize/local_grid",
+        "/world/localize/odometry",
+        "/world/localize/corrected",
+        "/world/localize/trajectory/corrected",
+        "/stats/localize/score",
+        "/stats/localize/score_surface/level_0",
+        "/stats/localize/score_surface/level_3",
+    ):
+        assert f"- {entity} -" in printed, entity

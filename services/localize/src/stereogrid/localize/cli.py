@@ -19,8 +19,15 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
     log = _log(args.json)
     result = {}
+    rec = None
+    if args.rerun:
+        from stereogrid.runtime import recording
+
+        rec = recording.open_recording(recording.RecordingConfig(sink="file", path=args.rerun))
     if not args.skip_office:
-        result.update(evaluate.office_eval(trials=args.trials, seed=args.seed, log=log))
+        result.update(evaluate.office_eval(trials=args.trials, seed=args.seed, log=log, rec=rec))
+    if rec is not None:
+        rec.flush()
     for source in args.sources:
         kind, _, path = source.partition(":")
         if kind != "kitti" or not path:
@@ -66,6 +73,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--trials", type=int, default=40, help="random grid-to-grid registrations")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--skip-office", action="store_true", help="only the sources given")
+    p.add_argument("--rerun", metavar="PATH.rrd", help="log the office run (with its truth) here")
     p.set_defaults(func=_cmd_eval)
 
     p = bench.add_parser("localize", help="c2f 3-DoF search and 6-DoF refinement vs small_gicp")

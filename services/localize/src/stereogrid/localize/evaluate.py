@@ -26,12 +26,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereogrid.grid import EvidenceGrid, GridSpec, SensorModel
+from stereogrid.localize import viz
 from stereogrid.localize.cloud import cloud_from_grid
 from stereogrid.localize.continuous import ContinuousConfig, ContinuousLocalizer
 from stereogrid.localize.local import FrameEvidence, LocalGridConfig, local_grid
 from stereogrid.localize.poses import errors, invert, perturb, rot_z
 from stereogrid.localize.pyramid import FieldConfig, MapPyramid
-from stereogrid.localize.search import SearchConfig, refine_6dof, search_3dof
+from stereogrid.localize.search import SearchConfig, refine_6dof, score_surfaces, search_3dof
 
 OFFICE_SPEC = GridSpec((0.0, 0.0, 0.0), 6.0 / 256, (256, 256, 64))
 SERPENTINE = [0, 1, 2, 3, 4, 9, 8, 7, 6, 5, 10, 11, 12, 13, 14, 19, 18, 17, 16, 15]
@@ -147,7 +148,9 @@ def gicp(target_pts, source_pts, init, cell, *, max_corr=(1.0, 0.1), target=None
     return T, (time.perf_counter() - t) * 1e3
 
 
-def office_eval(*, trials: int = 40, seed: int = 0, log=None) -> dict:
+def office_eval(*, trials: int = 40, seed: int = 0, log=None, rec=None) -> dict:
+    """The office figures; with a rerun recording `rec`, the continuous run is logged (map, local
+    grid at the estimate, trajectories with the truth, score surfaces per level every 5 frames)."""
     taught = stereo_frames("sim:office", seed=0, log=log)
     grid = build_map(taught.frames, OFFICE_SPEC, taught.model, OFFICE_MAP_RAYS)
     pyr = MapPyramid.from_grid(grid, map_id="office_taught", config=OFFICE_FIELDS)
@@ -157,8 +160,22 @@ def office_eval(*, trials: int = 40, seed: int = 0, log=None) -> dict:
     # continuous localization
     loc = ContinuousLocalizer(pyr, route.model, ContinuousConfig(), initial=truth[0])
     err_cm, err_deg, odo_cm, odo_deg, ms = [], [], [], [], []
+    trails = {"odometry": [], "corrected": [], "truth": []}
+    if rec is not None:
+        viz.log_map(rec, pyr)
     for f, T_true, T_odo in zip(route.frames, truth, odo, strict=True):
         est = loc.step(relocate(f, T_true, T_odo))
+        if rec is not None:
+            from stereogrid.runtime import recording
+
+            recording.set_time(rec, f.stamp_ns, f.frame_index)
+            for name, T in (("odometry", T_odo), ("corrected", est.pose), ("truth", T_true)):
+                trails[name].append(T)
+            g = loc.builder.last_grid
+            cloud = cloud_from_grid(g.spec, g.data, free_weight=0.0)
+            viz.log_estimate(rec, est, pyr, cloud, truth=T_true, trails=trails)
+            if len(trails["truth"]) % 5 == 1 and cloud.n_occupied:
+                viz.log_surfaces(rec, score_surfaces(pyr, cloud, est.pose, window_m=0.5))
         e = errors(est.pose, T_true)
         err_cm.append(e[0] * 100)
         err_deg.append(e[1])

@@ -298,7 +298,7 @@ class LocalizeNode(Node):
             cloud = cloud_from_grid(g.spec, g.data, free_weight=0.0)
         viz.log_estimate(self.rec, est, self.pyramid, cloud, trails=self.trails)
         every = self.settings.surfaces_every
-        if every and cloud is not None and cloud.n_occupied and self.frames_done % every == 1:
+        if every and cloud is not None and cloud.n_occupied and (self.frames_done - 1) % every == 0:
             viz.log_surfaces(self.rec, score_surfaces(self.pyramid, cloud, est.pose, window_m=0.5))
 
     # ------------------------------------------------------------ relocalize

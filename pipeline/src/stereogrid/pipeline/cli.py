@@ -115,7 +115,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument(
         "--grid", default=None, help="auto, a name, a cell size, or x0,y0,z0:CELL:nx,ny,nz"
     )
-    p.add_argument("--poses", choices=["odometry", "truth"], default=None)
+    p.add_argument("--poses", choices=["odometry", "truth", "none"], default=None)
     p.add_argument("--out", default=None, help="output folder (default out/map/SOURCE)")
     p.add_argument("--seed", type=int, default=0, help="sim scenes: textures, placement, noise")
     p.add_argument("--frames", type=int, default=0, help="sim scenes: number of poses (0: all)")

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 from stereogrid.stereo import StereoConfig
 
-POSES = ("odometry", "truth")
+POSES = ("odometry", "truth", "none")  # none: every pair at the origin (single-pair sources)
 
 
 def _office_stereo() -> StereoConfig:

@@ -71,7 +71,10 @@ class MapRun:
 
 
 def pose_of(pair: StereoPair, poses: str) -> np.ndarray:
-    """The pose a pair is mapped with: odometry (what the robot believes) or truth."""
+    """The pose a pair is mapped with: odometry (what the robot believes), truth, or none (the
+    identity: the map is in the rig frame, for sources without poses)."""
+    if poses == "none":
+        return np.eye(4)
     T = pair.T_world_rig if poses == "odometry" else pair.T_world_rig_truth
     if T is None:
         other = pair.T_world_rig_truth if poses == "odometry" else pair.T_world_rig

@@ -55,7 +55,12 @@ def auto_extent(source, config) -> tuple[np.ndarray, np.ndarray, float]:
     if bounds is not None:
         lo, hi = np.asarray(bounds[0], dtype=np.float64), np.asarray(bounds[1], dtype=np.float64)
         return lo, hi, float(np.max(hi - lo)) / config.auto_cells
-    poses = _poses(source)
+    poses = [] if config.poses == "none" else _poses(source)
+    if config.poses == "none" or not poses:
+        # the rig frame (x forward, y left, z up): the stereo depth range in front of the rig
+        d = min(config.stereo.depth_max_m, config.model.max_range_m)
+        lo = np.array([0.0, -d / 2, -d / 4])
+        return lo, lo + np.array([d, d, d / 2]), d / config.auto_cells
     if not poses:
         raise GridSpecError(
             f"{getattr(source, 'name', 'source')} has no poses and no scene bounds: "

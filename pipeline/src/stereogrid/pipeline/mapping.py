@@ -78,6 +78,10 @@ def run_map(
     config.validate()
     out.mkdir(parents=True, exist_ok=True)
     source = open_source(source_spec, seed=seed, frames=frames, width=width)
+    first = source[0] if len(source) else None
+    if first is not None and first.T_world_rig is None and first.T_world_rig_truth is None:
+        # a source without poses (a single stereo pair): map it in the rig frame
+        config = dataclasses.replace(config, poses="none")
     spec = parse_grid(config.grid, source, config)
     warm_up()
     mapper = Mapper(source.rig, spec, config)

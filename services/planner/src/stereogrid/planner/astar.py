@@ -45,7 +45,8 @@ class PlanOptions:
     heuristic: str = "euclid"
     goal_tolerance: float = 0.0  # metres (0: 0.75 lattice steps)
     max_expansions: int = 500_000
-    timeout_s: float = 5.0
+    timeout_s: float = 5.0  # search wall clock, checked every 4000 expansions (a first call, which
+    # may compile the kernel, gets at least half of it again after its first chunk)
 
     def validate(self) -> None:
         validate_threshold(self.threshold)
@@ -136,6 +137,7 @@ def plan(checker: Checker, start, goal, options: PlanOptions | None = None) -> P
     chunk = 4000
     status = 0
     deadline = t0 + opt.timeout_s
+    first_chunk = True
     while True:
         budget = min(chunk, opt.max_expansions - int(state[1]))
         status = K.astar(
@@ -150,6 +152,9 @@ def plan(checker: Checker, start, goal, options: PlanOptions | None = None) -> P
         )  # fmt: skip
         if status != 3:
             break
+        if first_chunk:  # the first call may have compiled the kernel: restart the clock
+            deadline = max(deadline, time.perf_counter() + opt.timeout_s * 0.5)
+            first_chunk = False
         if int(state[1]) >= opt.max_expansions or time.perf_counter() > deadline:
             break
     nd = len(_DIRS)

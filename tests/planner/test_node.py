@@ -195,3 +195,21 @@ def test_bad_node_configs_are_refused():
                 dict(n_headings=0), dict(ground_z=math.nan)):  # fmt: skip
         with pytest.raises(ValueError):
             PlannerNode(cfg, PlannerConfig(**bad))
+
+
+def test_the_default_robot_can_come_from_a_voxel_file(tmp_path):
+    shape = RobotShape.box(0.3, 0.3, 0.4, clearance=0.05)
+    shape.save(tmp_path / "robot.npz", 0.05)
+    node = PlannerNode(NodeConfig(robot="robot1"),
+                       PlannerConfig(robot_file=str(tmp_path / "robot.npz"), n_headings=16, levels=2))  # fmt: skip
+    node.snapshot_key = keys.topic("robot1", "grid", "snapshot")
+    with pytest.raises(bus.RpcError) as err:
+        node.handle_check_path(_query(THROUGH))
+    assert err.value.code == "no_map"
+    node.install_snapshot(snapshot_message(_evidence(), SPEC, SCALE))
+    reply = node.handle_check_path(_query(THROUGH, threshold=0.5))
+    cm = CollisionMap.from_evidence(_evidence(), SPEC, SCALE, unknown_prior=0.5)
+    want = Checker(cm, RobotShape.load(tmp_path / "robot.npz").templates(0.05, 16, 2))
+    core = want.check_path(THROUGH, 0.5, exact=True)
+    np.testing.assert_allclose(reply.probabilities, core.probabilities, rtol=1e-12)
+    assert reply.first_conflict_index == core.first_conflict > 0

@@ -184,3 +184,30 @@ def test_aspect_ratio_off_centre_axis_roll_and_vignetting_are_recovered():
     assert abs(ff.fit.roll_rad - 0.08) < 1e-3
     r = evaluate.score_camera(ff, img, truth, 90.0, 90.0, 0.0)
     assert r.oa_err_px < 0.05 and r.rect_rms_px < 0.2 and r.fov_err_deg < 0.2
+
+
+def test_a_tilted_pattern_is_detected_and_modelled():
+    # 1.5° and -1.5° off perpendicular: ignoring it moves the optical axis by ~14 px
+    cam = fisheye(640, 480, 90.0)
+    img, truth = evaluate.render_tilted_spot_target(
+        cam, DISTANCE, tilt_deg=(1.5, -1.5), roll_rad=0.02, aim=(0.3, -0.2), seed=6
+    )
+    ff = flatfish.calibrate_camera(
+        img, distance_m=DISTANCE, spacing_m=truth.spacing_m, hfov_deg=90.0, aim=(0.3, -0.2)
+    )
+    np.testing.assert_allclose(np.degrees(ff.fit.tilt), (1.5, -1.5), atol=0.05)
+    r = evaluate.score_camera(ff, img, truth, 90.0, 90.0, 0.0)
+    assert r.oa_err_px < 0.05 and r.model_rms_px < 0.1
+    flat = flatfish.calibrate_camera(
+        img,
+        distance_m=DISTANCE,
+        spacing_m=truth.spacing_m,
+        hfov_deg=90.0,
+        aim=(0.3, -0.2),
+        params=flatfish.FlatfishParams(tilt=False),
+    )
+    assert evaluate.score_camera(flat, img, truth, 90.0, 90.0, 0.0).oa_err_px > 5.0
+
+
+def test_perpendicular_pattern_keeps_zero_tilt(ff90):
+    assert ff90.fit.tilt == (0.0, 0.0)

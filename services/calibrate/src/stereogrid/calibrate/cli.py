@@ -268,6 +268,18 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         "aspect_err": abs(ff.fit.aspect - 1.03),
         "roll_err_rad": abs(ff.fit.roll_rad - 0.08),
     }
+    # a pattern 1.5° off perpendicular in both axes (not gated): the polish fits the tilt
+    img, truth = evaluate.render_tilted_spot_target(
+        _fisheye(640, 480, 90.0), 2.0, tilt_deg=(1.5, -1.5), roll_rad=0.02, aim=(0.3, -0.2), seed=6
+    )
+    ff = _ff.calibrate_camera(
+        img, distance_m=2.0, spacing_m=truth.spacing_m, hfov_deg=90.0, aim=(0.3, -0.2)
+    )
+    tilted = evaluate.score_camera(ff, img, truth, 90.0, 90.0, 0.0)
+    out["sim_tilted_90deg"] = {
+        **tilted.__dict__,
+        "tilt_deg": [math.degrees(t) for t in ff.fit.tilt],
+    }
     dy, db, _ = evaluate.sim_stereo()
     out["sim_stereo_dy_rms_px"] = dy
     out["sim_stereo_baseline_err_m"] = db

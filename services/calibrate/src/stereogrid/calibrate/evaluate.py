@@ -211,3 +211,80 @@ def matched_dy(left: np.ndarray, right: np.ndarray, max_dy: float = 30.0, valid=
         if abs(d) <= max_dy and pl[0] - pr[0] > -1.0:
             dy.append(abs(d))
     return np.array(dy)
+
+
+def render_tilted_spot_target(
+    camera: CameraModel,
+    distance_m: float,
+    *,
+    tilt_deg: tuple[float, float] = (0.0, 0.0),
+    roll_rad: float = 0.0,
+    aim: tuple[float, float] = (0.0, 0.0),
+    spacings: int = 25,
+    diameter_ratio: float = 0.5,
+    supersample: int = 2,
+    noise_sigma: float = 1.0,
+    seed: int = 0,
+) -> tuple[np.ndarray, SpotTarget]:
+    """A flatfish pattern whose plane is turned by tilt_deg (about the camera x then y axes, at the
+    point `aim` where the optical axis meets it, distance_m away): the set-up error the report's
+    first-order corrections face. Same truth fields as camera.targets.render_spot_target."""
+    from stereogrid.camera import geometry
+    from stereogrid.camera.targets import spot_coordinates
+
+    coords = spot_coordinates(spacings)
+    hf = camera.hfov_deg if math.isfinite(camera.hfov_deg) else 90.0
+    s = 1.1 * 2 * distance_m * math.tan(math.radians(min(hf, 150.0)) / 2) / spacings
+    radius = 0.5 * diameter_ratio * s
+    ax, ay = (math.radians(v) for v in tilt_deg)
+    Rx = np.array([[1, 0, 0], [0, math.cos(ax), -math.sin(ax)], [0, math.sin(ax), math.cos(ax)]])
+    Ry = np.array([[math.cos(ay), 0, math.sin(ay)], [0, 1, 0], [-math.sin(ay), 0, math.cos(ay)]])
+    c, sn = math.cos(roll_rad), math.sin(roll_rad)
+    Rz = np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1.0]])
+    R = Ry @ Rx @ Rz  # target axes in the camera frame
+    t = np.array([0, 0, distance_m]) - R @ np.array([aim[0] * s, aim[1] * s, 0.0])
+    T_cam_target = geometry.transform(R, t)
+    H, W = camera.height, camera.width
+    offs = (np.arange(supersample) + 0.5) / supersample - 0.5
+    u0, v0 = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    acc = np.zeros((H, W))
+    o = -R.T @ t
+    half = spacings / 2.0 * s
+    for dv in offs:
+        for du in offs:
+            rays, ok = camera.unproject(np.stack([(u0 + du).ravel(), (v0 + dv).ravel()], axis=1))
+            d = rays @ R  # R^T r
+            with np.errstate(invalid="ignore", divide="ignore"):
+                lam = -o[2] / d[:, 2]
+            P = d * lam[:, None] + o
+            X, Y = P[:, 0], P[:, 1]
+            ok &= lam > 0
+            gx, gy = np.floor(X / s) + 0.5, np.floor(Y / s) + 0.5
+            inside = (np.abs(gx) * s <= half) & (np.abs(gy) * s <= half)
+            spot = ((np.hypot(X - gx * s, Y - gy * s) <= radius) & inside) | (
+                np.hypot(X, Y) <= radius
+            )
+            acc += np.where(ok, np.where(spot, 40.0, 210.0), 0.0).reshape(H, W)
+    img = acc / supersample**2
+    if noise_sigma > 0:
+        img = img + np.random.default_rng(seed).normal(0, noise_sigma, img.shape)
+    img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    pts = np.concatenate([coords * s, np.zeros((len(coords), 1))], axis=1)
+    uv, ok = camera.project(pts @ R.T + t)
+    inside = (
+        ok & (uv[:, 0] >= -0.5) & (uv[:, 0] <= W - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= H - 0.5)
+    )
+    uv[~inside] = np.nan
+    truth = SpotTarget(
+        camera,
+        float(distance_m),
+        s,
+        2 * radius,
+        spacings,
+        (float(aim[0]), float(aim[1])),
+        float(roll_rad),
+        T_cam_target,
+        coords,
+        uv,
+    )
+    return img, truth

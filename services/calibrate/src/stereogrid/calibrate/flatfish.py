@@ -56,6 +56,11 @@ class FlatfishParams:
     degree: int = 9  # radial polynomial degree
     oa_search_px: float = 0.12  # coarse optical-axis search half-width, fraction of the width
     polish: bool = True  # the joint 2D least-squares step
+    tilt: bool = True  # the polish also fits the pattern's tilt (needs distance and spacing)
+    # the set-up is "as perpendicular as possible": a Gaussian prior on the tilt (degrees) against
+    # spot-centre noise (px) keeps narrow lenses, where tilt and optical axis trade off, well posed
+    tilt_prior_deg: float = 2.0
+    spot_noise_px: float = 0.02
     ideal_centroids: bool = True  # re-centroid each spot in the model's flat pattern plane
     centre_ratio: float = 0.82  # centre spot: its neighbours' distance / their own spacing (1/√2)
 
@@ -80,6 +85,17 @@ class RadialFit:
     scatter_rms_px: float  # rms pixel-radius residual about the polynomial
     residual_rms_px: float  # rms 2D residual of the full model
     rho_max: float  # largest spot radius used, spacings
+    # tilt of the pattern plane about the camera x and y axes at the optical axis's foot, radians
+    # (0, 0: perpendicular, the report's set-up); k: lens-to-pattern distance in spot spacings
+    tilt: tuple[float, float] = (0.0, 0.0)
+    k: float = 0.0
+
+    def spot_radius(self, coords: np.ndarray) -> np.ndarray:
+        """The ideal (pinhole) radius of spot coordinates, in spacings at the pattern distance."""
+        xi = _ideal(
+            np.asarray(coords, dtype=np.float64), self.axis_coords, self.roll_rad, self.tilt, self.k
+        )
+        return np.hypot(xi[:, 0], xi[:, 1])
 
     def radius_px(self, rho: np.ndarray) -> np.ndarray:
         rho = np.asarray(rho, dtype=np.float64)
@@ -94,6 +110,8 @@ class RadialFit:
             self.axis_coords,
             self.roll_rad,
             self.coeffs,
+            self.tilt,
+            self.k,
         )
 
 
@@ -130,15 +148,33 @@ def _rot(a: float) -> np.ndarray:
     return np.array([[c, -s], [s, c]])
 
 
-def _predict(coords, axis, aspect, axis_coords, roll, coeffs):
-    d = coords - np.asarray(axis_coords)
-    rho = np.hypot(d[:, 0], d[:, 1])
+def _tilt_matrix(tilt) -> np.ndarray:
+    ax, ay = tilt
+    Rx = np.array([[1, 0, 0], [0, math.cos(ax), -math.sin(ax)], [0, math.sin(ax), math.cos(ax)]])
+    Ry = np.array([[math.cos(ay), 0, math.sin(ay)], [0, 1, 0], [-math.sin(ay), 0, math.cos(ay)]])
+    return Ry @ Rx
+
+
+def _ideal(coords, axis_coords, roll, tilt=(0.0, 0.0), k=0.0):
+    """Ideal pinhole image coordinates of spot coordinates, scaled to spacings at the pattern
+    distance: R(roll) (S - S_axis) for a perpendicular pattern; through the plane's tilt otherwise."""
+    d = (coords - np.asarray(axis_coords)) @ _rot(roll).T
+    if k <= 0 or (tilt[0] == 0.0 and tilt[1] == 0.0):
+        return d
+    Q = np.concatenate([d, np.zeros((len(d), 1))], axis=1) @ _tilt_matrix(tilt).T
+    z = Q[:, 2] + k
+    return k * Q[:, :2] / z[:, None]
+
+
+def _predict(coords, axis, aspect, axis_coords, roll, coeffs, tilt=(0.0, 0.0), k=0.0):
+    xi = _ideal(coords, axis_coords, roll, tilt, k)
+    rho = np.hypot(xi[:, 0], xi[:, 1])
     R = np.zeros_like(rho)
     for c in reversed(coeffs):
         R = (R + c) * rho
     with np.errstate(invalid="ignore", divide="ignore"):
-        u = np.where(rho[:, None] > 1e-12, d / np.where(rho > 1e-12, rho, 1.0)[:, None], 0.0)
-    v = u @ _rot(roll).T * R[:, None]
+        v = np.where(rho[:, None] > 1e-12, xi / np.where(rho > 1e-12, rho, 1.0)[:, None], 0.0)
+    v = v * R[:, None]
     return np.stack([axis[0] + v[:, 0], axis[1] + aspect * v[:, 1]], axis=1)
 
 
@@ -151,6 +187,7 @@ def camera_pose(fit: RadialFit, distance_m: float, spacing_m: float) -> np.ndarr
     R2 = _rot(fit.roll_rad)
     R = np.eye(3)
     R[:2, :2] = R2  # camera = R (target - centre)
+    R = _tilt_matrix(fit.tilt) @ R
     T_cam_target = np.eye(4)
     T_cam_target[:3, :3] = R
     a = np.array([*fit.axis_coords, 0.0]) * spacing_m
@@ -378,12 +415,22 @@ def scatter(
 
 
 def fit_radial(
-    grid: SpotGrid, width: int, height: int, params: FlatfishParams, start: RadialFit | None = None
+    grid: SpotGrid,
+    width: int,
+    height: int,
+    params: FlatfishParams,
+    start: RadialFit | None = None,
+    k: float = 0.0,
 ) -> RadialFit:
     """Optical axis, aspect, radial polynomial and roll, by the report's scatter criterion, then
     (optionally) the joint 2D polish. With `start`, the coarse search is skipped."""
     px, coords = grid.px[1:], grid.coords[1:]  # the centre spot is not on the regular lattice
     deg = min(params.degree, max(2, len(px) // 10))
+    if start is not None and params.polish:
+        fit = _polish_select(start, px, coords, k, params)
+        res = fit.predict(coords) - px
+        fit.residual_rms_px = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
+        return fit
 
     # coarse search around the image centre
     cx0, cy0 = (width - 1) / 2.0, (height - 1) / 2.0
@@ -440,51 +487,101 @@ def fit_radial(
         float(rho.max()),
     )
     if params.polish:
-        fit = polish(fit, px, coords)
+        fit = _polish_select(fit, px, coords, k, params)
     res = fit.predict(coords) - px
     fit.residual_rms_px = float(np.sqrt(np.mean(np.sum(res**2, axis=1))))
     return fit
 
 
-def polish(fit: RadialFit, px: np.ndarray, coords: np.ndarray) -> RadialFit:
-    """Joint least squares of every parameter on the 2D spot positions."""
+def _prior(params: FlatfishParams) -> tuple[float, float]:
+    return math.radians(params.tilt_prior_deg), params.spot_noise_px
+
+
+def _rss(fit: RadialFit, px: np.ndarray, coords: np.ndarray) -> float:
+    return float(np.sum((fit.predict(coords) - px) ** 2))
+
+
+def _polish_select(start: RadialFit, px, coords, k: float, params: FlatfishParams) -> RadialFit:
+    """The polish without tilt, and with it when the data call for it: the tilted model is kept
+    only when it lowers the residual significantly (a chi-square test on its two extra
+    parameters, p < 0.001). For narrow lenses a tiny tilt and an optical-axis shift are nearly the
+    same thing; then the perpendicular set-up of the report is kept and the axis stays well posed."""
+    flat_start = RadialFit(
+        start.axis,
+        start.aspect,
+        start.axis_coords,
+        start.coeffs,
+        start.roll_rad,
+        start.scatter_rms_px,
+        start.residual_rms_px,
+        start.rho_max,
+    )
+    flat = polish(flat_start, px, coords, 0.0)
+    if not (params.tilt and k > 0):
+        return flat
+    tilted = polish(start if start.k > 0 else flat, px, coords, k, *_prior(params))
+    rss0, rss1 = _rss(flat, px, coords), _rss(tilted, px, coords)
+    dof = max(px.size - (8 + len(start.coeffs)), 1)
+    sigma2 = max(rss1 / dof, 1e-12)
+    return tilted if (rss0 - rss1) / sigma2 > 13.8 else flat
+
+
+def polish(
+    fit: RadialFit,
+    px: np.ndarray,
+    coords: np.ndarray,
+    k: float = 0.0,
+    tilt_prior_rad: float = math.radians(2.0),
+    noise_px: float = 0.02,
+) -> RadialFit:
+    """Joint least squares of every parameter on the 2D spot positions; with k (the distance in
+    spacings) > 0 the pattern's tilt about the camera x and y axes is fitted too."""
     deg = len(fit.coeffs)
     scale = max(fit.rho_max, 1e-6)
     a0 = fit.coeffs * scale ** np.arange(1, deg + 1)
+    powers = scale ** np.arange(1, deg + 1)
+    ntilt = 2 if k > 0 else 0
 
     def unpack(p):
-        return (
-            (p[0], p[1]),
-            math.exp(p[2]),
-            (p[3], p[4]),
-            p[5],
-            p[6:] / scale ** np.arange(1, deg + 1),
-        )
+        tilt = (p[6], p[7]) if ntilt else (0.0, 0.0)
+        return (p[0], p[1]), math.exp(p[2]), (p[3], p[4]), p[5], p[6 + ntilt :] / powers, tilt
 
     def res(p):
-        axis, aspect, S0, roll, coeffs = unpack(p)
-        return (_predict(coords, axis, aspect, S0, roll, coeffs) - px).ravel()
+        axis, aspect, S0, roll, coeffs, tilt = unpack(p)
+        r = (_predict(coords, axis, aspect, S0, roll, coeffs, tilt, k) - px).ravel()
+        if ntilt:
+            r = np.concatenate([r, np.asarray(tilt) / tilt_prior_rad * noise_px])
+        return r
 
     x0 = np.concatenate(
-        [[fit.axis[0], fit.axis[1], math.log(fit.aspect)], fit.axis_coords, [fit.roll_rad], a0]
+        [
+            [fit.axis[0], fit.axis[1], math.log(fit.aspect)],
+            fit.axis_coords,
+            [fit.roll_rad],
+            list(fit.tilt)[:ntilt],
+            a0,
+        ]
     )
     sol = least_squares(res, x0, method="lm")
-    axis, aspect, S0, roll, coeffs = unpack(sol.x)
-    d = px - np.asarray(axis)
-    R = np.hypot(d[:, 0], d[:, 1] / aspect)
-    e = coords - np.asarray(S0)
-    rho = np.hypot(e[:, 0], e[:, 1])
-    Rm = sum(c * rho ** (i + 1) for i, c in enumerate(coeffs))
-    return RadialFit(
+    axis, aspect, S0, roll, coeffs, tilt = unpack(sol.x)
+    out = RadialFit(
         (float(axis[0]), float(axis[1])),
         float(aspect),
         (float(S0[0]), float(S0[1])),
         np.asarray(coeffs),
         float(roll),
-        float(np.sqrt(np.mean((R - Rm) ** 2))),
         math.nan,
-        float(rho.max()),
+        math.nan,
+        math.nan,
+        (float(tilt[0]), float(tilt[1])),
+        float(k),
     )
+    d = px - np.asarray(axis)
+    R = np.hypot(d[:, 0], d[:, 1] / aspect)
+    rho = out.spot_radius(coords)
+    out.scatter_rms_px = float(np.sqrt(np.mean((R - out.radius_px(rho)) ** 2)))
+    out.rho_max = float(rho.max())
+    return out
 
 
 # ------------------------------------------------------------------------------ ideal centroids
@@ -542,21 +639,35 @@ def ideal_centroids(
 
 def pattern_coords(fit: RadialFit, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Pixel → spot coordinates under a RadialFit (Newton on the radial polynomial; NaN where
-    the polynomial has no monotonic solution)."""
+    the polynomial has no monotonic solution); through the plane's tilt when it has one."""
     u = np.ascontiguousarray(np.atleast_2d(u), dtype=np.float64)
     v = np.ascontiguousarray(np.atleast_2d(v), dtype=np.float64)
-    return K.radial_inverse(
-        u,
-        v,
-        fit.axis[0],
-        fit.axis[1],
-        fit.aspect,
-        np.asarray(fit.coeffs, dtype=np.float64),
-        fit.roll_rad,
-        fit.axis_coords[0],
-        fit.axis_coords[1],
-        30,
-    )
+    coeffs = np.asarray(fit.coeffs, dtype=np.float64)
+    tilted = fit.k > 0 and (fit.tilt[0] != 0.0 or fit.tilt[1] != 0.0)
+    if not tilted:
+        return K.radial_inverse(
+            u,
+            v,
+            fit.axis[0],
+            fit.axis[1],
+            fit.aspect,
+            coeffs,
+            fit.roll_rad,
+            fit.axis_coords[0],
+            fit.axis_coords[1],
+            30,
+        )
+    xx, xy = K.radial_inverse(u, v, fit.axis[0], fit.axis[1], fit.aspect, coeffs, 0.0, 0.0, 0.0, 30)
+    # the ray (xi / k, 1) meets the tilted plane: target = Rt^T (lam ray - (0, 0, k))
+    Rt = _tilt_matrix(fit.tilt)
+    ray = np.stack([xx / fit.k, xy / fit.k, np.ones_like(xx)], axis=-1)
+    d = ray @ Rt  # Rt^T ray
+    o = -Rt.T @ np.array([0.0, 0.0, fit.k])
+    lam = -o[2] / d[..., 2]
+    qx = lam * d[..., 0] + o[0]
+    qy = lam * d[..., 1] + o[1]
+    c, s_ = math.cos(-fit.roll_rad), math.sin(-fit.roll_rad)
+    return fit.axis_coords[0] + c * qx - s_ * qy, fit.axis_coords[1] + s_ * qx + c * qy
 
 
 # ------------------------------------------------------------------------------ lens model
@@ -652,7 +763,8 @@ def calibrate_camera(
     cat, sp = catalogue(img, params.spots)
     centre = find_centre(cat, params)
     grid = link_grid(cat, centre, params)
-    fit = fit_radial(grid, W, H, params)
+    k = distance_m / spacing_m
+    fit = fit_radial(grid, W, H, params, k=k)
     if params.ideal_centroids:
         for _ in range(1):
             better = ideal_centroids(img, grid, fit)
@@ -667,7 +779,7 @@ def calibrate_camera(
                     np.concatenate([grid.catalogue_index[:1], grid.catalogue_index[ok]]),
                     grid.extent,
                 )
-            fit = fit_radial(refined, W, H, params, start=fit)
+            fit = fit_radial(refined, W, H, params, start=fit, k=k)
             grid = refined
     model = lens_model(fit, W, H, distance_m, spacing_m)
     R_rect = aim_rotation(fit, aim, distance_m, spacing_m)
@@ -676,7 +788,10 @@ def calibrate_camera(
     deg = len(fit.coeffs)
     c0 = grid.px[0]
     r_rho, r_R, r_rms, *_ = scatter(px, coords, c0, 1.0, spot_coords_at(grid, c0[None])[0], deg)
-    o_rho, o_R, o_rms, *_ = scatter(px, coords, fit.axis, fit.aspect, fit.axis_coords, deg)
+    o_rho = fit.spot_radius(coords)
+    d = px - np.asarray(fit.axis)
+    o_R = np.hypot(d[:, 0], d[:, 1] / fit.aspect)
+    o_rms = float(np.sqrt(np.mean((o_R - fit.radius_px(o_rho)) ** 2)))
     return FlatfishCamera(
         model,
         R_rect,
@@ -710,6 +825,7 @@ def camera_details(ff: FlatfishCamera) -> dict:
         "optical_axis_spacings": list(f.axis_coords),
         "aspect": f.aspect,
         "roll_deg": math.degrees(f.roll_rad),
+        "tilt_deg": [math.degrees(t) for t in f.tilt],
         "radial_px_per_spacing_powers": [float(c) for c in f.coeffs],
         "spots_catalogued": len(ff.catalogue),
         "spots_linked": len(ff.grid.px),
@@ -795,7 +911,7 @@ def calibrate_rig(
     Rs = []
     for ff in cams:
         R2 = _rot(ff.fit.roll_rad)
-        x_dir = np.array([*(R2 @ (b / sep)), 0.0])
+        x_dir = _tilt_matrix(ff.fit.tilt) @ np.array([*(R2 @ (b / sep)), 0.0])
         Rs.append(aim_rotation(ff.fit, ff.aim, distance_m, spacing_m, x_dir=x_dir))
     L, R = cams
     rig = rig_from_rectification(

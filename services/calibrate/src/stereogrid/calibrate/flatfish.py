@@ -16,12 +16,12 @@ view. Stages, each kept in the result for the trace:
    distortion, a least-squares polynomial (no constant term);
 5. roll: the least-squares rotation between the pattern and the pixel axes;
 6. a final joint least-squares polish of all of them on the 2D spot positions (beyond the
-   report; it uses the same model and typically halves the residual);
+   report), which also fits the pattern plane's tilt when a chi-square test says the data show
+   one (the report's set-up is perpendicular; a 1° tilt would move its optical axis ~6 px);
 7. the rectification: a pinhole view through the aim point, rows along the pattern rows, the
    requested field of view across the width.
 
-The model assumes the pattern is perpendicular to the line of sight (the report's first-order
-set-up); the aim-point view direction absorbs small azimuth and elevation errors.
+The aim-point view direction absorbs small azimuth and elevation errors of the camera.
 
 The lens model is lens.CameraModel "flatfish": with r = fx · tan(theta) the ideal pinhole radius,
 the pixel radius is sum_i c_i r^i, c_1 = 1; vertical offsets scale by the aspect fy / fx.
@@ -179,10 +179,10 @@ def _predict(coords, axis, aspect, axis_coords, roll, coeffs, tilt=(0.0, 0.0), k
 
 
 def camera_pose(fit: RadialFit, distance_m: float, spacing_m: float) -> np.ndarray:
-    """T_target_camera for a camera looking perpendicular at the pattern (z away from it).
+    """T_target_camera: the camera in the pattern frame (z away from the camera).
 
     Camera coordinates of the pattern point with spot coordinates S are
-    (spacing · R(roll) (S - S_axis), distance).
+    Rt (spacing · R(roll) (S - S_axis), 0) + (0, 0, distance), Rt the plane's tilt.
     """
     R2 = _rot(fit.roll_rad)
     R = np.eye(3)

@@ -186,6 +186,17 @@ def office_eval(*, trials: int = 40, seed: int = 0, log=None, rec=None) -> dict:
         if log:
             log(f"office frame {f.frame_index}: err {e[0] * 100:.2f} cm {e[1]:.3f} deg, odometry "
                 f"{odo_cm[-1]:.1f} cm, converged {est.converged}, {est.ms:.0f} ms")  # fmt: skip
+    # the grid service accumulating the route with corrected poses instead of odometry: the
+    # share of the accumulated grid's occupied cells that the taught map also holds occupied
+    agreement = {}
+    for name, placed in (("odom", odo), ("corrected", [e.pose for e in loc.history])):
+        acc = build_map(
+            [relocate(f, T, P) for f, T, P in zip(route.frames, truth, placed, strict=True)],
+            OFFICE_SPEC, route.model, OFFICE_MAP_RAYS,
+        )  # fmt: skip
+        cells, _ = acc.occupied_cells(0.7)
+        hit = grid.data[cells[:, 0], cells[:, 1], cells[:, 2]] >= grid.probability_to_units(0.7)
+        agreement[name] = float(hit.mean()) if len(cells) else 0.0
     # grid-to-grid pairs vs GICP
     rng = np.random.default_rng(seed)
     lcfg = LocalGridConfig(frames=1)

@@ -196,8 +196,8 @@ def test_a_tilted_pattern_is_detected_and_modelled():
         img, distance_m=DISTANCE, spacing_m=truth.spacing_m, hfov_deg=90.0, aim=(0.3, -0.2)
     )
     np.testing.assert_allclose(np.degrees(ff.fit.tilt), (1.5, -1.5), atol=0.05)
-    r = evaluate.score_camera(ff, img, truth, 90.0, 90.0, 0.0)
-    assert r.oa_err_px < 0.05 and r.model_rms_px < 0.1
+    r = evaluate.score_camera(ff, img, truth, 90.0, 90.0, 0.0, truth_grid=True)
+    assert r.oa_err_px < 0.05 and r.model_rms_px < 0.1 and r.rect_rms_px < 0.2
     # the camera's pose against the pattern: rotation to ~0.05°, position to a millimetre
     T = np.linalg.inv(ff.T_target_camera)
     np.testing.assert_allclose(T[:3, :3], truth.T_cam_target[:3, :3], atol=1e-3)

@@ -275,7 +275,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     ff = _ff.calibrate_camera(
         img, distance_m=2.0, spacing_m=truth.spacing_m, hfov_deg=90.0, aim=(0.3, -0.2)
     )
-    tilted = evaluate.score_camera(ff, img, truth, 90.0, 90.0, 0.0)
+    tilted = evaluate.score_camera(ff, img, truth, 90.0, 90.0, 0.0, truth_grid=True)
     out["sim_tilted_90deg"] = {
         **tilted.__dict__,
         "tilt_deg": [math.degrees(t) for t in ff.fit.tilt],

@@ -53,12 +53,21 @@ def ideal_grid(ff: flatfish.FlatfishCamera, coords: np.ndarray) -> np.ndarray:
 
 
 def rectified_grid_residuals(
-    rect_image: np.ndarray, ff: flatfish.FlatfishCamera, coords: np.ndarray
+    rect_image: np.ndarray,
+    ff: flatfish.FlatfishCamera,
+    coords: np.ndarray,
+    truth: SpotTarget | None = None,
 ):
-    """Spots found in a rectified target image matched to their ideal grid places: (ideal (M, 2),
-    found (M, 2), spot coordinates (M, 2))."""
+    """Spots found in a rectified target image matched to their ideal places: (ideal (M, 2),
+    found (M, 2), spot coordinates (M, 2)). Ideal: the square grid of a perpendicular view through
+    the aim point; with `truth`, the true spot centres seen by the rectified pinhole (for patterns
+    that are not perpendicular, whose rectified image is a perspective grid)."""
     cat, _ = catalogue(rect_image, ff_params_for_rectified(ff))
-    ideal = ideal_grid(ff, coords)
+    if truth is None:
+        ideal = ideal_grid(ff, coords)
+    else:
+        ideal, ok = ff.rectified.project(true_points(truth) @ ff.R_rect.T)
+        ideal = np.where(ok[:, None], ideal, -1e6)
     spacing_px = ff.rectified.fx * ff.spacing_m / ff.distance_m
     tree = cKDTree(cat.xy)
     d, idx = tree.query(ideal, k=1)
@@ -120,7 +129,9 @@ def sim_camera(
     return score_camera(ff, img, truth, lens_hfov, rect_hfov, seconds), ff, img, truth
 
 
-def score_camera(ff, img, truth: SpotTarget, lens_hfov, rect_hfov, seconds) -> SimResult:
+def score_camera(
+    ff, img, truth: SpotTarget, lens_hfov, rect_hfov, seconds, truth_grid=False
+) -> SimResult:
     cam = truth.camera
     oa = math.hypot(ff.fit.axis[0] - cam.cx, ff.fit.axis[1] - cam.cy)
     pred, okp = ff.model.project(true_points(truth))
@@ -129,7 +140,9 @@ def score_camera(ff, img, truth: SpotTarget, lens_hfov, rect_hfov, seconds) -> S
     cal = flatfish.camera_calibration(ff)
     maps = rectification_maps(cal)
     rect, _ = maps.remap(img, img)
-    ideal, found, _ = rectified_grid_residuals(rect, ff, truth.spot_coords)
+    ideal, found, _ = rectified_grid_residuals(
+        rect, ff, truth.spot_coords, truth if truth_grid else None
+    )
     rect_rms = (
         float(np.sqrt(np.mean(np.sum((ideal - found) ** 2, axis=1))))
         if len(ideal)

@@ -140,3 +140,32 @@ def test_procedure_answers_bad_requests_with_the_reason(node_on_bus, pair90):
         session, keys.topic(ROBOT, "calibrate", "calibration"), calibration_pb2.StereoCalibration
     )
     assert len(latest) == 1
+
+
+def test_procedure_calibrates_from_chessboard_pairs(node_on_bus, data_dir):
+    import cv2
+
+    node, session, _ = node_on_bus
+    d = data_dir / "chessboard_stereo_opencv" / "images"
+    images = []
+    for k in ("01", "02", "03", "04", "05", "06"):
+        images += [cv2.imread(str(d / f"left{k}.jpg"), 0), cv2.imread(str(d / f"right{k}.jpg"), 0)]
+    req = _request(images, [], kind="chessboard", hfov=0.0)
+    reply = bus.call(
+        session,
+        keys.procedure(ROBOT, "calibrate", "calibrate"),
+        req,
+        calibration_pb2.StereoCalibration,
+        timeout=60,
+    )
+    assert reply.method == "opencv_chessboard"
+    assert reply.left.WhichOneof("distortion") == "radial_tangential"
+    assert 2.8 < reply.baseline_m < 3.8  # square units
+    with pytest.raises(bus.RpcError, match="pairs of views"):
+        bus.call(
+            session,
+            keys.procedure(ROBOT, "calibrate", "calibrate"),
+            _request(images[:3], [], kind="chessboard"),
+            calibration_pb2.StereoCalibration,
+            timeout=30,
+        )

@@ -21,16 +21,18 @@ from stereogrid.pipeline.config import PipelineConfig
 from stereogrid.runtime import keys, recording
 from stereogrid.runtime.bus import (
     BusConfig,
+    Publisher,
     Subscriber,
     alive_keys,
     fetch_all,
+    fetch_latest,
     free_port,
     loopback,
     open_session,
 )
 from stereogrid.runtime.config import to_dict
 from stereogrid.runtime.graph import Graph, ServiceSpec, Supervisor
-from stereogrid.v1 import grid_pb2, status_pb2, stereo_frame_pb2
+from stereogrid.v1 import calibration_pb2, grid_pb2, status_pb2, stereo_frame_pb2
 
 ROBOT = "robot1"
 SERVICES = ("camera", "stereo", "grid")
@@ -59,6 +61,7 @@ def node_configs(
             "width": width,
             "height": width * 3 // 4 if width else 0,
             "wait_for_subscriber_s": 20.0,
+            "settle_s": 1.0,  # time for the calibration to reach stereo before frame 0
             "exit_at_end": False,  # keep serving the calibration until the graph stops
         },
         "stereo": {"stereo": to_dict(config.stereo), "queue_size": 64, "rerun_curves": 2},
@@ -99,7 +102,7 @@ def _T(name: str) -> str:
 
 
 def local_graph(
-    endpoint: str, out: Path, configs: dict[str, dict], *, recorder: bool = True
+    endpoint: str, out: Path, configs: dict[str, dict], *, recorder: bool = True, rerun: bool = True
 ) -> Graph:
     services = [
         ServiceSpec(
@@ -136,7 +139,11 @@ def local_graph(
             )
         )
     return Graph(
-        name="local", robot=ROBOT, router=endpoint, rerun_dir=str(out / "rerun"), services=services
+        name="local",
+        robot=ROBOT,
+        router=endpoint,
+        rerun_dir=str(out / "rerun") if rerun else "",
+        services=services,
     )
 
 
@@ -218,6 +225,7 @@ def run_graph(
     expected: int,
     recording_id: str | None = None,
     recorder: bool = True,
+    rerun: bool = True,
     timeout_s: float = 110.0,
     idle_s: float = 5.0,
     on_progress=None,
@@ -227,7 +235,7 @@ def run_graph(
     out.mkdir(parents=True, exist_ok=True)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    graph = local_graph(endpoint, out, configs, recorder=recorder)
+    graph = local_graph(endpoint, out, configs, recorder=recorder, rerun=rerun)
     # this graph's files from an earlier run (the caller's own .rrd beside them stays)
     for stale in [out / "bus.mcap", *(out / "rerun" / f"{s.id}.rrd" for s in graph.services)]:
         stale.unlink(missing_ok=True)
@@ -265,6 +273,7 @@ def run_graph(
             result.startup_s = time.monotonic() - t0
             supervisors[1].start()
             started.append(supervisors[1])
+            _reannounce_calibration(session, deadline)
             done = -1
             while time.monotonic() < deadline:
                 for sup in started:
@@ -300,6 +309,25 @@ def run_graph(
     result.last_update_s = watcher.last_update if watcher else 0.0
     result.snapshot = watcher.snapshot if watcher else None
     return result
+
+
+def _reannounce_calibration(session, deadline: float) -> None:
+    """Once the camera is alive, put its latched calibration on its key again.
+
+    Workaround: the camera puts the calibration once, right after its session opens, and that
+    put can be lost before zenoh has routed the stereo node's subscription to it; the stereo node
+    fetches the latched value only when it starts (it was up first), so it would reject every
+    frame. The bytes put here are the camera's own message, fetched from its latched queryable."""
+    key = keys.topic(ROBOT, "camera", "calibration")
+    while time.monotonic() < deadline:
+        latest = fetch_latest(session, key, calibration_pb2.StereoCalibration, timeout=0.5)
+        if latest:
+            publisher = Publisher(session, key, calibration_pb2.StereoCalibration)
+            for msg in latest.values():
+                publisher.put(msg)
+            publisher.close()
+            return
+        time.sleep(0.02)
 
 
 def merge_recordings(out: Path, name: str) -> Path:

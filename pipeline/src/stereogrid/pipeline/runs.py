@@ -155,8 +155,11 @@ def _one_core():
 
 
 def time_in_process(source, config: PipelineConfig, count: int, repeat: int = 1) -> dict:
-    """Median ms per pair of each stage over `count` pairs (read/rendered beforehand), one core."""
+    """Median ms per pair of each stage over `count` pairs, one core; the pairs are read (or
+    rendered) first, and that time is reported apart as `source`."""
+    t0 = time.perf_counter()
     pairs = [source[i] for i in range(min(count, len(source)))]
+    source_ms = (time.perf_counter() - t0) * 1e3 / max(1, len(pairs))
     spec = parse_grid(config.grid, source, config)
     restore = _one_core()
     try:
@@ -169,6 +172,7 @@ def time_in_process(source, config: PipelineConfig, count: int, repeat: int = 1)
                 best = ms
     finally:
         restore()
+    best["source"] = source_ms
     return {**best, "pairs": len(pairs), "size": [source.rig.width, source.rig.height]}
 
 
@@ -193,21 +197,31 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
         result["kitti_pairs_per_s"] = 1000.0 / k["total"] if k["total"] > 0 else 0.0
         result["goal_kitti_pairs_per_s"] = 10.0
     if bus:
+        from stereogrid.camera import write_folder
         from stereogrid.pipeline import bus_run
 
+        # the camera serves the office from files, so that the rate measured is the pipeline's,
+        # not the renderer's; no rerun logging (the in-process figures have none either)
+        folder = out / "office_folder"
+        if not (folder / "rig.yaml").exists():
+            write_folder(office, folder)
         spec = parse_grid(sim_cfg.grid, office, sim_cfg)
+        n = min(bus_pairs, len(office))
         paced = bus_run.node_configs(
-            sim_cfg, spec, office.rig, rate_hz=2.0, count=min(bus_pairs, len(office))
+            sim_cfg, spec, office.rig, source=f"folder:{folder}", rate_hz=2.0, count=n
         )
-        lat = bus_run.run_graph(
-            out / "paced", paced, expected=min(bus_pairs, len(office)), recorder=False
-        )
+        lat = bus_run.run_graph(out / "paced", paced, expected=n, recorder=False, rerun=False)
         result["bus_latency_p50_ms"] = lat.latency_p50_ms
         result["bus_latency_samples"] = len(lat.latencies_ms)
-        flood = bus_run.node_configs(sim_cfg, spec, office.rig, rate_hz=0.0, count=len(office))
-        rate = bus_run.run_graph(out / "flood", flood, expected=len(office), recorder=False)
+        flood = bus_run.node_configs(
+            sim_cfg, spec, office.rig, source=f"folder:{folder}", rate_hz=0.0, count=n
+        )
+        rate = bus_run.run_graph(out / "flood", flood, expected=n, recorder=False, rerun=False)
         result["bus_pairs_per_s"] = rate.pairs_per_s
         result["bus_pairs_folded"] = rate.sensings
+        result["bus_pairs_published"] = rate.frames_published
+        stereo = rate.statuses.get("stereo")
+        result["bus_stereo_dropped"] = int(stereo.dropped) if stereo is not None else None
         in_process = sim["total"]
         result["bus_overhead_ms"] = result["bus_latency_p50_ms"] - in_process
         result["bus_overhead_fraction"] = result["bus_overhead_ms"] / in_process

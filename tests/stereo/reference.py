@@ -127,7 +127,9 @@ def match_volume_2d(src, dst, px, py, d_lo, n_d, sign, h, max_dy, thr_sum, adjus
     return out
 
 
-def extract_peaks(curves, d_lo, K, cscale, min_p, subpixel, null_measure=-1.0, merge_px=0):
+def extract_peaks(
+    curves, d_lo, K, cscale, min_p, subpixel, null_measure=-1.0, merge_px=0, rel_offset=-1.0
+):
     """(disparity, weight, measure, npeaks) per curve, best first."""
     results = []
     for c in np.asarray(curves, np.float64):
@@ -145,10 +147,11 @@ def extract_peaks(curves, d_lo, K, cscale, min_p, subpixel, null_measure=-1.0, m
             results.append(([], [], [], 0))
             continue
         vmin = min(v for v, _ in peaks)
+        cs = cscale * (vmin + rel_offset) if rel_offset > 0 else cscale
         groups = []  # [k, v, mass] in order of measure
         total = 0.0
         for v, k in sorted(peaks):
-            pr = np.exp(-(v - vmin) / cscale)
+            pr = np.exp(-(v - vmin) / cs)
             total += pr
             near = [g for g in groups if abs(g[0] - k) <= merge_px] if merge_px > 0 else []
             if near:
@@ -156,7 +159,7 @@ def extract_peaks(curves, d_lo, K, cscale, min_p, subpixel, null_measure=-1.0, m
             else:
                 groups.append([k, v, pr])
         if null_measure > 0:
-            total += np.exp(-(null_measure - vmin) / cscale)
+            total += np.exp(-(null_measure - vmin) / cs)
         ds, ws, ms = [], [], []
         for k, v, mass in groups[:K]:
             p = mass / total
@@ -172,3 +175,27 @@ def extract_peaks(curves, d_lo, K, cscale, min_p, subpixel, null_measure=-1.0, m
             ms.append(v)
         results.append((ds, ws, ms, len(peaks)))
     return results
+
+
+def curve_uniqueness(curves, merge_px):
+    """(m1, m2): the lowest value and the lowest local minimum farther than merge_px from it."""
+    out1, out2 = [], []
+    for c in np.asarray(curves, np.float64):
+        if not np.isfinite(c).any():
+            out1.append(np.nan)
+            out2.append(np.inf)
+            continue
+        kb = int(np.nanargmin(c))
+        D = c.size
+        second = np.inf
+        for k in range(D):
+            v = c[k]
+            if np.isnan(v) or abs(k - kb) <= merge_px:
+                continue
+            left_ok = k == 0 or np.isnan(c[k - 1]) or v < c[k - 1]
+            right_ok = k == D - 1 or np.isnan(c[k + 1]) or v <= c[k + 1]
+            if left_ok and right_ok:
+                second = min(second, v)
+        out1.append(c[kb])
+        out2.append(second)
+    return np.array(out1), np.array(out2)

@@ -255,15 +255,18 @@ def _curves():
         (4, 30.0, 0.0, True, -1.0, 3),
     ],
 )
-def test_extract_peaks(K, cscale, min_p, subpixel, null, merge):
+@pytest.mark.parametrize("rel", [-1.0, 1.0])
+def test_extract_peaks(K, cscale, min_p, subpixel, null, merge, rel):
     c = _curves()
     F = c.shape[0]
     d = np.empty((F, K), np.float32)
     w = np.empty((F, K), np.float32)
     m = np.empty((F, K), np.float32)
     npk = np.empty(F, np.int32)
-    kept = _kernels.extract_peaks(c, 3, K, cscale, min_p, subpixel, d, w, m, npk, null, merge)
-    want = ref.extract_peaks(c, 3, K, cscale, min_p, subpixel, null, merge)
+    if rel > 0:
+        cscale = cscale / 20.0  # dimensionless: C = cscale * (m_best + rel)
+    kept = _kernels.extract_peaks(c, 3, K, cscale, min_p, subpixel, d, w, m, npk, null, merge, rel)
+    want = ref.extract_peaks(c, 3, K, cscale, min_p, subpixel, null, merge, rel)
     for i, (ds, ws, ms, n) in enumerate(want):
         assert kept[i] == len(ds)
         assert npk[i] == n
@@ -278,8 +281,26 @@ def test_extract_peaks(K, cscale, min_p, subpixel, null, merge):
             ds = d[i, : kept[i]]
             gaps = [abs(ds[a] - ds[b]) for a in range(ds.size) for b in range(a)]
             assert all(g > merge - 1 for g in gaps)
-    if cscale <= 2.0 and null < 0:  # a sharp peak dominates when Cscale is small against the gap
+    if (
+        cscale <= 2.0 and null < 0 and rel < 0
+    ):  # a sharp peak dominates when Cscale is small against the gap
         assert w[4, 0] > 0.9
+
+
+@pytest.mark.parametrize("merge", [0, 2])
+def test_curve_uniqueness(merge):
+    c = _curves()
+    c[0, 5] = 1.0  # a clear best
+    c[0, 20] = 2.0  # a distinct second minimum
+    F = c.shape[0]
+    m1 = np.empty(F)
+    m2 = np.empty(F)
+    _kernels.curve_uniqueness(c, merge, m1, m2)
+    w1, w2 = ref.curve_uniqueness(c, merge)
+    np.testing.assert_allclose(m1, w1, rtol=1e-6)
+    np.testing.assert_allclose(m2, w2, rtol=1e-6)
+    assert m1[0] == 1.0 and m2[0] == 2.0
+    assert np.isnan(m1[1]) and m2[1] == np.inf
 
 
 @pytest.mark.parametrize("subpixel", [True, False])

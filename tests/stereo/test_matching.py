@@ -48,7 +48,16 @@ def cfg(lo=0, hi=31, **corr):
 def test_known_shift_recovered(d, measure):
     left = texture()
     right = shifted(left, d)
-    r = match_pair(left, right, None, cfg(measure=measure))
+    # the correlator alone: the best-measure cut (an absolute m/n) drops this high-contrast
+    # texture's sub-pixel matches (cubic interpolation error), see test_selection_*
+    # and the report's weights (absolute Cscale 2, no-match term at 40): the default calibrated
+    # model gives these poorer (m/n ~ 20) matches lower weights
+    r = match_pair(
+        left,
+        right,
+        None,
+        cfg(measure=measure, max_best_measure=0.0, cscale=2.0, cscale_offset=0.0, null_measure=40),
+    )
     best, w = r.best()
     ok = np.isfinite(best)
     assert ok.sum() > 400
@@ -92,10 +101,35 @@ def test_multiple_hypotheses_on_a_repetitive_pattern():
     left = np.tile(row, (240, 1)).astype(np.float32)
     left += texture(seed=4) * 0.02
     right = shifted(left, 6.0)
-    r = match_pair(left, right, None, cfg(lo=0, hi=31, cross_check_px=0.0))
+    r = match_pair(left, right, None, cfg(lo=0, hi=31, cross_check_px=0.0, uniqueness_ratio=0.0))
     counts = np.bincount(r.feature_id.astype(int), minlength=r.n_features)
     assert (counts[counts > 0] >= 2).mean() > 0.5  # period 8 in a 32 px search: ambiguous
     assert r.weight.max() <= 1.0 and r.weight.min() >= r.k * 0 + 0.02 - 1e-6
+    # the default distinctiveness test drops the ambiguous features; those it keeps (the faint
+    # texture makes the true shift's minimum the clear one) are right
+    sel = match_pair(left, right, None, cfg(lo=0, hi=31, cross_check_px=0.0))
+    assert 0 < sel.n_matched < 0.7 * r.n_matched
+    assert sel.stats["selection_dropped"] >= 0.3 * r.n_matched
+    best, _ = sel.best()
+    ok = np.isfinite(best)
+    assert (np.abs(best[ok] - 6.0) <= 1.0).mean() > 0.97
+
+
+def test_selection_keeps_distinct_good_matches_and_drops_poor_ones():
+    left = texture(blur=2.0)
+    right = shifted(left, 7.0)
+    r = match_pair(left, right, None, cfg())
+    best, _ = r.best()
+    ok = np.isfinite(best)
+    assert ok.sum() > 400 and (np.abs(best[ok] - 7.0) <= 1.0).mean() > 0.97
+    # unrelated right image: best matches are poor or not distinct, nearly all dropped
+    other = texture(seed=9, blur=2.0)
+    junk = match_pair(left, other, None, cfg(cross_check_px=0.0))
+    assert junk.n_matched < 0.1 * r.n_features
+    off = match_pair(
+        left, other, None, cfg(cross_check_px=0.0, uniqueness_ratio=0.0, max_best_measure=0.0)
+    )
+    assert off.n_matched > 5 * max(1, junk.n_matched)
 
 
 def test_textureless_pair_has_no_features():

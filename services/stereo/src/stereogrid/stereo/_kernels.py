@@ -314,6 +314,7 @@ def extract_peaks(
     out_npeaks,
     null_measure=-1.0,
     merge_px=0,
+    rel_offset=-1.0,
 ):
     """Peaks (local minima) of each match curve as up to K weighted hypotheses.
 
@@ -327,6 +328,10 @@ def extract_peaks(
     normalisation, so a feature whose best match is poor keeps less than all of its probability.
     merge_px > 0 folds a peak lying within merge_px positions of a better peak into that peak
     (its p_rel is added to it): two minima a pixel or two apart are one distance hypothesis.
+    rel_offset > 0 makes the scale relative to the curve's best match: p_rel = exp(-(m/n) / C)
+    with C = cscale * (m_best/n + rel_offset) (cscale then dimensionless), the same C in the null
+    term: a low-texture feature's small absolute gaps between peaks count as much as a textured
+    feature's large ones.
     """
     N, D = curves.shape
     kept = np.zeros(N, dtype=np.int32)
@@ -335,6 +340,7 @@ def extract_peaks(
     acc_k = np.empty(D, dtype=np.int64)
     acc_v = np.empty(D)
     acc_w = np.empty(D)
+    order = np.empty(D, dtype=np.int64)
     for i in range(N):
         for s in range(K):
             out_d[i, s] = np.nan
@@ -358,12 +364,24 @@ def extract_peaks(
         out_npeaks[i] = npk
         if npk == 0:
             continue
+        cs = cscale * (cmin + rel_offset) if rel_offset > 0.0 else cscale
         total = 0.0
-        order = np.argsort(pv[:npk], kind="mergesort")
+        # stable insertion sort of the (few) peaks by measure (as a mergesort argsort, without
+        # allocating per curve)
+        for o in range(npk):
+            order[o] = o
+        for o in range(1, npk):
+            q = order[o]
+            vq = pv[q]
+            j = o - 1
+            while j >= 0 and pv[order[j]] > vq:
+                order[j + 1] = order[j]
+                j -= 1
+            order[j + 1] = q
         nacc = 0
         for o in range(npk):
             p = order[o]
-            z = (pv[p] - cmin) / cscale
+            z = (pv[p] - cmin) / cs
             pr = math.exp(-z) if z < 40.0 else 0.0  # exp(-40): beyond float32 resolution
             total += pr
             target = -1
@@ -382,7 +400,7 @@ def extract_peaks(
                 acc_w[nacc] = pr
                 nacc += 1
         if null_measure > 0.0:
-            z = (null_measure - cmin) / cscale
+            z = (null_measure - cmin) / cs
             total += math.exp(-z) if z > -40.0 else math.exp(40.0)
         nsel = 0
         for a in range(min(K, nacc)):
@@ -591,6 +609,40 @@ def match_curves_strip(
             out[i, k] = b * inv_n
             computed += 1
     return computed, rejected, outside
+
+
+@njit(cache=True)
+def curve_uniqueness(curves, merge_px, out_m1, out_m2):
+    """Distinctiveness of each match curve: out_m1 = its lowest value, out_m2 = the lowest local
+    minimum (a peak, as in extract_peaks) lying more than merge_px positions from the lowest
+    value's first position. NaN m1 for a curve with no value; inf m2 when there is no such peak."""
+    N, D = curves.shape
+    for i in range(N):
+        c = curves[i]
+        best = np.inf
+        kb = -1
+        for k in range(D):
+            v = c[k]
+            if v < best:
+                best = v
+                kb = k
+        if kb < 0:
+            out_m1[i] = np.nan
+            out_m2[i] = np.inf
+            continue
+        second = np.inf
+        for k in range(D):
+            if abs(k - kb) <= merge_px:
+                continue
+            v = c[k]
+            if math.isnan(v) or v >= second:
+                continue
+            left_ok = k == 0 or math.isnan(c[k - 1]) or v < c[k - 1]
+            right_ok = k == D - 1 or math.isnan(c[k + 1]) or v <= c[k + 1]
+            if left_ok and right_ok:
+                second = v
+        out_m1[i] = best
+        out_m2[i] = second
 
 
 @njit(cache=True)

@@ -22,7 +22,7 @@ class InterestConfig:
     # Side of the non-overlapping interest windows (pixels). The report used 8 (about 2,500
     # features on its 768 x 576 pairs); 5 gives >= 2,500 matched features per 640 x 480 pair
     # after the left-right check (see README).
-    window: int = 5
+    window: int = 4
     # "horizontal": horizontal differences only (routine stereo); "full": the minimum over the
     # horizontal, vertical and both diagonal directions (vertical alignment).
     directions: str = "horizontal"
@@ -50,10 +50,13 @@ class CorrelatorConfig:
     # Brightness range of the images (grey levels) the fraction refers to.
     brightness_range: float = 255.0
     # p_rel = exp(-(m / n) / cscale); m / n in grey levels^2 per pixel.
-    cscale: float = 2.0
+    cscale: float = 0.5
     # m/n (grey levels^2) of the "none of the peaks is the true match" term in the normalisation
     # (<= 0: off, the report's normalisation over the peaks alone).
-    null_measure: float = 40.0
+    null_measure: float = 30.0
+    # > 0: the scale is relative to the feature's best match, C = cscale * (m_best/n +
+    # cscale_offset) (cscale then dimensionless); <= 0: the report's absolute Cscale.
+    cscale_offset: float = 1.0
     # A peak within this many pixels of a better one is folded into it (0: every minimum counts).
     peak_merge_px: int = 2
     # At most this many hypotheses per feature.
@@ -72,6 +75,14 @@ class CorrelatorConfig:
     cross_check_px: float = 1.0
     # Horizontal window shift of the back search (0: centred windows, the cheaper check).
     cross_check_shift: int = 0
+    # Feature selection by the match curve (before the back-check; a dropped feature keeps no
+    # hypothesis). Distinctiveness: keep a feature only when the lowest peak of its curve lying
+    # more than peak_merge_px from the best, m2, satisfies m2 >= uniqueness_ratio * m1 +
+    # uniqueness_margin (m1: the best m/n; no second peak passes; uniqueness_ratio <= 0: off).
+    uniqueness_ratio: float = 1.5
+    uniqueness_margin: float = 0.5
+    # Drop a feature whose best m/n (grey levels^2 per pixel) exceeds this (<= 0: off).
+    max_best_measure: float = 15.0
 
 
 @dataclass

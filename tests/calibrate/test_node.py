@@ -145,7 +145,7 @@ def test_procedure_answers_bad_requests_with_the_reason(node_on_bus, pair90):
 def test_procedure_calibrates_from_chessboard_pairs(node_on_bus, data_dir):
     import cv2
 
-    node, session, _ = node_on_bus
+    _node, session, _ = node_on_bus
     d = data_dir / "chessboard_stereo_opencv" / "images"
     images = []
     for k in ("01", "02", "03", "04", "05", "06"):

@@ -157,3 +157,57 @@ def test_flatfish_trace_goes_to_rerun(tmp_path, target90, capsys):
     _, entities = recording.rrd_contents(rrd)
     assert any("calibration/b_spotness_grid" in e for e in entities)
     assert any("scatter_optimum" in e for e in entities)
+
+
+def test_target_and_other_import_commands(tmp_path, data_dir, capsys):
+    cb = data_dir / "chessboard_stereo_opencv" / "images"
+    rc = main(
+        [
+            "calibrate",
+            "target",
+            "--left",
+            str(cb / "left0[1-6].jpg"),
+            "--right",
+            str(cb / "right0[1-6].jpg"),
+            "--out",
+            str(tmp_path / "cb.yaml"),
+            "--json",
+        ]
+    )
+    assert rc == 0
+    r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert r["method"] == "opencv_chessboard" and r["pairs"] == 6.0 and r["stereo_rms_px"] < 1.0
+    rc = main(
+        ["calibrate", "import", "kitti", str(data_dir / "kitti_odom_a" / "calib.txt"), "--json"]
+    )
+    assert rc == 0
+    r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert abs(r["baseline_m"] - 0.5372) < 1e-3
+    rc = main(
+        [
+            "calibrate",
+            "import",
+            "ocamcalib",
+            str(data_dir / "fisheye_ocamcalib" / "calib_results_fisheye.txt"),
+            "--hfov",
+            "100",
+            "--out",
+            str(tmp_path / "oc.yaml"),
+            "--json",
+        ]
+    )
+    assert rc == 0
+    r = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert r["kannala_brandt_fit_rms_px"] < 0.2 and abs(r["rectified_hfov_deg"] - 100) < 1e-9
+    assert calibration.load(tmp_path / "oc.yaml").rig.left_model.model == "equidistant"
+    rc = main(
+        [
+            "calibrate",
+            "target",
+            "--left",
+            str(tmp_path / "none*.jpg"),
+            "--right",
+            str(tmp_path / "none*.jpg"),
+        ]
+    )
+    assert rc == 2 and "no images match" in capsys.readouterr().err

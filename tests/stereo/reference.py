@@ -128,9 +128,21 @@ def match_volume_2d(src, dst, px, py, d_lo, n_d, sign, h, max_dy, thr_sum, adjus
 
 
 def extract_peaks(
-    curves, d_lo, K, cscale, min_p, subpixel, null_measure=-1.0, merge_px=0, rel_offset=-1.0
+    curves,
+    d_lo,
+    K,
+    cscale,
+    min_p,
+    subpixel,
+    null_measure=-1.0,
+    merge_px=0,
+    rel_offset=-1.0,
+    uniq_ratio=0.0,
+    uniq_margin=0.5,
+    max_best=0.0,
 ):
-    """(disparity, weight, measure, npeaks) per curve, best first."""
+    """(disparity, weight, measure, npeaks) per curve, best first; npeaks -1 - n when the
+    selection drops the curve (not distinct, or a poor best match)."""
     results = []
     for c in np.asarray(curves, np.float64):
         D = c.size
@@ -147,6 +159,15 @@ def extract_peaks(
             results.append(([], [], [], 0))
             continue
         vmin = min(v for v, _ in peaks)
+        if np.isfinite(c).any():
+            kb = int(np.nanargmin(c))
+            others = [v for v, k in peaks if abs(k - kb) > merge_px]
+            m2 = min(others) if others else np.inf
+            if (max_best > 0 and vmin > max_best) or (
+                uniq_ratio > 0 and not m2 >= uniq_ratio * vmin + uniq_margin
+            ):
+                results.append(([], [], [], -1 - len(peaks)))
+                continue
         cs = cscale * (vmin + rel_offset) if rel_offset > 0 else cscale
         groups = []  # [k, v, mass] in order of measure
         total = 0.0
@@ -175,27 +196,3 @@ def extract_peaks(
             ms.append(v)
         results.append((ds, ws, ms, len(peaks)))
     return results
-
-
-def curve_uniqueness(curves, merge_px):
-    """(m1, m2): the lowest value and the lowest local minimum farther than merge_px from it."""
-    out1, out2 = [], []
-    for c in np.asarray(curves, np.float64):
-        if not np.isfinite(c).any():
-            out1.append(np.nan)
-            out2.append(np.inf)
-            continue
-        kb = int(np.nanargmin(c))
-        D = c.size
-        second = np.inf
-        for k in range(D):
-            v = c[k]
-            if np.isnan(v) or abs(k - kb) <= merge_px:
-                continue
-            left_ok = k == 0 or np.isnan(c[k - 1]) or v < c[k - 1]
-            right_ok = k == D - 1 or np.isnan(c[k + 1]) or v <= c[k + 1]
-            if left_ok and right_ok:
-                second = min(second, v)
-        out1.append(c[kb])
-        out2.append(second)
-    return np.array(out1), np.array(out2)

@@ -287,20 +287,38 @@ def test_extract_peaks(K, cscale, min_p, subpixel, null, merge, rel):
         assert w[4, 0] > 0.9
 
 
+@pytest.mark.parametrize(
+    "ratio,margin,max_best", [(1.5, 0.5, 0.0), (1.2, 0.0, 40.0), (0.0, 0.5, 20.0)]
+)
 @pytest.mark.parametrize("merge", [0, 2])
-def test_curve_uniqueness(merge):
+def test_extract_peaks_selection(ratio, margin, max_best, merge):
     c = _curves()
-    c[0, 5] = 1.0  # a clear best
-    c[0, 20] = 2.0  # a distinct second minimum
+    c[0, 5] = 1.0  # a clear best, a distinct second minimum
+    c[0, 20] = 2.0
+    c[3, :] = 30.0  # a poor, flat curve
     F = c.shape[0]
-    m1 = np.empty(F)
-    m2 = np.empty(F)
-    _kernels.curve_uniqueness(c, merge, m1, m2)
-    w1, w2 = ref.curve_uniqueness(c, merge)
-    np.testing.assert_allclose(m1, w1, rtol=1e-6)
-    np.testing.assert_allclose(m2, w2, rtol=1e-6)
-    assert m1[0] == 1.0 and m2[0] == 2.0
-    assert np.isnan(m1[1]) and m2[1] == np.inf
+    d = np.empty((F, 4), np.float32)
+    w = np.empty((F, 4), np.float32)
+    m = np.empty((F, 4), np.float32)
+    npk = np.empty(F, np.int32)
+    args = (2.0, 0.02, True)
+    kept = _kernels.extract_peaks(
+        c, 3, 4, *args, d, w, m, npk, 20.0, merge, -1.0, ratio, margin, max_best
+    )
+    want = ref.extract_peaks(c, 3, 4, *args, 20.0, merge, -1.0, ratio, margin, max_best)
+    for i, (ds, ws, _, n) in enumerate(want):
+        if n < 0:  # dropped by the selection
+            assert kept[i] == -1 and npk[i] == -1 - n
+            assert np.isnan(d[i]).all() and (w[i] == 0).all()
+        else:
+            assert kept[i] == len(ds) and npk[i] == n
+            np.testing.assert_allclose(d[i, : len(ds)], ds, rtol=1e-6, atol=1e-5)
+            np.testing.assert_allclose(w[i, : len(ds)], ws, rtol=1e-5, atol=1e-7)
+    assert kept[1] == 0  # nothing computed: no peak, not a selection drop
+    if ratio == 1.5:
+        assert kept[0] >= 1  # 2.0 >= 1.5 * 1.0 + 0.5
+    if max_best == 20.0:
+        assert kept[3] == -1
 
 
 @pytest.mark.parametrize("subpixel", [True, False])

@@ -315,6 +315,9 @@ def extract_peaks(
     null_measure=-1.0,
     merge_px=0,
     rel_offset=-1.0,
+    uniq_ratio=0.0,
+    uniq_margin=0.5,
+    max_best=0.0,
 ):
     """Peaks (local minima) of each match curve as up to K weighted hypotheses.
 
@@ -332,6 +335,11 @@ def extract_peaks(
     with C = cscale * (m_best/n + rel_offset) (cscale then dimensionless), the same C in the null
     term: a low-texture feature's small absolute gaps between peaks count as much as a textured
     feature's large ones.
+
+    Feature selection (before any weighting): with m1 the curve's lowest value and m2 the lowest
+    peak more than merge_px positions from m1's first position (inf when none), a curve with
+    uniq_ratio > 0 and not m2 >= uniq_ratio * m1 + uniq_margin (not distinct), or with
+    max_best > 0 and m1 > max_best (a poor best match), keeps no hypothesis and returns -1.
     """
     N, D = curves.shape
     kept = np.zeros(N, dtype=np.int32)
@@ -364,6 +372,22 @@ def extract_peaks(
         out_npeaks[i] = npk
         if npk == 0:
             continue
+        if max_best > 0.0 and cmin > max_best:
+            kept[i] = -1
+            continue
+        if uniq_ratio > 0.0:
+            kb = -1
+            for o in range(npk):
+                if pv[o] == cmin:
+                    kb = pk[o]
+                    break
+            m2 = np.inf
+            for o in range(npk):
+                if abs(pk[o] - kb) > merge_px and pv[o] < m2:
+                    m2 = pv[o]
+            if not (m2 >= uniq_ratio * cmin + uniq_margin):
+                kept[i] = -1
+                continue
         cs = cscale * (cmin + rel_offset) if rel_offset > 0.0 else cscale
         total = 0.0
         # stable insertion sort of the (few) peaks by measure (as a mergesort argsort, without
@@ -609,40 +633,6 @@ def match_curves_strip(
             out[i, k] = b * inv_n
             computed += 1
     return computed, rejected, outside
-
-
-@njit(cache=True)
-def curve_uniqueness(curves, merge_px, out_m1, out_m2):
-    """Distinctiveness of each match curve: out_m1 = its lowest value, out_m2 = the lowest local
-    minimum (a peak, as in extract_peaks) lying more than merge_px positions from the lowest
-    value's first position. NaN m1 for a curve with no value; inf m2 when there is no such peak."""
-    N, D = curves.shape
-    for i in range(N):
-        c = curves[i]
-        best = np.inf
-        kb = -1
-        for k in range(D):
-            v = c[k]
-            if v < best:
-                best = v
-                kb = k
-        if kb < 0:
-            out_m1[i] = np.nan
-            out_m2[i] = np.inf
-            continue
-        second = np.inf
-        for k in range(D):
-            if abs(k - kb) <= merge_px:
-                continue
-            v = c[k]
-            if math.isnan(v) or v >= second:
-                continue
-            left_ok = k == 0 or math.isnan(c[k - 1]) or v < c[k - 1]
-            right_ok = k == D - 1 or math.isnan(c[k + 1]) or v <= c[k + 1]
-            if left_ok and right_ok:
-                second = v
-        out_m1[i] = best
-        out_m2[i] = second
 
 
 @njit(cache=True)

@@ -47,6 +47,7 @@ class Hypotheses:
     measure: np.ndarray  # (F, K) float32 m/n at the peak
     count: np.ndarray  # (F,) int32 kept hypotheses
     peaks: np.ndarray  # (F,) int32 peaks found in the curve
+    unselected: int = 0  # features dropped by the selection (distinctiveness, best measure)
 
 
 @dataclass
@@ -196,37 +197,11 @@ def peaks(curves: Curves, config: CorrelatorConfig | None = None) -> Hypotheses:
         float(config.null_measure),
         int(config.peak_merge_px),
         float(config.cscale_offset),
+        float(config.uniqueness_ratio),
+        float(config.uniqueness_margin),
+        float(config.max_best_measure),
     )
-    return Hypotheses(d, w, m, kept.astype(np.int32), npk)
-
-
-def curve_distinctiveness(curves: Curves, merge_px: int = 2) -> tuple[np.ndarray, np.ndarray]:
-    """(m1, m2) per curve: the best m/n and the lowest peak more than merge_px from it (inf: none)."""
-    values = np.ascontiguousarray(curves.values, dtype=np.float32)
-    m1 = np.empty(values.shape[0], np.float64)
-    m2 = np.empty(values.shape[0], np.float64)
-    _kernels.curve_uniqueness(values, int(merge_px), m1, m2)
-    return m1, m2
-
-
-def _select_distinct(curves: Curves, hyp: Hypotheses, cc: CorrelatorConfig) -> int:
-    """Drop (in place) the hypotheses of features whose curve is not distinctive enough or whose
-    best match is poor (CorrelatorConfig.uniqueness_ratio, max_best_measure); returns the count."""
-    if cc.uniqueness_ratio <= 0 and cc.max_best_measure <= 0:
-        return 0
-    m1, m2 = curve_distinctiveness(curves, cc.peak_merge_px)
-    bad = np.zeros(m1.shape[0], bool)
-    with np.errstate(invalid="ignore"):
-        if cc.uniqueness_ratio > 0:
-            bad |= ~(m2 >= cc.uniqueness_ratio * m1 + cc.uniqueness_margin)
-        if cc.max_best_measure > 0:
-            bad |= ~(m1 <= cc.max_best_measure)
-    bad &= hyp.count > 0
-    hyp.disparity[bad] = np.nan
-    hyp.weight[bad] = 0.0
-    hyp.measure[bad] = np.nan
-    hyp.count[bad] = 0
-    return int(bad.sum())
+    return Hypotheses(d, w, m, np.maximum(kept, 0).astype(np.int32), npk, int((kept < 0).sum()))
 
 
 def _cross_check(src, dst, px, hyp: Hypotheses, d_range, cc, sign, sums) -> int:
@@ -313,7 +288,7 @@ def match_pair(
     cr = _correlate(b, a, pr, lo, hi, cc, +1, (sums[1], sums[0]))
     hl = peaks(cl, cc)
     hr = peaks(cr, cc)
-    unselected = _select_distinct(cl, hl, cc) + _select_distinct(cr, hr, cc)
+    unselected = hl.unselected + hr.unselected
     dropped = 0
     if cc.cross_check_px > 0:
         dropped += _cross_check(a, b, fl.px, hl, (lo, hi), cc, -1, sums)

@@ -532,7 +532,7 @@ def match_curves_shiftable(
 
 @njit(cache=True, fastmath={"reassoc", "contract", "arcp", "nsz"})
 def match_curves_strip(
-    src, dst, sum_src, sum_dst, px, py, d_lo, n_d, sign, h, sx, thr_sum, adjusted, out
+    src, dst, sum_src, sum_dst, px, py, d_lo, n_d, sign, h, sx, thr_sum, adjusted, out, slide=False
 ):
     """The production correlator: match_curves_shiftable with horizontal shifts 0 .. sx, computed
     along the search strip so the inner loops run over consecutive candidate positions (SIMD).
@@ -543,6 +543,10 @@ def match_curves_strip(
     pre-rejection and the minimum over shifts. Same values and NaN rules as match_curves_shiftable
     (sy = 0); sx = 0 is the report's centred window (match_curves). sum_src and sum_dst may be
     float32 (exact for integer images).
+
+    slide=True: each shifted window's sum from the previous one (one column in, one out) rather
+    than from its 2h+1 columns; only for images without unknown (NaN) pixels, where a NaN column
+    would poison the running sum.
     """
     H, W = dst.shape
     ws = 2 * h + 1
@@ -598,12 +602,18 @@ def match_curves_strip(
             bst[t] = np.inf
         ac = acc[:nt]
         for ox in range(2 * sx + 1):
-            for t in range(nt):
-                ac[t] = 0.0
-            for c in range(ox, ox + ws):
-                cq = colq[c, :nt]
+            if slide and ox > 0:  # one column in, one out
+                cin = colq[ox + ws - 1, :nt]
+                cout = colq[ox - 1, :nt]
                 for t in range(nt):
-                    ac[t] += cq[t]
+                    ac[t] += cin[t] - cout[t]
+            else:
+                for t in range(nt):
+                    ac[t] = 0.0
+                for c in range(ox, ox + ws):
+                    cq = colq[c, :nt]
+                    for t in range(nt):
+                        ac[t] += cq[t]
             if adjusted:
                 ea = np.float32(sum_src[y, x - sx + ox])
                 sd = sum_dst[y, xs0 - sx + ox : xs0 - sx + ox + nt]

@@ -237,6 +237,8 @@ def office_eval(*, trials: int = 40, seed: int = 0, log=None, rec=None) -> dict:
         "success": round(ok / trials, 4),
         "gicp_success": round(ok_g / trials, 4),
         "map_occupied_cells": len(occ_cells),
+        "accumulated_agreement_odom": round(agreement["odom"], 4),
+        "accumulated_agreement_corrected": round(agreement["corrected"], 4),
     }
 
 

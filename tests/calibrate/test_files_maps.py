@@ -106,3 +106,27 @@ def test_stereo_rig_from_cameras_keeps_the_requested_view():
     with pytest.raises(CalibrationError, match=r"image 2 is 320 × 240, image 1 is 640 × 480"):
         calibration.rig_from_cameras(cam, pinhole(320, 240, 60), T)
     assert DISTANCE > 0
+
+
+@pytest.mark.parametrize("which", ["euroc", "mynteye"])
+def test_opencv_map_builder_matches_the_generic_lens_path(data_dir, which):
+    from stereogrid.calibrate import imports
+    from stereogrid.camera.rectify import rectify_maps
+
+    if which == "euroc":
+        d = data_dir / "euroc_v101_static"
+        cal = imports.import_asl(d / "cam0_sensor.yaml", d / "cam1_sensor.yaml")
+    else:
+        d = data_dir / "fisheye_stereo_mynteye"
+        cal = imports.import_asl(
+            d / "left_sensor_fisheye.yaml", d / "right_sensor_fisheye.yaml", hfov_deg=100.0
+        )
+    maps._CACHE.clear()
+    fast = maps.rectification_maps(cal)
+    lx, ly, rx, ry = rectify_maps(cal.rig)  # stereogrid.camera's generic numpy path
+    for a, b in ((fast.left_x, lx), (fast.left_y, ly), (fast.right_x, rx), (fast.right_y, ry)):
+        both = (a >= 0) & (b >= 0)
+        assert both.mean() > 0.9
+        assert np.abs(a[both] - b[both]).max() < 0.02
+        # valid in one and not the other only along the edge of the source image
+        assert ((a >= 0) != (b >= 0)).mean() < 0.01

@@ -406,6 +406,34 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     maps.rectification_maps(cal)
     cached_ms = (time.perf_counter() - t0) * 1e3
+    # peers measured in the same run: OpenCV's blob detector on the same target (finds blobs only,
+    # no grid, no sub-pixel centres), and OpenCV's map building for the EuRoC radtan rig
+    det = cv2.SimpleBlobDetector_create()
+    t0 = time.perf_counter()
+    blobs = det.detect(img)
+    blob_s = time.perf_counter() - t0
+    from stereogrid.calibrate import imports
+    from stereogrid.camera.sources import shared_data_dir
+
+    eu = shared_data_dir() / "euroc_v101_static"
+    ecal = imports.import_asl(eu / "cam0_sensor.yaml", eu / "cam1_sensor.yaml")
+    maps._CACHE.clear()
+    t0 = time.perf_counter()
+    maps.rectification_maps(ecal)
+    ours_build_ms = (time.perf_counter() - t0) * 1e3
+    L, R = ecal.rig.left_model, ecal.rig.right_model
+    K1 = np.array([[L.fx, 0, L.cx], [0, L.fy, L.cy], [0, 0, 1.0]])
+    K2 = np.array([[R.fx, 0, R.cx], [0, R.fy, R.cy], [0, 0, 1.0]])
+    T_rl = np.linalg.inv(ecal.rig.T_left_right)
+    d1 = np.array(L.params, dtype=np.float64).reshape(1, -1)
+    d2 = np.array(R.params, dtype=np.float64).reshape(1, -1)
+    t0 = time.perf_counter()
+    R1, R2, P1, P2, *_ = cv2.stereoRectify(
+        K1, d1, K2, d2, (L.width, L.height), T_rl[:3, :3], T_rl[:3, 3].reshape(3, 1)
+    )
+    cv2.initUndistortRectifyMap(K1, d1, R1, P1, (L.width, L.height), cv2.CV_32FC1)
+    cv2.initUndistortRectifyMap(K2, d2, R2, P2, (L.width, L.height), cv2.CV_32FC1)
+    cv_build_ms = (time.perf_counter() - t0) * 1e3
     result = {
         "flatfish_s": float(np.median(times)),
         "flatfish_s_min": float(np.min(times)),
@@ -422,6 +450,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         "remap_fixed_point_speedup": float_ms / fixed_ms if fixed_ms > 0 else math.nan,
         "maps_build_ms": build_ms,
         "maps_cached_ms": cached_ms,
+        "peer_blob_detector_s": blob_s,
+        "peer_blob_detector_blobs": len(blobs),
+        "spot_operator_vs_blob_detector": op_s / blob_s if blob_s > 0 else math.nan,
+        "euroc_maps_build_ms": ours_build_ms,
+        "peer_opencv_maps_build_ms": cv_build_ms,
+        "maps_build_vs_opencv": ours_build_ms / cv_build_ms if cv_build_ms > 0 else math.nan,
         "cv2_threads": cv2.getNumThreads(),
     }
     if not args.json:

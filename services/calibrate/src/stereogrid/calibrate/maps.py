@@ -77,6 +77,36 @@ def map_key(cal: Calibration | StereoRig) -> str:
     return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def _opencv_maps(model, R, rect) -> tuple[np.ndarray, np.ndarray] | None:
+    """OpenCV's map builder for the models it has (pinhole, radtan, equidistant without skew):
+    the same geometry as the generic path, ~100× faster; None for the others (flatfish)."""
+    if model.skew != 0.0 or model.model not in ("pinhole", "radtan", "equidistant"):
+        return None
+    K = np.array([[model.fx, 0.0, model.cx], [0.0, model.fy, model.cy], [0.0, 0.0, 1.0]])
+    P = np.array([[rect.fx, 0.0, rect.cx, 0.0], [0.0, rect.fy, rect.cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
+    size = (rect.width, rect.height)
+    R = np.asarray(R, dtype=np.float64)
+    if model.model == "equidistant":
+        D = np.array(model.params, dtype=np.float64).reshape(4, 1)
+        mx, my = cv2.fisheye.initUndistortRectifyMap(K, D, R, P, size, cv2.CV_32FC1)
+        # rays beyond the lens's imaged cone have no source pixel
+        rays, _ = rect.pixel_rays()
+        cos_max = np.cos(model.max_angle_rad)
+        beyond = (rays.reshape(-1, 3) @ R)[:, 2].reshape(rect.height, rect.width) < cos_max
+        mx[beyond] = -1.0
+        my[beyond] = -1.0
+    else:
+        D = np.array(list(model.params) + [0.0] * (5 - len(model.params)), dtype=np.float64)
+        mx, my = cv2.initUndistortRectifyMap(
+            K, D if model.model == "radtan" else None, R, P, size, cv2.CV_32FC1
+        )
+    outside = (mx < -0.5) | (mx > model.width - 0.5) | (my < -0.5) | (my > model.height - 0.5)
+    outside |= ~np.isfinite(mx) | ~np.isfinite(my)
+    mx[outside] = -1.0
+    my[outside] = -1.0
+    return mx, my
+
+
 def _build(rig: StereoRig, key: str) -> RectificationMaps:
     if rig.rectified:
         u, v = np.meshgrid(
@@ -84,7 +114,17 @@ def _build(rig: StereoRig, key: str) -> RectificationMaps:
         )
         lx, ly, rx, ry = u, v, u.copy(), v + np.float32(rig.vertical_shift_px)
     else:
-        lx, ly, rx, ry = rectify_maps(rig)
+        fast = [
+            _opencv_maps(m, R, rig.rectified_camera(which))
+            for m, R, which in (
+                (rig.left_model, rig.R_rect_left, "left"),
+                (rig.right_model, rig.R_rect_right, "right"),
+            )
+        ]
+        if all(f is not None for f in fast):
+            (lx, ly), (rx, ry) = fast
+        else:
+            lx, ly, rx, ry = rectify_maps(rig)
     fixed = []
     for mx, my in ((lx, ly), (rx, ry)):
         m1, m2 = cv2.convertMaps(mx, my, cv2.CV_16SC2)

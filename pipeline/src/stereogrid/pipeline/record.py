@@ -20,7 +20,26 @@ def blueprint():
 
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name="world: grid, evidence, rig", origin="/world"),
+            rrb.Tabs(
+                rrb.Spatial3DView(
+                    name="world: grid, evidence, rig",
+                    origin="/world",
+                    # the grid node's 2D pictures have views of their own
+                    contents=[
+                        "+ /world/**",
+                        "- /world/grid/slices/**",
+                        "- /world/grid/sensor_model",
+                    ],
+                ),
+                rrb.Horizontal(
+                    *(
+                        rrb.Spatial2DView(name=f"grid slice {a}", origin=f"/world/grid/slices/{a}")
+                        for a in "xyz"
+                    ),
+                    name="grid slices",
+                ),
+                rrb.Spatial2DView(name="sensor model", origin="/world/grid/sensor_model"),
+            ),
             rrb.Vertical(
                 rrb.Spatial2DView(name="left image + features", origin="/world/rig/left"),
                 rrb.Spatial2DView(name="right image + features", origin="/world/rig/right"),

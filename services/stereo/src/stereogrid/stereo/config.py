@@ -1,8 +1,11 @@
 """Typed settings of the stereo stage and the rectified pinhole geometry it works in.
 
-Defaults follow the 1996 report (crayfish): 8 x 8 interest windows, the horizontal-only interest
-operator, the half-image scheme, 7 x 7 means-adjusted correlation windows, window-mean pre-rejection at
-10 % of the brightness range, p_rel = exp(-(m/n)/Cscale) over the peaks, at most 4 hypotheses.
+The 1996 report's stage (crayfish): the horizontal-only interest operator, the half-image scheme,
+7 x 7 means-adjusted correlation windows, window-mean pre-rejection at 10 % of the brightness range,
+p_rel = exp(-(m/n)/C) over the peaks, at most 4 hypotheses. Defaults beyond the report (4 x 4
+interest windows, shiftable windows, the left-right check, feature selection by the match curve,
+the relative scale C, the no-match term) are listed and measured in the README; each can be set
+back to the report's behaviour.
 """
 
 from __future__ import annotations
@@ -20,8 +23,8 @@ MEASURES = ("adjusted", "ssd")
 @dataclass
 class InterestConfig:
     # Side of the non-overlapping interest windows (pixels). The report used 8 (about 2,500
-    # features on its 768 x 576 pairs); 5 gives >= 2,500 matched features per 640 x 480 pair
-    # after the left-right check (see README).
+    # features on its 768 x 576 pairs); 4 leaves >= 2,500 matched features per 640 x 480 pair on
+    # the real pairs after the correlator's feature selection and the left-right check (README).
     window: int = 4
     # "horizontal": horizontal differences only (routine stereo); "full": the minimum over the
     # horizontal, vertical and both diagonal directions (vertical alignment).
@@ -49,7 +52,9 @@ class CorrelatorConfig:
     mean_reject_fraction: float = 0.10
     # Brightness range of the images (grey levels) the fraction refers to.
     brightness_range: float = 255.0
-    # p_rel = exp(-(m / n) / cscale); m / n in grey levels^2 per pixel.
+    # p_rel = exp(-(m / n) / C); m / n in grey levels^2 per pixel; C = cscale (the report's,
+    # grey levels^2) or, with cscale_offset > 0, C = cscale * (m_best / n + cscale_offset).
+    # Defaults (0.5, 1.0, null_measure 30) fitted by Brier score on sim:office seed 1 (README).
     cscale: float = 0.5
     # m/n (grey levels^2) of the "none of the peaks is the true match" term in the normalisation
     # (<= 0: off, the report's normalisation over the peaks alone).

@@ -128,4 +128,7 @@ def test_bench_stereo_json(capsys):
     assert m["size"] == [741, 500] and m["k"] == 4
     assert m["our_ms"] > 0 and m["sgbm_3way_ms"] > 0
     assert m["ratio"] == pytest.approx(m["our_ms"] / m["sgbm_3way_ms"])
+    assert m["ratio_identity_rectifier"] == pytest.approx(
+        m["our_ms_identity_rectifier"] / m["sgbm_3way_ms"]
+    )
     assert m["features"] > 2500

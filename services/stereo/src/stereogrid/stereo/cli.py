@@ -293,10 +293,12 @@ def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
     xs, ys = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
     identity_maps = ((xs, ys), (xs.copy(), ys.copy()))
     rectifier = Rectifier(identity_maps, (W, H))
+    # what the node runs for a rectified rig (Rectifier.from_cameras gives the identity: no remap)
+    rectified_rig = Rectifier.identity()
     holder = {}
 
-    def ours():
-        a, b = rectifier.rectify(left, right)
+    def ours(rect=rectifier):
+        a, b = rect.rectify(left, right)
         r = match_pair(a, b, geom, c)
         holder["result"] = r
         holder["ev"] = triangulate(r, geom)
@@ -306,7 +308,7 @@ def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
 
     threads = cv2.getNumThreads()
     # interleaved, so that a change of machine load between the two does not bias the ratio
-    ours_t, peer_t = [], []
+    ours_t, peer_t, ident_t = [], [], []
     try:
         for i in range(repeat + 1):
             cv2.setNumThreads(1)
@@ -316,12 +318,17 @@ def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
             cv2.setNumThreads(2)
             peer()
             t2 = time.perf_counter()
+            cv2.setNumThreads(1)
+            ours(rectified_rig)
+            t3 = time.perf_counter()
             if i:  # the first round warms caches
                 ours_t.append((t1 - t0) * 1e3)
                 peer_t.append((t2 - t1) * 1e3)
+                ident_t.append((t3 - t2) * 1e3)
     finally:
         cv2.setNumThreads(threads)
     our_ms, sgbm_ms = float(np.median(ours_t)), float(np.median(peer_t))
+    ident_ms = float(np.median(ident_t))
     r = holder["result"]
     return {
         "size": [W, H],
@@ -329,6 +336,9 @@ def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
         "our_ms": our_ms,
         "sgbm_3way_ms": sgbm_ms,
         "ratio": our_ms / sgbm_ms,
+        # the same without the remap, as the node runs a rectified rig (identity rectifier)
+        "our_ms_identity_rectifier": ident_ms,
+        "ratio_identity_rectifier": ident_ms / sgbm_ms,
         "features": r.n_matched,
         "interest_features": r.n_features,
         "hypotheses": len(holder["ev"]),
@@ -366,7 +376,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         if not args.json:
             print(
                 f"{name}: our_ms {r['our_ms']:.2f} sgbm_3way_ms {r['sgbm_3way_ms']:.2f} "
-                f"ratio {r['ratio']:.3f} features {r['features']} k {r['k']}"
+                f"ratio {r['ratio']:.3f} (identity rectifier: our_ms "
+                f"{r['our_ms_identity_rectifier']:.2f}, ratio {r['ratio_identity_rectifier']:.3f}) "
+                f"features {r['features']} k {r['k']}"
             )
     ratios = [r["ratio"] for r in out["pairs"].values()]
     out["ratio_max"] = max(ratios)

@@ -130,3 +130,16 @@ def test_opencv_map_builder_matches_the_generic_lens_path(data_dir, which):
         assert np.abs(a[both] - b[both]).max() < 0.02
         # valid in one and not the other only along the edge of the source image
         assert ((a >= 0) != (b >= 0)).mean() < 0.01
+
+
+def test_flatfish_map_kernel_matches_the_generic_lens_path(cal90):
+    from stereogrid.camera.rectify import rectify_maps
+
+    maps._CACHE.clear()
+    fast = maps.rectification_maps(cal90)
+    lx, ly, _, _ = rectify_maps(cal90.rig)
+    both = (fast.left_x >= 0) & (lx >= 0)
+    assert both.mean() > 0.9
+    assert np.abs(fast.left_x[both] - lx[both]).max() < 1e-3
+    assert np.abs(fast.left_y[both] - ly[both]).max() < 1e-3
+    assert ((fast.left_x >= 0) != (lx >= 0)).mean() < 0.005

@@ -275,3 +275,44 @@ def radial_inverse(u, v, ax, ay, aspect, coeffs, roll, s0x, s0y, iters):
             sx[y, x] = s0x + rho * ex
             sy[y, x] = s0y + rho * ey
     return sx, sy
+
+
+@njit(cache=True, parallel=True)
+def flatfish_maps(R, rfx, rfy, rcx, rcy, W, H, fx, fy, cx, cy, coeffs, tan_max, raw_w, raw_h):
+    """cv2.remap maps from a rectified pinhole (rfx, rfy, rcx, rcy, W × H) rotated by R (raw →
+    rectified) into a flatfish lens (pixel radius sum_i c_i r^i, r = fx tan(theta)); -1 where a
+    rectified pixel has no source (behind the lens, beyond tan_max, outside the raw image)."""
+    mx = np.empty((H, W), dtype=np.float32)
+    my = np.empty((H, W), dtype=np.float32)
+    n = coeffs.shape[0]
+    for v in prange(H):
+        for u in range(W):
+            a = (u - rcx) / rfx
+            b = (v - rcy) / rfy
+            # raw = R^T (a, b, 1)
+            X = R[0, 0] * a + R[1, 0] * b + R[2, 0]
+            Y = R[0, 1] * a + R[1, 1] * b + R[2, 1]
+            Z = R[0, 2] * a + R[1, 2] * b + R[2, 2]
+            px = -1.0
+            py = -1.0
+            if Z > 0.0:
+                x = X / Z
+                y = Y / Z
+                t = math.sqrt(x * x + y * y)
+                if t <= tan_max:
+                    r = fx * t
+                    if r > 1e-12:
+                        rp = 0.0
+                        for i in range(n - 1, -1, -1):
+                            rp = (rp + coeffs[i]) * r
+                        scale = rp / r
+                    else:
+                        scale = 1.0
+                    px = cx + fx * x * scale
+                    py = cy + fy * y * scale
+                    if px < -0.5 or px > raw_w - 0.5 or py < -0.5 or py > raw_h - 0.5:
+                        px = -1.0
+                        py = -1.0
+            mx[v, u] = px
+            my[v, u] = py
+    return mx, my

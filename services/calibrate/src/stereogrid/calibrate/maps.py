@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -78,8 +79,29 @@ def map_key(cal: Calibration | StereoRig) -> str:
 
 
 def _opencv_maps(model, R, rect) -> tuple[np.ndarray, np.ndarray] | None:
-    """OpenCV's map builder for the models it has (pinhole, radtan, equidistant without skew):
-    the same geometry as the generic path, ~100× faster; None for the others (flatfish)."""
+    """Fast map builders: OpenCV's for the models it has (pinhole, radtan, equidistant), a numba
+    kernel for flatfish; the same geometry as stereogrid.camera's generic lens path (checked in
+    the tests), ~100× faster. None when only the generic path applies (skew)."""
+    if model.model == "flatfish" and model.skew == 0.0:
+        from stereogrid.calibrate import _kernels as K
+
+        return K.flatfish_maps(
+            np.ascontiguousarray(R, dtype=np.float64),
+            rect.fx,
+            rect.fy,
+            rect.cx,
+            rect.cy,
+            rect.width,
+            rect.height,
+            model.fx,
+            model.fy,
+            model.cx,
+            model.cy,
+            np.array(model.params, dtype=np.float64),
+            math.tan(model.max_angle_rad),
+            model.width,
+            model.height,
+        )
     if model.skew != 0.0 or model.model not in ("pinhole", "radtan", "equidistant"):
         return None
     K = np.array([[model.fx, 0.0, model.cx], [0.0, model.fy, model.cy], [0.0, 0.0, 1.0]])

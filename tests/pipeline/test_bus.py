@@ -72,6 +72,11 @@ def test_deploy_local_graph_runs_the_pipeline_settings():
     for key in ("beam_px", "disparity_sigma_px"):
         assert model[key] == getattr(cfg.model, key), key
     assert model["empty_log_odds"] == cfg.model.empty_log_odds
-    stereo = by_id["stereo"].config["stereo"]["interest"]
-    assert stereo == {"scheme": cfg.stereo.interest.scheme, "window": cfg.stereo.interest.window}
+    stereo = by_id["stereo"].config["stereo"]
+    assert stereo["interest"] == {
+        "scheme": cfg.stereo.interest.scheme,
+        "window": cfg.stereo.interest.window,
+    }
+    for key, value in stereo["correlator"].items():
+        assert getattr(cfg.stereo.correlator, key) == value, key
     assert by_id["camera"].config["truth_grid_cell_m"] == spec.cell_size

@@ -20,6 +20,10 @@ def _office_stereo() -> StereoConfig:
     cfg = StereoConfig()
     cfg.interest.scheme = "full_both"
     cfg.interest.window = 5
+    # every hypothesis goes to the grid, weighted: the evidence grid, not a uniqueness test, sorts
+    # the right peak from the wrong ones (the stereo service's own selection halves the recall)
+    cfg.correlator.uniqueness_ratio = 0.0
+    cfg.correlator.max_best_measure = 0.0
     return cfg
 
 

@@ -189,16 +189,14 @@ def test_match_curves_shiftable(kind, adjusted, sx, sy):
         np.testing.assert_allclose(
             strip_r[~np.isnan(strip_r)], want_r[~np.isnan(want_r)], rtol=1e-4, atol=1e-2
         )
-        if kind != "nan":  # sliding shifted-window sums: images without unknown pixels
-            for src, dst, sg, sm, w in ((a, b, -1, sums, want), (b, a, 1, sums[::-1], want_r)):
-                slid = np.empty_like(out)
-                _kernels.match_curves_strip(
-                    src, dst, *sm, px, py, 2, 12, sg, 3, sx, thr, adjusted, slid, True
-                )
-                np.testing.assert_array_equal(np.isnan(slid), np.isnan(w))
-                np.testing.assert_allclose(
-                    slid[~np.isnan(slid)], w[~np.isnan(w)], rtol=1e-4, atol=1e-2
-                )
+        # sliding shifted-window sums (features whose windows touch unknown pixels: direct)
+        for src, dst, sg, sm, w in ((a, b, -1, sums, want), (b, a, 1, sums[::-1], want_r)):
+            slid = np.empty_like(out)
+            _kernels.match_curves_strip(
+                src, dst, *sm, px, py, 2, 12, sg, 3, sx, thr, adjusted, slid, True
+            )
+            np.testing.assert_array_equal(np.isnan(slid), np.isnan(w))
+            np.testing.assert_allclose(slid[~np.isnan(slid)], w[~np.isnan(w)], rtol=1e-4, atol=1e-2)
 
 
 def test_match_curves_right_to_left_and_true_shift_is_best():

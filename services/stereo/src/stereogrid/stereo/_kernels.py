@@ -545,8 +545,9 @@ def match_curves_strip(
     float32 (exact for integer images).
 
     slide=True: each shifted window's sum from the previous one (one column in, one out) rather
-    than from its 2h+1 columns; only for images without unknown (NaN) pixels, where a NaN column
-    would poison the running sum.
+    than from its 2h+1 columns, for every feature whose windows hold no unknown pixel (all the box
+    sums of its shifted windows finite: a NaN column would poison the running sum); the others
+    are summed directly. Same values (exact for integer images).
     """
     H, W = dst.shape
     ws = 2 * h + 1
@@ -601,8 +602,16 @@ def match_curves_strip(
         for t in range(nt):
             bst[t] = np.inf
         ac = acc[:nt]
+        known = slide
+        if slide:  # every window known: the box sums of all shifted windows are finite
+            chk = 0.0
+            for xx in range(x - sx, x + sx + 1):
+                chk += sum_src[y, xx]
+            for xx in range(xs0 - sx, xs0 + nt + sx):
+                chk += sum_dst[y, xx]
+            known = not math.isnan(chk)
         for ox in range(2 * sx + 1):
-            if slide and ox > 0:  # one column in, one out
+            if known and ox > 0:  # one column in, one out
                 cin = colq[ox + ws - 1, :nt]
                 cout = colq[ox - 1, :nt]
                 for t in range(nt):

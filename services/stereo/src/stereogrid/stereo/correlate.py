@@ -135,11 +135,8 @@ def correlate(
     return _correlate(a, b, pxi, lo, hi, config, sign, sums)
 
 
-def _correlate(
-    a, b, pxi, lo, hi, config: CorrelatorConfig, sign: int, sums, finite: bool | None = None
-) -> Curves:
-    """correlate() on validated float32 images and int64 feature pixels (finite: neither image
-    holds an unknown pixel, so the shifted windows' sums may slide; None: find out)."""
+def _correlate(a, b, pxi, lo, hi, config: CorrelatorConfig, sign: int, sums) -> Curves:
+    """correlate() on validated float32 images and int64 feature pixels."""
     h = config.window // 2
     n = float(config.window * config.window)
     if sums is None:
@@ -153,10 +150,8 @@ def _correlate(
     args = (a, b, sums[0], sums[1], pxi[:, 0].copy(), pxi[:, 1].copy(), lo, hi - lo + 1)
     adjusted = config.measure == "adjusted"
     if config.window_shift_rows <= 0:
-        if finite is None:
-            finite = not (np.isnan(a).any() or np.isnan(b).any())
         computed, rejected, outside = _kernels.match_curves_strip(
-            *args, int(sign), h, int(config.window_shift), float(thr), adjusted, out, bool(finite)
+            *args, int(sign), h, int(config.window_shift), float(thr), adjusted, out, True
         )
     elif config.window_shift > 0:
         computed, rejected, outside = _kernels.match_curves_shiftable(
@@ -209,7 +204,7 @@ def peaks(curves: Curves, config: CorrelatorConfig | None = None) -> Hypotheses:
     return Hypotheses(d, w, m, np.maximum(kept, 0).astype(np.int32), npk, int((kept < 0).sum()))
 
 
-def _cross_check(src, dst, px, hyp: Hypotheses, d_range, cc, sign, sums, finite=None) -> int:
+def _cross_check(src, dst, px, hyp: Hypotheses, d_range, cc, sign, sums) -> int:
     """Drop (in place) the hypotheses of features whose best match does not match back."""
     has = hyp.count > 0
     if not has.any():
@@ -236,7 +231,6 @@ def _cross_check(src, dst, px, hyp: Hypotheses, d_range, cc, sign, sums, finite=
         one,
         -sign,
         (sums[1], sums[0]),
-        finite,
     )
     d_back = np.empty(idx.size, np.float64)
     _kernels.curve_argmin(curves.values, int(d_range[0]), bool(cc.subpixel), d_back)
@@ -297,16 +291,15 @@ def match_pair(
     sums = (_kernels.box_sum_rows(a, h, rows), _kernels.box_sum_rows(b, h, rows))
     pl = fl.px.astype(np.int64)
     pr = fr.px.astype(np.int64)
-    finite = not (np.isnan(a).any() or np.isnan(b).any())
-    cl = _correlate(a, b, pl, lo, hi, cc, -1, sums, finite)
-    cr = _correlate(b, a, pr, lo, hi, cc, +1, (sums[1], sums[0]), finite)
+    cl = _correlate(a, b, pl, lo, hi, cc, -1, sums)
+    cr = _correlate(b, a, pr, lo, hi, cc, +1, (sums[1], sums[0]))
     hl = peaks(cl, cc)
     hr = peaks(cr, cc)
     unselected = hl.unselected + hr.unselected
     dropped = 0
     if cc.cross_check_px > 0:
-        dropped += _cross_check(a, b, fl.px, hl, (lo, hi), cc, -1, sums, finite)
-        dropped += _cross_check(b, a, fr.px, hr, (lo, hi), cc, +1, (sums[1], sums[0]), finite)
+        dropped += _cross_check(a, b, fl.px, hl, (lo, hi), cc, -1, sums)
+        dropped += _cross_check(b, a, fr.px, hr, (lo, hi), cc, +1, (sums[1], sums[0]))
     F_l = len(fl)
     feat_px = np.concatenate([fl.px, fr.px]).astype(np.int32)
     feat_source = np.concatenate([np.zeros(F_l, np.uint8), np.ones(len(fr), np.uint8)])

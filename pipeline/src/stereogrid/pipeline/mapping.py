@@ -99,7 +99,10 @@ def run_map(
 
         bar = tqdm(total=len(source), desc=f"mapping {source_spec}", unit="pair")
 
+    last = {}
+
     def on_step(step, pair):
+        last.update(stamp_ns=pair.stamp_ns, index=pair.index)
         if rec is not None:
             record.log_step(rec, source.rig, pair, step)
         if bar is not None:
@@ -115,8 +118,8 @@ def run_map(
     quality = truth_scores(source, mapper)
     outputs = export_grid(mapper.grid, out, config.occupied_threshold)
     if rec is not None:
-        last = source[len(source) - 1]
-        recording.set_time(rec, last.stamp_ns, last.index)
+        if last:
+            recording.set_time(rec, last["stamp_ns"], last["index"])
         record.log_grid(rec, mapper.grid, config.occupied_threshold)
         record.log_counts(rec, counts)
         rec.flush()

@@ -148,8 +148,8 @@ def test_fat_slab_split_equals_one_slab():
         for lo, hi in bounds:
             K.fat_rays(
                 g, _NO_MARK, plan.g0, plan.dirs, plan.lengths, t.fat, plan.level,
-                t.nr_prof, t.r_prefix, plan.row_start, plan.row_len, plan.kd, plan.kr, plan.r_ray,
-                -32767, 32767, 65536, 0, lo, hi,
+                t.nr_prof, t.r_prefix, t.prof_sq, t.flat_value, t.run_end, plan.row_start,
+                plan.row_len, plan.kd, plan.kr, plan.r_ray, -32767, 32767, 65536, 0, lo, hi,
             )  # fmt: skip
         return g
 
@@ -199,3 +199,70 @@ def test_parallel_points_equal_serial_on_a_stereo_cloud():
     )
     for g in grids:
         np.testing.assert_array_equal(g, want)
+
+
+def _run_fat(grid, plan, tables, mark=_NO_MARK, keep=65536, stamp=0, lo=-32767, hi=32767):
+    t = tables
+    return K.fat_rays(
+        grid, mark, plan.g0, plan.dirs, plan.lengths, t.fat, plan.level, t.nr_prof, t.r_prefix,
+        t.prof_sq, t.flat_value, t.run_end, plan.row_start, plan.row_len, plan.kd, plan.kr,
+        plan.r_ray, lo, hi, keep, stamp, 0, grid.shape[0],
+    )  # fmt: skip
+
+
+def test_run_tables_mark_r_constant_runs():
+    t = MODEL.tables(SPEC.cell_size)
+    d = 40
+    s, n = int(t.row_start[d]), int(t.row_len[d])
+    ends = t.run_end[s : s + n]
+    assert (ends >= np.arange(s, s + n)).all() and (ends <= s + n - 1).all()
+    for i in range(s, s + n):  # every bin of a run has the run's profile and values
+        j = int(t.run_end[i])
+        assert (t.nr_prof[i : j + 1] == t.nr_prof[i]).all()
+        assert (t.flat_value[:, i : j + 1] == t.flat_value[:, i : i + 1]).all()
+        assert (t.fat[:, i, : t.nr_prof[i]] == t.flat_value[:, i : i + 1]).all()
+
+
+def test_fat_rays_with_r_varying_patterns_equal_reference():
+    """A table whose evidence varies with r has no fast-path runs: the general path, exactly."""
+    import dataclasses
+
+    rng = np.random.default_rng(8)
+    o, p, w, disp = _model_rays(rng, 120, SPEC, MODEL)
+    plan = plan_model_rays(SPEC, MODEL, o, p, w, disp)
+    t = plan.tables
+    rb = np.arange(t.fat.shape[2], dtype=np.int32)
+    fat = np.clip(t.fat.astype(np.int32) * (1 + rb)[None, None, :] // 2, -32767, 32767)
+    varying = dataclasses.replace(
+        t, fat=fat.astype(np.int16), prof_sq=None, flat_value=None, run_end=None
+    )
+    assert (varying.run_end[t.nr_prof > 1] == -1).all()
+    plan.tables = varying
+    want = np.zeros(SPEC.dims, np.int16)
+    ref.insert_fat_model(want, plan)
+    got = np.zeros(SPEC.dims, np.int16)
+    _run_fat(got, plan, varying)
+    np.testing.assert_array_equal(got, want)
+    assert len(np.unique(want)) > 10
+
+
+def test_fat_rays_forgetting_equals_reference():
+    """With forgetting, each touched cell's old evidence is trimmed once, before its additions."""
+    rng = np.random.default_rng(9)
+    o, p, w, disp = _model_rays(rng, 150, SPEC, MODEL)
+    plan = plan_model_rays(SPEC, MODEL, o, p, w, disp)
+    old = rng.integers(-5000, 5000, SPEC.dims).astype(np.int16)
+    keep = 50000
+    touched = np.zeros(SPEC.dims, bool)
+    for r in range(len(plan.g0)):
+        cells, _ = ref.fat_cells(SPEC.dims, plan, r)
+        touched[cells[:, 0], cells[:, 1], cells[:, 2]] = True
+    want = old.astype(np.int64)
+    want[touched] = np.sign(want[touched]) * ((np.abs(want[touched]) * keep) >> 16)
+    want = want.astype(np.int16)
+    ref.insert_fat_model(want, plan, lo=-6000, hi=6000)
+    got = old.copy()
+    mark = np.zeros(SPEC.dims, np.uint8)
+    _run_fat(got, plan, plan.tables, mark=mark, keep=keep, stamp=5, lo=-6000, hi=6000)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(mark == 5, touched)

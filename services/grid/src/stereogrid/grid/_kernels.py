@@ -395,7 +395,13 @@ def traverse_one(g0, g1, nx, ny, nz, out):
 # ---------------------------------------------------------------- fat rays
 
 
-@njit(cache=True, nogil=True)
+# floor(x) = int(x + _OFF) - _OFF for x > -_OFF and ceil(x) = _OFF - int(_OFF - x) for x < _OFF: one
+# truncating conversion instead of a rounding and a conversion. Only used for conservative bounds
+# (with margins far above the 2^-28 rounding of the offset), in grids shorter than _OFF.
+_OFF = 1 << 24
+
+
+@njit(cache=True, nogil=True, boundscheck=False)
 def fat_rays(
     grid,
     mark,
@@ -406,6 +412,9 @@ def fat_rays(
     lvl,
     nr_prof,
     r_prefix,
+    prof_sq,
+    flat_value,
+    run_end,
     row_start,
     row_len,
     kd,
@@ -426,6 +435,12 @@ def fat_rays(
     r2 * kr^2 < nr_prof[db]^2; it then gets table2[level, row_start + db, rb] with
     rb = min(floor(sqrt(r2 * kr^2)), nr_prof[db] - 1). r_prefix (running max of nr_prof along a
     row) and r_ray (the ray's largest radius, cells) bound the sweep.
+
+    Fast path: on a plane whose candidate cells all have d bins inside one run of r-constant bins
+    (run_end, model.run_tables), every cell's value is that run's flat_value and the test reduces
+    to r2 * kr^2 < prof_sq; a run, once found, serves every following plane of the ray it covers
+    (its planes' axis parameter lies in [seg_lo, seg_hi]). The same floating-point expressions
+    decide each cell on both paths, so the results equal the general path's exactly.
     """
     # Forgetting is decided by mark's type (3D: one stamp per cell; 1D: none), so each case
     # compiles to its own loop without a per-cell branch.
@@ -492,11 +507,92 @@ def fat_rays(
         eb_scale = math.sqrt(max(0.0, 1.0 - uc * uc)) / aua
         ec_scale = math.sqrt(max(0.0, 1.0 - ub * ub)) / aua
         inv_kr = 1.0 / krr
-        for p in range(p_lo, p_hi + 1):
-            wa = p + 0.5 - ga
+        inv_kd = 1.0 / kdr
+        # A candidate cell of plane p has its centre within (eb, ec) (+ margins) of the axis point,
+        # whose d is tp, so its d lies within delta of tp.
+        delta = (rmax * eb_scale + 1e-6) * abs(ub) + (rmax * ec_scale + 1e-6) * abs(uc) + 1e-6
+        seg_lo = 1.0  # the current run serves planes with seg_lo <= tp <= seg_hi (none yet)
+        seg_hi = 0.0
+        thr = 0.0
+        value = np.int32(0)
+        eb = 0.0
+        ec = 0.0
+        # Planes in order of increasing tp (the order of planes within a ray does not matter:
+        # each cell is visited once per ray), so that a run, once found, serves the planes after.
+        p = p_lo if ua > 0.0 else p_hi
+        pstep = 1 if ua > 0.0 else -1
+        fp = p + 0.5
+        fstep = float(pstep)
+        p -= pstep
+        for _ in range(p_hi - p_lo + 1):
+            p += pstep
+            wa = fp - ga  # == p + 0.5 - ga exactly (fp steps by 1.0 through half-integers)
+            fp += fstep
             tp = wa * inv_ua
             if tp + h < 0.0 or tp - h >= length:
                 continue
+            uniform = seg_lo <= tp <= seg_hi
+            if not uniform:
+                klo = (tp - delta) * kdr - 1e-6
+                khi = (tp + delta) * kdr + 1e-6
+                if klo > 0.0 and khi < rl:
+                    b0 = int(klo)
+                    last = run_end[rs + b0] - rs
+                    if int(khi) <= last:
+                        uniform = True
+                        seg_lo = tp
+                        seg_hi = ((last + 1) - 2e-6) * inv_kd - delta
+                        # r_prefix is non-decreasing along d: its value at the run's far end
+                        # bounds every plane the run serves.
+                        dbt = math.floor((seg_hi + h) * kdr)
+                        if dbt >= rl:
+                            dbt = rl - 1
+                        R = (r_prefix[rs + dbt] * inv_kr) * (1.0 + 1e-9) + 1e-7
+                        eb = R * eb_scale
+                        ec = R * ec_scale
+                        thr = prof_sq[rs + b0]
+                        value = np.int32(flat_value[q, rs + b0])
+            if uniform:
+                if value == 0:
+                    continue
+                qb = gb + tp * ub
+                qc = gc + tp * uc
+                jb_lo = max(b_lo_cap, _OFF - int(_OFF - (qb - eb - 0.5 - 1e-6)))
+                jb_hi = min(b_hi_cap, int(qb + eb - 0.5 + 1e-6 + _OFF) - _OFF)
+                kc_lo = max(0, _OFF - int(_OFF - (qc - ec - 0.5 - 1e-6)))
+                kc_hi = min(nc - 1, int(qc + ec - 0.5 + 1e-6 + _OFF) - _OFF)
+                waua = wa * ua
+                wawa = wa * wa
+                fk0 = kc_lo + 0.5
+                fj = jb_lo + 0.5
+                base = p * sa + jb_lo * sb + kc_lo * sc
+                for _ in range(jb_lo, jb_hi + 1):
+                    wb = fj - gb
+                    fj += 1.0
+                    dab = waua + wb * ub
+                    sab = wawa + wb * wb
+                    fk = fk0
+                    idx = base
+                    base += sb
+                    for _ in range(kc_lo, kc_hi + 1):
+                        wc = fk - gc
+                        fk += 1.0
+                        dd = dab + wc * uc
+                        r2 = (sab + wc * wc) - dd * dd  # r2 < 0 passes, as max(r2, 0) would
+                        if forgetting:
+                            if r2 * kr2 < thr:
+                                add_forgetting(flat, mflat, idx, value, lo, hi, keep, stamp)
+                                updates += 1
+                        else:
+                            # Branch-free: a cell outside the beam is written back unchanged.
+                            inside = r2 * kr2 < thr
+                            old = np.int32(flat[idx])
+                            v = min(max(old + value, lo), hi)
+                            flat[idx] = v if inside else old
+                            updates += inside
+                        idx += sc
+                continue
+            # General path: each cell's d bin, profile and r bin looked up.
             dbt = math.floor((tp + h) * kdr)
             if dbt >= rl:
                 dbt = rl - 1
@@ -508,12 +604,12 @@ def fat_rays(
             R = (rp * inv_kr) * (1.0 + 1e-9) + 1e-7
             qb = gb + tp * ub
             qc = gc + tp * uc
-            eb = R * eb_scale
-            ec = R * ec_scale
-            jb_lo = max(b_lo_cap, math.ceil(qb - eb - 0.5 - 1e-9))
-            jb_hi = min(b_hi_cap, math.floor(qb + eb - 0.5 + 1e-9))
-            kc_lo = max(0, math.ceil(qc - ec - 0.5 - 1e-9))
-            kc_hi = min(nc - 1, math.floor(qc + ec - 0.5 + 1e-9))
+            ebp = R * eb_scale
+            ecp = R * ec_scale
+            jb_lo = max(b_lo_cap, math.ceil(qb - ebp - 0.5 - 1e-9))
+            jb_hi = min(b_hi_cap, math.floor(qb + ebp - 0.5 + 1e-9))
+            kc_lo = max(0, math.ceil(qc - ecp - 0.5 - 1e-9))
+            kc_hi = min(nc - 1, math.floor(qc + ecp - 0.5 + 1e-9))
             waua = wa * ua
             wawa = wa * wa
             for jb in range(jb_lo, jb_hi + 1):
@@ -539,12 +635,12 @@ def fat_rays(
                     rb = int(math.sqrt(x2))
                     if rb >= np_:
                         rb = np_ - 1
-                    value = table2[q, rs + db, rb]
-                    if value != 0:
+                    val = np.int32(table2[q, rs + db, rb])
+                    if val != 0:
                         if forgetting:
-                            add_forgetting(flat, mflat, base + kc * sc, value, lo, hi, keep, stamp)
+                            add_forgetting(flat, mflat, base + kc * sc, val, lo, hi, keep, stamp)
                         else:
-                            add_plain(flat, mflat, base + kc * sc, value, lo, hi, keep, stamp)
+                            add_plain(flat, mflat, base + kc * sc, val, lo, hi, keep, stamp)
                         updates += 1
     return updates
 

@@ -350,8 +350,8 @@ class EvidenceGrid:
                 def run(x_lo, x_hi):
                     return K.fat_rays(
                         self.data, mark, g0, plan.dirs, plan.lengths, t.fat, plan.level,
-                        t.nr_prof, t.r_prefix, plan.row_start, plan.row_len, plan.kd, plan.kr,
-                        plan.r_ray, lo, hi, keep, stamp, x_lo, x_hi,
+                        t.nr_prof, t.r_prefix, t.prof_sq, t.flat_value, t.run_end, plan.row_start,
+                        plan.row_len, plan.kd, plan.kr, plan.r_ray, lo, hi, keep, stamp, x_lo, x_hi,
                     )  # fmt: skip
 
             total = self._run_slabs(threads, bounds, run) if count else 0

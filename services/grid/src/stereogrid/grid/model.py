@@ -56,11 +56,61 @@ class ModelTables:
     fat: np.ndarray  # (levels, total, nr) int16: evidence per (d bin, r bin)
     nr_prof: np.ndarray  # (total,) int32: r bins with evidence at each d bin (a prefix)
     r_prefix: np.ndarray  # (total,) int32: running max of nr_prof along each row
+    # The fat kernel's fast path (see run_tables): nr_prof^2 as float64, the value of each d bin
+    # whose evidence does not vary with r, and the last bin of its run of equal such bins.
+    prof_sq: np.ndarray = field(default=None, repr=False)  # (total,) float64
+    flat_value: np.ndarray = field(default=None, repr=False)  # (levels, total) int16
+    run_end: np.ndarray = field(default=None, repr=False)  # (total,) int64, -1 = varies with r
     r_bins_per_cell: int = R_BINS_PER_CELL
+
+    def __post_init__(self) -> None:
+        if self.prof_sq is None or self.flat_value is None or self.run_end is None:
+            prof_sq, flat_value, run_end = run_tables(
+                self.fat, self.nr_prof, self.row_start, self.row_len
+            )
+            object.__setattr__(self, "prof_sq", prof_sq)
+            object.__setattr__(self, "flat_value", flat_value)
+            object.__setattr__(self, "run_end", run_end)
 
     @property
     def nbytes(self) -> int:
-        return int(self.thin.nbytes + self.fat.nbytes + self.nr_prof.nbytes + self.r_prefix.nbytes)
+        return int(
+            self.thin.nbytes + self.fat.nbytes + self.nr_prof.nbytes + self.r_prefix.nbytes
+            + self.prof_sq.nbytes + self.flat_value.nbytes + self.run_end.nbytes
+        )  # fmt: skip
+
+
+def run_tables(
+    fat: np.ndarray, nr_prof: np.ndarray, row_start: np.ndarray, row_len: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Tables for the fat kernel's fast path, derived from the (d, r) tables.
+
+    prof_sq[i] = nr_prof[i]^2 (float64); a d bin is r-constant when every level's evidence is
+    the same in all its r bins below nr_prof[i] (true of this model, whose evidence depends on d
+    only); flat_value[q, i] is then that evidence (0 where nr_prof[i] is 0). run_end[i] is the
+    last bin of bin i's row such that bins i..run_end[i] are all r-constant with the same
+    nr_prof and flat_value at every level; -1 where bin i is not r-constant.
+    """
+    _, total, nr = fat.shape
+    prof = np.asarray(nr_prof, dtype=np.int64)
+    prof_sq = (prof * prof).astype(np.float64)
+    inside = np.arange(nr)[None, None, :] < prof[None, :, None]
+    r_const = np.where(inside, fat == fat[:, :, :1], True).all(axis=(0, 2))
+    flat_value = np.ascontiguousarray(np.where(prof[None, :] > 0, fat[:, :, 0], 0), np.int16)
+    same_next = np.zeros(total, dtype=bool)
+    if total > 1:
+        same_next[:-1] = (
+            r_const[:-1] & r_const[1:] & (prof[:-1] == prof[1:])
+            & (flat_value[:, :-1] == flat_value[:, 1:]).all(axis=0)
+        )  # fmt: skip
+    row_last = (np.asarray(row_start) + np.asarray(row_len) - 1)[np.asarray(row_len) > 0]
+    same_next[row_last] = False  # runs never cross into the next disparity's row
+    # run_end[i] = the first j >= i with same_next[j] False (the run's last bin).
+    idx = np.arange(total)
+    stop = np.where(~same_next, idx, total)
+    run_end = np.minimum.accumulate(stop[::-1])[::-1].astype(np.int64)
+    run_end[~r_const] = -1
+    return prof_sq, flat_value, run_end
 
 
 @dataclass(frozen=True)

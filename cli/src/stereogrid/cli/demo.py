@@ -104,6 +104,18 @@ def main(args: argparse.Namespace) -> int:
     )
     configs["camera"]["truth_grid_cell_m"] = spec.cell_size
 
+    # Compile (or load) the camera's kernels here while stereo and grid start up and compile
+    # theirs, so that the camera process, started once they are up, finds them in the cache.
+    import threading
+
+    def warm_camera() -> None:
+        small = open_source("sim:office", seed=0, width=32, height=24, frames=1)
+        small[0]
+        small.scene.ground_truth_grid((0.0, 0.0, 0.0), 0.5, (12, 12, 4))
+
+    warm = threading.Thread(target=warm_camera, daemon=True)
+    warm.start()
+
     from tqdm import tqdm
 
     bar = tqdm(total=frames, desc="pairs folded into the grid", unit="pair")
@@ -170,6 +182,10 @@ def main(args: argparse.Namespace) -> int:
         return by_key.get(f"sg/@v1/robot1/{service}/{output}", 0)
 
     print()
+    print(
+        f"services up           stereo, grid, recorder in {run.startup_s:.0f} s, then the camera "
+        "(numba compiles the kernels on a first run; later runs load them)"
+    )
     print(
         f"pairs                 {run.frames_published} published, {run.sensings} folded into the grid"
     )

@@ -225,5 +225,13 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
         in_process = sim["total"]
         result["bus_overhead_ms"] = result["bus_latency_p50_ms"] - in_process
         result["bus_overhead_fraction"] = result["bus_overhead_ms"] / in_process
+        # the same comparison inside one run (the machine's load changes between phases): the
+        # services' own compute per pair (received -> done, p50, from their NodeStatus) against
+        # the latency from frame published to grid updated
+        compute = [lat.statuses[s].latency_ms_p50 for s in ("stereo", "grid") if s in lat.statuses]
+        if len(compute) == 2:
+            result["bus_compute_ms"] = sum(compute)
+            result["bus_transport_ms"] = result["bus_latency_p50_ms"] - sum(compute)
+            result["bus_transport_fraction"] = result["bus_transport_ms"] / sum(compute)
         result["goal_bus_overhead_fraction"] = 0.10
     return result

@@ -17,7 +17,10 @@ Fat rays: a sweep over the cell planes perpendicular to the ray's dominant axis 
 makes the sections of the evidence cylinder least eccentric). On each plane only the rows and
 columns inside the section's ellipse, bounded by the model's per-distance radius profile, are
 visited; each visited cell's (d, r) is computed exactly from its centre and looked up in the model's
-(d, r) table.
+(d, r) table. Most planes lie inside one run of d bins whose evidence does not depend on r (the
+model's runs, `model.run_tables`): there a cell needs only its r2 against the run's profile, and the
+table lookups, the d bin and the square root drop out of the inner loop (same expressions, same
+results).
 """
 
 from __future__ import annotations
@@ -511,6 +514,8 @@ def fat_rays(
         # A candidate cell of plane p has its centre within (eb, ec) (+ margins) of the axis point,
         # whose d is tp, so its d lies within delta of tp.
         delta = (rmax * eb_scale + 1e-6) * abs(ub) + (rmax * ec_scale + 1e-6) * abs(uc) + 1e-6
+        klo = 0.0
+        khi = 0.0
         seg_lo = 1.0  # the current run serves planes with seg_lo <= tp <= seg_hi (none yet)
         seg_hi = 0.0
         thr = 0.0
@@ -591,6 +596,82 @@ def fat_rays(
                             flat[idx] = v if inside else old
                             updates += inside
                         idx += sc
+                continue
+            # Two runs: the plane's cells have d bins in two adjacent runs (d < 0 and bins past
+            # the row's end count as runs without evidence); a cell is in the first when
+            # d * kd < bnd, i.e. floor(d * kd) < bnd.
+            two = False
+            bnd = 0.0
+            thr_a = 0.0
+            thr_b = 0.0
+            val_a = np.int32(0)
+            val_b = np.int32(0)
+            top = int(khi)  # the plane's highest d bin, when khi > 0
+            if klo < 0.0:
+                if khi > 0.0 and top < rl and top <= run_end[rs] - rs:
+                    two = True
+                    thr_b = prof_sq[rs]
+                    val_b = np.int32(flat_value[q, rs])
+            else:
+                b0 = int(klo)
+                e0 = run_end[rs + b0] - rs
+                if e0 >= 0 and top > e0:
+                    if e0 + 1 >= rl:
+                        two = True
+                    elif top < rl and top <= run_end[rs + e0 + 1] - rs:
+                        two = True
+                        thr_b = prof_sq[rs + e0 + 1]
+                        val_b = np.int32(flat_value[q, rs + e0 + 1])
+                    if two:
+                        bnd = float(e0 + 1)
+                        thr_a = prof_sq[rs + b0]
+                        val_a = np.int32(flat_value[q, rs + b0])
+            if two and (val_a != 0 or val_b != 0):
+                # The section's bounds exactly as on the general path.
+                dbt = math.floor((tp + h) * kdr)
+                if dbt >= rl:
+                    dbt = rl - 1
+                if dbt < 0:
+                    continue
+                rp = r_prefix[rs + dbt]
+                if rp == 0:
+                    continue
+                R = (rp * inv_kr) * (1.0 + 1e-9) + 1e-7
+                qb = gb + tp * ub
+                qc = gc + tp * uc
+                ebp = R * eb_scale
+                ecp = R * ec_scale
+                jb_lo = max(b_lo_cap, math.ceil(qb - ebp - 0.5 - 1e-9))
+                jb_hi = min(b_hi_cap, math.floor(qb + ebp - 0.5 + 1e-9))
+                kc_lo = max(0, math.ceil(qc - ecp - 0.5 - 1e-9))
+                kc_hi = min(nc - 1, math.floor(qc + ecp - 0.5 + 1e-9))
+                waua = wa * ua
+                wawa = wa * wa
+                for jb in range(jb_lo, jb_hi + 1):
+                    wb = jb + 0.5 - gb
+                    dab = waua + wb * ub
+                    sab = wawa + wb * wb
+                    base = p * sa + jb * sb
+                    for kc in range(kc_lo, kc_hi + 1):
+                        wc = kc + 0.5 - gc
+                        dd = dab + wc * uc
+                        r2 = (sab + wc * wc) - dd * dd
+                        in_a = dd * kdr < bnd
+                        th = thr_a if in_a else thr_b
+                        val = val_a if in_a else val_b
+                        idx = base + kc * sc
+                        if forgetting:
+                            if r2 * kr2 < th and val != 0:
+                                add_forgetting(flat, mflat, idx, val, lo, hi, keep, stamp)
+                                updates += 1
+                        else:
+                            inside = (r2 * kr2 < th) & (val != 0)
+                            old = np.int32(flat[idx])
+                            v = min(max(old + val, lo), hi)
+                            flat[idx] = v if inside else old
+                            updates += inside
+                continue
+            if two:
                 continue
             # General path: each cell's d bin, profile and r bin looked up.
             dbt = math.floor((tp + h) * kdr)

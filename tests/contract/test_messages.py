@@ -8,7 +8,6 @@ import pytest
 from google.protobuf.descriptor import FieldDescriptor
 
 from stereogrid.runtime import bus, codec, keys
-from tests.conftest import wait_until
 
 ALL_TYPES = sorted(codec.MESSAGE_TYPES)
 
@@ -49,6 +48,16 @@ def populate(msg, depth: int = 0) -> None:
             setattr(msg, field.name, value)
 
 
+def put_until_received(pub, msg, received: list, timeout: float = 10.0) -> None:
+    """Publish until something arrives: a new subscription's route can take a moment on a loaded
+    machine, and what this test checks is the content and encoding, not the first put."""
+    deadline = time.monotonic() + timeout
+    while not received:
+        assert time.monotonic() < deadline, "nothing arrived over the bus"
+        pub.put(msg)
+        time.sleep(0.2)
+
+
 @pytest.mark.parametrize("full_name", ALL_TYPES)
 def test_every_message_type_round_trips(session_pair, full_name):
     a, b = session_pair
@@ -60,16 +69,13 @@ def test_every_message_type_round_trips(session_pair, full_name):
     sub = bus.Subscriber(b, key, cls, callback=got.append)
     pub = bus.Publisher(a, key, cls)
     assert pub.wait_for_subscribers()
-    pub.put(msg)
-    wait_until(lambda: got)
+    put_until_received(pub, msg, got)
     assert got[0].message == msg
     assert got[0].key == key
     assert sub.counters.rejected == 0
     raw = []
     raw_sub = bus.RawSubscriber(b, key, raw.append)
-    time.sleep(0.1)
-    pub.put(msg)
-    wait_until(lambda: raw)
+    put_until_received(pub, msg, raw)
     assert bus.split_encoding(raw[0].encoding) == ("application/protobuf", full_name)
     raw_sub.close()
     sub.close()

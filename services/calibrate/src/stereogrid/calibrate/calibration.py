@@ -18,8 +18,8 @@ import yaml
 
 from stereogrid.calibrate.errors import CalibrationError
 from stereogrid.camera import geometry
+from stereogrid.camera.datasets import raw_rig
 from stereogrid.camera.lens import CameraModel
-from stereogrid.camera.rectify import stereo_rectification
 from stereogrid.camera.rig import StereoRig
 
 FORMAT = "stereogrid-calibration"
@@ -84,26 +84,7 @@ def rig_from_cameras(
     T = np.asarray(T_left_right, dtype=np.float64)
     if T.shape != (4, 4) or not geometry.is_rigid(T, 1e-5):
         raise CalibrationError("T_left_right must be a rigid 4×4 transform")
-    R1, R2, rect, baseline = stereo_rectification(left, right, T, hfov_deg)
-    return StereoRig(
-        width=rect.width,
-        height=rect.height,
-        fx=rect.fx,
-        fy=rect.fy,
-        cx=rect.cx,
-        cy=rect.cy,
-        baseline_m=baseline,
-        T_rig_left=geometry.transform(geometry.R_RIG_CAM),
-        rectified=False,
-        left_model=left,
-        right_model=right,
-        T_left_right=T,
-        R_rect_left=R1,
-        R_rect_right=R2,
-        rig_id=rig_id,
-        calibration_id=f"{rig_id}_{method}" if method else rig_id,
-        method=method,
-    )
+    return raw_rig(left, right, T, rig_id, method, hfov_deg)
 
 
 def rig_from_rectification(

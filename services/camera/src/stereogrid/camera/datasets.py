@@ -197,13 +197,19 @@ def _rectified_rig(w, h, fx, fy, cx, cy, baseline, rig_id, method, T_rig_left=No
     )
 
 
-def _raw_rig(
-    left: CameraModel, right: CameraModel, T_left_right: np.ndarray, rig_id: str, method: str
+def raw_rig(
+    left: CameraModel,
+    right: CameraModel,
+    T_left_right: np.ndarray,
+    rig_id: str,
+    method: str,
+    hfov_deg: float | None = None,
 ) -> StereoRig:
-    """A raw rig with its default rectification (rectify.stereo_rectification)."""
+    """A raw rig with its default rectification (rectify.stereo_rectification), keeping
+    `hfov_deg` across the rectified width when given."""
     from stereogrid.camera.rectify import stereo_rectification
 
-    R1, R2, rect, baseline = stereo_rectification(left, right, T_left_right)
+    R1, R2, rect, baseline = stereo_rectification(left, right, T_left_right, hfov_deg)
     # rig frame: the rectified-left camera with its axes renamed; T_rig_left is the rectified one
     return StereoRig(
         width=rect.width,
@@ -221,7 +227,7 @@ def _raw_rig(
         R_rect_left=R1,
         R_rect_right=R2,
         rig_id=rig_id,
-        calibration_id=f"{rig_id}_{method}",
+        calibration_id=f"{rig_id}_{method}" if method else rig_id,
         method=method,
     )
 
@@ -456,7 +462,7 @@ def euroc(path: str | Path) -> FileSource:
         if pstamps != stamps:
             raise SourceError(f"{pose_file}: pose stamps do not match the image stamps")
         poses = plist
-    rig = _raw_rig(m0, m1, T_left_right, "euroc", "euroc_import")
+    rig = raw_rig(m0, m1, T_left_right, "euroc", "euroc_import")
     R_rect = geometry.transform(rig.R_rect_left)
 
     def read(i: int) -> StereoPair:
@@ -491,7 +497,7 @@ def mynteye(path: str | Path) -> FileSource:
         raise SourceError(f"{root}: {len(lefts)} left images but {len(rights)} right images")
     m0, T_B0 = read_asl_yaml(root / "left_sensor_fisheye.yaml")
     m1, T_B1 = read_asl_yaml(root / "right_sensor_fisheye.yaml")
-    rig = _raw_rig(m0, m1, geometry.invert(T_B0) @ T_B1, "mynteye", "kimera_import")
+    rig = raw_rig(m0, m1, geometry.invert(T_B0) @ T_B1, "mynteye", "kimera_import")
 
     def read(i: int) -> StereoPair:
         return StereoPair(
@@ -847,7 +853,7 @@ def read_rig_yaml(path: Path) -> StereoRig:
         ) from None
     if not geometry.is_rigid(T_lr, 1e-5):
         raise SourceError(f"{path}: T_left_right is not a rigid transform")
-    return _raw_rig(left, right, T_lr, rig_id, "folder")
+    return raw_rig(left, right, T_lr, rig_id, "folder")
 
 
 def write_folder(

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 
+from stereogrid.camera.geometry import rot_x, rot_y, rot_z
+
 
 def check_pose(T, name: str = "pose") -> np.ndarray:
     """A finite rigid 4 x 4 transform, or ValueError saying what is wrong."""
@@ -20,21 +22,6 @@ def check_pose(T, name: str = "pose") -> np.ndarray:
     if not np.allclose(a[3], (0, 0, 0, 1), atol=1e-9):
         raise ValueError(f"{name} is not rigid: its last row is {a[3]}, expected (0, 0, 0, 1)")
     return a
-
-
-def rot_x(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def rot_y(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, 0, s], [0, 1.0, 0], [-s, 0, c]])
-
-
-def rot_z(a: float) -> np.ndarray:
-    c, s = math.cos(a), math.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
 
 
 def pose(x=0.0, y=0.0, z=0.0, roll=0.0, pitch=0.0, yaw=0.0) -> np.ndarray:

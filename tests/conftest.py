@@ -15,6 +15,16 @@ SHARED_DATA = REPO.parent / "shared" / "data"
 os.environ.setdefault("RERUN_ANALYTICS", "0")
 
 
+def require_pyoctomap() -> None:
+    """The SGBM + OctoMap baseline needs OctoMap; without it a test fails and says how to get it."""
+    try:
+        import pyoctomap  # noqa: F401
+    except ImportError:
+        pytest.fail(
+            "pyoctomap is missing: `make setup` installs it with the workspace's bench group"
+        )
+
+
 @pytest.fixture
 def bus_port() -> int:
     return bus.free_port()

@@ -15,7 +15,7 @@ from stereogrid.grid import EvidenceGrid, GridSpec
 from stereogrid.pipeline import Mapper, PipelineConfig, PipelineError, map_pairs, score_map
 from stereogrid.pipeline.grids import parse_grid
 from stereogrid.runtime import recording
-from tests.conftest import SHARED_DATA
+from tests.conftest import SHARED_DATA, require_pyoctomap
 
 STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
 KITTI = SHARED_DATA / "kitti_odom_a"
@@ -119,7 +119,7 @@ def test_stereogrid_map_refuses_a_bad_source_and_grid(tmp_path):
 
 
 def test_eval_map_reports_ours_and_the_baseline(tmp_path):
-    pytest.importorskip("pyoctomap", reason="the bench dependency group installs pyoctomap")
+    require_pyoctomap()
     result = run_cli("eval", "map", "--json", "--frames", "3", "--width", "320", "--seed", "1")
     r = last_json(result.stdout)
     for key in ("f1", "precision", "recall", "free_acc", "baseline_f1", "baseline_free_acc"):
@@ -129,7 +129,7 @@ def test_eval_map_reports_ours_and_the_baseline(tmp_path):
 
 
 def test_eval_heldout_on_kitti():
-    pytest.importorskip("pyoctomap", reason="the bench dependency group installs pyoctomap")
+    require_pyoctomap()
     assert KITTI.is_dir(), f"the shared KITTI sequence is missing at {KITTI}"
     result = run_cli("eval", "heldout", "--json", f"kitti:{KITTI}", "--frames", "11")
     r = last_json(result.stdout)

@@ -10,6 +10,7 @@ import pytest
 from stereogrid.grid import GridSpec
 from stereogrid.pipeline import GridSpecError, PipelineConfig, dilate1, heldout_scores, score_map
 from stereogrid.pipeline.grids import NAMED, parse_grid
+from tests.conftest import require_pyoctomap
 
 
 def dilate1_reference(mask: np.ndarray) -> np.ndarray:
@@ -91,7 +92,7 @@ def test_parse_grid_names_explicit_cells_and_errors():
 
 
 def test_octomap_baseline_voxels_are_the_grid_cells():
-    pytest.importorskip("pyoctomap", reason="the bench dependency group installs pyoctomap")
+    require_pyoctomap()
     from stereogrid.pipeline.evaluate import OctomapBaseline
 
     # an origin off the octree's own lattice: the baseline must shift into grid coordinates

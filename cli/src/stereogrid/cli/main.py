@@ -170,9 +170,11 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     parser.add_argument("-v", "--verbose", action="store_true")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("demo", help="the main job: what exists so far, over the bus, recorded")
+    p = sub.add_parser(
+        "demo", help="the main job: the synthetic office mapped by the real services over the bus"
+    )
     p.add_argument("--out", default="out/demo", help="output folder")
-    p.add_argument("--frames", type=int, default=30)
+    p.add_argument("--frames", type=int, default=20, help="office pairs to map (at most 20)")
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("record", help="record bus messages to an MCAP file")

@@ -15,6 +15,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
 from stereogrid.runtime import bus, codec, keys, recording
@@ -129,7 +130,10 @@ class Node:
         msg = self.status_message()
         self._status.put(msg)
         if self.rec is not None:
-            recording.set_time(self.rec, msg.header.stamp_ns)
+            # Status is wall-clock; data sits on capture_time, which a replayed or simulated source
+            # may put years away. Status figures get their own timeline.
+            self.rec.reset_time()
+            self.rec.set_time("wall_time", timestamp=np.datetime64(msg.header.stamp_ns, "ns"))
             for name in ("received", "processed", "dropped", "rejected"):
                 recording.log_stat(self.rec, self.service, name, getattr(msg, name))
             for name, value in msg.metrics.items():

@@ -243,8 +243,8 @@ def log_pair(rec, rig: StereoRig, pair: StereoPair) -> None:
                 if rig.rectified
                 else (rig.left_model if which == "left" else rig.right_model)
             )
-            rec.log(
-                f"world/rig/{which}/image",
+            rec.log(  # the camera entity holds the pinhole; its image sits below it
+                f"world/rig/{which}",
                 rr.Pinhole(
                     focal_length=[cam.fx, cam.fy],
                     principal_point=[cam.cx, cam.cy],

@@ -211,6 +211,7 @@ class StereoNode(Node):
         self.settings = stereo
         stereo.stereo.validate()
         self._lock = threading.Lock()
+        self._next_refetch = 0.0  # monotonic time of the next calibration refetch
         self.calibration: Calibration | None = None
         self.vertical_correction_px = 0.0  # applied on top of the calibration's shift
         self.last_alignment: Alignment | None = None
@@ -282,6 +283,18 @@ class StereoNode(Node):
             if thing is not None:
                 thing.close()
 
+    def _refetch_calibration(self) -> bool:
+        """Ask for the latched calibration again (at most once a second): the camera's one put of
+        it can reach us before our subscription's route is up, and then never comes again."""
+        now = time.monotonic()
+        if self.session is None or now < self._next_refetch:
+            return False
+        self._next_refetch = now + 1.0
+        latest = bus.fetch_latest(
+            self.session, self.calibration_key, calibration_pb2.StereoCalibration, timeout=0.2
+        )
+        return any(self.set_calibration(msg) for msg in latest.values())
+
     def set_calibration(self, msg: calibration_pb2.StereoCalibration) -> bool:
         try:
             calib = calibration_from_msg(msg)
@@ -325,6 +338,9 @@ class StereoNode(Node):
         with self._lock:
             calib = self.calibration
             correction = self.vertical_correction_px
+        if calib is None and self._refetch_calibration():
+            with self._lock:
+                calib = self.calibration
         if calib is None:
             self.counters.reject(
                 f"{where}: no calibration yet (waiting for {self.calibration_key}); frame rejected"

@@ -167,6 +167,16 @@ def _run_phases(payload: bytes, count: int, rate: float, shm: bool) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
+def sleep_jitter_ms(count: int = 150, period_s: float = 1 / 30) -> list[float]:
+    """How late a plain sleep wakes up here: the floor under any latency percentile on this host."""
+    late = []
+    for _ in range(count):
+        t = time.monotonic()
+        time.sleep(period_s)
+        late.append((time.monotonic() - t - period_s) * 1e3)
+    return late
+
+
 def main(args: argparse.Namespace) -> int:
     frame = bench_frame()
     payload = codec.encode(frame)
@@ -193,6 +203,9 @@ def main(args: argparse.Namespace) -> int:
         "fast_received": fast["received"],
         "codec_ms": round(codec_ms, 4),
     }
+    jitter = sleep_jitter_ms()
+    out["host_sleep_late_p50_ms"] = round(percentile(jitter, 50), 4)
+    out["host_sleep_late_p99_ms"] = round(percentile(jitter, 99), 4)
     out["codec_share"] = round(codec_ms / out["p50_ms"], 3) if out["p50_ms"] > 0 else None
     if not args.no_shm:
         try:
@@ -210,6 +223,10 @@ def main(args: argparse.Namespace) -> int:
             f"  latency p50 {out['p50_ms']:.3f} ms, p99 {out['p99_ms']:.3f} ms; max rate {out['max_rate_hz']:.0f} Hz"
         )
         print(f"  codec (encode + decode) {out['codec_ms']:.3f} ms")
+        print(
+            f"  a plain {1000 / 30:.1f} ms sleep wakes late by p50 {out['host_sleep_late_p50_ms']:.3f} ms,"
+            f" p99 {out['host_sleep_late_p99_ms']:.3f} ms on this host (the floor under p99)"
+        )
         if "shm_p50_ms" in out:
             print(
                 f"  shared memory: p50 {out['shm_p50_ms']:.3f} ms, p99 {out['shm_p99_ms']:.3f} ms"

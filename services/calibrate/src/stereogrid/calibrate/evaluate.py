@@ -243,18 +243,14 @@ def render_tilted_spot_target(
     point `aim` where the optical axis meets it, distance_m away): the set-up error the report's
     first-order corrections face. Same truth fields as camera.targets.render_spot_target."""
     from stereogrid.camera import geometry
-    from stereogrid.camera.targets import spot_coordinates
+    from stereogrid.camera.targets import spot_coordinates, spot_truth
 
     coords = spot_coordinates(spacings)
     hf = camera.hfov_deg if math.isfinite(camera.hfov_deg) else 90.0
     s = 1.1 * 2 * distance_m * math.tan(math.radians(min(hf, 150.0)) / 2) / spacings
     radius = 0.5 * diameter_ratio * s
     ax, ay = (math.radians(v) for v in tilt_deg)
-    Rx = np.array([[1, 0, 0], [0, math.cos(ax), -math.sin(ax)], [0, math.sin(ax), math.cos(ax)]])
-    Ry = np.array([[math.cos(ay), 0, math.sin(ay)], [0, 1, 0], [-math.sin(ay), 0, math.cos(ay)]])
-    c, sn = math.cos(roll_rad), math.sin(roll_rad)
-    Rz = np.array([[c, -sn, 0], [sn, c, 0], [0, 0, 1.0]])
-    R = Ry @ Rx @ Rz  # target axes in the camera frame
+    R = geometry.rot_y(ay) @ geometry.rot_x(ax) @ geometry.rot_z(roll_rad)  # target axes in camera
     t = np.array([0, 0, distance_m]) - R @ np.array([aim[0] * s, aim[1] * s, 0.0])
     T_cam_target = geometry.transform(R, t)
     H, W = camera.height, camera.width
@@ -282,22 +278,7 @@ def render_tilted_spot_target(
     if noise_sigma > 0:
         img = img + np.random.default_rng(seed).normal(0, noise_sigma, img.shape)
     img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
-    pts = np.concatenate([coords * s, np.zeros((len(coords), 1))], axis=1)
-    uv, ok = camera.project(pts @ R.T + t)
-    inside = (
-        ok & (uv[:, 0] >= -0.5) & (uv[:, 0] <= W - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= H - 0.5)
-    )
-    uv[~inside] = np.nan
-    truth = SpotTarget(
-        camera,
-        float(distance_m),
-        s,
-        2 * radius,
-        spacings,
-        (float(aim[0]), float(aim[1])),
-        float(roll_rad),
-        T_cam_target,
-        coords,
-        uv,
+    truth = spot_truth(
+        camera, coords, spacings, s, 2 * radius, distance_m, aim, roll_rad, T_cam_target
     )
     return img, truth

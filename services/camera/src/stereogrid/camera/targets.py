@@ -118,19 +118,37 @@ def render_spot_target(
     if noise_sigma > 0:
         img = img + np.random.default_rng(seed).normal(0.0, noise_sigma, img.shape)
     img = np.clip(np.rint(img), 0, 255).astype(np.uint8)
-    # truth: the spot centres' image positions
-    pts = np.concatenate([coords * s, np.zeros((len(coords), 1))], axis=1)
+    truth = spot_truth(
+        camera, coords, spacings, s, 2 * radius, distance_m, aim, roll_rad, T_cam_target
+    )
+    return img, truth
+
+
+def spot_truth(
+    camera: CameraModel,
+    coords: np.ndarray,
+    spacings: int,
+    spacing_m: float,
+    diameter_m: float,
+    distance_m: float,
+    aim: tuple[float, float],
+    roll_rad: float,
+    T_cam_target: np.ndarray,
+) -> SpotTarget:
+    """The truth of a rendered pattern: every spot centre's image position (NaN when unseen)."""
+    pts = np.concatenate([coords * spacing_m, np.zeros((len(coords), 1))], axis=1)
     P_cam = (T_cam_target[:3, :3] @ pts.T).T + T_cam_target[:3, 3]
     uv, ok = camera.project(P_cam)
+    W, H = camera.width, camera.height
     inside = (
         ok & (uv[:, 0] >= -0.5) & (uv[:, 0] <= W - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] <= H - 0.5)
     )
     uv[~inside] = np.nan
-    truth = SpotTarget(
+    return SpotTarget(
         camera,
         float(distance_m),
-        s,
-        2 * radius,
+        spacing_m,
+        diameter_m,
         spacings,
         (float(aim[0]), float(aim[1])),
         float(roll_rad),
@@ -138,7 +156,6 @@ def render_spot_target(
         coords,
         uv,
     )
-    return img, truth
 
 
 def render_spot_target_pair(

@@ -16,7 +16,7 @@ import pytest
 from stereogrid.grid import EvidenceGrid
 from stereogrid.grid.node import evidence_to_msg, msg_to_snapshot
 from stereogrid.runtime import bus, codec, keys
-from stereogrid.v1 import array_pb2, evidence_pb2, grid_pb2, status_pb2
+from stereogrid.v1 import array_pb2, evidence_pb2, grid_pb2, pose_pb2, status_pb2
 
 FB = 665.0 * 0.156
 GRID_ARGS = ["--set", "dims=[60,60,30]", "--set", "cell_size=0.05", "--set", "origin=[0,-1.5,0]"]
@@ -249,3 +249,70 @@ def msg_to_snapshot_spec():
     from stereogrid.grid import GridSpec
 
     return GridSpec((0.0, -1.5, 0.0), 0.05, (60, 60, 30))
+
+
+def pose_estimate(shift_x: float) -> pose_pb2.PoseEstimate:
+    T = np.eye(4)
+    T[0, 3] = shift_x
+    msg = pose_pb2.PoseEstimate(converged=True)
+    msg.prior.CopyFrom(codec.matrix_to_transform(np.eye(4)))
+    msg.estimate.CopyFrom(codec.matrix_to_transform(T))
+    return msg
+
+
+def test_evidence_is_accumulated_at_the_localized_pose(loop, tmp_path):
+    """With use_localized_poses the node moves evidence by localize's correction before throwing
+    it; the grid then equals one built in process from the moved evidence."""
+    from stereogrid.grid.node import GridNodeConfig, corrected, decode_evidence
+
+    proc = start_node(
+        loop.port, tmp_path, tmp_path / "ckpt.sggrid", "--set", "use_localized_poses=true"
+    )
+    try:
+        wait_ready(loop.session, proc)
+        poses = bus.Publisher(
+            loop.session, keys.topic("robot1", "localize", "pose"), pose_pb2.PoseEstimate
+        )
+        frames = bus.Publisher(
+            loop.session, keys.topic("robot1", "stereo", "evidence"), evidence_pb2.StereoEvidence,
+            block_when_congested=True,
+        )  # fmt: skip
+        assert poses.wait_for_subscribers(timeout=10, settle=0.3)
+        assert frames.wait_for_subscribers(timeout=10, settle=0.3)
+        bad = pose_estimate(0.2)
+        bad.estimate.rotation.w = 5.0  # not a unit quaternion: rejected, correction unchanged
+        poses.put(bad)
+        poses.put(pose_estimate(0.2))
+        deadline = time.monotonic() + 10
+        while status(loop.session).metrics.get("pose_correction_m", 0.0) < 0.19:
+            assert time.monotonic() < deadline, "the node did not take the pose estimate"
+            poses.put(pose_estimate(0.2))
+            time.sleep(0.3)
+        msg = evidence(np.random.default_rng(5), 0)
+        frames.put(msg)
+        deadline = time.monotonic() + 20
+        while snapshot(loop.session).updates < 1:
+            assert time.monotonic() < deadline, "the evidence was not folded in"
+            time.sleep(0.2)
+        _, got = msg_to_snapshot(snapshot(loop.session))
+        s = status(loop.session)
+        assert s.rejected >= 1 and "norm" in s.last_error
+    finally:
+        stop(proc)
+    cfg = GridNodeConfig(dims=[60, 60, 30], cell_size=0.05, origin=[0, -1.5, 0])
+    shifted = np.eye(4)
+    shifted[0, 3] = 0.2
+    ev = corrected(decode_evidence(msg), shifted)
+    want = EvidenceGrid(cfg.spec(), forgetting=cfg.forgetting)
+    want.insert_stereo(
+        ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities, cfg.model.build(),
+        rays=cfg.rays,
+    )  # fmt: skip
+    np.testing.assert_array_equal(got, want.data)
+    plain = EvidenceGrid(cfg.spec(), forgetting=cfg.forgetting)
+    raw = decode_evidence(msg)
+    plain.insert_stereo(
+        raw.left_origin, raw.right_origin, raw.endpoints, raw.weights, raw.disparities,
+        cfg.model.build(), rays=cfg.rays,
+    )  # fmt: skip
+    assert not np.array_equal(got, plain.data)

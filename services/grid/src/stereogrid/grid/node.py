@@ -26,7 +26,7 @@ from stereogrid.grid.spec import GridSpec
 from stereogrid.runtime import bus, codec, keys, recording
 from stereogrid.runtime.codec import MessageError
 from stereogrid.runtime.node import Node, NodeConfig
-from stereogrid.v1 import array_pb2, evidence_pb2, geometry_pb2, grid_pb2
+from stereogrid.v1 import array_pb2, evidence_pb2, geometry_pb2, grid_pb2, pose_pb2
 
 log = logging.getLogger("stereogrid.grid")
 
@@ -81,6 +81,10 @@ class GridNodeConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
     forgetting: Forgetting = field(default_factory=_live_forgetting)  # on in the live node
     evidence_topic: str = ""  # "" = sg/@v1/{robot}/stereo/evidence
+    # Accumulate with the localize service's corrected poses: evidence is moved by the latest
+    # PoseEstimate's correction (estimate · prior⁻¹) before it is thrown, so the map tightens.
+    use_localized_poses: bool = False
+    pose_topic: str = ""  # "" = sg/@v1/{robot}/localize/pose
     queue_size: int = 16
     map_id: str = "map"
     snapshot_period_s: float = 1.0  # at most one GridSnapshot per period ("0" = none published)
@@ -216,6 +220,24 @@ def decode_evidence(msg: evidence_pb2.StereoEvidence) -> Evidence:
     )  # fmt: skip
 
 
+def pose_correction(msg: pose_pb2.PoseEstimate) -> np.ndarray:
+    """T_world_world that moves evidence taken at the prior to where the estimate puts it."""
+    if not msg.HasField("prior") or not msg.HasField("estimate"):
+        raise MessageError("pose estimate: prior or estimate is missing")
+    prior = codec.transform_to_matrix(msg.prior, name="prior")
+    estimate = codec.transform_to_matrix(msg.estimate, name="estimate")
+    return estimate @ np.linalg.inv(prior)
+
+
+def corrected(ev: Evidence, T: np.ndarray) -> Evidence:
+    """The same evidence with its camera centres and endpoints moved by the rigid T."""
+    R, t = T[:3, :3], T[:3, 3]
+    return Evidence(
+        R @ ev.left_origin + t, R @ ev.right_origin + t, ev.endpoints @ R.T + t,
+        ev.weights, ev.disparities, ev.stamp_ns, ev.frame_index,
+    )  # fmt: skip
+
+
 def evidence_to_msg(
     left_origin, right_origin, endpoints, weights, disparities, *, header, frame_index=0
 ) -> evidence_pb2.StereoEvidence:
@@ -244,6 +266,8 @@ class GridNode(Node):
         self.model = grid_config.model.build()
         self.grid: EvidenceGrid | None = None
         self._sub = None
+        self._pose_sub = None
+        self._correction: np.ndarray | None = None  # latest T_world_world from localize
         self._snap_pub = None
         self._proc = None
         self._dirty_snapshot = False
@@ -328,6 +352,15 @@ class GridNode(Node):
             queue_size=self.cfg.queue_size,
             policy="block",
         )
+        if self.cfg.use_localized_poses:
+            self._pose_sub = bus.Subscriber(
+                self.session,
+                self.cfg.pose_topic or keys.topic(self.robot, "localize", "pose"),
+                pose_pb2.PoseEstimate,
+                counters=self.counters,
+                callback=self._on_pose,
+                validate=pose_correction,
+            )
         now = time.monotonic()
         self._next_checkpoint = now + self.cfg.checkpoint_period_s
         self._next_snapshot = now
@@ -359,6 +392,8 @@ class GridNode(Node):
     def stop(self) -> None:
         if self._sub is not None:
             self._sub.close()
+        if self._pose_sub is not None:
+            self._pose_sub.close()
         if self._proc is not None:
             self._proc.close()
         if self.grid is not None and self.cfg.checkpoint_path and self._dirty_checkpoint:
@@ -369,6 +404,12 @@ class GridNode(Node):
             self.grid.close()
 
     # ------------------------------------------------------------ work
+    def _on_pose(self, item) -> None:
+        T = pose_correction(item.message)
+        with self._lock:
+            self._correction = T
+        self.metrics["pose_correction_m"] = float(np.linalg.norm(T[:3, 3]))
+
     def _handle(self, item) -> None:
         t0 = time.perf_counter()
         try:
@@ -381,6 +422,8 @@ class GridNode(Node):
                     f"{want:.4f} m"
                 )
             with self._lock:
+                if self._correction is not None:
+                    ev = corrected(ev, self._correction)
                 stats = self.grid.insert_stereo(
                     ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities,
                     self.model, rays=self.cfg.rays, threads=self.cfg.threads,

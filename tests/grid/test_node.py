@@ -123,7 +123,8 @@ def test_sigkill_restart_restores_the_last_checkpoint_exactly(loop, tmp_path):
     published = []
     snap_sub = bus.Subscriber(
         session, keys.topic("robot1", "grid", "snapshot"), grid_pb2.GridSnapshot,
-        callback=lambda item: published.append((time.monotonic(), item.message.updates)),
+        # the publisher's zenoh timestamp: arrival times would fold in delivery jitter
+        callback=lambda item: published.append((item.publish_ns * 1e-9, item.message.updates)),
     )  # fmt: skip
     a = start_node(loop.port, tmp_path, ckpt, name="a")
     try:

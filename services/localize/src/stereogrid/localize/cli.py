@@ -25,7 +25,11 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
         rec = recording.open_recording(recording.RecordingConfig(sink="file", path=args.rerun))
     if not args.skip_office:
-        result.update(evaluate.office_eval(trials=args.trials, seed=args.seed, log=log, rec=rec))
+        result.update(
+            evaluate.office_eval(
+                trials=args.trials, seed=args.seed, route_seed=args.route_seed, log=log, rec=rec
+            )
+        )
     if rec is not None:
         rec.flush()
     for source in args.sources:
@@ -71,7 +75,13 @@ def register(commands, bench, evals) -> None:
     add_json_arg(p)
     p.add_argument("sources", nargs="*", default=[], help="extra real sequences: kitti:PATH")
     p.add_argument("--trials", type=int, default=40, help="random grid-to-grid registrations")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0, help="draws the pairs and the KITTI guesses")
+    p.add_argument(
+        "--route-seed",
+        type=int,
+        default=1,
+        help="sim:office seed of the driven route (the map is seed 0)",
+    )
     p.add_argument("--skip-office", action="store_true", help="only the sources given")
     p.add_argument("--rerun", metavar="PATH.rrd", help="log the office run (with its truth) here")
     p.set_defaults(func=_cmd_eval)

@@ -6,9 +6,10 @@ triangulation on the camera service's images, thrown into grids by the grid serv
 pass); local grids with odometry.
 
 office  map: the 20 report poses of sim:office seed 0 (true poses), thin rays. Route: the same 20 vertices of
-        sim:office seed 1 (other textures, noise and hand-placement errors) driven as a serpentine;
+        sim:office seed 1 (or --route-seed: other textures, noise, shelf contents and hand-placement
+        errors) driven as a serpentine;
         odometry = the true increments with 2 % of distance too long and 0.5 deg/m of yaw drift.
-        Continuous localization with 3-frame local grids.
+        Continuous localization with 2-frame local grids (ContinuousConfig defaults).
 pairs   single-frame local grids of the route frames vs the office map from guesses off by up to
         +-0.5 m (x and y) and +-20 deg (yaw); our search + refinement beside small_gicp GICP on the
         occupied cell centres of the same local grid and map from the same guesses.
@@ -148,13 +149,20 @@ def gicp(target_pts, source_pts, init, cell, *, max_corr=(1.0, 0.1), target=None
     return T, (time.perf_counter() - t) * 1e3
 
 
-def office_eval(*, trials: int = 40, seed: int = 0, log=None, rec=None) -> dict:
+def office_eval(
+    *, trials: int = 40, seed: int = 0, route_seed: int = 1, log=None, rec=None
+) -> dict:
     """The office figures; with a rerun recording `rec`, the continuous run is logged (map, local
-    grid at the estimate, trajectories with the truth, score surfaces per level every 5 frames)."""
+    grid at the estimate, trajectories with the truth, score surfaces per level every 5 frames).
+    The map is always sim:office seed 0; the route (and the pairs' local grids) is sim:office
+    `route_seed` (not 0: other textures, noise, shelf contents and hand-placement errors); `seed`
+    draws the pairs' frames and initial errors."""
+    if route_seed == 0:
+        raise ValueError("route_seed must differ from the map's seed (0)")
     taught = stereo_frames("sim:office", seed=0, log=log)
     grid = build_map(taught.frames, OFFICE_SPEC, taught.model, OFFICE_MAP_RAYS)
     pyr = MapPyramid.from_grid(grid, map_id="office_taught", config=OFFICE_FIELDS)
-    route = stereo_frames("sim:office", seed=1, indices=SERPENTINE, log=log)
+    route = stereo_frames("sim:office", seed=route_seed, indices=SERPENTINE, log=log)
     truth = route.truth
     odo = drifting_odometry(truth)
     # continuous localization
@@ -225,6 +233,7 @@ def office_eval(*, trials: int = 40, seed: int = 0, log=None, rec=None) -> dict:
         eg = errors(Tg, T)
         ok_g += eg[0] <= cell and eg[1] <= 1.0
     return {
+        "office_route_seed": route_seed,
         "office_frames": len(route.frames),
         "office_max_err_cm": round(max(err_cm), 3),
         "office_mean_err_cm": round(float(np.mean(err_cm)), 3),
@@ -234,8 +243,8 @@ def office_eval(*, trials: int = 40, seed: int = 0, log=None, rec=None) -> dict:
         "office_cell_cm": round(cell * 100, 3),
         "office_ms_per_frame": round(float(np.median(ms)), 1),
         "pairs": trials,
-        "success": round(ok / trials, 4),
-        "gicp_success": round(ok_g / trials, 4),
+        "success": round(ok / max(trials, 1), 4),
+        "gicp_success": round(ok_g / max(trials, 1), 4),
         "map_occupied_cells": len(occ_cells),
         "accumulated_agreement_odom": round(agreement["odom"], 4),
         "accumulated_agreement_corrected": round(agreement["corrected"], 4),

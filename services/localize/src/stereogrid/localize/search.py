@@ -68,8 +68,10 @@ class RefineConfig:
     prior_weight: float = 0.02  # the prior counts as this fraction of the samples with a gradient
     min_score: float = 0.05  # normalised score below which the result is not converged
     # free samples rewarded for landing in map free space too (off: they only count against
-    # occupied cells; the free field's slope follows ray density, not geometry, and biases)
-    free_reward: bool = False
+    # occupied cells). On: measured on the office (map seed 0) with single-frame local grids
+    # refined from the true pose, route seeds 1-3: max error 4.9 -> 2.2 cm, rms 1.48 -> 1.18 cm;
+    # registration pairs 0.95-0.975 -> 1.0; KITTI unchanged (0.96)
+    free_reward: bool = True
     seed: int = 0
 
     def validate(self) -> None:

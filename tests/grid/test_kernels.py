@@ -266,3 +266,32 @@ def test_fat_rays_forgetting_equals_reference():
     _run_fat(got, plan, plan.tables, mark=mark, keep=keep, stamp=5, lo=-6000, hi=6000)
     np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(mark == 5, touched)
+
+
+def test_fat_rays_at_the_grid_edges_touch_nothing_outside():
+    """Rays along the grid's last rows and planes: the vector rows (four lanes, masked) write only
+    cells the reference writes, and nothing past the grid's last cell."""
+    rng = np.random.default_rng(10)
+    spec = GridSpec((0.0, 0.0, 0.0), 0.05, (14, 11, 9))
+    ext = np.array(spec.dims) * spec.cell_size
+    n = 120
+    # Origins near the far corner of the last plane, rays along every axis and diagonals.
+    o = ext - rng.uniform(0.005, 0.12, (n, 3))
+    direction = rng.normal(size=(n, 3))
+    direction[: n // 2] = np.abs(direction[: n // 2]) * [-1.0, 0.05, 0.05]  # along -x, grazing
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    dist = rng.uniform(0.2, 0.5, n)
+    p = o + direction * dist[:, None]
+    disp = MODEL.fb / dist
+    plan = plan_model_rays(spec, MODEL, o, p, np.ones(n), disp)
+    assert len(plan.g0) > 100
+    want = np.zeros(spec.dims, np.int16)
+    ref.insert_fat_model(want, plan)
+    size = int(np.prod(spec.dims))
+    buf = np.full(size + 64, 1234, np.int16)
+    got = buf[:size].reshape(spec.dims)
+    got[:] = 0
+    _run_fat(got, plan, plan.tables)
+    np.testing.assert_array_equal(got, want)
+    assert (buf[size:] == 1234).all()
+    assert (want[-1, -1, :] != 0).any() and (want[:, -1, -1] != 0).any()

@@ -28,9 +28,92 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core.extending import intrinsic
 
 INF = np.inf
+
+
+# ---------------------------------------------------------------- a four-cell vector row
+#
+# The fat kernel's commonest work is a row of 2-4 consecutive cells (the grid's last axis) that
+# all get one value where r2 * kr^2 < thr. _row4 does such a row with four-lane vectors: the same
+# IEEE double operations in the same order as the scalar code (LLVM does not contract or reorder
+# them), and a masked load and store, so that only the cells inside are read or written (lanes
+# past the row's end touch no memory, whatever lies there).
+
+_I32 = ir.IntType(32)
+
+
+def _lanes(builder, values):
+    v = ir.Constant(ir.VectorType(values[0].type, len(values)), ir.Undefined)
+    for i, x in enumerate(values):
+        v = builder.insert_element(v, x, ir.Constant(_I32, i))
+    return v
+
+
+def _declare(builder, name, fnty):
+    try:
+        return builder.module.get_global(name)
+    except KeyError:
+        return ir.Function(builder.module, fnty, name=name)
+
+
+@intrinsic
+def _row4(typingctx, flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, hi):
+    """Cells flat[idx + m], m = 0..nk (nk < 4) of one row, the scalar loop's expressions per cell:
+    wc = (fk0 + m) - gc, d = dab + wc * uc, r2 = (sab + wc * wc) - d * d; a cell with
+    r2 * kr2 < thr gets value, saturated to [lo, hi]. Returns how many cells did."""
+    f8, i4, i8 = types.float64, types.int32, types.int64
+    sig = types.int64(flat, i8, f8, f8, f8, f8, f8, i8, f8, f8, i4, i4, i4)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        _, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, hi = args
+        v4d = ir.VectorType(ir.DoubleType(), 4)
+        v16 = ir.VectorType(ir.IntType(16), 4)
+        v32 = ir.VectorType(_I32, 4)
+        v1 = ir.VectorType(ir.IntType(1), 4)
+
+        def splat(x):
+            return _lanes(builder, [x] * 4)
+
+        # fk0 + m is exact (half-integers), as the scalar loop's fk += 1.0 steps are.
+        wc = builder.fsub(
+            builder.fadd(splat(fk0), ir.Constant(v4d, [0.0, 1.0, 2.0, 3.0])), splat(gc)
+        )
+        lane = ir.Constant(ir.VectorType(ir.IntType(64), 4), [0, 1, 2, 3])
+        # Lanes past nk get wc * wc = inf: r2 = inf fails the test (kr2 > 0, thr finite).
+        cw = builder.select(
+            builder.icmp_signed("<=", lane, splat(nk)),
+            builder.fmul(wc, wc),
+            ir.Constant(v4d, [float("inf")] * 4),
+        )
+        dd = builder.fadd(splat(dab), builder.fmul(wc, splat(uc)))
+        r2 = builder.fsub(builder.fadd(splat(sab), cw), builder.fmul(dd, dd))
+        inside = builder.fcmp_ordered("<", builder.fmul(r2, splat(kr2)), splat(thr))
+        load = _declare(
+            builder, "llvm.masked.load.v4i16.p0",
+            ir.FunctionType(v16, [v16.as_pointer(), _I32, v1, v16]),
+        )  # fmt: skip
+        store = _declare(
+            builder, "llvm.masked.store.v4i16.p0",
+            ir.FunctionType(ir.VoidType(), [v16, v16.as_pointer(), _I32, v1]),
+        )  # fmt: skip
+        ptr = builder.bitcast(builder.gep(ary.data, [idx]), v16.as_pointer())
+        align = ir.Constant(_I32, 2)
+        old = builder.call(load, [ptr, align, inside, ir.Constant(v16, None)])
+        v = builder.add(builder.sext(old, v32), splat(value))
+        lo4, hi4 = splat(lo), splat(hi)
+        v = builder.select(builder.icmp_signed("<", v, lo4), lo4, v)
+        v = builder.select(builder.icmp_signed(">", v, hi4), hi4, v)
+        builder.call(store, [builder.trunc(v, v16), ptr, align, inside])
+        ctpop = builder.module.declare_intrinsic("llvm.ctpop", [ir.IntType(4)])
+        n = builder.call(ctpop, [builder.bitcast(inside, ir.IntType(4))])
+        return builder.zext(n, ir.IntType(64))
+
+    return sig, codegen
 
 
 # ---------------------------------------------------------------- cell update
@@ -571,6 +654,21 @@ def fat_rays(
                 fk0 = kc_lo + 0.5
                 fj = jb_lo + 0.5
                 base = p * sa + jb_lo * sb + kc_lo * sc
+                nk = kc_hi - kc_lo
+                if sc == 1 and nk < 4 and not forgetting:
+                    # Rows of consecutive cells, four lanes at a time (the same expressions).
+                    v32 = np.int32(value)
+                    lo32 = np.int32(lo)
+                    hi32 = np.int32(hi)
+                    for _ in range(jb_lo, jb_hi + 1):
+                        wb = fj - gb
+                        fj += 1.0
+                        updates += _row4(
+                            flat, base, waua + wb * ub, wawa + wb * wb, fk0, gc, uc, nk, kr2,
+                            thr, v32, lo32, hi32,
+                        )  # fmt: skip
+                        base += sb
+                    continue
                 for _ in range(jb_lo, jb_hi + 1):
                     wb = fj - gb
                     fj += 1.0

@@ -116,6 +116,32 @@ def _row4(typingctx, flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, 
     return sig, codegen
 
 
+@intrinsic
+def _prefetch(typingctx, arr, idx):
+    """Hint that arr[idx] will soon be written (llvm.prefetch: never faults, any idx)."""
+    sig = types.void(arr, types.int64)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        i8p = ir.IntType(8).as_pointer()
+        ptr = builder.bitcast(builder.gep(ary.data, [args[1]]), i8p)
+        fn = _declare(
+            builder, "llvm.prefetch.p0", ir.FunctionType(ir.VoidType(), [i8p, _I32, _I32, _I32])
+        )
+        # write, high locality, data cache
+        builder.call(fn, [ptr, ir.Constant(_I32, 1), ir.Constant(_I32, 3), ir.Constant(_I32, 1)])
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+# A ray's cells are mostly a plane apart (the grid's first axis is its slowest, and rays run
+# along it), one cache line each, in a stride the hardware prefetchers do not follow: the kernels
+# prefetch the cells this many steps ahead along the ray.
+_AHEAD_THIN = 16
+_AHEAD_FAT = 12
+
+
 # ---------------------------------------------------------------- cell update
 
 
@@ -360,9 +386,17 @@ def thin_rays(
         idx = i * stx + j * sty + k
         ssx = sx * stx
         ssy = sy * sty
+        # The cell _AHEAD_THIN steps further along the ray's dominant axis (for prefetching).
+        amax = max(abs(dx), abs(dy), abs(dz))
+        ahead = (
+            round(_AHEAD_THIN * dx / amax) * stx
+            + round(_AHEAD_THIN * dy / amax) * sty
+            + round(_AHEAD_THIN * dz / amax)
+        )
         if mode == 0:
             miss = values[0]
             for _ in range(steps):
+                _prefetch(flat, idx + ahead)
                 if forgetting:
                     add_forgetting(flat, mflat, idx, miss, lo, hi, keep, stamp)
                 else:
@@ -397,6 +431,7 @@ def thin_rays(
             cj = j
             ck = k
             for s in range(steps + 1):
+                _prefetch(flat, idx + ahead)
                 dd = (ci + 0.5 - ox) * ux + (cj + 0.5 - oy) * uy + (ck + 0.5 - oz) * uz
                 if dd >= 0.0:
                     db = math.floor(dd * kr)
@@ -562,6 +597,12 @@ def fat_rays(
             sa, sb, sc = 1, ny * nz, nz
             xaxis = 1
         aua = abs(ua)
+        # The cell _AHEAD_FAT planes further along the ray (for prefetching).
+        ahead = (
+            _AHEAD_FAT * (sa if ua > 0.0 else -sa)
+            + round(_AHEAD_FAT * ub / aua) * sb
+            + round(_AHEAD_FAT * uc / aua) * sc
+        )
         rs = row_start[r]
         rl = row_len[r]
         q = lvl[r]
@@ -605,6 +646,7 @@ def fat_rays(
         value = np.int32(0)
         eb = 0.0
         ec = 0.0
+        eb_lo = eb_hi = ec_lo = ec_hi = 0.0
         # Planes in order of increasing tp (the order of planes within a ray does not matter:
         # each cell is visited once per ray), so that a run, once found, serves the planes after.
         p = p_lo if ua > 0.0 else p_hi
@@ -638,6 +680,11 @@ def fat_rays(
                         R = (r_prefix[rs + dbt] * inv_kr) * (1.0 + 1e-9) + 1e-7
                         eb = R * eb_scale
                         ec = R * ec_scale
+                        # Bound offsets for the truncating floor/ceil below.
+                        eb_lo = (_OFF + 0.5 + 1e-6) + eb
+                        eb_hi = (_OFF - 0.5 + 1e-6) + eb
+                        ec_lo = (_OFF + 0.5 + 1e-6) + ec
+                        ec_hi = (_OFF - 0.5 + 1e-6) + ec
                         thr = prof_sq[rs + b0]
                         value = np.int32(flat_value[q, rs + b0])
             if uniform:
@@ -645,10 +692,11 @@ def fat_rays(
                     continue
                 qb = gb + tp * ub
                 qc = gc + tp * uc
-                jb_lo = max(b_lo_cap, _OFF - int(_OFF - (qb - eb - 0.5 - 1e-6)))
-                jb_hi = min(b_hi_cap, int(qb + eb - 0.5 + 1e-6 + _OFF) - _OFF)
-                kc_lo = max(0, _OFF - int(_OFF - (qc - ec - 0.5 - 1e-6)))
-                kc_hi = min(nc - 1, int(qc + ec - 0.5 + 1e-6 + _OFF) - _OFF)
+                # ceil(qb - eb - 0.5 - 1e-6) and floor(qb + eb - 0.5 + 1e-6), to within 1e-8.
+                jb_lo = max(b_lo_cap, _OFF - int(eb_lo - qb))
+                jb_hi = min(b_hi_cap, int(qb + eb_hi) - _OFF)
+                kc_lo = max(0, _OFF - int(ec_lo - qc))
+                kc_hi = min(nc - 1, int(qc + ec_hi) - _OFF)
                 waua = wa * ua
                 wawa = wa * wa
                 fk0 = kc_lo + 0.5
@@ -661,6 +709,7 @@ def fat_rays(
                     lo32 = np.int32(lo)
                     hi32 = np.int32(hi)
                     for _ in range(jb_lo, jb_hi + 1):
+                        _prefetch(flat, base + ahead)
                         wb = fj - gb
                         fj += 1.0
                         updates += _row4(

@@ -152,3 +152,32 @@ def insert_fat_model(grid, plan, lo=-32767, hi=32767):
     for r in range(len(plan.g0)):
         cells, vals = fat_cells(grid.shape, plan, r)
         apply(grid, cells, vals, lo, hi)
+
+
+def plan_model_rays(spec, model, origins, endpoints, weights, disparities):
+    """grid.plan_model_rays in numpy: (g0, dirs, lengths, row_start, row_len, kd, kr, r_ray,
+    level) of the rays with evidence."""
+    t = model.tables(spec.cell_size)
+    D = np.maximum(1, np.rint(disparities)).astype(np.int64)
+    q = np.rint(weights * (model.levels - 1)).astype(np.int64)
+    v = endpoints - origins
+    dist = np.sqrt((v[:, 0] * v[:, 0] + v[:, 1] * v[:, 1]) + v[:, 2] * v[:, 2])
+    keep = (q > 0) & (t.max_disparity >= D) & (dist > 0)
+    D, q, v, dist, o = D[keep], q[keep], v[keep], dist[keep], origins[keep]
+    stretch = dist / t.nominal_range_m[D]
+    ok = (stretch > 0.25) & (stretch < 4.0)
+    D, q, v, dist, stretch, o = D[ok], q[ok], v[ok], dist[ok], stretch[ok], o[ok]
+    row_len = t.row_len[D]
+    row_start = t.row_start[D]
+    kr = t.r_bins_per_cell / stretch
+    return (
+        (o - np.asarray(spec.origin)) / spec.cell_size,
+        v / dist[:, None],
+        row_len * stretch,
+        row_start,
+        row_len,
+        1.0 / stretch,
+        kr,
+        t.r_prefix[row_start + row_len - 1] / kr,
+        q,
+    )

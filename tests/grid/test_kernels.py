@@ -295,3 +295,18 @@ def test_fat_rays_at_the_grid_edges_touch_nothing_outside():
     np.testing.assert_array_equal(got, want)
     assert (buf[size:] == 1234).all()
     assert (want[-1, -1, :] != 0).any() and (want[:, -1, -1] != 0).any()
+
+
+def test_plan_equals_numpy_reference():
+    rng = np.random.default_rng(11)
+    o, p, w, disp = _model_rays(rng, 400, SPEC, MODEL)
+    disp[::7] *= 5.0  # more than 4x off its endpoint: left out
+    w[::11] = 0.0  # no evidence: left out
+    p[::13] = o[::13]  # zero length: left out
+    plan = plan_model_rays(SPEC, MODEL, o, p, w, disp)
+    want = ref.plan_model_rays(SPEC, MODEL, o, p, w, disp)
+    assert 200 < len(plan.g0) < 400
+    got = (plan.g0, plan.dirs, plan.lengths, plan.row_start, plan.row_len, plan.kd, plan.kr,
+           plan.r_ray, plan.level)  # fmt: skip
+    for a, b in zip(got, want, strict=True):
+        np.testing.assert_array_equal(a, b)

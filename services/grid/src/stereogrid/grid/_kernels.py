@@ -873,6 +873,75 @@ def fat_rays(
     return updates
 
 
+# ---------------------------------------------------------------- ray planning
+
+
+@njit(cache=True, nogil=True)
+def plan_rays(
+    origins,
+    endpoints,
+    weights,
+    disparities,
+    levels,
+    max_disparity,
+    nominal_range_m,
+    row_start_t,
+    row_len_t,
+    r_prefix,
+    r_bins_per_cell,
+    grid_origin,
+    cell_size,
+):
+    """One pass of grid.plan_model_rays (the same expressions): per kept ray its cell-unit origin,
+    unit direction, pattern length, table row, d and r bins per cell, largest radius and level.
+    Rays with no evidence (level 0, disparity past the model's, zero length, or a disparity more
+    than 4x off its endpoint's range) are left out; returns the arrays trimmed to the kept rays."""
+    n = endpoints.shape[0]
+    g0 = np.empty((n, 3))
+    dirs = np.empty((n, 3))
+    lengths = np.empty(n)
+    row_start = np.empty(n, np.int64)
+    row_len = np.empty(n, np.int64)
+    kd = np.empty(n)
+    kr = np.empty(n)
+    r_ray = np.empty(n)
+    level = np.empty(n, np.int64)
+    m = 0
+    for i in range(n):
+        D = max(1, np.int64(np.rint(disparities[i])))
+        q = np.int64(np.rint(weights[i] * (levels - 1)))
+        vx = endpoints[i, 0] - origins[i, 0]
+        vy = endpoints[i, 1] - origins[i, 1]
+        vz = endpoints[i, 2] - origins[i, 2]
+        dist = math.sqrt(vx * vx + vy * vy + vz * vz)
+        if not (q > 0 and max_disparity >= D and dist > 0):
+            continue
+        stretch = dist / nominal_range_m[D]
+        if not (stretch > 0.25 and stretch < 4.0):
+            continue
+        g0[m, 0] = (origins[i, 0] - grid_origin[0]) / cell_size
+        g0[m, 1] = (origins[i, 1] - grid_origin[1]) / cell_size
+        g0[m, 2] = (origins[i, 2] - grid_origin[2]) / cell_size
+        dirs[m, 0] = vx / dist
+        dirs[m, 1] = vy / dist
+        dirs[m, 2] = vz / dist
+        rl = row_len_t[D]
+        rs = row_start_t[D]
+        row_len[m] = rl
+        row_start[m] = rs
+        lengths[m] = rl * stretch
+        kd[m] = 1.0 / stretch
+        k = r_bins_per_cell / stretch
+        kr[m] = k
+        r_ray[m] = r_prefix[rs + rl - 1] / k
+        level[m] = q
+        m += 1
+    return (
+        g0[:m].copy(), dirs[:m].copy(), lengths[:m].copy(), row_start[:m].copy(),
+        row_len[:m].copy(), kd[:m].copy(), kr[:m].copy(), r_ray[:m].copy(), level[:m].copy(),
+    )  # fmt: skip
+
+
 # ---------------------------------------------------------------- forgetting
 
 

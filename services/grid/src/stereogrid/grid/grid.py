@@ -523,37 +523,15 @@ def plan_model_rays(
 ) -> RayPlan:
     """Which pattern, stretch and length each model ray gets; rays with no evidence are dropped."""
     t = model.tables(spec.cell_size)
-    D = model.disparity_index(disparities)
-    q = model.level_index(weights)
-    v = endpoints - origins
-    dist = np.linalg.norm(v, axis=1)
-    keep = (q > 0) & (t.max_disparity >= D) & (dist > 0)
-    D, q, v, dist = D[keep], q[keep], v[keep], dist[keep]
-    o = origins[keep]
-    stretch = dist / t.nominal_range_m[D]
-    # A disparity that disagrees with its endpoint by more than 4x is not a stereo hypothesis.
-    ok = (stretch > 0.25) & (stretch < 4.0)
-    D, q, v, dist, stretch, o = D[ok], q[ok], v[ok], dist[ok], stretch[ok], o[ok]
-    dirs = v / dist[:, None]
-    row_len = t.row_len[D]
-    row_start = t.row_start[D]
-    lengths = row_len * stretch
-    kd = 1.0 / stretch
-    kr = t.r_bins_per_cell / stretch
-    last = row_start + row_len - 1
-    r_ray = t.r_prefix[last] / kr
+    g0, dirs, lengths, row_start, row_len, kd, kr, r_ray, level = K.plan_rays(
+        origins, endpoints, weights, disparities, model.levels, t.max_disparity,
+        t.nominal_range_m, t.row_start, t.row_len, t.r_prefix, float(t.r_bins_per_cell),
+        np.asarray(spec.origin, dtype=np.float64), float(spec.cell_size),
+    )  # fmt: skip
     return RayPlan(
-        tables=t,
-        g0=np.ascontiguousarray(spec.to_cell_units(o)),
-        dirs=np.ascontiguousarray(dirs),
-        lengths=np.ascontiguousarray(lengths),
-        row_start=np.ascontiguousarray(row_start),
-        row_len=np.ascontiguousarray(row_len),
-        kd=np.ascontiguousarray(kd),
-        kr=np.ascontiguousarray(kr),
-        r_ray=np.ascontiguousarray(r_ray),
-        level=np.ascontiguousarray(q),
-    )
+        tables=t, g0=g0, dirs=dirs, lengths=lengths, row_start=row_start, row_len=row_len,
+        kd=kd, kr=kr, r_ray=r_ray, level=level,
+    )  # fmt: skip
 
 
 def traverse(spec: GridSpec, origin, endpoint) -> np.ndarray:

@@ -297,3 +297,40 @@ def test_calibration_messages_to_rectifiers():
     fisheye.right.CopyFrom(omni)
     with pytest.raises(MessageError, match="not supported"):
         calibration_from_msg(fisheye)
+
+
+def test_flatfish_calibration_rectifies_with_the_calibrate_maps():
+    """A rig the calibrate service calibrated (flatfish lens tables, which OpenCV has no builder
+    for) is rectified by the stereo node through the calibrate service's own maps."""
+    from stereogrid.calibrate import flatfish
+    from stereogrid.calibrate.maps import rectification_maps
+    from stereogrid.calibrate.node import to_message
+    from stereogrid.camera import fisheye, render_spot_target_pair
+    from stereogrid.stereo.node import calibration_from_msg
+
+    cam = fisheye(320, 240, 100.0)
+    img_l, img_r, tl, tr = render_spot_target_pair(
+        cam, cam, 0.12, 2.0, aim=(0.2, 0.1), supersample=1, seed=0
+    )
+    cal, _, _ = flatfish.calibrate_rig(
+        img_l,
+        img_r,
+        distance_m=2.0,
+        spacing_m=tl.spacing_m,
+        hfov_deg=60.0,
+        aim_left=tl.aim,
+        aim_right=tr.aim,
+    )
+    msg = to_message(cal)
+    assert msg.left.WhichOneof("distortion") == "flatfish"
+    stereo_cal = calibration_from_msg(msg)
+    assert not stereo_cal.rectifier.is_identity
+    a, b = stereo_cal.rectifier.rectify(img_l, img_r)
+    want_a, want_b = rectification_maps(cal).remap(
+        img_l.astype(np.float32), img_r.astype(np.float32)
+    )
+    for got, want in ((a, want_a), (b, want_b)):
+        known = np.isfinite(got)
+        assert known.mean() > 0.9  # the 60 degree view lies inside the 100 degree lens
+        np.testing.assert_allclose(got[known], want[known], atol=1e-3)
+    assert stereo_cal.geometry.fx == pytest.approx(msg.rectified.fx)

@@ -40,6 +40,9 @@ class StereoNodeConfig:
     camera_service: str = "camera"
     frames_output: str = "frames"
     calibration_output: str = "calibration"
+    # The service whose latched calibration the frames are taken under ("" = camera_service;
+    # e.g. "calibrate" for a rig the calibrate service calibrated).
+    calibration_service: str = ""
     # Frames waiting beyond this many are dropped (oldest first) and counted.
     queue_size: int = 2
     # Correlation curves logged to rerun per frame (0 = none).
@@ -123,7 +126,13 @@ def calibration_from_msg(msg: calibration_pb2.StereoCalibration) -> Calibration:
         )
     size = (int(r.width), int(r.height))
     rect_K = np.array([[r.fx, 0, r.cx], [0, r.fy, r.cy], [0, 0, 1]], np.float64)
-    if msg.HasField("left") and msg.HasField("right") and msg.left.width and msg.right.width:
+    has_raw = msg.HasField("left") and msg.HasField("right") and msg.left.width and msg.right.width
+    generic = {msg.left.WhichOneof("distortion"), msg.right.WhichOneof("distortion")} - set(
+        OPENCV_MODELS
+    )
+    if has_raw and generic:
+        rectifier = _lens_table_rectifier(msg, size)
+    elif has_raw:
         left = _camera(msg.left, _rotation(r.r_rectleft_left, "r_rectleft_left"), "left camera")
         right = _camera(
             msg.right, _rotation(r.r_rectright_right, "r_rectright_right"), "right camera"
@@ -143,6 +152,40 @@ def calibration_from_msg(msg: calibration_pb2.StereoCalibration) -> Calibration:
     else:
         rectifier = Rectifier.identity(msg.vertical_shift_px)
     return Calibration(msg.calibration_id, msg.rig_id, geom, rectifier, msg.vertical_shift_px)
+
+
+# lens models OpenCV's map builders take directly (None: an ideal pinhole)
+OPENCV_MODELS = (None, "radial_tangential", "kannala_brandt")
+
+
+def _lens_table_rectifier(msg: calibration_pb2.StereoCalibration, size) -> Rectifier:
+    """Any other lens model the calibration message holds (flatfish, polynomial, ...): its
+    lookup tables from the calibrate service's map builder, which knows every model."""
+    try:
+        from stereogrid.calibrate.maps import rectification_maps
+        from stereogrid.camera.node import calibration_to_rig
+    except ImportError as exc:  # pragma: no cover - both ship in the workspace
+        raise MessageError(
+            f"calibration: this lens model needs stereogrid-calibrate ({exc})"
+        ) from None
+    full = calibration_pb2.StereoCalibration()
+    full.CopyFrom(msg)
+    # the transforms the maps do not depend on may be left out, as for the other models
+    if not full.HasField("t_rig_left"):
+        full.t_rig_left.rotation.w = 1.0
+    if not full.HasField("t_left_right"):
+        full.t_left_right.rotation.w = 1.0
+        full.t_left_right.translation.x = full.baseline_m
+    for q in (full.rectified.r_rectleft_left, full.rectified.r_rectright_right):
+        if not (q.w or q.x or q.y or q.z):
+            q.w = 1.0
+    try:
+        maps = rectification_maps(calibration_to_rig(full))
+    except Exception as exc:  # CalibrationError, MessageError, ValueError: all say why
+        raise MessageError(f"calibration: no rectification maps: {exc}") from None
+    # -1 marks a rectified pixel without a source: remapped as NaN (outside the raw image)
+    tables = ((maps.left_x, maps.left_y), (maps.right_x, maps.right_y))
+    return Rectifier(tables, size, msg.vertical_shift_px)
 
 
 # ---------------------------------------------------------------- evidence
@@ -232,7 +275,9 @@ class StereoNode(Node):
     @property
     def calibration_key(self) -> str:
         s = self.settings
-        return keys.topic(self.robot, s.camera_service, s.calibration_output)
+        return keys.topic(
+            self.robot, s.calibration_service or s.camera_service, s.calibration_output
+        )
 
     @property
     def evidence_key(self) -> str:

@@ -169,3 +169,23 @@ def test_procedure_calibrates_from_chessboard_pairs(node_on_bus, data_dir):
             calibration_pb2.StereoCalibration,
             timeout=30,
         )
+
+
+def test_mount_from_the_robot_design_replaces_the_methods_own(ff90):
+    from stereogrid.calibrate.errors import CalibrationError
+    from stereogrid.calibrate.node import with_mount
+
+    cal = flatfish.camera_calibration(ff90, "rig")
+    T = np.eye(4)
+    T[:3, :3] = [[0, 0, 1], [-1, 0, 0], [0, -1, 0]]
+    T[:3, 3] = (0.1, 0.0, 1.25)
+    mounted = with_mount(cal, T.ravel().tolist())
+    np.testing.assert_array_equal(mounted.rig.T_rig_left, T)
+    assert mounted.rig.fx == cal.rig.fx and mounted.rig.calibration_id == cal.rig.calibration_id
+    assert with_mount(cal, []) is cal  # none given: the method's own
+    with pytest.raises(CalibrationError, match="16 finite numbers"):
+        with_mount(cal, [1.0, 0.0])
+    sheared = T.copy()
+    sheared[0, 1] = 0.5
+    with pytest.raises(CalibrationError, match="not a rigid transform"):
+        with_mount(cal, sheared.ravel().tolist())

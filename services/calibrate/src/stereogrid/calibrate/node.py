@@ -12,11 +12,12 @@ Request conventions:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +44,24 @@ class CalibrateConfig:
     initial_calibration: str = ""  # a calibration file published at start ("" = none)
     save_dir: str = ""  # each new calibration is also written here ("" = nowhere)
     trace_dir: str = ""  # flatfish trace PNGs per request ("" = none)
+    # The rectified left camera's mount in the rig frame, T_rig_left (16 numbers, row-major),
+    # from the robot's design: a target calibrates the cameras, not where they sit on the robot.
+    # Empty: the method's own (a level camera looking along the rig's x axis).
+    T_rig_left: list[float] = field(default_factory=list)
+
+
+def with_mount(cal: Calibration, T_rig_left: list[float]) -> Calibration:
+    """cal with the rig's camera mount replaced (CalibrationError for a malformed one)."""
+    if not T_rig_left:
+        return cal
+    T = np.asarray(T_rig_left, dtype=np.float64)
+    if T.size != 16 or not np.isfinite(T).all():
+        raise CalibrationError(f"T_rig_left needs 16 finite numbers, got {T.size}")
+    T = T.reshape(4, 4)
+    R = T[:3, :3]
+    if not (np.allclose(R @ R.T, np.eye(3), atol=1e-6) and np.allclose(T[3], (0, 0, 0, 1))):
+        raise CalibrationError("T_rig_left is not a rigid transform")
+    return dataclasses.replace(cal, rig=dataclasses.replace(cal.rig, T_rig_left=T))
 
 
 def to_message(cal: Calibration, header=None) -> calibration_pb2.StereoCalibration:
@@ -187,7 +206,7 @@ class CalibrateNode(Node):
     def _handle(self, req: calibration_pb2.CalibrateRequest) -> calibration_pb2.StereoCalibration:
         t0 = time.perf_counter()
         try:
-            cal = calibrate_request(req, self.cfg, self.rec)
+            cal = with_mount(calibrate_request(req, self.cfg, self.rec), self.cfg.T_rig_left)
         except (CalibrationError, codec.MessageError) as exc:
             raise bus.BadRequest(str(exc)) from None
         if self.cfg.save_dir:

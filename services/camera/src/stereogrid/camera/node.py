@@ -45,6 +45,10 @@ class CameraConfig:
     height: int = 0
     # rerun: log the ground-truth occupied cells of a sim scene once, at this cell size (0: off)
     truth_grid_cell_m: float = 0.0
+    # The calibration the frames are taken under when another service publishes it (e.g. the
+    # calibrate service's, for a raw fisheye rig): frames carry this id and the camera publishes
+    # no calibration of its own. "" = the source's own, latched on camera/calibration.
+    calibration_id: str = ""
 
 
 # ----------------------------------------------------------------------- calibration messages
@@ -202,7 +206,7 @@ def calibration_to_rig(msg: calibration_pb2.StereoCalibration) -> StereoRig:
 
 
 def pair_to_frame(
-    pair: StereoPair, rig: StereoRig, seq: int, source: str
+    pair: StereoPair, rig: StereoRig, seq: int, source: str, calibration_id: str = ""
 ) -> stereo_frame_pb2.StereoFrame:
     header = codec.header(pair.stamp_ns, seq, "rig", source)
     return codec.stereo_frame_to_msg(
@@ -212,7 +216,7 @@ def pair_to_frame(
         T_world_rig=pair.T_world_rig,
         T_world_rig_truth=pair.T_world_rig_truth,
         rig_id=rig.rig_id,
-        calibration_id=rig.calibration_id,
+        calibration_id=calibration_id or rig.calibration_id,
         frame_index=pair.index,
     )
 
@@ -332,11 +336,12 @@ class CameraNode(Node):
             stereo_frame_pb2.StereoFrame,
             block_when_congested=block,
         )
-        self._calibration = bus.Latched(
-            self.session, self.topic("calibration"), calibration_pb2.StereoCalibration
-        )
-        header = codec.header(time.time_ns(), 0, "rig", self.source_label)
-        self._calibration.put(rig_to_calibration(self.src.rig, header))
+        if not self.camera.calibration_id:
+            self._calibration = bus.Latched(
+                self.session, self.topic("calibration"), calibration_pb2.StereoCalibration
+            )
+            header = codec.header(time.time_ns(), 0, "rig", self.source_label)
+            self._calibration.put(rig_to_calibration(self.src.rig, header))
         self.metrics["frames_published"] = 0.0
         self._wait_deadline = time.monotonic() + self.camera.wait_for_subscriber_s
 
@@ -373,7 +378,9 @@ class CameraNode(Node):
             self.counters.reject(f"frame {self._next_index}: {exc}")
             self._next_index += 1
             return True
-        msg = pair_to_frame(pair, self.src.rig, self._seq, self.source_label)
+        msg = pair_to_frame(
+            pair, self.src.rig, self._seq, self.source_label, self.camera.calibration_id
+        )
         self._frames.put(msg)
         self.counters.add(processed=1)
         self.counters.latency((time.perf_counter() - t0) * 1e3)

@@ -10,7 +10,7 @@ STAMP := $(VENV)/.synced
 export UV_PYTHON_DOWNLOADS := never
 export RERUN_ANALYTICS := 0
 
-.PHONY: setup demo test bench lint format proto clean
+.PHONY: setup demo demo-fisheye test bench lint format proto clean
 
 .bootstrap/bin/uv:
 	$(PYTHON) -m venv .bootstrap
@@ -25,6 +25,9 @@ setup: $(STAMP)
 
 demo: setup
 	$(VENV)/bin/stereogrid demo
+
+demo-fisheye: setup
+	$(VENV)/bin/stereogrid demo --fisheye --out out/demo_fisheye
 
 test: setup
 	$(VENV)/bin/python -m pytest -q

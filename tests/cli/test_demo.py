@@ -57,3 +57,32 @@ def test_demo_maps_the_office_over_the_bus_into_one_recording(tmp_path):
         text=True,
     )
     assert "Blueprint" in blueprints.stdout, "the default blueprint travels with the recording"
+
+
+def test_fisheye_demo_calibrates_on_the_bus_first(tmp_path):
+    """The fisheye variant: the calibrate service calibrates the raw fisheye rig from the flatfish
+    target first; stereo rectifies with that calibration and the frames are taken under it."""
+    out = tmp_path / "fisheye"
+    frames = 2
+    result = subprocess.run(
+        [STEREOGRID, "demo", "--fisheye", "--out", str(out), "--frames", str(frames)],
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr[-4000:]
+    text = result.stdout
+    m = re.search(
+        r"calibration\s+flatfish .*rectified fx ([0-9.]+) px .*?\(truth ([0-9.]+)\)", text
+    )
+    assert m, text
+    assert abs(float(m.group(1)) - float(m.group(2))) < 0.02 * float(m.group(2))
+    assert f"{frames} published, {frames} folded into the grid" in text
+    assert "calibrate 0" in text  # the calibrate service ran, and exited cleanly
+    messages = list(read_bus_log(out / "bus.mcap"))
+    keys = [msg.key for msg in messages]
+    assert "sg/@v1/robot1/calibrate/calibration" in keys
+    assert "sg/@v1/robot1/camera/calibration" not in keys  # the camera runs under calibrate's
+    assert keys.count("sg/@v1/robot1/stereo/evidence") == frames
+    f1 = float(re.search(r"map vs ground truth\s+F1 ([0-9.]+)", text).group(1))
+    assert f1 > 0.15, text

@@ -17,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from stereogrid.runtime import recording
 from stereogrid.runtime.mcap_log import read_bus_log
 from stereogrid.runtime.recording import RecordingConfig
@@ -68,6 +70,59 @@ def _stage_ms(statuses: dict) -> dict[str, float]:
     return out
 
 
+FLATFISH_DISTANCE_M = 2.0  # the spot target's distance from the rig in the fisheye variant
+
+
+def _fisheye_prepare(office, configs: dict, held: dict):
+    """The fisheye variant's calibration step, run once the calibrate service is alive: the flatfish
+    spot target rendered through the rig's two raw lenses (what the robot's cameras would capture),
+    sent to the calibrate procedure; the calibration it returns (and latches) is the one stereo
+    rectifies with and grid's sensor model uses."""
+    from stereogrid.camera.targets import render_spot_target_pair
+    from stereogrid.pipeline import bus_run
+    from stereogrid.runtime import codec, keys
+    from stereogrid.runtime.bus import RpcError, call
+    from stereogrid.v1 import calibration_pb2
+
+    rig = office.rig
+    img_l, img_r, tl, tr = render_spot_target_pair(
+        rig.left_model, rig.right_model, rig.baseline_m, FLATFISH_DISTANCE_M, aim=(0.2, 0.1), seed=0
+    )
+    configs["calibrate"]["spot_spacing_m"] = float(tl.spacing_m)
+    hfov = float(np.degrees(2 * np.arctan(rig.width / (2 * rig.fx))))
+    request = calibration_pb2.CalibrateRequest(
+        target_images=[codec.image_to_msg(img_l), codec.image_to_msg(img_r)],
+        target_kind="flatfish",
+        target_distance_m=FLATFISH_DISTANCE_M,
+        aim_points=[*tl.aim, *tr.aim],
+        rectified_hfov_deg=hfov,
+        rig_id=rig.rig_id,
+    )
+
+    def prepare(session) -> dict:
+        t0 = time.monotonic()
+        key = keys.procedure(bus_run.ROBOT, "calibrate", "calibrate")
+        while True:
+            asked = time.monotonic()
+            try:
+                msg = call(session, key, request, calibration_pb2.StereoCalibration, timeout=90.0)
+                break
+            except RpcError as exc:
+                # an immediate "no reply": the node is alive but its procedure not yet routed
+                if exc.code != "timeout" or time.monotonic() - asked > 5 or asked - t0 > 30:
+                    raise
+                time.sleep(0.2)
+        held.update(calibration=msg, seconds=time.monotonic() - t0, hfov=hfov)
+        grid_model = {
+            **configs["grid"]["model"],
+            "focal_px": float(msg.rectified.fx),
+            "baseline_m": float(msg.baseline_m),
+        }
+        return {"camera": {"calibration_id": msg.calibration_id}, "grid": {"model": grid_model}}
+
+    return prepare
+
+
 def main(args: argparse.Namespace) -> int:
     from stereogrid.camera import open_source
     from stereogrid.pipeline import bus_run, record
@@ -81,7 +136,9 @@ def main(args: argparse.Namespace) -> int:
     for stale in (out / "demo.rrd", out / "bus.mcap"):
         stale.unlink(missing_ok=True)
     config = PipelineConfig()
-    office = open_source("sim:office", seed=0)
+    fisheye = bool(getattr(args, "fisheye", False))
+    scene = "sim:office_fisheye" if fisheye else "sim:office"
+    office = open_source(scene, seed=0)
     frames = max(1, min(int(args.frames), len(office)))
     spec = parse_grid(config.grid, office, config)
     recording_id = recording.new_recording_id()
@@ -100,9 +157,14 @@ def main(args: argparse.Namespace) -> int:
     record.send_blueprint(rec)
 
     configs = bus_run.node_configs(
-        config, spec, office.rig, source="sim:office", seed=0, rate_hz=args_rate(args), count=frames
+        config, spec, office.rig, source=scene, seed=0, rate_hz=args_rate(args), count=frames
     )
     configs["camera"]["truth_grid_cell_m"] = spec.cell_size
+    prepare, held = None, {}
+    if fisheye:
+        configs["calibrate"] = {"T_rig_left": np.asarray(office.rig.T_rig_left).ravel().tolist()}
+        configs["stereo"]["calibration_service"] = "calibrate"
+        prepare = _fisheye_prepare(office, configs, held)
 
     # Compile (or load) the camera's kernels here while stereo and grid start up and compile
     # theirs, so that the camera process, started once they are up, finds them in the cache.
@@ -123,10 +185,20 @@ def main(args: argparse.Namespace) -> int:
     def progress(done: int) -> None:
         bar.update(max(0, min(done, frames) - bar.n))
 
+    from stereogrid.runtime.bus import RpcError
+
     try:
         run = bus_run.run_graph(
-            out, configs, expected=frames, recording_id=recording_id, on_progress=progress
+            out,
+            configs,
+            expected=frames,
+            recording_id=recording_id,
+            on_progress=progress,
+            prepare=prepare,
         )
+    except RpcError as exc:
+        print(f"problem: the calibrate procedure failed: {exc}", file=sys.stderr)
+        return 1
     finally:
         bar.close()
         if rec is not None:
@@ -138,7 +210,9 @@ def main(args: argparse.Namespace) -> int:
         problems.append("no grid snapshot arrived")
     if run.sensings < frames:
         problems.append(f"the grid folded in {run.sensings} of {frames} pairs")
-    for service in (*bus_run.SERVICES, "recorder"):
+    if fisheye and "calibration" not in held:
+        problems.append("the calibrate service returned no calibration")
+    for service in (*(("calibrate",) if fisheye else ()), *bus_run.SERVICES, "recorder"):
         code = run.exit_codes.get(service)
         if code not in (0, None):
             problems.append(
@@ -186,6 +260,14 @@ def main(args: argparse.Namespace) -> int:
         f"services up           stereo, grid, recorder in {run.startup_s:.0f} s, then the camera "
         "(numba compiles the kernels on a first run; later runs load them)"
     )
+    if "calibration" in held:
+        cal, rig = held["calibration"], office.rig
+        print(
+            f"calibration           flatfish through the raw fisheye lenses in {held['seconds']:.1f} s "
+            f"({cal.calibration_id}): rectified fx {cal.rectified.fx:.2f} px at "
+            f"{held['hfov']:.0f} deg (truth {rig.fx:.2f}), baseline {cal.baseline_m * 1000:.1f} mm "
+            f"(truth {rig.baseline_m * 1000:.1f})"
+        )
     print(
         f"pairs                 {run.frames_published} published, {run.sensings} folded into the grid"
     )

@@ -175,6 +175,12 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     )
     p.add_argument("--out", default="out/demo", help="output folder")
     p.add_argument("--frames", type=int, default=20, help="office pairs to map (at most 20)")
+    p.add_argument(
+        "--fisheye",
+        action="store_true",
+        help="the office through a raw fisheye rig, calibrated on the bus by the calibrate "
+        "service (flatfish) first",
+    )
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("record", help="record bus messages to an MCAP file")

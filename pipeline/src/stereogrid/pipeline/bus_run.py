@@ -104,6 +104,9 @@ def _T(name: str) -> str:
 def local_graph(
     endpoint: str, out: Path, configs: dict[str, dict], *, recorder: bool = True, rerun: bool = True
 ) -> Graph:
+    """camera, stereo, grid (and the recorder); with a "calibrate" config, the calibrate service
+    too, first, and stereo takes its calibration from it (a raw rig calibrated on the bus)."""
+    calib_from = configs["stereo"].get("calibration_service") or "camera"
     services = [
         ServiceSpec(
             id="camera",
@@ -116,7 +119,7 @@ def local_graph(
             command=["stereogrid", "stereo"],
             inputs={
                 "camera/frames": _T("StereoFrame"),
-                "camera/calibration": _T("StereoCalibration"),
+                f"{calib_from}/calibration": _T("StereoCalibration"),
             },
             outputs={"evidence": _T("StereoEvidence")},
             config=configs["stereo"],
@@ -129,6 +132,16 @@ def local_graph(
             config=configs["grid"],
         ),
     ]
+    if "calibrate" in configs:
+        services.insert(
+            0,
+            ServiceSpec(
+                id="calibrate",
+                command=["stereogrid", "calibrate", "node"],
+                outputs={"calibration": _T("StereoCalibration")},
+                config=configs["calibrate"],
+            ),
+        )
     if recorder:
         services.append(
             ServiceSpec(
@@ -229,9 +242,14 @@ def run_graph(
     timeout_s: float = 110.0,
     idle_s: float = 5.0,
     on_progress=None,
+    prepare=None,
 ) -> BusRun:
     """Start the graph, wait until the grid has folded in `expected` pairs (or every frame is
-    published and the grid has been quiet for idle_s, or timeout_s), then stop it."""
+    published and the grid has been quiet for idle_s, or timeout_s), then stop it.
+
+    With a "calibrate" config the calibrate service starts first and prepare(session) runs once it
+    is alive (e.g. calls its procedure); prepare returns config updates per service id, merged into
+    configs before the other services start."""
     out.mkdir(parents=True, exist_ok=True)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -240,40 +258,51 @@ def run_graph(
     for stale in [out / "bus.mcap", *(out / "rerun" / f"{s.id}.rrd" for s in graph.services)]:
         stale.unlink(missing_ok=True)
     recording_id = recording_id or recording.new_recording_id()
-    # The consumers first: the camera starts once stereo, grid (and the recorder) are alive, so
-    # that no frame or evidence is published before its subscriber exists.
-    consumers = Graph(**{**graph.__dict__, "services": graph.services[1:]})
-    producer = Graph(**{**graph.__dict__, "services": graph.services[:1]})
     router = open_session(
         BusConfig(mode="router", listen=[endpoint], connect=[], multicast_scouting=False)
     )
-    supervisors = [
-        Supervisor(consumers, run_dir=out / "run", recording_id=recording_id),
-        Supervisor(producer, run_dir=out / "run", recording_id=recording_id),
-    ]
     result = BusRun()
     t0 = time.monotonic()
     deadline = t0 + timeout_s
     watcher = None
     started = []
+
+    def start_alive(session, stage: Graph, wait: bool = True) -> None:
+        sup = Supervisor(stage, run_dir=out / "run", recording_id=recording_id)
+        sup.start()
+        started.append(sup)
+        if not wait:
+            return
+        wanted = {s.id for s in stage.services}
+        while time.monotonic() < deadline:
+            sup.poll()
+            alive = {
+                keys.parse(k).service
+                for k in alive_keys(session, keys.liveliness_all(ROBOT), timeout=0.5)
+            }
+            if wanted <= alive:
+                return
+
+    def stage(ids) -> Graph:
+        return Graph(**{**graph.__dict__, "services": [s for s in graph.services if s.id in ids]})
+
     try:
         with open_session(loopback(port, listen=False)) as session:
             watcher = _Watcher(session)
-            supervisors[0].start()
-            started.append(supervisors[0])
-            wanted = {s.id for s in consumers.services}
-            while time.monotonic() < deadline:
-                supervisors[0].poll()
-                alive = {
-                    keys.parse(k).service
-                    for k in alive_keys(session, keys.liveliness_all(ROBOT), timeout=0.5)
-                }
-                if wanted <= alive:
-                    break
+            calib_from = "camera"
+            if "calibrate" in configs:
+                calib_from = "calibrate"
+                start_alive(session, stage({"calibrate"}))
+                updates = prepare(session) if prepare is not None else {}
+                for sid, values in (updates or {}).items():
+                    configs[sid] = {**configs[sid], **values}
+                graph = local_graph(endpoint, out, configs, recorder=recorder, rerun=rerun)
+            # The consumers next: the camera starts once stereo, grid (and the recorder) are
+            # alive, so that no frame or evidence is published before its subscriber exists.
+            start_alive(session, stage({s.id for s in graph.services} - {"camera", "calibrate"}))
             result.startup_s = time.monotonic() - t0
-            supervisors[1].start()
-            started.append(supervisors[1])
-            _reannounce_calibration(session, deadline)
+            start_alive(session, stage({"camera"}), wait=False)
+            _reannounce_calibration(session, deadline, calib_from)
             done = -1
             while time.monotonic() < deadline:
                 for sup in started:
@@ -311,14 +340,15 @@ def run_graph(
     return result
 
 
-def _reannounce_calibration(session, deadline: float) -> None:
-    """Once the camera is alive, put its latched calibration on its key again.
+def _reannounce_calibration(session, deadline: float, service: str = "camera") -> None:
+    """Once the camera is alive, put the latched calibration (the camera's or the calibrate
+    service's) on its key again.
 
     Workaround: the camera puts the calibration once, right after its session opens, and that
     put can be lost before zenoh has routed the stereo node's subscription to it; the stereo node
     fetches the latched value only when it starts (it was up first), so it would reject every
     frame. The bytes put here are the camera's own message, fetched from its latched queryable."""
-    key = keys.topic(ROBOT, "camera", "calibration")
+    key = keys.topic(ROBOT, service, "calibration")
     while time.monotonic() < deadline:
         latest = fetch_latest(session, key, calibration_pb2.StereoCalibration, timeout=0.5)
         if latest:

@@ -2,8 +2,9 @@
 classification thresholds, and the defaults each kind of source starts from.
 
 The defaults were chosen on the synthetic office (seeds 0-2, odometry poses, 4.7 cm cells): every
-5 x 5 interest window of both images, sub-pixel disparities trusted to 0.3 px, one-pixel (thin) evidence rays with -0.35 nats of empty
-evidence per cell crossed, a cell called occupied from p = 0.51 and empty from p = 0.3.
+5 x 5 interest window of both images, the report's centred 7 x 7 correlation window, sub-pixel
+disparities trusted to 0.3 px, one-pixel (thin) evidence rays with -0.35 nats of empty evidence per
+cell crossed, a cell called occupied from p = 0.51 and empty from p = 0.3.
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ def _office_stereo() -> StereoConfig:
     # the right peak from the wrong ones (the stereo service's own selection halves the recall)
     cfg.correlator.uniqueness_ratio = 0.0
     cfg.correlator.max_best_measure = 0.0
+    # the report's centred 7 x 7 window: in the grid it maps better than shiftable windows (F1
+    # 0.68-0.70 against 0.66 on seeds 0-2, either poses) at about half the correlation cost
+    cfg.correlator.window_shift = 0
     return cfg
 
 

@@ -280,7 +280,8 @@ def thin_rays(
     kd,
     dirs,
 ):
-    """Throw thin rays g0 -> g1 (cell units); returns the number of cell updates made.
+    """Throw thin rays g0 -> g1 (cell units; g0 (N, 3), or (1, 3): one origin for all rays);
+    returns the number of cell updates made.
 
     With a 3D mark (forgetting), a cell's old evidence is trimmed on its first touch this sensing.
 
@@ -297,10 +298,12 @@ def thin_rays(
     stx = ny * nz
     sty = nz
     updates = 0
-    for r in range(g0s.shape[0]):
-        ox = g0s[r, 0]
-        oy = g0s[r, 1]
-        oz = g0s[r, 2]
+    one_origin = g0s.shape[0] == 1  # one origin (1, 3) for every ray
+    for r in range(g1s.shape[0]):
+        ro = 0 if one_origin else r
+        ox = g0s[ro, 0]
+        oy = g0s[ro, 1]
+        oz = g0s[ro, 2]
         dx = g1s[r, 0] - ox
         dy = g1s[r, 1] - oy
         dz = g1s[r, 2] - oz

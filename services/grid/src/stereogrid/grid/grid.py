@@ -253,7 +253,8 @@ class EvidenceGrid:
                 p = p.copy()
                 p[far] = o + v[far] * (max_range / dist[far])[:, None]
                 hit_ok[far] = False
-        g0 = np.ascontiguousarray(np.broadcast_to(self.spec.to_cell_units(o[None]), p.shape))
+        g0_one = np.ascontiguousarray(self.spec.to_cell_units(o[None]))  # (1, 3): every ray's
+        g0 = np.broadcast_to(g0_one, p.shape)  # for the slab split
         g1 = np.ascontiguousarray(self.spec.to_cell_units(p))
         with self._lock:
             mark, keep, stamp = self._begin_sensing()
@@ -263,7 +264,7 @@ class EvidenceGrid:
 
             def run(x_lo, x_hi):
                 return K.thin_rays(
-                    self.data, mark, g0, g1, 0, values, lo, hi, keep, stamp, x_lo, x_hi,
+                    self.data, mark, g0_one, g1, 0, values, lo, hi, keep, stamp, x_lo, x_hi,
                     hit_ok, _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64, _EMPTY_F64,
                     _EMPTY_P,
                 )  # fmt: skip

@@ -135,6 +135,26 @@ def _prefetch(typingctx, arr, idx):
     return sig, codegen
 
 
+@intrinsic
+def _add_clamped(typingctx, arr, idx, value, lo, hi):
+    """arr[idx] = min(max(arr[idx] + value, lo), hi) for an int16 array, in int32, with no
+    negative-index wraparound (idx is a valid flat index)."""
+    i4 = types.int32
+    sig = types.void(arr, types.int64, i4, i4, i4)
+
+    def codegen(context, builder, signature, args):
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        _, idx, value, lo, hi = args
+        ptr = builder.gep(ary.data, [idx])
+        v = builder.add(builder.sext(builder.load(ptr, align=2), _I32), value)
+        v = builder.select(builder.icmp_signed("<", v, lo), lo, v)
+        v = builder.select(builder.icmp_signed(">", v, hi), hi, v)
+        builder.store(builder.trunc(v, ir.IntType(16)), ptr, align=2)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
 # A ray's cells are mostly a plane apart (the grid's first axis is its slowest, and rays run
 # along it), one cache line each, in a stride the hardware prefetchers do not follow: the kernels
 # prefetch the cells this many steps ahead along the ray.
@@ -254,6 +274,55 @@ def add_forgetting(flat, mflat, idx, value, lo, hi, keep, stamp):
     elif v > hi:
         v = hi
     flat[idx] = v
+
+
+@njit(cache=True, nogil=True)
+def _walk_points(
+    flat,
+    idx,
+    steps,
+    miss,
+    lo,
+    hi,
+    ahead,
+    tx,
+    ty,
+    tz,
+    bx,
+    by,
+    bz,
+    ox,
+    oy,
+    oz,
+    invx,
+    invy,
+    invz,
+    fsx,
+    fsy,
+    fsz,
+    ssx,
+    ssy,
+    sz,
+):
+    """thin_rays' traversal in points mode without forgetting: `steps` cells from idx get miss;
+    returns the last cell's index. Its own function, with the plane indices as floats (exact
+    integers), so that the loop's few values stay in registers."""
+    for _ in range(steps):
+        _prefetch(flat, idx + ahead)
+        _add_clamped(flat, idx, miss, lo, hi)
+        if tx <= ty and tx <= tz:
+            idx += ssx
+            bx += fsx
+            tx = (bx - ox) * invx
+        elif ty <= tz:
+            idx += ssy
+            by += fsy
+            ty = (by - oy) * invy
+        else:
+            idx += sz
+            bz += fsz
+            tz = (bz - oz) * invz
+    return idx
 
 
 @njit(cache=True, nogil=True)
@@ -396,7 +465,16 @@ def thin_rays(
             + round(_AHEAD_THIN * dy / amax) * sty
             + round(_AHEAD_THIN * dz / amax)
         )
-        if mode == 0:
+        if mode == 0 and not forgetting:
+            idx = _walk_points(
+                flat, idx, steps, np.int32(values[0]), np.int32(lo), np.int32(hi), ahead, tx, ty,
+                tz, float(bx), float(by), float(bz), ox, oy, oz, invx, invy, invz, float(sx),
+                float(sy), float(sz), ssx, ssy, sz,
+            )  # fmt: skip
+            value = values[1] if (last_here and ends_inside and hit_ok[r]) else values[0]
+            add_plain(flat, mflat, idx, value, lo, hi, keep, stamp)
+            updates += steps + 1
+        elif mode == 0:
             miss = values[0]
             for _ in range(steps):
                 _prefetch(flat, idx + ahead)

@@ -54,8 +54,9 @@ class CorrelatorConfig:
     brightness_range: float = 255.0
     # p_rel = exp(-(m / n) / C); m / n in grey levels^2 per pixel; C = cscale (the report's,
     # grey levels^2) or, with cscale_offset > 0, C = cscale * (m_best / n + cscale_offset).
-    # Defaults (0.5, 1.0, null_measure 30) fitted by Brier score on sim:office seed 1 (README).
-    cscale: float = 0.5
+    # Defaults (0.3, 1.0, null_measure 30): offset and no-match term fitted by Brier score on
+    # sim:office seed 1, cscale then re-fitted on sim:lab seeds 0 and 1 (README).
+    cscale: float = 0.3
     # m/n (grey levels^2) of the "none of the peaks is the true match" term in the normalisation
     # (<= 0: off, the report's normalisation over the peaks alone).
     null_measure: float = 30.0

@@ -459,12 +459,8 @@ def thin_rays(
         ssx = sx * stx
         ssy = sy * sty
         # The cell _AHEAD_THIN steps further along the ray's dominant axis (for prefetching).
-        amax = max(abs(dx), abs(dy), abs(dz))
-        ahead = (
-            round(_AHEAD_THIN * dx / amax) * stx
-            + round(_AHEAD_THIN * dy / amax) * sty
-            + round(_AHEAD_THIN * dz / amax)
-        )
+        ka = _AHEAD_THIN / max(abs(dx), abs(dy), abs(dz))
+        ahead = round(dx * ka) * stx + round(dy * ka) * sty + round(dz * ka)
         if mode == 0 and not forgetting:
             idx = _walk_points(
                 flat, idx, steps, np.int32(values[0]), np.int32(lo), np.int32(hi), ahead, tx, ty,
@@ -679,11 +675,8 @@ def fat_rays(
             xaxis = 1
         aua = abs(ua)
         # The cell _AHEAD_FAT planes further along the ray (for prefetching).
-        ahead = (
-            _AHEAD_FAT * (sa if ua > 0.0 else -sa)
-            + round(_AHEAD_FAT * ub / aua) * sb
-            + round(_AHEAD_FAT * uc / aua) * sc
-        )
+        ka = _AHEAD_FAT / aua
+        ahead = _AHEAD_FAT * (sa if ua > 0.0 else -sa) + round(ub * ka) * sb + round(uc * ka) * sc
         rs = row_start[r]
         rl = row_len[r]
         q = lvl[r]

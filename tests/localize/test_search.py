@@ -167,9 +167,11 @@ def test_continuous_localization_beats_drifting_odometry(room):
     model = SensorModel(focal_px=500.0, baseline_m=0.15, disparity_sigma_px=0.25, max_range_m=5.0)
     truth = [pose(1.2 + 0.12 * k, 1.5 + 0.06 * k, 0.6, yaw=0.3 + 0.05 * k) for k in range(14)]
     odo = drifting_odometry(truth, scale_error=0.08, yaw_deg_per_m=6.0)
+    # the filter told the odometry's error model (the default is 2 % and 0.5 deg/m)
     cfg = ContinuousConfig(
-        window_m=0.2, window_deg=5.0, local=LocalGridConfig(frames=2, z_range=(-0.7, 0.7))
-    )
+        window_m=0.2, window_deg=5.0, local=LocalGridConfig(frames=2, z_range=(-0.7, 0.7)),
+        odom_sigma_frac=0.08, odom_sigma_deg_per_m=6.0,
+    )  # fmt: skip
     loc = ContinuousLocalizer(pyr, model, cfg, initial=truth[0])
     rng = np.random.default_rng(3)
     worst, worst_odo, angles = 0.0, 0.0, []
@@ -185,6 +187,45 @@ def test_continuous_localization_beats_drifting_odometry(room):
     assert worst <= CELL
     assert worst_odo > 3 * CELL  # the odometry really drifted
     assert np.allclose(loc.correction() @ odo[-1], loc.history[-1].pose)
+
+
+def test_continuous_filter_fuses_gates_a_slip_and_restarts(room):
+    occ, pyr = room
+    model = SensorModel(focal_px=500.0, baseline_m=0.15, disparity_sigma_px=0.25, max_range_m=5.0)
+    truth = [pose(1.2 + 0.12 * k, 1.5 + 0.06 * k, 0.6, yaw=0.3 + 0.05 * k) for k in range(10)]
+    slip = np.eye(4)
+    slip[:3, 3] = (0.12, -0.05, 0.0)  # the wheels slip 13 cm between frames 4 and 5
+    odo = [T if k < 5 else slip @ T for k, T in enumerate(truth)]
+    cfg = ContinuousConfig(window_m=0.2, window_deg=5.0, local=LocalGridConfig(z_range=(-0.7, 0.7)))
+    loc = ContinuousLocalizer(pyr, model, cfg, initial=truth[0])
+    rng = np.random.default_rng(5)
+    for k, (T, To) in enumerate(zip(truth, odo, strict=True)):
+        if k == 3:  # the prediction is less certain than the estimate, more so the farther
+            P = loc.track_covariance
+            near = loc.predict_covariance(loc.last_odometry @ pose(0.05, 0, 0))
+            far = loc.predict_covariance(loc.last_odometry @ pose(0.5, 0, 0))
+            assert np.trace(P) < np.trace(near) < np.trace(far)
+        est = loc.step(_stereo_like_frame(occ, T, To, model, rng))
+        assert np.isfinite(est.track_covariance).all()
+        if k in (5, 6):  # out of the gate: propagated with odometry (which slipped)
+            assert not est.converged and not est.fused
+            assert np.allclose(est.pose, est.prior)
+            assert errors(est.pose, T)[0] > 0.1
+        else:  # fused, near the truth; the frame after max_gated restarts the track
+            assert est.converged and est.fused, k
+            assert errors(est.pose, T)[0] < CELL, k
+            # the fused (x, y, yaw) block in the published covariance
+            assert np.allclose(est.covariance[np.ix_([0, 1, 5], [0, 1, 5])], est.track_covariance)
+    assert loc.gated == 0
+
+
+def test_continuous_config_rejects_bad_filter_settings():
+    for bad in (
+        {"odom_sigma_frac": -0.1}, {"covariance_scale": 0.0}, {"gate": 0.0},
+        {"max_gated": -1}, {"min_sigma_cells": float("nan")},
+    ):  # fmt: skip
+        with pytest.raises(ValueError):
+            ContinuousConfig(**bad).validate()
 
 
 def test_continuous_localizer_refuses_an_empty_map():

@@ -9,7 +9,7 @@ office  map: the 20 report poses of sim:office seed 0 (true poses), thin rays. R
         sim:office seed 1 (or --route-seed: other textures, noise, shelf contents and hand-placement
         errors) driven as a serpentine;
         odometry = the true increments with 2 % of distance too long and 0.5 deg/m of yaw drift.
-        Continuous localization with 2-frame local grids (ContinuousConfig defaults).
+        Continuous localization with the ContinuousConfig defaults (one-frame local grids, the filter).
 pairs   single-frame local grids of the route frames vs the office map from guesses off by up to
         +-0.5 m (x and y) and +-20 deg (yaw); our search + refinement beside small_gicp GICP on the
         occupied cell centres of the same local grid and map from the same guesses.

@@ -220,13 +220,13 @@ def _index_at(g0, d, inv, t, n, inclusive):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _clip(g0, d, n, t0, t1):
-    """Clip [t0, t1] to the slab [0, n] of one axis; returns (t0, t1), t0 > t1 when missed."""
+def _clip(g0, d, inv, n, t0, t1):
+    """Clip [t0, t1] to the slab [0, n] of one axis (inv = 1 / d); returns (t0, t1), t0 > t1
+    when missed."""
     if d == 0.0:
         if g0 < 0.0 or g0 >= n:
             return 1.0, 0.0
         return t0, t1
-    inv = 1.0 / d
     ta = (0.0 - g0) * inv
     tb = (n - g0) * inv
     if ta > tb:
@@ -393,18 +393,18 @@ def thin_rays(
                         )
                     updates += 1
             continue
-        t0, t1 = _clip(ox, dx, nx, 0.0, 1.0)
-        t0, t1 = _clip(oy, dy, ny, t0, t1)
-        t0, t1 = _clip(oz, dz, nz, t0, t1)
+        invx = 1.0 / dx if dx != 0.0 else 0.0
+        invy = 1.0 / dy if dy != 0.0 else 0.0
+        invz = 1.0 / dz if dz != 0.0 else 0.0
+        t0, t1 = _clip(ox, dx, invx, nx, 0.0, 1.0)
+        t0, t1 = _clip(oy, dy, invy, ny, t0, t1)
+        t0, t1 = _clip(oz, dz, invz, nz, t0, t1)
         if t0 >= t1:
             continue
         # The endpoint's own cell gets the hit only when the grid did not cut the ray short.
         ends_inside = t1 == 1.0
         if ends_inside:
             ends_inside = 0.0 <= g1s[r, 0] < nx and 0.0 <= g1s[r, 1] < ny and 0.0 <= g1s[r, 2] < nz
-        invx = 1.0 / dx if dx != 0.0 else 0.0
-        invy = 1.0 / dy if dy != 0.0 else 0.0
-        invz = 1.0 / dz if dz != 0.0 else 0.0
         i = _index_at(ox, dx, invx, t0, nx, True)
         if i < x_lo or i >= x_hi:
             # Restart where the full traversal enters this slab, if it does.
@@ -551,14 +551,14 @@ def traverse_one(g0, g1, nx, ny, nz, out):
             out[0, 0], out[0, 1], out[0, 2] = ci, cj, ck
             return 1
         return 0
-    t0, t1 = _clip(ox, dx, nx, 0.0, 1.0)
-    t0, t1 = _clip(oy, dy, ny, t0, t1)
-    t0, t1 = _clip(oz, dz, nz, t0, t1)
-    if t0 >= t1:
-        return 0
     invx = 1.0 / dx if dx != 0.0 else 0.0
     invy = 1.0 / dy if dy != 0.0 else 0.0
     invz = 1.0 / dz if dz != 0.0 else 0.0
+    t0, t1 = _clip(ox, dx, invx, nx, 0.0, 1.0)
+    t0, t1 = _clip(oy, dy, invy, ny, t0, t1)
+    t0, t1 = _clip(oz, dz, invz, nz, t0, t1)
+    if t0 >= t1:
+        return 0
     i = _index_at(ox, dx, invx, t0, nx, True)
     j = _index_at(oy, dy, invy, t0, ny, True)
     k = _index_at(oz, dz, invz, t0, nz, True)

@@ -228,6 +228,14 @@ def test_continuous_config_rejects_bad_filter_settings():
             ContinuousConfig(**bad).validate()
 
 
+def test_continuous_localizer_rejects_a_bad_initial_covariance(room):
+    _, pyr = room
+    with pytest.raises(ValueError, match="positive definite"):
+        ContinuousLocalizer(pyr, SensorModel(500.0, 0.15), initial_covariance=-np.eye(3))
+    with pytest.raises(ValueError, match="3 x 3"):
+        ContinuousLocalizer(pyr, SensorModel(500.0, 0.15), initial_covariance=np.eye(6))
+
+
 def test_continuous_localizer_refuses_an_empty_map():
     with pytest.raises(ValueError, match="empty"):
         ContinuousLocalizer(

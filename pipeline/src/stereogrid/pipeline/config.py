@@ -86,17 +86,24 @@ class PipelineConfig:
 
 def defaults_for(source_spec: str) -> PipelineConfig:
     """The starting config for a source: the office tuning for sim scenes; for road-scale
-    datasets (KITTI) 0.2 m cells, a 4-40 m depth range, evidence out to 40 m and the report's
-    half-image interest scheme (the speed budget is 10 pairs/s on 1226 x 370 images)."""
+    datasets (KITTI) 0.2 m cells, a 4-40 m depth range, evidence out to 40 m, the report's
+    half-image interest scheme (the speed budget is 10 pairs/s on 1226 x 370 images) with the
+    office's every-hypothesis, centred-window correlator, and weaker empty evidence per cell
+    (-0.2: a 40 m ray crosses 200 cells; README)."""
     kind = source_spec.partition(":")[0].lower()
     cfg = PipelineConfig()
     if kind in ("kitti", "kitti2015"):
         stereo = StereoConfig()
         stereo.depth_min_m = 4.0
         stereo.depth_max_m = 40.0
+        stereo.correlator.uniqueness_ratio = 0.0
+        stereo.correlator.max_best_measure = 0.0
+        stereo.correlator.window_shift = 0
         cfg = dataclasses.replace(
             cfg,
             stereo=stereo,
-            model=dataclasses.replace(cfg.model, min_range_m=2.0, max_range_m=40.0),
+            model=dataclasses.replace(
+                cfg.model, min_range_m=2.0, max_range_m=40.0, empty_log_odds=-0.2
+            ),
         )
     return cfg

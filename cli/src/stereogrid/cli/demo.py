@@ -7,6 +7,10 @@ grid and publishes snapshots, the recorder writes the bus to MCAP, and every pro
 into one rerun recording (one recording id; the per-process .rrd files are merged at the end, with
 the default blueprint). The demo then scores the grid the services built against the office's
 exact ground truth and prints where everything is.
+
+`--fisheye`: the office through a raw fisheye rig. The calibrate service starts first and calibrates
+the rig from the flatfish target (rendered through the rig's lenses) over its procedure; the camera's
+frames are taken under that calibration, stereo rectifies with it and grid's model uses it.
 """
 
 from __future__ import annotations

@@ -253,3 +253,37 @@ def test_sixteen_bit_and_rgb_images_match_like_eight_bit():
         ok = np.isfinite(best)
         assert ok.sum() > 0.9 * base.n_matched
         assert (np.abs(best[ok] - 9.0) <= 1).mean() > 0.97
+
+
+@pytest.mark.parametrize("shift", [0, 3])
+def test_back_check_first_gives_the_same_hypotheses(shift):
+    """With the selection off, match_pair runs the left-right check before weighing the peaks (it
+    drops most candidates); the hypotheses equal those of weighing first, then checking."""
+    import importlib
+
+    C = importlib.import_module(
+        "stereogrid.stereo.correlate"
+    )  # the package's `correlate` is a function
+    pair = E.middlebury_pairs()[1]  # venus: textured and plain regions, occlusions
+    c = cfg(*E.common_range(*E.default_range(pair.gt)), uniqueness_ratio=0.0,
+            max_best_measure=0.0, window_shift=shift)  # fmt: skip
+    c.interest.scheme = "full_both"
+    a, b = pair.left.astype(np.float32), pair.right.astype(np.float32)
+    got = match_pair(a, b, None, c)
+    assert got.stats["cross_check_dropped"] > 0
+    fl, fr = C.half_image_features(a, b, c)
+    lo, hi = got.d_range
+    cc = c.correlator
+    sums = (C._kernels.box_sum(a, 3), C._kernels.box_sum(b, 3))
+    want = []
+    for src, dst, px, sign, sm in ((a, b, fl.px, -1, sums), (b, a, fr.px, 1, sums[::-1])):
+        curves = C._correlate(src, dst, px.astype(np.int64), lo, hi, cc, sign, sm)
+        hyp = C.peaks(curves, cc)  # the plain order: weigh every curve, then check
+        C._cross_check(src, dst, px, hyp, (lo, hi), cc, sign, sm)
+        want.append(hyp)
+    for name in ("disparity", "weight", "measure"):
+        w = np.concatenate([getattr(h, name) for h in want])
+        valid = np.isfinite(np.concatenate([h.disparity for h in want]))
+        fid, rank = np.nonzero(valid)
+        np.testing.assert_array_equal(getattr(got, name), w[fid, rank])
+    np.testing.assert_array_equal(got.feature_id, fid)

@@ -204,13 +204,9 @@ def peaks(curves: Curves, config: CorrelatorConfig | None = None) -> Hypotheses:
     return Hypotheses(d, w, m, np.maximum(kept, 0).astype(np.int32), npk, int((kept < 0).sum()))
 
 
-def _cross_check(src, dst, px, hyp: Hypotheses, d_range, cc, sign, sums) -> int:
-    """Drop (in place) the hypotheses of features whose best match does not match back."""
-    has = hyp.count > 0
-    if not has.any():
-        return 0
-    idx = np.nonzero(has)[0]
-    d_best = hyp.disparity[idx, 0]
+def _back_match_ok(src, dst, px, idx, d_best, d_range, cc, sign, sums) -> np.ndarray:
+    """Left-right check of features idx whose best disparity is d_best (float32): the best match's
+    window searched back in the feature's image lands within cross_check_px of it."""
     back = np.stack([px[idx, 0] + sign * np.round(d_best).astype(np.int64), px[idx, 1]], axis=1)
     inside = (back[:, 0] >= 0) & (back[:, 0] < src.shape[1])
     back = np.where(inside[:, None], back, px[idx])
@@ -234,13 +230,63 @@ def _cross_check(src, dst, px, hyp: Hypotheses, d_range, cc, sign, sums) -> int:
     )
     d_back = np.empty(idx.size, np.float64)
     _kernels.curve_argmin(curves.values, int(d_range[0]), bool(cc.subpixel), d_back)
-    ok = inside & (np.abs(d_back - d_best) <= cc.cross_check_px)
+    return inside & (np.abs(d_back - d_best) <= cc.cross_check_px)
+
+
+def _cross_check(src, dst, px, hyp: Hypotheses, d_range, cc, sign, sums) -> int:
+    """Drop (in place) the hypotheses of features whose best match does not match back."""
+    has = hyp.count > 0
+    if not has.any():
+        return 0
+    idx = np.nonzero(has)[0]
+    ok = _back_match_ok(src, dst, px, idx, hyp.disparity[idx, 0], d_range, cc, sign, sums)
     bad = idx[~ok]
     hyp.disparity[bad] = np.nan
     hyp.weight[bad] = 0.0
     hyp.measure[bad] = np.nan
     hyp.count[bad] = 0
     return int(bad.size)
+
+
+def _checked_peaks(src, dst, px, curves: Curves, d_range, cc, sign, sums) -> tuple[Hypotheses, int]:
+    """peaks() then the left-right check, in the cheaper order when no selection runs: the check
+    first, on each curve's best position (curve_argmin: extract_peaks' first hypothesis, same
+    float32 value), then the peaks of the curves it keeps only. The same hypotheses either way."""
+    selection = cc.uniqueness_ratio > 0 or cc.max_best_measure > 0
+    if cc.cross_check_px <= 0 or selection:
+        hyp = peaks(curves, cc)
+        dropped = (
+            _cross_check(src, dst, px, hyp, d_range, cc, sign, sums) if cc.cross_check_px > 0 else 0
+        )
+        return hyp, dropped
+    F = curves.values.shape[0]
+    d_first = np.empty(F, np.float64)
+    _kernels.curve_argmin(curves.values, int(curves.d_lo), bool(cc.subpixel), d_first)
+    d_first = d_first.astype(np.float32)
+    idx = np.nonzero(np.isfinite(d_first))[0]
+    ok = _back_match_ok(src, dst, px, idx, d_first[idx], d_range, cc, sign, sums)
+    kept = idx[ok]
+    sub = peaks(Curves(curves.values[kept], curves.d_lo), cc)
+    K = int(cc.max_hypotheses)
+    hyp = Hypotheses(
+        np.full((F, K), np.nan, np.float32),
+        np.zeros((F, K), np.float32),
+        np.full((F, K), np.nan, np.float32),
+        np.zeros(F, np.int32),
+        np.zeros(F, np.int32),
+        sub.unselected,
+    )
+    hyp.disparity[kept] = sub.disparity
+    hyp.weight[kept] = sub.weight
+    hyp.measure[kept] = sub.measure
+    hyp.count[kept] = sub.count
+    hyp.peaks[kept] = sub.peaks  # the dropped curves' peaks are not counted (0)
+    return hyp, int(idx.size - kept.size)
+
+
+def _mean_counted(npk: np.ndarray) -> float:
+    counted = npk[npk > 0]
+    return float(counted.mean()) if counted.size else 0.0
 
 
 def half_image_features(
@@ -293,13 +339,10 @@ def match_pair(
     pr = fr.px.astype(np.int64)
     cl = _correlate(a, b, pl, lo, hi, cc, -1, sums)
     cr = _correlate(b, a, pr, lo, hi, cc, +1, (sums[1], sums[0]))
-    hl = peaks(cl, cc)
-    hr = peaks(cr, cc)
+    hl, dropped_l = _checked_peaks(a, b, fl.px, cl, (lo, hi), cc, -1, sums)
+    hr, dropped_r = _checked_peaks(b, a, fr.px, cr, (lo, hi), cc, +1, (sums[1], sums[0]))
     unselected = hl.unselected + hr.unselected
-    dropped = 0
-    if cc.cross_check_px > 0:
-        dropped += _cross_check(a, b, fl.px, hl, (lo, hi), cc, -1, sums)
-        dropped += _cross_check(b, a, fr.px, hr, (lo, hi), cc, +1, (sums[1], sums[0]))
+    dropped = dropped_l + dropped_r
     F_l = len(fl)
     feat_px = np.concatenate([fl.px, fr.px]).astype(np.int32)
     feat_source = np.concatenate([np.zeros(F_l, np.uint8), np.ones(len(fr), np.uint8)])
@@ -338,9 +381,8 @@ def match_pair(
             "rejected_fraction": rejected / max(1, computed + rejected),
             "cross_check_dropped": dropped,
             "selection_dropped": unselected,
-            "peaks_mean": float(np.mean(np.concatenate([hl.peaks, hr.peaks])))
-            if feat_px.shape[0]
-            else 0.0,
+            # over the curves weighed (with the selection off, those the left-right check kept)
+            "peaks_mean": _mean_counted(np.concatenate([hl.peaks, hr.peaks])),
         },
     )
     return result

@@ -341,3 +341,32 @@ def test_curve_argmin_is_the_first_hypothesis(subpixel):
             assert got[i] == pytest.approx(ds[0], abs=1e-5)
         else:
             assert np.isnan(got[i])
+
+
+@pytest.mark.parametrize("kind", ["textured", "nan", "flat", "saturated"])
+@pytest.mark.parametrize("sign,sx", [(-1, 0), (-1, 3), (1, 0), (1, 2)])
+def test_strip_best_positions_give_curve_argmin(kind, sign, sx):
+    """The lowest position the strip correlator tracks while writing each curve, turned into a
+    disparity, equals curve_argmin over the written curve (ties: the first position)."""
+    a, b = _pair(kind)
+    src, dst = (a, b) if sign < 0 else (b, a)
+    sums = (_kernels.box_sum(src, 3), _kernels.box_sum(dst, 3))
+    px, py = FEATURES
+    out = np.empty((px.size, 12), np.float32)
+    best_k = np.empty(px.size, np.int64)
+    _kernels.match_curves_strip(
+        src, dst, *sums, px, py, 2, 12, sign, 3, sx, 0.1 * 255 * 49, True, out, True, best_k
+    )
+    for subpixel in (True, False):
+        got = np.empty(px.size)
+        want = np.empty(px.size)
+        _kernels.argmin_disparity(out, best_k, 2, subpixel, got)
+        _kernels.curve_argmin(out, 2, subpixel, want)
+        np.testing.assert_array_equal(got, want)
+    assert ((best_k >= 0) == np.isfinite(out).any(axis=1)).all()
+    # ties: a flat curve's first position
+    flat = np.full((1, 6), 3.0, np.float32)
+    d = np.empty(1)
+    _kernels.argmin_disparity(flat, np.array([0]), 0, True, d)
+    _kernels.curve_argmin(flat, 0, True, want[:1])
+    assert d[0] == want[0] == 0.0

@@ -532,7 +532,22 @@ def match_curves_shiftable(
 
 @njit(cache=True, fastmath={"reassoc", "contract", "arcp", "nsz"})
 def match_curves_strip(
-    src, dst, sum_src, sum_dst, px, py, d_lo, n_d, sign, h, sx, thr_sum, adjusted, out, slide=False
+    src,
+    dst,
+    sum_src,
+    sum_dst,
+    px,
+    py,
+    d_lo,
+    n_d,
+    sign,
+    h,
+    sx,
+    thr_sum,
+    adjusted,
+    out,
+    slide=False,
+    best_k=None,
 ):
     """The production correlator: match_curves_shiftable with horizontal shifts 0 .. sx, computed
     along the search strip so the inner loops run over consecutive candidate positions (SIMD).
@@ -543,6 +558,10 @@ def match_curves_strip(
     pre-rejection and the minimum over shifts. Same values and NaN rules as match_curves_shiftable
     (sy = 0); sx = 0 is the report's centred window (match_curves). sum_src and sum_dst may be
     float32 (exact for integer images).
+
+    best_k: when given, best_k[i] = the position of curve i's lowest value (the first on a tie;
+    -1 for a curve without one), found while it is written (argmin_disparity turns it into the
+    disparity curve_argmin gives).
 
     slide=True: each shifted window's sum from the previous one (one column in, one out) rather
     than from its 2h+1 columns, for every feature whose windows hold no unknown pixel (all the box
@@ -567,6 +586,8 @@ def match_curves_strip(
         y = py[i]
         for k in range(n_d):
             out[i, k] = np.nan
+        if best_k is not None:
+            best_k[i] = -1
         if y < h or y >= H - h or x < rx or x >= src.shape[1] - rx:
             outside += n_d
             continue
@@ -635,6 +656,8 @@ def match_curves_strip(
                     m = ac[t]
                     bst[t] = m if m < bst[t] else bst[t]
         sdc = sum_dst[y, xs0 : xs0 + nt]
+        low = np.float32(np.inf)
+        kb = -1
         for t in range(nt):
             tt = t + t_lo
             k = (n_d - 1 - tt) if sign < 0 else tt
@@ -649,9 +672,37 @@ def match_curves_strip(
                 continue
             if b < 0.0:
                 b = 0.0
-            out[i, k] = b * inv_n
+            v = b * inv_n
+            out[i, k] = v
             computed += 1
+            # the first position on a tie: k falls as t rises when sign < 0
+            if v < low or (sign < 0 and v == low):
+                low = v
+                kb = k
+        if best_k is not None:
+            best_k[i] = kb
     return computed, rejected, outside
+
+
+@njit(cache=True, inline="always")
+def _argmin_d(c, kb, best, d_lo, subpixel):
+    """The disparity of position kb, the lowest value `best` of curve c (parabolic sub-pixel when
+    asked and both neighbours exist)."""
+    D = c.shape[0]
+    d = float(d_lo + kb)
+    if subpixel and 0 < kb < D - 1:
+        a = c[kb - 1]
+        b = c[kb + 1]
+        if not (math.isnan(a) or math.isnan(b)):
+            den = a - 2.0 * best + b
+            if den > 0.0:
+                off = 0.5 * (a - b) / den
+                if off > 0.5:
+                    off = 0.5
+                elif off < -0.5:
+                    off = -0.5
+                d += off
+    return d
 
 
 @njit(cache=True)
@@ -672,17 +723,16 @@ def curve_argmin(curves, d_lo, subpixel, out):
         if kb < 0:
             out[i] = np.nan
             continue
-        d = float(d_lo + kb)
-        if subpixel and 0 < kb < D - 1:
-            a = c[kb - 1]
-            b = c[kb + 1]
-            if not (math.isnan(a) or math.isnan(b)):
-                den = a - 2.0 * best + b
-                if den > 0.0:
-                    off = 0.5 * (a - b) / den
-                    if off > 0.5:
-                        off = 0.5
-                    elif off < -0.5:
-                        off = -0.5
-                    d += off
-        out[i] = d
+        out[i] = _argmin_d(c, kb, best, d_lo, subpixel)
+
+
+@njit(cache=True)
+def argmin_disparity(curves, best_k, d_lo, subpixel, out):
+    """curve_argmin's disparities from positions already known (match_curves_strip's best_k)."""
+    for i in range(curves.shape[0]):
+        kb = best_k[i]
+        if kb < 0:
+            out[i] = np.nan
+            continue
+        c = curves[i]
+        out[i] = _argmin_d(c, kb, float(c[kb]), d_lo, subpixel)

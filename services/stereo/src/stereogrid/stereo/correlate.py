@@ -32,6 +32,7 @@ class Curves:
     computed: int = 0
     rejected: int = 0
     outside: int = 0
+    best_k: np.ndarray | None = None  # (F,) int64 position of each curve's lowest value (-1: none)
 
     @property
     def disparities(self) -> np.ndarray:
@@ -149,9 +150,11 @@ def _correlate(a, b, pxi, lo, hi, config: CorrelatorConfig, sign: int, sums) -> 
     out = np.empty((pxi.shape[0], hi - lo + 1), np.float32)
     args = (a, b, sums[0], sums[1], pxi[:, 0].copy(), pxi[:, 1].copy(), lo, hi - lo + 1)
     adjusted = config.measure == "adjusted"
+    best_k = None
     if config.window_shift_rows <= 0:
+        best_k = np.empty(pxi.shape[0], np.int64)
         computed, rejected, outside = _kernels.match_curves_strip(
-            *args, int(sign), h, int(config.window_shift), float(thr), adjusted, out, True
+            *args, int(sign), h, int(config.window_shift), float(thr), adjusted, out, True, best_k
         )
     elif config.window_shift > 0:
         computed, rejected, outside = _kernels.match_curves_shiftable(
@@ -168,7 +171,18 @@ def _correlate(a, b, pxi, lo, hi, config: CorrelatorConfig, sign: int, sums) -> 
         computed, rejected, outside = _kernels.match_curves(
             *args, int(sign), h, float(thr), adjusted, out
         )
-    return Curves(out, lo, int(computed), int(rejected), int(outside))
+    return Curves(out, lo, int(computed), int(rejected), int(outside), best_k)
+
+
+def best_disparity(curves: Curves, subpixel: bool) -> np.ndarray:
+    """(F,) float64 disparity of each curve's lowest value (extract_peaks' first hypothesis); NaN
+    for a curve without one."""
+    d = np.empty(curves.values.shape[0], np.float64)
+    if curves.best_k is not None:
+        _kernels.argmin_disparity(curves.values, curves.best_k, int(curves.d_lo), subpixel, d)
+    else:
+        _kernels.curve_argmin(curves.values, int(curves.d_lo), subpixel, d)
+    return d
 
 
 def peaks(curves: Curves, config: CorrelatorConfig | None = None) -> Hypotheses:
@@ -228,8 +242,7 @@ def _back_match_ok(src, dst, px, idx, d_best, d_range, cc, sign, sums) -> np.nda
         -sign,
         (sums[1], sums[0]),
     )
-    d_back = np.empty(idx.size, np.float64)
-    _kernels.curve_argmin(curves.values, int(d_range[0]), bool(cc.subpixel), d_back)
+    d_back = best_disparity(curves, bool(cc.subpixel))
     return inside & (np.abs(d_back - d_best) <= cc.cross_check_px)
 
 
@@ -260,9 +273,7 @@ def _checked_peaks(src, dst, px, curves: Curves, d_range, cc, sign, sums) -> tup
         )
         return hyp, dropped
     F = curves.values.shape[0]
-    d_first = np.empty(F, np.float64)
-    _kernels.curve_argmin(curves.values, int(curves.d_lo), bool(cc.subpixel), d_first)
-    d_first = d_first.astype(np.float32)
+    d_first = best_disparity(curves, bool(cc.subpixel)).astype(np.float32)
     idx = np.nonzero(np.isfinite(d_first))[0]
     ok = _back_match_ok(src, dst, px, idx, d_first[idx], d_range, cc, sign, sums)
     kept = idx[ok]

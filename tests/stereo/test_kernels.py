@@ -370,3 +370,28 @@ def test_strip_best_positions_give_curve_argmin(kind, sign, sx):
     _kernels.argmin_disparity(flat, np.array([0]), 0, True, d)
     _kernels.curve_argmin(flat, 0, True, want[:1])
     assert d[0] == want[0] == 0.0
+
+
+def test_strip_best_positions_on_a_rendered_pair():
+    """The same over an office pair's thousands of curves (float images, the ties and borders that
+    real data holds; this frame once caught a tracked minimum that differed from the stored one),
+    both search directions, centred and shifted windows."""
+    from stereogrid.camera import open_source
+
+    frame = open_source("sim:office", seed=1)[3]
+    a, b = (np.asarray(im, np.float32) for im in (frame.left, frame.right))
+    ys, xs = np.mgrid[2 : a.shape[0] - 2 : 5, 2 : a.shape[1] - 2 : 5]
+    px, py = xs.ravel().astype(np.int64), ys.ravel().astype(np.int64)
+    sums = (_kernels.box_sum(a, 3), _kernels.box_sum(b, 3))
+    for sign, sx in ((-1, 0), (1, 0), (-1, 3)):
+        src, dst, sm = (a, b, sums) if sign < 0 else (b, a, sums[::-1])
+        out = np.empty((px.size, 170), np.float32)
+        best_k = np.empty(px.size, np.int64)
+        _kernels.match_curves_strip(
+            src, dst, *sm, px, py, 4, 170, sign, 3, sx, 0.1 * 255 * 49, True, out, True, best_k
+        )
+        got = np.empty(px.size)
+        want = np.empty(px.size)
+        _kernels.argmin_disparity(out, best_k, 4, True, got)
+        _kernels.curve_argmin(out, 4, True, want)
+        np.testing.assert_array_equal(got, want)

@@ -656,29 +656,38 @@ def match_curves_strip(
                     m = ac[t]
                     bst[t] = m if m < bst[t] else bst[t]
         sdc = sum_dst[y, xs0 : xs0 + nt]
+        # branch-free over the candidates (SIMD): the value, or NaN where the dst window is
+        # unknown, the means differ too much or no shifted window had a value
+        vals = acc[:nt]
+        for t in range(nt):
+            sb = np.float32(sdc[t])
+            b = bst[t]
+            known = sb == sb
+            rej = known and thr > 0.0 and abs(sa - sb) > thr
+            ok = known and (not rej) and b != np.inf
+            v = (b if b > 0.0 else np.float32(0.0)) * inv_n
+            vals[t] = v if ok else np.float32(np.nan)
+            rejected += 1 if rej else 0
+            computed += 1 if ok else 0
         low = np.float32(np.inf)
         kb = -1
-        for t in range(nt):
-            tt = t + t_lo
-            k = (n_d - 1 - tt) if sign < 0 else tt
-            sb = np.float32(sdc[t])
-            if math.isnan(sb):
-                continue
-            if thr > 0.0 and abs(sa - sb) > thr:
-                rejected += 1
-                continue
-            b = bst[t]
-            if b == np.inf:
-                continue
-            if b < 0.0:
-                b = 0.0
-            v = b * inv_n
-            out[i, k] = v
-            computed += 1
-            # the first position on a tie: k falls as t rises when sign < 0
-            if v < low or (sign < 0 and v == low):
-                low = v
-                kb = k
+        if sign < 0:
+            for t in range(nt):
+                out[i, n_d - 1 - t_lo - t] = vals[t]
+            # the first position on a tie: k falls as t rises
+            for t in range(nt):
+                v = vals[t]
+                if v <= low:
+                    low = v
+                    kb = n_d - 1 - t_lo - t
+        else:
+            for t in range(nt):
+                out[i, t_lo + t] = vals[t]
+            for t in range(nt):
+                v = vals[t]
+                if v < low:
+                    low = v
+                    kb = t_lo + t
         if best_k is not None:
             best_k[i] = kb
     return computed, rejected, outside

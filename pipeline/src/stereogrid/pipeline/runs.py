@@ -154,9 +154,12 @@ def _one_core():
     return restore
 
 
-def time_in_process(source, config: PipelineConfig, count: int, repeat: int = 1) -> dict:
+def time_in_process(
+    source, config: PipelineConfig, count: int, repeat: int = 1, rate_hz: float = 0.0
+) -> dict:
     """Median ms per pair of each stage over `count` pairs, one core; the pairs are read (or
-    rendered) first, and that time is reported apart as `source`."""
+    rendered) first, and that time is reported apart as `source`. rate_hz > 0 paces the pairs
+    as a camera at that rate would (the core idles between them, as the services do)."""
     t0 = time.perf_counter()
     pairs = [source[i] for i in range(min(count, len(source)))]
     source_ms = (time.perf_counter() - t0) * 1e3 / max(1, len(pairs))
@@ -166,7 +169,7 @@ def time_in_process(source, config: PipelineConfig, count: int, repeat: int = 1)
         best = None
         for _ in range(repeat):
             mapper = Mapper(source.rig, spec, config)
-            run = map_pairs(mapper, pairs)
+            run = map_pairs(mapper, _paced(pairs, rate_hz))
             ms = run.ms_per_pair()
             if best is None or ms["total"] < best["total"]:
                 best = ms
@@ -174,6 +177,16 @@ def time_in_process(source, config: PipelineConfig, count: int, repeat: int = 1)
         restore()
     best["source"] = source_ms
     return {**best, "pairs": len(pairs), "size": [source.rig.width, source.rig.height]}
+
+
+def _paced(pairs, rate_hz: float):
+    """The pairs, each handed out no sooner than 1 / rate_hz after the one before."""
+    next_due = time.monotonic()
+    for pair in pairs:
+        if rate_hz > 0:
+            time.sleep(max(0.0, next_due - time.monotonic()))
+            next_due = time.monotonic() + 1.0 / rate_hz
+        yield pair
 
 
 def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pairs: int = 20,
@@ -225,6 +238,13 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
         in_process = sim["total"]
         result["bus_overhead_ms"] = result["bus_latency_p50_ms"] - in_process
         result["bus_overhead_fraction"] = result["bus_overhead_ms"] / in_process
+        # the same pipeline in process at the paced phase's 2 Hz: a core that idles between pairs
+        # computes each one slower (caches, clocks) with or without a bus
+        paced_in = time_in_process(office, sim_cfg, count, rate_hz=2.0)
+        result["sim_paced_ms_per_pair"] = paced_in["total"]
+        result["bus_overhead_vs_paced_fraction"] = (
+            result["bus_latency_p50_ms"] - paced_in["total"]
+        ) / paced_in["total"]
         # the same comparison inside one run (the machine's load changes between phases): the
         # services' own compute per pair (received -> done, p50, from their NodeStatus) against
         # the latency from frame published to grid updated

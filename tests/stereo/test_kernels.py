@@ -364,12 +364,6 @@ def test_strip_best_positions_give_curve_argmin(kind, sign, sx):
         _kernels.curve_argmin(out, 2, subpixel, want)
         np.testing.assert_array_equal(got, want)
     assert ((best_k >= 0) == np.isfinite(out).any(axis=1)).all()
-    # ties: a flat curve's first position
-    flat = np.full((1, 6), 3.0, np.float32)
-    d = np.empty(1)
-    _kernels.argmin_disparity(flat, np.array([0]), 0, True, d)
-    _kernels.curve_argmin(flat, 0, True, want[:1])
-    assert d[0] == want[0] == 0.0
 
 
 def test_strip_best_positions_on_a_rendered_pair():

@@ -300,6 +300,27 @@ def match_volume_2d(
 # ---------------------------------------------------------------- peaks and probabilities
 
 
+@njit(cache=True, inline="always")
+def _subpixel_d(c, kb, best, d_lo, subpixel):
+    """The disparity of curve c's minimum at position kb, value `best` (parabolic sub-pixel when
+    asked and both neighbours exist)."""
+    D = c.shape[0]
+    d = float(d_lo + kb)
+    if subpixel and 0 < kb < D - 1:
+        a = c[kb - 1]
+        b = c[kb + 1]
+        if not (math.isnan(a) or math.isnan(b)):
+            den = a - 2.0 * best + b
+            if den > 0.0:
+                off = 0.5 * (a - b) / den
+                if off > 0.5:
+                    off = 0.5
+                elif off < -0.5:
+                    off = -0.5
+                d += off
+    return d
+
+
 @njit(cache=True)
 def extract_peaks(
     curves,
@@ -431,22 +452,8 @@ def extract_peaks(
             w = acc_w[a] / total
             if w < min_p:
                 break
-            k = acc_k[a]
             bestv = acc_v[a]
-            d = float(d_lo + k)
-            if subpixel and 0 < k < D - 1:
-                lft = c[k - 1]
-                rgt = c[k + 1]
-                if not (math.isnan(lft) or math.isnan(rgt)):
-                    den = lft - 2.0 * bestv + rgt
-                    if den > 0.0:
-                        off = 0.5 * (lft - rgt) / den
-                        if off > 0.5:
-                            off = 0.5
-                        elif off < -0.5:
-                            off = -0.5
-                        d += off
-            out_d[i, nsel] = d
+            out_d[i, nsel] = _subpixel_d(c, acc_k[a], bestv, d_lo, subpixel)
             out_w[i, nsel] = w
             out_m[i, nsel] = bestv
             nsel += 1
@@ -693,27 +700,6 @@ def match_curves_strip(
     return computed, rejected, outside
 
 
-@njit(cache=True, inline="always")
-def _argmin_d(c, kb, best, d_lo, subpixel):
-    """The disparity of position kb, the lowest value `best` of curve c (parabolic sub-pixel when
-    asked and both neighbours exist)."""
-    D = c.shape[0]
-    d = float(d_lo + kb)
-    if subpixel and 0 < kb < D - 1:
-        a = c[kb - 1]
-        b = c[kb + 1]
-        if not (math.isnan(a) or math.isnan(b)):
-            den = a - 2.0 * best + b
-            if den > 0.0:
-                off = 0.5 * (a - b) / den
-                if off > 0.5:
-                    off = 0.5
-                elif off < -0.5:
-                    off = -0.5
-                d += off
-    return d
-
-
 @njit(cache=True)
 def curve_argmin(curves, d_lo, subpixel, out):
     """The best (lowest) position of each match curve as a disparity (parabolic sub-pixel when
@@ -732,7 +718,7 @@ def curve_argmin(curves, d_lo, subpixel, out):
         if kb < 0:
             out[i] = np.nan
             continue
-        out[i] = _argmin_d(c, kb, best, d_lo, subpixel)
+        out[i] = _subpixel_d(c, kb, best, d_lo, subpixel)
 
 
 @njit(cache=True)
@@ -744,4 +730,4 @@ def argmin_disparity(curves, best_k, d_lo, subpixel, out):
             out[i] = np.nan
             continue
         c = curves[i]
-        out[i] = _argmin_d(c, kb, float(c[kb]), d_lo, subpixel)
+        out[i] = _subpixel_d(c, kb, float(c[kb]), d_lo, subpixel)

@@ -126,6 +126,12 @@ def test_sigkill_restart_restores_the_last_checkpoint_exactly(loop, tmp_path):
         # the publisher's zenoh timestamp: arrival times would fold in delivery jitter
         callback=lambda item: published.append((item.publish_ns * 1e-9, item.message.updates)),
     )  # fmt: skip
+    updates = []  # the per-sensing GridUpdates, in arrival order
+    update_sub = bus.Subscriber(
+        session, keys.topic("robot1", "grid", "updates"), grid_pb2.GridUpdate,
+        callback=lambda item: updates.append(item.message),
+    )  # fmt: skip
+    stamps = {}  # evidence stamp -> frame index, of everything published
     a = start_node(loop.port, tmp_path, ckpt, name="a")
     try:
         first = wait_ready(session, a)
@@ -134,17 +140,27 @@ def test_sigkill_restart_restores_the_last_checkpoint_exactly(loop, tmp_path):
         sent = 0
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
-            pub.put(evidence(rng, sent))
+            msg = evidence(rng, sent)
+            stamps[msg.header.stamp_ns] = sent
+            pub.put(msg)
             sent += 1
             time.sleep(0.03)
             if ckpt.exists() and sent >= 40:
                 break
         assert ckpt.exists(), a.log_path.read_text()
         for _ in range(10):  # keep evidence flowing while the node is killed
-            pub.put(evidence(rng, sent))
+            msg = evidence(rng, sent)
+            stamps[msg.header.stamp_ns] = sent
+            pub.put(msg)
             sent += 1
             time.sleep(0.02)
         live = msg_to_snapshot(snapshot(session))[1]
+        # One GridUpdate per sensing, in order, each naming the evidence it folded in.
+        got = list(updates)
+        assert [u.sensings for u in got] == list(range(1, len(got) + 1)), got[:3]
+        assert len(got) >= 40
+        assert all(stamps[u.header.stamp_ns] == u.frame_index for u in got)
+        assert all(u.rays > 0 and u.cell_updates > 0 and u.insert_ms > 0 for u in got)
         # Snapshots were published while evidence flowed, no more often than every 0.2 s.
         assert len(published) >= 3 and published[-1][1] > 0, published
         gaps = np.diff([t for t, _ in published])
@@ -208,6 +224,12 @@ def test_sigkill_restart_restores_the_last_checkpoint_exactly(loop, tmp_path):
         while snapshot(session).updates == last.updates and time.monotonic() < deadline:
             time.sleep(0.1)
         final = msg_to_snapshot(snapshot(session))[1]
+        # the bad messages made no update; the good one after them did
+        deadline = time.monotonic() + 5
+        while updates[-1].frame_index != 2000 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert updates[-1].frame_index == 2000 and updates[-1].sensings == last.updates + 1
+        assert not {999, 1000, 1001} & {u.frame_index for u in updates}
         stop(b)
         assert b.returncode == 0, b.log_path.read_text()
         after = EvidenceGrid.load(ckpt)
@@ -215,6 +237,7 @@ def test_sigkill_restart_restores_the_last_checkpoint_exactly(loop, tmp_path):
         np.testing.assert_array_equal(after.data, final)
     finally:
         stop(b, signal.SIGKILL)
+        update_sub.close()
 
 
 def test_corrupt_checkpoint_is_reported_never_loaded(loop, tmp_path):

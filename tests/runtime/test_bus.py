@@ -59,6 +59,26 @@ def test_blocking_queue_loses_nothing(session_pair):
     assert sub.counters.dropped == 0
 
 
+def test_a_valid_message_wakes_the_node_loop_and_a_bad_one_does_not(session_pair):
+    a, b = session_pair
+    key = keys.topic("robot1", "stereo", "evidence")
+    wake = threading.Event()
+    sub = bus.Subscriber(b, key, header_pb2.Header, queue_size=4, policy="block", wake=wake)
+    pub = bus.Publisher(a, key, header_pb2.Header, block_when_congested=True)
+    assert pub.wait_for_subscribers()
+    raw = a.declare_publisher(key)
+    raw.put(b"\x08\x96\x01 not protobuf", encoding=bus.encoding_for(header_pb2.Header))
+    wait_until(lambda: sub.counters.rejected == 1)
+    assert not wake.is_set()
+    pub.put(header_pb2.Header(seq=7))
+    assert wake.wait(5.0)
+    assert sub.get(timeout=0).message.seq == 7
+    node = Node(NodeConfig(robot="robot1"))
+    assert not node.wake.is_set()
+    node.request_stop()
+    assert node.wake.is_set() and node.stop_event.is_set()
+
+
 def test_malformed_payloads_are_rejected_counted_and_the_subscriber_goes_on(session_pair):
     a, b = session_pair
     key = keys.topic("robot1", "camera", "frames")

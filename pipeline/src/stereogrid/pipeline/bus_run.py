@@ -1,10 +1,10 @@
 """The mapping pipeline over the bus: the local graph's camera, stereo, grid (and recorder) started
 as separate processes by the runtime's Supervisor on a loopback router, watched from here.
 
-The watcher subscribes to the camera's frames (when each was published) and to the grid's
-snapshots (each carries the stamp of the last evidence folded in and the number of sensings), so
-it measures the latency from frame published to grid updated, the sustained rate, and it keeps the
-last snapshot: the map the services built.
+The watcher subscribes to the camera's frames (when each was published), to the grid's updates
+(one per sensing, with the stamp of the evidence folded in) and to its snapshots, so it measures
+the latency from frame published to grid updated (and to snapshot received), the sustained rate,
+and it keeps the last snapshot: the map the services built.
 """
 
 from __future__ import annotations
@@ -128,7 +128,7 @@ def local_graph(
             id="grid",
             command=["stereogrid", "grid"],
             inputs={"stereo/evidence": _T("StereoEvidence")},
-            outputs={"snapshot": _T("GridSnapshot")},
+            outputs={"snapshot": _T("GridSnapshot"), "updates": _T("GridUpdate")},
             config=configs["grid"],
         ),
     ]
@@ -164,7 +164,8 @@ def local_graph(
 class BusRun:
     frames_published: int = 0
     sensings: int = 0
-    latencies_ms: list[float] = field(default_factory=list)
+    latencies_ms: list[float] = field(default_factory=list)  # frame published -> grid updated
+    snapshot_latencies_ms: list[float] = field(default_factory=list)  # ... -> snapshot received
     first_update_s: float = 0.0
     last_update_s: float = 0.0
     elapsed_s: float = 0.0
@@ -183,23 +184,37 @@ class BusRun:
     def latency_p50_ms(self) -> float:
         return float(np.median(self.latencies_ms)) if self.latencies_ms else float("nan")
 
+    @property
+    def snapshot_latency_p50_ms(self) -> float:
+        lat = self.snapshot_latencies_ms
+        return float(np.median(lat)) if lat else float("nan")
+
 
 class _Watcher:
-    """Frames published (stamp -> wall time) and grid snapshots (stamp of the last evidence)."""
+    """Frames published (stamp -> wall time), the grid's per-sensing updates (the stamp of the
+    evidence just folded in) and its snapshots (the map, and when it reached us)."""
 
     def __init__(self, session):
         self.published: dict[int, int] = {}
         self.latencies: list[float] = []
+        self.snapshot_latencies: list[float] = []
         self.sensings = 0
         self.first_update = 0.0
         self.last_update = 0.0
         self.snapshot = None
+        self._snapshot_sensings = 0
         self._lock = threading.Lock()
         self._frames = Subscriber(
             session,
             keys.topic(ROBOT, "camera", "frames"),
             stereo_frame_pb2.StereoFrame,
             callback=self._on_frame,
+        )
+        self._updates = Subscriber(
+            session,
+            keys.topic(ROBOT, "grid", "updates"),
+            grid_pb2.GridUpdate,
+            callback=self._on_update,
         )
         self._snaps = Subscriber(
             session,
@@ -212,22 +227,33 @@ class _Watcher:
         with self._lock:
             self.published[item.message.header.stamp_ns] = item.recv_ns
 
+    def _on_update(self, item) -> None:
+        msg = item.message
+        with self._lock:
+            if msg.sensings <= self.sensings:
+                return
+            now = time.monotonic()
+            if self.sensings == 0:
+                self.first_update = now
+            self.last_update = now
+            sent = self.published.get(msg.header.stamp_ns)
+            if sent is not None:
+                self.latencies.append((item.recv_ns - sent) * 1e-6)
+            self.sensings = int(msg.sensings)
+
     def _on_snapshot(self, item) -> None:
         msg = item.message
         with self._lock:
-            sent = self.published.get(msg.header.stamp_ns)
-            if msg.updates > self.sensings:
-                now = time.monotonic()
-                if self.sensings == 0:
-                    self.first_update = now
-                self.last_update = now
+            if msg.updates > self._snapshot_sensings:
+                sent = self.published.get(msg.header.stamp_ns)
                 if sent is not None:
-                    self.latencies.append((item.recv_ns - sent) * 1e-6)
-                self.sensings = int(msg.updates)
+                    self.snapshot_latencies.append((item.recv_ns - sent) * 1e-6)
+                self._snapshot_sensings = int(msg.updates)
             self.snapshot = msg
 
     def close(self) -> None:
         self._frames.close()
+        self._updates.close()
         self._snaps.close()
 
 
@@ -334,6 +360,7 @@ def run_graph(
     result.frames_published = len(watcher.published) if watcher else 0
     result.sensings = watcher.sensings if watcher else 0
     result.latencies_ms = list(watcher.latencies) if watcher else []
+    result.snapshot_latencies_ms = list(watcher.snapshot_latencies) if watcher else []
     result.first_update_s = watcher.first_update if watcher else 0.0
     result.last_update_s = watcher.last_update if watcher else 0.0
     result.snapshot = watcher.snapshot if watcher else None

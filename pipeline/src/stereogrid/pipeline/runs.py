@@ -226,6 +226,8 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
         lat = bus_run.run_graph(out / "paced", paced, expected=n, recorder=False, rerun=False)
         result["bus_latency_p50_ms"] = lat.latency_p50_ms
         result["bus_latency_samples"] = len(lat.latencies_ms)
+        # the same frames to their snapshot's arrival (zstd of the whole grid, every 50 ms at most)
+        result["bus_snapshot_latency_p50_ms"] = lat.snapshot_latency_p50_ms
         flood = bus_run.node_configs(
             sim_cfg, spec, office.rig, source=f"folder:{folder}", rate_hz=0.0, count=n
         )

@@ -233,6 +233,8 @@ class Subscriber(Generic[M]):
     With a callback, each valid message is handed over on zenoh's thread. Otherwise messages wait in a
     bounded queue read by `get()`: policy "drop_oldest" keeps the newest (frames) and counts the
     drops; policy "block" holds the publisher back instead (evidence that must not be lost).
+    `wake` (a node's Node.wake) is set on every valid message, so an idle node loop starts on it at
+    once instead of at its next poll.
     """
 
     def __init__(
@@ -246,6 +248,7 @@ class Subscriber(Generic[M]):
         queue_size: int = 8,
         policy: str = "drop_oldest",
         validate: Callable[[M], None] | None = None,
+        wake: threading.Event | None = None,
     ):
         if policy not in ("drop_oldest", "block"):
             raise ValueError(f"queue policy {policy!r}: expected drop_oldest or block")
@@ -256,6 +259,7 @@ class Subscriber(Generic[M]):
         self.counters = counters or Counters()
         self._callback = callback
         self._validate = validate
+        self._wake = wake
         self._policy = policy
         self._queue: collections.deque[Received[M]] = collections.deque()
         self._queue_size = queue_size
@@ -288,6 +292,8 @@ class Subscriber(Generic[M]):
                 self._callback(item)
             except Exception as exc:
                 self.counters.error(f"{key}: handler failed: {type(exc).__name__}: {exc}")
+            if self._wake is not None:
+                self._wake.set()
             return
         with self._cond:
             if self._policy == "block":
@@ -298,6 +304,8 @@ class Subscriber(Generic[M]):
                 self.counters.add(dropped=1)
             self._queue.append(item)
             self._cond.notify_all()
+        if self._wake is not None:
+            self._wake.set()
 
     def get(self, timeout: float | None = None) -> Received[M] | None:
         """The oldest queued message, waiting up to timeout seconds; None when none came."""

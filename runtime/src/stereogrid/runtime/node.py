@@ -81,6 +81,9 @@ class Node:
         self.counters = Counters()
         self.metrics: dict[str, float] = {}
         self.stop_event = threading.Event()
+        # set by the node's subscribers (bus.Subscriber(wake=...)) and by a stop request: an idle
+        # loop waits on it, so a message starts work at once, not at the next 10 ms poll
+        self.wake = threading.Event()
         self.session: zenoh.Session | None = None
         self.rec = None
         self._status: Latched[status_pb2.NodeStatus] | None = None
@@ -141,6 +144,7 @@ class Node:
 
     def request_stop(self, *_args) -> None:
         self.stop_event.set()
+        self.wake.set()
 
     # ------------------------------------------------------------ the loop
     def run(self, install_signals: bool = True) -> int:
@@ -165,13 +169,14 @@ class Node:
             log.info("%s running on %s", self.source, self.robot)
             next_status = time.monotonic() + self.config.status_period_s
             while not self.stop_event.is_set():
+                self.wake.clear()  # before step: a message that comes during it wakes the wait
                 worked = self.step()
                 now = time.monotonic()
                 if now >= next_status:
                     self.publish_status()
                     next_status = now + self.config.status_period_s
                 if not worked:
-                    self.stop_event.wait(0.01)
+                    self.wake.wait(0.01)
             self._state = status_pb2.NODE_STATE_STOPPING
             self.publish_status()
             self.stop()

@@ -269,6 +269,7 @@ class GridNode(Node):
         self._pose_sub = None
         self._correction: np.ndarray | None = None  # latest T_world_world from localize
         self._snap_pub = None
+        self._update_pub = None
         self._proc = None
         self._dirty_snapshot = False
         self._dirty_checkpoint = False
@@ -336,6 +337,7 @@ class GridNode(Node):
     def start(self) -> None:
         topic = self.cfg.evidence_topic or keys.topic(self.robot, "stereo", "evidence")
         self._snap_pub = bus.Publisher(self.session, self.topic("snapshot"), grid_pb2.GridSnapshot)
+        self._update_pub = bus.Publisher(self.session, self.topic("updates"), grid_pb2.GridUpdate)
         self._proc = bus.Procedure(
             self.session,
             self.procedure("snapshot"),
@@ -351,6 +353,7 @@ class GridNode(Node):
             counters=self.counters,
             queue_size=self.cfg.queue_size,
             policy="block",
+            wake=self.wake,
         )
         if self.cfg.use_localized_poses:
             self._pose_sub = bus.Subscriber(
@@ -400,6 +403,8 @@ class GridNode(Node):
             self.checkpoint()
         if self._snap_pub is not None:
             self._snap_pub.close()
+        if self._update_pub is not None:
+            self._update_pub.close()
         if self.grid is not None:
             self.grid.close()
 
@@ -436,6 +441,7 @@ class GridNode(Node):
         self._ray_seconds += dt
         self._last_stamp = ev.stamp_ns
         self._dirty_snapshot = self._dirty_checkpoint = self._dirty_rerun = True
+        self._publish_update(ev, stats, dt)
         self.counters.add(processed=1)
         self.counters.latency((time.monotonic_ns() - item.recv_ns) * 1e-6)
         self.metrics.update(
@@ -450,6 +456,20 @@ class GridNode(Node):
         )
         if self.rec is not None:
             recording.set_time(self.rec, ev.stamp_ns, ev.frame_index)
+
+    def _publish_update(self, ev, stats, dt: float) -> None:
+        """The small per-sensing notice, out before any snapshot is built."""
+        sensings = self.grid.updates
+        msg = grid_pb2.GridUpdate(
+            sensings=sensings,
+            frame_index=max(0, int(ev.frame_index)),
+            rays=stats.rays,
+            cell_updates=stats.cell_updates,
+            insert_ms=dt * 1e3,
+            map_id=self.cfg.map_id,
+        )
+        msg.header.CopyFrom(codec.header(ev.stamp_ns, sensings, "world", self.source))
+        self._update_pub.put(msg)
 
     def checkpoint(self) -> None:
         t0 = time.perf_counter()

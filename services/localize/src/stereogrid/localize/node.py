@@ -171,7 +171,7 @@ class LocalizeNode(Node):
         self._pose = bus.Publisher(self.session, self.pose_key, pose_pb2.PoseEstimate)
         self._evidence = bus.Subscriber(
             self.session, self.evidence_key, evidence_pb2.StereoEvidence,
-            counters=self.counters, queue_size=self.settings.queue_size,
+            counters=self.counters, queue_size=self.settings.queue_size, wake=self.wake,
         )  # fmt: skip
         if not self.settings.map_file:
             self._snapshots = bus.Subscriber(

@@ -313,6 +313,7 @@ class StereoNode(Node):
             counters=self.counters,
             queue_size=max(1, self.settings.queue_size),
             policy="drop_oldest",
+            wake=self.wake,
         )
         self._align_rpc = bus.Procedure(
             self.session,

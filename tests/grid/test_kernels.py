@@ -87,6 +87,29 @@ def test_points_kernel_equals_reference_and_any_slab_split():
         np.testing.assert_array_equal(got, want)
 
 
+def test_one_origin_on_cell_boundaries_equals_reference():
+    # One (1, 3) origin for every ray, on exact cell boundaries and the grid's corner and faces:
+    # rays going down from a boundary start in the cell below.
+    rng = np.random.default_rng(4)
+    dims = np.array(SPEC.dims, float)
+    for origin in ([5.0, 7.0, 3.0], [0.0, 0.0, 0.0], [23.5, 0.0, 19.0], [11.3, 21.0, 0.25]):
+        o = np.array([origin])
+        g1 = o + rng.normal(0, 1, (300, 3)) * dims * 0.6
+        # along one axis, both ways (exact corner diagonals are ties, where the reference's
+        # "middle of each interval" and the kernel's x-first order differ by definition)
+        for a in range(3):
+            rows = slice(10 * a, 10 * a + 10)
+            g1[rows] = o
+            g1[rows, a] += np.round(rng.normal(0, 6, 10)) + 0.5
+        g1 = np.ascontiguousarray(g1)
+        want = np.zeros(SPEC.dims, np.int16)
+        ref.insert_points(want, np.broadcast_to(o, g1.shape), g1, -104, 217)
+        got = np.zeros(SPEC.dims, np.int16)
+        _points_kernel(got, o, g1, np.ones(300, bool), -104, 217, [(0, 9), (9, SPEC.dims[0])])
+        np.testing.assert_array_equal(got, want, err_msg=f"origin {origin}")
+        assert (want != 0).sum() > 300
+
+
 def test_points_saturation_matches_reference():
     rng = np.random.default_rng(3)
     g0, g1 = random_segments(rng, 200, SPEC)

@@ -220,6 +220,17 @@ def _index_at(g0, d, inv, t, n, inclusive):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _start_cells(g0, n):
+    """(_index_at(g0, d, 1/d, 0, n, True) for d > 0 (and d = 0), the same for d < 0), for g0
+    inside [0, n): the cell holding g0, or going down from exactly a boundary, the one below."""
+    up = math.floor(g0)
+    dn = up - 1 if up == g0 else up
+    if dn < 0:
+        dn = 0
+    return up, dn
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _clip(g0, d, inv, n, t0, t1):
     """Clip [t0, t1] to the slab [0, n] of one axis (inv = 1 / d); returns (t0, t1), t0 > t1
     when missed."""
@@ -368,6 +379,12 @@ def thin_rays(
     sty = nz
     updates = 0
     one_origin = g0s.shape[0] == 1  # one origin (1, 3) for every ray
+    # One origin inside the grid: every ray starts at t = 0 in a cell that depends only on the
+    # sign of its step along each axis (what _index_at gives there), found once here.
+    o_in = one_origin and 0.0 <= g0s[0, 0] < nx and 0.0 <= g0s[0, 1] < ny and 0.0 <= g0s[0, 2] < nz
+    i_up, i_dn = _start_cells(g0s[0, 0], nx) if o_in else (0, 0)
+    j_up, j_dn = _start_cells(g0s[0, 1], ny) if o_in else (0, 0)
+    k_up, k_dn = _start_cells(g0s[0, 2], nz) if o_in else (0, 0)
     for r in range(g1s.shape[0]):
         ro = 0 if one_origin else r
         ox = g0s[ro, 0]
@@ -405,7 +422,8 @@ def thin_rays(
         ends_inside = t1 == 1.0
         if ends_inside:
             ends_inside = 0.0 <= g1s[r, 0] < nx and 0.0 <= g1s[r, 1] < ny and 0.0 <= g1s[r, 2] < nz
-        i = _index_at(ox, dx, invx, t0, nx, True)
+        at_origin = o_in and t0 == 0.0
+        i = (i_dn if dx < 0.0 else i_up) if at_origin else _index_at(ox, dx, invx, t0, nx, True)
         if i < x_lo or i >= x_hi:
             # Restart where the full traversal enters this slab, if it does.
             if dx > 0.0 and i < x_lo:
@@ -420,6 +438,9 @@ def thin_rays(
                 continue
             j = _index_at(oy, dy, invy, ts, ny, False)
             k = _index_at(oz, dz, invz, ts, nz, False)
+        elif at_origin:
+            j = j_dn if dy < 0.0 else j_up
+            k = k_dn if dz < 0.0 else k_up
         else:
             j = _index_at(oy, dy, invy, t0, ny, True)
             k = _index_at(oz, dz, invz, t0, nz, True)

@@ -60,7 +60,7 @@ def bench_spec(points: np.ndarray, origin: np.ndarray) -> GridSpec:
     return GridSpec(tuple(lo), CELL, dims)
 
 
-def run(n_small: int = 50_000, n_large: int = 200_000, reps: int = 3) -> dict:
+def run(n_small: int = 50_000, n_large: int = 200_000, reps: int = 5) -> dict:
     import pyoctomap
 
     model = SensorModel(focal_px=FOCAL_PX, baseline_m=BASELINE_M, window_px=7)

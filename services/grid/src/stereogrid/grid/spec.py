@@ -75,7 +75,15 @@ class GridSpec:
     def to_cell_units(self, points: np.ndarray) -> np.ndarray:
         """World points (N, 3) as continuous cell coordinates: cell (i, j, k) spans [i, i+1)..."""
         p = np.asarray(points, dtype=np.float64)
-        return (p - np.asarray(self.origin)) / self.cell_size
+        if p.ndim != 2 or p.shape[1] != 3:
+            return (p - np.asarray(self.origin)) / self.cell_size
+        # column by column, in place: the same two operations per value as the broadcast above,
+        # without numpy's three-long inner loop (a ray insert's hot path)
+        g = np.empty_like(p)
+        for a in range(3):
+            np.subtract(p[:, a], self.origin[a], out=g[:, a])
+        g /= self.cell_size
+        return g
 
     def world_to_cell(self, points: np.ndarray) -> np.ndarray:
         """Integer cell indices (N, 3) of world points; points outside give indices outside dims."""

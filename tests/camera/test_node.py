@@ -17,7 +17,7 @@ from stereogrid.camera.node import CameraConfig, CameraNode, calibration_to_rig,
 from stereogrid.runtime import bus, codec, keys, recording
 from stereogrid.runtime.node import NodeConfig
 from stereogrid.runtime.recording import RecordingConfig
-from stereogrid.v1 import calibration_pb2, stereo_frame_pb2
+from stereogrid.v1 import calibration_pb2, grid_pb2, stereo_frame_pb2
 
 ROBOT = "robot1"
 
@@ -156,6 +156,45 @@ def test_unpaced_node_waits_for_the_slowest_subscriber():
             # held back, not dropped: every frame after the first arrives, in order
             assert len(got) == 16 and _consecutive(got, 12)
             assert sub.counters.dropped == 0
+            sub.close()
+    finally:
+        _stop(node, t, result)
+
+
+def test_lockstep_node_sends_each_frame_once_the_last_is_in_the_grid():
+    src = SimSource(scene="office", width=32, height=24, frames=6)
+    updates = keys.topic(ROBOT, "grid", "updates")
+    node, port, t, result = _start(
+        CameraConfig(rate_hz=0, wait_for_subscriber_s=10, pace_topic=updates, pace_timeout_s=1.5),
+        src,
+    )
+    try:
+        with bus.open_session(bus.loopback(port, listen=False)) as session:
+            sub = _frames_sub(session, queue_size=16)
+            acks = bus.Publisher(session, updates, grid_pb2.GridUpdate)
+            assert acks.wait_for_subscribers()
+            first = _receive(sub, 1)
+            assert len(first) == 1
+            # no update yet: the next frame waits ...
+            assert sub.get(timeout=0.6) is None
+            # ... an update for another frame does not release it; the one for this frame does
+            stray = grid_pb2.GridUpdate(sensings=1)
+            stray.header.stamp_ns = first[0].message.header.stamp_ns + 1
+            acks.put(stray)
+            assert sub.get(timeout=0.4) is None
+            ack = grid_pb2.GridUpdate(sensings=1)
+            ack.header.stamp_ns = first[0].message.header.stamp_ns
+            t_ack = time.monotonic()
+            acks.put(ack)
+            second = _receive(sub, 1, timeout=5)
+            assert len(second) == 1 and time.monotonic() - t_ack < 1.0
+            assert second[0].message.frame_index == first[0].message.frame_index + 1
+            # with no update at all the camera goes on after pace_timeout_s, and counts it
+            t_wait = time.monotonic()
+            third = _receive(sub, 1, timeout=5)
+            assert len(third) == 1 and time.monotonic() - t_wait > 1.0
+            assert node.metrics["pace_timeouts"] >= 1
+            acks.close()
             sub.close()
     finally:
         _stop(node, t, result)

@@ -49,8 +49,11 @@ def node_configs(
     count: int = 0,
     width: int = 0,
     snapshot_period_s: float = 0.05,
+    lockstep: bool = False,
 ) -> dict[str, dict]:
-    """The camera, stereo and grid node configs that run the in-process pipeline's settings."""
+    """The camera, stereo and grid node configs that run the in-process pipeline's settings.
+    lockstep: the camera sends each frame once the grid's update for the one before it is out
+    (no idle gaps, no drops, as the in-process pipeline maps pairs back to back)."""
     m = config.model
     return {
         "camera": {
@@ -63,6 +66,7 @@ def node_configs(
             "wait_for_subscriber_s": 20.0,
             "settle_s": 1.0,  # time for the calibration to reach stereo before frame 0
             "exit_at_end": False,  # keep serving the calibration until the graph stops
+            "pace_topic": keys.topic(ROBOT, "grid", "updates") if lockstep else "",
         },
         "stereo": {"stereo": to_dict(config.stereo), "queue_size": 64, "rerun_curves": 2},
         "grid": {
@@ -111,6 +115,9 @@ def local_graph(
         ServiceSpec(
             id="camera",
             command=["stereogrid", "camera"],
+            inputs={"grid/updates": _T("GridUpdate")}
+            if configs["camera"].get("pace_topic")
+            else {},
             outputs={"frames": _T("StereoFrame"), "calibration": _T("StereoCalibration")},
             config=configs["camera"],
         ),

@@ -220,40 +220,43 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
             write_folder(office, folder)
         spec = parse_grid(sim_cfg.grid, office, sim_cfg)
         n = min(bus_pairs, len(office))
-        paced = bus_run.node_configs(
-            sim_cfg, spec, office.rig, source=f"folder:{folder}", rate_hz=2.0, count=n
-        )
-        lat = bus_run.run_graph(out / "paced", paced, expected=n, recorder=False, rerun=False)
-        result["bus_latency_p50_ms"] = lat.latency_p50_ms
-        result["bus_latency_samples"] = len(lat.latencies_ms)
-        # the same frames to their snapshot's arrival (zstd of the whole grid, every 50 ms at most)
-        result["bus_snapshot_latency_p50_ms"] = lat.snapshot_latency_p50_ms
-        flood = bus_run.node_configs(
-            sim_cfg, spec, office.rig, source=f"folder:{folder}", rate_hz=0.0, count=n
-        )
-        rate = bus_run.run_graph(out / "flood", flood, expected=n, recorder=False, rerun=False)
-        result["bus_pairs_per_s"] = rate.pairs_per_s
-        result["bus_pairs_folded"] = rate.sensings
-        result["bus_pairs_published"] = rate.frames_published
-        stereo = rate.statuses.get("stereo")
-        result["bus_stereo_dropped"] = int(stereo.dropped) if stereo is not None else None
+        src = f"folder:{folder}"
         in_process = sim["total"]
+        # Lock-step: each frame goes out once the grid's update for the one before it is out, so
+        # the services map pairs back to back, as the in-process figure does: the latency from
+        # frame published to grid updated, against that figure, is what the bus costs.
+        step = bus_run.node_configs(sim_cfg, spec, office.rig, source=src, count=n, lockstep=True)
+        lock = bus_run.run_graph(out / "lockstep", step, expected=n, recorder=False, rerun=False)
+        result["bus_latency_p50_ms"] = lock.latency_p50_ms
+        result["bus_latency_samples"] = len(lock.latencies_ms)
+        result["bus_pairs_per_s"] = lock.pairs_per_s
+        result["bus_pairs_folded"] = lock.sensings
+        result["bus_pairs_published"] = lock.frames_published
+        stereo = lock.statuses.get("stereo")
+        result["bus_stereo_dropped"] = int(stereo.dropped) if stereo is not None else None
         result["bus_overhead_ms"] = result["bus_latency_p50_ms"] - in_process
         result["bus_overhead_fraction"] = result["bus_overhead_ms"] / in_process
-        # the same pipeline in process at the paced phase's 2 Hz: a core that idles between pairs
-        # computes each one slower (caches, clocks) with or without a bus
-        paced_in = time_in_process(office, sim_cfg, count, rate_hz=2.0)
-        result["sim_paced_ms_per_pair"] = paced_in["total"]
-        result["bus_overhead_vs_paced_fraction"] = (
-            result["bus_latency_p50_ms"] - paced_in["total"]
-        ) / paced_in["total"]
-        # the same comparison inside one run (the machine's load changes between phases): the
-        # services' own compute per pair (received -> done, p50, from their NodeStatus) against
-        # the latency from frame published to grid updated
-        compute = [lat.statuses[s].latency_ms_p50 for s in ("stereo", "grid") if s in lat.statuses]
+        # ... its parts inside that run: the services' own compute per pair (received -> done,
+        # p50, from their NodeStatus) and the rest (delivery, queues, wake-ups)
+        compute = [
+            lock.statuses[s].latency_ms_p50 for s in ("stereo", "grid") if s in lock.statuses
+        ]
         if len(compute) == 2:
             result["bus_compute_ms"] = sum(compute)
             result["bus_transport_ms"] = result["bus_latency_p50_ms"] - sum(compute)
             result["bus_transport_fraction"] = result["bus_transport_ms"] / sum(compute)
+        # A camera at 2 Hz: the services idle between pairs, and on this VM a core that idles
+        # computes each pair slower (caches, with or without a bus), so that latency is set
+        # beside the same pipeline in process at the same pace.
+        paced = bus_run.node_configs(sim_cfg, spec, office.rig, source=src, rate_hz=2.0, count=n)
+        lat = bus_run.run_graph(out / "paced", paced, expected=n, recorder=False, rerun=False)
+        result["bus_paced_latency_p50_ms"] = lat.latency_p50_ms
+        # the same frames to their snapshot's arrival (zstd of the whole grid, every 50 ms at most)
+        result["bus_paced_snapshot_latency_p50_ms"] = lat.snapshot_latency_p50_ms
+        paced_in = time_in_process(office, sim_cfg, count, rate_hz=2.0)
+        result["sim_paced_ms_per_pair"] = paced_in["total"]
+        result["bus_overhead_vs_paced_fraction"] = (
+            result["bus_paced_latency_p50_ms"] - paced_in["total"]
+        ) / paced_in["total"]
         result["goal_bus_overhead_fraction"] = 0.10
     return result

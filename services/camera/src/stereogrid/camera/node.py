@@ -3,7 +3,9 @@ sg/@v1/{robot}/camera/frames, and the source's StereoCalibration, latched, on
 sg/@v1/{robot}/camera/calibration (a late joiner fetches it with bus.fetch_latest).
 
 rate_hz > 0 paces the frames; rate_hz = 0 publishes as fast as the slowest subscriber keeps up
-(congestion control BLOCK: a full transport queue holds the publisher back).
+(congestion control BLOCK: a full transport queue holds the publisher back). pace_topic (a grid's
+updates) steps the camera in lock-step with the map: each frame goes out once the one before it
+is in the grid, the next pair read while it waits.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from stereogrid.camera.rig import SourceError, StereoPair, StereoRig
 from stereogrid.camera.sources import open_source
 from stereogrid.runtime import bus, codec, recording
 from stereogrid.runtime.node import Node, NodeConfig
-from stereogrid.v1 import calibration_pb2, geometry_pb2, stereo_frame_pb2
+from stereogrid.v1 import calibration_pb2, geometry_pb2, grid_pb2, stereo_frame_pb2
 
 log = logging.getLogger("stereogrid.camera")
 
@@ -49,6 +51,12 @@ class CameraConfig:
     # calibrate service's, for a raw fisheye rig): frames carry this id and the camera publishes
     # no calibration of its own. "" = the source's own, latched on camera/calibration.
     calibration_id: str = ""
+    # Lock-step replay: a key carrying GridUpdates (e.g. "sg/@v1/robot1/grid/updates"); each
+    # frame then waits until the update for the one before it arrives (or pace_timeout_s passes,
+    # counted as pace_timeouts), so the pipeline takes every frame as fast as it can, with no
+    # drops and no idle gaps. "" = paced by rate_hz alone.
+    pace_topic: str = ""
+    pace_timeout_s: float = 5.0
 
 
 # ----------------------------------------------------------------------- calibration messages
@@ -296,6 +304,13 @@ class CameraNode(Node):
         self._next_due = 0.0
         self._waited = False
         self._t_first = 0.0
+        # lock-step pacing: the stamp of the frame whose update we wait for, and the next pair,
+        # read while waiting
+        self._pace: bus.Subscriber | None = None
+        self._acked: set[int] = set()
+        self._awaiting: int | None = None
+        self._await_deadline = 0.0
+        self._ready: tuple[int, StereoPair] | None = None
 
     @property
     def source_label(self) -> str:
@@ -344,6 +359,42 @@ class CameraNode(Node):
             self._calibration.put(rig_to_calibration(self.src.rig, header))
         self.metrics["frames_published"] = 0.0
         self._wait_deadline = time.monotonic() + self.camera.wait_for_subscriber_s
+        if self.camera.pace_topic:
+            self.metrics["pace_timeouts"] = 0.0
+            self._pace = bus.Subscriber(
+                self.session, self.camera.pace_topic, grid_pb2.GridUpdate,
+                counters=self.counters, callback=self._on_ack, wake=self.wake,
+            )  # fmt: skip
+
+    def _on_ack(self, item) -> None:
+        self._acked.add(item.message.header.stamp_ns)
+
+    def _paced_out(self) -> bool:
+        """True while the last frame's update has neither come nor timed out."""
+        if self._awaiting is None:
+            return False
+        if self._awaiting in self._acked:
+            self._acked.clear()
+        elif time.monotonic() < self._await_deadline:
+            return True
+        else:
+            self.metrics["pace_timeouts"] += 1.0
+            log.warning("camera: no grid update for frame stamp %d; going on", self._awaiting)
+        self._awaiting = None
+        return False
+
+    def _read(self, index: int) -> StereoPair | None:
+        """The pair at index (read ahead while a lock-step wait is on), or None when unreadable:
+        skipped, counted and logged; the camera keeps going."""
+        if self._ready is not None and self._ready[0] == index:
+            pair = self._ready[1]
+            self._ready = None
+            return pair
+        try:
+            return self.src[index]
+        except SourceError as exc:
+            self.counters.reject(f"frame {index}: {exc}")
+            return None
 
     def step(self) -> bool:
         if self._frames is None:
@@ -362,6 +413,15 @@ class CameraNode(Node):
             if not self.camera.loop:
                 return self._finish()
             self._next_index = 0
+        if self._paced_out():
+            if self._ready is None and self._next_index < len(self.src):
+                pair = self._read(self._next_index)
+                if pair is None:
+                    self._next_index += 1
+                else:
+                    self._ready = (self._next_index, pair)
+                return True
+            return False
         if self.camera.rate_hz > 0:
             now = time.monotonic()
             if now < self._next_due:
@@ -371,16 +431,16 @@ class CameraNode(Node):
                 self._next_due + 1.0 / self.camera.rate_hz, now - 1.0 / self.camera.rate_hz
             )
         t0 = time.perf_counter()
-        try:
-            pair = self.src[self._next_index]
-        except SourceError as exc:
-            # an unreadable frame is skipped, counted and logged; the camera keeps going
-            self.counters.reject(f"frame {self._next_index}: {exc}")
+        pair = self._read(self._next_index)
+        if pair is None:
             self._next_index += 1
             return True
         msg = pair_to_frame(
             pair, self.src.rig, self._seq, self.source_label, self.camera.calibration_id
         )
+        if self._pace is not None:
+            self._awaiting = msg.header.stamp_ns
+            self._await_deadline = time.monotonic() + self.camera.pace_timeout_s
         self._frames.put(msg)
         self.counters.add(processed=1)
         self.counters.latency((time.perf_counter() - t0) * 1e3)
@@ -401,6 +461,9 @@ class CameraNode(Node):
         return False
 
     def stop(self) -> None:
+        if self._pace is not None:
+            self._pace.close()
+            self._pace = None
         if self._frames is not None:
             self._frames.close()
             self._frames = None

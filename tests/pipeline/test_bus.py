@@ -17,13 +17,16 @@ def test_the_services_build_the_in_process_map(tmp_path):
     cfg = PipelineConfig(grid="0.1")
     src = open_source("sim:office", seed=0, width=320, height=240, frames=3)
     spec = parse_grid(cfg.grid, src, cfg)
-    configs = bus_run.node_configs(cfg, spec, src.rig, rate_hz=2.0, count=3, width=320)
+    # lock-step: each frame once the last is in the grid (every frame mapped, none dropped)
+    configs = bus_run.node_configs(cfg, spec, src.rig, count=3, width=320, lockstep=True)
     configs["camera"]["source"] = "sim:office"
     run = bus_run.run_graph(tmp_path / "bus", configs, expected=3, recorder=False, timeout_s=200)
     logs = {p.name: p.read_text()[-1500:] for p in (tmp_path / "bus" / "run").glob("*.log")}
     assert run.sensings == 3, logs
     assert run.frames_published == 3
-    assert run.latencies_ms and all(0 < ms < 60_000 for ms in run.latencies_ms)
+    assert len(run.latencies_ms) == 3 and all(0 < ms < 60_000 for ms in run.latencies_ms)
+    assert run.statuses["camera"].metrics["pace_timeouts"] == 0, run.statuses["camera"]
+    assert run.statuses["stereo"].dropped == 0
     assert set(run.exit_codes) == {"camera", "stereo", "grid"}
     assert all(code == 0 for code in run.exit_codes.values()), (run.exit_codes, logs)
     over_bus = _grid_from_snapshot(run.snapshot)

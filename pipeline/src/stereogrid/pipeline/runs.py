@@ -245,6 +245,14 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
             result["bus_compute_ms"] = sum(compute)
             result["bus_transport_ms"] = result["bus_latency_p50_ms"] - sum(compute)
             result["bus_transport_fraction"] = result["bus_transport_ms"] / sum(compute)
+        # A camera that publishes as fast as it reads: stereo takes the newest frame and drops
+        # what queued up behind it, and stereo and grid overlap on the two cores.
+        flood = bus_run.node_configs(sim_cfg, spec, office.rig, source=src, rate_hz=0.0, count=n)
+        rate = bus_run.run_graph(out / "flood", flood, expected=n, recorder=False, rerun=False)
+        result["bus_flood_pairs_per_s"] = rate.pairs_per_s
+        result["bus_flood_pairs_folded"] = rate.sensings
+        st = rate.statuses.get("stereo")
+        result["bus_flood_stereo_dropped"] = int(st.dropped) if st is not None else None
         # A camera at 2 Hz: the services idle between pairs, and on this VM a core that idles
         # computes each pair slower (caches, with or without a bus), so that latency is set
         # beside the same pipeline in process at the same pace.

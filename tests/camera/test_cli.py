@@ -193,3 +193,20 @@ def test_camera_command_runs_the_node(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_camera_lockstep_flag_paces_by_this_robots_grid_updates(tmp_path):
+    resolved = tmp_path / "camera.json"
+    proc = subprocess.run(
+        [
+            STEREOGRID, "camera", "--source", "sim:office", "--width", "32", "--count", "1",
+            "--lockstep", "--robot", "robot7", "--listen", f"tcp/127.0.0.1:{bus.free_port()}",
+            "--connect", "tcp/127.0.0.1:1", "--set", "wait_for_subscriber_s=0",
+            "--resolved-config", str(resolved),
+        ],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr[-3000:]
+    service = json.loads(resolved.read_text())["service"]
+    assert service["pace_topic"] == keys.topic("robot7", "grid", "updates")
+    assert service["rate_hz"] == 0

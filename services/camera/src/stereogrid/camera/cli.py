@@ -173,6 +173,7 @@ def _bus_defaults() -> dict:
 def _cmd_camera(args: argparse.Namespace) -> int:
     from stereogrid.camera.node import CameraConfig, CameraNode
     from stereogrid.cli.common import node_config
+    from stereogrid.runtime import keys
     from stereogrid.runtime.config import resolve
 
     overrides = list(args.set)
@@ -190,8 +191,14 @@ def _cmd_camera(args: argparse.Namespace) -> int:
         overrides.insert(0, "loop=true")
     if args.hold:
         overrides.insert(0, "exit_at_end=false")
+    node = node_config(args)
+    if args.lockstep:
+        # each frame once this robot's grid has folded in the one before (as fast as it maps)
+        overrides.insert(0, f"pace_topic={json.dumps(keys.topic(node.robot, 'grid', 'updates'))}")
+        if args.rate is None:
+            overrides.insert(0, "rate_hz=0")
     camera = resolve(CameraConfig(), args.config, overrides)
-    return CameraNode(node_config(args), camera).run()
+    return CameraNode(node, camera).run()
 
 
 # ----------------------------------------------------------------------- bench / eval
@@ -333,6 +340,11 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--loop", action="store_true", help="start again at the end")
     p.add_argument(
         "--hold", action="store_true", help="keep serving the calibration after the last frame"
+    )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="send each frame once the grid has folded in the one before (pace_topic)",
     )
     add_node_args(p)
     p.set_defaults(func=_cmd_camera)

@@ -462,7 +462,7 @@ class GridNode(Node):
         sensings = self.grid.updates
         msg = grid_pb2.GridUpdate(
             sensings=sensings,
-            frame_index=max(0, int(ev.frame_index)),
+            frame_index=int(ev.frame_index),  # a uint32 from the StereoEvidence it came in
             rays=stats.rays,
             cell_updates=stats.cell_updates,
             insert_ms=dt * 1e3,

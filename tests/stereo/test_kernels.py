@@ -389,3 +389,56 @@ def test_strip_best_positions_on_a_rendered_pair():
         _kernels.argmin_disparity(out, best_k, 4, True, got)
         _kernels.curve_argmin(out, 4, True, want)
         np.testing.assert_array_equal(got, want)
+
+
+def _wide_pair(kind: str):
+    left = _textured(30, 240, seed=11)
+    right = np.roll(left, -9, axis=1) + 7
+    if kind == "nan":
+        left[12:15, 100:104] = np.nan
+        right[14:18, 60:66] = np.nan
+        right[:, 200:203] = np.nan
+    elif kind == "flat":  # every candidate ties: the lowest k must win
+        left[:] = 77
+        right[:] = 77
+    elif kind == "saturated":
+        left = np.clip(left * 3, 0, 255)
+        right = np.clip(right * 3, 0, 255)
+    return left.astype(np.float32), right.astype(np.float32)
+
+
+WIDE_FEATURES = (  # long searches (>= 16 candidates: the vector paths), clipped ones, borders
+    np.array([120, 230, 40, 3, 239, 100, 150, 70, 15, 200, 64]),
+    np.array([15, 15, 10, 15, 20, 13, 3, 26, 12, 16, 27]),
+)
+
+
+@pytest.mark.parametrize("kind", ["textured", "nan", "flat", "saturated"])
+@pytest.mark.parametrize("n_d", [16, 37, 70])
+@pytest.mark.parametrize("sx", [0, 3])
+@pytest.mark.parametrize("sign", [-1, 1])
+def test_match_curves_strip_long_searches(kind, n_d, sx, sign):
+    a, b = _wide_pair(kind)
+    src, dst = (a, b) if sign < 0 else (b, a)
+    px, py = WIDE_FEATURES
+    thr = 0.1 * 255 * 49
+    sums = (_kernels.box_sum(src, 3), _kernels.box_sum(dst, 3))
+    for adjusted in (True, False):
+        want = ref.match_curves(src, dst, px, py, 2, n_d, sign, 3, thr, adjusted, sx=sx)
+        got = np.empty((px.size, n_d), np.float32)
+        best_k = np.empty(px.size, np.int64)
+        counts = _kernels.match_curves_strip(
+            src, dst, *sums, px, py, 2, n_d, sign, 3, sx, thr, adjusted, got, True, best_k
+        )
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+        np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-4, atol=1e-2)
+        # the lowest value's first position, from the curve the kernel wrote
+        first = [int(np.nanargmin(r)) if np.isfinite(r).any() else -1 for r in got]
+        np.testing.assert_array_equal(best_k, first)
+        if sx == 0:  # the same counts as the plain correlator
+            plain = np.empty_like(got)
+            want_counts = _kernels.match_curves(
+                src, dst, *sums, px, py, 2, n_d, sign, 3, thr, adjusted, plain
+            )
+            assert tuple(counts) == tuple(want_counts)
+    assert np.isfinite(got).sum() > (0 if kind == "nan" else 100)

@@ -10,7 +10,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from llvmlite import ir
+from numba import njit, types
+from numba.core.extending import intrinsic
 
 # ---------------------------------------------------------------- sliding window sums
 
@@ -537,6 +539,213 @@ def match_curves_shiftable(
     return computed, rejected, outside
 
 
+# Candidates per vector of the strip correlator's column sums: one <16 x float> accumulator per
+# window column and chunk of candidates, kept in a register over the window's rows.
+_CHUNK = 16
+
+
+def _vec_intrinsic(builder, name, vec, nargs):
+    try:
+        return builder.module.get_global(name)
+    except KeyError:
+        return ir.Function(builder.module, ir.FunctionType(vec, [vec] * nargs), name=name)
+
+
+def _splat(builder, x, n):
+    """<n x T> with every lane x."""
+    v = ir.Constant(ir.VectorType(x.type, n), ir.Undefined)
+    for m in range(n):
+        v = builder.insert_element(v, x, ir.Constant(ir.IntType(32), m))
+    return v
+
+
+def _bool_vec(builder, flag, n):
+    """A scalar boolean (i1, or numba's i8) splat to <n x i1>."""
+    if flag.type != ir.IntType(1):
+        flag = builder.icmp_unsigned("!=", flag, ir.Constant(flag.type, 0))
+    return _splat(builder, flag, n)
+
+
+def _require_rows(*arrays):
+    """The vector loads read _CHUNK consecutive elements of a row: C-contiguous arrays only."""
+    from numba.core.errors import TypingError
+
+    for a in arrays:
+        if not isinstance(a, types.Array) or a.layout != "C":
+            raise TypingError(f"the strip correlator's vectors need C-contiguous arrays, got {a}")
+
+
+@intrinsic
+def _column_chunk(typingctx, src, dst, colq, xs, y0, ws, base, c, t0):
+    """colq[c, t0 + m] = sum over r < ws of (src[y0 + r, xs] - dst[y0 + r, base + t0 + m])^2,
+    m < _CHUNK, in float32, rows in order (the scalar loop's sum, fused multiply-adds)."""
+    _require_rows(src, dst, colq)
+    i8 = types.int64
+    sig = types.void(src, dst, colq, i8, i8, i8, i8, i8, i8)
+
+    def codegen(context, builder, signature, args):
+        from numba.core import cgutils
+
+        s_ty, d_ty, q_ty = signature.args[:3]
+        sa = context.make_array(s_ty)(context, builder, args[0])
+        da = context.make_array(d_ty)(context, builder, args[1])
+        qa = context.make_array(q_ty)(context, builder, args[2])
+        _, _, _, xs, y0, ws, base, c, t0 = args
+        f32 = ir.FloatType()
+        vec = ir.VectorType(f32, _CHUNK)
+        fma = _vec_intrinsic(builder, f"llvm.fma.v{_CHUNK}f32", vec, 3)
+        acc = cgutils.alloca_once(builder, vec)
+        builder.store(ir.Constant(vec, [0.0] * _CHUNK), acc)
+        col = builder.add(base, t0)
+        with cgutils.for_range(builder, ws) as loop:
+            y = builder.add(y0, loop.index)
+            sp = cgutils.get_item_pointer(context, builder, s_ty, sa, [y, xs])
+            dp = cgutils.get_item_pointer(context, builder, d_ty, da, [y, col])
+            dv = builder.load(builder.bitcast(dp, vec.as_pointer()), align=4)
+            v = builder.fsub(_splat(builder, builder.load(sp), _CHUNK), dv)
+            builder.store(builder.call(fma, [v, v, builder.load(acc)]), acc)
+        qp = cgutils.get_item_pointer(context, builder, q_ty, qa, [c, t0])
+        builder.store(builder.load(acc), builder.bitcast(qp, vec.as_pointer()), align=4)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@intrinsic
+def _centred_chunk(
+    typingctx, src, dst, sum_dst, out, state, x, y, h, xs0, t0, i, n_d, t_lo, sign, sa, thr,
+    inv_n, adjusted, first,
+):  # fmt: skip
+    """match_curves_strip's whole work for candidates t0 .. t0 + _CHUNK - 1 of a centred window
+    (no shift), in vectors: each candidate's (2h+1)^2 squared differences summed per window column
+    over the rows and then over the columns (the strip loop's order), the means adjustment, the
+    pre-rejection and unknown windows (NaN), the values written to out[i] (in k order), and the
+    running lowest value per lane in state (rows 0: value, 1: its k, as float32; ties to the lower
+    k). Returns (rejected << 32) | computed over the lanes m >= first (the others were counted by
+    an earlier, overlapping chunk)."""
+    _require_rows(src, dst, sum_dst, out, state)
+    i8, f4 = types.int64, types.float32
+    sig = types.int64(src, dst, sum_dst, out, state, i8, i8, i8, i8, i8, i8, i8, i8, i8, f4, f4,
+                      f4, types.boolean, i8)  # fmt: skip
+
+    def codegen(context, builder, signature, args):
+        from numba.core import cgutils
+
+        tys = signature.args
+        arrs = [context.make_array(tys[k])(context, builder, args[k]) for k in range(5)]
+        sa_, da_, ua_, oa_, st_ = arrs
+        (x, y, h, xs0, t0, i, n_d, t_lo, sign, sa, thr, inv_n, adjusted, first) = args[5:]
+        L = _CHUNK
+        f32, i32, i64 = ir.FloatType(), ir.IntType(32), ir.IntType(64)
+        vec = ir.VectorType(f32, L)
+        fma = _vec_intrinsic(builder, f"llvm.fma.v{L}f32", vec, 3)
+        fabs = _vec_intrinsic(builder, f"llvm.fabs.v{L}f32", vec, 1)
+
+        def splat(v):
+            return _splat(builder, v, L)
+
+        def vptr(aty, ary, inds, ety):
+            p_ = cgutils.get_item_pointer(context, builder, aty, ary, inds)
+            return builder.bitcast(p_, ir.VectorType(ety, L).as_pointer())
+
+        ws = builder.add(builder.add(h, h), ir.Constant(i64, 1))
+        y0 = builder.sub(y, h)
+        x0 = builder.sub(x, h)
+        col0 = builder.add(builder.sub(xs0, h), t0)
+        zero = ir.Constant(vec, [0.0] * L)
+        ac = cgutils.alloca_once(builder, vec)
+        builder.store(zero, ac)
+        acc = cgutils.alloca_once(builder, vec)
+        with cgutils.for_range(builder, ws) as lc:
+            builder.store(zero, acc)
+            xs = builder.add(x0, lc.index)
+            col = builder.add(col0, lc.index)
+            with cgutils.for_range(builder, ws) as lr:
+                yr = builder.add(y0, lr.index)
+                sp = cgutils.get_item_pointer(context, builder, tys[0], sa_, [yr, xs])
+                dv = builder.load(vptr(tys[1], da_, [yr, col], f32), align=4)
+                v = builder.fsub(splat(builder.load(sp)), dv)
+                builder.store(builder.call(fma, [v, v, builder.load(acc)]), acc)
+            builder.store(builder.fadd(builder.load(ac), builder.load(acc)), ac)
+        a = builder.load(ac)
+        # the dst windows' sums (float32 or float64 arrays)
+        sty = context.get_data_type(tys[2].dtype)
+        sd = builder.load(vptr(tys[2], ua_, [y, builder.add(xs0, t0)], sty), align=4)
+        if sty != f32:
+            sd = builder.fptrunc(sd, vec)
+        e = builder.fsub(splat(sa), sd)
+        adj = builder.fsub(a, builder.fmul(builder.fmul(e, e), splat(inv_n)))
+        m_ = builder.select(_bool_vec(builder, adjusted, L), adj, a)
+        inf = ir.Constant(vec, [float("inf")] * L)
+        b = builder.select(builder.fcmp_ordered("<", m_, inf), m_, inf)
+        known = builder.fcmp_ordered("==", sd, sd)
+        thr_on = builder.fcmp_ordered(">", thr, ir.Constant(f32, 0.0))
+        rej = builder.and_(
+            builder.and_(known, _bool_vec(builder, thr_on, L)),
+            builder.fcmp_ordered(">", builder.call(fabs, [e]), splat(thr)),
+        )
+        ok = builder.and_(
+            builder.and_(known, builder.not_(rej)), builder.fcmp_ordered("!=", b, inf)
+        )
+        val = builder.fmul(
+            builder.select(builder.fcmp_ordered(">", b, zero), b, zero), splat(inv_n)
+        )
+        nan = ir.Constant(vec, [float("nan")] * L)
+        vals = builder.select(ok, val, nan)
+        # lanes counted here: m >= first
+        lane = ir.Constant(ir.VectorType(i64, L), list(range(L)))
+        fresh = builder.icmp_signed(">=", lane, _splat(builder, first, L))
+        ctpop = builder.module.declare_intrinsic("llvm.ctpop", [ir.IntType(L)])
+        n_rej = builder.call(ctpop, [builder.bitcast(builder.and_(rej, fresh), ir.IntType(L))])
+        n_ok = builder.call(ctpop, [builder.bitcast(builder.and_(ok, fresh), ir.IntType(L))])
+        # k of each lane, and the store in k order
+        up = builder.icmp_signed(">", sign, ir.Constant(i64, 0))
+        k_up = builder.add(t_lo, t0)
+        k_dn = builder.sub(builder.sub(builder.sub(n_d, ir.Constant(i64, 1)), t_lo), t0)
+        kf = builder.select(
+            _bool_vec(builder, up, L),
+            builder.add(_splat(builder, k_up, L), lane),
+            builder.sub(_splat(builder, k_dn, L), lane),
+        )
+        rev = builder.shuffle_vector(
+            vals, vals, ir.Constant(ir.VectorType(i32, L), list(range(L - 1, -1, -1)))
+        )
+        pos = builder.select(up, k_up, builder.sub(k_dn, ir.Constant(i64, L - 1)))
+        builder.store(builder.select(up, vals, rev), vptr(tys[3], oa_, [i, pos], f32), align=4)
+        # running lowest per lane (NaN never wins; ties to the lower k)
+        kfl = builder.sitofp(kf, vec)
+        bvp = vptr(tys[4], st_, [ir.Constant(i64, 0), ir.Constant(i64, 0)], f32)
+        bkp = vptr(tys[4], st_, [ir.Constant(i64, 1), ir.Constant(i64, 0)], f32)
+        bv = builder.load(bvp, align=4)
+        bk = builder.load(bkp, align=4)
+        win = builder.or_(
+            builder.fcmp_ordered("<", vals, bv),
+            builder.and_(builder.fcmp_ordered("==", vals, bv), builder.fcmp_ordered("<", kfl, bk)),
+        )
+        builder.store(builder.select(win, vals, bv), bvp, align=4)
+        builder.store(builder.select(win, kfl, bk), bkp, align=4)
+        res = builder.or_(
+            builder.shl(builder.zext(n_rej, i64), ir.Constant(i64, 32)), builder.zext(n_ok, i64)
+        )
+        return res
+
+    return sig, codegen
+
+
+@njit(cache=True, inline="always")
+def _column_sums_chunked(src, dst, x, y, h, rx, cols, xs0, nt, colq):
+    """colq[c, t] for t < nt (>= _CHUNK), _CHUNK candidates at a time; the last chunk ends at nt,
+    overlapping the one before it (each value is computed whole, so twice gives the same)."""
+    ws = 2 * h + 1
+    for c in range(cols):
+        t0 = 0
+        while t0 < nt:
+            if t0 + _CHUNK > nt:
+                t0 = nt - _CHUNK
+            _column_chunk(src, dst, colq, x - rx + c, y - h, ws, xs0 - rx + c, c, t0)
+            t0 += _CHUNK
+
+
 @njit(cache=True, fastmath={"reassoc", "contract", "arcp", "nsz"})
 def match_curves_strip(
     src,
@@ -584,6 +793,7 @@ def match_curves_strip(
     colq = np.empty((cols, n_d), dtype=np.float32)
     acc = np.empty(n_d, dtype=np.float32)
     best = np.empty(n_d, dtype=np.float32)
+    state = np.empty((2, _CHUNK), dtype=np.float32)  # _centred_chunk's lowest value per lane
     thr = np.float32(thr_sum)
     computed = 0
     rejected = 0
@@ -611,21 +821,52 @@ def match_curves_strip(
         nt = t_hi - t_lo
         outside += n_d - nt
         xs0 = x0 + t_lo  # centre of the first valid candidate
-        for c in range(cols):
-            cq = colq[c, :nt]
-            for t in range(nt):
-                cq[t] = 0.0
-        for r in range(ws):
-            ys = y - h + r
-            srow = src[ys]
-            drow = dst[ys, xs0 - rx : xs0 - rx + nt + cols - 1]
+        if sx == 0 and nt >= _CHUNK:  # the centred window: everything in vectors
+            for m in range(_CHUNK):
+                state[0, m] = np.inf
+                state[1, m] = -1.0
+            t0 = 0
+            counted = 0
+            while t0 < nt:
+                if t0 + _CHUNK > nt:
+                    t0 = nt - _CHUNK  # the last chunk overlaps the one before
+                r = _centred_chunk(
+                    src, dst, sum_dst, out, state, x, y, h, xs0, t0, i, n_d, t_lo, sign, sa, thr,
+                    inv_n, adjusted, counted - t0,
+                )  # fmt: skip
+                rejected += r >> 32
+                computed += r & 0xFFFFFFFF
+                counted = t0 + _CHUNK
+                t0 += _CHUNK
+            if best_k is not None:
+                low = np.float32(np.inf)
+                kb = -1
+                for m in range(_CHUNK):
+                    v = state[0, m]
+                    kk = int(state[1, m])
+                    if v < low or (v == low and kk < kb):
+                        low = v
+                        kb = kk
+                best_k[i] = kb
+            continue
+        if nt >= _CHUNK:
+            _column_sums_chunked(src, dst, x, y, h, rx, cols, xs0, nt, colq)
+        else:
             for c in range(cols):
-                s = srow[x - rx + c]
-                seg = drow[c : c + nt]
                 cq = colq[c, :nt]
                 for t in range(nt):
-                    v = s - seg[t]
-                    cq[t] += v * v
+                    cq[t] = 0.0
+            for r in range(ws):
+                ys = y - h + r
+                srow = src[ys]
+                drow = dst[ys, xs0 - rx : xs0 - rx + nt + cols - 1]
+                for c in range(cols):
+                    s = srow[x - rx + c]
+                    seg = drow[c : c + nt]
+                    cq = colq[c, :nt]
+                    for t in range(nt):
+                        v = s - seg[t]
+                        cq[t] += v * v
         bst = best[:nt]
         for t in range(nt):
             bst[t] = np.inf

@@ -423,12 +423,12 @@ def test_match_curves_strip_long_searches(kind, n_d, sx, sign):
     px, py = WIDE_FEATURES
     thr = 0.1 * 255 * 49
     sums = (_kernels.box_sum(src, 3), _kernels.box_sum(dst, 3))
-    for adjusted in (True, False):
+    for adjusted, slide in ((True, True), (False, True), (True, False)):
         want = ref.match_curves(src, dst, px, py, 2, n_d, sign, 3, thr, adjusted, sx=sx)
         got = np.empty((px.size, n_d), np.float32)
         best_k = np.empty(px.size, np.int64)
         counts = _kernels.match_curves_strip(
-            src, dst, *sums, px, py, 2, n_d, sign, 3, sx, thr, adjusted, got, True, best_k
+            src, dst, *sums, px, py, 2, n_d, sign, 3, sx, thr, adjusted, got, slide, best_k
         )
         np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
         np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-4, atol=1e-2)

@@ -611,6 +611,76 @@ def _column_chunk(typingctx, src, dst, colq, xs, y0, ws, base, c, t0):
     return sig, codegen
 
 
+def _finish_chunk(context, builder, o_ty, oa_, s_ty, st_, b, sd, e, thr, inv_n, first, sign, t_lo,
+                  t0, n_d, i):  # fmt: skip
+    """The end of a chunk (codegen): from each candidate's lowest measure b (inf: none), its dst
+    window's sum sd (NaN: unknown) and the feature's window sum minus it, e: the pre-rejection,
+    the values (NaN where none), their store in out[i] in k order, the running lowest per lane in
+    state, and the counts (rejected << 32) | computed over the lanes m >= first."""
+    from numba.core import cgutils
+
+    L = _CHUNK
+    f32, i32, i64 = ir.FloatType(), ir.IntType(32), ir.IntType(64)
+    vec = ir.VectorType(f32, L)
+    fabs = _vec_intrinsic(builder, f"llvm.fabs.v{L}f32", vec, 1)
+    zero = ir.Constant(vec, [0.0] * L)
+    inf = ir.Constant(vec, [float("inf")] * L)
+
+    def splat(v):
+        return _splat(builder, v, L)
+
+    def vptr(aty, ary, inds, ety):
+        p_ = cgutils.get_item_pointer(context, builder, aty, ary, inds)
+        return builder.bitcast(p_, ir.VectorType(ety, L).as_pointer())
+
+    known = builder.fcmp_ordered("==", sd, sd)
+    thr_on = builder.fcmp_ordered(">", thr, ir.Constant(f32, 0.0))
+    rej = builder.and_(
+        builder.and_(known, _bool_vec(builder, thr_on, L)),
+        builder.fcmp_ordered(">", builder.call(fabs, [e]), splat(thr)),
+    )
+    ok = builder.and_(builder.and_(known, builder.not_(rej)), builder.fcmp_ordered("!=", b, inf))
+    val = builder.fmul(builder.select(builder.fcmp_ordered(">", b, zero), b, zero), splat(inv_n))
+    nan = ir.Constant(vec, [float("nan")] * L)
+    vals = builder.select(ok, val, nan)
+    # lanes counted here: m >= first
+    lane = ir.Constant(ir.VectorType(i64, L), list(range(L)))
+    fresh = builder.icmp_signed(">=", lane, _splat(builder, first, L))
+    ctpop = builder.module.declare_intrinsic("llvm.ctpop", [ir.IntType(L)])
+    n_rej = builder.call(ctpop, [builder.bitcast(builder.and_(rej, fresh), ir.IntType(L))])
+    n_ok = builder.call(ctpop, [builder.bitcast(builder.and_(ok, fresh), ir.IntType(L))])
+    # k of each lane, and the store in k order
+    up = builder.icmp_signed(">", sign, ir.Constant(i64, 0))
+    k_up = builder.add(t_lo, t0)
+    k_dn = builder.sub(builder.sub(builder.sub(n_d, ir.Constant(i64, 1)), t_lo), t0)
+    kf = builder.select(
+        _bool_vec(builder, up, L),
+        builder.add(_splat(builder, k_up, L), lane),
+        builder.sub(_splat(builder, k_dn, L), lane),
+    )
+    rev = builder.shuffle_vector(
+        vals, vals, ir.Constant(ir.VectorType(i32, L), list(range(L - 1, -1, -1)))
+    )
+    pos = builder.select(up, k_up, builder.sub(k_dn, ir.Constant(i64, L - 1)))
+    builder.store(builder.select(up, vals, rev), vptr(o_ty, oa_, [i, pos], f32), align=4)
+    # running lowest per lane (NaN never wins; ties to the lower k)
+    kfl = builder.sitofp(kf, vec)
+    bvp = vptr(s_ty, st_, [ir.Constant(i64, 0), ir.Constant(i64, 0)], f32)
+    bkp = vptr(s_ty, st_, [ir.Constant(i64, 1), ir.Constant(i64, 0)], f32)
+    bv = builder.load(bvp, align=4)
+    bk = builder.load(bkp, align=4)
+    win = builder.or_(
+        builder.fcmp_ordered("<", vals, bv),
+        builder.and_(builder.fcmp_ordered("==", vals, bv), builder.fcmp_ordered("<", kfl, bk)),
+    )
+    builder.store(builder.select(win, vals, bv), bvp, align=4)
+    builder.store(builder.select(win, kfl, bk), bkp, align=4)
+    res = builder.or_(
+        builder.shl(builder.zext(n_rej, i64), ir.Constant(i64, 32)), builder.zext(n_ok, i64)
+    )
+    return res
+
+
 @intrinsic
 def _centred_chunk(
     typingctx, src, dst, sum_dst, out, state, x, y, h, xs0, t0, i, n_d, t_lo, sign, sa, thr,
@@ -636,10 +706,9 @@ def _centred_chunk(
         sa_, da_, ua_, oa_, st_ = arrs
         (x, y, h, xs0, t0, i, n_d, t_lo, sign, sa, thr, inv_n, adjusted, first) = args[5:]
         L = _CHUNK
-        f32, i32, i64 = ir.FloatType(), ir.IntType(32), ir.IntType(64)
+        f32, i64 = ir.FloatType(), ir.IntType(64)
         vec = ir.VectorType(f32, L)
         fma = _vec_intrinsic(builder, f"llvm.fma.v{L}f32", vec, 3)
-        fabs = _vec_intrinsic(builder, f"llvm.fabs.v{L}f32", vec, 1)
 
         def splat(v):
             return _splat(builder, v, L)
@@ -678,58 +747,108 @@ def _centred_chunk(
         m_ = builder.select(_bool_vec(builder, adjusted, L), adj, a)
         inf = ir.Constant(vec, [float("inf")] * L)
         b = builder.select(builder.fcmp_ordered("<", m_, inf), m_, inf)
-        known = builder.fcmp_ordered("==", sd, sd)
-        thr_on = builder.fcmp_ordered(">", thr, ir.Constant(f32, 0.0))
-        rej = builder.and_(
-            builder.and_(known, _bool_vec(builder, thr_on, L)),
-            builder.fcmp_ordered(">", builder.call(fabs, [e]), splat(thr)),
-        )
-        ok = builder.and_(
-            builder.and_(known, builder.not_(rej)), builder.fcmp_ordered("!=", b, inf)
-        )
-        val = builder.fmul(
-            builder.select(builder.fcmp_ordered(">", b, zero), b, zero), splat(inv_n)
-        )
-        nan = ir.Constant(vec, [float("nan")] * L)
-        vals = builder.select(ok, val, nan)
-        # lanes counted here: m >= first
-        lane = ir.Constant(ir.VectorType(i64, L), list(range(L)))
-        fresh = builder.icmp_signed(">=", lane, _splat(builder, first, L))
-        ctpop = builder.module.declare_intrinsic("llvm.ctpop", [ir.IntType(L)])
-        n_rej = builder.call(ctpop, [builder.bitcast(builder.and_(rej, fresh), ir.IntType(L))])
-        n_ok = builder.call(ctpop, [builder.bitcast(builder.and_(ok, fresh), ir.IntType(L))])
-        # k of each lane, and the store in k order
-        up = builder.icmp_signed(">", sign, ir.Constant(i64, 0))
-        k_up = builder.add(t_lo, t0)
-        k_dn = builder.sub(builder.sub(builder.sub(n_d, ir.Constant(i64, 1)), t_lo), t0)
-        kf = builder.select(
-            _bool_vec(builder, up, L),
-            builder.add(_splat(builder, k_up, L), lane),
-            builder.sub(_splat(builder, k_dn, L), lane),
-        )
-        rev = builder.shuffle_vector(
-            vals, vals, ir.Constant(ir.VectorType(i32, L), list(range(L - 1, -1, -1)))
-        )
-        pos = builder.select(up, k_up, builder.sub(k_dn, ir.Constant(i64, L - 1)))
-        builder.store(builder.select(up, vals, rev), vptr(tys[3], oa_, [i, pos], f32), align=4)
-        # running lowest per lane (NaN never wins; ties to the lower k)
-        kfl = builder.sitofp(kf, vec)
-        bvp = vptr(tys[4], st_, [ir.Constant(i64, 0), ir.Constant(i64, 0)], f32)
-        bkp = vptr(tys[4], st_, [ir.Constant(i64, 1), ir.Constant(i64, 0)], f32)
-        bv = builder.load(bvp, align=4)
-        bk = builder.load(bkp, align=4)
-        win = builder.or_(
-            builder.fcmp_ordered("<", vals, bv),
-            builder.and_(builder.fcmp_ordered("==", vals, bv), builder.fcmp_ordered("<", kfl, bk)),
-        )
-        builder.store(builder.select(win, vals, bv), bvp, align=4)
-        builder.store(builder.select(win, kfl, bk), bkp, align=4)
-        res = builder.or_(
-            builder.shl(builder.zext(n_rej, i64), ir.Constant(i64, 32)), builder.zext(n_ok, i64)
-        )
-        return res
+        return _finish_chunk(
+            context, builder, tys[3], oa_, tys[4], st_, b, sd, e, thr, inv_n, first, sign, t_lo,
+            t0, n_d, i,
+        )  # fmt: skip
 
     return sig, codegen
+
+
+@intrinsic
+def _shifted_chunk(
+    typingctx, colq, sum_src, sum_dst, out, state, x, y, sx, ws, xs0, t0, i, n_d, t_lo, sign, sa,
+    thr, inv_n, adjusted, slide, first,
+):  # fmt: skip
+    """_centred_chunk for windows shifted by -sx .. sx columns, from the column sums colq: each
+    shift's window sum (with slide, from the one before: one column in, one out; otherwise its
+    ws columns in order), its means adjustment, the lowest over the shifts, then the same end."""
+    _require_rows(colq, sum_src, sum_dst, out, state)
+    i8, f4 = types.int64, types.float32
+    sig = types.int64(colq, sum_src, sum_dst, out, state, i8, i8, i8, i8, i8, i8, i8, i8, i8, i8,
+                      f4, f4, f4, types.boolean, types.boolean, i8)  # fmt: skip
+
+    def codegen(context, builder, signature, args):
+        from numba.core import cgutils
+
+        tys = signature.args
+        qa_, ea_, ua_, oa_, st_ = [
+            context.make_array(tys[k])(context, builder, args[k]) for k in range(5)
+        ]
+        (x, y, sx, ws, xs0, t0, i, n_d, t_lo, sign, sa, thr, inv_n, adjusted, slide, first) = args[
+            5:
+        ]
+        L = _CHUNK
+        f32, i64 = ir.FloatType(), ir.IntType(64)
+        vec = ir.VectorType(f32, L)
+        one = ir.Constant(i64, 1)
+
+        def vload(aty, ary, inds, ety):
+            p_ = cgutils.get_item_pointer(context, builder, aty, ary, inds)
+            v = builder.load(builder.bitcast(p_, ir.VectorType(ety, L).as_pointer()), align=4)
+            return v if ety == f32 else builder.fptrunc(v, vec)
+
+        def sload(aty, ary, inds):
+            v = builder.load(cgutils.get_item_pointer(context, builder, aty, ary, inds))
+            return v if v.type == f32 else builder.fptrunc(v, f32)
+
+        qt, et, ut = tys[0], tys[1], tys[2]
+        uty = context.get_data_type(ut.dtype)
+        inf = ir.Constant(vec, [float("inf")] * L)
+        ac = cgutils.alloca_once(builder, vec)
+        bst = cgutils.alloca_once(builder, vec)
+        builder.store(inf, bst)
+        sliding = (
+            builder.icmp_unsigned("!=", slide, ir.Constant(slide.type, 0))
+            if slide.type != ir.IntType(1)
+            else slide
+        )
+        adj_on = _bool_vec(builder, adjusted, L)
+        n_ox = builder.add(builder.add(sx, sx), one)
+        with cgutils.for_range(builder, n_ox) as lo_:
+            ox = lo_.index
+            cond = builder.and_(sliding, builder.icmp_signed(">", ox, ir.Constant(i64, 0)))
+            with builder.if_else(cond) as (then, otherwise):
+                with then:  # one column in, one out
+                    cin = vload(qt, qa_, [builder.sub(builder.add(ox, ws), one), t0], f32)
+                    cout = vload(qt, qa_, [builder.sub(ox, one), t0], f32)
+                    builder.store(builder.fadd(builder.load(ac), builder.fsub(cin, cout)), ac)
+                with otherwise:
+                    builder.store(ir.Constant(vec, [0.0] * L), ac)
+                    with cgutils.for_range(builder, ws) as lc:
+                        cq = vload(qt, qa_, [builder.add(ox, lc.index), t0], f32)
+                        builder.store(builder.fadd(builder.load(ac), cq), ac)
+            a = builder.load(ac)
+            shift = builder.sub(ox, sx)
+            ea = sload(et, ea_, [y, builder.add(x, shift)])
+            sd = vload(ut, ua_, [y, builder.add(builder.add(xs0, shift), t0)], uty)
+            e = builder.fsub(_splat(builder, ea, L), sd)
+            adj = builder.fsub(a, builder.fmul(builder.fmul(e, e), _splat(builder, inv_n, L)))
+            m_ = builder.select(adj_on, adj, a)
+            b = builder.load(bst)
+            builder.store(builder.select(builder.fcmp_ordered("<", m_, b), m_, b), bst)
+        sd_c = vload(ut, ua_, [y, builder.add(xs0, t0)], uty)
+        e_c = builder.fsub(_splat(builder, sa, L), sd_c)
+        return _finish_chunk(
+            context, builder, tys[3], oa_, tys[4], st_, builder.load(bst), sd_c, e_c, thr, inv_n,
+            first, sign, t_lo, t0, n_d, i,
+        )  # fmt: skip
+
+    return sig, codegen
+
+
+@njit(cache=True, inline="always")
+def _lowest_lane(state):
+    """The k of the lowest value over the chunk lanes' running lowest (ties: the lower k), or -1."""
+    low = np.float32(np.inf)
+    kb = -1
+    for m in range(_CHUNK):
+        v = state[0, m]
+        kk = int(state[1, m])
+        if v < low or (v == low and kk < kb):
+            low = v
+            kb = kk
+    return kb
 
 
 @njit(cache=True, inline="always")
@@ -839,15 +958,7 @@ def match_curves_strip(
                 counted = t0 + _CHUNK
                 t0 += _CHUNK
             if best_k is not None:
-                low = np.float32(np.inf)
-                kb = -1
-                for m in range(_CHUNK):
-                    v = state[0, m]
-                    kk = int(state[1, m])
-                    if v < low or (v == low and kk < kb):
-                        low = v
-                        kb = kk
-                best_k[i] = kb
+                best_k[i] = _lowest_lane(state)
             continue
         if nt >= _CHUNK:
             _column_sums_chunked(src, dst, x, y, h, rx, cols, xs0, nt, colq)
@@ -879,6 +990,26 @@ def match_curves_strip(
             for xx in range(xs0 - sx, xs0 + nt + sx):
                 chk += sum_dst[y, xx]
             known = not math.isnan(chk)
+        if nt >= _CHUNK:  # shifted windows in vectors, from the column sums
+            for m in range(_CHUNK):
+                state[0, m] = np.inf
+                state[1, m] = -1.0
+            t0 = 0
+            counted = 0
+            while t0 < nt:
+                if t0 + _CHUNK > nt:
+                    t0 = nt - _CHUNK
+                r = _shifted_chunk(
+                    colq, sum_src, sum_dst, out, state, x, y, sx, ws, xs0, t0, i, n_d, t_lo, sign,
+                    sa, thr, inv_n, adjusted, known, counted - t0,
+                )  # fmt: skip
+                rejected += r >> 32
+                computed += r & 0xFFFFFFFF
+                counted = t0 + _CHUNK
+                t0 += _CHUNK
+            if best_k is not None:
+                best_k[i] = _lowest_lane(state)
+            continue
         for ox in range(2 * sx + 1):
             if known and ox > 0:  # one column in, one out
                 cin = colq[ox + ws - 1, :nt]

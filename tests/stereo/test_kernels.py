@@ -415,20 +415,21 @@ WIDE_FEATURES = (  # long searches (>= 16 candidates: the vector paths), clipped
 
 @pytest.mark.parametrize("kind", ["textured", "nan", "flat", "saturated"])
 @pytest.mark.parametrize("n_d", [16, 37, 70])
-@pytest.mark.parametrize("sx", [0, 3])
+# 7 x 7 centred and shifted by 3 (the defaults: unrolled), the other sizes (the general chunks)
+@pytest.mark.parametrize("h,sx", [(3, 0), (3, 3), (2, 0), (2, 2), (3, 1)])
 @pytest.mark.parametrize("sign", [-1, 1])
-def test_match_curves_strip_long_searches(kind, n_d, sx, sign):
+def test_match_curves_strip_long_searches(kind, n_d, h, sx, sign):
     a, b = _wide_pair(kind)
     src, dst = (a, b) if sign < 0 else (b, a)
     px, py = WIDE_FEATURES
-    thr = 0.1 * 255 * 49
-    sums = (_kernels.box_sum(src, 3), _kernels.box_sum(dst, 3))
+    thr = 0.1 * 255 * (2 * h + 1) ** 2
+    sums = (_kernels.box_sum(src, h), _kernels.box_sum(dst, h))
     for adjusted, slide in ((True, True), (False, True), (True, False)):
-        want = ref.match_curves(src, dst, px, py, 2, n_d, sign, 3, thr, adjusted, sx=sx)
+        want = ref.match_curves(src, dst, px, py, 2, n_d, sign, h, thr, adjusted, sx=sx)
         got = np.empty((px.size, n_d), np.float32)
         best_k = np.empty(px.size, np.int64)
         counts = _kernels.match_curves_strip(
-            src, dst, *sums, px, py, 2, n_d, sign, 3, sx, thr, adjusted, got, slide, best_k
+            src, dst, *sums, px, py, 2, n_d, sign, h, sx, thr, adjusted, got, slide, best_k
         )
         np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
         np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-4, atol=1e-2)
@@ -438,7 +439,7 @@ def test_match_curves_strip_long_searches(kind, n_d, sx, sign):
         if sx == 0:  # the same counts as the plain correlator
             plain = np.empty_like(got)
             want_counts = _kernels.match_curves(
-                src, dst, *sums, px, py, 2, n_d, sign, 3, thr, adjusted, plain
+                src, dst, *sums, px, py, 2, n_d, sign, h, thr, adjusted, plain
             )
             assert tuple(counts) == tuple(want_counts)
     assert np.isfinite(got).sum() > (0 if kind == "nan" else 100)

@@ -837,6 +837,94 @@ def _shifted_chunk(
     return sig, codegen
 
 
+def _make_window_chunk(h, sx):
+    """_centred_chunk / _shifted_chunk for one window size and shift, unrolled: each window
+    column's sum over the rows stays in its own vector register (no column sums in memory), and
+    each shifted window is summed from them directly (what sliding gives for integer images)."""
+    ws = 2 * h + 1
+    rx = h + sx
+    cols = 2 * rx + 1
+
+    @intrinsic
+    def window_chunk(
+        typingctx, src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo, sign, sa,
+        thr, inv_n, adjusted, first,
+    ):  # fmt: skip
+        _require_rows(src, dst, sum_src, sum_dst, out, state)
+        i8, f4 = types.int64, types.float32
+        sig = types.int64(src, dst, sum_src, sum_dst, out, state, i8, i8, i8, i8, i8, i8, i8, i8,
+                          f4, f4, f4, types.boolean, i8)  # fmt: skip
+
+        def codegen(context, builder, signature, args):
+            from numba.core import cgutils
+
+            tys = signature.args
+            sa_, da_, ea_, ua_, oa_, st_ = [
+                context.make_array(tys[k])(context, builder, args[k]) for k in range(6)
+            ]
+            (x, y, xs0, t0, i, n_d, t_lo, sign, sa, thr, inv_n, adjusted, first) = args[6:]
+            L = _CHUNK
+            f32, i64 = ir.FloatType(), ir.IntType(64)
+            vec = ir.VectorType(f32, L)
+            fma = _vec_intrinsic(builder, f"llvm.fma.v{L}f32", vec, 3)
+
+            def const(v):
+                return ir.Constant(i64, v)
+
+            def vload(aty, ary, inds):
+                p_ = cgutils.get_item_pointer(context, builder, aty, ary, inds)
+                ety = context.get_data_type(aty.dtype)
+                v = builder.load(builder.bitcast(p_, ir.VectorType(ety, L).as_pointer()), align=4)
+                return v if ety == f32 else builder.fptrunc(v, vec)
+
+            def sload(aty, ary, inds):
+                v = builder.load(cgutils.get_item_pointer(context, builder, aty, ary, inds))
+                return v if v.type == f32 else builder.fptrunc(v, f32)
+
+            zero = ir.Constant(vec, [0.0] * L)
+            inf = ir.Constant(vec, [float("inf")] * L)
+            acc = [zero] * cols
+            base = builder.add(builder.sub(xs0, const(rx)), t0)
+            xl = builder.sub(x, const(rx))
+            for r in range(ws):
+                yr = builder.add(y, const(r - h))
+                for c in range(cols):
+                    sv = _splat(builder, sload(tys[0], sa_, [yr, builder.add(xl, const(c))]), L)
+                    dv = vload(tys[1], da_, [yr, builder.add(base, const(c))])
+                    v = builder.fsub(sv, dv)
+                    acc[c] = builder.call(fma, [v, v, acc[c]])
+            adj_on = _bool_vec(builder, adjusted, L)
+            inv = _splat(builder, inv_n, L)
+            bst = inf
+            for ox in range(2 * sx + 1):
+                a = zero
+                for c in range(ox, ox + ws):
+                    a = builder.fadd(a, acc[c])
+                shift = const(ox - sx)
+                ea = _splat(builder, sload(tys[2], ea_, [y, builder.add(x, shift)]), L)
+                sd = vload(tys[3], ua_, [y, builder.add(builder.add(xs0, shift), t0)])
+                e = builder.fsub(ea, sd)
+                m_ = builder.select(
+                    adj_on, builder.fsub(a, builder.fmul(builder.fmul(e, e), inv)), a
+                )
+                bst = builder.select(builder.fcmp_ordered("<", m_, bst), m_, bst)
+            sd_c = vload(tys[3], ua_, [y, builder.add(xs0, t0)])
+            e_c = builder.fsub(_splat(builder, sa, L), sd_c)
+            return _finish_chunk(
+                context, builder, tys[4], oa_, tys[5], st_, bst, sd_c, e_c, thr, inv_n, first,
+                sign, t_lo, t0, n_d, i,
+            )  # fmt: skip
+
+        return sig, codegen
+
+    return window_chunk
+
+
+# the defaults: 7 x 7 windows, centred (the pipeline's) and shifted by up to 3 columns (the node's)
+_window_chunk_3_0 = _make_window_chunk(3, 0)
+_window_chunk_3_3 = _make_window_chunk(3, 3)
+
+
 @njit(cache=True, inline="always")
 def _lowest_lane(state):
     """The k of the lowest value over the chunk lanes' running lowest (ties: the lower k), or -1."""
@@ -940,6 +1028,32 @@ def match_curves_strip(
         nt = t_hi - t_lo
         outside += n_d - nt
         xs0 = x0 + t_lo  # centre of the first valid candidate
+        if h == 3 and (sx == 0 or sx == 3) and nt >= _CHUNK:  # the defaults, unrolled
+            for m in range(_CHUNK):
+                state[0, m] = np.inf
+                state[1, m] = -1.0
+            t0 = 0
+            counted = 0
+            while t0 < nt:
+                if t0 + _CHUNK > nt:
+                    t0 = nt - _CHUNK  # the last chunk overlaps the one before
+                if sx == 0:
+                    r = _window_chunk_3_0(
+                        src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo,
+                        sign, sa, thr, inv_n, adjusted, counted - t0,
+                    )  # fmt: skip
+                else:
+                    r = _window_chunk_3_3(
+                        src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo,
+                        sign, sa, thr, inv_n, adjusted, counted - t0,
+                    )  # fmt: skip
+                rejected += r >> 32
+                computed += r & 0xFFFFFFFF
+                counted = t0 + _CHUNK
+                t0 += _CHUNK
+            if best_k is not None:
+                best_k[i] = _lowest_lane(state)
+            continue
         if sx == 0 and nt >= _CHUNK:  # the centred window: everything in vectors
             for m in range(_CHUNK):
                 state[0, m] = np.inf

@@ -380,18 +380,16 @@ def extract_peaks(
         c = curves[i]
         npk = 0
         cmin = np.inf
+        # branch-free: every position is written, and the count moves on only past a peak
         for k in range(D):
             v = c[k]
-            if math.isnan(v):
-                continue
-            left_ok = k == 0 or math.isnan(c[k - 1]) or v < c[k - 1]
-            right_ok = k == D - 1 or math.isnan(c[k + 1]) or v <= c[k + 1]
-            if left_ok and right_ok:
-                pk[npk] = k
-                pv[npk] = v
-                npk += 1
-                if v < cmin:
-                    cmin = v
+            lv = c[k - 1] if k > 0 else np.float32(np.nan)
+            rv = c[k + 1] if k < D - 1 else np.float32(np.nan)
+            is_peak = (v == v) & ((lv != lv) | (v < lv)) & ((rv != rv) | (v <= rv))
+            pk[npk] = k
+            pv[npk] = v
+            npk += 1 if is_peak else 0
+            cmin = v if (is_peak & (v < cmin)) else cmin
         out_npeaks[i] = npk
         if npk == 0:
             continue

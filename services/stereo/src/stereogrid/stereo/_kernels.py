@@ -132,6 +132,28 @@ def interest_raw(img, w, full):
     out = np.full((ny, nx), np.nan)
     n_hv = w * (w - 1)
     n_dg = (w - 1) * (w - 1)
+    if not full and nx > 0:
+        # row by row: the row's squared differences in one (vector) pass, then each window's
+        # share of them; NaN pixels make their windows' sums NaN
+        span = nx * w
+        dsq = np.empty(span)
+        acc = np.empty(nx)
+        for by in range(ny):
+            acc[:] = 0.0
+            for y in range(by * w, by * w + w):
+                row = img[y, :span]
+                for x in range(span - 1):
+                    d = row[x + 1] - row[x]
+                    dsq[x] = d * d
+                for bx in range(nx):
+                    x0 = bx * w
+                    sh = 0.0
+                    for x in range(x0, x0 + w - 1):
+                        sh += dsq[x]
+                    acc[bx] += sh
+            for bx in range(nx):
+                out[by, bx] = acc[bx] / n_hv
+        return out
     for by in range(ny):
         y0 = by * w
         for bx in range(nx):

@@ -303,18 +303,19 @@ def _mean_counted(npk: np.ndarray) -> float:
 def half_image_features(
     left: np.ndarray, right: np.ndarray, config: StereoConfig
 ) -> tuple[Features, Features]:
-    """Interest features of the left and right images under the configured scheme."""
+    """Interest features of the left and right images (float32, checked: check_pair's) under the
+    configured scheme."""
     W = left.shape[1]
     ic = config.interest
     if ic.scheme == "half":
-        fl = interest.select(left, ic, x_range=(W // 2, W))
-        fr = interest.select(right, ic, x_range=(0, W // 2))
+        fl = interest.select_grey(left, ic, x_range=(W // 2, W))
+        fr = interest.select_grey(right, ic, x_range=(0, W // 2))
     elif ic.scheme == "full_left":
-        fl = interest.select(left, ic)
+        fl = interest.select_grey(left, ic)
         fr = Features.empty()
     else:
-        fl = interest.select(left, ic)
-        fr = interest.select(right, ic)
+        fl = interest.select_grey(left, ic)
+        fr = interest.select_grey(right, ic)
     return fl, fr
 
 

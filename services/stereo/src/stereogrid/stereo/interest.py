@@ -75,18 +75,38 @@ def select(
     see their true neighbours); x_range = (x0, x1) keeps windows whose centre pixel lies in
     [x0, x1). The centre pixel is window_origin + centre_offset (default (w - 1) // 2).
     """
+    return select_grey(
+        to_grey(image), config, x_range=x_range, directions=directions, centre_offset=centre_offset
+    )
+
+
+def select_grey(
+    img: np.ndarray,
+    config: InterestConfig | None = None,
+    *,
+    x_range: tuple[int, int] | None = None,
+    directions: str | None = None,
+    centre_offset: int | None = None,
+) -> Features:
+    """select() on an image to_grey has already made (float32 (H, W), checked): the stereo
+    stage's path, which validates its pair once."""
     config = config or InterestConfig()
     w = int(config.window)
-    img = to_grey(image)
+    if w < 2:
+        raise ValueError(f"interest window {w} must be at least 2 pixels")
+    directions = directions or config.directions
+    if directions not in INTEREST_DIRECTIONS:
+        raise ValueError(f"directions {directions!r}: expected one of {INTEREST_DIRECTIONS}")
+    image = img
     # only the windows of x_range and one ring of neighbours are needed for the high-pass
     x_off = 0
     if x_range is not None:
         first = max(0, int(x_range[0]) // w - 1)
         last = min(img.shape[1] // w, -(-int(x_range[1]) // w) + 1)
         x_off = first * w
-        img = img[:, x_off : last * w]
-    raw = interest_map(img, w, directions or config.directions)
-    hp = highpass(raw)
+        img = img[:, x_off : last * w]  # a view: the kernel reads it in place
+    raw = _kernels.interest_raw(img, w, directions == "full")
+    hp = _kernels.highpass(raw)
     if x_range is not None and x_off > 0:
         hp[:, 0] = np.nan  # the crop's edge windows lack neighbours: never chosen
     if x_range is not None and x_off + raw.shape[1] * w < (image.shape[1] // w) * w:

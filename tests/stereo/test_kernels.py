@@ -241,14 +241,15 @@ def test_match_volume_2d(kind):
     np.testing.assert_allclose(out[~np.isnan(out)], want[~np.isnan(want)], rtol=1e-5, atol=1e-3)
 
 
-def _curves():
+def _curves(n_d=30):
+    """Curves of n_d positions (>= 12): >= 16 go through the vector peak scan, shorter ones not."""
     rng = np.random.default_rng(11)
-    c = rng.uniform(5, 100, (6, 30)).astype(np.float32)
+    c = rng.uniform(5, 100, (6, n_d)).astype(np.float32)
     c[1, :] = np.nan  # nothing computed
     c[2, ::3] = np.nan  # gaps (pre-rejected positions)
     c[3, :] = 7.0  # a flat curve: plateau
     c[4, 10] = 0.0  # one sharp peak
-    c[5, [0, 29]] = 1.0  # minima on both ends of the search
+    c[5, [0, n_d - 1]] = 1.0  # minima on both ends of the search
     return c
 
 
@@ -264,8 +265,9 @@ def _curves():
     ],
 )
 @pytest.mark.parametrize("rel", [-1.0, 1.0])
-def test_extract_peaks(K, cscale, min_p, subpixel, null, merge, rel):
-    c = _curves()
+@pytest.mark.parametrize("n_d", [30, 12, 16, 47])
+def test_extract_peaks(K, cscale, min_p, subpixel, null, merge, rel, n_d):
+    c = _curves(n_d)
     F = c.shape[0]
     d = np.empty((F, K), np.float32)
     w = np.empty((F, K), np.float32)
@@ -299,10 +301,11 @@ def test_extract_peaks(K, cscale, min_p, subpixel, null, merge, rel):
     "ratio,margin,max_best", [(1.5, 0.5, 0.0), (1.2, 0.0, 40.0), (0.0, 0.5, 20.0)]
 )
 @pytest.mark.parametrize("merge", [0, 2])
-def test_extract_peaks_selection(ratio, margin, max_best, merge):
-    c = _curves()
+@pytest.mark.parametrize("n_d", [30, 12])
+def test_extract_peaks_selection(ratio, margin, max_best, merge, n_d):
+    c = _curves(n_d)
     c[0, 5] = 1.0  # a clear best, a distinct second minimum
-    c[0, 20] = 2.0
+    c[0, n_d - 3] = 2.0
     c[3, :] = 30.0  # a poor, flat curve
     F = c.shape[0]
     d = np.empty((F, 4), np.float32)

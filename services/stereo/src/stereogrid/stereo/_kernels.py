@@ -345,6 +345,116 @@ def _subpixel_d(c, kb, best, d_lo, subpixel):
     return d
 
 
+# ---------------------------------------------------------------- vector helpers
+
+# Candidates per vector of the strip correlator's column sums: one <16 x float> accumulator per
+# window column and chunk of candidates, kept in a register over the window's rows.
+_CHUNK = 16
+
+
+def _vec_intrinsic(builder, name, vec, nargs):
+    try:
+        return builder.module.get_global(name)
+    except KeyError:
+        return ir.Function(builder.module, ir.FunctionType(vec, [vec] * nargs), name=name)
+
+
+def _splat(builder, x, n):
+    """<n x T> with every lane x."""
+    v = ir.Constant(ir.VectorType(x.type, n), ir.Undefined)
+    for m in range(n):
+        v = builder.insert_element(v, x, ir.Constant(ir.IntType(32), m))
+    return v
+
+
+def _bool_vec(builder, flag, n):
+    """A scalar boolean (i1, or numba's i8) splat to <n x i1>."""
+    if flag.type != ir.IntType(1):
+        flag = builder.icmp_unsigned("!=", flag, ir.Constant(flag.type, 0))
+    return _splat(builder, flag, n)
+
+
+def _require_rows(*arrays):
+    """The vector loads read _CHUNK consecutive elements of a row: C-contiguous arrays only."""
+    from numba.core.errors import TypingError
+
+    for a in arrays:
+        if not isinstance(a, types.Array) or a.layout != "C":
+            raise TypingError(f"the strip correlator's vectors need C-contiguous arrays, got {a}")
+
+
+@intrinsic
+def _peak_mask(typingctx, curves, i, k0, D):
+    """Bit m set where curves[i, k0 + m] (m < _CHUNK, k0 + _CHUNK <= D) is a peak: a value, lower
+    than its left neighbour and not above its right one, a missing (NaN) or absent neighbour
+    counting as higher (extract_peaks' rule)."""
+    _require_rows(curves)
+    i8 = types.int64
+    sig = types.int64(curves, i8, i8, i8)
+
+    def codegen(context, builder, signature, args):
+        from numba.core import cgutils
+
+        ty = signature.args[0]
+        ary = context.make_array(ty)(context, builder, args[0])
+        _, i, k0, D = args
+        L = _CHUNK
+        f32, i32, i64 = ir.FloatType(), ir.IntType(32), ir.IntType(64)
+        vec = ir.VectorType(f32, L)
+
+        def vload(k):
+            p_ = cgutils.get_item_pointer(context, builder, ty, ary, [i, k])
+            return builder.load(builder.bitcast(p_, vec.as_pointer()), align=4)
+
+        nan = ir.Constant(vec, [float("nan")] * L)
+        one = ir.Constant(i64, 1)
+        v = vload(k0)
+        first = builder.icmp_signed("==", k0, ir.Constant(i64, 0))
+        last = builder.icmp_signed("==", builder.add(k0, ir.Constant(i64, L)), D)
+        # neighbours: loaded one position over, or shifted in from NaN at the curve's ends (the
+        # load's index clamped so that it stays inside the curve either way)
+        lv_end = builder.shuffle_vector(
+            nan, v, ir.Constant(ir.VectorType(i32, L), [L - 1, *range(L, 2 * L - 1)])
+        )
+        rv_end = builder.shuffle_vector(
+            v, nan, ir.Constant(ir.VectorType(i32, L), [*range(1, L), L])
+        )
+        lv = builder.select(first, lv_end, vload(builder.select(first, k0, builder.sub(k0, one))))
+        rv = builder.select(last, rv_end, vload(builder.select(last, k0, builder.add(k0, one))))
+        ok = builder.and_(
+            builder.fcmp_ordered("==", v, v),
+            builder.and_(
+                builder.or_(
+                    builder.fcmp_unordered("uno", lv, lv), builder.fcmp_ordered("<", v, lv)
+                ),
+                builder.or_(
+                    builder.fcmp_unordered("uno", rv, rv), builder.fcmp_ordered("<=", v, rv)
+                ),
+            ),
+        )
+        return builder.zext(builder.bitcast(ok, ir.IntType(L)), i64)
+
+    return sig, codegen
+
+
+@intrinsic
+def _lowest_bit(typingctx, m):
+    """The position of m's lowest set bit (m != 0)."""
+    sig = types.int64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        i64 = ir.IntType(64)
+        try:
+            cttz = builder.module.get_global("llvm.cttz.i64")
+        except KeyError:
+            cttz = ir.Function(
+                builder.module, ir.FunctionType(i64, [i64, ir.IntType(1)]), name="llvm.cttz.i64"
+            )
+        return builder.call(cttz, [args[0], ir.Constant(ir.IntType(1), 1)])
+
+    return sig, codegen
+
+
 @njit(cache=True)
 def extract_peaks(
     curves,
@@ -402,16 +512,36 @@ def extract_peaks(
         c = curves[i]
         npk = 0
         cmin = np.inf
-        # branch-free: every position is written, and the count moves on only past a peak
-        for k in range(D):
-            v = c[k]
-            lv = c[k - 1] if k > 0 else np.float32(np.nan)
-            rv = c[k + 1] if k < D - 1 else np.float32(np.nan)
-            is_peak = (v == v) & ((lv != lv) | (v < lv)) & ((rv != rv) | (v <= rv))
-            pk[npk] = k
-            pv[npk] = v
-            npk += 1 if is_peak else 0
-            cmin = v if (is_peak & (v < cmin)) else cmin
+        if D >= _CHUNK:  # the peaks of _CHUNK positions at a time, as a bit mask
+            k0 = 0
+            done = 0
+            while k0 < D:
+                if k0 + _CHUNK > D:
+                    k0 = D - _CHUNK  # overlaps the chunk before: its lanes are masked off
+                m = _peak_mask(curves, i, k0, D) >> (done - k0)
+                while m:
+                    b = _lowest_bit(m)
+                    m &= m - 1
+                    k = done + b
+                    v = c[k]
+                    pk[npk] = k
+                    pv[npk] = v
+                    npk += 1
+                    if v < cmin:
+                        cmin = v
+                done = k0 + _CHUNK
+                k0 += _CHUNK
+        else:
+            # branch-free: every position is written, and the count moves on only past a peak
+            for k in range(D):
+                v = c[k]
+                lv = c[k - 1] if k > 0 else np.float32(np.nan)
+                rv = c[k + 1] if k < D - 1 else np.float32(np.nan)
+                is_peak = (v == v) & ((lv != lv) | (v < lv)) & ((rv != rv) | (v <= rv))
+                pk[npk] = k
+                pv[npk] = v
+                npk += 1 if is_peak else 0
+                cmin = v if (is_peak & (v < cmin)) else cmin
         out_npeaks[i] = npk
         if npk == 0:
             continue
@@ -432,6 +562,17 @@ def extract_peaks(
                 kept[i] = -1
                 continue
         cs = cscale * (cmin + rel_offset) if rel_offset > 0.0 else cscale
+        if min_p > 0.0:
+            # A peak with z >= 40 (below) has p_rel 0: it adds nothing to the total or to the peak
+            # it merges into, and its own entry comes after every positive one and is never kept
+            # (w = 0 < min_p). Only the others are weighed (the same hypotheses, less sorting).
+            n_live = 0
+            for o in range(npk):
+                if (pv[o] - cmin) / cs < 40.0:
+                    pk[n_live] = pk[o]
+                    pv[n_live] = pv[o]
+                    n_live += 1
+            npk = n_live
         total = 0.0
         # stable insertion sort of the (few) peaks by measure (as a mergesort argsort, without
         # allocating per curve)
@@ -557,42 +698,6 @@ def match_curves_shiftable(
             out[i, k] = best / n
             computed += 1
     return computed, rejected, outside
-
-
-# Candidates per vector of the strip correlator's column sums: one <16 x float> accumulator per
-# window column and chunk of candidates, kept in a register over the window's rows.
-_CHUNK = 16
-
-
-def _vec_intrinsic(builder, name, vec, nargs):
-    try:
-        return builder.module.get_global(name)
-    except KeyError:
-        return ir.Function(builder.module, ir.FunctionType(vec, [vec] * nargs), name=name)
-
-
-def _splat(builder, x, n):
-    """<n x T> with every lane x."""
-    v = ir.Constant(ir.VectorType(x.type, n), ir.Undefined)
-    for m in range(n):
-        v = builder.insert_element(v, x, ir.Constant(ir.IntType(32), m))
-    return v
-
-
-def _bool_vec(builder, flag, n):
-    """A scalar boolean (i1, or numba's i8) splat to <n x i1>."""
-    if flag.type != ir.IntType(1):
-        flag = builder.icmp_unsigned("!=", flag, ir.Constant(flag.type, 0))
-    return _splat(builder, flag, n)
-
-
-def _require_rows(*arrays):
-    """The vector loads read _CHUNK consecutive elements of a row: C-contiguous arrays only."""
-    from numba.core.errors import TypingError
-
-    for a in arrays:
-        if not isinstance(a, types.Array) or a.layout != "C":
-            raise TypingError(f"the strip correlator's vectors need C-contiguous arrays, got {a}")
 
 
 @intrinsic

@@ -1008,37 +1008,69 @@ def _make_window_chunk(h, sx):
 
             zero = ir.Constant(vec, [0.0] * L)
             inf = ir.Constant(vec, [float("inf")] * L)
-            acc = [zero] * cols
-            base = builder.add(builder.sub(xs0, const(rx)), t0)
-            xl = builder.sub(x, const(rx))
-            for r in range(ws):
-                yr = builder.add(y, const(r - h))
-                for c in range(cols):
-                    sv = _splat(builder, sload(tys[0], sa_, [yr, builder.add(xl, const(c))]), L)
-                    dv = vload(tys[1], da_, [yr, builder.add(base, const(c))])
-                    v = builder.fsub(sv, dv)
-                    acc[c] = builder.call(fma, [v, v, acc[c]])
-            adj_on = _bool_vec(builder, adjusted, L)
-            inv = _splat(builder, inv_n, L)
-            bst = inf
-            for ox in range(2 * sx + 1):
-                a = zero
-                for c in range(ox, ox + ws):
-                    a = builder.fadd(a, acc[c])
-                shift = const(ox - sx)
-                ea = _splat(builder, sload(tys[2], ea_, [y, builder.add(x, shift)]), L)
-                sd = vload(tys[3], ua_, [y, builder.add(builder.add(xs0, shift), t0)])
-                e = builder.fsub(ea, sd)
-                m_ = builder.select(
-                    adj_on, builder.fsub(a, builder.fmul(builder.fmul(e, e), inv)), a
-                )
-                bst = builder.select(builder.fcmp_ordered("<", m_, bst), m_, bst)
+
+            def bst_of_chunk():  # each candidate's lowest measure over the shifts
+                acc = [zero] * cols
+                base = builder.add(builder.sub(xs0, const(rx)), t0)
+                xl = builder.sub(x, const(rx))
+                for r in range(ws):
+                    yr = builder.add(y, const(r - h))
+                    for c in range(cols):
+                        sv = _splat(builder, sload(tys[0], sa_, [yr, builder.add(xl, const(c))]), L)
+                        dv = vload(tys[1], da_, [yr, builder.add(base, const(c))])
+                        v = builder.fsub(sv, dv)
+                        acc[c] = builder.call(fma, [v, v, acc[c]])
+                adj_on = _bool_vec(builder, adjusted, L)
+                inv = _splat(builder, inv_n, L)
+                bst = inf
+                for ox in range(2 * sx + 1):
+                    a = zero
+                    for c in range(ox, ox + ws):
+                        a = builder.fadd(a, acc[c])
+                    shift = const(ox - sx)
+                    ea = _splat(builder, sload(tys[2], ea_, [y, builder.add(x, shift)]), L)
+                    sd = vload(tys[3], ua_, [y, builder.add(builder.add(xs0, shift), t0)])
+                    e = builder.fsub(ea, sd)
+                    m_ = builder.select(
+                        adj_on, builder.fsub(a, builder.fmul(builder.fmul(e, e), inv)), a
+                    )
+                    bst = builder.select(builder.fcmp_ordered("<", m_, bst), m_, bst)
+                return bst
+
+            def window(bst, sd_c, e_c):
+                return _finish_chunk(
+                    context, builder, tys[4], oa_, tys[5], st_, bst, sd_c, e_c, thr, inv_n, first,
+                    sign, t_lo, t0, n_d, i,
+                )  # fmt: skip
+
+            # The pre-rejection first: a chunk whose candidates are all rejected or unknown has
+            # nothing to compute (its values stay the NaN out[i] starts with), only counts.
             sd_c = vload(tys[3], ua_, [y, builder.add(xs0, t0)])
             e_c = builder.fsub(_splat(builder, sa, L), sd_c)
-            return _finish_chunk(
-                context, builder, tys[4], oa_, tys[5], st_, bst, sd_c, e_c, thr, inv_n, first,
-                sign, t_lo, t0, n_d, i,
-            )  # fmt: skip
+            known = builder.fcmp_ordered("==", sd_c, sd_c)
+            thr_on = _bool_vec(builder, builder.fcmp_ordered(">", thr, ir.Constant(f32, 0.0)), L)
+            fabs = _vec_intrinsic(builder, f"llvm.fabs.v{L}f32", vec, 1)
+            rej = builder.and_(
+                builder.and_(known, thr_on),
+                builder.fcmp_ordered(">", builder.call(fabs, [e_c]), _splat(builder, thr, L)),
+            )
+            live = builder.and_(known, builder.not_(rej))
+            any_live = builder.icmp_unsigned(
+                "!=", builder.bitcast(live, ir.IntType(L)), ir.Constant(ir.IntType(L), 0)
+            )
+            result = cgutils.alloca_once(builder, i64)
+            with builder.if_else(any_live, likely=True) as (then, otherwise):
+                with then:
+                    builder.store(window(bst_of_chunk(), sd_c, e_c), result)
+                with otherwise:
+                    lane = ir.Constant(ir.VectorType(i64, L), list(range(L)))
+                    fresh = builder.icmp_signed(">=", lane, _splat(builder, first, L))
+                    ctpop = builder.module.declare_intrinsic("llvm.ctpop", [ir.IntType(L)])
+                    n_rej = builder.call(
+                        ctpop, [builder.bitcast(builder.and_(rej, fresh), ir.IntType(L))]
+                    )
+                    builder.store(builder.shl(builder.zext(n_rej, i64), const(32)), result)
+            return builder.load(result)
 
         return sig, codegen
 

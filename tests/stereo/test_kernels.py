@@ -407,6 +407,8 @@ def _wide_pair(kind: str):
     elif kind == "saturated":
         left = np.clip(left * 3, 0, 255)
         right = np.clip(right * 3, 0, 255)
+    elif kind == "bright":  # a band whose window means differ: whole chunks pre-rejected
+        right[:, 90:180] += 60
     return left.astype(np.float32), right.astype(np.float32)
 
 
@@ -416,7 +418,7 @@ WIDE_FEATURES = (  # long searches (>= 16 candidates: the vector paths), clipped
 )
 
 
-@pytest.mark.parametrize("kind", ["textured", "nan", "flat", "saturated"])
+@pytest.mark.parametrize("kind", ["textured", "nan", "flat", "saturated", "bright"])
 @pytest.mark.parametrize("n_d", [16, 37, 70])
 # 7 x 7 centred and shifted by 3 (the defaults: unrolled), the other sizes (the general chunks)
 @pytest.mark.parametrize("h,sx", [(3, 0), (3, 3), (2, 0), (2, 2), (3, 1)])
@@ -445,7 +447,7 @@ def test_match_curves_strip_long_searches(kind, n_d, h, sx, sign):
                 src, dst, *sums, px, py, 2, n_d, sign, h, thr, adjusted, plain
             )
             assert tuple(counts) == tuple(want_counts)
-    assert np.isfinite(got).sum() > (0 if kind == "nan" else 100)
+    assert np.isfinite(got).sum() > (0 if kind == "nan" else 50)
 
 
 @pytest.mark.parametrize("sx", [0, 3])

@@ -170,6 +170,7 @@ def local_graph(
 @dataclass
 class BusRun:
     frames_published: int = 0
+    frames_seen: int = 0  # of those, the frames the watcher received
     sensings: int = 0
     latencies_ms: list[float] = field(default_factory=list)  # frame published -> grid updated
     snapshot_latencies_ms: list[float] = field(default_factory=list)  # ... -> snapshot received
@@ -364,7 +365,13 @@ def run_graph(
         for sup in reversed(started):
             result.exit_codes.update(sup.stop())
         router.close()
-    result.frames_published = len(watcher.published) if watcher else 0
+    # the camera's own count when its status reached us: a frame can be dropped on its way to the
+    # watcher (a paced camera does not block on a congested link) and still reach stereo
+    seen = len(watcher.published) if watcher else 0
+    camera = result.statuses.get("camera")
+    told = int(camera.metrics.get("frames_published", 0)) if camera is not None else 0
+    result.frames_published = max(seen, told)
+    result.frames_seen = seen
     result.sensings = watcher.sensings if watcher else 0
     result.latencies_ms = list(watcher.latencies) if watcher else []
     result.snapshot_latencies_ms = list(watcher.snapshot_latencies) if watcher else []

@@ -447,6 +447,13 @@ def test_match_curves_strip_long_searches(kind, n_d, h, sx, sign):
                 src, dst, *sums, px, py, 2, n_d, sign, h, thr, adjusted, plain
             )
             assert tuple(counts) == tuple(want_counts)
+        # float32 window sums (exact for these integer images) give the same curves
+        got32 = np.empty_like(got)
+        sums32 = tuple(x.astype(np.float32) for x in sums)
+        _kernels.match_curves_strip(
+            src, dst, *sums32, px, py, 2, n_d, sign, h, sx, thr, adjusted, got32, slide
+        )
+        np.testing.assert_array_equal(got32, got)
     assert np.isfinite(got).sum() > (0 if kind == "nan" else 50)
 
 

@@ -347,8 +347,8 @@ def _subpixel_d(c, kb, best, d_lo, subpixel):
 
 # ---------------------------------------------------------------- vector helpers
 
-# Candidates per vector of the strip correlator's column sums: one <16 x float> accumulator per
-# window column and chunk of candidates, kept in a register over the window's rows.
+# Lanes per vector (<16 x float>: one AVX-512 register, two AVX2 ones): the strip correlator's
+# candidates and extract_peaks' positions are taken this many at a time.
 _CHUNK = 16
 
 

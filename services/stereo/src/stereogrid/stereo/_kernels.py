@@ -1185,55 +1185,12 @@ def match_curves_strip(
         nt = t_hi - t_lo
         outside += n_d - nt
         xs0 = x0 + t_lo  # centre of the first valid candidate
-        if h == 3 and (sx == 0 or sx == 3) and nt >= _CHUNK:  # the defaults, unrolled
-            for m in range(_CHUNK):
-                state[0, m] = np.inf
-                state[1, m] = -1.0
-            t0 = 0
-            counted = 0
-            while t0 < nt:
-                if t0 + _CHUNK > nt:
-                    t0 = nt - _CHUNK  # the last chunk overlaps the one before
-                if sx == 0:
-                    r = _window_chunk_3_0(
-                        src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo,
-                        sign, sa, thr, inv_n, adjusted, counted - t0,
-                    )  # fmt: skip
-                else:
-                    r = _window_chunk_3_3(
-                        src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo,
-                        sign, sa, thr, inv_n, adjusted, counted - t0,
-                    )  # fmt: skip
-                rejected += r >> 32
-                computed += r & 0xFFFFFFFF
-                counted = t0 + _CHUNK
-                t0 += _CHUNK
-            if best_k is not None:
-                best_k[i] = _lowest_lane(state)
-            continue
-        if sx == 0 and nt >= _CHUNK:  # the centred window: everything in vectors
-            for m in range(_CHUNK):
-                state[0, m] = np.inf
-                state[1, m] = -1.0
-            t0 = 0
-            counted = 0
-            while t0 < nt:
-                if t0 + _CHUNK > nt:
-                    t0 = nt - _CHUNK  # the last chunk overlaps the one before
-                r = _centred_chunk(
-                    src, dst, sum_dst, out, state, x, y, h, xs0, t0, i, n_d, t_lo, sign, sa, thr,
-                    inv_n, adjusted, counted - t0,
-                )  # fmt: skip
-                rejected += r >> 32
-                computed += r & 0xFFFFFFFF
-                counted = t0 + _CHUNK
-                t0 += _CHUNK
-            if best_k is not None:
-                best_k[i] = _lowest_lane(state)
-            continue
-        if nt >= _CHUNK:
+        vector = nt >= _CHUNK
+        # the defaults' chunks sum their window columns themselves; the others read colq
+        unrolled = vector and h == 3 and (sx == 0 or sx == 3)
+        if vector and not unrolled and sx > 0:
             _column_sums_chunked(src, dst, x, y, h, rx, cols, xs0, nt, colq)
-        else:
+        elif not vector:
             for c in range(cols):
                 cq = colq[c, :nt]
                 for t in range(nt):
@@ -1249,19 +1206,19 @@ def match_curves_strip(
                     for t in range(nt):
                         v = s - seg[t]
                         cq[t] += v * v
-        bst = best[:nt]
-        for t in range(nt):
-            bst[t] = np.inf
-        ac = acc[:nt]
         known = slide
-        if slide:  # every window known: the box sums of all shifted windows are finite
+        if (
+            slide and sx > 0 and not unrolled
+        ):  # every window known: all shifted windows' sums finite
             chk = 0.0
             for xx in range(x - sx, x + sx + 1):
                 chk += sum_src[y, xx]
             for xx in range(xs0 - sx, xs0 + nt + sx):
                 chk += sum_dst[y, xx]
             known = not math.isnan(chk)
-        if nt >= _CHUNK:  # shifted windows in vectors, from the column sums
+        if vector:
+            # _CHUNK candidates at a time, the last chunk overlapping the one before (its lanes
+            # already counted are masked off): the defaults unrolled, other sizes in general chunks
             for m in range(_CHUNK):
                 state[0, m] = np.inf
                 state[1, m] = -1.0
@@ -1270,10 +1227,27 @@ def match_curves_strip(
             while t0 < nt:
                 if t0 + _CHUNK > nt:
                     t0 = nt - _CHUNK
-                r = _shifted_chunk(
-                    colq, sum_src, sum_dst, out, state, x, y, sx, ws, xs0, t0, i, n_d, t_lo, sign,
-                    sa, thr, inv_n, adjusted, known, counted - t0,
-                )  # fmt: skip
+                first = counted - t0
+                if h == 3 and sx == 0:
+                    r = _window_chunk_3_0(
+                        src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo,
+                        sign, sa, thr, inv_n, adjusted, first,
+                    )  # fmt: skip
+                elif h == 3 and sx == 3:
+                    r = _window_chunk_3_3(
+                        src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo,
+                        sign, sa, thr, inv_n, adjusted, first,
+                    )  # fmt: skip
+                elif sx == 0:
+                    r = _centred_chunk(
+                        src, dst, sum_dst, out, state, x, y, h, xs0, t0, i, n_d, t_lo, sign, sa,
+                        thr, inv_n, adjusted, first,
+                    )  # fmt: skip
+                else:
+                    r = _shifted_chunk(
+                        colq, sum_src, sum_dst, out, state, x, y, sx, ws, xs0, t0, i, n_d, t_lo,
+                        sign, sa, thr, inv_n, adjusted, known, first,
+                    )  # fmt: skip
                 rejected += r >> 32
                 computed += r & 0xFFFFFFFF
                 counted = t0 + _CHUNK
@@ -1281,6 +1255,10 @@ def match_curves_strip(
             if best_k is not None:
                 best_k[i] = _lowest_lane(state)
             continue
+        bst = best[:nt]
+        for t in range(nt):
+            bst[t] = np.inf
+        ac = acc[:nt]
         for ox in range(2 * sx + 1):
             if known and ox > 0:  # one column in, one out
                 cin = colq[ox + ws - 1, :nt]

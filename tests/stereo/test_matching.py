@@ -287,3 +287,31 @@ def test_back_check_first_gives_the_same_hypotheses(shift):
         fid, rank = np.nonzero(valid)
         np.testing.assert_array_equal(getattr(got, name), w[fid, rank])
     np.testing.assert_array_equal(got.feature_id, fid)
+
+
+def test_warm_up_compiles_every_kernel_the_schemes_use():
+    """After warm_up, matching under any interest scheme and either window compiles nothing more
+    (the node warms up before its first frame, which must not wait for the compiler)."""
+    import numba
+
+    from stereogrid.stereo import _kernels, warm_up
+    from stereogrid.stereo.config import INTEREST_SCHEMES
+
+    warm_up()
+    kernels = {
+        name: f
+        for name, f in vars(_kernels).items()
+        if isinstance(f, numba.core.registry.CPUDispatcher)
+    }
+    before = {name: len(f.signatures) for name, f in kernels.items()}
+    rng = np.random.default_rng(3)
+    left = np.round(rng.uniform(0, 255, (60, 96))).astype(np.float32)
+    right = np.roll(left, -4, axis=1)
+    for scheme in INTEREST_SCHEMES:
+        for shift in (0, 3):
+            c = StereoConfig(disparity_range=[0, 20])
+            c.interest.scheme = scheme
+            c.correlator.window_shift = shift
+            assert match_pair(left, right, None, c).n_matched > 0
+    after = {name: len(f.signatures) for name, f in kernels.items()}
+    assert after == before

@@ -46,6 +46,11 @@ def warm_up() -> None:
     shift_config = StereoConfig(disparity_range=[0, 8])
     shift_config.correlator.window_shift = 0
     match_pair(left, right, geom, shift_config)
+    # every window of both images: the interest kernel on whole images (the half scheme reads
+    # views of them, another compiled specialisation)
+    full = StereoConfig(disparity_range=[0, 8])
+    full.interest.scheme = "full_both"
+    match_pair(left, right, geom, full)
 
 
 __all__ = [

@@ -1206,10 +1206,9 @@ def match_curves_strip(
                     for t in range(nt):
                         v = s - seg[t]
                         cq[t] += v * v
+        # sliding needs every shifted window known (its box sums all finite)
         known = slide
-        if (
-            slide and sx > 0 and not unrolled
-        ):  # every window known: all shifted windows' sums finite
+        if slide and sx > 0 and not unrolled:
             chk = 0.0
             for xx in range(x - sx, x + sx + 1):
                 chk += sum_src[y, xx]

@@ -43,13 +43,17 @@ class Features:
         return Features(self.px[keep], self.strength[keep], self.raw[keep], self.strong[keep])
 
 
-def interest_map(image: np.ndarray, window: int = 8, directions: str = "horizontal") -> np.ndarray:
-    """Raw interest per window, (H // window, W // window) float64 (NaN: window holds unknown pixels)."""
-    img = to_grey(image)
+def _check(window: int, directions: str) -> None:
     if window < 2:
         raise ValueError(f"interest window {window} must be at least 2 pixels")
     if directions not in INTEREST_DIRECTIONS:
         raise ValueError(f"directions {directions!r}: expected one of {INTEREST_DIRECTIONS}")
+
+
+def interest_map(image: np.ndarray, window: int = 8, directions: str = "horizontal") -> np.ndarray:
+    """Raw interest per window, (H // window, W // window) float64 (NaN: window holds unknown pixels)."""
+    img = to_grey(image)
+    _check(window, directions)
     return _kernels.interest_raw(img, int(window), directions == "full")
 
 
@@ -92,24 +96,21 @@ def select_grey(
     stage's path, which validates its pair once."""
     config = config or InterestConfig()
     w = int(config.window)
-    if w < 2:
-        raise ValueError(f"interest window {w} must be at least 2 pixels")
     directions = directions or config.directions
-    if directions not in INTEREST_DIRECTIONS:
-        raise ValueError(f"directions {directions!r}: expected one of {INTEREST_DIRECTIONS}")
-    image = img
+    _check(w, directions)
     # only the windows of x_range and one ring of neighbours are needed for the high-pass
     x_off = 0
+    part = img
     if x_range is not None:
         first = max(0, int(x_range[0]) // w - 1)
         last = min(img.shape[1] // w, -(-int(x_range[1]) // w) + 1)
         x_off = first * w
-        img = img[:, x_off : last * w]  # a view: the kernel reads it in place
-    raw = _kernels.interest_raw(img, w, directions == "full")
+        part = img[:, x_off : last * w]  # a view: the kernel reads it in place
+    raw = _kernels.interest_raw(part, w, directions == "full")
     hp = _kernels.highpass(raw)
     if x_range is not None and x_off > 0:
         hp[:, 0] = np.nan  # the crop's edge windows lack neighbours: never chosen
-    if x_range is not None and x_off + raw.shape[1] * w < (image.shape[1] // w) * w:
+    if x_range is not None and x_off + raw.shape[1] * w < (img.shape[1] // w) * w:
         hp[:, -1] = np.nan
     with np.errstate(invalid="ignore"):
         keep = (hp > 0) & (raw >= config.min_raw)

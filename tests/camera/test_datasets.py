@@ -346,6 +346,28 @@ def test_folder_round_trip_from_the_sim(tmp_path):
     assert not back.rig.rectified and back.rig.left_model == raw.rig.left_model
 
 
+def test_folder_without_truth_reads_the_same_frames_and_no_ground_truth(tmp_path):
+    sim = SimSource(scene="office", width=64, height=48, frames=2)
+    write_folder(sim, tmp_path / "seq")
+    src = open_source(f"folder:{tmp_path / 'seq'}")
+    with_truth = src[1]
+    src.truth = False
+    without = src[1]
+    assert with_truth.gt is not None and without.gt is None
+    assert (without.left == with_truth.left).all() and (without.right == with_truth.right).all()
+    np.testing.assert_array_equal(without.T_world_rig_truth, with_truth.T_world_rig_truth)
+    src.truth = True
+    assert src[1].gt is not None
+
+
+def test_a_bad_truth_file_fails_at_open_whatever_the_flag(tmp_path):
+    sim = SimSource(scene="office", width=64, height=48, frames=2)
+    write_folder(sim, tmp_path / "seq")
+    (tmp_path / "seq" / "gt" / "000000.npz").write_bytes(b"not a zip")
+    with pytest.raises(SourceError, match=r"000000\.npz: not a readable \.npz"):
+        open_source(f"folder:{tmp_path / 'seq'}")
+
+
 def test_folder_bad_inputs(tmp_path):
     sim = SimSource(scene="office", width=64, height=48, frames=3)
     root = write_folder(sim, tmp_path / "seq")

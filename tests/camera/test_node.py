@@ -12,7 +12,7 @@ import time
 import numpy as np
 import pytest
 
-from stereogrid.camera import SimSource, SourceError, open_source
+from stereogrid.camera import SimSource, SourceError, open_source, write_folder
 from stereogrid.camera.node import CameraConfig, CameraNode, calibration_to_rig, rig_to_calibration
 from stereogrid.runtime import bus, codec, keys, recording
 from stereogrid.runtime.node import NodeConfig
@@ -227,6 +227,27 @@ def test_node_ends_with_its_source_and_records_to_rerun(tmp_path):
         assert path in printed, path
 
 
+def test_node_reads_ground_truth_files_only_when_it_records(tmp_path):
+    write_folder(SimSource(scene="office", width=48, height=36, frames=2), tmp_path / "seq")
+    source = f"folder:{tmp_path / 'seq'}"
+    plain = CameraNode(NodeConfig(robot=ROBOT), CameraConfig(source=source))
+    plain.warm_up()
+    assert plain.src.truth is False and plain.src[0].gt is None
+    recorded = CameraNode(NodeConfig(robot=ROBOT), CameraConfig(source=source))
+    recorded.rec = recording.open_recording(
+        RecordingConfig(sink="file", path=str(tmp_path / "c.rrd"), recording_id="t")
+    )
+    try:
+        recorded.warm_up()
+        assert recorded.src.truth is True and recorded.src[0].gt is not None
+    finally:
+        recorded.rec.disconnect()
+    # a source handed in is the caller's, left as it is
+    given = open_source(source)
+    CameraNode(NodeConfig(robot=ROBOT), CameraConfig(), source=given).warm_up()
+    assert given.truth is True
+
+
 def test_bad_source_fails_before_subscribing(tmp_path):
     node, _port, t, result = _start(CameraConfig(source=f"folder:{tmp_path / 'none'}"), None)
     t.join(20)
@@ -268,7 +289,6 @@ def test_uncalibrated_rig_round_trips_as_unknown(data_dir):
 
 
 def test_an_unreadable_frame_is_skipped_and_counted(tmp_path):
-    from stereogrid.camera import write_folder
     from stereogrid.v1 import status_pb2
 
     root = write_folder(SimSource(scene="office", width=32, height=24, frames=4), tmp_path / "seq")

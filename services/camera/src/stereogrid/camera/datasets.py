@@ -140,19 +140,27 @@ def _pose_lines(path: Path, expect: int, *, stamped: bool) -> tuple[list[np.ndar
 
 
 class FileSource:
-    """A sequence of stereo pairs read from files: rig, len(), [i], iteration."""
+    """A sequence of stereo pairs read from files: rig, len(), [i], iteration.
+
+    truth = False skips the ground-truth files (pair.gt is None): a compressed disparity and
+    depth file can take ten times as long to read as the images, so a reader that has no use
+    for it (a camera node that records nothing) turns it off."""
 
     kind = "dataset"
 
-    def __init__(self, name: str, rig: StereoRig, count: int, read: Callable[[int], StereoPair]):
+    def __init__(
+        self, name: str, rig: StereoRig, count: int, read: Callable[[int, bool], StereoPair]
+    ):
         self.name = name
         self.rig = rig
         self.scene = None
+        self.truth = True
         self._count = count
         self._read = read
-        # check the first frame now so a bad folder fails at open, not mid-run
+        # check the first frame (its ground truth too) now so a bad folder fails at open, not
+        # mid-run
         if count:
-            self._check(self._read(0))
+            self._check(self._read(0, True))
 
     def _check(self, pair: StereoPair) -> StereoPair:
         if pair.left.shape != pair.right.shape:
@@ -173,7 +181,7 @@ class FileSource:
     def __getitem__(self, i: int) -> StereoPair:
         if not -self._count <= i < self._count:
             raise IndexError(f"frame {i} is outside 0..{self._count - 1}")
-        return self._check(self._read(i % self._count))
+        return self._check(self._read(i % self._count, self.truth))
 
     def __iter__(self):
         for i in range(self._count):
@@ -279,7 +287,7 @@ def kitti(path: str | Path) -> FileSource:
         first.shape[1], first.shape[0], fx, fy, cx, cy, baseline, "kitti", "kitti_import"
     )
 
-    def read(i: int) -> StereoPair:
+    def read(i: int, truth: bool) -> StereoPair:
         T = None if poses is None else C @ poses[i] @ C_INV
         return StereoPair(
             i,
@@ -354,10 +362,10 @@ def kitti2015(path: str | Path, occluded: bool = True) -> FileSource:
             w, h, P2[0, 0], P2[1, 1], P2[0, 2], P2[1, 2], b, "kitti2015", "kitti_import"
         )
 
-    def read(i: int) -> StereoPair:
+    def read(i: int, truth: bool) -> StereoPair:
         lf, rf = pairs[i]
         gt = None
-        if disp_dir is not None:
+        if truth and disp_dir is not None:
             df = disp_dir / f"{lf.stem}.png"
             raw = read_image(df)
             if raw.dtype != np.uint16 or raw.ndim != 2:
@@ -465,7 +473,7 @@ def euroc(path: str | Path) -> FileSource:
     rig = raw_rig(m0, m1, T_left_right, "euroc", "euroc_import")
     R_rect = geometry.transform(rig.R_rect_left)
 
-    def read(i: int) -> StereoPair:
+    def read(i: int, truth: bool) -> StereoPair:
         T = None
         if poses is not None:
             # rig = rectified-left camera with axes renamed: T_world_rig = T_world_cam0 R_rect^T C^-1
@@ -499,7 +507,7 @@ def mynteye(path: str | Path) -> FileSource:
     m1, T_B1 = read_asl_yaml(root / "right_sensor_fisheye.yaml")
     rig = raw_rig(m0, m1, geometry.invert(T_B0) @ T_B1, "mynteye", "kimera_import")
 
-    def read(i: int) -> StereoPair:
+    def read(i: int, truth: bool) -> StereoPair:
         return StereoPair(
             i,
             i * 40_000_000,
@@ -621,9 +629,9 @@ def middlebury(path: str | Path, disparity_scale: float | None = None) -> FileSo
             scene,
         )
 
-    def read(i: int) -> StereoPair:
+    def read(i: int, truth: bool) -> StereoPair:
         gt = None
-        if df is not None:
+        if truth and df is not None:
             if df.suffix == ".pfm":
                 disp = read_pfm(df)
                 disp[~np.isfinite(disp)] = np.nan
@@ -664,11 +672,13 @@ def motorcycle() -> FileSource:
     gt = GroundTruth(disparity_left=d, depth_left=depth)
     lg, rg = to_grey(left), to_grey(right)
 
-    def read(i: int) -> StereoPair:
-        truth = GroundTruth(
-            disparity_left=gt.disparity_left.copy(), depth_left=gt.depth_left.copy()
-        )
-        return StereoPair(0, 0, lg.copy(), rg.copy(), None, None, truth, "motorcycle")
+    def read(i: int, truth: bool) -> StereoPair:
+        copy = None
+        if truth:
+            copy = GroundTruth(
+                disparity_left=gt.disparity_left.copy(), depth_left=gt.depth_left.copy()
+            )
+        return StereoPair(0, 0, lg.copy(), rg.copy(), None, None, copy, "motorcycle")
 
     return FileSource("motorcycle", rig, 1, read)
 
@@ -719,16 +729,16 @@ def folder(path: str | Path) -> FileSource:
         if (root / "poses.txt").exists()
         else None
     )
-    truth = (
+    true_poses = (
         _pose_lines(root / "poses_truth.txt", n, stamped=False)[0]
         if (root / "poses_truth.txt").exists()
         else None
     )
 
-    def read(i: int) -> StereoPair:
+    def read(i: int, truth: bool) -> StereoPair:
         gt = None
         gf = root / "gt" / f"{left[i].stem}.npz"
-        if gf.exists():
+        if truth and gf.exists():
             try:
                 with np.load(gf) as z:
                     arrays = {
@@ -748,7 +758,7 @@ def folder(path: str | Path) -> FileSource:
             read_grey(left[i]),
             read_grey(right[i]),
             None if odo is None else odo[i].copy(),
-            None if truth is None else truth[i].copy(),
+            None if true_poses is None else true_poses[i].copy(),
             gt,
             left[i].stem,
         )

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stereogrid.camera.datasets import FileSource
 from stereogrid.camera.lens import CameraModel
 from stereogrid.camera.rig import SourceError, StereoPair, StereoRig
 from stereogrid.camera.sources import open_source
@@ -325,6 +326,10 @@ class CameraNode(Node):
                     "height": self.camera.height or self.camera.width * 3 // 4,
                 }
             self.src = open_source(self.camera.source, seed=self.camera.seed, **opts)
+            if self.rec is None and isinstance(self.src, FileSource):
+                # ground truth only goes to the recording: without one, its files are not read
+                # (they can cost ten times the images, on a core the pipeline shares)
+                self.src.truth = False
         if len(self.src) == 0:
             raise ValueError(f"source {self.camera.source} has no frames")
         if not 0 <= self.camera.start < len(self.src):

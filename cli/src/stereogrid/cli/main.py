@@ -318,7 +318,10 @@ def _plugins(names: tuple[str, ...]):
 
 def main(argv: list[str] | None = None) -> int:
     from stereogrid.cli.common import setup_logging
+    from stereogrid.runtime.memory import keep_freed_memory
 
+    # every command maps frame after frame (the services too): no fresh pages for each one
+    keep_freed_memory()
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser(plugins_for(argv)).parse_args(argv)
     setup_logging(args.verbose)

@@ -83,3 +83,24 @@ def test_deploy_local_graph_runs_the_pipeline_settings():
     for key, value in stereo["correlator"].items():
         assert getattr(cfg.stereo.correlator, key) == value, key
     assert by_id["camera"].config["truth_grid_cell_m"] == spec.cell_size
+
+
+def test_bench_pipeline_over_the_bus_measures_rounds_in_turn(tmp_path):
+    from stereogrid.pipeline.runs import bench_pipeline
+
+    r = bench_pipeline(None, count=2, bus_pairs=3, lock_rounds=2, out=tmp_path / "bench")
+    assert len(r["bus_rounds"]) == 2
+    for one in r["bus_rounds"]:
+        assert one["folded"] == one["published"] == one["samples"] == 3, one
+        assert one["stereo_dropped"] == 0
+        assert one["in_process_ms"] > 0 and 0 < one["bus_latency_p50_ms"] < 60_000
+        assert 0 < one["bus_compute_ms"] <= one["bus_latency_p50_ms"]
+    lat = sorted(one["bus_latency_p50_ms"] for one in r["bus_rounds"])
+    assert r["bus_latency_p50_ms"] == sum(lat) / 2  # the median of two
+    assert r["bus_overhead_fraction"] == (
+        (r["bus_latency_p50_ms"] - r["bus_in_process_ms"]) / r["bus_in_process_ms"]
+    )
+    # flood: the camera loops the three files four times; stereo drops what queued up
+    assert 0 < r["bus_flood_pairs_folded"] <= 12
+    assert r["bus_flood_pairs_folded"] + r["bus_flood_stereo_dropped"] == 12
+    assert r["bus_paced_latency_p50_ms"] > 0 and r["sim_paced_ms_per_pair"] > 0

@@ -155,15 +155,16 @@ def _one_core():
 
 
 def time_in_process(
-    source, config: PipelineConfig, count: int, repeat: int = 1, rate_hz: float = 0.0
+    source, config: PipelineConfig, count: int, repeat: int = 1, rate_hz: float = 0.0, spec=None
 ) -> dict:
     """Median ms per pair of each stage over `count` pairs, one core; the pairs are read (or
     rendered) first, and that time is reported apart as `source`. rate_hz > 0 paces the pairs
-    as a camera at that rate would (the core idles between them, as the services do)."""
+    as a camera at that rate would (the core idles between them, as the services do). spec: the
+    grid (default: config.grid for this source)."""
     t0 = time.perf_counter()
     pairs = [source[i] for i in range(min(count, len(source)))]
     source_ms = (time.perf_counter() - t0) * 1e3 / max(1, len(pairs))
-    spec = parse_grid(config.grid, source, config)
+    spec = spec or parse_grid(config.grid, source, config)
     restore = _one_core()
     try:
         best = None
@@ -190,7 +191,7 @@ def _paced(pairs, rate_hz: float):
 
 
 def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pairs: int = 20,
-                   out: Path = Path("out/bench_pipeline")) -> dict:  # fmt: skip
+                   out: Path = Path("out/bench_pipeline"), lock_rounds: int = 3) -> dict:  # fmt: skip
     from stereogrid.camera import open_source
 
     warm_up()
@@ -221,34 +222,75 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
         spec = parse_grid(sim_cfg.grid, office, sim_cfg)
         n = min(bus_pairs, len(office))
         src = f"folder:{folder}"
-        in_process = sim["total"]
+        files = open_source(src)  # the same pairs as the camera's, read in 3 ms instead of 300
+        files.truth = False
         # Lock-step: each frame goes out once the grid's update for the one before it is out, so
         # the services map pairs back to back, as the in-process figure does: the latency from
-        # frame published to grid updated, against that figure, is what the bus costs.
-        step = bus_run.node_configs(sim_cfg, spec, office.rig, source=src, count=n, lockstep=True)
-        lock = bus_run.run_graph(out / "lockstep", step, expected=n, recorder=False, rerun=False)
-        result["bus_latency_p50_ms"] = lock.latency_p50_ms
-        result["bus_latency_samples"] = len(lock.latencies_ms)
-        result["bus_pairs_per_s"] = lock.pairs_per_s
-        result["bus_pairs_folded"] = lock.sensings
-        result["bus_pairs_published"] = lock.frames_published
-        stereo = lock.statuses.get("stereo")
-        result["bus_stereo_dropped"] = int(stereo.dropped) if stereo is not None else None
+        # frame published to grid updated, against that figure, is what the bus costs. Snapshots
+        # at the grid node's default period (1 s), as a live graph runs. The load on this VM
+        # drifts by a quarter within minutes, so the two are measured in turn (in process before
+        # each bus round and after the last) and compared as medians.
+        step = bus_run.node_configs(
+            sim_cfg, spec, office.rig, source=src, count=n, lockstep=True, snapshot_period_s=1.0
+        )
+
+        def in_process_ms() -> float:
+            return time_in_process(files, sim_cfg, count, spec=spec)["total"]
+
+        rounds = []
+        for _ in range(max(1, lock_rounds)):
+            before = in_process_ms()
+            lock = bus_run.run_graph(
+                out / "lockstep", step, expected=n, recorder=False, rerun=False
+            )
+            # the services' own compute per pair (received -> done, p50, from their NodeStatus)
+            compute = [
+                lock.statuses[s].latency_ms_p50 for s in ("stereo", "grid") if s in lock.statuses
+            ]
+            stereo = lock.statuses.get("stereo")
+            rounds.append(
+                {
+                    "in_process_ms": before,
+                    "bus_latency_p50_ms": lock.latency_p50_ms,
+                    "bus_compute_ms": sum(compute) if len(compute) == 2 else float("nan"),
+                    "bus_pairs_per_s": lock.pairs_per_s,
+                    "samples": len(lock.latencies_ms),
+                    "folded": lock.sensings,
+                    "published": lock.frames_published,
+                    "stereo_dropped": int(stereo.dropped) if stereo is not None else 0,
+                }
+            )
+        after = in_process_ms()
+
+        def median(key: str) -> float:
+            return float(np.median([r[key] for r in rounds]))
+
+        in_process = float(np.median([r["in_process_ms"] for r in rounds] + [after]))
+        result["bus_rounds"] = rounds
+        result["bus_in_process_ms"] = in_process
+        result["bus_in_process_after_ms"] = after
+        result["bus_latency_p50_ms"] = median("bus_latency_p50_ms")
         result["bus_overhead_ms"] = result["bus_latency_p50_ms"] - in_process
         result["bus_overhead_fraction"] = result["bus_overhead_ms"] / in_process
-        # ... its parts inside that run: the services' own compute per pair (received -> done,
-        # p50, from their NodeStatus) and the rest (delivery, queues, wake-ups)
-        compute = [
-            lock.statuses[s].latency_ms_p50 for s in ("stereo", "grid") if s in lock.statuses
-        ]
-        if len(compute) == 2:
-            result["bus_compute_ms"] = sum(compute)
-            result["bus_transport_ms"] = result["bus_latency_p50_ms"] - sum(compute)
-            result["bus_transport_fraction"] = result["bus_transport_ms"] / sum(compute)
+        result["bus_pairs_per_s"] = median("bus_pairs_per_s")
+        result["bus_latency_samples"] = sum(r["samples"] for r in rounds)
+        result["bus_pairs_folded"] = sum(r["folded"] for r in rounds)
+        result["bus_pairs_published"] = sum(r["published"] for r in rounds)
+        result["bus_stereo_dropped"] = sum(r["stereo_dropped"] for r in rounds)
+        # ... and its parts: the services' compute, and the rest (delivery, queues, wake-ups)
+        result["bus_compute_ms"] = median("bus_compute_ms")
+        result["bus_transport_ms"] = result["bus_latency_p50_ms"] - result["bus_compute_ms"]
+        result["bus_transport_fraction"] = result["bus_transport_ms"] / result["bus_compute_ms"]
         # A camera that publishes as fast as it reads: stereo takes the newest frame and drops
         # what queued up behind it, and stereo and grid overlap on the two cores.
-        flood = bus_run.node_configs(sim_cfg, spec, office.rig, source=src, rate_hz=0.0, count=n)
-        rate = bus_run.run_graph(out / "flood", flood, expected=n, recorder=False, rerun=False)
+        # The camera loops over the files, so that enough pairs fold in for a rate.
+        flood = bus_run.node_configs(
+            sim_cfg, spec, office.rig, source=src, rate_hz=0.0, count=4 * n
+        )
+        flood["camera"]["loop"] = True
+        rate = bus_run.run_graph(
+            out / "flood", flood, expected=4 * n, recorder=False, rerun=False, idle_s=2.0
+        )
         result["bus_flood_pairs_per_s"] = rate.pairs_per_s
         result["bus_flood_pairs_folded"] = rate.sensings
         st = rate.statuses.get("stereo")
@@ -261,7 +303,7 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
         result["bus_paced_latency_p50_ms"] = lat.latency_p50_ms
         # the same frames to their snapshot's arrival (zstd of the whole grid, every 50 ms at most)
         result["bus_paced_snapshot_latency_p50_ms"] = lat.snapshot_latency_p50_ms
-        paced_in = time_in_process(office, sim_cfg, count, rate_hz=2.0)
+        paced_in = time_in_process(files, sim_cfg, count, rate_hz=2.0, spec=spec)
         result["sim_paced_ms_per_pair"] = paced_in["total"]
         result["bus_overhead_vs_paced_fraction"] = (
             result["bus_paced_latency_p50_ms"] - paced_in["total"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 
@@ -220,6 +221,7 @@ def test_node_lifecycle_status_liveliness_and_rejection(bus_port, tmp_path):
 
         s = wait_until(status, timeout=5)
         assert s.state == status_pb2.NODE_STATE_RUNNING and s.received == 2
+        assert gc.get_freeze_count() > 0  # what the node built at start is out of gc's sight
         assert "does not decode" in s.last_error
         assert (tmp_path / "resolved.json").exists()
     finally:

@@ -7,6 +7,7 @@ A service subclasses Node and fills in `warm_up` (compile kernels before subscri
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import signal
@@ -164,6 +165,11 @@ class Node:
                 keys.liveliness(self.robot, self.service, self.node_id)
             )
             self.start()
+            # What warm-up and start built (compiled kernels, sessions, tables) lives as long as
+            # the node: out of the collector's sight, a full collection takes under a millisecond
+            # instead of 25-45 ms in the middle of some frame.
+            gc.collect()
+            gc.freeze()
             self._state = status_pb2.NODE_STATE_RUNNING
             self.publish_status()
             log.info("%s running on %s", self.source, self.robot)

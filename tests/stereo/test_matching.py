@@ -208,6 +208,15 @@ def test_validation_errors_say_what_is_wrong():
         bad = a.copy()
         bad[3, 3] = np.inf
         match_pair(bad, a, None, cfg())
+    with pytest.raises(ValueError, match="infinite"):  # finite in float64, not in float32
+        huge = a.astype(np.float64)
+        huge[3, 3] = 1e39
+        match_pair(huge, a, None, cfg())
+    # integer images cannot hold inf: no check, and the same result as their float copies
+    ints = np.clip(a, 0, 255).astype(np.uint8)
+    as_int = match_pair(ints, ints, None, cfg())
+    as_float = match_pair(ints.astype(np.float32), ints.astype(np.float32), None, cfg())
+    np.testing.assert_array_equal(as_int.disparity, as_float.disparity)
     c = cfg()
     c.correlator.window = 6
     with pytest.raises(ValueError, match="odd"):

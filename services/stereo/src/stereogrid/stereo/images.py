@@ -28,8 +28,9 @@ def to_grey(image: np.ndarray, name: str = "image") -> np.ndarray:
         raise ValueError(f"{name} is empty ({image.shape[0]} x {image.shape[1]})")
     if image.dtype.kind not in "uif":
         raise ValueError(f"{name} has dtype {image.dtype}; expected an integer or float image")
-    out = np.ascontiguousarray(image, dtype=np.float32)
-    if np.isinf(out).any():
+    with np.errstate(over="ignore"):  # a float64 beyond float32's range: inf, reported below
+        out = np.ascontiguousarray(image, dtype=np.float32)
+    if image.dtype.kind == "f" and np.isinf(out).any():  # integers convert to finite floats
         raise ValueError(f"{name} holds infinite pixels (NaN marks unknown pixels; inf is invalid)")
     return out
 

@@ -167,8 +167,8 @@ class Node:
             self.start()
             # What warm-up and start built (compiled kernels, sessions, tables) lives as long as
             # the node: out of the collector's sight, a full collection takes under a millisecond
-            # instead of 25-45 ms in the middle of some frame.
-            gc.collect()
+            # instead of 25-45 ms in the middle of some frame. No collection first: in a process
+            # shared with other work (tests), it would run their finalizers on this thread.
             gc.freeze()
             self._state = status_pb2.NODE_STATE_RUNNING
             self.publish_status()

@@ -94,7 +94,9 @@ def test_bench_pipeline_over_the_bus_measures_rounds_in_turn(tmp_path):
         assert one["folded"] == one["published"] == one["samples"] == 3, one
         assert one["stereo_dropped"] == 0
         assert one["in_process_ms"] > 0 and 0 < one["bus_latency_p50_ms"] < 60_000
-        assert 0 < one["bus_compute_ms"] <= one["bus_latency_p50_ms"]
+        # the services' p50s and the watcher's come from different clocks' views of few pairs:
+        # no order between them, both positive
+        assert 0 < one["bus_compute_ms"] < 60_000
     lat = sorted(one["bus_latency_p50_ms"] for one in r["bus_rounds"])
     assert r["bus_latency_p50_ms"] == sum(lat) / 2  # the median of two
     assert r["bus_overhead_fraction"] == (

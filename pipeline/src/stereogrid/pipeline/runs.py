@@ -191,21 +191,34 @@ def _paced(pairs, rate_hz: float):
 
 
 def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pairs: int = 20,
-                   out: Path = Path("out/bench_pipeline"), lock_rounds: int = 3) -> dict:  # fmt: skip
+                   out: Path = Path("out/bench_pipeline"), lock_rounds: int = 3,
+                   progress: bool = True) -> dict:  # fmt: skip
+    from tqdm import tqdm
+
     from stereogrid.camera import open_source
+
+    phases = 1 + bool(kitti) + (max(1, lock_rounds) + 2 if bus else 0)
+    bar = tqdm(total=phases, desc="bench pipeline", unit="phase", disable=not progress)
+
+    def phase(name: str) -> None:
+        bar.set_postfix_str(name)
 
     warm_up()
     result: dict = {}
     office = open_source("sim:office", seed=0)
     sim_cfg = PipelineConfig()
+    phase("office in process")
     sim = time_in_process(office, sim_cfg, count, repeat=2)
+    bar.update()
     result["sim_ms_per_pair"] = sim["total"]
     result["sim_stages_ms"] = {k: sim[k] for k in STAGES}
     result["sim_render_ms_per_pair"] = sim.get("source")
     result["goal_sim_ms_per_pair"] = 50.0
     if kitti:
+        phase("kitti in process")
         src = open_source(kitti)
         k = time_in_process(src, defaults_for(kitti), count)
+        bar.update()
         result["kitti_ms_per_pair"] = k["total"]
         result["kitti_stages_ms"] = {s: k[s] for s in STAGES}
         result["kitti_pairs_per_s"] = 1000.0 / k["total"] if k["total"] > 0 else 0.0
@@ -238,7 +251,8 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
             return time_in_process(files, sim_cfg, count, spec=spec)["total"]
 
         rounds = []
-        for _ in range(max(1, lock_rounds)):
+        for i in range(max(1, lock_rounds)):
+            phase(f"lock-step round {i + 1} of {max(1, lock_rounds)}")
             before = in_process_ms()
             lock = bus_run.run_graph(
                 out / "lockstep", step, expected=n, recorder=False, rerun=False
@@ -260,6 +274,7 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
                     "stereo_dropped": int(stereo.dropped) if stereo is not None else 0,
                 }
             )
+            bar.update()
         after = in_process_ms()
 
         def median(key: str) -> float:
@@ -284,6 +299,7 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
         # A camera that publishes as fast as it reads: stereo takes the newest frame and drops
         # what queued up behind it, and stereo and grid overlap on the two cores.
         # The camera loops over the files, so that enough pairs fold in for a rate.
+        phase("flood")
         flood = bus_run.node_configs(
             sim_cfg, spec, office.rig, source=src, rate_hz=0.0, count=4 * n
         )
@@ -295,9 +311,11 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
         result["bus_flood_pairs_folded"] = rate.sensings
         st = rate.statuses.get("stereo")
         result["bus_flood_stereo_dropped"] = int(st.dropped) if st is not None else None
+        bar.update()
         # A camera at 2 Hz: the services idle between pairs, and on this VM a core that idles
         # computes each pair slower (caches, with or without a bus), so that latency is set
         # beside the same pipeline in process at the same pace.
+        phase("2 Hz camera")
         paced = bus_run.node_configs(sim_cfg, spec, office.rig, source=src, rate_hz=2.0, count=n)
         lat = bus_run.run_graph(out / "paced", paced, expected=n, recorder=False, rerun=False)
         result["bus_paced_latency_p50_ms"] = lat.latency_p50_ms
@@ -309,4 +327,6 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
             result["bus_paced_latency_p50_ms"] - paced_in["total"]
         ) / paced_in["total"]
         result["goal_bus_overhead_fraction"] = 0.10
+        bar.update()
+    bar.close()
     return result

@@ -164,7 +164,8 @@ def time_in_process(
     t0 = time.perf_counter()
     pairs = [source[i] for i in range(min(count, len(source)))]
     source_ms = (time.perf_counter() - t0) * 1e3 / max(1, len(pairs))
-    spec = spec or parse_grid(config.grid, source, config)
+    if spec is None:
+        spec = parse_grid(config.grid, source, config)
     restore = _one_core()
     try:
         best = None

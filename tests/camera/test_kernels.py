@@ -184,6 +184,10 @@ def ref_texture(kind, u, v, contrast, scale, seed, param, footprint):
     if kind == K.TEX_NOISE:
         return 1.0 + contrast * 2.0 * (ref_fbm(x, y, seed, 5, fp) - 0.5)
     if kind == K.TEX_CARPET:
+        fine = ref_fbm(x, y, seed, 4, fp) - 0.5
+        coarse = ref_fbm(x * 0.05, y * 0.05, seed + 7, 2, fp * 0.05) - 0.5
+        return 1.0 + contrast * 2.0 * fine + contrast * 0.6 * coarse
+    if kind == K.TEX_CARPET_TEXTURED:
         fine = ref_fbm(x * 0.25, y * 0.25, seed, 6, fp * 0.25) - 0.5
         coarse = ref_fbm(x * 0.05, y * 0.05, seed + 7, 2, fp * 0.05) - 0.5
         return 1.0 + contrast * 2.0 * fine + contrast * 0.6 * coarse
@@ -222,6 +226,7 @@ ALL_TEXTURES = [
     K.TEX_PLAIN,
     K.TEX_NOISE,
     K.TEX_CARPET,
+    K.TEX_CARPET_TEXTURED,
     K.TEX_TILES,
     K.TEX_COAT,
     K.TEX_WOOD,
@@ -243,7 +248,7 @@ def test_every_texture_matches_its_numpy_twin(kind):
 
 @pytest.mark.parametrize(
     "kind",
-    [K.TEX_PLAIN, K.TEX_NOISE, K.TEX_CARPET, K.TEX_TILES, K.TEX_COAT, K.TEX_WOOD, K.TEX_CHECKER],
+    ALL_TEXTURES,
 )
 def test_textures_are_finite_deterministic_and_bounded(kind):
     rng = np.random.default_rng(kind)
@@ -267,20 +272,20 @@ def test_texture_strength_ranks_coat_over_carpet_over_walls():
     assert spread(COAT) > 3 * spread(CARPET) > 3 * spread(WALL)
 
 
-def test_the_carpet_keeps_its_texture_at_the_pixel_sizes_the_office_cameras_see():
-    """The office cameras see the floor at 0.5-1.5 cm per pixel (2-6 m away, obliquely); a carpet
-    whose pattern lives below that scale renders as a plain floor (it once did: the report's
-    ~11,000 floor cells with evidence over 20 pairs were then ~800)."""
+def test_the_textured_carpet_keeps_its_texture_at_the_pixel_sizes_the_office_cameras_see():
+    """The office cameras see the floor at 0.5-1.5 cm per pixel (2-6 m away, obliquely). The weak
+    carpet's pattern lives below that scale and renders nearly plain (~800 floor cells with
+    stereo evidence over 20 pairs against the report's ~11,000); the textured one keeps it."""
     rng = np.random.default_rng(0)
     u, v = rng.uniform(0, 3, 4000), rng.uniform(0, 3, 4000)
-    from stereogrid.camera.scene import CARPET
+    from stereogrid.camera.scene import CARPET, CARPET_TEXTURED
 
-    def spread(footprint):
-        m = CARPET
+    def spread(m, footprint):
         return K._texture_grid(m.texture, u, v, m.contrast, m.scale, 5, m.param, footprint).std()
 
-    assert spread(0.01) > 0.8 * spread(0.001)
-    assert spread(0.01) > 0.04  # about +-10 grey levels on a mid-grey floor
+    assert spread(CARPET_TEXTURED, 0.01) > 0.8 * spread(CARPET_TEXTURED, 0.001)
+    assert spread(CARPET_TEXTURED, 0.01) > 0.04  # about +-10 grey levels on a mid-grey floor
+    assert spread(CARPET, 0.01) < 0.5 * spread(CARPET, 0.001)
 
 
 # ---------------------------------------------------------------------- ray casting

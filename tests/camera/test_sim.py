@@ -319,3 +319,21 @@ def test_supersampling_softens_edges_and_keeps_the_truth():
     assert np.median(d) <= 2 and d.max() > 10  # the same image, except at edges
     with pytest.raises(SourceError, match="odd"):
         SimSource(supersample=2, **kw)
+
+
+def test_the_textured_carpet_shows_on_the_floor_and_changes_nothing_else():
+    kw = dict(scene="office", frames=1, noise_sigma=0.0)  # 640 x 480, the pixel size it is for
+    weak = SimSource(**kw)[0]
+    textured = SimSource(carpet="textured", **kw)[0]
+    # the same geometry and truth
+    np.testing.assert_array_equal(textured.gt.depth_left, weak.gt.depth_left)
+    rows = slice(360, None)  # the bottom quarter is floor
+
+    def texture(img):  # mean |horizontal step|: the pattern, not the light's gradient
+        return np.abs(np.diff(img[rows].astype(float), axis=1)).mean()
+
+    assert texture(textured.left) > 2 * texture(weak.left)
+    upper = slice(0, 160)  # walls, cabinets: no floor
+    np.testing.assert_array_equal(textured.left[upper], weak.left[upper])
+    with pytest.raises(SourceError, match="carpet"):
+        SimSource(carpet="shag", **kw)

@@ -27,10 +27,13 @@ class Material:
     param: float = 0.0  # e.g. tile grout width (m)
 
 
-# Materials of the report's office: a mottled carpet, near-plain walls and doors, a strongly
-# textured coat. The carpet's contrast is set so that the floor gets about the report's number
-# of cells with stereo evidence (~11,000 over the 20 pairs; see the camera README).
-CARPET = Material(0.42, K.TEX_CARPET, 0.24, 0.012)
+# Materials of the report's office: weakly textured carpet, near-plain walls and doors,
+# a strongly textured coat.
+CARPET = Material(0.42, K.TEX_CARPET, 0.12, 0.012)
+# The carpet of SimConfig(carpet="textured"): a pattern at every scale from 4.8 cm down, at a
+# contrast that gives the floor about the report's number of cells with stereo evidence
+# (~11,000 over the 20 pairs; see the camera README).
+CARPET_TEXTURED = Material(0.42, K.TEX_CARPET_TEXTURED, 0.24, 0.012)
 WALL = Material(0.78, K.TEX_PLAIN, 0.012, 0.9)
 CEILING = Material(0.85, K.TEX_PLAIN, 0.008, 1.2)
 DOOR = Material(0.62, K.TEX_PLAIN, 0.015, 0.7)

@@ -44,6 +44,8 @@ class SimConfig:
     # anti-aliasing: k × k rays per pixel (odd k; 1 = one ray through the pixel centre). Ground
     # truth stays that of the pixel centre.
     supersample: int = 1
+    # the office's floor: "weak" (the default) or "textured" (worlds.CARPETS, camera README)
+    carpet: str = "weak"
     frame_period_ns: int = 1_000_000_000
     start_ns: int = 1_600_000_000_000_000_000
 
@@ -69,12 +71,16 @@ class SimSource:
             raise SourceError("sim baseline must be positive")
         if cfg.supersample < 1 or cfg.supersample % 2 == 0:
             raise SourceError(f"sim supersample must be an odd number >= 1, got {cfg.supersample}")
+        if cfg.carpet not in worlds.CARPETS:
+            raise SourceError(
+                f"sim carpet {cfg.carpet!r} is unknown (known: {', '.join(worlds.CARPETS)})"
+            )
         if cfg.scene == "office_fisheye" and not cfg.fisheye:
             cfg = replace(cfg, fisheye="equidistant")
         self.config = cfg
         base = "lab" if cfg.scene == "lab" else "office"
         self.name = f"sim:{cfg.scene}"
-        scene = worlds.lab(cfg.seed) if base == "lab" else worlds.office(cfg.seed)
+        scene = worlds.lab(cfg.seed) if base == "lab" else worlds.office(cfg.seed, cfg.carpet)
         nominal = worlds.lab_poses() if base == "lab" else worlds.office_poses()
         height = (
             cfg.camera_height_m

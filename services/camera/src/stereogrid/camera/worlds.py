@@ -13,6 +13,7 @@ from stereogrid.camera import geometry
 from stereogrid.camera.scene import (
     BOOKS,
     CARPET,
+    CARPET_TEXTURED,
     CEILING,
     COAT,
     CONCRETE,
@@ -215,12 +216,18 @@ OFFICE_BOUNDS = np.array([[0.0, 0.0, 0.0], [6.0, 6.0, 2.0]])
 OFFICE_DOOR = (4.3, 5.2, 2.05)
 
 
-def office(seed: int = 0) -> Scene:
+CARPETS = {"weak": CARPET, "textured": CARPET_TEXTURED}
+
+
+def office(seed: int = 0, carpet: str = "weak") -> Scene:
     """The report's office: carpet, plain walls, an open door onto a tiled corridor, two office chairs,
-    two cabinets (one open with shelves, small objects and a coat), a tall table."""
+    two cabinets (one open with shelves, small objects and a coat), a tall table. carpet: "weak"
+    (a pattern finer than the cameras resolve, plus faint blotches) or "textured" (see CARPETS)."""
+    if carpet not in CARPETS:
+        raise ValueError(f"office carpet {carpet!r} is unknown (known: {', '.join(CARPETS)})")
     b = SceneBuilder(seed)
     ceiling = 2.6
-    _room(b, 0.0, 0.0, 6.0, 6.0, ceiling, CARPET, door=OFFICE_DOOR)
+    _room(b, 0.0, 0.0, 6.0, 6.0, ceiling, CARPETS[carpet], door=OFFICE_DOOR)
     xa, xb, _ = OFFICE_DOOR
     # the corridor beyond the open door: tiled floor, plain walls
     b.begin("corridor")

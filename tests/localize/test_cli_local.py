@@ -22,6 +22,12 @@ def test_commands_are_registered():
     assert args.repeats == 3
     args = parser.parse_args(["localize", "--map", "m.sggrid"])
     assert args.map == "m.sggrid"
+    args = parser.parse_args(["eval", "localize"])
+    assert args.carpet == "weak" and args.floor_z is None
+    args = parser.parse_args(["eval", "localize", "--carpet", "textured", "--floor-z", "0"])
+    assert args.carpet == "textured" and args.floor_z == 0.0
+    with pytest.raises(SystemExit):
+        parser.parse_args(["eval", "localize", "--carpet", "shag"])
 
 
 def test_eval_refuses_an_unknown_source():

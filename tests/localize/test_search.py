@@ -14,8 +14,10 @@ from stereogrid.localize import (
     ContinuousConfig,
     ContinuousLocalizer,
     FrameEvidence,
+    LocalCloud,
     LocalGridConfig,
     MapPyramid,
+    RefineConfig,
     errors,
     global_localize,
     perturb,
@@ -56,6 +58,60 @@ def test_register_recovers_pose_from_large_initial_errors(room):
         assert ds <= 1.5 * CELL and dsang <= reg.search.yaw_step_deg + 1e-6
         assert dt <= ds + 1e-9
         assert reg.search.leaves < reg.search.rotations * (2 * reg.search.window_cells + 1) ** 2
+
+
+def test_without_floor_drops_the_occupied_samples_near_the_plane_only():
+    rng = np.random.default_rng(3)
+    pts = rng.uniform(-2, 2, (500, 3))
+    kinds = rng.integers(0, 2, 500).astype(np.int8)
+    cloud = LocalCloud(pts, kinds, rng.uniform(0.5, 1.5, 500))
+    T = pose(1.0, 2.0, 0.6, yaw=0.4)
+    out = cloud.without_floor(T, 0.1, 0.05)
+    zw = pts @ T[:3, :3].T[:, 2] + T[2, 3]
+    want = (kinds == 0) | (np.abs(zw - 0.1) > 0.05)  # naive: free samples stay
+    np.testing.assert_array_equal(out.points, pts[want])
+    np.testing.assert_array_equal(out.kinds, kinds[want])
+    np.testing.assert_array_equal(out.weights, cloud.weights[want])
+    assert 0 < want.sum() < len(pts)
+
+
+def _blotches(shape, seed, cells=4):
+    """bool (nx, ny): a smooth random field thresholded at its median (blobs ~cells wide)."""
+    rng = np.random.default_rng(seed)
+    coarse = rng.normal(size=(shape[0] // cells + 2, shape[1] // cells + 2))
+    field = np.kron(coarse, np.ones((cells, cells)))[: shape[0], : shape[1]]
+    return field > np.median(field)
+
+
+def test_a_patchy_floor_filling_the_samples_is_left_out_with_floor_z(room):
+    """A textured floor gets evidence in patches that differ between the map and the local grid
+    (other texture, other view); such a floor fills the samples, its patches pull x and y
+    about, and it says nothing true about x, y and yaw. With floor_z_m the search and the
+    refinement use the rest."""
+    occ = room[0].copy()
+    occ[:, :, 0] = _blotches(occ.shape[:2], seed=7)
+    pyr = MapPyramid(SPEC, room_evidence(occ), map_id="patchy floor")
+    T = pose(2.4, 2.2, 0.6, yaw=0.3)
+    local_occ = occ.copy()
+    local_occ[:, :, 0] = _blotches(occ.shape[:2], seed=8)  # the local grid's own patches
+    cloud = local_cloud_from_truth(local_occ, T, noise=0.005, seed=4)
+    guess = perturb(T, 0.3, -0.25, math.radians(8))
+    results = {}
+    for name, floor in (("off", None), ("on", 0.0)):
+        reg = register(pyr, cloud, guess, window_m=0.5, window_deg=20.0,
+                       search=SearchConfig(max_occupied=150, floor_z_m=floor),
+                       refine=RefineConfig(max_occupied=600, floor_z_m=floor))  # fmt: skip
+        results[name] = errors(reg.pose, T)[:2]
+
+    def good(dt, dang):
+        return dt < 0.5 * CELL and dang < 0.25
+
+    assert good(*results["on"]), results
+    assert not good(*results["off"]), results  # the patches do mislead it
+    with pytest.raises(ValueError, match="floor_band_m"):
+        SearchConfig(floor_z_m=0.0, floor_band_m=0.0).validate()
+    with pytest.raises(ValueError, match="floor_z_m"):
+        RefineConfig(floor_z_m=float("nan")).validate()
 
 
 def test_coarse_to_fine_search_agrees_with_the_single_search(room):

@@ -27,7 +27,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     if not args.skip_office:
         result.update(
             evaluate.office_eval(
-                trials=args.trials, seed=args.seed, route_seed=args.route_seed, log=log, rec=rec
+                trials=args.trials,
+                seed=args.seed,
+                route_seed=args.route_seed,
+                log=log,
+                rec=rec,
+                carpet=args.carpet,
+                floor_z_m=args.floor_z,
             )
         )
     if rec is not None:
@@ -83,6 +89,13 @@ def register(commands, bench, evals) -> None:
         help="sim:office seed of the driven route (the map is seed 0)",
     )
     p.add_argument("--skip-office", action="store_true", help="only the sources given")
+    p.add_argument(
+        "--carpet", choices=["weak", "textured"], default="weak", help="the office's floor"
+    )
+    p.add_argument(
+        "--floor-z", type=float, default=None, metavar="METRES",
+        help="leave out occupied samples within 5 cm of this world height (the office floor: 0)",
+    )  # fmt: skip
     p.add_argument("--rerun", metavar="PATH.rrd", help="log the office run (with its truth) here")
     p.set_defaults(func=_cmd_eval)
 

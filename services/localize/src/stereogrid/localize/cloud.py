@@ -73,6 +73,13 @@ class LocalCloud:
         idx = np.concatenate(keep)
         return LocalCloud(self.points[idx], self.kinds[idx], self.weights[idx] * scale[idx])
 
+    def without_floor(self, T_world_rig: np.ndarray, floor_z_m: float, band_m: float) -> LocalCloud:
+        """The cloud less its occupied samples that T_world_rig places within band_m of the
+        world plane z = floor_z_m (free samples stay)."""
+        z = self.transformed(T_world_rig)[:, 2]
+        keep = (self.kinds != OCCUPIED) | (np.abs(z - floor_z_m) > band_m)
+        return LocalCloud(self.points[keep], self.kinds[keep], self.weights[keep])
+
     def transformed(self, T: np.ndarray) -> np.ndarray:
         return self.points @ np.asarray(T)[:3, :3].T + np.asarray(T)[:3, 3]
 

@@ -22,7 +22,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -33,7 +33,13 @@ from stereogrid.localize.continuous import ContinuousConfig, ContinuousLocalizer
 from stereogrid.localize.local import FrameEvidence, LocalGridConfig, local_grid
 from stereogrid.localize.poses import errors, invert, perturb, rot_z
 from stereogrid.localize.pyramid import FieldConfig, MapPyramid
-from stereogrid.localize.search import SearchConfig, refine_6dof, score_surfaces, search_3dof
+from stereogrid.localize.search import (
+    RefineConfig,
+    SearchConfig,
+    refine_6dof,
+    score_surfaces,
+    search_3dof,
+)
 
 OFFICE_SPEC = GridSpec((0.0, 0.0, 0.0), 6.0 / 256, (256, 256, 64))
 SERPENTINE = [0, 1, 2, 3, 4, 9, 8, 7, 6, 5, 10, 11, 12, 13, 14, 19, 18, 17, 16, 15]
@@ -55,12 +61,15 @@ class StereoFrameSet:
 DISPARITY_SIGMA_PX = 0.25
 
 
-def stereo_frames(spec: str, *, seed: int = 0, indices=None, depth_max_m: float = 8.0, log=None):
-    """Run the stereo core on a source's frames; evidence placed with the true poses."""
+def stereo_frames(
+    spec: str, *, seed: int = 0, indices=None, depth_max_m: float = 8.0, log=None, **options
+):
+    """Run the stereo core on a source's frames; evidence placed with the true poses. options go
+    to the source (e.g. a sim's carpet)."""
     from stereogrid.camera import open_source
     from stereogrid.stereo import StereoConfig, StereoGeometry, match_pair, triangulate
 
-    src = open_source(spec, seed=seed)
+    src = open_source(spec, seed=seed, **options)
     geom = StereoGeometry.from_rig(src.rig)
     cfg = StereoConfig(depth_max_m=depth_max_m)
     model = SensorModel(
@@ -150,23 +159,37 @@ def gicp(target_pts, source_pts, init, cell, *, max_corr=(1.0, 0.1), target=None
 
 
 def office_eval(
-    *, trials: int = 40, seed: int = 0, route_seed: int = 1, log=None, rec=None
+    *,
+    trials: int = 40,
+    seed: int = 0,
+    route_seed: int = 1,
+    log=None,
+    rec=None,
+    carpet: str = "weak",
+    floor_z_m: float | None = None,
 ) -> dict:
     """The office figures; with a rerun recording `rec`, the continuous run is logged (map, local
     grid at the estimate, trajectories with the truth, score surfaces per level every 5 frames).
     The map is always sim:office seed 0; the route (and the pairs' local grids) is sim:office
     `route_seed` (not 0: other textures, noise, shelf contents and hand-placement errors); `seed`
-    draws the pairs' frames and initial errors."""
+    draws the pairs' frames and initial errors. carpet: the office's floor (the sim's option);
+    floor_z_m: the registrations' floor filter (SearchConfig.floor_z_m; None: off)."""
     if route_seed == 0:
         raise ValueError("route_seed must differ from the map's seed (0)")
-    taught = stereo_frames("sim:office", seed=0, log=log)
+    taught = stereo_frames("sim:office", seed=0, log=log, carpet=carpet)
     grid = build_map(taught.frames, OFFICE_SPEC, taught.model, OFFICE_MAP_RAYS)
     pyr = MapPyramid.from_grid(grid, map_id="office_taught", config=OFFICE_FIELDS)
-    route = stereo_frames("sim:office", seed=route_seed, indices=SERPENTINE, log=log)
+    route = stereo_frames("sim:office", seed=route_seed, indices=SERPENTINE, log=log, carpet=carpet)
     truth = route.truth
     odo = drifting_odometry(truth)
     # continuous localization
-    loc = ContinuousLocalizer(pyr, route.model, ContinuousConfig(), initial=truth[0])
+    ccfg = ContinuousConfig()
+    ccfg = replace(
+        ccfg,
+        search=replace(ccfg.search, floor_z_m=floor_z_m),
+        refine=replace(ccfg.refine, floor_z_m=floor_z_m),
+    )
+    loc = ContinuousLocalizer(pyr, route.model, ccfg, initial=truth[0])
     err_cm, err_deg, odo_cm, odo_deg, ms = [], [], [], [], []
     trails = {"odometry": [], "corrected": [], "truth": []}
     if rec is not None:
@@ -223,8 +246,11 @@ def office_eval(
         cloud = clouds[k]
         T = truth[k]
         guess = perturb(T, *rng.uniform(-0.5, 0.5, 2), math.radians(rng.uniform(-20, 20)))
-        s = search_3dof(pyr, cloud, guess, window_m=0.5, window_deg=20.0)
-        r = refine_6dof(pyr, cloud, s.pose, prior=guess)
+        s = search_3dof(
+            pyr, cloud, guess, window_m=0.5, window_deg=20.0,
+            config=SearchConfig(floor_z_m=floor_z_m),
+        )  # fmt: skip
+        r = refine_6dof(pyr, cloud, s.pose, prior=guess, config=RefineConfig(floor_z_m=floor_z_m))
         e = errors(r.pose, T)
         ok += e[0] <= cell and e[1] <= 1.0
         Tg, _ = gicp(
@@ -234,6 +260,8 @@ def office_eval(
         ok_g += eg[0] <= cell and eg[1] <= 1.0
     return {
         "office_route_seed": route_seed,
+        "office_carpet": carpet,
+        "office_floor_z_m": floor_z_m,
         "office_frames": len(route.frames),
         "office_max_err_cm": round(max(err_cm), 3),
         "office_mean_err_cm": round(float(np.mean(err_cm)), 3),

@@ -41,10 +41,16 @@ class SearchConfig:
     coarse_level: int = 2
     coarse_yaw: int = 4
     coarse_keep: int = 4
+    # Occupied samples within floor_band_m of the world plane z = floor_z_m (placed by the prior)
+    # are left out: a floor says nothing about x, y and yaw, and a textured one fills the samples
+    # (None: every sample counts)
+    floor_z_m: float | None = None
+    floor_band_m: float = 0.05
 
     def validate(self) -> None:
         if not (math.isfinite(self.lam) and 0 <= self.lam <= 10):
             raise ValueError(f"lam must lie in [0, 10], got {self.lam!r}")
+        _check_floor(self.floor_z_m, self.floor_band_m)
         if self.max_occupied < 1 or self.max_free < 0:
             raise ValueError("max_occupied must be >= 1 and max_free >= 0")
         if self.yaw_step_deg is not None and not (0 < self.yaw_step_deg <= 30):
@@ -73,10 +79,14 @@ class RefineConfig:
     # registration pairs 0.95-0.975 -> 1.0; KITTI unchanged (0.96)
     free_reward: bool = True
     seed: int = 0
+    # as SearchConfig's
+    floor_z_m: float | None = None
+    floor_band_m: float = 0.05
 
     def validate(self) -> None:
         if not (math.isfinite(self.lam) and 0 <= self.lam <= 10):
             raise ValueError(f"lam must lie in [0, 10], got {self.lam!r}")
+        _check_floor(self.floor_z_m, self.floor_band_m)
         if not self.levels or any(int(h) < 0 for h in self.levels):
             raise ValueError(
                 f"levels must be a non-empty tuple of levels >= 0, got {self.levels!r}"
@@ -128,6 +138,19 @@ class Registration:
 
 
 # ---------------------------------------------------------------- validation helpers
+
+
+def _check_floor(floor_z_m, floor_band_m) -> None:
+    if floor_z_m is not None and not math.isfinite(floor_z_m):
+        raise ValueError(f"floor_z_m must be a finite height or None, got {floor_z_m!r}")
+    if not (math.isfinite(floor_band_m) and floor_band_m > 0):
+        raise ValueError(f"floor_band_m must be a positive number of metres, got {floor_band_m!r}")
+
+
+def _off_floor(cloud: LocalCloud, T_world_rig: np.ndarray, cfg) -> LocalCloud:
+    if cfg.floor_z_m is None:
+        return cloud
+    return cloud.without_floor(T_world_rig, cfg.floor_z_m, cfg.floor_band_m)
 
 
 def _check(pyramid: MapPyramid, cloud: LocalCloud) -> None:
@@ -297,6 +320,7 @@ def search_3dof(
         raise ValueError(f"window_m must be a finite number of metres >= 0, got {window_m!r}")
     if not full_turn and not (math.isfinite(window_deg) and 0 <= window_deg <= 180):
         raise ValueError(f"window_deg must lie in [0, 180], got {window_deg!r}")
+    cloud = _off_floor(cloud, P, cfg)
     if len(cloud) == 0 or cloud.n_occupied == 0:
         raise ValueError("the local cloud has no occupied samples to register")
     C = min(cfg.coarse_level, pyramid.levels - 1)
@@ -391,6 +415,7 @@ def refine_6dof(
     cfg.validate()
     T = check_pose(initial, "initial pose").copy()
     P = T.copy() if prior is None else check_pose(prior, "prior")
+    cloud = _off_floor(cloud, P, cfg)
     if len(cloud) == 0 or cloud.n_occupied == 0:
         raise ValueError("the local cloud has no occupied samples to register")
     sub = cloud.subsample(cfg.max_occupied, cfg.max_free, cfg.seed)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+import pytest
 
 from stereogrid.camera import open_source
 from stereogrid.cli.main import main
@@ -109,6 +110,20 @@ def test_bench_sim_json_last_line():
         and r["office_frames"] == 20
     )
     assert r["peer"] == "opencv_sgbm_pair_s" and r["opencv_sgbm_pair_s"] > 0
+
+
+def test_the_carpet_flags_reach_the_sim():
+    from stereogrid.camera.cli import _sim_options
+    from stereogrid.cli.main import build_parser
+
+    parser = build_parser()
+    args = parser.parse_args(["sim", "office", "--carpet", "textured"])
+    assert _sim_options(args)["carpet"] == "textured"
+    assert "carpet" not in _sim_options(parser.parse_args(["sim", "office"]))
+    assert parser.parse_args(["eval", "sim", "--carpet", "textured"]).carpet == "textured"
+    assert parser.parse_args(["eval", "map", "--carpet", "textured"]).carpet == "textured"
+    with pytest.raises(SystemExit):
+        parser.parse_args(["sim", "office", "--carpet", "shag"])
 
 
 def test_eval_sim_json_last_line():

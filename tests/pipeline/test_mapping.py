@@ -125,6 +125,7 @@ def test_eval_map_reports_ours_and_the_baseline(tmp_path):
     for key in ("f1", "precision", "recall", "free_acc", "baseline_f1", "baseline_free_acc"):
         assert 0.0 < r[key] <= 1.0, (key, r)
     assert r["pairs"] == 3 and r["seed"] == 1 and r["poses"] == "odometry"
+    assert r["carpet"] == "weak"
     assert r["f1_margin"] == pytest.approx(r["f1"] - r["baseline_f1"])
 
 

@@ -56,7 +56,12 @@ def _cmd_eval_map(args: argparse.Namespace) -> int:
 
     cfg = _config(args, "sim:office")
     result = eval_map(
-        args.seed, args.poses or "odometry", cfg, frames=args.frames, width=args.width
+        args.seed,
+        args.poses or "odometry",
+        cfg,
+        frames=args.frames,
+        width=args.width,
+        carpet=args.carpet,
     )
     if not args.json:
         print(
@@ -133,6 +138,9 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--poses", choices=["odometry", "truth"], default=None)
     p.add_argument("--frames", type=int, default=0, help="office poses to use (0: all 20)")
     p.add_argument("--width", type=int, default=0, help="image width (0: 640)")
+    p.add_argument(
+        "--carpet", choices=["weak", "textured"], default="weak", help="the office's floor"
+    )
     p.add_argument("--grid", default=None, help="grid (default: the office at 4.7 cm cells)")
     _add_config_args(p)
     p.set_defaults(func=_cmd_eval_map)

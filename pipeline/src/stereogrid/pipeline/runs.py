@@ -23,12 +23,13 @@ from stereogrid.stereo import StereoGeometry, search_range
 
 
 def eval_map(seed: int = 0, poses: str = "odometry", config: PipelineConfig | None = None,
-             frames: int = 0, width: int = 0) -> dict:  # fmt: skip
-    """Our map and the SGBM + OctoMap map of the synthetic office against its exact ground truth."""
+             frames: int = 0, width: int = 0, carpet: str = "weak") -> dict:  # fmt: skip
+    """Our map and the SGBM + OctoMap map of the synthetic office against its exact ground truth
+    (carpet: the office floor, the sim's option)."""
     from stereogrid.camera import open_source
 
     config = dataclasses.replace(config or PipelineConfig(), poses=poses)
-    options = {}
+    options = {"carpet": carpet}
     if frames:
         options["frames"] = frames
     if width:
@@ -61,6 +62,7 @@ def eval_map(seed: int = 0, poses: str = "odometry", config: PipelineConfig | No
         "scene": "office",
         "seed": seed,
         "poses": poses,
+        "carpet": carpet,
         "pairs": len(pairs),
         "grid": spec.to_dict(),
         "f1": ours["f1"],

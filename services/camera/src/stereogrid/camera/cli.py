@@ -34,6 +34,8 @@ def _sim_options(args) -> dict:
         opts["noise_sigma"] = args.noise
     if getattr(args, "supersample", 1) > 1:
         opts["supersample"] = args.supersample
+    if getattr(args, "carpet", "weak") != "weak":
+        opts["carpet"] = args.carpet
     return opts
 
 
@@ -260,6 +262,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         width=args.width,
         height=args.height,
         supersample=args.supersample,
+        carpet=args.carpet,
     )
     frames = range(len(src)) if not args.frames else range(min(args.frames, len(src)))
     result = evaluate_sgbm(src, frames)
@@ -269,6 +272,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         width=args.width,
         height=args.height,
         supersample=args.supersample,
+        carpet=args.carpet,
     )
     if not args.json:
         for k, v in result.items():
@@ -300,6 +304,9 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--fisheye-hfov", type=float, default=0.0)
     p.add_argument("--noise", type=float, default=None, help="grey-level noise sigma")
     p.add_argument("--supersample", type=int, default=1, help="k × k rays per pixel (odd k)")
+    p.add_argument(
+        "--carpet", choices=["weak", "textured"], default="weak", help="the office's floor"
+    )
     p.add_argument(
         "--grid-cell",
         type=float,
@@ -368,4 +375,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--frames", type=int, default=0, help="frames to score (0: all)")
     p.add_argument("--supersample", type=int, default=1, help="k × k rays per pixel (odd k)")
+    p.add_argument(
+        "--carpet", choices=["weak", "textured"], default="weak", help="the office's floor"
+    )
     p.set_defaults(func=_cmd_eval)

@@ -132,3 +132,16 @@ def test_bench_stereo_json(capsys):
         m["our_ms_identity_rectifier"] / m["sgbm_3way_ms"]
     )
     assert m["features"] > 2500
+    assert out["pairs"]["office"]["carpet"] == "weak"
+
+
+def test_bench_stereo_on_the_textured_office_keeps_more_features(capsys):
+    """The textured carpet gives the office's floor features the selection keeps (2,467 on the
+    bench pair against 712)."""
+    counts = {}
+    for carpet in ("weak", "textured"):
+        assert main(["bench", "stereo", "--json", "--repeat", "1", "--carpet", carpet]) == 0
+        out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        assert out["pairs"]["office"]["carpet"] == carpet
+        counts[carpet] = out["pairs"]["office"]["features"]
+    assert counts["textured"] > 2 * counts["weak"], counts

@@ -31,6 +31,9 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--disp-range", type=float, nargs=2, metavar=("MIN", "MAX"))
     p.add_argument("--no-office", action="store_true", help="skip the synthetic office")
     p.add_argument("--office-pairs", type=int, default=20, help="office pairs to evaluate")
+    p.add_argument(
+        "--carpet", choices=["weak", "textured"], default="weak", help="the sim office's floor"
+    )
     p.add_argument("--config", metavar="FILE", help="stereo config (json5) over the defaults")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default="", help="write the resolved config and results here")
@@ -39,6 +42,9 @@ def register(commands, bench, evals) -> None:
     p = bench.add_parser("stereo", help="our stage against OpenCV StereoSGBM (3-way, 2 threads)")
     add_json_arg(p)
     p.add_argument("--repeat", type=int, default=15, help="timed runs per pair (median)")
+    p.add_argument(
+        "--carpet", choices=["weak", "textured"], default="weak", help="the sim office's floor"
+    )
     p.add_argument("--config", metavar="FILE")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.set_defaults(func=_cmd_bench)
@@ -155,7 +161,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         )
         _print_table(rows, "overall", quiet)
     if not args.no_office and not args.left:
-        out["office"] = _office_eval(cfg, args.office_pairs, quiet)
+        out["office"] = _office_eval(cfg, args.office_pairs, quiet, args.carpet)
     if args.out:
         write_resolved(cfg, Path(args.out) / "stereo_config.json")
         (Path(args.out) / "eval_stereo.json").write_text(json.dumps(out, indent=2, default=float))
@@ -163,14 +169,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _office_source():
+def _office_source(carpet: str = "weak"):
     """The synthetic office from stereogrid.camera, or (None, reason)."""
     try:
         from stereogrid.camera import open_source
     except ImportError as exc:
         return None, f"stereogrid.camera is not available ({exc})"
     try:
-        return open_source("sim:office", seed=0), ""
+        return open_source("sim:office", seed=0, carpet=carpet), ""
     except Exception as exc:  # the camera service is someone else's work in progress
         return None, f"sim:office did not open: {type(exc).__name__}: {exc}"
 
@@ -186,11 +192,11 @@ def _office_pairs(source, count: int):
     return pairs
 
 
-def _office_eval(cfg, count: int, quiet: bool) -> dict:
+def _office_eval(cfg, count: int, quiet: bool, carpet: str = "weak") -> dict:
     from stereogrid.stereo import evaluate as E
     from stereogrid.stereo.config import StereoGeometry
 
-    source, why = _office_source()
+    source, why = _office_source(carpet)
     if source is None:
         if not quiet:
             print(f"office: skipped: {why}")
@@ -210,6 +216,7 @@ def _office_eval(cfg, count: int, quiet: bool) -> dict:
         float(np.mean([f["features_640x480_equiv"] for f in per])) if per else 0.0
     )
     overall["pairs"] = len(per)
+    overall["carpet"] = carpet
     overall["goals"] = _goals(overall)
     overall["reliability"] = rows
     floor = office_floor_cells(cfg, geom, frames)
@@ -358,7 +365,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     out["pairs"]["motorcycle"] = bench_pair(
         "motorcycle", moto.left, moto.right, moto.gt, geom, cfg, args.repeat
     )
-    source, why = _office_source()
+    source, why = _office_source(args.carpet)
     if source is not None:
         fr = _office_pairs(source, 1)[0]
         out["pairs"]["office"] = bench_pair(
@@ -370,6 +377,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             cfg,
             args.repeat,
         )
+        out["pairs"]["office"]["carpet"] = args.carpet
     else:
         out["office"] = {"available": False, "reason": why}
     for name, r in out["pairs"].items():

@@ -94,7 +94,7 @@ def register(commands, bench, evals) -> None:
     )
     p.add_argument(
         "--floor-z", type=float, default=None, metavar="METRES",
-        help="leave out occupied samples within 5 cm of this world height (the office floor: 0)",
+        help="leave out occupied samples within 15 cm of this world height (the office floor: 0)",
     )  # fmt: skip
     p.add_argument("--rerun", metavar="PATH.rrd", help="log the office run (with its truth) here")
     p.set_defaults(func=_cmd_eval)

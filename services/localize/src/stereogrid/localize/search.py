@@ -45,7 +45,7 @@ class SearchConfig:
     # are left out: a floor says nothing about x, y and yaw, and a textured one fills the samples
     # (None: every sample counts)
     floor_z_m: float | None = None
-    floor_band_m: float = 0.05
+    floor_band_m: float = 0.15
 
     def validate(self) -> None:
         if not (math.isfinite(self.lam) and 0 <= self.lam <= 10):
@@ -81,7 +81,7 @@ class RefineConfig:
     seed: int = 0
     # as SearchConfig's
     floor_z_m: float | None = None
-    floor_band_m: float = 0.05
+    floor_band_m: float = 0.15
 
     def validate(self) -> None:
         if not (math.isfinite(self.lam) and 0 <= self.lam <= 10):

@@ -183,12 +183,11 @@ def ref_texture(kind, u, v, contrast, scale, seed, param, footprint):
         return 1.0 + contrast * 2.0 * (ref_fbm(x, y, seed, 3, fp) - 0.5)
     if kind == K.TEX_NOISE:
         return 1.0 + contrast * 2.0 * (ref_fbm(x, y, seed, 5, fp) - 0.5)
-    if kind == K.TEX_CARPET:
-        fine = ref_fbm(x, y, seed, 4, fp) - 0.5
-        coarse = ref_fbm(x * 0.05, y * 0.05, seed + 7, 2, fp * 0.05) - 0.5
-        return 1.0 + contrast * 2.0 * fine + contrast * 0.6 * coarse
-    if kind == K.TEX_CARPET_TEXTURED:
-        fine = ref_fbm(x * 0.25, y * 0.25, seed, 6, fp * 0.25) - 0.5
+    if kind in (K.TEX_CARPET, K.TEX_CARPET_TEXTURED):
+        if kind == K.TEX_CARPET:
+            fine = ref_fbm(x, y, seed, 4, fp) - 0.5
+        else:
+            fine = ref_fbm(x * 0.25, y * 0.25, seed, 6, fp * 0.25) - 0.5
         coarse = ref_fbm(x * 0.05, y * 0.05, seed + 7, 2, fp * 0.05) - 0.5
         return 1.0 + contrast * 2.0 * fine + contrast * 0.6 * coarse
     if kind == K.TEX_TILES:

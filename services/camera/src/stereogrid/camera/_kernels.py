@@ -256,14 +256,13 @@ def texture(kind, u, v, contrast, scale, seed, param, footprint):
         return 1.0 + contrast * 2.0 * (fbm(x, y, seed, 3, fp) - 0.5)
     if kind == TEX_NOISE:
         return 1.0 + contrast * 2.0 * (fbm(x, y, seed, 5, fp) - 0.5)
-    if kind == TEX_CARPET:
-        fine = fbm(x, y, seed, 4, fp) - 0.5
-        coarse = fbm(x * 0.05, y * 0.05, seed + 7, 2, fp * 0.05) - 0.5
-        return 1.0 + contrast * 2.0 * fine + contrast * 0.6 * coarse
-    if kind == TEX_CARPET_TEXTURED:
-        # Octaves from 4 texture units (4.8 cm for the office) down: the floor keeps a pattern at
-        # the pixel footprints a camera 2-6 m away sees.
-        fine = fbm(x * 0.25, y * 0.25, seed, 6, fp * 0.25) - 0.5
+    if kind == TEX_CARPET or kind == TEX_CARPET_TEXTURED:
+        if kind == TEX_CARPET:
+            fine = fbm(x, y, seed, 4, fp) - 0.5
+        else:
+            # Octaves from 4 texture units (4.8 cm for the office) down: the floor keeps a
+            # pattern at the pixel footprints a camera 2-6 m away sees.
+            fine = fbm(x * 0.25, y * 0.25, seed, 6, fp * 0.25) - 0.5
         coarse = fbm(x * 0.05, y * 0.05, seed + 7, 2, fp * 0.05) - 0.5
         return 1.0 + contrast * 2.0 * fine + contrast * 0.6 * coarse
     if kind == TEX_TILES:

@@ -256,7 +256,7 @@ def texture(kind, u, v, contrast, scale, seed, param, footprint):
         return 1.0 + contrast * 2.0 * (fbm(x, y, seed, 3, fp) - 0.5)
     if kind == TEX_NOISE:
         return 1.0 + contrast * 2.0 * (fbm(x, y, seed, 5, fp) - 0.5)
-    if kind == TEX_CARPET or kind == TEX_CARPET_TEXTURED:
+    if kind in (TEX_CARPET, TEX_CARPET_TEXTURED):
         if kind == TEX_CARPET:
             fine = fbm(x, y, seed, 4, fp) - 0.5
         else:

@@ -229,11 +229,16 @@ def test_rerun_recording_holds_the_stage(tmp_path):
             pub = bus.Publisher(
                 session, keys.topic(ROBOT, "stereo", "evidence"), evidence_pb2.StereoEvidence
             )
-            assert pub.wait_for_subscribers(10)
-            for k in range(2):
-                T = pose(1.5 + 0.1 * k, 1.6, 0.6, yaw=0.3)
+            # zenoh reports the match a little before its routes carry data: settle, and should
+            # a put still be lost under load (one CI run never saw its second frame), send more
+            assert pub.wait_for_subscribers(10, settle=0.3)
+            for k in range(6):
+                T = pose(1.5 + 0.1 * (k % 2), 1.6, 0.6, yaw=0.3)
                 pub.put(_evidence_msg(_stereo_like_frame(occ, T, T, model, rng), model, k))
-            assert _wait(lambda: node.frames_done >= 2, 60)
+                if k >= 1 and _wait(lambda: node.frames_done >= 2, 20):
+                    break
+            c = node.counters
+            assert node.frames_done >= 2, (node.frames_done, c.received, c.dropped, c.last_error)
             pub.close()
     finally:
         node.request_stop()

@@ -114,7 +114,11 @@ def test_bench_sim_json_last_line():
 
 def test_the_carpet_flags_reach_the_sim():
     from stereogrid.camera.cli import _sim_options
+    from stereogrid.camera.worlds import CARPETS
+    from stereogrid.cli.common import CARPETS as FLAG_CHOICES
     from stereogrid.cli.main import build_parser
+
+    assert set(FLAG_CHOICES) == set(CARPETS)
 
     parser = build_parser()
     args = parser.parse_args(["sim", "office", "--carpet", "textured"])

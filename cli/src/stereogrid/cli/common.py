@@ -87,6 +87,15 @@ def add_json_arg(parser: argparse.ArgumentParser) -> None:
     )
 
 
+# The sim office's floors (stereogrid.camera.worlds.CARPETS; a test keeps the two equal). Here,
+# not there, so that a command can offer the flag without importing the camera package.
+CARPETS = ("weak", "textured")
+
+
+def add_carpet_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--carpet", choices=CARPETS, default="weak", help="the sim office's floor")
+
+
 def print_json(result: dict) -> None:
     """The last line of every --json command: one JSON object."""
     sys.stdout.flush()

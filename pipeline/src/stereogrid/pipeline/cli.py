@@ -111,7 +111,7 @@ def _add_config_args(p) -> None:
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.cli.common import add_json_arg
+    from stereogrid.cli.common import add_carpet_arg, add_json_arg
 
     p = commands.add_parser(
         "map", help="camera -> stereo -> grid in one process: grid, slices, PLY, .rrd, summary"
@@ -138,9 +138,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--poses", choices=["odometry", "truth"], default=None)
     p.add_argument("--frames", type=int, default=0, help="office poses to use (0: all 20)")
     p.add_argument("--width", type=int, default=0, help="image width (0: 640)")
-    p.add_argument(
-        "--carpet", choices=["weak", "textured"], default="weak", help="the office's floor"
-    )
+    add_carpet_arg(p)
     p.add_argument("--grid", default=None, help="grid (default: the office at 4.7 cm cells)")
     _add_config_args(p)
     p.set_defaults(func=_cmd_eval_map)

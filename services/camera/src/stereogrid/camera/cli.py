@@ -286,7 +286,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 def register(commands, bench, evals) -> None:
     from stereogrid.camera.sim import SCENES
-    from stereogrid.cli.common import add_json_arg, add_node_args
+    from stereogrid.cli.common import add_carpet_arg, add_json_arg, add_node_args
 
     p = commands.add_parser(
         "sim", help="render a synthetic scene with exact ground truth to a folder"
@@ -304,9 +304,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--fisheye-hfov", type=float, default=0.0)
     p.add_argument("--noise", type=float, default=None, help="grey-level noise sigma")
     p.add_argument("--supersample", type=int, default=1, help="k × k rays per pixel (odd k)")
-    p.add_argument(
-        "--carpet", choices=["weak", "textured"], default="weak", help="the office's floor"
-    )
+    add_carpet_arg(p)
     p.add_argument(
         "--grid-cell",
         type=float,
@@ -375,7 +373,5 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--frames", type=int, default=0, help="frames to score (0: all)")
     p.add_argument("--supersample", type=int, default=1, help="k × k rays per pixel (odd k)")
-    p.add_argument(
-        "--carpet", choices=["weak", "textured"], default="weak", help="the office's floor"
-    )
+    add_carpet_arg(p)
     p.set_defaults(func=_cmd_eval)

@@ -73,7 +73,7 @@ def _cmd_node(args: argparse.Namespace) -> int:
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.cli.common import add_json_arg, add_node_args
+    from stereogrid.cli.common import add_carpet_arg, add_json_arg, add_node_args
 
     p = evals.add_parser(
         "localize", help="continuous localization, grid-to-grid vs GICP, KITTI teach and repeat"
@@ -89,9 +89,7 @@ def register(commands, bench, evals) -> None:
         help="sim:office seed of the driven route (the map is seed 0)",
     )
     p.add_argument("--skip-office", action="store_true", help="only the sources given")
-    p.add_argument(
-        "--carpet", choices=["weak", "textured"], default="weak", help="the office's floor"
-    )
+    add_carpet_arg(p)
     p.add_argument(
         "--floor-z", type=float, default=None, metavar="METRES",
         help="leave out occupied samples within 15 cm of this world height (the office floor: 0)",

@@ -12,7 +12,7 @@ import numpy as np
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.cli.common import add_json_arg, add_node_args
+    from stereogrid.cli.common import add_carpet_arg, add_json_arg, add_node_args
 
     p = commands.add_parser("stereo", help="run the stereo node: frames + calibration -> evidence")
     add_node_args(p)
@@ -31,9 +31,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--disp-range", type=float, nargs=2, metavar=("MIN", "MAX"))
     p.add_argument("--no-office", action="store_true", help="skip the synthetic office")
     p.add_argument("--office-pairs", type=int, default=20, help="office pairs to evaluate")
-    p.add_argument(
-        "--carpet", choices=["weak", "textured"], default="weak", help="the sim office's floor"
-    )
+    add_carpet_arg(p)
     p.add_argument("--config", metavar="FILE", help="stereo config (json5) over the defaults")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default="", help="write the resolved config and results here")
@@ -42,9 +40,7 @@ def register(commands, bench, evals) -> None:
     p = bench.add_parser("stereo", help="our stage against OpenCV StereoSGBM (3-way, 2 threads)")
     add_json_arg(p)
     p.add_argument("--repeat", type=int, default=15, help="timed runs per pair (median)")
-    p.add_argument(
-        "--carpet", choices=["weak", "textured"], default="weak", help="the sim office's floor"
-    )
+    add_carpet_arg(p)
     p.add_argument("--config", metavar="FILE")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.set_defaults(func=_cmd_bench)

@@ -134,6 +134,58 @@ def test_stereo_rays_put_positive_evidence_at_the_endpoint_and_empty_before():
     assert 0 < half.data.max() < thin.data.max()
 
 
+def test_a_pair_in_parts_within_one_sensing_equals_the_whole_pair():
+    """begin_sensing/end_sensing (or `with grid.sensing()`) make several inserts one sensing:
+    a pair's hypotheses in parts, in order, give exactly the grid one insert of the pair gives,
+    with forgetting on and a clamp tight enough that the order of additions matters."""
+    from stereogrid.grid import Forgetting
+
+    spec = GridSpec((-0.2, -1.0, 0.0), 0.04, (60, 50, 30))
+    model = SensorModel(focal_px=600.0, baseline_m=0.12, window_px=7)
+    lo, ro = np.array([0.0, 0.06, 0.6]), np.array([0.0, -0.06, 0.6])
+    rng = np.random.default_rng(3)
+    n = 300
+    ends = np.stack(
+        [rng.uniform(0.8, 2.0, n), rng.uniform(-0.5, 0.5, n), rng.uniform(0.2, 1.0, n)], 1
+    )
+    ends[: n // 2, 1:] = ends[0, 1:]  # many rays share cells: the clamp is reached
+    w, d = rng.uniform(0.3, 1.0, n), model.fb / ends[:, 0]
+
+    def fresh():
+        f = Forgetting(enabled=True, per_sensing=0.2, unsensed=0.05, blur=0.1, blur_every=2)
+        g = EvidenceGrid(spec, clamp=(-400, 400), forgetting=f)
+        g.insert_stereo(lo, ro, ends[::-1], w, d[::-1], model)  # old evidence to trim
+        return g
+
+    for rays in ("thin", "fat"):
+        whole = fresh()
+        whole.insert_stereo(lo, ro, ends, w, d, model, rays=rays)
+        assert (np.abs(whole.data) == 400).any()
+        parted = fresh()
+        with parted.sensing():
+            for sl in (slice(0, 100), slice(100, 101), slice(101, 101), slice(101, n)):
+                parted.insert_stereo(lo, ro, ends[sl], w[sl], d[sl], model, rays=rays)
+        assert parted.updates == whole.updates == 2
+        np.testing.assert_array_equal(parted.data, whole.data)
+        # the rays go hypothesis by hypothesis, the left camera's first
+        by_rays = fresh()
+        origins = np.stack([lo, ro] * n)
+        by_rays.insert_rays(
+            origins, np.repeat(ends, 2, axis=0), np.repeat(w, 2), np.repeat(d, 2), model, rays=rays
+        )
+        np.testing.assert_array_equal(by_rays.data, whole.data)
+    g = fresh()
+    g.begin_sensing()
+    assert g.sensing_open
+    with pytest.raises(RuntimeError, match="already open"):
+        g.begin_sensing()
+    g.insert_points(lo, ends[:5])
+    g.end_sensing()
+    assert not g.sensing_open and g.updates == 2
+    with pytest.raises(RuntimeError, match="no sensing is open"):
+        g.end_sensing()
+
+
 def test_sensor_model_tables_and_picture():
     model = SensorModel(focal_px=665.0, baseline_m=0.156, window_px=7, levels=8)
     t = model.tables(0.0234)

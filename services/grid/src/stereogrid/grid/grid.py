@@ -15,7 +15,9 @@ from __future__ import annotations
 import itertools
 import math
 import threading
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -113,6 +115,7 @@ class EvidenceGrid:
         self.updates = 0  # sensings folded in
         self._mark: np.ndarray | None = None
         self._stamp = 0
+        self._open: tuple[np.ndarray, int, int] | None = None  # a sensing begun by begin_sensing
         self._pool: ThreadPoolExecutor | None = None
         self._pool_size = 0
         self._lock = threading.RLock()
@@ -200,6 +203,45 @@ class EvidenceGrid:
             self._stamp = 1
         return self._mark, Forgetting.keep(f.per_sensing), self._stamp
 
+    def begin_sensing(self) -> None:
+        """Open one sensing for several inserts (a pair's evidence in parts): until
+        end_sensing, each insert adds to it instead of being a sensing of its own. Forgetting
+        trims a cell's old evidence on its first touch in the sensing and decays the untouched
+        cells once, at the end; so the parts of a pair, in order, give the grid one whole insert
+        gives."""
+        with self._lock:
+            if self._open is not None:
+                raise RuntimeError("a sensing is already open; end it first")
+            self._open = self._begin_sensing()
+
+    def end_sensing(self, *, threads: int = 1) -> None:
+        """Close the sensing begin_sensing opened (the unsensed decay and the blur run now)."""
+        threads = self._threads(threads)
+        with self._lock:
+            if self._open is None:
+                raise RuntimeError("no sensing is open")
+            self._open = None
+            self._end_sensing(threads)
+
+    @property
+    def sensing_open(self) -> bool:
+        return self._open is not None
+
+    @contextmanager
+    def sensing(self, *, threads: int = 1) -> Iterator[EvidenceGrid]:
+        """`with grid.sensing(): grid.insert_stereo(...); grid.insert_stereo(...)`: one sensing."""
+        self.begin_sensing()
+        try:
+            yield self
+        finally:
+            self.end_sensing(threads=threads)
+
+    def _sensing_state(self) -> tuple[tuple[np.ndarray, int, int], bool]:
+        """(mark, keep, stamp) for an insert, and whether the insert is a sensing of its own."""
+        if self._open is not None:
+            return self._open, False
+        return self._begin_sensing(), True
+
     def _even_slabs(self, threads: int) -> list[tuple[int, int]]:
         nx = self.spec.dims[0]
         step = -(-nx // max(1, threads))
@@ -238,7 +280,8 @@ class EvidenceGrid:
     ) -> InsertStats:
         """Plain thin rays from one origin (the OctoMap insertPointCloud path): every cell a ray
         crosses before its endpoint gets the miss evidence, the endpoint's cell the hit (rays
-        longer than max_range are cut there and get no hit). One call = one sensing."""
+        longer than max_range are cut there and get no hit). One call = one sensing (or part of
+        the one begin_sensing opened)."""
         threads = self._threads(threads)
         o = _point("origin", origin)
         p = _points("endpoints", endpoints)
@@ -257,7 +300,7 @@ class EvidenceGrid:
         g0 = np.broadcast_to(g0_one, p.shape)  # for the slab split
         g1 = np.ascontiguousarray(self.spec.to_cell_units(p))
         with self._lock:
-            mark, keep, stamp = self._begin_sensing()
+            (mark, keep, stamp), own = self._sensing_state()
             values = np.array([self.miss, self.hit], dtype=np.int32)
             lo, hi = self.clamp
             bounds = self._slabs(threads, g0, g1)
@@ -270,7 +313,8 @@ class EvidenceGrid:
                 )  # fmt: skip
 
             n = self._run_slabs(threads, bounds, run) if len(p) else 0
-            self._end_sensing(threads)
+            if own:
+                self._end_sensing(threads)
         return InsertStats(rays=len(p), skipped=0, cell_updates=int(n))
 
     def insert_stereo(
@@ -287,16 +331,20 @@ class EvidenceGrid:
     ) -> InsertStats:
         """One stereo pair: two evidence rays per hypothesis, one from each camera centre to its
         endpoint, shaped by the model's pattern for its disparity and weighted by its weight
-        (one of the model's probability-scaled copies). One call = one sensing."""
+        (one of the model's probability-scaled copies). One call = one sensing (or part of the
+        one begin_sensing opened). The rays go hypothesis by hypothesis, left camera's first, so
+        that a pair's evidence in parts, in order, adds to each cell in the same order as whole."""
         lo_o = _point("left_origin", left_origin)
         ro_o = _point("right_origin", right_origin)
         p = _points("endpoints", endpoints)
         n = len(p)
         w = _vector("weights", weights, n)
         d = _vector("disparities", disparities, n)
-        origins = np.concatenate([np.broadcast_to(lo_o, p.shape), np.broadcast_to(ro_o, p.shape)])
+        origins = np.empty((2 * n, 3))
+        origins[0::2] = lo_o
+        origins[1::2] = ro_o
         return self.insert_rays(
-            origins, np.concatenate([p, p]), np.concatenate([w, w]), np.concatenate([d, d]),
+            origins, np.repeat(p, 2, axis=0), np.repeat(w, 2), np.repeat(d, 2),
             model, rays=rays, threads=threads,
         )  # fmt: skip
 
@@ -311,7 +359,8 @@ class EvidenceGrid:
         rays: str = "fat",
         threads: int = 1,
     ) -> InsertStats:
-        """Sensor-model rays, one per row: origin (N, 3) or one (3,) -> endpoint. One sensing."""
+        """Sensor-model rays, one per row: origin (N, 3) or one (3,) -> endpoint. One sensing (or
+        part of the one begin_sensing opened)."""
         threads = self._threads(threads)
         if rays not in ("fat", "thin"):
             raise ValueError(f"rays must be 'fat' or 'thin', got {rays!r}")
@@ -334,7 +383,7 @@ class EvidenceGrid:
         count = len(plan.g0)
         g0, g1 = plan.g0, plan.g0 + plan.dirs * plan.lengths[:, None]
         with self._lock:
-            mark, keep, stamp = self._begin_sensing()
+            (mark, keep, stamp), own = self._sensing_state()
             lo, hi = self.clamp
             bounds = self._slabs(threads, g0, g1)
             if rays == "thin":
@@ -356,7 +405,8 @@ class EvidenceGrid:
                     )  # fmt: skip
 
             total = self._run_slabs(threads, bounds, run) if count else 0
-            self._end_sensing(threads)
+            if own:
+                self._end_sensing(threads)
         return InsertStats(rays=count, skipped=n - count, cell_updates=int(total))
 
     # ------------------------------------------------------------ forgetting by hand

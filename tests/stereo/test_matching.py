@@ -87,6 +87,36 @@ def test_both_half_images_are_used_and_map_to_left_pixels():
     )
 
 
+@pytest.mark.parametrize("parts", [1, 2, 5, 100_000])
+def test_match_pair_in_parts_joins_to_match_pair(parts):
+    """match_pair_parts yields every piece (empty ones too, when there are more parts than
+    features); MatchResult.concat of them is match_pair's result, array for array."""
+    from stereogrid.stereo import MatchResult, match_pair_parts
+
+    left = texture(seed=4)
+    right = shifted(left, 11.3)
+    right[100:140, 40:120] = 128.0  # a textureless patch: features without hypotheses
+    c = cfg()
+    whole = match_pair(left, right, None, c, return_curves=True)
+    pieces = list(match_pair_parts(left, right, None, c, parts=parts, return_curves=True))
+    assert len(pieces) == parts
+    assert sum(p.n_features for p in pieces) == whole.n_features > 300
+    joined = MatchResult.concat(pieces)
+    for name in ("feat_px", "feat_source", "feat_strength", "feat_strong", "feature_id",
+                 "feature_px", "disparity", "weight", "measure", "rank", "curves"):  # fmt: skip
+        np.testing.assert_array_equal(getattr(joined, name), getattr(whole, name), err_msg=name)
+    for key in ("features_left", "features_right", "positions_computed", "selection_dropped",
+                "cross_check_dropped"):  # fmt: skip
+        assert joined.stats[key] == whole.stats[key], key
+    assert joined.stats["rejected_fraction"] == pytest.approx(whole.stats["rejected_fraction"])
+    assert joined.stats["peaks_mean"] == pytest.approx(whole.stats["peaks_mean"])
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="parts must be a positive integer"):
+            next(match_pair_parts(left, right, None, c, parts=bad))
+    with pytest.raises(ValueError, match="no parts"):
+        MatchResult.concat([])
+
+
 def test_means_adjustment_survives_a_gain_and_offset_change():
     left = texture()
     right = shifted(left, 10.0) * 0.9 + 15

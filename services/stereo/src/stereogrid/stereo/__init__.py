@@ -24,6 +24,7 @@ from stereogrid.stereo.correlate import (
     MatchResult,
     correlate,
     match_pair,
+    match_pair_parts,
     peaks,
 )
 from stereogrid.stereo.interest import Features, highpass, interest_map, select
@@ -72,6 +73,7 @@ __all__ = [
     "highpass",
     "interest_map",
     "match_pair",
+    "match_pair_parts",
     "peaks",
     "points_in_left",
     "rectify_pair",

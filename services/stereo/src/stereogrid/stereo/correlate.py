@@ -10,6 +10,8 @@ Disparity d is positive: a left-image pixel x matches the right-image pixel x - 
 
 from __future__ import annotations
 
+import itertools
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -92,6 +94,65 @@ class MatchResult:
         d[self.feature_id[first]] = self.disparity[first]
         w[self.feature_id[first]] = self.weight[first]
         return d, w
+
+    @staticmethod
+    def concat(parts: list[MatchResult]) -> MatchResult:
+        """One result from the pieces of match_pair_parts, in their order (feature ids continue
+        across pieces): the arrays equal match_pair's for the same pair; count stats add up."""
+        if not parts:
+            raise ValueError("no parts to join")
+        offsets = np.cumsum([0] + [p.n_features for p in parts[:-1]])
+
+        def cat(name):
+            return np.concatenate([getattr(p, name) for p in parts])
+
+        curves = None
+        if all(p.curves is not None for p in parts):
+            curves = np.concatenate([p.curves for p in parts])
+        stats = {}
+        for key in _SUMMED_STATS:
+            if all(key in p.stats for p in parts):
+                stats[key] = sum(p.stats[key] for p in parts)
+        if "positions_computed" in stats and "positions_rejected_by_means" in stats:
+            stats["rejected_fraction"] = stats["positions_rejected_by_means"] / max(
+                1, stats["positions_computed"] + stats["positions_rejected_by_means"]
+            )
+        counted = sum(p.stats.get("peaks_counted", 0) for p in parts)
+        stats["peaks_mean"] = (
+            sum(p.stats.get("peaks_mean", 0.0) * p.stats.get("peaks_counted", 0) for p in parts)
+            / counted
+            if counted
+            else 0.0
+        )
+        return MatchResult(
+            feat_px=cat("feat_px"),
+            feat_source=cat("feat_source"),
+            feat_strength=cat("feat_strength"),
+            feat_strong=cat("feat_strong"),
+            feature_id=np.concatenate(
+                [p.feature_id + np.uint32(o) for p, o in zip(parts, offsets, strict=True)]
+            ).astype(np.uint32),
+            feature_px=cat("feature_px"),
+            disparity=cat("disparity"),
+            weight=cat("weight"),
+            measure=cat("measure"),
+            rank=cat("rank"),
+            d_range=parts[0].d_range,
+            k=parts[0].k,
+            curves=curves,
+            stats=stats,
+        )
+
+
+_SUMMED_STATS = (
+    "features_left",
+    "features_right",
+    "positions_computed",
+    "positions_rejected_by_means",
+    "cross_check_dropped",
+    "selection_dropped",
+    "peaks_counted",
+)
 
 
 def _check_features(px: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
@@ -333,6 +394,40 @@ def match_pair(
     geom bounds the disparity search through config's depth range unless config.disparity_range
     is set (geom may then be None). features overrides the interest operator's choice.
     """
+    config, a, b, d_range = _prepared(left_rect, right_rect, geom, config)
+    fl, fr = features if features is not None else half_image_features(a, b, config)
+    return _match_features(a, b, fl, fr, d_range, config, return_curves)
+
+
+def match_pair_parts(
+    left_rect: np.ndarray,
+    right_rect: np.ndarray,
+    geom: StereoGeometry | None,
+    config: StereoConfig | None = None,
+    *,
+    parts: int,
+    return_curves: bool = False,
+) -> Iterator[MatchResult]:
+    """match_pair in `parts` pieces, for a consumer that takes each piece while the next is
+    matched: the interest operator once, then its features (the left image's first, as
+    match_pair orders them) in `parts` runs of near-equal size, each correlated on its own.
+    Every piece is yielded, empty ones too; MatchResult.concat of them is match_pair's result
+    for the pair (each feature's correlation and selection depend on that feature alone)."""
+    if isinstance(parts, bool) or not isinstance(parts, (int, np.integer)) or parts < 1:
+        raise ValueError(f"parts must be a positive integer, got {parts!r}")
+    config, a, b, d_range = _prepared(left_rect, right_rect, geom, config)
+    fl, fr = half_image_features(a, b, config)
+    n_left, n = len(fl), len(fl) + len(fr)
+    cuts = np.linspace(0, n, int(parts) + 1).round().astype(np.int64)
+    for start, stop in itertools.pairwise(cuts):
+        take_l = np.arange(min(start, n_left), min(stop, n_left))
+        take_r = np.arange(max(start, n_left), max(stop, n_left)) - n_left
+        yield _match_features(
+            a, b, fl.take(take_l), fr.take(take_r), d_range, config, return_curves
+        )
+
+
+def _prepared(left_rect, right_rect, geom, config):
     config = config or StereoConfig()
     config.validate()
     a, b = check_pair(left_rect, right_rect)
@@ -340,8 +435,19 @@ def match_pair(
         raise ValueError(
             f"images are {a.shape[1]} x {a.shape[0]} but the geometry is {geom.width} x {geom.height}"
         )
-    lo, hi = search_range(geom, config)
-    fl, fr = features if features is not None else half_image_features(a, b, config)
+    return config, a, b, search_range(geom, config)
+
+
+def _match_features(
+    a: np.ndarray,
+    b: np.ndarray,
+    fl: Features,
+    fr: Features,
+    d_range: tuple[int, int],
+    config: StereoConfig,
+    return_curves: bool,
+) -> MatchResult:
+    lo, hi = d_range
     cc = config.correlator
     h = cc.window // 2
     # sliding sums only on the feature rows: every search stays on its row
@@ -395,6 +501,7 @@ def match_pair(
             "selection_dropped": unselected,
             # over the curves weighed (with the selection off, those the left-right check kept)
             "peaks_mean": _mean_counted(np.concatenate([hl.peaks, hr.peaks])),
+            "peaks_counted": int((np.concatenate([hl.peaks, hr.peaks]) > 0).sum()),
         },
     )
     return result

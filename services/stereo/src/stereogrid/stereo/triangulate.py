@@ -27,6 +27,28 @@ class Evidence3D:
     def __len__(self) -> int:
         return int(self.endpoints.shape[0])
 
+    @staticmethod
+    def concat(parts: list[Evidence3D]) -> Evidence3D:
+        """The pieces of one pair (the same camera centres), in order, as one."""
+        if not parts:
+            raise ValueError("no parts to join")
+
+        def cat(name):
+            return np.concatenate([getattr(p, name) for p in parts])
+
+        return Evidence3D(
+            endpoints=cat("endpoints"),
+            left_origin=parts[0].left_origin,
+            right_origin=parts[0].right_origin,
+            depth=cat("depth"),
+            depth_bounds=cat("depth_bounds"),
+            feature_px=cat("feature_px"),
+            disparity=cat("disparity"),
+            weight=cat("weight"),
+            feature_id=cat("feature_id"),
+            dropped=sum(p.dropped for p in parts),
+        )
+
 
 def _check_T(T: np.ndarray, name: str) -> np.ndarray:
     T = np.asarray(T, dtype=np.float64)

@@ -12,6 +12,9 @@ from stereogrid.cli.demo import EXPECTED_PATHS
 from stereogrid.grid import EvidenceGrid
 from stereogrid.runtime import recording
 from stereogrid.runtime.mcap_log import read_bus_log
+from stereogrid.stereo.node import StereoNodeConfig
+
+PARTS = StereoNodeConfig().evidence_parts  # evidence messages per pair
 
 STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
 
@@ -34,7 +37,7 @@ def test_demo_maps_the_office_over_the_bus_into_one_recording(tmp_path):
     # the bus, recorded: every frame, every pair's evidence, the grid's snapshots
     keys = [m.key for m in read_bus_log(out / "bus.mcap")]
     assert keys.count("sg/@v1/robot1/camera/frames") == frames
-    assert keys.count("sg/@v1/robot1/stereo/evidence") == frames
+    assert keys.count("sg/@v1/robot1/stereo/evidence") == frames * PARTS
     assert keys.count("sg/@v1/robot1/grid/snapshot") >= 1
     assert "sg/@v1/robot1/camera/calibration" in keys
     # the map the services built, saved and matching the printed counts
@@ -83,6 +86,6 @@ def test_fisheye_demo_calibrates_on_the_bus_first(tmp_path):
     keys = [msg.key for msg in messages]
     assert "sg/@v1/robot1/calibrate/calibration" in keys
     assert "sg/@v1/robot1/camera/calibration" not in keys  # the camera runs under calibrate's
-    assert keys.count("sg/@v1/robot1/stereo/evidence") == frames
+    assert keys.count("sg/@v1/robot1/stereo/evidence") == frames * PARTS
     f1 = float(re.search(r"map vs ground truth\s+F1 ([0-9.]+)", text).group(1))
     assert f1 > 0.15, text

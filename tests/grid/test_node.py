@@ -340,3 +340,92 @@ def test_evidence_is_accumulated_at_the_localized_pose(loop, tmp_path):
         cfg.model.build(), rays=cfg.rays,
     )  # fmt: skip
     assert not np.array_equal(got, plain.data)
+
+
+def pair_parts(rng, frame, parts, n=240):
+    """One pair's evidence as `parts` messages (and the whole, for the in-process twin)."""
+    whole = evidence(rng, frame, n)
+    ev = {
+        name: codec.msg_to_array(getattr(whole, name), name=name)
+        for name in ("endpoint", "weight", "disparity")
+    }
+    cuts = np.linspace(0, n, parts + 1).astype(int)
+    msgs = []
+    for q in range(parts):
+        sl = slice(cuts[q], cuts[q + 1])
+        m = evidence_to_msg(
+            codec.msg_to_vector(whole.left_origin), codec.msg_to_vector(whole.right_origin),
+            ev["endpoint"][sl], ev["weight"][sl], ev["disparity"][sl], header=whole.header,
+            frame_index=frame,
+        )  # fmt: skip
+        m.part, m.parts = q, parts
+        msgs.append(m)
+    return whole, msgs
+
+
+def test_a_pair_in_parts_is_one_sensing(loop, tmp_path):
+    """Parts of a pair fold into one sensing (forgetting on, as the live node runs): one
+    GridUpdate per pair, and the grid an in-process twin gets from the same inserts. A pair cut
+    short (a new pair begins, or no part comes for part_timeout_s) is closed with what came and
+    counted; a part number past the pair's count is rejected."""
+    from stereogrid.grid.node import GridNodeConfig, decode_evidence
+
+    proc = start_node(loop.port, tmp_path, tmp_path / "ckpt.sggrid", "--set", "part_timeout_s=0.5")
+    updates = []
+    sub = bus.Subscriber(
+        loop.session, keys.topic("robot1", "grid", "updates"), grid_pb2.GridUpdate,
+        callback=lambda item: updates.append(item.message),
+    )  # fmt: skip
+    try:
+        wait_ready(loop.session, proc)
+        pub = bus.Publisher(
+            loop.session, keys.topic("robot1", "stereo", "evidence"), evidence_pb2.StereoEvidence,
+            block_when_congested=True,
+        )  # fmt: skip
+        assert pub.wait_for_subscribers(timeout=10, settle=0.3)
+        rng = np.random.default_rng(11)
+        a_whole, a = pair_parts(rng, 1, 3)
+        _, b = pair_parts(rng, 2, 3)
+        c_whole, _ = pair_parts(rng, 3, 1)
+        _, d = pair_parts(rng, 4, 2)
+        bad = d[0].__deepcopy__()
+        bad.part = 2  # of 2
+        for m in [*a, b[0], b[1], c_whole, bad, d[1]]:
+            pub.put(m)
+            time.sleep(0.02)
+        deadline = time.monotonic() + 20
+        while len(updates) < 4:
+            assert time.monotonic() < deadline, f"{len(updates)} updates: {updates}"
+            time.sleep(0.1)
+        _, got = msg_to_snapshot(snapshot(loop.session))
+        deadline = time.monotonic() + 10
+        while (st := status(loop.session)).metrics.get("pairs_incomplete", 0.0) < 2.0:
+            assert time.monotonic() < deadline, st
+            time.sleep(0.2)
+    finally:
+        stop(proc)
+        sub.close()
+    assert [u.frame_index for u in updates] == [1, 2, 3, 4]
+    assert [u.sensings for u in updates] == [1, 2, 3, 4]
+    assert updates[0].rays == sum(len(codec.msg_to_array(m.weight)) for m in a) * 2
+    assert st.metrics["pairs_incomplete"] == 2.0
+    assert st.rejected >= 1 and "part 2 of a pair in 2 parts" in st.last_error
+    cfg = GridNodeConfig(dims=[60, 60, 30], cell_size=0.05, origin=[0, -1.5, 0])
+    model = cfg.model.build()
+    want = EvidenceGrid(cfg.spec(), forgetting=cfg.forgetting)
+
+    def throw(msg):
+        ev = decode_evidence(msg)
+        want.insert_stereo(
+            ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities, model,
+            rays=cfg.rays,
+        )  # fmt: skip
+
+    throw(a_whole)  # the three parts, as one insert
+    with want.sensing():
+        throw(b[0])
+        throw(b[1])
+    throw(c_whole)
+    throw(d[1])
+    assert want.updates == 4
+    np.testing.assert_array_equal(got, want.data)

@@ -334,3 +334,78 @@ def test_flatfish_calibration_rectifies_with_the_calibrate_maps():
         assert known.mean() > 0.9  # the 60 degree view lies inside the 100 degree lens
         np.testing.assert_allclose(got[known], want[known], atol=1e-3)
     assert stereo_cal.geometry.fx == pytest.approx(msg.rectified.fx)
+
+
+def test_a_pairs_evidence_in_parts_joins_to_the_whole_pair(bus_port, client):
+    """The node publishes a pair's evidence in evidence_parts messages, in order, as it matches;
+    joined they are match_pair + triangulate on the same rectified pair (feature ids go on
+    across the parts)."""
+    from stereogrid.stereo import match_pair, triangulate
+    from stereogrid.stereo.node import join_evidence
+
+    settings = StereoNodeConfig(calibration_fetch_s=0.5, evidence_parts=3)
+    with Running(bus_port, settings) as node:
+        session = client()
+        sub, _ = _evidence_sink(session)
+        latched = bus.Latched(
+            session, keys.topic(ROBOT, "camera", "calibration"), calibration_pb2.StereoCalibration
+        )
+        latched.put(calibration())
+        wait_until(lambda: node.calibration is not None, timeout=10)
+        frames = _frames_pub(session)
+        frames.put(frame(4))
+        parts = []
+        while len(parts) < 3:
+            item = sub.get(timeout=20)
+            assert item is not None, f"{len(parts)} parts came"
+            parts.append(item.message)
+        left, right = node._last_pair
+        g = node.calibration.geometry
+        sub.close()
+        latched.close()
+        frames.close()
+    assert [(m.part, m.parts, m.frame_index) for m in parts] == [(0, 3, 4), (1, 3, 4), (2, 3, 4)]
+    assert all(len(msg_to_evidence(m)["weight"]) > 50 for m in parts)
+    whole = msg_to_evidence(join_evidence(parts))
+    T = np.eye(4)
+    T[:3, 3] = [1.0, 2.0, 0.0]
+    want = triangulate(match_pair(left, right, g, settings.stereo), g, T)
+    np.testing.assert_array_equal(whole["feature_id"], want.feature_id)
+    np.testing.assert_array_equal(whole["disparity"], want.disparity.astype(np.float32))
+    np.testing.assert_array_equal(whole["weight"], want.weight.astype(np.float32))
+    np.testing.assert_array_equal(whole["endpoint"], want.endpoints.astype(np.float32))
+
+
+def test_evidence_joiner_takes_whole_pairs_and_drops_broken_ones():
+    from stereogrid.runtime.codec import MessageError
+    from stereogrid.stereo.node import EvidenceJoiner
+
+    def part(frame_index, q, n, rows=2):
+        m = evidence_pb2.StereoEvidence(frame_index=frame_index, part=q, parts=n)
+        m.header.stamp_ns = 100 + frame_index
+        for name, cols in (("feature_px", 2), ("endpoint", 3), ("depth_bounds", 2)):
+            a = np.full((rows, cols), q, np.float32)
+            getattr(m, name).CopyFrom(codec.array_to_msg(a))
+        for name, dtype in (("disparity", np.float32), ("weight", np.float32)):
+            getattr(m, name).CopyFrom(codec.array_to_msg(np.full(rows, 0.5 + q, dtype)))
+        m.feature_id.CopyFrom(codec.array_to_msg(np.arange(rows, dtype=np.uint32) + 10 * q))
+        m.left_origin.x, m.right_origin.x = 0.0, 0.1
+        return m
+
+    j = EvidenceJoiner()
+    assert j.add(part(1, 0, 3)) is None and j.add(part(1, 1, 3)) is None
+    whole = j.add(part(1, 2, 3))
+    assert (whole.part, whole.parts, whole.frame_index) == (0, 1, 1) and j.dropped is None
+    ev = msg_to_evidence(whole)
+    assert ev["feature_id"].tolist() == [0, 1, 10, 11, 20, 21]
+    assert ev["endpoint"].shape == (6, 3) and ev["endpoint"][:, 0].tolist() == [0, 0, 1, 1, 2, 2]
+    single = evidence_pb2.StereoEvidence(frame_index=7)  # parts unset: a whole pair
+    assert j.add(single) is single
+    # frame 2 loses its last part: frame 3's first part drops it, and frame 3 goes on
+    assert j.add(part(2, 0, 2)) is None
+    assert j.add(part(3, 0, 2)) is None and "frame 2 dropped: 1 of its 2 parts" in j.dropped
+    assert j.add(part(3, 1, 2)).frame_index == 3
+    # frame 4 without its first part
+    assert j.add(part(4, 1, 2)) is None and "parts before 1 are missing" in j.dropped
+    with pytest.raises(MessageError, match="part 2 of a pair in 2 parts"):
+        j.add(part(5, 2, 2))

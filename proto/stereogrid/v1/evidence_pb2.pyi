@@ -9,7 +9,7 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class StereoEvidence(_message.Message):
-    __slots__ = ("header", "rig_id", "t_world_rig", "left_origin", "right_origin", "feature_px", "disparity", "weight", "endpoint", "feature_id", "depth_bounds", "frame_index")
+    __slots__ = ("header", "rig_id", "t_world_rig", "left_origin", "right_origin", "feature_px", "disparity", "weight", "endpoint", "feature_id", "depth_bounds", "frame_index", "part", "parts")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     RIG_ID_FIELD_NUMBER: _ClassVar[int]
     T_WORLD_RIG_FIELD_NUMBER: _ClassVar[int]
@@ -22,6 +22,8 @@ class StereoEvidence(_message.Message):
     FEATURE_ID_FIELD_NUMBER: _ClassVar[int]
     DEPTH_BOUNDS_FIELD_NUMBER: _ClassVar[int]
     FRAME_INDEX_FIELD_NUMBER: _ClassVar[int]
+    PART_FIELD_NUMBER: _ClassVar[int]
+    PARTS_FIELD_NUMBER: _ClassVar[int]
     header: _header_pb2.Header
     rig_id: str
     t_world_rig: _geometry_pb2.Transform
@@ -34,4 +36,6 @@ class StereoEvidence(_message.Message):
     feature_id: _array_pb2.NdArray
     depth_bounds: _array_pb2.NdArray
     frame_index: int
-    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., rig_id: _Optional[str] = ..., t_world_rig: _Optional[_Union[_geometry_pb2.Transform, _Mapping]] = ..., left_origin: _Optional[_Union[_geometry_pb2.Vector3, _Mapping]] = ..., right_origin: _Optional[_Union[_geometry_pb2.Vector3, _Mapping]] = ..., feature_px: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., disparity: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., weight: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., endpoint: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., feature_id: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., depth_bounds: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., frame_index: _Optional[int] = ...) -> None: ...
+    part: int
+    parts: int
+    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., rig_id: _Optional[str] = ..., t_world_rig: _Optional[_Union[_geometry_pb2.Transform, _Mapping]] = ..., left_origin: _Optional[_Union[_geometry_pb2.Vector3, _Mapping]] = ..., right_origin: _Optional[_Union[_geometry_pb2.Vector3, _Mapping]] = ..., feature_px: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., disparity: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., weight: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., endpoint: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., feature_id: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., depth_bounds: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., frame_index: _Optional[int] = ..., part: _Optional[int] = ..., parts: _Optional[int] = ...) -> None: ...

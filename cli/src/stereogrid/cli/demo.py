@@ -294,7 +294,7 @@ def main(args: argparse.Namespace) -> int:
         )
     print(
         f"recorded to MCAP      {len(messages)} messages: frames {count('camera', 'frames')}, "
-        f"evidence {count('stereo', 'evidence')}, grid snapshots {count('grid', 'snapshot')}; "
+        f"evidence {count('stereo', 'evidence')} (a pair in parts), grid snapshots {count('grid', 'snapshot')}; "
         f"rerun mcap check {'passed' if check.returncode == 0 and 'PROBLEM' not in check.stdout else 'FAILED'}"
     )
     print(

@@ -1,6 +1,11 @@
 """grid node: StereoEvidence in (FIFO, bounded, never dropped), GridSnapshot out (compressed,
 rate-limited), a snapshot procedure, periodic and final checkpoints restored at start, rerun views.
 
+A pair's evidence may come in parts (StereoEvidence.part of .parts): each part is thrown as it
+arrives, into one sensing that closes with the last part, so the grid works on a pair while the
+stereo node still matches it. A pair whose parts do not all arrive (a new pair begins, or none
+comes for part_timeout_s) is closed with what came, and counted in pairs_incomplete.
+
     sg/@v1/{robot}/stereo/evidence      StereoEvidence   in (evidence_topic overrides)
     sg/@v1/{robot}/grid/snapshot        GridSnapshot     out, at most every snapshot_period_s
     sg/@v1/{robot}/grid/@rpc/snapshot   GridRegionQuery -> GridSnapshot
@@ -98,6 +103,7 @@ class GridNodeConfig:
     occ_thresh: float = 0.7
     free_thresh: float = 0.3
     baseline_tolerance: float = 0.2  # relative mismatch between message and model baselines
+    part_timeout_s: float = 1.0  # a pair in parts is closed this long after its latest part
 
     def spec(self) -> GridSpec:
         return GridSpec(tuple(self.origin), self.cell_size, tuple(self.dims))
@@ -111,6 +117,8 @@ class GridNodeConfig:
             raise ValueError("grid.on_corrupt_checkpoint must be 'fail' or 'fresh'")
         if self.threads < 1 or self.queue_size < 1:
             raise ValueError("grid.threads and grid.queue_size must be at least 1")
+        if not self.part_timeout_s > 0:
+            raise ValueError(f"grid.part_timeout_s must be positive, got {self.part_timeout_s}")
         self.forgetting.validate()
         self.spec()
 
@@ -252,6 +260,23 @@ def evidence_to_msg(
     return msg
 
 
+@dataclass
+class _OpenPair:
+    """A pair whose evidence comes in parts, folded so far into the grid's open sensing."""
+
+    stamp_ns: int
+    frame_index: int
+    parts: int
+    next_part: int
+    complete: bool  # every part so far arrived, in order
+    last_part_s: float  # monotonic time of its latest part
+    rays: int = 0
+    skipped: int = 0
+    cell_updates: int = 0
+    insert_s: float = 0.0
+    folded: int = 0  # parts thrown
+
+
 # ---------------------------------------------------------------- the node
 
 
@@ -280,6 +305,8 @@ class GridNode(Node):
         self._ray_seconds = 0.0
         self._last_stamp = 0
         self._checkpoints = 0
+        self._pair: _OpenPair | None = None
+        self._incomplete = 0
         self._lock = threading.Lock()
 
     # ------------------------------------------------------------ lifecycle
@@ -378,6 +405,13 @@ class GridNode(Node):
             self._handle(item)
             worked = True
         now = time.monotonic()
+        pair = self._pair
+        if pair is not None:
+            if now - pair.last_part_s < self.cfg.part_timeout_s:
+                return worked  # snapshots, checkpoints and views wait for the whole pair
+            self._close_pair(
+                f"no part for {self.cfg.part_timeout_s:g} s after part {pair.next_part - 1}"
+            )
         if self.cfg.snapshot_period_s > 0 and self._dirty_snapshot and now >= self._next_snapshot:
             self._publish_snapshot()
             self._next_snapshot = now + self.cfg.snapshot_period_s
@@ -399,6 +433,8 @@ class GridNode(Node):
             self._pose_sub.close()
         if self._proc is not None:
             self._proc.close()
+        if self._pair is not None:
+            self._close_pair("the node stopped before its last part")
         if self.grid is not None and self.cfg.checkpoint_path and self._dirty_checkpoint:
             self.checkpoint()
         if self._snap_pub is not None:
@@ -417,8 +453,12 @@ class GridNode(Node):
 
     def _handle(self, item) -> None:
         t0 = time.perf_counter()
+        msg = item.message
+        parts, part = max(1, msg.parts), msg.part
         try:
-            ev = decode_evidence(item.message)
+            if part >= parts:
+                raise MessageError(f"part {part} of a pair in {parts} parts")
+            ev = decode_evidence(msg)
             baseline = float(np.linalg.norm(ev.right_origin - ev.left_origin))
             want = self.model.baseline_m
             if abs(baseline - want) > self.cfg.baseline_tolerance * want:
@@ -426,9 +466,27 @@ class GridNode(Node):
                     f"camera centres are {baseline:.4f} m apart; the sensor model's baseline is "
                     f"{want:.4f} m"
                 )
+            pair = self._pair
+            if pair is not None and (pair.stamp_ns, pair.frame_index) == (
+                ev.stamp_ns,
+                ev.frame_index,
+            ):
+                if part < pair.next_part:
+                    raise MessageError(
+                        f"part {part} of frame {ev.frame_index} again (part {pair.next_part} "
+                        "was next)"
+                    )
+            elif pair is not None:
+                self._close_pair(f"frame {ev.frame_index} began after part {pair.next_part - 1}")
+                pair = None
             with self._lock:
                 if self._correction is not None:
                     ev = corrected(ev, self._correction)
+                if pair is None:
+                    self.grid.begin_sensing()
+                    pair = self._pair = _OpenPair(
+                        ev.stamp_ns, ev.frame_index, parts, part, part == 0, time.monotonic()
+                    )
                 stats = self.grid.insert_stereo(
                     ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities,
                     self.model, rays=self.cfg.rays, threads=self.cfg.threads,
@@ -437,38 +495,65 @@ class GridNode(Node):
             self.counters.reject(f"{item.key}: {exc}")
             return
         dt = time.perf_counter() - t0
+        pair.complete &= part == pair.next_part
+        pair.next_part = part + 1
+        pair.last_part_s = time.monotonic()
+        pair.rays += stats.rays
+        pair.skipped += stats.skipped
+        pair.cell_updates += stats.cell_updates
+        pair.insert_s += dt
+        pair.folded += 1
         self._rays_total += stats.rays
         self._ray_seconds += dt
         self._last_stamp = ev.stamp_ns
+        if pair.next_part == pair.parts:
+            self._close_pair(None, item.recv_ns)
+
+    def _close_pair(self, missing: str | None, recv_ns: int | None = None) -> None:
+        """End the open pair's sensing and publish its update; missing says why it is cut short
+        (None: its last part came, recv_ns when)."""
+        pair, self._pair = self._pair, None
+        with self._lock:
+            self.grid.end_sensing(threads=self.cfg.threads)
+        if missing is not None or not pair.complete:
+            self._incomplete += 1
+            log.warning(
+                "grid: frame %d folded with %d of its %d parts (%s)",
+                pair.frame_index, pair.folded, pair.parts, missing or "parts missing or out of order",
+            )  # fmt: skip
         self._dirty_snapshot = self._dirty_checkpoint = self._dirty_rerun = True
-        self._publish_update(ev, stats, dt)
+        self._publish_update(pair)
         self.counters.add(processed=1)
-        self.counters.latency((time.monotonic_ns() - item.recv_ns) * 1e-6)
+        if recv_ns is not None:
+            self.counters.latency((time.monotonic_ns() - recv_ns) * 1e-6)
+        dt = pair.insert_s
         self.metrics.update(
-            rays_per_s=stats.rays / dt if dt > 0 else 0.0,
+            rays_per_s=pair.rays / dt if dt > 0 else 0.0,
             rays_per_s_mean=self._rays_total / self._ray_seconds if self._ray_seconds else 0.0,
             rays_total=float(self._rays_total),
-            rays_last=float(stats.rays),
-            hypotheses_skipped=float(stats.skipped),
-            cell_updates_last=float(stats.cell_updates),
+            rays_last=float(pair.rays),
+            hypotheses_skipped=float(pair.skipped),
+            cell_updates_last=float(pair.cell_updates),
             sensings=float(self.grid.updates),
             insert_ms=dt * 1e3,
+            parts_last=float(pair.folded),
+            pairs_incomplete=float(self._incomplete),
         )
         if self.rec is not None:
-            recording.set_time(self.rec, ev.stamp_ns, ev.frame_index)
+            recording.set_time(self.rec, pair.stamp_ns, pair.frame_index)
 
-    def _publish_update(self, ev, stats, dt: float) -> None:
+    def _publish_update(self, pair: _OpenPair) -> None:
         """The small per-sensing notice, out before any snapshot is built."""
         sensings = self.grid.updates
         msg = grid_pb2.GridUpdate(
             sensings=sensings,
-            frame_index=int(ev.frame_index),  # a uint32 from the StereoEvidence it came in
-            rays=stats.rays,
-            cell_updates=stats.cell_updates,
-            insert_ms=dt * 1e3,
+            frame_index=int(pair.frame_index),  # a uint32 from the StereoEvidence it came in
+            rays=pair.rays,
+            cell_updates=pair.cell_updates,
+            insert_ms=pair.insert_s * 1e3,
             map_id=self.cfg.map_id,
         )
-        msg.header.CopyFrom(codec.header(ev.stamp_ns, sensings, "world", self.source))
+        msg.header.CopyFrom(codec.header(pair.stamp_ns, sensings, "world", self.source))
         self._update_pub.put(msg)
 
     def checkpoint(self) -> None:

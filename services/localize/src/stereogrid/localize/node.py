@@ -7,7 +7,9 @@
     rpc  keys.procedure(robot, "localize", "relocalize")   RelocalizeRequest -> PoseEstimate
 
 A snapshot whose spec or evidence scale differs from the map's, an empty map, or evidence that does
-not decode is rejected with its reason and counted; the node keeps running. The relocalize procedure
+not decode is rejected with its reason and counted; the node keeps running. A pair whose evidence
+comes in parts is localized once all its parts are in (a pair missing parts is skipped, and
+counted in the metric pairs_incomplete). The relocalize procedure
 searches around the request's prior (its window, or the defaults) or, without a prior, the whole
 map at every heading, from the newest local grid; the continuous track restarts from its answer.
 """
@@ -44,7 +46,7 @@ class LocalizeNodeConfig:
     grid_service: str = "grid"
     snapshot_output: str = "snapshot"
     map_file: str = ""  # a .sggrid file instead of snapshots
-    queue_size: int = 4
+    queue_size: int = 16  # messages: a pair's evidence may come in several parts
     relocalize_window_m: float = 1.0  # defaults when a request names a prior but no window
     relocalize_window_deg: float = 30.0
     surfaces_every: int = 10  # log the score surfaces every this many frames (0 = never)
@@ -135,6 +137,10 @@ class LocalizeNode(Node):
         self.model: SensorModel | None = None
         self._pending_snapshots: list[grid_pb2.GridSnapshot] = []
         self._evidence: bus.Subscriber | None = None
+        from stereogrid.stereo.node import EvidenceJoiner
+
+        self._joiner = EvidenceJoiner()
+        self._pairs_incomplete = 0
         self._snapshots: bus.Subscriber | None = None
         self._pose: bus.Publisher | None = None
         self._rpc: bus.Procedure | None = None
@@ -242,7 +248,13 @@ class LocalizeNode(Node):
         if item is None:
             return worked
         try:
-            self.handle_evidence(item.message)
+            whole = self._joiner.add(item.message)  # a pair's evidence may come in parts
+            if self._joiner.dropped:  # its parts fell out of the queue, or were lost
+                self._pairs_incomplete += 1
+                self.metrics["pairs_incomplete"] = float(self._pairs_incomplete)
+                log.info("localize: %s", self._joiner.dropped)
+            if whole is not None:
+                self.handle_evidence(whole)
         except MessageError as exc:
             self.counters.reject(f"{self.evidence_key}: {exc}")
         return True

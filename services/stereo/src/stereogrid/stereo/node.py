@@ -6,6 +6,11 @@ hold) is rejected with a status that says so. The vertical-alignment check runs 
 every `alignment.every_n_frames` frames and on demand (procedure `check_alignment`); when its
 estimate differs from the calibration's, the correction is applied and reported as the NodeStatus
 metric `vertical_shift_px`.
+
+A pair's evidence goes out in `evidence_parts` messages (StereoEvidence.part of .parts): the
+features are matched a run at a time and each run is published as soon as it is triangulated, so
+the grid throws the first while the rest are matched. The parts together are the whole pair's
+evidence, in the same order.
 """
 
 from __future__ import annotations
@@ -23,7 +28,7 @@ from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.stereo import warm_up as compile_kernels
 from stereogrid.stereo.align import Alignment, check_vertical_alignment
 from stereogrid.stereo.config import StereoConfig, StereoGeometry
-from stereogrid.stereo.correlate import RIGHT, MatchResult, match_pair
+from stereogrid.stereo.correlate import RIGHT, MatchResult, match_pair_parts
 from stereogrid.stereo.rectify import CameraParams, Rectifier
 from stereogrid.stereo.triangulate import Evidence3D, triangulate
 from stereogrid.v1 import calibration_pb2, evidence_pb2, status_pb2, stereo_frame_pb2
@@ -49,6 +54,8 @@ class StereoNodeConfig:
     rerun_curves: int = 4
     # Seconds to wait for a latched calibration at start.
     calibration_fetch_s: float = 1.0
+    # Messages per pair's evidence (1 = the whole pair in one).
+    evidence_parts: int = 4
 
 
 # ---------------------------------------------------------------- calibration
@@ -200,8 +207,13 @@ def evidence_to_msg(
     rig_id: str,
     T_world_rig: np.ndarray,
     frame_index: int,
+    part: int = 0,
+    parts: int = 1,
 ) -> evidence_pb2.StereoEvidence:
-    msg = evidence_pb2.StereoEvidence(rig_id=rig_id, frame_index=int(frame_index))
+    """ev as a StereoEvidence, part `part` of a pair's `parts`."""
+    msg = evidence_pb2.StereoEvidence(
+        rig_id=rig_id, frame_index=int(frame_index), part=int(part), parts=int(parts)
+    )
     msg.header.CopyFrom(codec.header(stamp_ns, seq, "world", source))
     msg.t_world_rig.CopyFrom(codec.matrix_to_transform(T_world_rig))
     msg.left_origin.CopyFrom(codec.vector_to_msg(ev.left_origin))
@@ -242,6 +254,59 @@ def msg_to_evidence(msg: evidence_pb2.StereoEvidence) -> dict:
     return out
 
 
+_EVIDENCE_ARRAYS = ("feature_px", "disparity", "weight", "endpoint", "feature_id", "depth_bounds")
+
+
+def join_evidence(msgs: list[evidence_pb2.StereoEvidence]) -> evidence_pb2.StereoEvidence:
+    """The parts of one pair's evidence, in order, as one message (part 0 of 1)."""
+    if not msgs:
+        raise MessageError("no evidence parts to join")
+    arrays = [msg_to_evidence(m) for m in msgs]
+    out = evidence_pb2.StereoEvidence()
+    out.CopyFrom(msgs[0])
+    out.part, out.parts = 0, 1
+    for name in _EVIDENCE_ARRAYS:
+        getattr(out, name).CopyFrom(codec.array_to_msg(np.concatenate([a[name] for a in arrays])))
+    return out
+
+
+class EvidenceJoiner:
+    """Whole pairs from a stream of StereoEvidence parts, for consumers that work on whole pairs.
+
+    add() returns the joined pair once its last part is in (a message of one part at once), and
+    None before that. A pair whose parts do not arrive all and in order is dropped, and
+    `dropped` says why (the caller counts it)."""
+
+    def __init__(self):
+        self._pending: list[evidence_pb2.StereoEvidence] = []
+        self.dropped: str | None = None
+
+    def add(self, msg: evidence_pb2.StereoEvidence) -> evidence_pb2.StereoEvidence | None:
+        self.dropped = None
+        parts, part = max(1, msg.parts), msg.part
+        if part >= parts:
+            raise MessageError(f"part {part} of a pair in {parts} parts")
+        key = (msg.header.stamp_ns, msg.frame_index)
+        if self._pending:
+            first = self._pending[0]
+            if (first.header.stamp_ns, first.frame_index) != key or part != len(self._pending):
+                self.dropped = (
+                    f"frame {first.frame_index} dropped: {len(self._pending)} of its "
+                    f"{max(1, first.parts)} parts came"
+                )
+                self._pending = []
+        if part != len(self._pending):
+            self.dropped = f"frame {msg.frame_index} dropped: its parts before {part} are missing"
+            return None
+        if parts == 1:
+            return msg
+        self._pending.append(msg)
+        if len(self._pending) < parts:
+            return None
+        joined, self._pending = join_evidence(self._pending), []
+        return joined
+
+
 # ---------------------------------------------------------------- the node
 
 
@@ -253,6 +318,9 @@ class StereoNode(Node):
         super().__init__(config, stereo)
         self.settings = stereo
         stereo.stereo.validate()
+        parts = stereo.evidence_parts
+        if isinstance(parts, bool) or not isinstance(parts, int) or parts < 1:
+            raise ValueError(f"stereo.evidence_parts must be a positive integer, got {parts!r}")
         self._lock = threading.Lock()
         self._next_refetch = 0.0  # monotonic time of the next calibration refetch
         self.calibration: Calibration | None = None
@@ -435,19 +503,37 @@ class StereoNode(Node):
         if self._align_requested.is_set():
             self._align_requested.clear()
             left, right = self._run_alignment(left, right, g, calib, frame["right"], rectifier)
-        result = match_pair(left, right, g, cfg, return_curves=self.rec is not None)
-        t_match = time.perf_counter()
-        ev = triangulate(result, g, T_world_rig)
-        evidence = evidence_to_msg(
-            ev,
-            stamp_ns=frame["stamp_ns"],
-            seq=self._frames_done,
-            source=self.source,
-            rig_id=frame["rig_id"] or calib.rig_id,
-            T_world_rig=T_world_rig,
-            frame_index=frame["frame_index"],
-        )
-        self._evidence.put(evidence)
+        parts = self.settings.evidence_parts
+        pieces, evs = [], []
+        match_s = 0.0
+        offset = 0
+        t_part = time.perf_counter()
+        for q, piece in enumerate(
+            match_pair_parts(left, right, g, cfg, parts=parts, return_curves=self.rec is not None)
+        ):
+            t_matched = time.perf_counter()
+            match_s += t_matched - t_part
+            ev_q = triangulate(piece, g, T_world_rig)
+            ev_q.feature_id = ev_q.feature_id.astype(np.uint32) + np.uint32(offset)
+            self._evidence.put(
+                evidence_to_msg(
+                    ev_q,
+                    stamp_ns=frame["stamp_ns"],
+                    seq=self._frames_done,
+                    source=self.source,
+                    rig_id=frame["rig_id"] or calib.rig_id,
+                    T_world_rig=T_world_rig,
+                    frame_index=frame["frame_index"],
+                    part=q,
+                    parts=parts,
+                )
+            )
+            offset += piece.n_features
+            pieces.append(piece)
+            evs.append(ev_q)
+            t_part = time.perf_counter()
+        result = pieces[0] if parts == 1 else MatchResult.concat(pieces)
+        ev = evs[0] if parts == 1 else Evidence3D.concat(evs)
         t_end = time.perf_counter()
         self._frames_done += 1
         self._last_pair = (left, right)
@@ -459,7 +545,7 @@ class StereoNode(Node):
                 "matched_features": result.n_matched,
                 "hypotheses": len(ev),
                 "rectify_ms": (t_rect - t0) * 1e3,
-                "match_ms": (t_match - t_rect) * 1e3,
+                "match_ms": match_s * 1e3,
                 "stereo_ms": (t_end - t0) * 1e3,
                 "rejected_by_means": result.stats["rejected_fraction"],
             }

@@ -99,6 +99,9 @@ def test_bench_pipeline_over_the_bus_measures_rounds_in_turn(tmp_path):
         assert 0 < one["bus_compute_ms"] < 60_000
     lat = sorted(one["bus_latency_p50_ms"] for one in r["bus_rounds"])
     assert r["bus_latency_p50_ms"] == sum(lat) / 2  # the median of two
+    # each round once more with each pair's evidence in one message
+    assert r["evidence_parts"] == 4
+    assert all(0 < one["bus_latency_one_part_p50_ms"] < 60_000 for one in r["bus_rounds"])
     assert r["bus_overhead_fraction"] == (
         (r["bus_latency_p50_ms"] - r["bus_in_process_ms"]) / r["bus_in_process_ms"]
     )

@@ -87,10 +87,13 @@ def test_both_half_images_are_used_and_map_to_left_pixels():
     )
 
 
-@pytest.mark.parametrize("parts", [1, 2, 5, 100_000])
-def test_match_pair_in_parts_joins_to_match_pair(parts):
+@pytest.mark.parametrize(
+    ("parts", "taper"), [(1, 1.0), (2, 1.0), (5, 1.0), (5, 0.6), (100_000, 1.0)]
+)
+def test_match_pair_in_parts_joins_to_match_pair(parts, taper):
     """match_pair_parts yields every piece (empty ones too, when there are more parts than
-    features); MatchResult.concat of them is match_pair's result, array for array."""
+    features), each taper times the one before; MatchResult.concat of them is match_pair's
+    result, array for array."""
     from stereogrid.stereo import MatchResult, match_pair_parts
 
     left = texture(seed=4)
@@ -98,9 +101,14 @@ def test_match_pair_in_parts_joins_to_match_pair(parts):
     right[100:140, 40:120] = 128.0  # a textureless patch: features without hypotheses
     c = cfg()
     whole = match_pair(left, right, None, c, return_curves=True)
-    pieces = list(match_pair_parts(left, right, None, c, parts=parts, return_curves=True))
+    pieces = list(
+        match_pair_parts(left, right, None, c, parts=parts, taper=taper, return_curves=True)
+    )
     assert len(pieces) == parts
     assert sum(p.n_features for p in pieces) == whole.n_features > 300
+    if parts == 5:
+        sizes = np.array([p.n_features for p in pieces], float)
+        np.testing.assert_allclose(sizes[1:] / sizes[:-1], taper, atol=0.05)
     joined = MatchResult.concat(pieces)
     for name in ("feat_px", "feat_source", "feat_strength", "feat_strong", "feature_id",
                  "feature_px", "disparity", "weight", "measure", "rank", "curves"):  # fmt: skip
@@ -113,6 +121,9 @@ def test_match_pair_in_parts_joins_to_match_pair(parts):
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="parts must be a positive integer"):
             next(match_pair_parts(left, right, None, c, parts=bad))
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(ValueError, match="taper must lie in"):
+            next(match_pair_parts(left, right, None, c, parts=2, taper=bad))
     with pytest.raises(ValueError, match="no parts"):
         MatchResult.concat([])
 

@@ -97,7 +97,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from stereogrid.pipeline.runs import bench_pipeline
 
     kitti = None if args.no_kitti else args.kitti
-    result = bench_pipeline(kitti, bus=not args.no_bus, count=args.count, out=Path(args.out))
+    result = bench_pipeline(
+        kitti, bus=not args.no_bus, count=args.count, out=Path(args.out),
+        compare_one_part=not args.no_one_part,
+    )  # fmt: skip
     if not args.json:
         for k, v in result.items():
             print(f"{k:28} {v}")
@@ -162,6 +165,10 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--kitti", default=KITTI_DEFAULT)
     p.add_argument("--no-kitti", action="store_true")
     p.add_argument("--no-bus", action="store_true")
+    p.add_argument(
+        "--no-one-part", action="store_true",
+        help="skip the lock-step rounds that send each pair's evidence in one message",
+    )  # fmt: skip
     p.add_argument("--count", type=int, default=10, help="pairs timed in process")
     p.add_argument("--out", default="out/bench_pipeline")
     p.set_defaults(func=_cmd_bench)

@@ -193,9 +193,15 @@ def _paced(pairs, rate_hz: float):
         yield pair
 
 
+def parts_default() -> int:
+    from stereogrid.stereo.node import StereoNodeConfig
+
+    return StereoNodeConfig().evidence_parts
+
+
 def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pairs: int = 20,
                    out: Path = Path("out/bench_pipeline"), lock_rounds: int = 3,
-                   progress: bool = True) -> dict:  # fmt: skip
+                   progress: bool = True, compare_one_part: bool = True) -> dict:  # fmt: skip
     from tqdm import tqdm
 
     from stereogrid.camera import open_source
@@ -265,6 +271,13 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
                 lock.statuses[s].latency_ms_p50 for s in ("stereo", "grid") if s in lock.statuses
             ]
             stereo = lock.statuses.get("stereo")
+            # The same round with each pair's evidence in one message: what the parts save.
+            whole = None
+            if compare_one_part:
+                one = {**step, "stereo": {**step["stereo"], "evidence_parts": 1}}
+                whole = bus_run.run_graph(
+                    out / "lockstep_one_part", one, expected=n, recorder=False, rerun=False
+                )
             rounds.append(
                 {
                     "in_process_ms": before,
@@ -275,6 +288,9 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
                     "folded": lock.sensings,
                     "published": lock.frames_published,
                     "stereo_dropped": int(stereo.dropped) if stereo is not None else 0,
+                    "bus_latency_one_part_p50_ms": (
+                        whole.latency_p50_ms if whole is not None else float("nan")
+                    ),
                 }
             )
             bar.update()
@@ -288,6 +304,11 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
         result["bus_in_process_ms"] = in_process
         result["bus_in_process_after_ms"] = after
         result["bus_latency_p50_ms"] = median("bus_latency_p50_ms")
+        result["evidence_parts"] = int(step["stereo"].get("evidence_parts", parts_default()))
+        result["bus_latency_one_part_p50_ms"] = median("bus_latency_one_part_p50_ms")
+        result["bus_overhead_one_part_fraction"] = (
+            result["bus_latency_one_part_p50_ms"] - in_process
+        ) / in_process
         result["bus_overhead_ms"] = result["bus_latency_p50_ms"] - in_process
         result["bus_overhead_fraction"] = result["bus_overhead_ms"] / in_process
         result["bus_pairs_per_s"] = median("bus_pairs_per_s")

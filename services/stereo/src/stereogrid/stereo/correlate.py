@@ -406,19 +406,25 @@ def match_pair_parts(
     config: StereoConfig | None = None,
     *,
     parts: int,
+    taper: float = 1.0,
     return_curves: bool = False,
 ) -> Iterator[MatchResult]:
     """match_pair in `parts` pieces, for a consumer that takes each piece while the next is
     matched: the interest operator once, then its features (the left image's first, as
-    match_pair orders them) in `parts` runs of near-equal size, each correlated on its own.
+    match_pair orders them) in `parts` runs, each correlated on its own; each run holds `taper`
+    times the features of the one before (1: equal runs; less makes the last run short, so that a
+    consumer working on the runs as they come finishes soon after the matcher).
     Every piece is yielded, empty ones too; MatchResult.concat of them is match_pair's result
     for the pair (each feature's correlation and selection depend on that feature alone)."""
     if isinstance(parts, bool) or not isinstance(parts, (int, np.integer)) or parts < 1:
         raise ValueError(f"parts must be a positive integer, got {parts!r}")
+    if not 0.0 < taper <= 1.0:
+        raise ValueError(f"taper must lie in (0, 1], got {taper!r}")
     config, a, b, d_range = _prepared(left_rect, right_rect, geom, config)
     fl, fr = half_image_features(a, b, config)
     n_left, n = len(fl), len(fl) + len(fr)
-    cuts = np.linspace(0, n, int(parts) + 1).round().astype(np.int64)
+    shares = np.cumsum(float(taper) ** np.arange(int(parts)))
+    cuts = np.concatenate([[0], np.round(n * shares / shares[-1])]).astype(np.int64)
     for start, stop in itertools.pairwise(cuts):
         take_l = np.arange(min(start, n_left), min(stop, n_left))
         take_r = np.arange(max(start, n_left), max(stop, n_left)) - n_left

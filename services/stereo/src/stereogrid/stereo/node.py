@@ -54,8 +54,10 @@ class StereoNodeConfig:
     rerun_curves: int = 4
     # Seconds to wait for a latched calibration at start.
     calibration_fetch_s: float = 1.0
-    # Messages per pair's evidence (1 = the whole pair in one).
+    # Messages per pair's evidence (1 = the whole pair in one), each with evidence_taper times
+    # the features of the one before (1 = equal parts).
     evidence_parts: int = 4
+    evidence_taper: float = 0.6
 
 
 # ---------------------------------------------------------------- calibration
@@ -321,6 +323,10 @@ class StereoNode(Node):
         parts = stereo.evidence_parts
         if isinstance(parts, bool) or not isinstance(parts, int) or parts < 1:
             raise ValueError(f"stereo.evidence_parts must be a positive integer, got {parts!r}")
+        if not 0.0 < stereo.evidence_taper <= 1.0:
+            raise ValueError(
+                f"stereo.evidence_taper must lie in (0, 1], got {stereo.evidence_taper!r}"
+            )
         self._lock = threading.Lock()
         self._next_refetch = 0.0  # monotonic time of the next calibration refetch
         self.calibration: Calibration | None = None
@@ -508,9 +514,11 @@ class StereoNode(Node):
         match_s = 0.0
         offset = 0
         t_part = time.perf_counter()
-        for q, piece in enumerate(
-            match_pair_parts(left, right, g, cfg, parts=parts, return_curves=self.rec is not None)
-        ):
+        runs = match_pair_parts(
+            left, right, g, cfg, parts=parts, taper=self.settings.evidence_taper,
+            return_curves=self.rec is not None,
+        )  # fmt: skip
+        for q, piece in enumerate(runs):
             t_matched = time.perf_counter()
             match_s += t_matched - t_part
             ev_q = triangulate(piece, g, T_world_rig)

@@ -68,9 +68,10 @@ def _stage_ms(statuses: dict) -> dict[str, float]:
             out["  of which match (last pair)"] = st.metrics["match_ms"]
     gr = statuses.get("grid")
     if gr is not None:
-        out["grid (received -> rays thrown)"] = gr.latency_ms_p50
+        # a pair's evidence comes in parts: the grid throws the first ones while stereo matches
+        out["grid (last part received -> pair in)"] = gr.latency_ms_p50
         if "insert_ms" in gr.metrics:
-            out["  of which rays (last pair)"] = gr.metrics["insert_ms"]
+            out["  rays of all parts (last pair)"] = gr.metrics["insert_ms"]
     return out
 
 

@@ -388,6 +388,8 @@ def test_a_pair_in_parts_is_one_sensing(loop, tmp_path):
         _, b = pair_parts(rng, 2, 3)
         c_whole, _ = pair_parts(rng, 3, 1)
         _, d = pair_parts(rng, 4, 2)
+        for m in a:
+            m.frame_published_ns = 1_700_000_000_123_456_789
         bad = d[0].__deepcopy__()
         bad.part = 2  # of 2
         for m in [*a, b[0], b[1], c_whole, bad, d[1]]:
@@ -407,6 +409,7 @@ def test_a_pair_in_parts_is_one_sensing(loop, tmp_path):
         sub.close()
     assert [u.frame_index for u in updates] == [1, 2, 3, 4]
     assert [u.sensings for u in updates] == [1, 2, 3, 4]
+    assert updates[0].frame_published_ns == 1_700_000_000_123_456_789  # handed on
     assert updates[0].rays == sum(len(codec.msg_to_array(m.weight)) for m in a) * 2
     assert st.metrics["pairs_incomplete"] == 2.0
     assert st.rejected >= 1 and "part 2 of a pair in 2 parts" in st.last_error

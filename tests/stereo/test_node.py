@@ -365,6 +365,9 @@ def test_a_pairs_evidence_in_parts_joins_to_the_whole_pair(bus_port, client):
         latched.close()
         frames.close()
     assert [(m.part, m.parts, m.frame_index) for m in parts] == [(0, 3, 4), (1, 3, 4), (2, 3, 4)]
+    # each part names when the frame was published (its zenoh timestamp, wall clock)
+    assert len({m.frame_published_ns for m in parts}) == 1
+    assert abs(parts[0].frame_published_ns - time.time_ns()) < 60e9
     assert all(len(msg_to_evidence(m)["weight"]) > 50 for m in parts)
     whole = msg_to_evidence(join_evidence(parts))
     T = np.eye(4)

@@ -9,7 +9,7 @@ from typing import ClassVar as _ClassVar, Optional as _Optional, Union as _Union
 DESCRIPTOR: _descriptor.FileDescriptor
 
 class StereoEvidence(_message.Message):
-    __slots__ = ("header", "rig_id", "t_world_rig", "left_origin", "right_origin", "feature_px", "disparity", "weight", "endpoint", "feature_id", "depth_bounds", "frame_index", "part", "parts")
+    __slots__ = ("header", "rig_id", "t_world_rig", "left_origin", "right_origin", "feature_px", "disparity", "weight", "endpoint", "feature_id", "depth_bounds", "frame_index", "part", "parts", "frame_published_ns")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     RIG_ID_FIELD_NUMBER: _ClassVar[int]
     T_WORLD_RIG_FIELD_NUMBER: _ClassVar[int]
@@ -24,6 +24,7 @@ class StereoEvidence(_message.Message):
     FRAME_INDEX_FIELD_NUMBER: _ClassVar[int]
     PART_FIELD_NUMBER: _ClassVar[int]
     PARTS_FIELD_NUMBER: _ClassVar[int]
+    FRAME_PUBLISHED_NS_FIELD_NUMBER: _ClassVar[int]
     header: _header_pb2.Header
     rig_id: str
     t_world_rig: _geometry_pb2.Transform
@@ -38,4 +39,5 @@ class StereoEvidence(_message.Message):
     frame_index: int
     part: int
     parts: int
-    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., rig_id: _Optional[str] = ..., t_world_rig: _Optional[_Union[_geometry_pb2.Transform, _Mapping]] = ..., left_origin: _Optional[_Union[_geometry_pb2.Vector3, _Mapping]] = ..., right_origin: _Optional[_Union[_geometry_pb2.Vector3, _Mapping]] = ..., feature_px: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., disparity: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., weight: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., endpoint: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., feature_id: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., depth_bounds: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., frame_index: _Optional[int] = ..., part: _Optional[int] = ..., parts: _Optional[int] = ...) -> None: ...
+    frame_published_ns: int
+    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., rig_id: _Optional[str] = ..., t_world_rig: _Optional[_Union[_geometry_pb2.Transform, _Mapping]] = ..., left_origin: _Optional[_Union[_geometry_pb2.Vector3, _Mapping]] = ..., right_origin: _Optional[_Union[_geometry_pb2.Vector3, _Mapping]] = ..., feature_px: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., disparity: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., weight: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., endpoint: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., feature_id: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., depth_bounds: _Optional[_Union[_array_pb2.NdArray, _Mapping]] = ..., frame_index: _Optional[int] = ..., part: _Optional[int] = ..., parts: _Optional[int] = ..., frame_published_ns: _Optional[int] = ...) -> None: ...

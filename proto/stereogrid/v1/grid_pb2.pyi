@@ -57,7 +57,7 @@ class GridRegionQuery(_message.Message):
     def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., min_corner: _Optional[_Union[_geometry_pb2.Vector3, _Mapping]] = ..., max_corner: _Optional[_Union[_geometry_pb2.Vector3, _Mapping]] = ..., compression: _Optional[_Union[_array_pb2.Compression, str]] = ...) -> None: ...
 
 class GridUpdate(_message.Message):
-    __slots__ = ("header", "sensings", "frame_index", "rays", "cell_updates", "insert_ms", "map_id")
+    __slots__ = ("header", "sensings", "frame_index", "rays", "cell_updates", "insert_ms", "map_id", "frame_published_ns")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     SENSINGS_FIELD_NUMBER: _ClassVar[int]
     FRAME_INDEX_FIELD_NUMBER: _ClassVar[int]
@@ -65,6 +65,7 @@ class GridUpdate(_message.Message):
     CELL_UPDATES_FIELD_NUMBER: _ClassVar[int]
     INSERT_MS_FIELD_NUMBER: _ClassVar[int]
     MAP_ID_FIELD_NUMBER: _ClassVar[int]
+    FRAME_PUBLISHED_NS_FIELD_NUMBER: _ClassVar[int]
     header: _header_pb2.Header
     sensings: int
     frame_index: int
@@ -72,4 +73,5 @@ class GridUpdate(_message.Message):
     cell_updates: int
     insert_ms: float
     map_id: str
-    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., sensings: _Optional[int] = ..., frame_index: _Optional[int] = ..., rays: _Optional[int] = ..., cell_updates: _Optional[int] = ..., insert_ms: _Optional[float] = ..., map_id: _Optional[str] = ...) -> None: ...
+    frame_published_ns: int
+    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., sensings: _Optional[int] = ..., frame_index: _Optional[int] = ..., rays: _Optional[int] = ..., cell_updates: _Optional[int] = ..., insert_ms: _Optional[float] = ..., map_id: _Optional[str] = ..., frame_published_ns: _Optional[int] = ...) -> None: ...

@@ -1,10 +1,10 @@
 """The mapping pipeline over the bus: the local graph's camera, stereo, grid (and recorder) started
 as separate processes by the runtime's Supervisor on a loopback router, watched from here.
 
-The watcher subscribes to the camera's frames (when each was published), to the grid's updates
-(one per sensing, with the stamp of the evidence folded in) and to its snapshots, so it measures
-the latency from frame published to grid updated (and to snapshot received), the sustained rate,
-and it keeps the last snapshot: the map the services built.
+The watcher subscribes to the grid's updates (one per sensing, naming when the camera published
+the frame it came from), to its snapshots and to the camera's NodeStatus, so it measures the
+latency from frame published to grid updated (and to snapshot published), the sustained rate, and
+it keeps the last snapshot: the map the services built.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from stereogrid.runtime.bus import (
 )
 from stereogrid.runtime.config import to_dict
 from stereogrid.runtime.graph import Graph, ServiceSpec, Supervisor
-from stereogrid.v1 import calibration_pb2, grid_pb2, status_pb2, stereo_frame_pb2
+from stereogrid.v1 import calibration_pb2, grid_pb2, status_pb2
 
 ROBOT = "robot1"
 SERVICES = ("camera", "stereo", "grid")
@@ -170,10 +170,9 @@ def local_graph(
 @dataclass
 class BusRun:
     frames_published: int = 0
-    frames_seen: int = 0  # of those, the frames the watcher received
     sensings: int = 0
     latencies_ms: list[float] = field(default_factory=list)  # frame published -> grid updated
-    snapshot_latencies_ms: list[float] = field(default_factory=list)  # ... -> snapshot received
+    snapshot_latencies_ms: list[float] = field(default_factory=list)  # ... -> snapshot out
     first_update_s: float = 0.0
     last_update_s: float = 0.0
     elapsed_s: float = 0.0
@@ -199,11 +198,14 @@ class BusRun:
 
 
 class _Watcher:
-    """Frames published (stamp -> wall time), the grid's per-sensing updates (the stamp of the
-    evidence just folded in) and its snapshots (the map, and when it reached us)."""
+    """The grid's per-sensing updates (each names when the camera published the frame it came
+    from), its snapshots (the map, and when each went out) and the camera's NodeStatus (frames
+    published). It does not take the frames themselves (600 KB each): measuring should not load
+    the cores the services share."""
 
     def __init__(self, session):
-        self.published: dict[int, int] = {}
+        self.frames_published = 0
+        self.frame_published: dict[int, int] = {}  # evidence stamp -> frame published (wall ns)
         self.latencies: list[float] = []
         self.snapshot_latencies: list[float] = []
         self.sensings = 0
@@ -212,11 +214,11 @@ class _Watcher:
         self.snapshot = None
         self._snapshot_sensings = 0
         self._lock = threading.Lock()
-        self._frames = Subscriber(
+        self._camera = Subscriber(
             session,
-            keys.topic(ROBOT, "camera", "frames"),
-            stereo_frame_pb2.StereoFrame,
-            callback=self._on_frame,
+            keys.topic(ROBOT, "camera", "status"),
+            status_pb2.NodeStatus,
+            callback=self._on_camera,
         )
         self._updates = Subscriber(
             session,
@@ -231,9 +233,10 @@ class _Watcher:
             callback=self._on_snapshot,
         )
 
-    def _on_frame(self, item) -> None:
+    def _on_camera(self, item) -> None:
         with self._lock:
-            self.published[item.message.header.stamp_ns] = item.recv_ns
+            told = int(item.message.metrics.get("frames_published", 0))
+            self.frames_published = max(self.frames_published, told)
 
     def _on_update(self, item) -> None:
         msg = item.message
@@ -244,23 +247,24 @@ class _Watcher:
             if self.sensings == 0:
                 self.first_update = now
             self.last_update = now
-            sent = self.published.get(msg.header.stamp_ns)
-            if sent is not None:
-                self.latencies.append((item.recv_ns - sent) * 1e-6)
+            # both ends are the publishers' zenoh timestamps: the camera's put, the grid's put
+            if msg.frame_published_ns and item.publish_ns:
+                self.frame_published[msg.header.stamp_ns] = msg.frame_published_ns
+                self.latencies.append((item.publish_ns - msg.frame_published_ns) * 1e-6)
             self.sensings = int(msg.sensings)
 
     def _on_snapshot(self, item) -> None:
         msg = item.message
         with self._lock:
             if msg.updates > self._snapshot_sensings:
-                sent = self.published.get(msg.header.stamp_ns)
-                if sent is not None:
-                    self.snapshot_latencies.append((item.recv_ns - sent) * 1e-6)
+                sent = self.frame_published.get(msg.header.stamp_ns)
+                if sent is not None and item.publish_ns:
+                    self.snapshot_latencies.append((item.publish_ns - sent) * 1e-6)
                 self._snapshot_sensings = int(msg.updates)
             self.snapshot = msg
 
     def close(self) -> None:
-        self._frames.close()
+        self._camera.close()
         self._updates.close()
         self._snaps.close()
 
@@ -349,7 +353,7 @@ def run_graph(
                     break
                 # every frame is out and the grid has gone quiet: some were dropped on the way
                 if (
-                    len(watcher.published) >= expected
+                    watcher.frames_published >= expected
                     and watcher.sensings > 0
                     and time.monotonic() - watcher.last_update > idle_s
                 ):
@@ -365,13 +369,11 @@ def run_graph(
         for sup in reversed(started):
             result.exit_codes.update(sup.stop())
         router.close()
-    # the camera's own count when its status reached us: a frame can be dropped on its way to the
-    # watcher (a paced camera does not block on a congested link) and still reach stereo
-    seen = len(watcher.published) if watcher else 0
+    # the camera's own count, from its last status
+    seen = watcher.frames_published if watcher else 0
     camera = result.statuses.get("camera")
     told = int(camera.metrics.get("frames_published", 0)) if camera is not None else 0
     result.frames_published = max(seen, told)
-    result.frames_seen = seen
     result.sensings = watcher.sensings if watcher else 0
     result.latencies_ms = list(watcher.latencies) if watcher else []
     result.snapshot_latencies_ms = list(watcher.snapshot_latencies) if watcher else []

@@ -270,6 +270,7 @@ class _OpenPair:
     next_part: int
     complete: bool  # every part so far arrived, in order
     last_part_s: float  # monotonic time of its latest part
+    frame_published_ns: int  # when the camera published the frame (0 unknown)
     rays: int = 0
     skipped: int = 0
     cell_updates: int = 0
@@ -485,8 +486,9 @@ class GridNode(Node):
                 if pair is None:
                     self.grid.begin_sensing()
                     pair = self._pair = _OpenPair(
-                        ev.stamp_ns, ev.frame_index, parts, part, part == 0, time.monotonic()
-                    )
+                        ev.stamp_ns, ev.frame_index, parts, part, part == 0, time.monotonic(),
+                        msg.frame_published_ns,
+                    )  # fmt: skip
                 stats = self.grid.insert_stereo(
                     ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities,
                     self.model, rays=self.cfg.rays, threads=self.cfg.threads,
@@ -552,6 +554,7 @@ class GridNode(Node):
             cell_updates=pair.cell_updates,
             insert_ms=pair.insert_s * 1e3,
             map_id=self.cfg.map_id,
+            frame_published_ns=pair.frame_published_ns,
         )
         msg.header.CopyFrom(codec.header(pair.stamp_ns, sensings, "world", self.source))
         self._update_pub.put(msg)

@@ -211,10 +211,15 @@ def evidence_to_msg(
     frame_index: int,
     part: int = 0,
     parts: int = 1,
+    frame_published_ns: int = 0,
 ) -> evidence_pb2.StereoEvidence:
     """ev as a StereoEvidence, part `part` of a pair's `parts`."""
     msg = evidence_pb2.StereoEvidence(
-        rig_id=rig_id, frame_index=int(frame_index), part=int(part), parts=int(parts)
+        rig_id=rig_id,
+        frame_index=int(frame_index),
+        part=int(part),
+        parts=int(parts),
+        frame_published_ns=int(frame_published_ns),
     )
     msg.header.CopyFrom(codec.header(stamp_ns, seq, "world", source))
     msg.t_world_rig.CopyFrom(codec.matrix_to_transform(T_world_rig))
@@ -448,11 +453,17 @@ class StereoNode(Node):
             skipped += 1
         if skipped:
             self.counters.add(dropped=skipped)
-        self.process(item.message, item.recv_ns)
+        self.process(item.message, item.recv_ns, item.publish_ns)
         return True
 
     # the work
-    def process(self, msg: stereo_frame_pb2.StereoFrame, recv_ns: int | None = None) -> bool:
+    def process(
+        self,
+        msg: stereo_frame_pb2.StereoFrame,
+        recv_ns: int | None = None,
+        published_ns: int | None = None,
+    ) -> bool:
+        """One frame (published_ns: when the camera published it, carried on in the evidence)."""
         recv_ns = recv_ns or time.monotonic_ns()
         where = f"{self.frames_key} frame {msg.frame_index}"
         with self._lock:
@@ -534,6 +545,7 @@ class StereoNode(Node):
                     frame_index=frame["frame_index"],
                     part=q,
                     parts=parts,
+                    frame_published_ns=published_ns or 0,
                 )
             )
             offset += piece.n_features

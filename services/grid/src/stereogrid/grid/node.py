@@ -271,6 +271,7 @@ class _OpenPair:
     complete: bool  # every part so far arrived, in order
     last_part_s: float  # monotonic time of its latest part
     frame_published_ns: int  # when the camera published the frame (0 unknown)
+    correction: np.ndarray | None  # localize's correction when the pair began, for all its parts
     rays: int = 0
     skipped: int = 0
     cell_updates: int = 0
@@ -481,14 +482,14 @@ class GridNode(Node):
                 self._close_pair(f"frame {ev.frame_index} began after part {pair.next_part - 1}")
                 pair = None
             with self._lock:
-                if self._correction is not None:
-                    ev = corrected(ev, self._correction)
                 if pair is None:
                     self.grid.begin_sensing()
                     pair = self._pair = _OpenPair(
                         ev.stamp_ns, ev.frame_index, parts, part, part == 0, time.monotonic(),
-                        msg.frame_published_ns,
+                        msg.frame_published_ns, self._correction,
                     )  # fmt: skip
+                if pair.correction is not None:
+                    ev = corrected(ev, pair.correction)
                 stats = self.grid.insert_stereo(
                     ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities,
                     self.model, rays=self.cfg.rays, threads=self.cfg.threads,

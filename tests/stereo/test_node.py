@@ -359,7 +359,8 @@ def test_a_pairs_evidence_in_parts_joins_to_the_whole_pair(bus_port, client):
             item = sub.get(timeout=20)
             assert item is not None, f"{len(parts)} parts came"
             parts.append(item.message)
-        left, right = node._last_pair
+        # the node keeps the pair once it has published every part (a moment after the last)
+        left, right = wait_until(lambda: node._last_pair, timeout=10)
         g = node.calibration.geometry
         sub.close()
         latched.close()

@@ -104,6 +104,16 @@ def _frames_pub(session):
     return pub
 
 
+def _latched_calibration(session, node):
+    """The camera's latched calibration, once the node holds it."""
+    latched = bus.Latched(
+        session, keys.topic(ROBOT, "camera", "calibration"), calibration_pb2.StereoCalibration
+    )
+    latched.put(calibration())
+    wait_until(lambda: node.calibration is not None, timeout=10)
+    return latched
+
+
 def test_frame_without_calibration_is_rejected_then_evidence_flows(bus_port, client):
     with Running(bus_port) as node:
         session = client()
@@ -228,11 +238,7 @@ def test_rerun_recording_holds_the_stage(bus_port, client, tmp_path):
     try:
         wait_until(lambda: node._frames is not None, timeout=30)
         session = client()
-        latched = bus.Latched(
-            session, keys.topic(ROBOT, "camera", "calibration"), calibration_pb2.StereoCalibration
-        )
-        latched.put(calibration())
-        wait_until(lambda: node.calibration is not None, timeout=5)
+        latched = _latched_calibration(session, node)
         frames = _frames_pub(session)
         frames.put(frame(0))
         wait_until(lambda: node.counters.processed >= 1, timeout=20)
@@ -347,11 +353,7 @@ def test_a_pairs_evidence_in_parts_joins_to_the_whole_pair(bus_port, client):
     with Running(bus_port, settings) as node:
         session = client()
         sub, _ = _evidence_sink(session)
-        latched = bus.Latched(
-            session, keys.topic(ROBOT, "camera", "calibration"), calibration_pb2.StereoCalibration
-        )
-        latched.put(calibration())
-        wait_until(lambda: node.calibration is not None, timeout=10)
+        latched = _latched_calibration(session, node)
         frames = _frames_pub(session)
         frames.put(frame(4))
         parts = []

@@ -120,10 +120,10 @@ def test_match_pair_in_parts_joins_to_match_pair(parts, taper):
     assert joined.stats["peaks_mean"] == pytest.approx(whole.stats["peaks_mean"])
     for bad in (0, -1, 1.5, True):
         with pytest.raises(ValueError, match="parts must be a positive integer"):
-            next(match_pair_parts(left, right, None, c, parts=bad))
+            match_pair_parts(left, right, None, c, parts=bad)
     for bad in (0.0, 1.5, float("nan")):
         with pytest.raises(ValueError, match="taper must lie in"):
-            next(match_pair_parts(left, right, None, c, parts=2, taper=bad))
+            match_pair_parts(left, right, None, c, parts=2, taper=bad)
     with pytest.raises(ValueError, match="no parts"):
         MatchResult.concat([])
 

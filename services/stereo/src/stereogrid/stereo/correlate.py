@@ -425,12 +425,16 @@ def match_pair_parts(
     n_left, n = len(fl), len(fl) + len(fr)
     shares = np.cumsum(float(taper) ** np.arange(int(parts)))
     cuts = np.concatenate([[0], np.round(n * shares / shares[-1])]).astype(np.int64)
-    for start, stop in itertools.pairwise(cuts):
-        take_l = np.arange(min(start, n_left), min(stop, n_left))
-        take_r = np.arange(max(start, n_left), max(stop, n_left)) - n_left
-        yield _match_features(
-            a, b, fl.take(take_l), fr.take(take_r), d_range, config, return_curves
-        )
+
+    def pieces() -> Iterator[MatchResult]:
+        for start, stop in itertools.pairwise(cuts):
+            take_l = np.arange(min(start, n_left), min(stop, n_left))
+            take_r = np.arange(max(start, n_left), max(stop, n_left)) - n_left
+            yield _match_features(
+                a, b, fl.take(take_l), fr.take(take_r), d_range, config, return_curves
+            )
+
+    return pieces()  # the arguments are checked, and the interest operator run, at the call
 
 
 def _prepared(left_rect, right_rect, geom, config):

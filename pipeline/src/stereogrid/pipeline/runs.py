@@ -193,12 +193,6 @@ def _paced(pairs, rate_hz: float):
         yield pair
 
 
-def parts_default() -> int:
-    from stereogrid.stereo.node import StereoNodeConfig
-
-    return StereoNodeConfig().evidence_parts
-
-
 def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pairs: int = 20,
                    out: Path = Path("out/bench_pipeline"), lock_rounds: int = 3,
                    progress: bool = True, compare_one_part: bool = True) -> dict:  # fmt: skip
@@ -304,7 +298,9 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
         result["bus_in_process_ms"] = in_process
         result["bus_in_process_after_ms"] = after
         result["bus_latency_p50_ms"] = median("bus_latency_p50_ms")
-        result["evidence_parts"] = int(step["stereo"].get("evidence_parts", parts_default()))
+        from stereogrid.stereo.node import StereoNodeConfig
+
+        result["evidence_parts"] = StereoNodeConfig().evidence_parts  # the graph runs the default
         result["bus_latency_one_part_p50_ms"] = median("bus_latency_one_part_p50_ms")
         result["bus_overhead_one_part_fraction"] = (
             result["bus_latency_one_part_p50_ms"] - in_process

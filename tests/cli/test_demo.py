@@ -89,3 +89,19 @@ def test_fisheye_demo_calibrates_on_the_bus_first(tmp_path):
     assert keys.count("sg/@v1/robot1/stereo/evidence") == frames * PARTS
     f1 = float(re.search(r"map vs ground truth\s+F1 ([0-9.]+)", text).group(1))
     assert f1 > 0.15, text
+
+
+def test_a_short_demo_says_which_service_lost_the_pairs():
+    from stereogrid.cli.demo import _losses
+    from stereogrid.v1 import status_pb2
+
+    statuses = {
+        "camera": status_pb2.NodeStatus(service="camera"),
+        "stereo": status_pb2.NodeStatus(service="stereo", dropped=1, last_error=""),
+        "grid": status_pb2.NodeStatus(service="grid", rejected=2, last_error="bad part 5 of 4"),
+    }
+    told = _losses(statuses)
+    assert "stereo dropped 1, rejected 0" in told
+    assert "grid dropped 0, rejected 2; last error: bad part 5 of 4" in told
+    assert "camera" not in told
+    assert "no service counted" in _losses({"camera": statuses["camera"]})

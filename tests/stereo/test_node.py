@@ -165,6 +165,32 @@ def test_frame_without_calibration_is_rejected_then_evidence_flows(bus_port, cli
         frames.close()
 
 
+def test_in_order_takes_every_queued_frame(bus_port, client):
+    settings = StereoNodeConfig(queue_size=16, in_order=True, evidence_parts=1)
+    with Running(bus_port, settings) as node:
+        session = client()
+        latched = _latched_calibration(session, node)
+        sub, _ = _evidence_sink(session)
+        frames = _frames_pub(session)
+        frames.put(frame(0))
+        wait_until(lambda: node.counters.processed >= 1, timeout=30)
+        # the node falls behind (held, as a slow first pair would hold it) while 5 frames queue
+        with node._lock:
+            for i in range(1, 6):
+                frames.put(frame(i))
+            wait_until(lambda: node.counters.received >= 6, timeout=10)
+        seen = []
+        while len(seen) < 6:
+            item = sub.get(timeout=30)
+            assert item is not None, f"evidence for frames {seen} only"
+            seen.append(item.message.frame_index)
+        assert seen == list(range(6))  # every frame, in the order sent
+        assert node.counters.dropped == 0
+        sub.close()
+        latched.close()
+        frames.close()
+
+
 def test_latched_calibration_newest_first_drops_and_alignment(bus_port, client):
     # the calibration is latched before the node starts: the node fetches it at start
     pre = bus.open_session(bus.loopback(bus_port, listen=False))

@@ -214,7 +214,9 @@ def main(args: argparse.Namespace) -> int:
     if run.snapshot is None:
         problems.append("no grid snapshot arrived")
     if run.sensings < frames:
-        problems.append(f"the grid folded in {run.sensings} of {frames} pairs")
+        problems.append(
+            f"the grid folded in {run.sensings} of {frames} pairs" + _losses(run.statuses)
+        )
     if fisheye and "calibration" not in held:
         problems.append("the calibrate service returned no calibration")
     for service in (*(("calibrate",) if fisheye else ()), *bus_run.SERVICES, "recorder"):
@@ -315,6 +317,16 @@ def main(args: argparse.Namespace) -> int:
     for p in problems:
         print(f"problem: {p}", file=sys.stderr)
     return 1 if problems else 0
+
+
+def _losses(statuses: dict) -> str:
+    """Where pairs went missing, from each service's last status: its drops and rejections."""
+    told = []
+    for service, st in statuses.items():
+        if st.dropped or st.rejected:
+            why = f"; last error: {st.last_error}" if st.last_error else ""
+            told.append(f"{service} dropped {st.dropped}, rejected {st.rejected}{why}")
+    return " (" + "; ".join(told) + ")" if told else " (no service counted a drop or a rejection)"
 
 
 def args_rate(args: argparse.Namespace) -> float:

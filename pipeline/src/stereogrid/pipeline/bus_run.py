@@ -68,7 +68,14 @@ def node_configs(
             "exit_at_end": False,  # keep serving the calibration until the graph stops
             "pace_topic": keys.topic(ROBOT, "grid", "updates") if lockstep else "",
         },
-        "stereo": {"stereo": to_dict(config.stereo), "queue_size": 64, "rerun_curves": 2},
+        # every pair, in order, as the in-process pipeline maps them (a slow first pair while
+        # a cold machine loads the kernels must not cost the map a pair)
+        "stereo": {
+            "stereo": to_dict(config.stereo),
+            "queue_size": 64,
+            "in_order": True,
+            "rerun_curves": 2,
+        },
         "grid": {
             "origin": list(spec.origin),
             "cell_size": spec.cell_size,

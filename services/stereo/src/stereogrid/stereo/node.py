@@ -1,7 +1,7 @@
 """The stereo node: StereoFrame + latched StereoCalibration in, StereoEvidence out.
 
 Frames are taken newest first: when the node falls behind, the older queued frames are dropped and
-counted. A frame that arrives before any calibration (or with a calibration id the node does not
+counted (`in_order` takes every queued frame in turn instead, for runs that map every pair). A frame that arrives before any calibration (or with a calibration id the node does not
 hold) is rejected with a status that says so. The vertical-alignment check runs on the first frame,
 every `alignment.every_n_frames` frames and on demand (procedure `check_alignment`); when its
 estimate differs from the calibration's, the correction is applied and reported as the NodeStatus
@@ -50,6 +50,9 @@ class StereoNodeConfig:
     calibration_service: str = ""
     # Frames waiting beyond this many are dropped (oldest first) and counted.
     queue_size: int = 2
+    # Take every queued frame in turn (a batch run that maps each pair) rather than only the
+    # newest (a live robot, which wants the freshest view).
+    in_order: bool = False
     # Correlation curves logged to rerun per frame (0 = none).
     rerun_curves: int = 4
     # Seconds to wait for a latched calibration at start.
@@ -445,7 +448,7 @@ class StereoNode(Node):
             return False
         # newest first: whatever queued up behind this one is newer; keep only the newest
         skipped = 0
-        while True:
+        while not self.settings.in_order:
             newer = self._frames.get(timeout=0)
             if newer is None:
                 break

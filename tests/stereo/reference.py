@@ -140,6 +140,7 @@ def extract_peaks(
     uniq_ratio=0.0,
     uniq_margin=0.5,
     max_best=0.0,
+    outlier_p=0.0,
 ):
     """(disparity, weight, measure, npeaks) per curve, best first; npeaks -1 - n when the
     selection drops the curve (not distinct, or a poor best match)."""
@@ -183,7 +184,7 @@ def extract_peaks(
             total += np.exp(-(null_measure - vmin) / cs)
         ds, ws, ms = [], [], []
         for k, v, mass in groups[:K]:
-            p = mass / total
+            p = mass / total * (1 - outlier_p)
             if p < min_p:
                 break
             d = float(d_lo + k)

@@ -266,7 +266,8 @@ def _curves(n_d=30):
 )
 @pytest.mark.parametrize("rel", [-1.0, 1.0])
 @pytest.mark.parametrize("n_d", [30, 12, 16, 47])
-def test_extract_peaks(K, cscale, min_p, subpixel, null, merge, rel, n_d):
+@pytest.mark.parametrize("outlier", [0.0, 0.05])
+def test_extract_peaks(K, cscale, min_p, subpixel, null, merge, rel, n_d, outlier):
     c = _curves(n_d)
     F = c.shape[0]
     d = np.empty((F, K), np.float32)
@@ -275,8 +276,10 @@ def test_extract_peaks(K, cscale, min_p, subpixel, null, merge, rel, n_d):
     npk = np.empty(F, np.int32)
     if rel > 0:
         cscale = cscale / 20.0  # dimensionless: C = cscale * (m_best + rel)
-    kept = _kernels.extract_peaks(c, 3, K, cscale, min_p, subpixel, d, w, m, npk, null, merge, rel)
-    want = ref.extract_peaks(c, 3, K, cscale, min_p, subpixel, null, merge, rel)
+    kept = _kernels.extract_peaks(
+        c, 3, K, cscale, min_p, subpixel, d, w, m, npk, null, merge, rel, 0.0, 0.5, 0.0, outlier
+    )
+    want = ref.extract_peaks(c, 3, K, cscale, min_p, subpixel, null, merge, rel, outlier_p=outlier)
     for i, (ds, ws, ms, n) in enumerate(want):
         assert kept[i] == len(ds)
         assert npk[i] == n
@@ -285,7 +288,12 @@ def test_extract_peaks(K, cscale, min_p, subpixel, null, merge, rel, n_d):
         np.testing.assert_allclose(m[i, : len(ds)], ms, rtol=1e-6)
         assert np.isnan(d[i, len(ds) :]).all() and (w[i, len(ds) :] == 0).all()
     assert kept[1] == 0
-    assert d[4, 0] == pytest.approx(13.0, abs=0.5)
+    # curve 4's sharp peak (under a wide Cscale and a high min_p, its scaled weight may drop out)
+    assert kept[4] or outlier > 0
+    if kept[4]:
+        assert d[4, 0] == pytest.approx(13.0, abs=0.5)
+    # the outlier mass stays out of every curve's hypotheses
+    assert (w.sum(axis=1) <= 1.0 - outlier + 1e-6).all()
     if merge:  # folded peaks: hypotheses lie more than merge_px apart
         for i in range(F):
             ds = d[i, : kept[i]]
@@ -294,7 +302,7 @@ def test_extract_peaks(K, cscale, min_p, subpixel, null, merge, rel, n_d):
     if (
         cscale <= 2.0 and null < 0 and rel < 0
     ):  # a sharp peak dominates when Cscale is small against the gap
-        assert w[4, 0] > 0.9
+        assert w[4, 0] > 0.9 * (1.0 - outlier)
 
 
 @pytest.mark.parametrize(

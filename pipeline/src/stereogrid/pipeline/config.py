@@ -17,8 +17,18 @@ from stereogrid.stereo import StereoConfig
 POSES = ("odometry", "truth", "none")  # none: every pair at the origin (single-pair sources)
 
 
+def _map_weights(cfg: StereoConfig) -> StereoConfig:
+    """The hypothesis weights the grid's sensor model was fitted with (cscale 0.3, no outlier
+    mass). The stereo service's calibrated defaults (0.15, 0.02; ECE 0.002 against 0.032 on the
+    real pairs) sharpen each feature's weights, and the office map loses by it: F1 0.674 / 0.673
+    / 0.682 / 0.684 against 0.681 / 0.680 / 0.687 / 0.691 on seeds 0-3 (odometry poses)."""
+    cfg.correlator.cscale = 0.3
+    cfg.correlator.outlier_probability = 0.0
+    return cfg
+
+
 def _office_stereo() -> StereoConfig:
-    cfg = StereoConfig()
+    cfg = _map_weights(StereoConfig())
     cfg.interest.scheme = "full_both"
     cfg.interest.window = 5
     # every hypothesis goes to the grid, weighted: the evidence grid, not a uniqueness test, sorts
@@ -93,7 +103,7 @@ def defaults_for(source_spec: str) -> PipelineConfig:
     kind = source_spec.partition(":")[0].lower()
     cfg = PipelineConfig()
     if kind in ("kitti", "kitti2015"):
-        stereo = StereoConfig()
+        stereo = _map_weights(StereoConfig())
         stereo.depth_min_m = 4.0
         stereo.depth_max_m = 40.0
         stereo.correlator.uniqueness_ratio = 0.0

@@ -324,6 +324,7 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
             sim_cfg, spec, office.rig, source=src, rate_hz=0.0, count=4 * n
         )
         flood["camera"]["loop"] = True
+        flood["stereo"]["in_order"] = False  # a live robot's stereo: the newest frame first
         rate = bus_run.run_graph(
             out / "flood", flood, expected=4 * n, recorder=False, rerun=False, idle_s=2.0
         )

@@ -473,6 +473,7 @@ def extract_peaks(
     uniq_ratio=0.0,
     uniq_margin=0.5,
     max_best=0.0,
+    outlier_p=0.0,
 ):
     """Peaks (local minima) of each match curve as up to K weighted hypotheses.
 
@@ -490,6 +491,9 @@ def extract_peaks(
     with C = cscale * (m_best/n + rel_offset) (cscale then dimensionless), the same C in the null
     term: a low-texture feature's small absolute gaps between peaks count as much as a textured
     feature's large ones.
+
+    outlier_p: the probability, before looking at the curve, that none of its peaks is the true
+    match (an occlusion, a depth edge, a repeated texture); every weight is scaled by 1 - outlier_p.
 
     Feature selection (before any weighting): with m1 the curve's lowest value and m2 the lowest
     peak more than merge_px positions from m1's first position (inf when none), a curve with
@@ -612,7 +616,7 @@ def extract_peaks(
             total += math.exp(-z) if z > -40.0 else math.exp(40.0)
         nsel = 0
         for a in range(min(K, nacc)):
-            w = acc_w[a] / total
+            w = acc_w[a] / total * (1.0 - outlier_p)
             if w < min_p:
                 break
             bestv = acc_v[a]

@@ -54,12 +54,16 @@ class CorrelatorConfig:
     brightness_range: float = 255.0
     # p_rel = exp(-(m / n) / C); m / n in grey levels^2 per pixel; C = cscale (the report's,
     # grey levels^2) or, with cscale_offset > 0, C = cscale * (m_best / n + cscale_offset).
-    # Defaults (0.3, 1.0, null_measure 30): offset and no-match term fitted by Brier score on
-    # sim:office seed 1, cscale then re-fitted on sim:lab seeds 0 and 1 (README).
-    cscale: float = 0.3
+    # Defaults (0.15, 1.0, null_measure 30): offset and no-match term fitted by Brier score on
+    # sim:office seed 1; cscale with outlier_probability by ECE on the real pairs, checked
+    # leave-one-out (README, "How the defaults were chosen").
+    cscale: float = 0.15
     # m/n (grey levels^2) of the "none of the peaks is the true match" term in the normalisation
     # (<= 0: off, the report's normalisation over the peaks alone).
     null_measure: float = 30.0
+    # The probability, before the curve is seen, that none of a feature's peaks is its true match
+    # (occlusions, depth edges, repeated texture): every weight is scaled by 1 - this.
+    outlier_probability: float = 0.02
     # > 0: the scale is relative to the feature's best match, C = cscale * (m_best/n +
     # cscale_offset) (cscale then dimensionless); <= 0: the report's absolute Cscale.
     cscale_offset: float = 1.0
@@ -134,6 +138,10 @@ class StereoConfig:
             raise ValueError(f"correlator.measure {c.measure!r}: expected one of {MEASURES}")
         if not c.cscale > 0:
             raise ValueError(f"correlator.cscale {c.cscale} must be positive")
+        if not 0 <= c.outlier_probability < 1:
+            raise ValueError(
+                f"correlator.outlier_probability {c.outlier_probability} must lie in [0, 1)"
+            )
         if c.max_hypotheses < 1:
             raise ValueError("correlator.max_hypotheses must be at least 1")
         if not 0 <= c.min_probability < 1:

@@ -275,6 +275,7 @@ def peaks(curves: Curves, config: CorrelatorConfig | None = None) -> Hypotheses:
         float(config.uniqueness_ratio),
         float(config.uniqueness_margin),
         float(config.max_best_measure),
+        float(config.outlier_probability),
     )
     return Hypotheses(d, w, m, np.maximum(kept, 0).astype(np.int32), npk, int((kept < 0).sum()))
 

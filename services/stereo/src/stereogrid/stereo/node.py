@@ -1,8 +1,9 @@
 """The stereo node: StereoFrame + latched StereoCalibration in, StereoEvidence out.
 
 Frames are taken newest first: when the node falls behind, the older queued frames are dropped and
-counted (`in_order` takes every queued frame in turn instead, for runs that map every pair). A frame that arrives before any calibration (or with a calibration id the node does not
-hold) is rejected with a status that says so. The vertical-alignment check runs on the first frame,
+counted (`in_order` takes every queued frame in turn instead, for runs that map every pair). A
+frame that arrives before any calibration (or with a calibration id the node does not hold) is
+rejected with a status that says so. The vertical-alignment check runs on the first frame,
 every `alignment.every_n_frames` frames and on demand (procedure `check_alignment`); when its
 estimate differs from the calibration's, the correction is applied and reported as the NodeStatus
 metric `vertical_shift_px`.

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -207,3 +209,73 @@ def test_sensor_model_tables_and_picture():
         SensorModel(focal_px=600, baseline_m=0.1, window_px=7, beam_px=9)
     with pytest.raises(ValueError, match="levels"):
         SensorModel(focal_px=600, baseline_m=0.1, levels=1)
+
+
+# ------------------------------------------------------------------ the slab split
+
+
+def _slab_work(nx, g0, g1, slabs, restart):
+    """Each slab's work counted ray by ray: the cells of a ray inside the slab's columns, and
+    `restart` for a ray that enters the slab from another one."""
+    work = []
+    for a, b in slabs:
+        w = 0.0
+        for s, e in zip(g0, g1, strict=True):
+            n = int(np.abs(e - s).sum()) + 1
+            lo, hi = sorted((min(max(int(np.floor(s[0])), 0), nx - 1),
+                             min(max(int(np.floor(e[0])), 0), nx - 1)))  # fmt: skip
+            inside = max(0, min(hi, b - 1) - max(lo, a) + 1)
+            w += n * inside / (hi - lo + 1)
+            first = min(max(int(np.floor(s[0])), 0), nx - 1)
+            if inside and not (a <= first < b):
+                w += restart
+        work.append(w)
+    return np.array(work)
+
+
+@pytest.mark.parametrize("threads", [2, 3, 5])
+@pytest.mark.parametrize("restart", [0.0, 30.0])
+def test_slab_cuts_cover_the_axis_with_balanced_work(threads, restart):
+    from stereogrid.grid.grid import slab_cuts
+
+    rng = np.random.default_rng(3)
+    nx = 120
+    g0 = np.broadcast_to([[2.5, 40.0, 20.0]], (400, 3))
+    g1 = np.column_stack(
+        [rng.uniform(3, 119, 400), rng.uniform(0, 80, 400), rng.uniform(0, 40, 400)]
+    )
+    slabs = slab_cuts(nx, g0, g1, threads, restart)
+    assert slabs[0][0] == 0 and slabs[-1][1] == nx
+    assert all(b > a for a, b in slabs)
+    assert all(s[1] == t[0] for s, t in itertools.pairwise(slabs))
+    assert len(slabs) == threads
+    work = _slab_work(nx, g0, g1, slabs, restart)
+    assert work.max() / work.mean() < 1.1, (slabs, work)
+
+
+def test_slab_cuts_charge_restarts_to_the_slab_a_ray_enters():
+    from stereogrid.grid.grid import slab_cuts
+
+    # rays from x = 0 going up: the upper slab restarts every ray that reaches it, so with a
+    # restart cost it gets fewer columns than the cells alone would give it
+    rng = np.random.default_rng(4)
+    g0 = np.broadcast_to([[0.5, 10.0, 10.0]], (300, 3))
+    g1 = np.column_stack([rng.uniform(60, 100, 300), np.full(300, 10.0), np.full(300, 10.0)])
+    plain = slab_cuts(100, g0, g1, 2, 0.0)
+    charged = slab_cuts(100, g0, g1, 2, 30.0)
+    assert charged[0][1] > plain[0][1]
+    for slabs, restart in ((plain, 0.0), (charged, 30.0)):
+        work = _slab_work(100, g0, g1, slabs, restart)
+        assert work.max() / work.mean() < 1.05, (slabs, work)
+
+
+def test_slab_cuts_small_inputs():
+    from stereogrid.grid.grid import slab_cuts
+
+    one = np.array([[0.5, 0.5, 0.5]])
+    assert slab_cuts(50, one, one + 3, 1) == [(0, 50)]
+    assert slab_cuts(1, one, one, 4) == [(0, 1)]
+    assert slab_cuts(50, np.zeros((0, 3)), np.zeros((0, 3)), 2) == [(0, 50)]
+    # more threads than columns with work: every slab still non-empty and in order
+    slabs = slab_cuts(6, one, one + np.array([4.0, 0.0, 0.0]), 8)
+    assert slabs[0][0] == 0 and slabs[-1][1] == 6 and all(b > a for a, b in slabs)

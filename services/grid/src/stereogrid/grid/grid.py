@@ -90,6 +90,73 @@ def _vector(name: str, value, n: int) -> np.ndarray:
     return a
 
 
+# Rays sampled for the slab split (the split only moves work between threads).
+SLAB_SAMPLE = 8192
+# A thin ray entering a slab restarts its traversal there: about this many cell steps' time.
+# (On the bench clouds 30-60 balance two threads best, 1.4-1.5x one thread. A fat ray's restart
+# is small beside its many cells: none is counted.)
+THIN_RESTART_CELLS = 45.0
+
+
+def slab_cuts(
+    nx: int, g0: np.ndarray, g1: np.ndarray, threads: int, restart_cells: float = 0.0
+) -> list[tuple[int, int]]:
+    """Slabs [a, b) of the first axis, one per thread, of about equal work for rays g0 -> g1
+    (cell units): the cells each ray visits, spread evenly over the columns it spans, and
+    restart_cells more for each ray entering a slab from the one before it (a slab's traversal
+    of a ray restarts where the ray comes in)."""
+    if threads <= 1 or nx < 2 or len(g1) == 0:
+        return [(0, nx)]
+    stride = max(1, len(g1) // SLAB_SAMPLE)
+    a = np.asarray(g0)[::stride]
+    b = np.asarray(g1)[::stride]
+    cells = np.abs(b - a).sum(axis=1) + 1.0  # a ray's cell count (one step per crossing)
+    ca = np.clip(np.floor(a[:, 0]), 0, nx - 1).astype(np.int64)
+    cb = np.clip(np.floor(b[:, 0]), 0, nx - 1).astype(np.int64)
+    lo, hi = np.minimum(ca, cb), np.maximum(ca, cb)
+    density = cells / (hi - lo + 1)
+    starts = np.bincount(lo, density, nx + 1) - np.bincount(hi + 1, density, nx + 1)
+    below = np.concatenate([[0.0], np.cumsum(np.cumsum(starts)[:nx])])  # work of columns [0, c)
+
+    def crossing(m: np.ndarray) -> np.ndarray:
+        """Rays m crossing each plane x = c (c = 0..nx), between columns c - 1 and c."""
+        inside = np.cumsum(np.bincount(lo[m], None, nx + 1) - np.bincount(hi[m], None, nx + 1))
+        return np.concatenate([[0.0], inside[:nx]])
+
+    # a ray going up restarts in the slab above the plane it crosses, one going down below it
+    up = cb > ca
+    cross_up = restart_cells * crossing(up)
+    cross_dn = restart_cells * crossing(~up)
+    cols = np.arange(nx + 1)
+
+    def partition(limit: float) -> list[int] | None:
+        """Greedy cuts whose slabs each take at most `limit` work, or None (more slabs needed)."""
+        cuts = [0]
+        while True:
+            start = cuts[-1]
+            if below[nx] - below[start] + cross_up[start] <= limit:
+                return cuts
+            if len(cuts) == threads:
+                return None
+            work = below - below[start] + cross_up[start] + cross_dn  # of the slab [start, c)
+            ok = np.nonzero((cols > start) & (cols < nx) & (work <= limit))[0]
+            if len(ok) == 0:
+                return None
+            cuts.append(int(ok[-1]))
+
+    # the smallest limit the greedy split meets (bisection): the most loaded slab as light as it
+    # can be
+    low, high = 0.0, below[nx] + (cross_up.max() + cross_dn.max()) * threads
+    for _ in range(30):
+        mid = 0.5 * (low + high)
+        if partition(mid) is None:
+            low = mid
+        else:
+            high = mid
+    cuts = [*partition(high), nx]
+    return [(a_, b_) for a_, b_ in itertools.pairwise(cuts) if b_ > a_]
+
+
 class EvidenceGrid:
     def __init__(
         self,
@@ -164,25 +231,12 @@ class EvidenceGrid:
             self._pool_size = threads
         return sum(f.result() for f in [self._pool.submit(fn, lo, hi) for lo, hi in bounds])
 
-    def _slabs(self, threads: int, g0: np.ndarray, g1: np.ndarray) -> list[tuple[int, int]]:
-        """Split the first axis into `threads` slabs of about equal work (cells along the rays).
-        The split only affects speed: every cell gets its updates in ray order regardless."""
-        nx = self.spec.dims[0]
-        if threads <= 1 or nx < 2 or len(g0) == 0:
-            return [(0, nx)]
-        t = np.linspace(0.0, 1.0, 9)
-        xs = g0[:, None, 0] + (g1[:, None, 0] - g0[:, None, 0]) * t[None, :]
-        weight = np.repeat(np.linalg.norm(g1 - g0, axis=1), len(t))
-        cells = np.clip(np.floor(xs.reshape(-1)), 0, nx - 1).astype(np.int64)
-        work = np.bincount(cells, weights=weight, minlength=nx).cumsum()
-        if work[-1] <= 0:
-            return [(0, nx)]
-        cuts = [0]
-        for q in range(1, threads):
-            c = int(np.searchsorted(work, work[-1] * q / threads)) + 1
-            cuts.append(min(max(c, cuts[-1]), nx))
-        cuts.append(nx)
-        return [(a, b) for a, b in itertools.pairwise(cuts) if b > a]
+    def _slabs(
+        self, threads: int, g0: np.ndarray, g1: np.ndarray, restart_cells: float = 0.0
+    ) -> list[tuple[int, int]]:
+        """Split the first axis into `threads` slabs of about equal work. The split only affects
+        speed: every cell gets its updates in ray order regardless."""
+        return slab_cuts(self.spec.dims[0], g0, g1, threads, restart_cells)
 
     @staticmethod
     def _threads(threads: int) -> int:
@@ -303,7 +357,7 @@ class EvidenceGrid:
             (mark, keep, stamp), own = self._sensing_state()
             values = np.array([self.miss, self.hit], dtype=np.int32)
             lo, hi = self.clamp
-            bounds = self._slabs(threads, g0, g1)
+            bounds = self._slabs(threads, g0, g1, THIN_RESTART_CELLS)
 
             def run(x_lo, x_hi):
                 return K.thin_rays(
@@ -385,7 +439,8 @@ class EvidenceGrid:
         with self._lock:
             (mark, keep, stamp), own = self._sensing_state()
             lo, hi = self.clamp
-            bounds = self._slabs(threads, g0, g1)
+            restart = THIN_RESTART_CELLS if rays == "thin" else 0.0
+            bounds = self._slabs(threads, g0, g1, restart)
             if rays == "thin":
 
                 def run(x_lo, x_hi):

@@ -104,7 +104,8 @@ def slab_cuts(
     """Slabs [a, b) of the first axis, one per thread, of about equal work for rays g0 -> g1
     (cell units): the cells each ray visits, spread evenly over the columns it spans, and
     restart_cells more for each ray entering a slab from the one before it (a slab's traversal
-    of a ray restarts where the ray comes in)."""
+    of a ray restarts where the ray comes in). The split only affects speed: every cell gets its
+    updates in ray order whatever the slabs."""
     if threads <= 1 or nx < 2 or len(g1) == 0:
         return [(0, nx)]
     stride = max(1, len(g1) // SLAB_SAMPLE)
@@ -231,13 +232,6 @@ class EvidenceGrid:
             self._pool_size = threads
         return sum(f.result() for f in [self._pool.submit(fn, lo, hi) for lo, hi in bounds])
 
-    def _slabs(
-        self, threads: int, g0: np.ndarray, g1: np.ndarray, restart_cells: float = 0.0
-    ) -> list[tuple[int, int]]:
-        """Split the first axis into `threads` slabs of about equal work. The split only affects
-        speed: every cell gets its updates in ray order regardless."""
-        return slab_cuts(self.spec.dims[0], g0, g1, threads, restart_cells)
-
     @staticmethod
     def _threads(threads: int) -> int:
         if not isinstance(threads, (int, np.integer)) or threads < 1:
@@ -357,7 +351,7 @@ class EvidenceGrid:
             (mark, keep, stamp), own = self._sensing_state()
             values = np.array([self.miss, self.hit], dtype=np.int32)
             lo, hi = self.clamp
-            bounds = self._slabs(threads, g0, g1, THIN_RESTART_CELLS)
+            bounds = slab_cuts(self.spec.dims[0], g0, g1, threads, THIN_RESTART_CELLS)
 
             def run(x_lo, x_hi):
                 return K.thin_rays(
@@ -440,7 +434,7 @@ class EvidenceGrid:
             (mark, keep, stamp), own = self._sensing_state()
             lo, hi = self.clamp
             restart = THIN_RESTART_CELLS if rays == "thin" else 0.0
-            bounds = self._slabs(threads, g0, g1, restart)
+            bounds = slab_cuts(self.spec.dims[0], g0, g1, threads, restart)
             if rays == "thin":
 
                 def run(x_lo, x_hi):

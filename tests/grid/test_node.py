@@ -432,3 +432,55 @@ def test_a_pair_in_parts_is_one_sensing(loop, tmp_path):
     throw(d[1])
     assert want.updates == 4
     np.testing.assert_array_equal(got, want.data)
+
+
+def test_a_pair_whose_last_part_is_rejected_closes_at_once(loop, tmp_path):
+    """No later part can come after the last one: when it is rejected, the pair closes with the
+    parts that came, at once (not at part_timeout_s, here 30 s), and is counted incomplete."""
+    from stereogrid.grid.node import GridNodeConfig, decode_evidence
+
+    proc = start_node(loop.port, tmp_path, tmp_path / "ckpt.sggrid", "--set", "part_timeout_s=30")
+    updates = []
+    sub = bus.Subscriber(
+        loop.session, keys.topic("robot1", "grid", "updates"), grid_pb2.GridUpdate,
+        callback=lambda item: updates.append(item.message),
+    )  # fmt: skip
+    try:
+        wait_ready(loop.session, proc)
+        pub = bus.Publisher(
+            loop.session, keys.topic("robot1", "stereo", "evidence"), evidence_pb2.StereoEvidence,
+            block_when_congested=True,
+        )  # fmt: skip
+        assert pub.wait_for_subscribers(timeout=10, settle=0.3)
+        _, parts = pair_parts(np.random.default_rng(5), 7, 3)
+        bad = parts[2].__deepcopy__()
+        bad.right_origin.CopyFrom(codec.vector_to_msg(np.array([0.1, -0.4, 0.75])))
+        t0 = time.monotonic()
+        for m in (parts[0], parts[1], bad):
+            pub.put(m)
+            time.sleep(0.02)
+        while not updates:
+            assert time.monotonic() - t0 < 10, "the pair was not closed after its last part"
+            time.sleep(0.05)
+        closed_after = time.monotonic() - t0
+        _, got = msg_to_snapshot(snapshot(loop.session))
+        deadline = time.monotonic() + 10
+        while (st := status(loop.session)).metrics.get("pairs_incomplete", 0.0) < 1.0:
+            assert time.monotonic() < deadline, st
+            time.sleep(0.2)
+    finally:
+        stop(proc)
+        sub.close()
+    assert closed_after < 10 and [u.frame_index for u in updates] == [7]
+    assert st.rejected == 1 and "baseline" in st.last_error
+    cfg = GridNodeConfig(dims=[60, 60, 30], cell_size=0.05, origin=[0, -1.5, 0])
+    model = cfg.model.build()
+    want = EvidenceGrid(cfg.spec(), forgetting=cfg.forgetting)
+    with want.sensing():
+        for m in parts[:2]:
+            ev = decode_evidence(m)
+            want.insert_stereo(
+                ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities, model,
+                rays=cfg.rays,
+            )  # fmt: skip
+    np.testing.assert_array_equal(got, want.data)

@@ -496,6 +496,10 @@ class GridNode(Node):
                 )  # fmt: skip
         except (MessageError, ValueError) as exc:
             self.counters.reject(f"{item.key}: {exc}")
+            pair = self._pair
+            if pair is not None and part == parts - 1 and msg.frame_index == pair.frame_index:
+                # no later part of this pair can come: close it now, not at the timeout
+                self._close_pair(f"its last part ({part}) was rejected: {exc}")
             return
         dt = time.perf_counter() - t0
         pair.complete &= part == pair.next_part

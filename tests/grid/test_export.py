@@ -152,3 +152,9 @@ def test_bench_rays_prints_the_issue_keys():
         result["our_thin_rays_per_s"] / result["octomap_rays_per_s"], rel=0.01
     )
     assert result["example_grids_mib"]["report_office"] == 8.0
+
+
+def test_bench_rays_refuses_bad_counts():
+    r = stereogrid("bench", "rays", "--json", "--rays", "3000", "--rays-large", "50")
+    assert r.returncode == 2
+    assert "rays_large >= 100" in r.stderr and "Traceback" not in r.stderr

@@ -6,7 +6,7 @@ at a range drawn from 0.5-6 m, or earlier where it meets the floor; endpoints co
 (rows of 8-pixel windows), as a stereo matcher emits them. Cells are 2.34 cm (the report's
 6 m / 256). Thin rays: our insert_points (miss along the ray, hit at the end, like OctoMap).
 Fat rays: the same rays as sensor-model rays (the pattern for each endpoint's disparity, full
-weight), one per endpoint. Timings are the best of a few interleaved runs on fresh grids / trees.
+weight), one per endpoint. Timings are the best of REPS interleaved runs on fresh grids / trees.
 """
 
 from __future__ import annotations
@@ -60,7 +60,18 @@ def bench_spec(points: np.ndarray, origin: np.ndarray) -> GridSpec:
     return GridSpec(tuple(lo), CELL, dims)
 
 
-def run(n_small: int = 50_000, n_large: int = 200_000, reps: int = 5) -> dict:
+# Interleaved repetitions of every contender (the best of each is its figure): on the shared
+# two-core machine three could find every one of ours disturbed (thin_speedup 35.0 between runs
+# of 51.8 and 55.7).
+REPS = 7
+
+
+def run(n_small: int = 50_000, n_large: int = 200_000, reps: int = REPS) -> dict:
+    if reps < 1 or n_small < 1 or n_large < 100:
+        raise ValueError(
+            f"bench rays needs reps >= 1, rays >= 1 and rays_large >= 100 (it warms up on 100); "
+            f"got {reps}, {n_small}, {n_large}"
+        )
     import pyoctomap
 
     model = SensorModel(focal_px=FOCAL_PX, baseline_m=BASELINE_M, window_px=7)

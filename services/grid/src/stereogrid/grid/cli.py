@@ -75,7 +75,11 @@ def _cmd_bench_rays(args: argparse.Namespace) -> int:
     from stereogrid.cli.common import print_json
     from stereogrid.grid import bench
 
-    result = bench.run(args.rays, args.rays_large, reps=args.reps)
+    try:
+        result = bench.run(args.rays, args.rays_large, reps=args.reps or bench.REPS)
+    except ValueError as exc:
+        print(f"stereogrid bench rays: {exc}", file=sys.stderr)
+        return 2
     if not args.json:
         for key in sorted(result):
             print(f"{key:32} {result[key]}")
@@ -116,5 +120,8 @@ def register(commands, bench, evals) -> None:
     add_json_arg(p)
     p.add_argument("--rays", type=int, default=50_000)
     p.add_argument("--rays-large", type=int, default=200_000)
-    p.add_argument("--reps", type=int, default=3)
+    p.add_argument(
+        "--reps", type=int, default=0,
+        help="interleaved repetitions of every contender, each figure its best (0: the default, 7)",
+    )  # fmt: skip
     p.set_defaults(func=_cmd_bench_rays)

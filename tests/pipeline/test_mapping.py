@@ -150,3 +150,12 @@ def test_bench_pipeline_in_process():
     assert r["sim_ms_per_pair"] > 0 and r["kitti_ms_per_pair"] > 0
     assert set(r["sim_stages_ms"]) == {"rectify", "match", "triangulate", "grid"}
     assert r["sim_ms_per_pair"] == pytest.approx(sum(r["sim_stages_ms"].values()), rel=0.3)
+
+
+def test_bench_pipeline_refuses_no_rounds():
+    result = subprocess.run(
+        [STEREOGRID, "bench", "pipeline", "--json", "--rounds", "0"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert result.returncode == 2
+    assert "--rounds 0 must be at least 1" in result.stderr

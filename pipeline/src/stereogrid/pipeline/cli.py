@@ -97,9 +97,14 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from stereogrid.pipeline.runs import bench_pipeline
 
     kitti = None if args.no_kitti else args.kitti
+    if args.rounds < 1:
+        print(
+            f"stereogrid bench pipeline: --rounds {args.rounds} must be at least 1", file=sys.stderr
+        )
+        return 2
     result = bench_pipeline(
         kitti, bus=not args.no_bus, count=args.count, out=Path(args.out),
-        compare_one_part=not args.no_one_part,
+        lock_rounds=args.rounds, compare_one_part=not args.no_one_part,
     )  # fmt: skip
     if not args.json:
         for k, v in result.items():
@@ -170,5 +175,9 @@ def register(commands, bench, evals) -> None:
         help="skip the lock-step rounds that send each pair's evidence in one message",
     )  # fmt: skip
     p.add_argument("--count", type=int, default=10, help="pairs timed in process")
+    p.add_argument(
+        "--rounds", type=int, default=5,
+        help="lock-step rounds, each beside an in-process measure (the overhead compares medians)",
+    )  # fmt: skip
     p.add_argument("--out", default="out/bench_pipeline")
     p.set_defaults(func=_cmd_bench)

@@ -194,7 +194,7 @@ def _paced(pairs, rate_hz: float):
 
 
 def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pairs: int = 20,
-                   out: Path = Path("out/bench_pipeline"), lock_rounds: int = 3,
+                   out: Path = Path("out/bench_pipeline"), lock_rounds: int = 5,
                    progress: bool = True, compare_one_part: bool = True) -> dict:  # fmt: skip
     from tqdm import tqdm
 

@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -363,14 +364,12 @@ def pair_parts(rng, frame, parts, n=240):
     return whole, msgs
 
 
-def test_a_pair_in_parts_is_one_sensing(loop, tmp_path):
-    """Parts of a pair fold into one sensing (forgetting on, as the live node runs): one
-    GridUpdate per pair, and the grid an in-process twin gets from the same inserts. A pair cut
-    short (a new pair begins, or no part comes for part_timeout_s) is closed with what came and
-    counted; a part number past the pair's count is rejected."""
-    from stereogrid.grid.node import GridNodeConfig, decode_evidence
-
-    proc = start_node(loop.port, tmp_path, tmp_path / "ckpt.sggrid", "--set", "part_timeout_s=0.5")
+@contextmanager
+def parts_node(loop, tmp_path, part_timeout_s):
+    """A grid node process taking evidence: (publisher of evidence, the GridUpdates it sent)."""
+    proc = start_node(
+        loop.port, tmp_path, tmp_path / "ckpt.sggrid", "--set", f"part_timeout_s={part_timeout_s}"
+    )
     updates = []
     sub = bus.Subscriber(
         loop.session, keys.topic("robot1", "grid", "updates"), grid_pb2.GridUpdate,
@@ -383,6 +382,45 @@ def test_a_pair_in_parts_is_one_sensing(loop, tmp_path):
             block_when_congested=True,
         )  # fmt: skip
         assert pub.wait_for_subscribers(timeout=10, settle=0.3)
+        yield pub, updates
+    finally:
+        stop(proc)
+        sub.close()
+
+
+def wait_incomplete(session, n: float) -> status_pb2.NodeStatus:
+    """The node's status once it has counted n incomplete pairs."""
+    deadline = time.monotonic() + 10
+    while (st := status(session)).metrics.get("pairs_incomplete", 0.0) < n:
+        assert time.monotonic() < deadline, st
+        time.sleep(0.2)
+    return st
+
+
+def twin_grid():
+    """An in-process grid with the node's settings in these tests, and a throw(msg) into it."""
+    from stereogrid.grid.node import GridNodeConfig, decode_evidence
+
+    cfg = GridNodeConfig(dims=[60, 60, 30], cell_size=0.05, origin=[0, -1.5, 0])
+    model = cfg.model.build()
+    want = EvidenceGrid(cfg.spec(), forgetting=cfg.forgetting)
+
+    def throw(msg):
+        ev = decode_evidence(msg)
+        want.insert_stereo(
+            ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities, model,
+            rays=cfg.rays,
+        )  # fmt: skip
+
+    return want, throw
+
+
+def test_a_pair_in_parts_is_one_sensing(loop, tmp_path):
+    """Parts of a pair fold into one sensing (forgetting on, as the live node runs): one
+    GridUpdate per pair, and the grid an in-process twin gets from the same inserts. A pair cut
+    short (a new pair begins, or no part comes for part_timeout_s) is closed with what came and
+    counted; a part number past the pair's count is rejected."""
+    with parts_node(loop, tmp_path, 0.5) as (pub, updates):
         rng = np.random.default_rng(11)
         a_whole, a = pair_parts(rng, 1, 3)
         _, b = pair_parts(rng, 2, 3)
@@ -400,30 +438,14 @@ def test_a_pair_in_parts_is_one_sensing(loop, tmp_path):
             assert time.monotonic() < deadline, f"{len(updates)} updates: {updates}"
             time.sleep(0.1)
         _, got = msg_to_snapshot(snapshot(loop.session))
-        deadline = time.monotonic() + 10
-        while (st := status(loop.session)).metrics.get("pairs_incomplete", 0.0) < 2.0:
-            assert time.monotonic() < deadline, st
-            time.sleep(0.2)
-    finally:
-        stop(proc)
-        sub.close()
+        st = wait_incomplete(loop.session, 2.0)
     assert [u.frame_index for u in updates] == [1, 2, 3, 4]
     assert [u.sensings for u in updates] == [1, 2, 3, 4]
     assert updates[0].frame_published_ns == 1_700_000_000_123_456_789  # handed on
     assert updates[0].rays == sum(len(codec.msg_to_array(m.weight)) for m in a) * 2
     assert st.metrics["pairs_incomplete"] == 2.0
     assert st.rejected >= 1 and "part 2 of a pair in 2 parts" in st.last_error
-    cfg = GridNodeConfig(dims=[60, 60, 30], cell_size=0.05, origin=[0, -1.5, 0])
-    model = cfg.model.build()
-    want = EvidenceGrid(cfg.spec(), forgetting=cfg.forgetting)
-
-    def throw(msg):
-        ev = decode_evidence(msg)
-        want.insert_stereo(
-            ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities, model,
-            rays=cfg.rays,
-        )  # fmt: skip
-
+    want, throw = twin_grid()
     throw(a_whole)  # the three parts, as one insert
     with want.sensing():
         throw(b[0])
@@ -437,21 +459,7 @@ def test_a_pair_in_parts_is_one_sensing(loop, tmp_path):
 def test_a_pair_whose_last_part_is_rejected_closes_at_once(loop, tmp_path):
     """No later part can come after the last one: when it is rejected, the pair closes with the
     parts that came, at once (not at part_timeout_s, here 30 s), and is counted incomplete."""
-    from stereogrid.grid.node import GridNodeConfig, decode_evidence
-
-    proc = start_node(loop.port, tmp_path, tmp_path / "ckpt.sggrid", "--set", "part_timeout_s=30")
-    updates = []
-    sub = bus.Subscriber(
-        loop.session, keys.topic("robot1", "grid", "updates"), grid_pb2.GridUpdate,
-        callback=lambda item: updates.append(item.message),
-    )  # fmt: skip
-    try:
-        wait_ready(loop.session, proc)
-        pub = bus.Publisher(
-            loop.session, keys.topic("robot1", "stereo", "evidence"), evidence_pb2.StereoEvidence,
-            block_when_congested=True,
-        )  # fmt: skip
-        assert pub.wait_for_subscribers(timeout=10, settle=0.3)
+    with parts_node(loop, tmp_path, 30) as (pub, updates):
         _, parts = pair_parts(np.random.default_rng(5), 7, 3)
         bad = parts[2].__deepcopy__()
         bad.right_origin.CopyFrom(codec.vector_to_msg(np.array([0.1, -0.4, 0.75])))
@@ -464,23 +472,11 @@ def test_a_pair_whose_last_part_is_rejected_closes_at_once(loop, tmp_path):
             time.sleep(0.05)
         closed_after = time.monotonic() - t0
         _, got = msg_to_snapshot(snapshot(loop.session))
-        deadline = time.monotonic() + 10
-        while (st := status(loop.session)).metrics.get("pairs_incomplete", 0.0) < 1.0:
-            assert time.monotonic() < deadline, st
-            time.sleep(0.2)
-    finally:
-        stop(proc)
-        sub.close()
+        st = wait_incomplete(loop.session, 1.0)
     assert closed_after < 10 and [u.frame_index for u in updates] == [7]
     assert st.rejected == 1 and "baseline" in st.last_error
-    cfg = GridNodeConfig(dims=[60, 60, 30], cell_size=0.05, origin=[0, -1.5, 0])
-    model = cfg.model.build()
-    want = EvidenceGrid(cfg.spec(), forgetting=cfg.forgetting)
+    want, throw = twin_grid()
     with want.sensing():
-        for m in parts[:2]:
-            ev = decode_evidence(m)
-            want.insert_stereo(
-                ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities, model,
-                rays=cfg.rays,
-            )  # fmt: skip
+        throw(parts[0])
+        throw(parts[1])
     np.testing.assert_array_equal(got, want.data)

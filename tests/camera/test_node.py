@@ -161,6 +161,34 @@ def test_unpaced_node_waits_for_the_slowest_subscriber():
         _stop(node, t, result)
 
 
+@pytest.mark.parametrize(
+    "congestion,rate_hz,blocks",
+    [("auto", 10.0, False), ("auto", 0.0, True), ("block", 10.0, True), ("drop", 0.0, False)],
+)
+def test_congestion_mode_sets_how_frames_meet_a_busy_link(congestion, rate_hz, blocks):
+    """A live camera at a fixed rate drops a frame that meets a congested link; the mapping
+    graph's camera (congestion="block") and an unpaced one hold it back instead."""
+    src = SimSource(scene="office", width=32, height=24, frames=2)
+    cfg = CameraConfig(rate_hz=rate_hz, loop=True, wait_for_subscriber_s=0, congestion=congestion)
+    node, _port, t, result = _start(cfg, src)
+    try:
+        deadline = time.monotonic() + 20
+        while node._frames is None:
+            assert time.monotonic() < deadline and "error" not in result, result
+            time.sleep(0.05)
+        assert node._frames.blocks_when_congested is blocks
+    finally:
+        _stop(node, t, result)
+
+
+def test_unknown_congestion_mode_fails_before_subscribing():
+    src = SimSource(scene="office", width=32, height=24, frames=2)
+    node, _port, t, result = _start(CameraConfig(congestion="sometimes"), src)
+    t.join(20)
+    assert "congestion 'sometimes'" in str(result.get("error"))
+    assert node.session is None
+
+
 def test_lockstep_node_sends_each_frame_once_the_last_is_in_the_grid():
     src = SimSource(scene="office", width=32, height=24, frames=6)
     updates = keys.topic(ROBOT, "grid", "updates")

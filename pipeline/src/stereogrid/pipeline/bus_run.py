@@ -67,6 +67,9 @@ def node_configs(
             "settle_s": 1.0,  # time for the calibration to reach stereo before frame 0
             "exit_at_end": False,  # keep serving the calibration until the graph stops
             "pace_topic": keys.topic(ROBOT, "grid", "updates") if lockstep else "",
+            # every frame reaches stereo even at a fixed rate: a 600 KB frame meeting a busy
+            # link is otherwise dropped by zenoh, uncounted (a loaded machine lost one this way)
+            "congestion": "block",
         },
         # every pair, in order, as the in-process pipeline maps them (a slow first pair while
         # a cold machine loads the kernels must not cost the map a pair)

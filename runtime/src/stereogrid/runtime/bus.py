@@ -188,6 +188,11 @@ class Publisher(Generic[M]):
         )
         self.sent = 0
 
+    @property
+    def blocks_when_congested(self) -> bool:
+        """A put that meets a congested link waits (True) or is dropped (False)."""
+        return self._publisher.congestion_control == zenoh.CongestionControl.BLOCK
+
     def put(self, message: M) -> None:
         if not isinstance(message, self.message_cls):
             raise TypeError(

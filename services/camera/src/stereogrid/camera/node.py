@@ -58,6 +58,10 @@ class CameraConfig:
     # drops and no idle gaps. "" = paced by rate_hz alone.
     pace_topic: str = ""
     pace_timeout_s: float = 5.0
+    # A frame that meets a congested link on the way (zenoh, at this node or at a router): "drop"
+    # it (a live camera: the next frame is fresher), "block" until it goes (a run that maps every
+    # frame), or "auto": drop at a fixed rate_hz, block when rate_hz is 0.
+    congestion: str = "auto"
 
 
 # ----------------------------------------------------------------------- calibration messages
@@ -318,6 +322,10 @@ class CameraNode(Node):
         return self.source  # "{service}/{node_id}" (Node.source)
 
     def warm_up(self) -> None:
+        if self.camera.congestion not in ("auto", "block", "drop"):
+            raise ValueError(
+                f"congestion {self.camera.congestion!r}: expected 'auto', 'block' or 'drop'"
+            )
         if self.src is None:
             opts = {}
             if self.camera.source.startswith("sim") and self.camera.width:
@@ -349,7 +357,8 @@ class CameraNode(Node):
             log_truth_grid(self.rec, scene.cell_centers_of(occ & vis, lo, cell), cell)
 
     def start(self) -> None:
-        block = self.camera.rate_hz <= 0
+        mode = self.camera.congestion
+        block = mode == "block" or (mode == "auto" and self.camera.rate_hz <= 0)
         self._frames = bus.Publisher(
             self.session,
             self.topic("frames"),

@@ -146,3 +146,47 @@ def test_run_restarts_a_killed_child_and_shuts_down_cleanly(tmp_path):
         with pytest.raises(ProcessLookupError):
             os.kill(pid["pid"], 0)
     time.sleep(0.1)
+
+
+def test_children_of_a_killed_supervisor_stop_cleanly_by_themselves(tmp_path):
+    """SIGKILL leaves the supervisor no chance to stop its children: each notices its parent is
+    gone (within a status period) and stops as on SIGTERM, so the recorder's MCAP is finished."""
+    port = bus.free_port()
+    run_dir = tmp_path / "run"
+    mcap = tmp_path / "a.mcap"
+    path = write_graph(
+        tmp_path,
+        [{"id": "rec_a", "command": ["stereogrid", "record", str(mcap)], "inputs": {"*/*": "*"}}],
+        router=f"tcp/127.0.0.1:{port}",
+    )
+    runner = subprocess.Popen(
+        [STEREOGRID, "run", str(path), "--run-dir", str(run_dir)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    client = bus.open_session(bus.loopback(port, listen=False))
+    try:
+        rec = keys.liveliness("robot1", "recorder", "rec_a")
+        wait_until(
+            lambda: rec in bus.alive_keys(client, keys.liveliness_all("robot1"), timeout=0.3),
+            timeout=30,
+        )
+        pid = json.loads((run_dir / "pids.json").read_text())["rec_a"]["pid"]
+        runner.kill()
+        runner.wait(timeout=10)
+
+        def gone():
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                return True
+            # a zombie until init reaps it: gone all the same
+            stat = Path(f"/proc/{pid}/stat")
+            return stat.exists() and stat.read_text().split(") ")[1].startswith("Z")
+
+        wait_until(gone, timeout=20)
+    finally:
+        if runner.poll() is None:
+            runner.kill()
+        client.close()
+    assert mcap.read_bytes()[-8:] == b"\x89MCAP0\r\n", "the recorder did not finish its file"

@@ -196,6 +196,7 @@ class Supervisor:
         env = dict(os.environ)
         env[node.ROBOT_ENV] = self.graph.robot
         env[node.NODE_ID_ENV] = spec.id
+        env[node.SUPERVISOR_PID_ENV] = str(os.getpid())
         env[recording.RECORDING_ID_ENV] = self.recording_id
         if self.graph.router:
             env[node.CONNECT_ENV] = self.graph.router

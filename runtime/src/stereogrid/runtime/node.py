@@ -31,6 +31,19 @@ ROBOT_ENV = "SG_ROBOT"
 ZENOH_CONFIG_ENV = "SG_ZENOH_CONFIG"
 CONNECT_ENV = "SG_CONNECT"
 NODE_ID_ENV = "SG_NODE_ID"
+# The pid of the graph supervisor that started this node: the node stops (cleanly, as on SIGTERM)
+# when that process is gone, so a supervisor killed with SIGKILL leaves no orphans on the bus.
+SUPERVISOR_PID_ENV = "SG_SUPERVISOR_PID"
+
+
+def supervisor_pid() -> int | None:
+    """The supervisor's pid when it is this process's parent (a grandchild that inherited the
+    variable, or a node whose supervisor died before it started, watches nothing)."""
+    try:
+        pid = int(os.environ.get(SUPERVISOR_PID_ENV, ""))
+    except ValueError:
+        return None
+    return pid if pid == os.getppid() else None
 
 
 @dataclass
@@ -155,6 +168,7 @@ class Node:
         if self.config.resolved_config_path:
             resolved = {"node": self.config, "service": self.service_config}
             write_resolved(resolved, Path(self.config.resolved_config_path))
+        supervisor = supervisor_pid()
         self.rec = recording.open_recording(self.config.rerun)
         self.warm_up()
         self.session = bus.open_session(self.config.bus)
@@ -181,6 +195,10 @@ class Node:
                 if now >= next_status:
                     self.publish_status()
                     next_status = now + self.config.status_period_s
+                    if supervisor is not None and os.getppid() != supervisor:
+                        log.warning("%s: its supervisor (pid %d) is gone; stopping", self.source,
+                                    supervisor)  # fmt: skip
+                        break
                 if not worked:
                     self.wake.wait(0.01)
             self._state = status_pb2.NODE_STATE_STOPPING

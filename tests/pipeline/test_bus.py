@@ -102,7 +102,21 @@ def test_bench_pipeline_over_the_bus_measures_rounds_in_turn(tmp_path):
     # each round once more with each pair's evidence in one message
     assert r["evidence_parts"] == 4
     assert all(0 < one["bus_latency_one_part_p50_ms"] < 60_000 for one in r["bus_rounds"])
+    # each round against the in-process runs on either side of it; the goal's figure is the
+    # median of the rounds' overheads
+    first, second = r["bus_rounds"]
+    assert first["in_process_around_ms"] == 0.5 * (first["in_process_ms"] + second["in_process_ms"])
+    assert second["in_process_around_ms"] == 0.5 * (
+        second["in_process_ms"] + r["bus_in_process_after_ms"]
+    )
+    for one in r["bus_rounds"]:
+        assert one["overhead_fraction"] == (
+            one["bus_latency_p50_ms"] / one["in_process_around_ms"] - 1.0
+        )
     assert r["bus_overhead_fraction"] == (
+        (first["overhead_fraction"] + second["overhead_fraction"]) / 2
+    )
+    assert r["bus_overhead_medians_fraction"] == (
         (r["bus_latency_p50_ms"] - r["bus_in_process_ms"]) / r["bus_in_process_ms"]
     )
     # flood: the camera loops the three files four times; stereo drops what queued up

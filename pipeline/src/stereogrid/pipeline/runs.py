@@ -250,8 +250,8 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
             sim_cfg, spec, office.rig, source=src, count=n, lockstep=True, snapshot_period_s=1.0
         )
 
-        def in_process_ms() -> float:
-            return time_in_process(files, sim_cfg, count, spec=spec)["total"]
+        def in_process_ms() -> float:  # the same pairs as a bus round
+            return time_in_process(files, sim_cfg, n, spec=spec)["total"]
 
         rounds = []
         for i in range(max(1, lock_rounds)):
@@ -289,6 +289,13 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
             )
             bar.update()
         after = in_process_ms()
+        # Each round against the in-process runs on either side of it (the one before it and the
+        # one before the next round, or after the last): a slow spell of the machine that falls
+        # on one round and its neighbours then cancels, where the medians of each keep it.
+        around = [r["in_process_ms"] for r in rounds[1:]] + [after]
+        for r, next_ms in zip(rounds, around, strict=True):
+            r["in_process_around_ms"] = 0.5 * (r["in_process_ms"] + next_ms)
+            r["overhead_fraction"] = r["bus_latency_p50_ms"] / r["in_process_around_ms"] - 1.0
 
         def median(key: str) -> float:
             return float(np.median([r[key] for r in rounds]))
@@ -306,7 +313,10 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
             result["bus_latency_one_part_p50_ms"] - in_process
         ) / in_process
         result["bus_overhead_ms"] = result["bus_latency_p50_ms"] - in_process
-        result["bus_overhead_fraction"] = result["bus_overhead_ms"] / in_process
+        # the goal's figure: the median of the rounds' own overheads (each against its
+        # neighbouring in-process runs); and the medians' overhead (the figure until 2026-12-13)
+        result["bus_overhead_fraction"] = median("overhead_fraction")
+        result["bus_overhead_medians_fraction"] = result["bus_overhead_ms"] / in_process
         result["bus_pairs_per_s"] = median("bus_pairs_per_s")
         result["bus_latency_samples"] = sum(r["samples"] for r in rounds)
         result["bus_pairs_folded"] = sum(r["folded"] for r in rounds)
@@ -342,7 +352,7 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
         result["bus_paced_latency_p50_ms"] = lat.latency_p50_ms
         # the same frames to their snapshot's arrival (zstd of the whole grid, every 50 ms at most)
         result["bus_paced_snapshot_latency_p50_ms"] = lat.snapshot_latency_p50_ms
-        paced_in = time_in_process(files, sim_cfg, count, rate_hz=2.0, spec=spec)
+        paced_in = time_in_process(files, sim_cfg, n, rate_hz=2.0, spec=spec)
         result["sim_paced_ms_per_pair"] = paced_in["total"]
         result["bus_overhead_vs_paced_fraction"] = (
             result["bus_paced_latency_p50_ms"] - paced_in["total"]

@@ -528,11 +528,16 @@ def thin_rays(
             ci = i
             cj = j
             ck = k
+            # each axis's term of the centre's projection, recomputed (same expression) only
+            # when that axis steps
+            px = (ci + 0.5 - ox) * ux
+            py = (cj + 0.5 - oy) * uy
+            pz = (ck + 0.5 - oz) * uz
             for s in range(steps + 1):
                 _prefetch(flat, idx + ahead)
-                dd = (ci + 0.5 - ox) * ux + (cj + 0.5 - oy) * uy + (ck + 0.5 - oz) * uz
+                dd = px + py + pz
                 if dd >= 0.0:
-                    db = math.floor(dd * kr)
+                    db = int(dd * kr)  # floor, dd >= 0
                     if db < rl:
                         value = table1[q, rs + db]
                         if value != 0:
@@ -548,16 +553,19 @@ def thin_rays(
                     ci += sx
                     bx += sx
                     tx = (bx - ox) * invx
+                    px = (ci + 0.5 - ox) * ux
                 elif ty <= tz:
                     idx += ssy
                     cj += sy
                     by += sy
                     ty = (by - oy) * invy
+                    py = (cj + 0.5 - oy) * uy
                 else:
                     idx += sz
                     ck += sz
                     bz += sz
                     tz = (bz - oz) * invz
+                    pz = (ck + 0.5 - oz) * uz
     return updates
 
 

@@ -428,11 +428,13 @@ def match_pair_parts(
     cuts = np.concatenate([[0], np.round(n * shares / shares[-1])]).astype(np.int64)
 
     def pieces() -> Iterator[MatchResult]:
+        # the sliding sums once, on every feature row (a row's sums do not depend on the others)
+        sums = _row_sums(a, b, fl, fr, config) if parts > 1 else None
         for start, stop in itertools.pairwise(cuts):
             take_l = np.arange(min(start, n_left), min(stop, n_left))
             take_r = np.arange(max(start, n_left), max(stop, n_left)) - n_left
             yield _match_features(
-                a, b, fl.take(take_l), fr.take(take_r), d_range, config, return_curves
+                a, b, fl.take(take_l), fr.take(take_r), d_range, config, return_curves, sums
             )
 
     return pieces()  # the arguments are checked, and the interest operator run, at the call
@@ -449,6 +451,13 @@ def _prepared(left_rect, right_rect, geom, config):
     return config, a, b, search_range(geom, config)
 
 
+def _row_sums(a, b, fl: Features, fr: Features, config: StereoConfig):
+    """Both images' sliding window sums on the feature rows only: every search stays on its row."""
+    h = config.correlator.window // 2
+    rows = np.unique(np.concatenate([fl.px[:, 1], fr.px[:, 1]])).astype(np.int64)
+    return _kernels.box_sum_rows(a, h, rows), _kernels.box_sum_rows(b, h, rows)
+
+
 def _match_features(
     a: np.ndarray,
     b: np.ndarray,
@@ -457,13 +466,13 @@ def _match_features(
     d_range: tuple[int, int],
     config: StereoConfig,
     return_curves: bool,
+    sums: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> MatchResult:
+    """sums: both images' sliding sums on (at least) these features' rows (_row_sums)."""
     lo, hi = d_range
     cc = config.correlator
-    h = cc.window // 2
-    # sliding sums only on the feature rows: every search stays on its row
-    rows = np.unique(np.concatenate([fl.px[:, 1], fr.px[:, 1]])).astype(np.int64)
-    sums = (_kernels.box_sum_rows(a, h, rows), _kernels.box_sum_rows(b, h, rows))
+    if sums is None:
+        sums = _row_sums(a, b, fl, fr, config)
     pl = fl.px.astype(np.int64)
     pr = fr.px.astype(np.int64)
     cl = _correlate(a, b, pl, lo, hi, cc, -1, sums)

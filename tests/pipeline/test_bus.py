@@ -88,7 +88,9 @@ def test_deploy_local_graph_runs_the_pipeline_settings():
 def test_bench_pipeline_over_the_bus_measures_rounds_in_turn(tmp_path):
     from stereogrid.pipeline.runs import bench_pipeline
 
-    r = bench_pipeline(None, count=2, bus_pairs=3, lock_rounds=2, out=tmp_path / "bench")
+    r = bench_pipeline(
+        None, count=2, bus_pairs=3, lock_rounds=2, interleaved_rounds=2, out=tmp_path / "bench"
+    )
     assert len(r["bus_rounds"]) == 2
     for one in r["bus_rounds"]:
         assert one["folded"] == one["published"] == one["samples"] == 3, one
@@ -113,9 +115,15 @@ def test_bench_pipeline_over_the_bus_measures_rounds_in_turn(tmp_path):
         assert one["overhead_fraction"] == (
             one["bus_latency_p50_ms"] / one["in_process_around_ms"] - 1.0
         )
-    assert r["bus_overhead_fraction"] == (
+    assert r["bus_overhead_lockstep_fraction"] == (
         (first["overhead_fraction"] + second["overhead_fraction"]) / 2
     )
+    # interleaved: every pair over the bus, then the same pair in process, each round whole
+    inter = r["bus_interleaved_rounds"]
+    assert len(inter) == 2 and all(one["pairs"] == 3 for one in inter), inter
+    assert all(one["in_process_p50_ms"] > 0 and one["bus_latency_p50_ms"] > 0 for one in inter)
+    assert r["bus_overhead_fraction"] == r["bus_overhead_interleaved_fraction"]
+    assert -1.0 < r["bus_overhead_fraction"] < 10.0
     assert r["bus_overhead_medians_fraction"] == (
         (r["bus_latency_p50_ms"] - r["bus_in_process_ms"]) / r["bus_in_process_ms"]
     )

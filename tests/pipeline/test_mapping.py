@@ -159,3 +159,9 @@ def test_bench_pipeline_refuses_no_rounds():
     )  # fmt: skip
     assert result.returncode == 2
     assert "--rounds 0 must be at least 1" in result.stderr
+    result = subprocess.run(
+        [STEREOGRID, "bench", "pipeline", "--json", "--interleaved-rounds", "-1"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert result.returncode == 2
+    assert "--interleaved-rounds -1 at least 0" in result.stderr

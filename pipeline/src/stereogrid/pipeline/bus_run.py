@@ -121,13 +121,13 @@ def local_graph(
     """camera, stereo, grid (and the recorder); with a "calibrate" config, the calibrate service
     too, first, and stereo takes its calibration from it (a raw rig calibrated on the bus)."""
     calib_from = configs["stereo"].get("calibration_service") or "camera"
+    pace = configs["camera"].get("pace_topic")
+    pace_key = keys.parse(pace) if pace else None
     services = [
         ServiceSpec(
             id="camera",
             command=["stereogrid", "camera"],
-            inputs={"grid/updates": _T("GridUpdate")}
-            if configs["camera"].get("pace_topic")
-            else {},
+            inputs={f"{pace_key.service}/{pace_key.name}": _T("GridUpdate")} if pace_key else {},
             outputs={"frames": _T("StereoFrame"), "calibration": _T("StereoCalibration")},
             config=configs["camera"],
         ),
@@ -291,13 +291,16 @@ def run_graph(
     idle_s: float = 5.0,
     on_progress=None,
     prepare=None,
+    attach=None,
 ) -> BusRun:
     """Start the graph, wait until the grid has folded in `expected` pairs (or every frame is
     published and the grid has been quiet for idle_s, or timeout_s), then stop it.
 
     With a "calibrate" config the calibrate service starts first and prepare(session) runs once it
     is alive (e.g. calls its procedure); prepare returns config updates per service id, merged into
-    configs before the other services start."""
+    configs before the other services start. attach(session), when given, runs once the consumers
+    are alive and before the camera starts (e.g. a participant the camera is paced by); it returns
+    a function run before the session closes."""
     out.mkdir(parents=True, exist_ok=True)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -313,6 +316,7 @@ def run_graph(
     t0 = time.monotonic()
     deadline = t0 + timeout_s
     watcher = None
+    detach = None
     started = []
 
     def start_alive(session, stage: Graph, wait: bool = True) -> None:
@@ -349,6 +353,7 @@ def run_graph(
             # alive, so that no frame or evidence is published before its subscriber exists.
             start_alive(session, stage({s.id for s in graph.services} - {"camera", "calibrate"}))
             result.startup_s = time.monotonic() - t0
+            detach = attach(session) if attach is not None else None
             start_alive(session, stage({"camera"}), wait=False)
             _reannounce_calibration(session, deadline, calib_from)
             done = -1
@@ -374,8 +379,13 @@ def run_graph(
             for _, status in fetch_all(session, keys.status_all(ROBOT), status_pb2.NodeStatus):
                 result.statuses[status.service] = status
             result.alive = alive_keys(session, keys.liveliness_all(ROBOT))
+            if detach is not None:
+                detach()
+                detach = None
             watcher.close()
     finally:
+        if detach is not None:
+            detach()
         for sup in reversed(started):
             result.exit_codes.update(sup.stop())
         router.close()

@@ -97,14 +97,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from stereogrid.pipeline.runs import bench_pipeline
 
     kitti = None if args.no_kitti else args.kitti
-    if args.rounds < 1:
+    if args.rounds < 1 or args.interleaved_rounds < 0:
         print(
-            f"stereogrid bench pipeline: --rounds {args.rounds} must be at least 1", file=sys.stderr
+            f"stereogrid bench pipeline: --rounds {args.rounds} must be at least 1 and "
+            f"--interleaved-rounds {args.interleaved_rounds} at least 0",
+            file=sys.stderr,
         )
         return 2
     result = bench_pipeline(
         kitti, bus=not args.no_bus, count=args.count, out=Path(args.out),
         lock_rounds=args.rounds, compare_one_part=not args.no_one_part,
+        interleaved_rounds=args.interleaved_rounds,
     )  # fmt: skip
     if not args.json:
         for k, v in result.items():
@@ -177,7 +180,12 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--count", type=int, default=10, help="pairs timed in process")
     p.add_argument(
         "--rounds", type=int, default=5,
-        help="lock-step rounds, each beside an in-process measure (the overhead compares medians)",
+        help="lock-step rounds, each beside the in-process runs before and after it",
+    )  # fmt: skip
+    p.add_argument(
+        "--interleaved-rounds", type=int, default=3,
+        help="rounds in which each pair goes over the bus, then through the cores in process "
+        "(the goal's overhead; 0: the lock-step rounds' instead)",
     )  # fmt: skip
     p.add_argument("--out", default="out/bench_pipeline")
     p.set_defaults(func=_cmd_bench)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from pathlib import Path
@@ -193,14 +194,94 @@ def _paced(pairs, rate_hz: float):
         yield pair
 
 
+def interleaved_round(
+    files, config: PipelineConfig, spec, configs: dict, n: int, out: Path
+) -> dict:
+    """One graph run in which every pair goes over the bus and then, while the services wait, the
+    same pair through the same cores in this process: the camera is paced by this process, which
+    passes each grid update on once it has mapped that pair itself. Bus and in-process pair i
+    are timed seconds apart on the same images, so a slow spell of the machine falls on both.
+    Returns both timings per pair and their ratios (bus latency / in-process ms)."""
+    import queue
+    import threading
+
+    from stereogrid.pipeline import bus_run
+    from stereogrid.runtime import keys
+    from stereogrid.runtime.bus import Publisher, Subscriber
+    from stereogrid.v1 import grid_pb2
+
+    pairs = [files[i] for i in range(min(n, len(files)))]
+    pace = keys.topic(bus_run.ROBOT, "bench", "pace")
+    configs = {**configs, "camera": {**configs["camera"], "pace_topic": pace}}
+    in_ms: list[float] = []
+    failed: list[BaseException] = []
+
+    def attach(session):
+        updates: queue.Queue = queue.Queue()
+        done = threading.Event()
+        pub = Publisher(session, pace, grid_pb2.GridUpdate)
+        sub = Subscriber(
+            session, keys.topic(bus_run.ROBOT, "grid", "updates"), grid_pb2.GridUpdate,
+            callback=lambda item: updates.put(item.message),
+        )  # fmt: skip
+
+        def work() -> None:
+            restore = _one_core()
+            try:
+                mapper = Mapper(files.rig, spec, config)
+                while not done.is_set():
+                    try:
+                        update = updates.get(timeout=0.05)
+                    except queue.Empty:
+                        continue
+                    if len(in_ms) < len(pairs):
+                        in_ms.append(mapper.add_pair(pairs[len(in_ms)]).total_ms)
+                    pub.put(update)  # the camera's go-ahead for the next frame
+            except BaseException as exc:  # reported by the round, not lost on this thread
+                failed.append(exc)
+            finally:
+                restore()
+
+        worker = threading.Thread(target=work, name="bench-interleave", daemon=True)
+        worker.start()
+
+        def detach() -> None:
+            done.set()
+            worker.join(30)
+            for endpoint in (sub, pub):
+                # the session may be gone already (a failed run)
+                with contextlib.suppress(Exception):
+                    endpoint.close()
+
+        return detach
+
+    run = bus_run.run_graph(
+        out, configs, expected=len(pairs), recorder=False, rerun=False, attach=attach
+    )
+    if failed:
+        raise failed[0]
+    lat = list(run.latencies_ms)
+    m = min(len(lat), len(in_ms))
+    ratios = [lat[i] / in_ms[i] for i in range(m)]
+    return {
+        "pairs": m,
+        "bus_latency_p50_ms": float(np.median(lat)) if lat else float("nan"),
+        "in_process_p50_ms": float(np.median(in_ms)) if in_ms else float("nan"),
+        "overhead_fraction": float(np.median(ratios)) - 1.0 if ratios else float("nan"),
+        "latencies_ms": lat[:m],
+        "in_process_ms": in_ms[:m],
+    }
+
+
 def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pairs: int = 20,
                    out: Path = Path("out/bench_pipeline"), lock_rounds: int = 5,
-                   progress: bool = True, compare_one_part: bool = True) -> dict:  # fmt: skip
+                   progress: bool = True, compare_one_part: bool = True,
+                   interleaved_rounds: int = 3) -> dict:  # fmt: skip
     from tqdm import tqdm
 
     from stereogrid.camera import open_source
 
-    phases = 1 + bool(kitti) + (max(1, lock_rounds) + 2 if bus else 0)
+    phases = 1 + bool(kitti) + (max(1, lock_rounds) + max(0, interleaved_rounds) + 2 if bus else 0)
     bar = tqdm(total=phases, desc="bench pipeline", unit="phase", disable=not progress)
 
     def phase(name: str) -> None:
@@ -313,10 +394,32 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
             result["bus_latency_one_part_p50_ms"] - in_process
         ) / in_process
         result["bus_overhead_ms"] = result["bus_latency_p50_ms"] - in_process
-        # the goal's figure: the median of the rounds' own overheads (each against its
-        # neighbouring in-process runs); and the medians' overhead (the figure until 2026-12-13)
-        result["bus_overhead_fraction"] = median("overhead_fraction")
+        # the lock-step rounds' overhead: the median of the rounds' own (each against its
+        # neighbouring in-process runs); and the medians' (the goal's figure until 2026-12-13)
+        result["bus_overhead_lockstep_fraction"] = median("overhead_fraction")
         result["bus_overhead_medians_fraction"] = result["bus_overhead_ms"] / in_process
+        # Interleaved: each pair over the bus, then the same pair in process, seconds apart.
+        # Minutes-long slow spells of this VM swing the lock-step figures by ±20 %; here they
+        # fall on both sides of each ratio. The goal's figure: the median over every pair.
+        inter = []
+        for i in range(max(0, interleaved_rounds)):
+            phase(f"interleaved round {i + 1} of {interleaved_rounds}")
+            inter.append(interleaved_round(files, sim_cfg, spec, step, n, out / "interleaved"))
+            bar.update()
+        if inter:
+            lat = [x for r in inter for x in r["latencies_ms"]]
+            own = [x for r in inter for x in r["in_process_ms"]]
+            ratios = [a / b for a, b in zip(lat, own, strict=True)]
+            result["bus_interleaved_rounds"] = [
+                {k: v for k, v in r.items() if k not in ("latencies_ms", "in_process_ms")}
+                for r in inter
+            ]
+            result["bus_interleaved_latency_p50_ms"] = float(np.median(lat))
+            result["bus_interleaved_in_process_p50_ms"] = float(np.median(own))
+            result["bus_overhead_interleaved_fraction"] = float(np.median(ratios)) - 1.0
+            result["bus_overhead_fraction"] = result["bus_overhead_interleaved_fraction"]
+        else:
+            result["bus_overhead_fraction"] = result["bus_overhead_lockstep_fraction"]
         result["bus_pairs_per_s"] = median("bus_pairs_per_s")
         result["bus_latency_samples"] = sum(r["samples"] for r in rounds)
         result["bus_pairs_folded"] = sum(r["folded"] for r in rounds)

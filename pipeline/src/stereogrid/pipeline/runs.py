@@ -200,8 +200,9 @@ def interleaved_round(
     """One graph run in which every pair goes over the bus and then, while the services wait, the
     same pair through the same cores in this process: the camera is paced by this process, which
     passes each grid update on once it has mapped that pair itself. Bus and in-process pair i
-    are timed seconds apart on the same images, so a slow spell of the machine falls on both.
-    Returns both timings per pair and their ratios (bus latency / in-process ms)."""
+    (the i-th update, in the order both saw them) are the same images, timed milliseconds apart,
+    so a slow spell of the machine falls on both. Returns both timings per pair and the median
+    ratio (bus latency / in-process ms) minus 1."""
     import queue
     import threading
 
@@ -398,7 +399,7 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
         # neighbouring in-process runs); and the medians' (the goal's figure until 2026-12-13)
         result["bus_overhead_lockstep_fraction"] = median("overhead_fraction")
         result["bus_overhead_medians_fraction"] = result["bus_overhead_ms"] / in_process
-        # Interleaved: each pair over the bus, then the same pair in process, seconds apart.
+        # Interleaved: each pair over the bus, then the same pair in process, ms apart.
         # Minutes-long slow spells of this VM swing the lock-step figures by ±20 %; here they
         # fall on both sides of each ratio. The goal's figure: the median over every pair.
         inter = []

@@ -152,16 +152,17 @@ def test_bench_pipeline_in_process():
     assert r["sim_ms_per_pair"] == pytest.approx(sum(r["sim_stages_ms"].values()), rel=0.3)
 
 
-def test_bench_pipeline_refuses_no_rounds():
+@pytest.mark.parametrize(
+    ("flag", "value", "message"),
+    [
+        ("--rounds", "0", "--rounds 0 must be at least 1"),
+        ("--interleaved-rounds", "-1", "--interleaved-rounds -1 at least 0"),
+    ],
+)
+def test_bench_pipeline_refuses_bad_round_counts(flag, value, message):
     result = subprocess.run(
-        [STEREOGRID, "bench", "pipeline", "--json", "--rounds", "0"],
+        [STEREOGRID, "bench", "pipeline", "--json", flag, value],
         capture_output=True, text=True, timeout=120,
     )  # fmt: skip
     assert result.returncode == 2
-    assert "--rounds 0 must be at least 1" in result.stderr
-    result = subprocess.run(
-        [STEREOGRID, "bench", "pipeline", "--json", "--interleaved-rounds", "-1"],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
-    assert result.returncode == 2
-    assert "--interleaved-rounds -1 at least 0" in result.stderr
+    assert message in result.stderr

@@ -429,7 +429,7 @@ def match_pair_parts(
 
     def pieces() -> Iterator[MatchResult]:
         # the sliding sums once, on every feature row (a row's sums do not depend on the others)
-        sums = _row_sums(a, b, fl, fr, config) if parts > 1 else None
+        sums = _row_sums(a, b, fl, fr, config)
         for start, stop in itertools.pairwise(cuts):
             take_l = np.arange(min(start, n_left), min(stop, n_left))
             take_r = np.arange(max(start, n_left), max(stop, n_left)) - n_left

@@ -71,21 +71,25 @@ def apply(grid, cells, values, lo=-32767, hi=32767):
 
 
 def insert_points(grid, g0s, g1s, miss, hit, hit_ok=None, lo=-32767, hi=32767):
+    """Every ray's misses, ray after ray, then every ray's hit (the kernel's order)."""
     dims = grid.shape
+    hits = []
     for r in range(len(g0s)):
         cells = traverse(g0s[r], g1s[r], dims)
         if len(cells) == 0:
             continue
-        values = np.full(len(cells), miss, np.int64)
         zero = not (np.asarray(g1s[r]) - np.asarray(g0s[r])).any()
         ok = True if hit_ok is None else bool(hit_ok[r])
         if zero:
             if ok:
-                apply(grid, cells, np.array([hit]), lo, hi)
+                hits.append(cells[-1])
             continue
         if ok and ends_inside(g0s[r], g1s[r], dims):
-            values[-1] = hit
-        apply(grid, cells, values, lo, hi)
+            hits.append(cells[-1])
+            cells = cells[:-1]
+        apply(grid, cells, np.full(len(cells), miss, np.int64), lo, hi)  # distinct cells
+    for c in hits:
+        apply(grid, c[None], np.array([hit]), lo, hi)
 
 
 def insert_thin_model(grid, plan, lo=-32767, hi=32767):

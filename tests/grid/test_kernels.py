@@ -127,6 +127,81 @@ def test_points_saturation_matches_reference():
     assert (got == 25000).any() and (got == -30000).any()
 
 
+def _points(grid, g0, g1, miss, hit, lo=-32767, hi=32767, mark=_NO_MARK, keep=65536, stamp=0):
+    return K.thin_rays(
+        grid, mark, g0, g1, 0, np.array([miss, hit], np.int32), lo, hi, keep, stamp, 0,
+        grid.shape[0], np.ones(len(g1), bool), _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64,
+        _EMPTY_F64, _EMPTY_P,
+    )  # fmt: skip
+
+
+def test_points_cell_hit_and_crossed_in_one_call_ends_occupied():
+    # Ray 0 ends in cell (5, 2, 2); ray 1, later, crosses it. The misses come first, so the hit
+    # saturates the cell whatever the order (OctoMap's insertPointCloud also lets occupied win).
+    g0 = np.array([[0.5, 2.5, 2.5], [0.5, 2.5, 2.5]])
+    g1 = np.array([[5.5, 2.5, 2.5], [12.5, 2.5, 2.5]])
+    for rays in ([0, 1], [1, 0]):
+        got = np.zeros(SPEC.dims, np.int16)
+        got[5, 2, 2] = 990
+        _points(got, g0[rays], g1[rays], -104, 217, lo=-1000, hi=1000)
+        assert got[5, 2, 2] == 1000
+        assert got[6, 2, 2] == -104 and got[12, 2, 2] == 217
+
+
+@pytest.mark.parametrize("n", [40, 5000])  # the lanes alone, and with the azimuth ordering
+def test_points_result_does_not_depend_on_the_rays_order(n):
+    rng = np.random.default_rng(11)
+    dims = np.array(SPEC.dims, float)
+    g0 = rng.uniform(0.1, 0.9, (n, 3)) * dims
+    g1 = rng.uniform(0.2, 0.8, (n // 20, 3))[rng.integers(0, n // 20, n)] * dims  # shared ends
+    grids = []
+    for perm in (np.arange(n), rng.permutation(n)):
+        got = np.zeros(SPEC.dims, np.int16)
+        _points(got, np.ascontiguousarray(g0[perm]), np.ascontiguousarray(g1[perm]), -9000, 20000,
+                lo=-30000, hi=25000)  # fmt: skip
+        grids.append(got)
+    np.testing.assert_array_equal(grids[0], grids[1])
+    assert (grids[0] == 25000).any() and (grids[0] == -30000).any()
+
+
+def test_points_forgetting_equals_reference():
+    """Each touched cell's old evidence is trimmed once, on its first touch, before any addition,
+    in the vector lanes as in the one-ray walk."""
+    rng = np.random.default_rng(12)
+    o = np.array([[11.3, 10.2, 9.7]])
+    g1 = np.ascontiguousarray(o + rng.normal(0, 1, (3000, 3)) * np.array(SPEC.dims) * 0.5)
+    old = rng.integers(-5000, 5000, SPEC.dims).astype(np.int16)
+    keep = 50000
+    touched = np.zeros(SPEC.dims, bool)
+    for e in g1:
+        c = ref.traverse(o[0], e, SPEC.dims)
+        if len(c):
+            touched[c[:, 0], c[:, 1], c[:, 2]] = True
+    want = old.astype(np.int64)
+    want[touched] = np.sign(want[touched]) * ((np.abs(want[touched]) * keep) >> 16)
+    want = want.astype(np.int16)
+    ref.insert_points(want, np.broadcast_to(o, g1.shape), g1, -104, 217, lo=-6000, hi=6000)
+    got = old.copy()
+    mark = np.zeros(SPEC.dims, np.uint8)
+    _points(got, o, g1, -104, 217, lo=-6000, hi=6000, mark=mark, keep=keep, stamp=7)
+    np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(mark == 7, touched)
+
+
+def test_ray_order_is_a_permutation_grouped_by_azimuth():
+    rng = np.random.default_rng(13)
+    g0 = np.zeros((1, 3))
+    g1 = np.concatenate([rng.normal(0, 1, (5000, 3)), np.zeros((3, 3)), [[0, 0, 1.0]]])
+    order = K._ray_order(g0, g1)
+    np.testing.assert_array_equal(np.sort(order), np.arange(len(g1)))
+    az = np.arctan2(g1[order, 1], g1[order, 0]) % (2 * np.pi)
+    # monotone azimuth from bin to bin: the sorted angles never fall back by more than a bin
+    assert (np.diff(az) > -2 * np.pi / K._ORDER_BINS * 1.5).all()
+    # stable inside a bin
+    first = order[: int(np.searchsorted(az, 0.05))]
+    assert (np.diff(first) > 0).all()
+
+
 def _model_rays(rng, n, spec, model):
     dims = np.array(spec.dims, float)
     o = spec.origin + rng.uniform(0.0, 1.0, (n, 3)) * dims * spec.cell_size

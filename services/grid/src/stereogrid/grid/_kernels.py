@@ -11,7 +11,9 @@ and any slab boundaries.
 Thin rays: exact voxel traversal (Amanatides & Woo). Boundary crossings of axis a happen at
 t_a(b) = (b - g0_a) * inv_a for integer planes b (computed fresh, never accumulated), events are
 merged in t order with ties broken x, then y, then z; a traversal restarted at a slab boundary
-recomputes the state the full traversal has there, with the same formula.
+recomputes the state the full traversal has there, with the same formula. Plain points rays
+(miss along, hit at the end) walk sixteen at a time in vector lanes, in an order of their own;
+every miss of a call comes before its hits, so that order cannot change the result.
 
 Fat rays: a sweep over the cell planes perpendicular to the ray's dominant axis (the one that
 makes the sections of the evidence cylinder least eccentric). On each plane only the rows and
@@ -26,10 +28,13 @@ results).
 from __future__ import annotations
 
 import math
+import platform
 
+import llvmlite.binding as llvm
 import numpy as np
 from llvmlite import ir
 from numba import njit, types
+from numba.core import cgutils
 from numba.core.extending import intrinsic
 
 INF = np.inf
@@ -151,6 +156,188 @@ def _add_clamped(typingctx, arr, idx, value, lo, hi):
         v = builder.select(builder.icmp_signed(">", v, hi), hi, v)
         builder.store(builder.trunc(v, ir.IntType(16)), ptr, align=2)
         return context.get_dummy_value()
+
+    return sig, codegen
+
+
+# ---------------------------------------------------------------- thin rays in lanes
+#
+# The points kernel walks LANES rays at once, one per vector lane: the traversal's merge of the
+# three axes' crossings becomes compares and selects (no branch to mispredict, as the one-ray walk's
+# is on about 40 % of cells), with the same IEEE expressions as the one-ray walk, so every lane
+# visits exactly the cells that walk visits. The cells go to a buffer that the caller updates.
+
+LANES = 16
+# lane state rows (LANES values each): lane_f (float64) and lane_i (int64)
+_F_T, _F_B, _F_O, _F_INV, _F_FS, _F_ROWS = 0, 3, 6, 9, 12, 15
+_I_IDX, _I_SS, _I_AHEAD, _I_REM, _I_ROWS = 0, 1, 4, 5, 6
+# t and plane of an axis the ray does not move along: a crossing that never comes
+_NEVER = 1e300
+_X86 = platform.machine().lower() in ("x86_64", "amd64")
+if _X86:
+    llvm.initialize_native_asmparser()  # for _clamp's inline assembly
+
+
+def _clamp(builder, v, lo, hi):
+    """min(max(v, lo), hi) of i32 values. On x86 as two conditional moves in inline assembly:
+    LLVM's x86 passes turn a short loop's clamps into branches, which mispredict on cells near
+    saturation."""
+    if _X86:
+        fnty = ir.FunctionType(_I32, [_I32, _I32, _I32])
+        code = "cmpl $1, $0; cmovll $1, $0; cmpl $2, $0; cmovgl $2, $0"
+        return builder.asm(fnty, code, "=r,r,r,0,~{flags}", [lo, hi, v], False)
+    v = builder.select(builder.icmp_signed("<", v, lo), lo, v)
+    return builder.select(builder.icmp_signed(">", v, hi), hi, v)
+
+
+@intrinsic
+def _walk_lanes(typingctx, lane_f, lane_i, flat, mark, miss, lo, hi, keep, stamp):
+    """Walk LANES rays at once until one of them reaches its last cell; every cell walked gets
+    miss (saturated to [lo, hi]; with a grid-shaped, C-contiguous mark, trimmed first on its
+    first touch this sensing, as add_forgetting does). Returns the bit mask of the lanes at their
+    last cell.
+
+    Per axis a (rows of lane_f): t of the next crossing (_F_T + a), its plane (_F_B + a), the origin
+    (_F_O + a), 1 / direction (_F_INV + a), the plane step +-1 (_F_FS + a); rows of lane_i: the cell
+    index (_I_IDX), its step along each axis (_I_SS + a), the prefetch offset (_I_AHEAD) and the
+    crossings left (_I_REM, all > 0). Cells are updated lane after lane, step after step."""
+    sig = types.int64(lane_f, lane_i, flat, mark, types.int32, types.int32, types.int32, types.int64,
+                      types.int64)  # fmt: skip
+    forgetting = mark.ndim == 3
+
+    def codegen(context, builder, signature, args):
+        fa, ia, ga, ma = (
+            context.make_array(signature.args[n])(context, builder, args[n]) for n in range(4)
+        )
+        miss, lo, hi, keep, stamp = args[4:]
+        i64 = ir.IntType(64)
+        i16 = ir.IntType(16)
+        vd = ir.VectorType(ir.DoubleType(), LANES)
+        vi = ir.VectorType(i64, LANES)
+        i8p = ir.IntType(8).as_pointer()
+        prefetch = _declare(
+            builder, "llvm.prefetch.p0", ir.FunctionType(ir.VoidType(), [i8p, _I32, _I32, _I32])
+        )
+
+        def at(data, r, vt):
+            return builder.bitcast(
+                builder.gep(data, [ir.Constant(i64, r * LANES)]), vt.as_pointer()
+            )
+
+        def load(data, r, vt):
+            return builder.load(at(data, r, vt), align=8)
+
+        t0 = [load(fa.data, _F_T + a, vd) for a in range(3)]
+        b0 = [load(fa.data, _F_B + a, vd) for a in range(3)]
+        o = [load(fa.data, _F_O + a, vd) for a in range(3)]
+        inv = [load(fa.data, _F_INV + a, vd) for a in range(3)]
+        fs = [load(fa.data, _F_FS + a, vd) for a in range(3)]
+        idx0 = load(ia.data, _I_IDX, vi)
+        ss = [load(ia.data, _I_SS + a, vi) for a in range(3)]
+        ahead = load(ia.data, _I_AHEAD, vi)
+        rem0 = load(ia.data, _I_REM, vi)
+        one = ir.Constant(vi, [1] * LANES)
+        zero = ir.Constant(vi, [0] * LANES)
+        # (in the function's entry block: the intrinsic is called in a loop)
+        cells = cgutils.alloca_once(builder, i64, size=LANES)
+        cells.align = 64
+        aheads = cgutils.alloca_once(builder, i64, size=LANES)
+        aheads.align = 64
+        entry = builder.block
+        body = builder.append_basic_block("lanes.body")
+        done = builder.append_basic_block("lanes.done")
+        builder.branch(body)
+
+        builder.position_at_end(body)
+        t = [builder.phi(vd) for _ in range(3)]
+        b = [builder.phi(vd) for _ in range(3)]
+        idx = builder.phi(vi)
+        rem = builder.phi(vi)
+        for a in range(3):
+            t[a].add_incoming(t0[a], entry)
+            b[a].add_incoming(b0[a], entry)
+        idx.add_incoming(idx0, entry)
+        rem.add_incoming(rem0, entry)
+        # The lanes' cells go through memory to scalar registers: loads are cheap, and vector
+        # element extraction competes for one port (on x86 an empty assembly block that may read
+        # the stores keeps LLVM from turning the loads back into extractions).
+        builder.store(idx, builder.bitcast(cells, vi.as_pointer()), align=64)
+        builder.store(builder.add(idx, ahead), builder.bitcast(aheads, vi.as_pointer()), align=64)
+        if _X86:
+            builder.asm(ir.FunctionType(ir.VoidType(), [cells.type, aheads.type]), "",
+                        "r,r,~{memory}", [cells, aheads], True)  # fmt: skip
+        for lane in range(LANES):
+            k = ir.Constant(i64, lane)
+            cell = builder.load(builder.gep(cells, [k]), align=8)
+            ahead_cell = builder.load(builder.gep(aheads, [k]), align=8)
+            builder.call(
+                prefetch,
+                [builder.bitcast(builder.gep(ga.data, [ahead_cell]), i8p), ir.Constant(_I32, 1),
+                 ir.Constant(_I32, 3), ir.Constant(_I32, 1)],
+            )  # fmt: skip
+            ptr = builder.gep(ga.data, [cell])
+            v = builder.sext(builder.load(ptr, align=2), _I32)
+            if forgetting:
+                mptr = builder.gep(ma.data, [cell])
+                st = builder.trunc(stamp, mptr.type.pointee)
+                fresh = builder.icmp_unsigned("!=", builder.load(mptr), st)
+                builder.store(st, mptr)
+                # _decayed: |v| * keep >> 16 with v's sign
+                neg = builder.icmp_signed("<", v, ir.Constant(_I32, 0))
+                mag = builder.sext(builder.select(neg, builder.neg(v), v), i64)
+                q = builder.trunc(builder.ashr(builder.mul(mag, keep), ir.Constant(i64, 16)), _I32)
+                v = builder.select(fresh, builder.select(neg, builder.neg(q), q), v)
+            v = _clamp(builder, builder.add(v, miss), lo, hi)
+            builder.store(builder.trunc(v, i16), ptr, align=2)
+        # the one-ray walk's order: x when tx <= ty and tx <= tz, else y when ty <= tz, else z
+        x_first = builder.and_(
+            builder.fcmp_ordered("<=", t[0], t[1]), builder.fcmp_ordered("<=", t[0], t[2])
+        )
+        y_le_z = builder.fcmp_ordered("<=", t[1], t[2])
+        not_x = builder.not_(x_first)
+        step = (x_first, builder.and_(not_x, y_le_z), builder.and_(not_x, builder.not_(y_le_z)))
+        idx1 = builder.add(
+            idx, builder.select(step[0], ss[0], builder.select(step[1], ss[1], ss[2]))
+        )
+        t1, b1 = [], []
+        for a in range(3):
+            nb = builder.fadd(b[a], fs[a])
+            nt = builder.fmul(builder.fsub(nb, o[a]), inv[a])
+            b1.append(builder.select(step[a], nb, b[a]))
+            t1.append(builder.select(step[a], nt, t[a]))
+        rem1 = builder.sub(rem, one)
+        ended = builder.icmp_signed("==", rem1, zero)
+        mask = builder.zext(builder.bitcast(ended, ir.IntType(LANES)), i64)
+        here = builder.block
+        for a in range(3):
+            t[a].add_incoming(t1[a], here)
+            b[a].add_incoming(b1[a], here)
+        idx.add_incoming(idx1, here)
+        rem.add_incoming(rem1, here)
+        builder.cbranch(builder.icmp_unsigned("!=", mask, ir.Constant(i64, 0)), done, body)
+
+        builder.position_at_end(done)
+        for a in range(3):
+            builder.store(t1[a], at(fa.data, _F_T + a, vd), align=8)
+            builder.store(b1[a], at(fa.data, _F_B + a, vd), align=8)
+        builder.store(idx1, at(ia.data, _I_IDX, vi), align=8)
+        builder.store(rem1, at(ia.data, _I_REM, vi), align=8)
+        return mask
+
+    return sig, codegen
+
+
+@intrinsic
+def _lowest_bit(typingctx, mask):
+    """The index of mask's lowest set bit (mask != 0)."""
+    sig = types.int64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        i64 = ir.IntType(64)
+        cttz = builder.module.declare_intrinsic(
+            "llvm.cttz", [i64], ir.FunctionType(i64, [i64, ir.IntType(1)])
+        )
+        return builder.call(cttz, [args[0], ir.Constant(ir.IntType(1), 1)])
 
     return sig, codegen
 
@@ -287,53 +474,302 @@ def add_forgetting(flat, mflat, idx, value, lo, hi, keep, stamp):
     flat[idx] = v
 
 
-@njit(cache=True, nogil=True)
-def _walk_points(
-    flat,
-    idx,
-    steps,
-    miss,
-    lo,
-    hi,
-    ahead,
-    tx,
-    ty,
-    tz,
-    bx,
-    by,
-    bz,
-    ox,
-    oy,
-    oz,
-    invx,
-    invy,
-    invz,
-    fsx,
-    fsy,
-    fsz,
-    ssx,
-    ssy,
-    sz,
-):
-    """thin_rays' traversal in points mode without forgetting: `steps` cells from idx get miss;
-    returns the last cell's index. Its own function, with the plane indices as floats (exact
-    integers), so that the loop's few values stay in registers."""
-    for _ in range(steps):
-        _prefetch(flat, idx + ahead)
-        _add_clamped(flat, idx, miss, lo, hi)
-        if tx <= ty and tx <= tz:
-            idx += ssx
-            bx += fsx
-            tx = (bx - ox) * invx
-        elif ty <= tz:
-            idx += ssy
-            by += fsy
-            ty = (by - oy) * invy
+@njit(cache=True, nogil=True, inline="always")
+def _ray_start(ox, oy, oz, ex, ey, ez, nx, ny, nz, x_lo, x_hi, o_in, starts):
+    """Where thin ray (ox, oy, oz) -> (ex, ey, ez) (cell units, not of length zero) starts inside
+    the slab [x_lo, x_hi): (ok, i, j, k, steps, hit_here, dx, dy, dz, invx, invy, invz). ok is
+    False when it misses the slab; steps is the number of crossings to its last cell in the slab;
+    hit_here says that cell holds its endpoint (inside the grid, not cut by the slab). With o_in
+    (the one origin is inside the grid) starts holds _start_cells' pairs for x, y and z."""
+    dx = ex - ox
+    dy = ey - oy
+    dz = ez - oz
+    invx = 1.0 / dx if dx != 0.0 else 0.0
+    invy = 1.0 / dy if dy != 0.0 else 0.0
+    invz = 1.0 / dz if dz != 0.0 else 0.0
+    t0, t1 = _clip(ox, dx, invx, nx, 0.0, 1.0)
+    t0, t1 = _clip(oy, dy, invy, ny, t0, t1)
+    t0, t1 = _clip(oz, dz, invz, nz, t0, t1)
+    if t0 >= t1:
+        return False, 0, 0, 0, 0, False, dx, dy, dz, invx, invy, invz
+    # The endpoint's own cell is the last only when the grid did not cut the ray short.
+    ends_inside = t1 == 1.0
+    if ends_inside:
+        ends_inside = 0.0 <= ex < nx and 0.0 <= ey < ny and 0.0 <= ez < nz
+    at_origin = o_in and t0 == 0.0
+    i_up, i_dn, j_up, j_dn, k_up, k_dn = starts
+    i = (i_dn if dx < 0.0 else i_up) if at_origin else _index_at(ox, dx, invx, t0, nx, True)
+    if i < x_lo or i >= x_hi:
+        # Restart where the full traversal enters this slab, if it does.
+        if dx > 0.0 and i < x_lo:
+            ts = (x_lo - ox) * invx
+            i = x_lo
+        elif dx < 0.0 and i >= x_hi:
+            ts = (x_hi - ox) * invx
+            i = x_hi - 1
         else:
-            idx += sz
-            bz += fsz
-            tz = (bz - oz) * invz
+            return False, 0, 0, 0, 0, False, dx, dy, dz, invx, invy, invz
+        if ts >= t1:
+            return False, 0, 0, 0, 0, False, dx, dy, dz, invx, invy, invz
+        j = _index_at(oy, dy, invy, ts, ny, False)
+        k = _index_at(oz, dz, invz, ts, nz, False)
+    elif at_origin:
+        j = j_dn if dy < 0.0 else j_up
+        k = k_dn if dz < 0.0 else k_up
+    else:
+        j = _index_at(oy, dy, invy, t0, ny, True)
+        k = _index_at(oz, dz, invz, t0, nz, True)
+    # Where the traversal stops: at t1, or where it leaves the slab (an x crossing, which
+    # wins ties, so y and z count only their crossings strictly before it).
+    te = t1
+    last_here = True
+    if dx > 0.0 and x_hi < nx:
+        tl = (x_hi - ox) * invx
+        if tl < t1:
+            te = tl
+            last_here = False
+    elif dx < 0.0 and x_lo > 0:
+        tl = (x_lo - ox) * invx
+        if tl < t1:
+            te = tl
+            last_here = False
+    ie = _index_at(ox, dx, invx, te, nx, False) if last_here else (x_hi - 1 if dx > 0.0 else x_lo)
+    je = _index_at(oy, dy, invy, te, ny, False)
+    ke = _index_at(oz, dz, invz, te, nz, False)
+    steps = abs(ie - i) + abs(je - j) + abs(ke - k)
+    return True, i, j, k, steps, last_here and ends_inside, dx, dy, dz, invx, invy, invz
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _ahead(dx, dy, dz, stx, sty):
+    """The flat offset of the cell _AHEAD_THIN steps further along the ray's dominant axis."""
+    ka = _AHEAD_THIN / max(abs(dx), abs(dy), abs(dz))
+    return round(dx * ka) * stx + round(dy * ka) * sty + round(dz * ka)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _miss(flat, mflat, idx, miss, lo, hi, keep, stamp, forgetting):
+    if forgetting:
+        add_forgetting(flat, mflat, idx, miss, lo, hi, keep, stamp)
+    else:
+        _add_clamped(flat, idx, miss, lo, hi)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _lane_load(
+    lane_f, lane_i, lane, idx, i, j, k, ox, oy, oz, dx, dy, dz, invx, invy, invz, stx, sty
+):
+    """Put a ray's traversal state at its first cell (i, j, k) = flat idx into lane `lane`."""
+    for a in range(3):
+        d = dx if a == 0 else (dy if a == 1 else dz)
+        o = ox if a == 0 else (oy if a == 1 else oz)
+        inv = invx if a == 0 else (invy if a == 1 else invz)
+        c = i if a == 0 else (j if a == 1 else k)
+        stride = stx if a == 0 else (sty if a == 1 else 1)
+        r = a * LANES + lane
+        if d != 0.0:
+            # next crossing: plane c + 1 going up, plane c going down (t as the one-ray walk has it)
+            b = c + 1 if d > 0.0 else c
+            lane_f[_F_T * LANES + r] = (b - o) * inv
+            lane_f[_F_B * LANES + r] = b
+            lane_f[_F_O * LANES + r] = o
+            lane_f[_F_INV * LANES + r] = inv
+            lane_f[_F_FS * LANES + r] = 1.0 if d > 0.0 else -1.0
+            lane_i[_I_SS * LANES + r] = stride if d > 0.0 else -stride
+        else:
+            lane_f[_F_T * LANES + r] = _NEVER
+            lane_f[_F_B * LANES + r] = _NEVER
+            lane_f[_F_O * LANES + r] = 0.0
+            lane_f[_F_INV * LANES + r] = 1.0
+            lane_f[_F_FS * LANES + r] = 0.0
+            lane_i[_I_SS * LANES + r] = 0
+    lane_i[_I_IDX * LANES + lane] = idx
+    lane_i[_I_AHEAD * LANES + lane] = _ahead(dx, dy, dz, stx, sty)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _lane_finish(flat, mflat, lane_f, lane_i, lane, steps, miss, lo, hi, keep, stamp, forgetting):
+    """The one-ray walk of lane `lane`'s last `steps` crossings (misses); returns its last cell."""
+    idx = lane_i[_I_IDX * LANES + lane]
+    tx = lane_f[_F_T * LANES + lane]
+    ty = lane_f[(_F_T + 1) * LANES + lane]
+    tz = lane_f[(_F_T + 2) * LANES + lane]
+    for _ in range(steps):
+        _miss(flat, mflat, idx, miss, lo, hi, keep, stamp, forgetting)
+        a = 0 if (tx <= ty and tx <= tz) else (1 if ty <= tz else 2)
+        r = a * LANES + lane
+        idx += lane_i[_I_SS * LANES + r]
+        b = lane_f[_F_B * LANES + r] + lane_f[_F_FS * LANES + r]
+        lane_f[_F_B * LANES + r] = b
+        t = (b - lane_f[_F_O * LANES + r]) * lane_f[_F_INV * LANES + r]
+        if a == 0:
+            tx = t
+        elif a == 1:
+            ty = t
+        else:
+            tz = t
     return idx
+
+
+# Rays are walked in an order that keeps the cells being written in fewer cache lines: by
+# azimuth about the grid's last axis (a run of cells along it shares a line), in bins of 5.6
+# degrees, in their own order within a bin (on the bench's stereo cloud 5-15 % faster than
+# raster order, and a shuffled cloud no slower than a raster one).
+_ORDER_BINS, _ORDER_MIN = 64, 2048
+
+
+@njit(cache=True, nogil=True)
+def _ray_order(g0s, g1s):
+    """A permutation of the rays (g1s, from g0s (N, 3) or one (1, 3) origin): a stable counting
+    sort by azimuth bin (of the diamond angle of (dx, dy), in [0, 4))."""
+    n = g1s.shape[0]
+    key = np.empty(n, np.int64)
+    count = np.zeros(_ORDER_BINS + 1, np.int64)
+    for r in range(n):
+        ro = 0 if g0s.shape[0] == 1 else r
+        dx = g1s[r, 0] - g0s[ro, 0]
+        dy = g1s[r, 1] - g0s[ro, 1]
+        h = abs(dx) + abs(dy)
+        if h == 0.0:
+            da = 0.0
+        elif dy >= 0.0:
+            da = dy / h if dx >= 0.0 else 1.0 - dx / h
+        else:
+            da = 2.0 - dy / h if dx < 0.0 else 3.0 + dx / h
+        k = min(int(da * (_ORDER_BINS / 4.0)), _ORDER_BINS - 1)
+        key[r] = k
+        count[k + 1] += 1
+    for k in range(_ORDER_BINS):
+        count[k + 1] += count[k]
+    order = np.empty(n, np.int64)
+    for r in range(n):
+        k = key[r]
+        order[count[k]] = r
+        count[k] += 1
+    return order
+
+
+@njit(cache=True, nogil=True)
+def _thin_points(grid, mark, g0s, g1s, miss, hit, lo, hi, keep, stamp, x_lo, x_hi, hit_ok):
+    """thin_rays' mode 0: LANES rays walk at once (_walk_lanes); a lane that ends takes the next
+    ray. All misses come first, then the hits, so the order in which cells are reached does not
+    matter (saturating additions of one sign commute)."""
+    forgetting = mark.ndim == 3
+    nx, ny, nz = grid.shape
+    flat = grid.reshape(-1)
+    mflat = mark.reshape(-1)
+    stx = ny * nz
+    sty = nz
+    n = g1s.shape[0]
+    updates = 0
+    one_origin = g0s.shape[0] == 1
+    o_in = one_origin and 0.0 <= g0s[0, 0] < nx and 0.0 <= g0s[0, 1] < ny and 0.0 <= g0s[0, 2] < nz
+    starts = (_start_cells(g0s[0, 0], nx) + _start_cells(g0s[0, 1], ny) + _start_cells(g0s[0, 2], nz)
+              if o_in else (0, 0, 0, 0, 0, 0))  # fmt: skip
+    hits = np.empty(n, np.int64)  # cells that get the hit, after every miss
+    n_hits = 0
+    lane_f = np.empty(_F_ROWS * LANES)
+    lane_i = np.empty(_I_ROWS * LANES, np.int64)
+    lane_hit = np.zeros(LANES, np.bool_)  # the lane's last cell gets the hit
+    free = np.empty(LANES, np.int64)  # lanes without a ray
+    for lane in range(LANES):
+        free[lane] = LANES - 1 - lane
+    n_free = LANES
+    order = _ray_order(g0s, g1s) if n >= _ORDER_MIN else np.arange(n)
+    q = 0
+    while True:
+        # Fill the free lanes with the next rays that have crossings to walk.
+        while n_free > 0 and q < n:
+            r = order[q]
+            q += 1
+            ro = 0 if one_origin else r
+            ox = g0s[ro, 0]
+            oy = g0s[ro, 1]
+            oz = g0s[ro, 2]
+            ex = g1s[r, 0]
+            ey = g1s[r, 1]
+            ez = g1s[r, 2]
+            ok_hit = hit_ok[r]
+            if ex == ox and ey == oy and ez == oz:
+                # A zero-length ray: a hit in its own cell.
+                ci = math.floor(ox)
+                cj = math.floor(oy)
+                ck = math.floor(oz)
+                if ok_hit and 0 <= ci < nx and 0 <= cj < ny and 0 <= ck < nz and x_lo <= ci < x_hi:
+                    hits[n_hits] = ci * stx + cj * sty + ck
+                    n_hits += 1
+                    updates += 1
+                continue
+            ok, i, j, k, steps, hit_here, dx, dy, dz, invx, invy, invz = _ray_start(
+                ox, oy, oz, ex, ey, ez, nx, ny, nz, x_lo, x_hi, o_in, starts
+            )
+            if not ok:
+                continue
+            updates += steps + 1
+            idx = i * stx + j * sty + k
+            if steps == 0:
+                if hit_here and ok_hit:
+                    hits[n_hits] = idx
+                    n_hits += 1
+                else:
+                    _miss(flat, mflat, idx, miss, lo, hi, keep, stamp, forgetting)
+                continue
+            n_free -= 1
+            lane = free[n_free]
+            _lane_load(
+                lane_f,
+                lane_i,
+                lane,
+                idx,
+                i,
+                j,
+                k,
+                ox,
+                oy,
+                oz,
+                dx,
+                dy,
+                dz,
+                invx,
+                invy,
+                invz,
+                stx,
+                sty,
+            )
+            lane_i[_I_REM * LANES + lane] = steps
+            lane_hit[lane] = hit_here and ok_hit
+        if n_free > 0:
+            break  # out of rays: the busy lanes finish one by one below
+        # Walk every lane until one reaches its last cell (the cells walked get the miss).
+        ended = _walk_lanes(lane_f, lane_i, flat, mark, miss, lo, hi, keep, stamp)
+        while ended != 0:
+            lane = _lowest_bit(ended)
+            ended &= ended - 1
+            last = lane_i[_I_IDX * LANES + lane]
+            if lane_hit[lane]:
+                hits[n_hits] = last
+                n_hits += 1
+            else:
+                _miss(flat, mflat, last, miss, lo, hi, keep, stamp, forgetting)
+            free[n_free] = lane
+            n_free += 1
+    busy = np.ones(LANES, np.bool_)
+    busy[free[:n_free]] = False
+    for lane in range(LANES):
+        if busy[lane]:
+            last = _lane_finish(flat, mflat, lane_f, lane_i, lane, lane_i[_I_REM * LANES + lane], miss, lo, hi,
+                                keep, stamp, forgetting)  # fmt: skip
+            if lane_hit[lane]:
+                hits[n_hits] = last
+                n_hits += 1
+            else:
+                _miss(flat, mflat, last, miss, lo, hi, keep, stamp, forgetting)
+    for h in range(n_hits):
+        if forgetting:
+            add_forgetting(flat, mflat, hits[h], hit, lo, hi, keep, stamp)
+        else:
+            _add_clamped(flat, hits[h], hit, lo, hi)
+    return updates
 
 
 @njit(cache=True, nogil=True)
@@ -366,9 +802,15 @@ def thin_rays(
     With a 3D mark (forgetting), a cell's old evidence is trimmed on its first touch this sensing.
 
     Mode 0: every visited cell but the last gets values[0]; the last gets values[1] when the ray
-    ends inside the grid (and hit_ok), else values[0]. Mode 1: a cell whose centre projects to
-    distance d >= 0 along the ray gets table1[lvl, row_start + floor(d * kd)] inside the row.
+    ends inside the grid (and hit_ok), else values[0]; every ray's misses come before any ray's
+    hit. Mode 1: a cell whose centre projects to distance d >= 0 along the ray gets
+    table1[lvl, row_start + floor(d * kd)] inside the row, ray after ray.
     """
+    if mode == 0:
+        return _thin_points(
+            grid, mark, g0s, g1s, np.int32(values[0]), np.int32(values[1]), np.int32(lo),
+            np.int32(hi), keep, stamp, x_lo, x_hi, hit_ok,
+        )  # fmt: skip
     # Forgetting is decided by mark's type (3D: one stamp per cell; 1D: none), so each case
     # compiles to its own loop without a per-cell branch.
     forgetting = mark.ndim == 3
@@ -382,90 +824,20 @@ def thin_rays(
     # One origin inside the grid: every ray starts at t = 0 in a cell that depends only on the
     # sign of its step along each axis (what _index_at gives there), found once here.
     o_in = one_origin and 0.0 <= g0s[0, 0] < nx and 0.0 <= g0s[0, 1] < ny and 0.0 <= g0s[0, 2] < nz
-    i_up, i_dn = _start_cells(g0s[0, 0], nx) if o_in else (0, 0)
-    j_up, j_dn = _start_cells(g0s[0, 1], ny) if o_in else (0, 0)
-    k_up, k_dn = _start_cells(g0s[0, 2], nz) if o_in else (0, 0)
+    starts = (_start_cells(g0s[0, 0], nx) + _start_cells(g0s[0, 1], ny) + _start_cells(g0s[0, 2], nz)
+              if o_in else (0, 0, 0, 0, 0, 0))  # fmt: skip
     for r in range(g1s.shape[0]):
         ro = 0 if one_origin else r
         ox = g0s[ro, 0]
         oy = g0s[ro, 1]
         oz = g0s[ro, 2]
-        dx = g1s[r, 0] - ox
-        dy = g1s[r, 1] - oy
-        dz = g1s[r, 2] - oz
-        if dx == 0.0 and dy == 0.0 and dz == 0.0:
-            # A zero-length ray: only its own cell, and only in points mode (a hit there).
-            if mode == 0 and hit_ok[r]:
-                ci = math.floor(ox)
-                cj = math.floor(oy)
-                ck = math.floor(oz)
-                if 0 <= ci < nx and 0 <= cj < ny and 0 <= ck < nz and x_lo <= ci < x_hi:
-                    if forgetting:
-                        add_forgetting(
-                            flat, mflat, ci * stx + cj * sty + ck, values[1], lo, hi, keep, stamp
-                        )
-                    else:
-                        add_plain(
-                            flat, mflat, ci * stx + cj * sty + ck, values[1], lo, hi, keep, stamp
-                        )
-                    updates += 1
-            continue
-        invx = 1.0 / dx if dx != 0.0 else 0.0
-        invy = 1.0 / dy if dy != 0.0 else 0.0
-        invz = 1.0 / dz if dz != 0.0 else 0.0
-        t0, t1 = _clip(ox, dx, invx, nx, 0.0, 1.0)
-        t0, t1 = _clip(oy, dy, invy, ny, t0, t1)
-        t0, t1 = _clip(oz, dz, invz, nz, t0, t1)
-        if t0 >= t1:
-            continue
-        # The endpoint's own cell gets the hit only when the grid did not cut the ray short.
-        ends_inside = t1 == 1.0
-        if ends_inside:
-            ends_inside = 0.0 <= g1s[r, 0] < nx and 0.0 <= g1s[r, 1] < ny and 0.0 <= g1s[r, 2] < nz
-        at_origin = o_in and t0 == 0.0
-        i = (i_dn if dx < 0.0 else i_up) if at_origin else _index_at(ox, dx, invx, t0, nx, True)
-        if i < x_lo or i >= x_hi:
-            # Restart where the full traversal enters this slab, if it does.
-            if dx > 0.0 and i < x_lo:
-                ts = (x_lo - ox) * invx
-                i = x_lo
-            elif dx < 0.0 and i >= x_hi:
-                ts = (x_hi - ox) * invx
-                i = x_hi - 1
-            else:
-                continue
-            if ts >= t1:
-                continue
-            j = _index_at(oy, dy, invy, ts, ny, False)
-            k = _index_at(oz, dz, invz, ts, nz, False)
-        elif at_origin:
-            j = j_dn if dy < 0.0 else j_up
-            k = k_dn if dz < 0.0 else k_up
-        else:
-            j = _index_at(oy, dy, invy, t0, ny, True)
-            k = _index_at(oz, dz, invz, t0, nz, True)
-        # Where the traversal stops: at t1, or where it leaves the slab (an x crossing, which
-        # wins ties, so y and z count only their crossings strictly before it).
-        te = t1
-        last_here = True
-        if dx > 0.0 and x_hi < nx:
-            tl = (x_hi - ox) * invx
-            if tl < t1:
-                te = tl
-                last_here = False
-        elif dx < 0.0 and x_lo > 0:
-            tl = (x_lo - ox) * invx
-            if tl < t1:
-                te = tl
-                last_here = False
-        ie = (
-            _index_at(ox, dx, invx, te, nx, False)
-            if last_here
-            else (x_hi - 1 if dx > 0.0 else x_lo)
+        if g1s[r, 0] == ox and g1s[r, 1] == oy and g1s[r, 2] == oz:
+            continue  # a zero-length ray has no direction to project on
+        ok, i, j, k, steps, _, dx, dy, dz, invx, invy, invz = _ray_start(
+            ox, oy, oz, g1s[r, 0], g1s[r, 1], g1s[r, 2], nx, ny, nz, x_lo, x_hi, o_in, starts
         )
-        je = _index_at(oy, dy, invy, te, ny, False)
-        ke = _index_at(oz, dz, invz, te, nz, False)
-        steps = abs(ie - i) + abs(je - j) + abs(ke - k)
+        if not ok:
+            continue
         sx = 1 if dx > 0.0 else -1
         sy = 1 if dy > 0.0 else -1
         sz = 1 if dz > 0.0 else -1
@@ -479,93 +851,55 @@ def thin_rays(
         idx = i * stx + j * sty + k
         ssx = sx * stx
         ssy = sy * sty
-        # The cell _AHEAD_THIN steps further along the ray's dominant axis (for prefetching).
-        ka = _AHEAD_THIN / max(abs(dx), abs(dy), abs(dz))
-        ahead = round(dx * ka) * stx + round(dy * ka) * sty + round(dz * ka)
-        if mode == 0 and not forgetting:
-            idx = _walk_points(
-                flat, idx, steps, np.int32(values[0]), np.int32(lo), np.int32(hi), ahead, tx, ty,
-                tz, float(bx), float(by), float(bz), ox, oy, oz, invx, invy, invz, float(sx),
-                float(sy), float(sz), ssx, ssy, sz,
-            )  # fmt: skip
-            value = values[1] if (last_here and ends_inside and hit_ok[r]) else values[0]
-            add_plain(flat, mflat, idx, value, lo, hi, keep, stamp)
-            updates += steps + 1
-        elif mode == 0:
-            miss = values[0]
-            for _ in range(steps):
-                _prefetch(flat, idx + ahead)
-                if forgetting:
-                    add_forgetting(flat, mflat, idx, miss, lo, hi, keep, stamp)
-                else:
-                    add_plain(flat, mflat, idx, miss, lo, hi, keep, stamp)
-                if tx <= ty and tx <= tz:
-                    idx += ssx
-                    bx += sx
-                    tx = (bx - ox) * invx
-                elif ty <= tz:
-                    idx += ssy
-                    by += sy
-                    ty = (by - oy) * invy
-                else:
-                    idx += sz
-                    bz += sz
-                    tz = (bz - oz) * invz
-            value = values[1] if (last_here and ends_inside and hit_ok[r]) else miss
-            if forgetting:
-                add_forgetting(flat, mflat, idx, value, lo, hi, keep, stamp)
+        ahead = _ahead(dx, dy, dz, stx, sty)
+        ux = dirs[r, 0]
+        uy = dirs[r, 1]
+        uz = dirs[r, 2]
+        rs = row_start[r]
+        rl = row_len[r]
+        kr = kd[r]
+        q = lvl[r]
+        ci = i
+        cj = j
+        ck = k
+        # each axis's term of the centre's projection, recomputed (same expression) only
+        # when that axis steps
+        px = (ci + 0.5 - ox) * ux
+        py = (cj + 0.5 - oy) * uy
+        pz = (ck + 0.5 - oz) * uz
+        for s in range(steps + 1):
+            _prefetch(flat, idx + ahead)
+            dd = px + py + pz
+            if dd >= 0.0:
+                db = int(dd * kr)  # floor, dd >= 0
+                if db < rl:
+                    value = table1[q, rs + db]
+                    if value != 0:
+                        if forgetting:
+                            add_forgetting(flat, mflat, idx, value, lo, hi, keep, stamp)
+                        else:
+                            add_plain(flat, mflat, idx, value, lo, hi, keep, stamp)
+                        updates += 1
+            if s == steps:
+                break
+            if tx <= ty and tx <= tz:
+                idx += ssx
+                ci += sx
+                bx += sx
+                tx = (bx - ox) * invx
+                px = (ci + 0.5 - ox) * ux
+            elif ty <= tz:
+                idx += ssy
+                cj += sy
+                by += sy
+                ty = (by - oy) * invy
+                py = (cj + 0.5 - oy) * uy
             else:
-                add_plain(flat, mflat, idx, value, lo, hi, keep, stamp)
-            updates += steps + 1
-        else:
-            ux = dirs[r, 0]
-            uy = dirs[r, 1]
-            uz = dirs[r, 2]
-            rs = row_start[r]
-            rl = row_len[r]
-            kr = kd[r]
-            q = lvl[r]
-            ci = i
-            cj = j
-            ck = k
-            # each axis's term of the centre's projection, recomputed (same expression) only
-            # when that axis steps
-            px = (ci + 0.5 - ox) * ux
-            py = (cj + 0.5 - oy) * uy
-            pz = (ck + 0.5 - oz) * uz
-            for s in range(steps + 1):
-                _prefetch(flat, idx + ahead)
-                dd = px + py + pz
-                if dd >= 0.0:
-                    db = int(dd * kr)  # floor, dd >= 0
-                    if db < rl:
-                        value = table1[q, rs + db]
-                        if value != 0:
-                            if forgetting:
-                                add_forgetting(flat, mflat, idx, value, lo, hi, keep, stamp)
-                            else:
-                                add_plain(flat, mflat, idx, value, lo, hi, keep, stamp)
-                            updates += 1
-                if s == steps:
-                    break
-                if tx <= ty and tx <= tz:
-                    idx += ssx
-                    ci += sx
-                    bx += sx
-                    tx = (bx - ox) * invx
-                    px = (ci + 0.5 - ox) * ux
-                elif ty <= tz:
-                    idx += ssy
-                    cj += sy
-                    by += sy
-                    ty = (by - oy) * invy
-                    py = (cj + 0.5 - oy) * uy
-                else:
-                    idx += sz
-                    ck += sz
-                    bz += sz
-                    tz = (bz - oz) * invz
-                    pz = (ck + 0.5 - oz) * uz
+                idx += sz
+                ck += sz
+                bz += sz
+                tz = (bz - oz) * invz
+                pz = (ck + 0.5 - oz) * uz
     return updates
 
 

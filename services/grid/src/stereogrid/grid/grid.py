@@ -328,8 +328,10 @@ class EvidenceGrid:
     ) -> InsertStats:
         """Plain thin rays from one origin (the OctoMap insertPointCloud path): every cell a ray
         crosses before its endpoint gets the miss evidence, the endpoint's cell the hit (rays
-        longer than max_range are cut there and get no hit). One call = one sensing (or part of
-        the one begin_sensing opened)."""
+        longer than max_range are cut there and get no hit). All of a call's misses are added
+        before its hits, so the result does not depend on the order of the endpoints, and a cell
+        that is both crossed and hit ends as occupied as the clamp allows (OctoMap lets occupied
+        win too). One call = one sensing (or part of the one begin_sensing opened)."""
         threads = self._threads(threads)
         o = _point("origin", origin)
         p = _points("endpoints", endpoints)

@@ -152,8 +152,21 @@ def fat_cells(dims, plan, r):
     return idx[nz], vals[nz]
 
 
-def insert_fat_model(grid, plan, lo=-32767, hi=32767):
-    for r in range(len(plan.g0)):
+def ray_order(d, bins=64):
+    """The kernels' ray order: a stable sort by the bin of the diamond angle of (dx, dy)."""
+    dx, dy = d[:, 0], d[:, 1]
+    h = np.abs(dx) + np.abs(dy)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        da = np.where(
+            dy >= 0, np.where(dx >= 0, dy / h, 1 - dx / h), np.where(dx < 0, 2 - dy / h, 3 + dx / h)
+        )
+    da = np.where(h == 0, 0.0, da)
+    key = np.minimum((da * (bins / 4)).astype(np.int64), bins - 1)
+    return np.argsort(key, kind="stable")
+
+
+def insert_fat_model(grid, plan, lo=-32767, hi=32767, order=None):
+    for r in range(len(plan.g0)) if order is None else order:
         cells, vals = fat_cells(grid.shape, plan, r)
         apply(grid, cells, vals, lo, hi)
 

@@ -193,6 +193,7 @@ def test_ray_order_is_a_permutation_grouped_by_azimuth():
     g0 = np.zeros((1, 3))
     g1 = np.concatenate([rng.normal(0, 1, (5000, 3)), np.zeros((3, 3)), [[0, 0, 1.0]]])
     order = K._ray_order(g0, g1)
+    np.testing.assert_array_equal(order, ref.ray_order(g1))
     np.testing.assert_array_equal(np.sort(order), np.arange(len(g1)))
     az = np.arctan2(g1[order, 1], g1[order, 0]) % (2 * np.pi)
     # monotone azimuth from bin to bin: the sorted angles never fall back by more than a bin
@@ -233,6 +234,25 @@ def test_model_rays_equal_reference(rays):
         stats = grid.insert_rays(o, p, w, disp, MODEL, rays=rays, threads=threads)
         assert stats.rays == len(plan.g0)
         np.testing.assert_array_equal(grid.data, want)
+
+
+def test_fat_rays_in_the_kernels_azimuth_order_equal_reference():
+    # From _ORDER_MIN rays on, a call's rays go in azimuth order; a tight clamp makes the order
+    # matter, so the reference goes in the same order.
+    rng = np.random.default_rng(14)
+    o, p, w, disp = _model_rays(rng, K._ORDER_MIN + 400, SPEC, MODEL)
+    plan = plan_model_rays(SPEC, MODEL, o, p, w, disp)
+    assert len(plan.g0) >= K._ORDER_MIN
+    order = ref.ray_order(plan.dirs)
+    np.testing.assert_array_equal(K._ray_order(np.zeros((1, 3)), plan.dirs), order)
+    want = np.zeros(SPEC.dims, np.int16)
+    ref.insert_fat_model(want, plan, lo=-300, hi=300, order=order)
+    got = np.zeros(SPEC.dims, np.int16)
+    _run_fat(got, plan, plan.tables, lo=-300, hi=300)
+    np.testing.assert_array_equal(got, want)
+    plain = np.zeros(SPEC.dims, np.int16)
+    ref.insert_fat_model(plain, plan, lo=-300, hi=300)
+    assert (plain != want).any()  # the order does matter here
 
 
 def test_fat_slab_split_equals_one_slab():

@@ -613,9 +613,10 @@ def _lane_finish(flat, mflat, lane_f, lane_i, lane, steps, miss, lo, hi, keep, s
 
 # Rays are walked in an order that keeps the cells being written in fewer cache lines: by
 # azimuth about the grid's last axis (a run of cells along it shares a line), in bins of 5.6
-# degrees, in their own order within a bin (on the bench's stereo cloud 5-15 % faster than
-# raster order, and a shuffled cloud no slower than a raster one).
+# degrees, in their own order within a bin (on the bench's stereo cloud the points kernel is
+# 5-15 % faster than in raster order, and no slower on a shuffled cloud).
 _ORDER_BINS, _ORDER_MIN = 64, 2048
+_ORIGIN = np.zeros((1, 3))
 
 
 @njit(cache=True, nogil=True)
@@ -1002,6 +1003,9 @@ def fat_rays(
     to r2 * kr^2 < prof_sq; a run, once found, serves every following plane of the ray it covers
     (its planes' axis parameter lies in [seg_lo, seg_hi]). The same floating-point expressions
     decide each cell on both paths, so the results equal the general path's exactly.
+
+    From _ORDER_MIN rays on, the rays go in _ray_order's azimuth order (on the bench's stereo
+    cloud about 5 % faster than raster order); the order only shows where additions saturate.
     """
     # Forgetting is decided by mark's type (3D: one stamp per cell; 1D: none), so each case
     # compiles to its own loop without a per-cell branch.
@@ -1010,7 +1014,11 @@ def fat_rays(
     flat = grid.reshape(-1)
     mflat = mark.reshape(-1)
     updates = 0
-    for r in range(g0s.shape[0]):
+    n = g0s.shape[0]
+    # the rays in azimuth order, as the points kernel walks them (fewer cache lines in flight)
+    order = _ray_order(_ORIGIN, dirs) if n >= _ORDER_MIN else np.arange(n)
+    for q_ray in range(n):
+        r = order[q_ray]
         ux = dirs[r, 0]
         uy = dirs[r, 1]
         uz = dirs[r, 2]

@@ -163,9 +163,9 @@ def _add_clamped(typingctx, arr, idx, value, lo, hi):
 # ---------------------------------------------------------------- thin rays in lanes
 #
 # The points kernel walks LANES rays at once, one per vector lane: the traversal's merge of the
-# three axes' crossings becomes compares and selects (no branch to mispredict, as the one-ray walk's
-# is on about 40 % of cells), with the same IEEE expressions as the one-ray walk, so every lane
-# visits exactly the cells that walk visits. The cells go to a buffer that the caller updates.
+# three axes' crossings becomes compares and selects (no branch to mispredict, as the one-ray
+# walk's does on about 40 % of cells), with the same IEEE expressions as the one-ray walk, so
+# every lane visits exactly the cells that walk visits, and updates them as it goes.
 
 LANES = 16
 # lane state rows (LANES values each): lane_f (float64) and lane_i (int64)
@@ -197,12 +197,13 @@ def _walk_lanes(typingctx, lane_f, lane_i, flat, mark, miss, lo, hi, keep, stamp
     first touch this sensing, as add_forgetting does). Returns the bit mask of the lanes at their
     last cell.
 
-    Per axis a (rows of lane_f): t of the next crossing (_F_T + a), its plane (_F_B + a), the origin
-    (_F_O + a), 1 / direction (_F_INV + a), the plane step +-1 (_F_FS + a); rows of lane_i: the cell
-    index (_I_IDX), its step along each axis (_I_SS + a), the prefetch offset (_I_AHEAD) and the
-    crossings left (_I_REM, all > 0). Cells are updated lane after lane, step after step."""
-    sig = types.int64(lane_f, lane_i, flat, mark, types.int32, types.int32, types.int32, types.int64,
-                      types.int64)  # fmt: skip
+    Per axis a (rows of lane_f): t of the next crossing (_F_T + a), its plane (_F_B + a), the
+    origin (_F_O + a), 1 / direction (_F_INV + a), the plane step +-1 (_F_FS + a); rows of
+    lane_i: the cell index (_I_IDX), its step along each axis (_I_SS + a), the prefetch offset
+    (_I_AHEAD) and the crossings left (_I_REM, all > 0). Cells are updated lane after lane, step
+    after step."""
+    i4, i8 = types.int32, types.int64
+    sig = types.int64(lane_f, lane_i, flat, mark, i4, i4, i4, i8, i8)
     forgetting = mark.ndim == 3
 
     def codegen(context, builder, signature, args):
@@ -279,7 +280,7 @@ def _walk_lanes(typingctx, lane_f, lane_i, flat, mark, miss, lo, hi, keep, stamp
             v = builder.sext(builder.load(ptr, align=2), _I32)
             if forgetting:
                 mptr = builder.gep(ma.data, [cell])
-                st = builder.trunc(stamp, mptr.type.pointee)
+                st = builder.trunc(stamp, mptr.type.pointee)  # the mark's width (uint8)
                 fresh = builder.icmp_unsigned("!=", builder.load(mptr), st)
                 builder.store(st, mptr)
                 # _decayed: |v| * keep >> 16 with v's sign
@@ -415,6 +416,12 @@ def _start_cells(g0, n):
     if dn < 0:
         dn = 0
     return up, dn
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _origin_starts(g0s, nx, ny, nz):
+    """_start_cells of the one origin g0s[0] along x, y and z, as one 6-tuple."""
+    return _start_cells(g0s[0, 0], nx) + _start_cells(g0s[0, 1], ny) + _start_cells(g0s[0, 2], nz)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -665,8 +672,7 @@ def _thin_points(grid, mark, g0s, g1s, miss, hit, lo, hi, keep, stamp, x_lo, x_h
     updates = 0
     one_origin = g0s.shape[0] == 1
     o_in = one_origin and 0.0 <= g0s[0, 0] < nx and 0.0 <= g0s[0, 1] < ny and 0.0 <= g0s[0, 2] < nz
-    starts = (_start_cells(g0s[0, 0], nx) + _start_cells(g0s[0, 1], ny) + _start_cells(g0s[0, 2], nz)
-              if o_in else (0, 0, 0, 0, 0, 0))  # fmt: skip
+    starts = _origin_starts(g0s, nx, ny, nz) if o_in else (0, 0, 0, 0, 0, 0)
     hits = np.empty(n, np.int64)  # cells that get the hit, after every miss
     n_hits = 0
     lane_f = np.empty(_F_ROWS * LANES)
@@ -758,8 +764,10 @@ def _thin_points(grid, mark, g0s, g1s, miss, hit, lo, hi, keep, stamp, x_lo, x_h
     busy[free[:n_free]] = False
     for lane in range(LANES):
         if busy[lane]:
-            last = _lane_finish(flat, mflat, lane_f, lane_i, lane, lane_i[_I_REM * LANES + lane], miss, lo, hi,
-                                keep, stamp, forgetting)  # fmt: skip
+            steps = lane_i[_I_REM * LANES + lane]
+            last = _lane_finish(
+                flat, mflat, lane_f, lane_i, lane, steps, miss, lo, hi, keep, stamp, forgetting
+            )
             if lane_hit[lane]:
                 hits[n_hits] = last
                 n_hits += 1
@@ -825,8 +833,7 @@ def thin_rays(
     # One origin inside the grid: every ray starts at t = 0 in a cell that depends only on the
     # sign of its step along each axis (what _index_at gives there), found once here.
     o_in = one_origin and 0.0 <= g0s[0, 0] < nx and 0.0 <= g0s[0, 1] < ny and 0.0 <= g0s[0, 2] < nz
-    starts = (_start_cells(g0s[0, 0], nx) + _start_cells(g0s[0, 1], ny) + _start_cells(g0s[0, 2], nz)
-              if o_in else (0, 0, 0, 0, 0, 0))  # fmt: skip
+    starts = _origin_starts(g0s, nx, ny, nz) if o_in else (0, 0, 0, 0, 0, 0)
     for r in range(g1s.shape[0]):
         ro = 0 if one_origin else r
         ox = g0s[ro, 0]

@@ -152,8 +152,8 @@ def fat_cells(dims, plan, r):
     return idx[nz], vals[nz]
 
 
-def ray_order(d, bins=64):
-    """The kernels' ray order: a stable sort by the bin of the diamond angle of (dx, dy)."""
+def ray_bins(d, bins=64):
+    """Each ray's azimuth bin: of the diamond angle of (dx, dy) in [0, 4), 0 for dx = dy = 0."""
     dx, dy = d[:, 0], d[:, 1]
     h = np.abs(dx) + np.abs(dy)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -161,8 +161,12 @@ def ray_order(d, bins=64):
             dy >= 0, np.where(dx >= 0, dy / h, 1 - dx / h), np.where(dx < 0, 2 - dy / h, 3 + dx / h)
         )
     da = np.where(h == 0, 0.0, da)
-    key = np.minimum((da * (bins / 4)).astype(np.int64), bins - 1)
-    return np.argsort(key, kind="stable")
+    return np.minimum((da * (bins / 4)).astype(np.int64), bins - 1)
+
+
+def ray_order(d, bins=64):
+    """The kernels' ray order: a stable sort by azimuth bin."""
+    return np.argsort(ray_bins(d, bins), kind="stable")
 
 
 def insert_fat_model(grid, plan, lo=-32767, hi=32767, order=None):

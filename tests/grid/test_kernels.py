@@ -195,12 +195,16 @@ def test_ray_order_is_a_permutation_grouped_by_azimuth():
     order = K._ray_order(g0, g1)
     np.testing.assert_array_equal(order, ref.ray_order(g1))
     np.testing.assert_array_equal(np.sort(order), np.arange(len(g1)))
+    key = ref.ray_bins(g1, K._ORDER_BINS)[order]
+    assert (np.diff(key) >= 0).all() and len(np.unique(key)) == K._ORDER_BINS
+    same = np.diff(key) == 0
+    assert (np.diff(order)[same] > 0).all()  # stable inside a bin
+    # the bins follow the azimuth: each bin's rays lie within its sector (diamond angle
+    # is monotone in the angle) and the sectors go round once
     az = np.arctan2(g1[order, 1], g1[order, 0]) % (2 * np.pi)
-    # monotone azimuth from bin to bin: the sorted angles never fall back by more than a bin
-    assert (np.diff(az) > -2 * np.pi / K._ORDER_BINS * 1.5).all()
-    # stable inside a bin
-    first = order[: int(np.searchsorted(az, 0.05))]
-    assert (np.diff(first) > 0).all()
+    moving = np.hypot(g1[order, 0], g1[order, 1]) > 0
+    lo = np.array([az[moving & (key == b)].min() for b in range(K._ORDER_BINS)])
+    assert (np.diff(lo) > 0).all()
 
 
 def _model_rays(rng, n, spec, model):

@@ -481,7 +481,7 @@ def add_forgetting(flat, mflat, idx, value, lo, hi, keep, stamp):
     flat[idx] = v
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _ray_start(ox, oy, oz, ex, ey, ez, nx, ny, nz, x_lo, x_hi, o_in, starts):
     """Where thin ray (ox, oy, oz) -> (ex, ey, ez) (cell units, not of length zero) starts inside
     the slab [x_lo, x_hi): (ok, i, j, k, steps, hit_here, dx, dy, dz, invx, invy, invz). ok is

@@ -444,6 +444,19 @@ def _clip(g0, d, inv, n, t0, t1):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _segment_clip(ox, oy, oz, dx, dy, dz, nx, ny, nz):
+    """(1/dx, 1/dy, 1/dz (0 for a zero component), t0, t1): the part of the segment
+    o + t d, t in [0, 1], inside the grid; t0 >= t1 when it misses."""
+    invx = 1.0 / dx if dx != 0.0 else 0.0
+    invy = 1.0 / dy if dy != 0.0 else 0.0
+    invz = 1.0 / dz if dz != 0.0 else 0.0
+    t0, t1 = _clip(ox, dx, invx, nx, 0.0, 1.0)
+    t0, t1 = _clip(oy, dy, invy, ny, t0, t1)
+    t0, t1 = _clip(oz, dz, invz, nz, t0, t1)
+    return invx, invy, invz, t0, t1
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _next_t(g0, d, inv, c):
     if d > 0.0:
         return (c + 1 - g0) * inv
@@ -491,12 +504,7 @@ def _ray_start(ox, oy, oz, ex, ey, ez, nx, ny, nz, x_lo, x_hi, o_in, starts):
     dx = ex - ox
     dy = ey - oy
     dz = ez - oz
-    invx = 1.0 / dx if dx != 0.0 else 0.0
-    invy = 1.0 / dy if dy != 0.0 else 0.0
-    invz = 1.0 / dz if dz != 0.0 else 0.0
-    t0, t1 = _clip(ox, dx, invx, nx, 0.0, 1.0)
-    t0, t1 = _clip(oy, dy, invy, ny, t0, t1)
-    t0, t1 = _clip(oz, dz, invz, nz, t0, t1)
+    invx, invy, invz, t0, t1 = _segment_clip(ox, oy, oz, dx, dy, dz, nx, ny, nz)
     if t0 >= t1:
         return False, 0, 0, 0, 0, False, dx, dy, dz, invx, invy, invz
     # The endpoint's own cell is the last only when the grid did not cut the ray short.
@@ -922,12 +930,7 @@ def traverse_one(g0, g1, nx, ny, nz, out):
             out[0, 0], out[0, 1], out[0, 2] = ci, cj, ck
             return 1
         return 0
-    invx = 1.0 / dx if dx != 0.0 else 0.0
-    invy = 1.0 / dy if dy != 0.0 else 0.0
-    invz = 1.0 / dz if dz != 0.0 else 0.0
-    t0, t1 = _clip(ox, dx, invx, nx, 0.0, 1.0)
-    t0, t1 = _clip(oy, dy, invy, ny, t0, t1)
-    t0, t1 = _clip(oz, dz, invz, nz, t0, t1)
+    invx, invy, invz, t0, t1 = _segment_clip(ox, oy, oz, dx, dy, dz, nx, ny, nz)
     if t0 >= t1:
         return 0
     i = _index_at(ox, dx, invx, t0, nx, True)

@@ -4,9 +4,9 @@ Geometry is in cell units: a point g = (x - origin) / cell_size, so cell (i, j, 
 [i, i+1) x [j, j+1) x [k, k+1) and its centre is (i + 0.5, j + 0.5, k + 0.5).
 
 Every kernel takes a slab [x_lo, x_hi) of the grid's first axis and touches only cells inside it.
-A thread per slab, each going through all rays in their order, gives every cell the same sequence of
-saturating additions as one thread over the whole grid: results are identical for any thread count
-and any slab boundaries.
+A thread per slab, each going through all rays in the same order (the kernel's own, which depends
+on the rays alone), gives every cell the same sequence of saturating additions as one thread over
+the whole grid: results are identical for any thread count and any slab boundaries.
 
 Thin rays: exact voxel traversal (Amanatides & Woo). Boundary crossings of axis a happen at
 t_a(b) = (b - g0_a) * inv_a for integer planes b (computed fresh, never accumulated), events are

@@ -420,8 +420,15 @@ def _start_cells(g0, n):
 
 @njit(cache=True, nogil=True, inline="always")
 def _origin_starts(g0s, nx, ny, nz):
-    """_start_cells of the one origin g0s[0] along x, y and z, as one 6-tuple."""
-    return _start_cells(g0s[0, 0], nx) + _start_cells(g0s[0, 1], ny) + _start_cells(g0s[0, 2], nz)
+    """(o_in, starts): whether g0s is one origin (1, 3) inside the grid, and then _start_cells of
+    it along x, y and z as one 6-tuple (zeros otherwise)."""
+    o_in = g0s.shape[0] == 1 and 0.0 <= g0s[0, 0] < nx and 0.0 <= g0s[0, 1] < ny
+    o_in = o_in and 0.0 <= g0s[0, 2] < nz
+    if not o_in:
+        return False, (0, 0, 0, 0, 0, 0)
+    return True, (
+        _start_cells(g0s[0, 0], nx) + _start_cells(g0s[0, 1], ny) + _start_cells(g0s[0, 2], nz)
+    )
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -679,8 +686,7 @@ def _thin_points(grid, mark, g0s, g1s, miss, hit, lo, hi, keep, stamp, x_lo, x_h
     n = g1s.shape[0]
     updates = 0
     one_origin = g0s.shape[0] == 1
-    o_in = one_origin and 0.0 <= g0s[0, 0] < nx and 0.0 <= g0s[0, 1] < ny and 0.0 <= g0s[0, 2] < nz
-    starts = _origin_starts(g0s, nx, ny, nz) if o_in else (0, 0, 0, 0, 0, 0)
+    o_in, starts = _origin_starts(g0s, nx, ny, nz)
     hits = np.empty(n, np.int64)  # cells that get the hit, after every miss
     n_hits = 0
     lane_f = np.empty(_F_ROWS * LANES)
@@ -840,8 +846,7 @@ def thin_rays(
     one_origin = g0s.shape[0] == 1  # one origin (1, 3) for every ray
     # One origin inside the grid: every ray starts at t = 0 in a cell that depends only on the
     # sign of its step along each axis (what _index_at gives there), found once here.
-    o_in = one_origin and 0.0 <= g0s[0, 0] < nx and 0.0 <= g0s[0, 1] < ny and 0.0 <= g0s[0, 2] < nz
-    starts = _origin_starts(g0s, nx, ny, nz) if o_in else (0, 0, 0, 0, 0, 0)
+    o_in, starts = _origin_starts(g0s, nx, ny, nz)
     for r in range(g1s.shape[0]):
         ro = 0 if one_origin else r
         ox = g0s[ro, 0]

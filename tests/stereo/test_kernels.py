@@ -340,6 +340,43 @@ def test_extract_peaks_selection(ratio, margin, max_best, merge, n_d):
         assert kept[3] == -1
 
 
+@pytest.mark.parametrize("n_d", [16, 17, 31, 48, 64, 170])
+@pytest.mark.parametrize("merge", [0, 2, 5])
+@pytest.mark.parametrize("ratio,max_best", [(1.5, 15.0), (1.1, 0.0), (0.0, 12.0)])
+def test_extract_peaks_selection_many_curves(n_d, merge, ratio, max_best):
+    """The selection made from the chunks' masks before the peaks are listed: random-walk curves
+    (many minima, near ties, plateaus, NaN runs, minima on the ends and on the chunk seams)."""
+    rng = np.random.default_rng(n_d * 31 + merge)
+    F = 400
+    c = np.cumsum(rng.normal(0, 2, (F, n_d)), axis=1) + rng.uniform(5, 30, (F, 1))
+    c = np.round(np.abs(c) * 2) / 2  # half grey levels: ties and plateaus
+    c[rng.random((F, n_d)) < 0.1] = np.nan
+    c[::7, : n_d // 3] = np.nan  # a search that starts outside the image
+    c[::11, 15] = 0.0  # a minimum on the first chunk's last lane
+    c[::13, n_d - 1] = 0.0  # and on the last position
+    c[::17] = 8.0  # flat
+    c = c.astype(np.float32)
+    args = (2.0, 0.02, True)
+    K = 4
+    d, w, m = (np.empty((F, K), np.float32) for _ in range(3))
+    npk = np.empty(F, np.int32)
+    kept = _kernels.extract_peaks(
+        c, 3, K, *args, d, w, m, npk, 20.0, merge, -1.0, ratio, 0.5, max_best
+    )
+    want = ref.extract_peaks(c, 3, K, *args, 20.0, merge, -1.0, ratio, 0.5, max_best)
+    n_dropped = 0
+    for i, (ds, ws, _, n) in enumerate(want):
+        if n < 0:
+            n_dropped += 1
+            assert kept[i] == -1 and npk[i] == -1 - n, i
+            assert np.isnan(d[i]).all() and (w[i] == 0).all()
+        else:
+            assert kept[i] == len(ds) and npk[i] == n, i
+            np.testing.assert_allclose(d[i, : len(ds)], ds, rtol=1e-6, atol=1e-5)
+            np.testing.assert_allclose(w[i, : len(ds)], ws, rtol=1e-5, atol=1e-7)
+    assert 0 < n_dropped < F  # both outcomes are exercised
+
+
 @pytest.mark.parametrize("subpixel", [True, False])
 def test_curve_argmin_is_the_first_hypothesis(subpixel):
     c = _curves()

@@ -455,6 +455,97 @@ def _lowest_bit(typingctx, m):
     return sig, codegen
 
 
+def _chunk_ptr(context, builder, ty, ary, i, k0):
+    """Pointer to curves[i, k0 .. k0 + _CHUNK) as one <_CHUNK x float>."""
+    from numba.core import cgutils
+
+    p_ = cgutils.get_item_pointer(context, builder, ty, ary, [i, k0])
+    return builder.bitcast(p_, ir.VectorType(ir.FloatType(), _CHUNK).as_pointer())
+
+
+@intrinsic
+def _masked_min(typingctx, curves, i, k0, mask):
+    """The lowest of curves[i, k0 + m] over the lanes m set in mask (+inf when none); the lanes
+    must hold no NaN (peak lanes never do)."""
+    _require_rows(curves)
+    i8 = types.int64
+    sig = types.float32(curves, i8, i8, i8)
+
+    def codegen(context, builder, signature, args):
+        ty = signature.args[0]
+        ary = context.make_array(ty)(context, builder, args[0])
+        _, i, k0, mask = args
+        L = _CHUNK
+        f32, i32 = ir.FloatType(), ir.IntType(32)
+        vec = ir.VectorType(f32, L)
+        v = builder.load(_chunk_ptr(context, builder, ty, ary, i, k0), align=4)
+        lanes = builder.bitcast(builder.trunc(mask, ir.IntType(L)), ir.VectorType(ir.IntType(1), L))
+        v = builder.select(lanes, v, ir.Constant(vec, [float("inf")] * L))
+        # a halving tree of compares and selects: exact, as no lane is NaN
+        n = L
+        while n > 1:
+            n //= 2
+            lo = builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(i32, n), list(range(n))))
+            hi = builder.shuffle_vector(
+                v, v, ir.Constant(ir.VectorType(i32, n), list(range(n, 2 * n)))
+            )
+            v = builder.select(builder.fcmp_ordered("<", hi, lo), hi, lo)
+        return builder.extract_element(v, ir.Constant(i32, 0))
+
+    return sig, codegen
+
+
+def _make_compare_mask(op):
+    @intrinsic
+    def compare_mask(typingctx, curves, i, k0, value):
+        _require_rows(curves)
+        i8 = types.int64
+        sig = types.int64(curves, i8, i8, types.float32)
+
+        def codegen(context, builder, signature, args):
+            ty = signature.args[0]
+            ary = context.make_array(ty)(context, builder, args[0])
+            _, i, k0, value = args
+            v = builder.load(_chunk_ptr(context, builder, ty, ary, i, k0), align=4)
+            hit = builder.fcmp_ordered(op, v, _splat(builder, value, _CHUNK))
+            return builder.zext(builder.bitcast(hit, ir.IntType(_CHUNK)), ir.IntType(64))
+
+        return sig, codegen
+
+    return compare_mask
+
+
+# bit m set where curves[i, k0 + m] == value, resp. < value (float32 compares; NaN never)
+_equal_mask = _make_compare_mask("==")
+_less_mask = _make_compare_mask("<")
+
+
+@intrinsic
+def _bit_count(typingctx, m):
+    """The number of set bits of m."""
+    sig = types.int64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        i64 = ir.IntType(64)
+        try:
+            ctpop = builder.module.get_global("llvm.ctpop.i64")
+        except KeyError:
+            ctpop = ir.Function(builder.module, ir.FunctionType(i64, [i64]), name="llvm.ctpop.i64")
+        return builder.call(ctpop, [args[0]])
+
+    return sig, codegen
+
+
+@njit(cache=True, inline="always")
+def _band_bits(k0, kb, merge_px):
+    """Bits of the chunk starting at k0 for the positions within merge_px of kb."""
+    lo = max(kb - merge_px - k0, 0)
+    hi = min(kb + merge_px - k0, _CHUNK - 1)
+    if lo > hi:
+        return 0
+    return ((1 << (hi - lo + 1)) - 1) << lo
+
+
 @njit(cache=True)
 def extract_peaks(
     curves,
@@ -508,6 +599,10 @@ def extract_peaks(
     acc_v = np.empty(D)
     acc_w = np.empty(D)
     order = np.empty(D, dtype=np.int64)
+    n_chunks = (D + _CHUNK - 1) // _CHUNK
+    masks = np.empty(n_chunks, dtype=np.int64)
+    starts = np.empty(n_chunks, dtype=np.int64)
+    selecting = uniq_ratio > 0.0 or max_best > 0.0
     for i in range(N):
         for s in range(K):
             out_d[i, s] = np.nan
@@ -516,25 +611,71 @@ def extract_peaks(
         c = curves[i]
         npk = 0
         cmin = np.inf
-        if D >= _CHUNK:  # the peaks of _CHUNK positions at a time, as a bit mask
+        tested = False
+        if D >= _CHUNK:  # the peaks of _CHUNK positions at a time, as bit masks
+            nch = 0
             k0 = 0
             done = 0
+            count = 0
+            low = np.float32(np.inf)
             while k0 < D:
                 if k0 + _CHUNK > D:
-                    k0 = D - _CHUNK  # overlaps the chunk before: its lanes are masked off
-                m = _peak_mask(curves, i, k0, D) >> (done - k0)
+                    k0 = D - _CHUNK  # overlaps the chunk before: its lanes are shifted out below
+                m = _peak_mask(curves, i, k0, D)
+                masks[nch] = m
+                starts[nch] = k0
+                count += _bit_count(m >> (done - k0))
+                v = _masked_min(curves, i, k0, m)  # a lane seen twice changes no minimum
+                low = v if v < low else low
+                nch += 1
+                done = k0 + _CHUNK
+                k0 += _CHUNK
+            if count == 0:
+                out_npeaks[i] = 0
+                continue
+            cmin = float(low)
+            if selecting:
+                # the selection from the masks, before any peak is listed: most curves fail it
+                drop = max_best > 0.0 and cmin > max_best
+                if not drop and uniq_ratio > 0.0:
+                    kb = -1  # the first position of the lowest peak
+                    for ch in range(nch):
+                        e = _equal_mask(curves, i, starts[ch], low) & masks[ch]
+                        if e:
+                            kb = starts[ch] + _lowest_bit(e)
+                            break
+                    m2 = np.float32(np.inf)
+                    for ch in range(nch):
+                        far = masks[ch] & ~_band_bits(starts[ch], kb, merge_px)
+                        v = _masked_min(curves, i, starts[ch], far)
+                        m2 = v if v < m2 else m2
+                    drop = not (m2 >= uniq_ratio * cmin + uniq_margin)
+                if drop:
+                    out_npeaks[i] = count
+                    kept[i] = -1
+                    continue
+                tested = True
+            # with min_p > 0, only the peaks that can get a weight are listed (see below): a
+            # float32 bound a little above the exact test's, which the listed peaks then pass
+            live = np.float32(np.inf)
+            if min_p > 0.0:
+                cs = cscale * (cmin + rel_offset) if rel_offset > 0.0 else cscale
+                live = np.float32((cmin + 40.0 * cs) * (1.0 + 1e-6) + 1e-30)
+            done = 0
+            for ch in range(nch):
+                k0 = starts[ch]
+                m = masks[ch]
+                if live < np.inf:
+                    m &= _less_mask(curves, i, k0, live)
+                m >>= done - k0
                 while m:
                     b = _lowest_bit(m)
                     m &= m - 1
                     k = done + b
-                    v = c[k]
                     pk[npk] = k
-                    pv[npk] = v
+                    pv[npk] = c[k]
                     npk += 1
-                    if v < cmin:
-                        cmin = v
                 done = k0 + _CHUNK
-                k0 += _CHUNK
         else:
             # branch-free: every position is written, and the count moves on only past a peak
             for k in range(D):
@@ -546,13 +687,14 @@ def extract_peaks(
                 pv[npk] = v
                 npk += 1 if is_peak else 0
                 cmin = v if (is_peak & (v < cmin)) else cmin
-        out_npeaks[i] = npk
+            count = npk
+        out_npeaks[i] = count  # every peak, listed or not
         if npk == 0:
             continue
-        if max_best > 0.0 and cmin > max_best:
+        if not tested and max_best > 0.0 and cmin > max_best:
             kept[i] = -1
             continue
-        if uniq_ratio > 0.0:
+        if not tested and uniq_ratio > 0.0:
             kb = -1
             for o in range(npk):
                 if pv[o] == cmin:

@@ -55,6 +55,15 @@ def highpass(raw: np.ndarray) -> np.ndarray:
     return out
 
 
+def chosen_windows(raw, hp, min_raw, w, off, x_off, x_lo, x_hi):
+    with np.errstate(invalid="ignore"):
+        keep = (hp > 0) & (raw >= min_raw)
+    by, bx = np.nonzero(keep)
+    px = np.stack([bx * w + off + x_off, by * w + off], axis=1).astype(np.int32)
+    inside = (px[:, 0] >= x_lo) & (px[:, 0] < x_hi)
+    return px[inside], hp[by, bx].astype(np.float32)[inside], raw[by, bx].astype(np.float32)[inside]
+
+
 def _measure(a: np.ndarray, b: np.ndarray, adjusted: bool) -> float:
     n = a.size
     m = float(np.sum((a - b) ** 2))

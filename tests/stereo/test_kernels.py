@@ -92,6 +92,27 @@ def test_highpass(raw):
     np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-12)
 
 
+@pytest.mark.parametrize(
+    "shape,x_lo,x_hi,min_raw",
+    [((9, 13), -1000, 1000, 1.0), ((9, 13), 10, 30, 0.0), ((1, 1), 0, 4, 1.0), ((0, 5), 0, 9, 1.0)],
+    ids=["whole", "x-range", "single", "empty"],
+)
+def test_chosen_windows(shape, x_lo, x_hi, min_raw):
+    raw = RNG.uniform(0, 4, shape)
+    raw[RNG.uniform(size=shape) < 0.2] = np.nan
+    hp = raw - RNG.uniform(0, 3, shape)
+    hp[RNG.uniform(size=shape) < 0.1] = np.nan
+    if hp.size:
+        hp.flat[0] = 0.0  # zero high-pass: not chosen
+    got = _kernels.chosen_windows(raw, hp, min_raw, 4, 1, 8, x_lo, x_hi)
+    want = ref.chosen_windows(raw, hp, min_raw, 4, 1, 8, x_lo, x_hi)
+    for g, e in zip(got, want, strict=True):
+        assert g.dtype == e.dtype
+        np.testing.assert_array_equal(g, e)
+    if shape == (9, 13):
+        assert 0 < len(got[0]) < raw.size
+
+
 def _pair(kind: str):
     left = _textured(48, 80, seed=3)
     right = np.roll(left, -5, axis=1) + 12  # shift 5 px and a brightness offset

@@ -219,6 +219,35 @@ def highpass(raw):
     return out
 
 
+@njit(cache=True)
+def chosen_windows(raw, hp, min_raw, w, off, x_off, x_lo, x_hi):
+    """The windows the interest operator keeps, in row-major order: high-pass > 0, raw interest
+    >= min_raw and the centre pixel (bx * w + off + x_off, by * w + off) with x_lo <= x < x_hi.
+
+    Returns (px (F, 2) int32, strength (F,) float32 high-pass, raw (F,) float32).
+    """
+    ny, nx = hp.shape
+    n = 0
+    for by in range(ny):
+        for bx in range(nx):
+            x = bx * w + off + x_off
+            n += 1 if (hp[by, bx] > 0.0) & (raw[by, bx] >= min_raw) & (x_lo <= x) & (x < x_hi) else 0
+    px = np.empty((n, 2), dtype=np.int32)
+    strength = np.empty(n, dtype=np.float32)
+    rawv = np.empty(n, dtype=np.float32)
+    j = 0
+    for by in range(ny):
+        for bx in range(nx):
+            x = bx * w + off + x_off
+            if (hp[by, bx] > 0.0) & (raw[by, bx] >= min_raw) & (x_lo <= x) & (x < x_hi):
+                px[j, 0] = x
+                px[j, 1] = by * w + off
+                strength[j] = hp[by, bx]
+                rawv[j] = raw[by, bx]
+                j += 1
+    return px, strength, rawv
+
+
 # ---------------------------------------------------------------- correlator
 
 

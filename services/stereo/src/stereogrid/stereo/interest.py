@@ -112,18 +112,11 @@ def select_grey(
         hp[:, 0] = np.nan  # the crop's edge windows lack neighbours: never chosen
     if x_range is not None and x_off + raw.shape[1] * w < (img.shape[1] // w) * w:
         hp[:, -1] = np.nan
-    with np.errstate(invalid="ignore"):
-        keep = (hp > 0) & (raw >= config.min_raw)
-    by, bx = np.nonzero(keep)
-    if by.size == 0:
-        return Features.empty()
     off = (w - 1) // 2 if centre_offset is None else int(centre_offset)
-    px = np.stack([bx * w + off + x_off, by * w + off], axis=1).astype(np.int32)
-    strength = hp[by, bx].astype(np.float32)
-    rawv = raw[by, bx].astype(np.float32)
-    if x_range is not None:
-        inside = (px[:, 0] >= x_range[0]) & (px[:, 0] < x_range[1])
-        px, strength, rawv = px[inside], strength[inside], rawv[inside]
+    x_lo, x_hi = (int(x_range[0]), int(x_range[1])) if x_range is not None else (-(2**62), 2**62)
+    px, strength, rawv = _kernels.chosen_windows(
+        raw, hp, float(config.min_raw), w, off, x_off, x_lo, x_hi
+    )
     if strength.size:
         strong = strength >= config.strong_factor * float(np.median(strength))
     else:

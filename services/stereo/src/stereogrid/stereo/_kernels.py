@@ -231,7 +231,9 @@ def chosen_windows(raw, hp, min_raw, w, off, x_off, x_lo, x_hi):
     for by in range(ny):
         for bx in range(nx):
             x = bx * w + off + x_off
-            n += 1 if (hp[by, bx] > 0.0) & (raw[by, bx] >= min_raw) & (x_lo <= x) & (x < x_hi) else 0
+            n += (
+                1 if (hp[by, bx] > 0.0) & (raw[by, bx] >= min_raw) & (x_lo <= x) & (x < x_hi) else 0
+            )
     px = np.empty((n, 2), dtype=np.int32)
     strength = np.empty(n, dtype=np.float32)
     rawv = np.empty(n, dtype=np.float32)
@@ -484,6 +486,19 @@ def _lowest_bit(typingctx, m):
     return sig, codegen
 
 
+def _lowest_of(builder, v):
+    """The lowest lane of a float vector holding no NaN (a halving tree of compares and selects:
+    exact)."""
+    i32 = ir.IntType(32)
+    n = v.type.count
+    while n > 1:
+        n //= 2
+        lo = builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(i32, n), list(range(n))))
+        hi = builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(i32, n), list(range(n, 2 * n))))
+        v = builder.select(builder.fcmp_ordered("<", hi, lo), hi, lo)
+    return builder.extract_element(v, ir.Constant(i32, 0))
+
+
 def _chunk_ptr(context, builder, ty, ary, i, k0):
     """Pointer to curves[i, k0 .. k0 + _CHUNK) as one <_CHUNK x float>."""
     from numba.core import cgutils
@@ -505,21 +520,11 @@ def _masked_min(typingctx, curves, i, k0, mask):
         ary = context.make_array(ty)(context, builder, args[0])
         _, i, k0, mask = args
         L = _CHUNK
-        f32, i32 = ir.FloatType(), ir.IntType(32)
-        vec = ir.VectorType(f32, L)
+        vec = ir.VectorType(ir.FloatType(), L)
         v = builder.load(_chunk_ptr(context, builder, ty, ary, i, k0), align=4)
         lanes = builder.bitcast(builder.trunc(mask, ir.IntType(L)), ir.VectorType(ir.IntType(1), L))
         v = builder.select(lanes, v, ir.Constant(vec, [float("inf")] * L))
-        # a halving tree of compares and selects: exact, as no lane is NaN
-        n = L
-        while n > 1:
-            n //= 2
-            lo = builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(i32, n), list(range(n))))
-            hi = builder.shuffle_vector(
-                v, v, ir.Constant(ir.VectorType(i32, n), list(range(n, 2 * n)))
-            )
-            v = builder.select(builder.fcmp_ordered("<", hi, lo), hi, lo)
-        return builder.extract_element(v, ir.Constant(i32, 0))
+        return _lowest_of(builder, v)
 
     return sig, codegen
 
@@ -1257,18 +1262,38 @@ _window_chunk_3_0 = _make_window_chunk(3, 0)
 _window_chunk_3_3 = _make_window_chunk(3, 3)
 
 
-@njit(cache=True, inline="always")
-def _lowest_lane(state):
-    """The k of the lowest value over the chunk lanes' running lowest (ties: the lower k), or -1."""
-    low = np.float32(np.inf)
-    kb = -1
-    for m in range(_CHUNK):
-        v = state[0, m]
-        kk = int(state[1, m])
-        if v < low or (v == low and kk < kb):
-            low = v
-            kb = kk
-    return kb
+@intrinsic
+def _lowest_lane(typingctx, state):
+    """The k of the lowest value over the chunk lanes' running lowest (state rows 0: value, NaN
+    never lowest; 1: its k as float32; ties: the lower k), or -1 when no lane has a value."""
+    _require_rows(state)
+    sig = types.int64(state)
+
+    def codegen(context, builder, signature, args):
+        from numba.core import cgutils
+
+        ty = signature.args[0]
+        ary = context.make_array(ty)(context, builder, args[0])
+        L = _CHUNK
+        f32, i64 = ir.FloatType(), ir.IntType(64)
+        vec = ir.VectorType(f32, L)
+        inf_v = ir.Constant(vec, [float("inf")] * L)
+
+        def row(r):
+            p_ = cgutils.get_item_pointer(
+                context, builder, ty, ary, [ir.Constant(i64, r), ir.Constant(i64, 0)]
+            )
+            return builder.load(builder.bitcast(p_, vec.as_pointer()), align=4)
+
+        v = row(0)
+        v = builder.select(builder.fcmp_ordered("==", v, v), v, inf_v)
+        low = _lowest_of(builder, v)
+        at_low = builder.fcmp_ordered("==", v, _splat(builder, low, L))
+        k = _lowest_of(builder, builder.select(at_low, row(1), inf_v))
+        none = builder.fcmp_ordered("==", low, ir.Constant(f32, float("inf")))
+        return builder.select(none, ir.Constant(i64, -1), builder.fptosi(k, i64))
+
+    return sig, codegen
 
 
 @njit(cache=True, inline="always")

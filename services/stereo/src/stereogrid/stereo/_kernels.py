@@ -71,6 +71,10 @@ def box_sum_rows(img, h, rows):
 
     rows: int64 row indices (any order, repeats allowed). Listed rows hold box_sum's values (NaN
     where undefined); the other rows are left uninitialised and must not be read.
+
+    Each window sum is added up from its 2h+1 column sums in vector loops rather than slid along
+    the row (a running sum's chain of dependent additions was most of the time); a NaN pixel
+    makes exactly the sums of the windows holding it NaN. The same values for integer images.
     """
     H, W = img.shape
     out = np.empty((H, W))
@@ -81,37 +85,30 @@ def box_sum_rows(img, h, rows):
             out[y, :] = np.nan
     if side > H or side > W:
         return out
+    n = W - 2 * h  # windows along a row
     col = np.empty(W)
-    bad = np.empty(W)
+    acc = np.empty(n)
     done = np.zeros(H, dtype=np.bool_)
     for j in range(rows.shape[0]):
         y = rows[j]
         if y < h or y >= H - h or done[y]:
             continue
         done[y] = True
+        first = img[y - h]
         for x in range(W):
-            col[x] = 0.0
-            bad[x] = 0.0
-        for r in range(y - h, y + h + 1):
+            col[x] = first[x]
+        for r in range(y - h + 1, y + h + 1):
             row = img[r]
             for x in range(W):
-                v = row[x]
-                isn = v != v
-                col[x] += 0.0 if isn else v
-                bad[x] += 1.0 if isn else 0.0
-        s = 0.0
-        nb = 0.0
-        for x in range(side):
-            s += col[x]
-            nb += bad[x]
-        o = out[y]
-        if nb == 0.0:
-            o[h] = s
-        for x in range(h + 1, W - h):
-            s += col[x + h] - col[x - h - 1]
-            nb += bad[x + h] - bad[x - h - 1]
-            if nb == 0.0:
-                o[x] = s
+                col[x] += row[x]
+        for x in range(n):
+            acc[x] = col[x]
+        for q in range(1, side):
+            for x in range(n):
+                acc[x] += col[x + q]
+        o = out[y, h : W - h]
+        for x in range(n):
+            o[x] = acc[x]
     return out
 
 

@@ -206,3 +206,18 @@ def extract_peaks(
             ms.append(v)
         results.append((ds, ws, ms, len(peaks)))
     return results
+
+
+def triangulate_rows(px, d, fx, fy, cx, cy, baseline, T_wl):
+    px = np.asarray(px, np.float64)
+    d = np.asarray(d, np.float64)
+    ok = np.isfinite(d) & (d > 0) & np.isfinite(px).all(axis=1)
+    keep = np.nonzero(ok)[0]
+    d, px = d[ok], px[ok]
+    z = fx * baseline / d
+    p = np.stack([(px[:, 0] - cx) * z / fx, (px[:, 1] - cy) * z / fy, z], axis=1)
+    ends = p @ T_wl[:3, :3].T + T_wl[:3, 3]
+    fb = fx * baseline
+    with np.errstate(divide="ignore"):
+        far = np.where(d > 1.0, fb / np.maximum(d - 1.0, 1e-12), np.inf)
+    return keep, ends, z, np.stack([fb / (d + 1.0), far], axis=1)

@@ -534,3 +534,31 @@ def test_match_curves_strip_no_features(sx):
         a, b, *sums, none, none, 2, 40, -1, 3, sx, 0.0, True, out, True, best_k
     )
     assert tuple(counts) == (0, 0, 0)
+
+
+@pytest.mark.parametrize("kind", ["ordinary", "hostile", "empty"])
+def test_triangulate_rows(kind):
+    rng = np.random.default_rng(5)
+    n = 0 if kind == "empty" else 200
+    px = rng.uniform(0, 640, (n, 2))
+    d = rng.uniform(0.2, 80, n)
+    if kind == "hostile":
+        d[::7] = np.nan
+        d[1::7] = 0.0
+        d[2::7] = -3.0
+        d[3::7] = 1.0  # the far bound at d - 1 = 0: inf
+        d[4::7] = 1e-300  # a huge depth
+        px[5::7, 0] = np.nan
+        px[6::11, 1] = np.inf
+    T = np.eye(4)
+    c, s_ = np.cos(0.4), np.sin(0.4)
+    T[:3, :3] = [[c, -s_, 0], [s_, c, 0], [0, 0, 1]]
+    T[:3, 3] = [1.0, -2.0, 0.5]
+    got = _kernels.triangulate_rows(px, d, 500.0, 510.0, 320.0, 240.0, 0.12, T)
+    want = ref.triangulate_rows(px, d, 500.0, 510.0, 320.0, 240.0, 0.12, T)
+    np.testing.assert_array_equal(got[0], want[0])
+    for g, w in zip(got[1:], want[1:], strict=True):
+        assert g.shape == w.shape
+        np.testing.assert_allclose(g, w, rtol=1e-12)
+    if kind == "hostile":
+        assert 0 < len(got[0]) < n and np.isinf(got[3][:, 1]).any()

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stereogrid.stereo import _kernels
 from stereogrid.stereo.config import StereoGeometry
 
 
@@ -75,29 +76,33 @@ def triangulate(result, geom: StereoGeometry, T_world_rig: np.ndarray | None = N
     """The 3D endpoint of every hypothesis of a MatchResult, in the world frame through T_world_rig."""
     T_wr = _check_T(np.eye(4) if T_world_rig is None else T_world_rig, "T_world_rig")
     T_wl = T_wr @ geom.rig_left
-    d = np.asarray(result.disparity, dtype=np.float64)
-    px = np.asarray(result.feature_px, dtype=np.float64).reshape(-1, 2)
+    d = np.asarray(result.disparity)
+    px = np.asarray(result.feature_px).reshape(-1, 2)
     if d.shape[0] != px.shape[0]:
         raise ValueError("disparity and feature_px must have the same number of rows")
-    ok = np.isfinite(d) & (d > 0) & np.isfinite(px).all(axis=1)
-    d, px = d[ok], px[ok]
-    p_left = points_in_left(px, d, geom)
-    endpoints = p_left @ T_wl[:3, :3].T + T_wl[:3, 3]
-    fb = geom.fx * geom.baseline_m
-    near = fb / (d + 1.0)
-    with np.errstate(divide="ignore"):
-        far = np.where(d > 1.0, fb / np.maximum(d - 1.0, 1e-12), np.inf)
+    px = np.ascontiguousarray(px, dtype=np.float64)
+    d = np.ascontiguousarray(d, dtype=np.float64)
+    keep, endpoints, depth, depth_bounds = _kernels.triangulate_rows(
+        px,
+        d,
+        float(geom.fx),
+        float(geom.fy),
+        float(geom.cx),
+        float(geom.cy),
+        float(geom.baseline_m),
+        np.ascontiguousarray(T_wl, dtype=np.float64),
+    )
     left_origin = T_wl[:3, 3].copy()
     right_origin = T_wl[:3, :3] @ np.array([geom.baseline_m, 0.0, 0.0]) + T_wl[:3, 3]
     return Evidence3D(
         endpoints=endpoints,
         left_origin=left_origin,
         right_origin=right_origin,
-        depth=p_left[:, 2],
-        depth_bounds=np.stack([near, far], axis=1),
-        feature_px=px,
-        disparity=d,
-        weight=np.asarray(result.weight, dtype=np.float64)[ok],
-        feature_id=np.asarray(result.feature_id)[ok],
-        dropped=int((~ok).sum()),
+        depth=depth,
+        depth_bounds=depth_bounds,
+        feature_px=px[keep],
+        disparity=d[keep],
+        weight=np.asarray(result.weight, dtype=np.float64)[keep],
+        feature_id=np.asarray(result.feature_id)[keep],
+        dropped=int(d.shape[0] - keep.shape[0]),
     )

@@ -10,6 +10,7 @@ import pytest
 
 from stereogrid.cli.main import main
 from stereogrid.stereo import evaluate as E
+from stereogrid.stereo.cli import OFFICE_SUPERSAMPLE
 
 MB = E.DATA_ROOT / "middlebury_2001_2003"
 
@@ -132,16 +133,37 @@ def test_bench_stereo_json(capsys):
         m["our_ms_identity_rectifier"] / m["sgbm_3way_ms"]
     )
     assert m["features"] > 2500
-    assert out["pairs"]["office"]["carpet"] == "weak"
+    office = out["pairs"]["office"]
+    assert office["carpet"] == "weak" and office["supersample"] == OFFICE_SUPERSAMPLE
+    assert office["features"] > 2500, office  # the anti-aliased office's pair
+
+
+def _bench_office_features(capsys, *args) -> int:
+    assert main(["bench", "stereo", "--json", "--repeat", "1", *args]) == 0
+    return json.loads(capsys.readouterr().out.strip().splitlines()[-1])["pairs"]["office"]
 
 
 def test_bench_stereo_on_the_textured_office_keeps_more_features(capsys):
-    """The textured carpet gives the office's floor features the selection keeps (2,467 on the
-    bench pair against 712)."""
+    """One ray a pixel: the textured carpet gives the office's floor features the selection keeps
+    (2,467 on the bench pair against 712)."""
     counts = {}
     for carpet in ("weak", "textured"):
-        assert main(["bench", "stereo", "--json", "--repeat", "1", "--carpet", carpet]) == 0
-        out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-        assert out["pairs"]["office"]["carpet"] == carpet
-        counts[carpet] = out["pairs"]["office"]["features"]
+        office = _bench_office_features(capsys, "--carpet", carpet, "--supersample", "1")
+        assert office["carpet"] == carpet and office["supersample"] == 1
+        counts[carpet] = office["features"]
     assert counts["textured"] > 2 * counts["weak"], counts
+
+
+def test_bench_stereo_anti_aliased_office_keeps_more_features(capsys):
+    """Rays averaged over each pixel (as a camera integrates) instead of one through its centre:
+    the weak carpet's fine texture no longer aliases differently in the two views."""
+    point = _bench_office_features(capsys, "--supersample", "1")["features"]
+    area = _bench_office_features(capsys)["features"]
+    assert area > 3 * point, (point, area)
+
+
+def test_eval_stereo_rejects_an_even_supersample(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["eval", "stereo", "--supersample", "2"])
+    assert exc.value.code == 2
+    assert "odd number of rays" in capsys.readouterr().err

@@ -32,6 +32,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--no-office", action="store_true", help="skip the synthetic office")
     p.add_argument("--office-pairs", type=int, default=20, help="office pairs to evaluate")
     add_carpet_arg(p)
+    _add_supersample_arg(p)
     p.add_argument("--config", metavar="FILE", help="stereo config (json5) over the defaults")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.add_argument("--out", default="", help="write the resolved config and results here")
@@ -41,9 +42,37 @@ def register(commands, bench, evals) -> None:
     add_json_arg(p)
     p.add_argument("--repeat", type=int, default=15, help="timed runs per pair (median)")
     add_carpet_arg(p)
+    _add_supersample_arg(p)
     p.add_argument("--config", metavar="FILE")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.set_defaults(func=_cmd_bench)
+
+
+# The office eval's rendering: 5 x 5 rays a pixel, averaged, as a camera's pixel integrates the
+# light over its area. One ray through each pixel centre aliases the carpet's and the cabinets'
+# fine texture differently in the two views, and both matchers then fail on it (stereo README,
+# "The office's rendering").
+OFFICE_SUPERSAMPLE = 5
+
+
+def _odd_rays(text: str) -> int:
+    try:
+        k = int(text)
+    except ValueError:
+        k = 0
+    if k < 1 or k % 2 == 0:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an odd number of rays >= 1")
+    return k
+
+
+def _add_supersample_arg(p) -> None:
+    p.add_argument(
+        "--supersample",
+        type=_odd_rays,
+        default=OFFICE_SUPERSAMPLE,
+        help=f"the sim office's rays per pixel, k x k (odd k; default {OFFICE_SUPERSAMPLE}; "
+        "1: one ray through each pixel centre)",
+    )
 
 
 def _stereo_config(args):
@@ -157,7 +186,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         )
         _print_table(rows, "overall", quiet)
     if not args.no_office and not args.left:
-        out["office"] = _office_eval(cfg, args.office_pairs, quiet, args.carpet)
+        out["office"] = _office_eval(cfg, args.office_pairs, quiet, args.carpet, args.supersample)
     if args.out:
         write_resolved(cfg, Path(args.out) / "stereo_config.json")
         (Path(args.out) / "eval_stereo.json").write_text(json.dumps(out, indent=2, default=float))
@@ -165,14 +194,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
-def _office_source(carpet: str = "weak"):
+def _office_source(carpet: str = "weak", supersample: int = OFFICE_SUPERSAMPLE):
     """The synthetic office from stereogrid.camera, or (None, reason)."""
     try:
         from stereogrid.camera import open_source
     except ImportError as exc:
         return None, f"stereogrid.camera is not available ({exc})"
     try:
-        return open_source("sim:office", seed=0, carpet=carpet), ""
+        return open_source("sim:office", seed=0, carpet=carpet, supersample=supersample), ""
     except Exception as exc:  # the camera service is someone else's work in progress
         return None, f"sim:office did not open: {type(exc).__name__}: {exc}"
 
@@ -188,11 +217,13 @@ def _office_pairs(source, count: int):
     return pairs
 
 
-def _office_eval(cfg, count: int, quiet: bool, carpet: str = "weak") -> dict:
+def _office_eval(
+    cfg, count: int, quiet: bool, carpet: str = "weak", supersample: int = OFFICE_SUPERSAMPLE
+) -> dict:
     from stereogrid.stereo import evaluate as E
     from stereogrid.stereo.config import StereoGeometry
 
-    source, why = _office_source(carpet)
+    source, why = _office_source(carpet, supersample)
     if source is None:
         if not quiet:
             print(f"office: skipped: {why}")
@@ -213,6 +244,7 @@ def _office_eval(cfg, count: int, quiet: bool, carpet: str = "weak") -> dict:
     )
     overall["pairs"] = len(per)
     overall["carpet"] = carpet
+    overall["supersample"] = supersample
     overall["goals"] = _goals(overall)
     overall["reliability"] = rows
     floor = office_floor_cells(cfg, geom, frames)
@@ -220,7 +252,8 @@ def _office_eval(cfg, count: int, quiet: bool, carpet: str = "weak") -> dict:
     overall["floor_order_kept"] = bool(floor["adjusted"] > floor["ssd"])
     if not quiet:
         print(
-            f"office ({len(per)} pairs): features {overall['features']} top1_bad2 "
+            f"office ({len(per)} pairs, {carpet} carpet, {supersample} x {supersample} rays a "
+            f"pixel): features {overall['features']} top1_bad2 "
             f"{overall['top1_bad2']:.4f} sgbm_bad2_same_px {overall['sgbm_bad2_same_px']:.4f} "
             f"truth_in_hyp {overall['truth_in_hyp']:.4f} ece {overall['ece']:.4f}"
         )
@@ -361,7 +394,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     out["pairs"]["motorcycle"] = bench_pair(
         "motorcycle", moto.left, moto.right, moto.gt, geom, cfg, args.repeat
     )
-    source, why = _office_source(args.carpet)
+    source, why = _office_source(args.carpet, args.supersample)
     if source is not None:
         fr = _office_pairs(source, 1)[0]
         out["pairs"]["office"] = bench_pair(
@@ -374,6 +407,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             args.repeat,
         )
         out["pairs"]["office"]["carpet"] = args.carpet
+        out["pairs"]["office"]["supersample"] = args.supersample
     else:
         out["office"] = {"available": False, "reason": why}
     for name, r in out["pairs"].items():

@@ -398,6 +398,26 @@ def test_extract_peaks_selection_many_curves(n_d, merge, ratio, max_best):
     assert 0 < n_dropped < F  # both outcomes are exercised
 
 
+@pytest.mark.parametrize("shift", [0.0, -50.0])
+def test_extract_peaks_lists_every_peak_that_can_weigh(shift):
+    """Only the peaks that can get a weight are listed (a float32 bound over the exact test);
+    negative curves (not the correlator's) are listed whole. Both against the reference."""
+    rng = np.random.default_rng(3)
+    c = (np.cumsum(rng.normal(0, 3, (300, 48)), axis=1) ** 2 / 20 + shift).astype(np.float32)
+    c[::5, 20:30] = np.nan
+    F, K = c.shape[0], 4
+    d, w, m = (np.empty((F, K), np.float32) for _ in range(3))
+    npk = np.empty(F, np.int32)
+    kept = _kernels.extract_peaks(c, 3, K, 0.15, 0.02, True, d, w, m, npk, 30.0, 2, 1.0)
+    want = ref.extract_peaks(c, 3, K, 0.15, 0.02, True, 30.0, 2, 1.0)
+    for i, (ds, ws, _, n) in enumerate(want):
+        assert kept[i] == len(ds) and npk[i] == n, i
+        np.testing.assert_allclose(d[i, : len(ds)], ds, rtol=1e-6, atol=1e-5)
+        np.testing.assert_allclose(w[i, : len(ds)], ws, rtol=1e-5, atol=1e-7)
+    if shift == 0.0:
+        assert (kept > 1).any()  # second hypotheses are exercised
+
+
 @pytest.mark.parametrize("subpixel", [True, False])
 def test_curve_argmin_is_the_first_hypothesis(subpixel):
     c = _curves()

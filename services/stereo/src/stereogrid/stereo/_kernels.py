@@ -557,11 +557,7 @@ def _bit_count(typingctx, m):
     sig = types.int64(types.int64)
 
     def codegen(context, builder, signature, args):
-        i64 = ir.IntType(64)
-        try:
-            ctpop = builder.module.get_global("llvm.ctpop.i64")
-        except KeyError:
-            ctpop = ir.Function(builder.module, ir.FunctionType(i64, [i64]), name="llvm.ctpop.i64")
+        ctpop = builder.module.declare_intrinsic("llvm.ctpop", [ir.IntType(64)])
         return builder.call(ctpop, [args[0]])
 
     return sig, codegen
@@ -688,10 +684,12 @@ def extract_peaks(
                 tested = True
             # with min_p > 0, only the peaks that can get a weight are listed (see below): a
             # float32 bound a little above the exact test's, which the listed peaks then pass
+            # (curves from the correlator are >= 0; other values are listed whole)
             live = np.float32(np.inf)
-            if min_p > 0.0:
+            if min_p > 0.0 and cmin >= 0.0:
                 cs = cscale * (cmin + rel_offset) if rel_offset > 0.0 else cscale
-                live = np.float32((cmin + 40.0 * cs) * (1.0 + 1e-6) + 1e-30)
+                if cs > 0.0:
+                    live = np.float32((cmin + 40.0 * cs) * (1.0 + 1e-6) + 1e-30)
             done = 0
             for ch in range(nch):
                 k0 = starts[ch]

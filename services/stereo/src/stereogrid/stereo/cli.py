@@ -202,7 +202,7 @@ def _office_source(carpet: str = "weak", supersample: int = OFFICE_SUPERSAMPLE):
         return None, f"stereogrid.camera is not available ({exc})"
     try:
         return open_source("sim:office", seed=0, carpet=carpet, supersample=supersample), ""
-    except Exception as exc:  # the camera service is someone else's work in progress
+    except Exception as exc:  # any failure to open the sim: the office is then skipped, with why
         return None, f"sim:office did not open: {type(exc).__name__}: {exc}"
 
 

@@ -416,7 +416,9 @@ class GridNode(Node):
             )
         if self.cfg.snapshot_period_s > 0 and self._dirty_snapshot and now >= self._next_snapshot:
             self._publish_snapshot()
-            self._next_snapshot = now + self.cfg.snapshot_period_s
+            # the period counts from the put, not from before the snapshot was built: a build
+            # that ran late must not make the next snapshot follow it closer than the period
+            self._next_snapshot = time.monotonic() + self.cfg.snapshot_period_s
         if self.cfg.checkpoint_path and self._dirty_checkpoint and now >= self._next_checkpoint:
             self.checkpoint()
             self._next_checkpoint = now + self.cfg.checkpoint_period_s

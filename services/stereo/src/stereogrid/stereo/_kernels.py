@@ -411,6 +411,14 @@ def _require_rows(*arrays):
             raise TypingError(f"the strip correlator's vectors need C-contiguous arrays, got {a}")
 
 
+def _chunk_ptr(context, builder, ty, ary, i, k0):
+    """Pointer to curves[i, k0 .. k0 + _CHUNK) as one <_CHUNK x float>."""
+    from numba.core import cgutils
+
+    p_ = cgutils.get_item_pointer(context, builder, ty, ary, [i, k0])
+    return builder.bitcast(p_, ir.VectorType(ir.FloatType(), _CHUNK).as_pointer())
+
+
 @intrinsic
 def _peak_mask(typingctx, curves, i, k0, D):
     """Bit m set where curves[i, k0 + m] (m < _CHUNK, k0 + _CHUNK <= D) is a peak: a value, lower
@@ -421,8 +429,6 @@ def _peak_mask(typingctx, curves, i, k0, D):
     sig = types.int64(curves, i8, i8, i8)
 
     def codegen(context, builder, signature, args):
-        from numba.core import cgutils
-
         ty = signature.args[0]
         ary = context.make_array(ty)(context, builder, args[0])
         _, i, k0, D = args
@@ -431,8 +437,7 @@ def _peak_mask(typingctx, curves, i, k0, D):
         vec = ir.VectorType(f32, L)
 
         def vload(k):
-            p_ = cgutils.get_item_pointer(context, builder, ty, ary, [i, k])
-            return builder.load(builder.bitcast(p_, vec.as_pointer()), align=4)
+            return builder.load(_chunk_ptr(context, builder, ty, ary, i, k), align=4)
 
         nan = ir.Constant(vec, [float("nan")] * L)
         one = ir.Constant(i64, 1)
@@ -494,14 +499,6 @@ def _lowest_of(builder, v):
         hi = builder.shuffle_vector(v, v, ir.Constant(ir.VectorType(i32, n), list(range(n, 2 * n))))
         v = builder.select(builder.fcmp_ordered("<", hi, lo), hi, lo)
     return builder.extract_element(v, ir.Constant(i32, 0))
-
-
-def _chunk_ptr(context, builder, ty, ary, i, k0):
-    """Pointer to curves[i, k0 .. k0 + _CHUNK) as one <_CHUNK x float>."""
-    from numba.core import cgutils
-
-    p_ = cgutils.get_item_pointer(context, builder, ty, ary, [i, k0])
-    return builder.bitcast(p_, ir.VectorType(ir.FloatType(), _CHUNK).as_pointer())
 
 
 @intrinsic

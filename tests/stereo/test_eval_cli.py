@@ -138,7 +138,7 @@ def test_bench_stereo_json(capsys):
     assert office["features"] > 2500, office  # the anti-aliased office's pair
 
 
-def _bench_office_features(capsys, *args) -> int:
+def _bench_office(capsys, *args) -> int:
     assert main(["bench", "stereo", "--json", "--repeat", "1", *args]) == 0
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])["pairs"]["office"]
 
@@ -148,7 +148,7 @@ def test_bench_stereo_on_the_textured_office_keeps_more_features(capsys):
     (2,467 on the bench pair against 712)."""
     counts = {}
     for carpet in ("weak", "textured"):
-        office = _bench_office_features(capsys, "--carpet", carpet, "--supersample", "1")
+        office = _bench_office(capsys, "--carpet", carpet, "--supersample", "1")
         assert office["carpet"] == carpet and office["supersample"] == 1
         counts[carpet] = office["features"]
     assert counts["textured"] > 2 * counts["weak"], counts
@@ -157,8 +157,8 @@ def test_bench_stereo_on_the_textured_office_keeps_more_features(capsys):
 def test_bench_stereo_anti_aliased_office_keeps_more_features(capsys):
     """Rays averaged over each pixel (as a camera integrates) instead of one through its centre:
     the weak carpet's fine texture no longer aliases differently in the two views."""
-    point = _bench_office_features(capsys, "--supersample", "1")["features"]
-    area = _bench_office_features(capsys)["features"]
+    point = _bench_office(capsys, "--supersample", "1")["features"]
+    area = _bench_office(capsys)["features"]
     assert area > 3 * point, (point, area)
 
 

@@ -138,7 +138,7 @@ def test_bench_stereo_json(capsys):
     assert office["features"] > 2500, office  # the anti-aliased office's pair
 
 
-def _bench_office(capsys, *args) -> int:
+def _bench_office(capsys, *args) -> dict:
     assert main(["bench", "stereo", "--json", "--repeat", "1", *args]) == 0
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])["pairs"]["office"]
 

@@ -506,8 +506,8 @@ WIDE_FEATURES = (  # long searches (>= 16 candidates: the vector paths), clipped
 
 @pytest.mark.parametrize("kind", ["textured", "nan", "flat", "saturated", "bright"])
 @pytest.mark.parametrize("n_d", [16, 37, 70])
-# 7 x 7 centred and shifted by 3 (the defaults: unrolled), the other sizes (the general chunks)
-@pytest.mark.parametrize("h,sx", [(3, 0), (3, 3), (2, 0), (2, 2), (3, 1)])
+# 7 x 7 and 9 x 9, centred and shifted by h (unrolled), the other sizes (the general chunks)
+@pytest.mark.parametrize("h,sx", [(3, 0), (3, 3), (4, 0), (4, 4), (2, 0), (2, 2), (3, 1)])
 @pytest.mark.parametrize("sign", [-1, 1])
 def test_match_curves_strip_long_searches(kind, n_d, h, sx, sign):
     a, b = _wide_pair(kind)
@@ -540,10 +540,10 @@ def test_match_curves_strip_long_searches(kind, n_d, h, sx, sign):
             src, dst, *sums32, px, py, 2, n_d, sign, h, sx, thr, adjusted, got32, slide
         )
         np.testing.assert_array_equal(got32, got)
-    assert np.isfinite(got).sum() > (0 if kind == "nan" else 50)
+    assert np.isfinite(got).sum() > (0 if kind == "nan" else 40)
 
 
-@pytest.mark.parametrize("sx", [0, 3])
+@pytest.mark.parametrize("sx", [0, 3, 4])
 def test_match_curves_strip_no_features(sx):
     a, b = _wide_pair("textured")
     sums = (_kernels.box_sum(a, 3), _kernels.box_sum(b, 3))

@@ -305,7 +305,7 @@ def test_sixteen_bit_and_rgb_images_match_like_eight_bit():
         assert (np.abs(best[ok] - 9.0) <= 1).mean() > 0.97
 
 
-@pytest.mark.parametrize("shift", [0, 3])
+@pytest.mark.parametrize("shift", [0, 4])
 def test_back_check_first_gives_the_same_hypotheses(shift):
     """With the selection off, match_pair runs the left-right check before weighing the peaks (it
     drops most candidates); the hypotheses equal those of weighing first, then checking."""
@@ -324,7 +324,8 @@ def test_back_check_first_gives_the_same_hypotheses(shift):
     fl, fr = C.half_image_features(a, b, c)
     lo, hi = got.d_range
     cc = c.correlator
-    sums = (C._kernels.box_sum(a, 3), C._kernels.box_sum(b, 3))
+    h = cc.window // 2
+    sums = (C._kernels.box_sum(a, h), C._kernels.box_sum(b, h))
     want = []
     for src, dst, px, sign, sm in ((a, b, fl.px, -1, sums), (b, a, fr.px, 1, sums[::-1])):
         curves = C._correlate(src, dst, px.astype(np.int64), lo, hi, cc, sign, sm)

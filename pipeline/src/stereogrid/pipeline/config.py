@@ -35,9 +35,19 @@ def _office_stereo() -> StereoConfig:
     # the right peak from the wrong ones (the stereo service's own selection halves the recall)
     cfg.correlator.uniqueness_ratio = 0.0
     cfg.correlator.max_best_measure = 0.0
-    # the report's centred 7 x 7 window: in the grid it maps better than shiftable windows (F1
-    # 0.68-0.70 against 0.66 on seeds 0-2, either poses) at about half the correlation cost
+    _map_window(cfg)
+    return cfg
+
+
+def _map_window(cfg: StereoConfig) -> StereoConfig:
+    """The report's centred 7 x 7 window and the 1 px left-right check, which the sensor model
+    (ModelConfig.window_px) and the map figures were tuned with. In the grid the centred window
+    maps better than shiftable ones (F1 0.68-0.70 against 0.66 on seeds 0-2, either poses) at
+    about half the correlation cost; the stereo service's own defaults (9 x 9 shifted by up to 4,
+    a 0.5 px check) were chosen for its best hypothesis alone."""
+    cfg.correlator.window = 7
     cfg.correlator.window_shift = 0
+    cfg.correlator.cross_check_px = 1.0
     return cfg
 
 
@@ -108,7 +118,7 @@ def defaults_for(source_spec: str) -> PipelineConfig:
         stereo.depth_max_m = 40.0
         stereo.correlator.uniqueness_ratio = 0.0
         stereo.correlator.max_best_measure = 0.0
-        stereo.correlator.window_shift = 0
+        _map_window(stereo)
         cfg = dataclasses.replace(
             cfg,
             stereo=stereo,

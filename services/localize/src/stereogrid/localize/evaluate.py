@@ -61,6 +61,16 @@ class StereoFrameSet:
 DISPARITY_SIGMA_PX = 0.25
 
 
+def _measured_stereo(cfg):
+    """The stereo correlator localize's figures were measured with (7 x 7 windows shifted by up to
+    3, a 1 px left-right check, the selection at 1.5 / 15): the stereo service's defaults before
+    its 9 x 9 window."""
+    c = cfg.correlator
+    c.window, c.window_shift, c.cross_check_px = 7, 3, 1.0
+    c.uniqueness_ratio, c.max_best_measure = 1.5, 15.0
+    return cfg
+
+
 def stereo_frames(
     spec: str, *, seed: int = 0, indices=None, depth_max_m: float = 8.0, log=None, **options
 ):
@@ -71,7 +81,7 @@ def stereo_frames(
 
     src = open_source(spec, seed=seed, **options)
     geom = StereoGeometry.from_rig(src.rig)
-    cfg = StereoConfig(depth_max_m=depth_max_m)
+    cfg = _measured_stereo(StereoConfig(depth_max_m=depth_max_m))
     model = SensorModel(
         focal_px=src.rig.fx,
         baseline_m=src.rig.baseline_m,

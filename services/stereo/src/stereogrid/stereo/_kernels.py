@@ -1249,9 +1249,12 @@ def _make_window_chunk(h, sx):
     return window_chunk
 
 
-# the defaults: 7 x 7 windows, centred (the pipeline's) and shifted by up to 3 columns (the node's)
+# 7 x 7 windows centred (the pipeline's) and shifted by up to 3 columns; 9 x 9 windows centred
+# (the back-check's) and shifted by up to 4 columns (the stereo service's defaults)
 _window_chunk_3_0 = _make_window_chunk(3, 0)
 _window_chunk_3_3 = _make_window_chunk(3, 3)
+_window_chunk_4_0 = _make_window_chunk(4, 0)
+_window_chunk_4_4 = _make_window_chunk(4, 4)
 
 
 @intrinsic
@@ -1379,7 +1382,7 @@ def match_curves_strip(
         xs0 = x0 + t_lo  # centre of the first valid candidate
         vector = nt >= _CHUNK
         # the defaults' chunks sum their window columns themselves; the others read colq
-        unrolled = vector and h == 3 and (sx == 0 or sx == 3)
+        unrolled = vector and (h == 3 or h == 4) and (sx == 0 or sx == h)
         if vector and not unrolled and sx > 0:
             _column_sums_chunked(src, dst, x, y, h, rx, cols, xs0, nt, colq)
         elif not vector:
@@ -1426,6 +1429,16 @@ def match_curves_strip(
                     )  # fmt: skip
                 elif h == 3 and sx == 3:
                     r = _window_chunk_3_3(
+                        src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo,
+                        sign, sa, thr, inv_n, adjusted, first,
+                    )  # fmt: skip
+                elif h == 4 and sx == 0:
+                    r = _window_chunk_4_0(
+                        src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo,
+                        sign, sa, thr, inv_n, adjusted, first,
+                    )  # fmt: skip
+                elif h == 4 and sx == 4:
+                    r = _window_chunk_4_4(
                         src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo,
                         sign, sa, thr, inv_n, adjusted, first,
                     )  # fmt: skip

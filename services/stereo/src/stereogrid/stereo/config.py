@@ -3,9 +3,9 @@
 The 1996 report's stage (crayfish): the horizontal-only interest operator, the half-image scheme,
 7 x 7 means-adjusted correlation windows, window-mean pre-rejection at 10 % of the brightness range,
 p_rel = exp(-(m/n)/C) over the peaks, at most 4 hypotheses. Defaults beyond the report (4 x 4
-interest windows, shiftable windows, the left-right check, feature selection by the match curve,
-the relative scale C, the no-match term) are listed and measured in the README; each can be set
-back to the report's behaviour.
+interest windows, 9 x 9 shiftable correlation windows, the left-right check, feature selection by
+the match curve, the relative scale C, the no-match term) are listed and measured in the README;
+each can be set back to the report's behaviour.
 """
 
 from __future__ import annotations
@@ -43,8 +43,9 @@ class InterestConfig:
 
 @dataclass
 class CorrelatorConfig:
-    # Side of the square correlation window (odd, pixels).
-    window: int = 7
+    # Side of the square correlation window (odd, pixels). The report's is 7; 9 with shifts of up
+    # to 4 columns meets the goals on teddy, where 7 left it short (README, "The 9 x 9 window").
+    window: int = 9
     # "adjusted": sum (a-b)^2 - (sum a - sum b)^2 / n (means removed); "ssd": plain sum (a-b)^2.
     measure: str = "adjusted"
     # Reject a position without the full sum when the window means differ by more than this
@@ -77,22 +78,22 @@ class CorrelatorConfig:
     subpixel: bool = True
     # Shiftable windows: each position's measure is the best over windows offset by up to this
     # many pixels that still contain the feature pixel (0: the report's centred window only).
-    window_shift: int = 3
+    window_shift: int = 4
     # Vertical extent of the shifts (rows, at most window_shift).
     window_shift_rows: int = 0
     # Left-right check: the best match's window is searched back in the feature's image; a feature
     # whose back-match lands more than cross_check_px from it is dropped (<= 0: no check).
-    cross_check_px: float = 1.0
+    cross_check_px: float = 0.5
     # Horizontal window shift of the back search (0: centred windows, the cheaper check).
     cross_check_shift: int = 0
     # Feature selection by the match curve (before the back-check; a dropped feature keeps no
     # hypothesis). Distinctiveness: keep a feature only when the lowest peak of its curve lying
     # more than peak_merge_px from the best, m2, satisfies m2 >= uniqueness_ratio * m1 +
     # uniqueness_margin (m1: the best m/n; no second peak passes; uniqueness_ratio <= 0: off).
-    uniqueness_ratio: float = 1.5
+    uniqueness_ratio: float = 1.75
     uniqueness_margin: float = 0.5
     # Drop a feature whose best m/n (grey levels^2 per pixel) exceeds this (<= 0: off).
-    max_best_measure: float = 15.0
+    max_best_measure: float = 12.0
 
 
 @dataclass

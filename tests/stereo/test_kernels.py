@@ -543,15 +543,15 @@ def test_match_curves_strip_long_searches(kind, n_d, h, sx, sign):
     assert np.isfinite(got).sum() > (0 if kind == "nan" else 40)
 
 
-@pytest.mark.parametrize("sx", [0, 3, 4])
-def test_match_curves_strip_no_features(sx):
+@pytest.mark.parametrize("h,sx", [(3, 0), (3, 3), (4, 0), (4, 4)])
+def test_match_curves_strip_no_features(h, sx):
     a, b = _wide_pair("textured")
-    sums = (_kernels.box_sum(a, 3), _kernels.box_sum(b, 3))
+    sums = (_kernels.box_sum(a, h), _kernels.box_sum(b, h))
     none = np.zeros(0, np.int64)
     out = np.empty((0, 40), np.float32)
     best_k = np.empty(0, np.int64)
     counts = _kernels.match_curves_strip(
-        a, b, *sums, none, none, 2, 40, -1, 3, sx, 0.0, True, out, True, best_k
+        a, b, *sums, none, none, 2, 40, -1, h, sx, 0.0, True, out, True, best_k
     )
     assert tuple(counts) == (0, 0, 0)
 

@@ -1381,7 +1381,7 @@ def match_curves_strip(
         outside += n_d - nt
         xs0 = x0 + t_lo  # centre of the first valid candidate
         vector = nt >= _CHUNK
-        # the defaults' chunks sum their window columns themselves; the others read colq
+        # the unrolled sizes' chunks sum their window columns themselves; the others read colq
         unrolled = vector and (h == 3 or h == 4) and (sx == 0 or sx == h)
         if vector and not unrolled and sx > 0:
             _column_sums_chunked(src, dst, x, y, h, rx, cols, xs0, nt, colq)

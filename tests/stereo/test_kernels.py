@@ -46,10 +46,19 @@ def test_box_sum(name, img, h):
 def test_box_sum_rows(name, img):
     rows = np.array([0, 3, 3, 7, 20, img.shape[0] - 1, img.shape[0] - 4], np.int64)
     rows = rows[(rows >= 0) & (rows < img.shape[0])]
-    got = _kernels.box_sum_rows(img, 3, rows)[rows]
+    got = _kernels.box_sum_rows(img, 3, rows)
+    assert got.dtype == np.float32  # the precision the correlator reads the sums in
+    got = got[rows]
     want = ref.box_sum(img, 3)[rows]
     np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
-    np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-9, atol=1e-6)
+    # whole-number images: every sum is exact in float32
+    np.testing.assert_array_equal(got[~np.isnan(got)], want[~np.isnan(want)].astype(np.float32))
+    # a fractional image: the float64 sum rounded once
+    frac = img + np.float32(0.37)
+    got = _kernels.box_sum_rows(frac, 3, rows)[rows]
+    want = ref.box_sum(frac, 3)[rows]
+    np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+    np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-6)
 
 
 def test_box_sum_empty():

@@ -75,9 +75,12 @@ def box_sum_rows(img, h, rows):
     Each window sum is added up from its 2h+1 column sums in vector loops rather than slid along
     the row (a running sum's chain of dependent additions was most of the time); a NaN pixel
     makes exactly the sums of the windows holding it NaN. The same values for integer images.
+
+    float32 (H, W): the sums are added in float64 and stored rounded to float32, the precision
+    the correlator reads them in (half the memory to write and read).
     """
     H, W = img.shape
-    out = np.empty((H, W))
+    out = np.empty((H, W), dtype=np.float32)
     side = 2 * h + 1
     for j in range(rows.shape[0]):
         y = rows[j]

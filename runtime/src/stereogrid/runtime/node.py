@@ -156,7 +156,11 @@ class Node:
             for name, value in msg.metrics.items():
                 recording.log_stat(self.rec, self.service, name, value)
 
+    _stop_requested_at = None
+
     def request_stop(self, *_args) -> None:
+        if self._stop_requested_at is None:  # no logging here: it may run as a signal handler
+            self._stop_requested_at = time.monotonic()
         self.stop_event.set()
         self.wake.set()
 
@@ -203,9 +207,18 @@ class Node:
                     self.wake.wait(0.01)
             self._state = status_pb2.NODE_STATE_STOPPING
             self.publish_status()
+            t_stop = time.monotonic()
+            asked = self._stop_requested_at
             self.stop()
             stopped = True
+            log.info(
+                "%s: the loop ended %.2f s after the stop request, its work stopped in %.2f s",
+                self.source,
+                t_stop - asked if asked is not None else 0.0,
+                time.monotonic() - t_stop,
+            )
         finally:
+            t_close = time.monotonic()
             if not stopped:
                 try:
                     self.stop()
@@ -215,8 +228,19 @@ class Node:
                 self._token.undeclare()
             if self._status is not None:
                 self._status.close()
+            t_session = time.monotonic()
             self.session.close()
+            t_rec = time.monotonic()
             if self.rec is not None:
                 self.rec.flush()
                 self.rec.disconnect()
+            # a supervisor kills a node that takes more than its grace period (5 s) to stop:
+            # these say where a slow shutdown spent its time
+            log.info(
+                "%s closed in %.2f s (session %.2f s, recording %.2f s)",
+                self.source,
+                time.monotonic() - t_close,
+                t_rec - t_session,
+                time.monotonic() - t_rec,
+            )
         return 0

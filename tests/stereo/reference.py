@@ -208,6 +208,20 @@ def extract_peaks(
     return results
 
 
+def gather_hypotheses(d_l, w_l, m_l, px_l, d_r, w_r, m_r, px_r):
+    """The (F, K) hypothesis slots of both images as rows, by np.nonzero over the stacked arrays."""
+    disp = np.concatenate([d_l, d_r])
+    px = np.concatenate([px_l, px_r]).astype(np.int64)
+    fid, rank = np.nonzero(np.isfinite(disp))
+    d = disp[fid, rank]
+    fx = px[fid, 0].astype(np.float32)
+    fx = np.where(fid >= d_l.shape[0], fx + d, fx)
+    fpx = np.stack([fx, px[fid, 1].astype(np.float32)], axis=1)
+    w = np.concatenate([w_l, w_r])[fid, rank]
+    m = np.concatenate([m_l, m_r])[fid, rank]
+    return fid, fpx, d, w, m, rank
+
+
 def triangulate_rows(px, d, fx, fy, cx, cy, baseline, T_wl):
     px = np.asarray(px, np.float64)
     d = np.asarray(d, np.float64)

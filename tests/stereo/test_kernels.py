@@ -565,6 +565,35 @@ def test_match_curves_strip_no_features(h, sx):
     assert tuple(counts) == (0, 0, 0)
 
 
+@pytest.mark.parametrize("kind", ["ordinary", "hostile", "empty", "no_right"])
+def test_gather_hypotheses(kind):
+    rng = np.random.default_rng(3)
+    sizes = {"ordinary": (30, 20), "hostile": (25, 40), "empty": (0, 0), "no_right": (12, 0)}
+    K = 4
+    sides = []
+    for F in sizes[kind]:
+        d = rng.uniform(0.5, 60, (F, K)).astype(np.float32)
+        d[rng.random((F, K)) < 0.5] = np.nan  # unused slots
+        if kind == "hostile" and F:
+            d[0] = np.nan  # a feature without hypotheses
+            d[1, 1:] = np.inf  # not a disparity: left out like NaN
+            d[2] = np.float32(1e-30)
+        w = rng.random((F, K)).astype(np.float32)
+        m = rng.random((F, K)).astype(np.float32) * 20
+        px = rng.integers(0, 640, (F, 2)).astype(np.int32)
+        if kind == "hostile" and F:
+            px[3] = (0, 0)
+            px[4] = (2**24 - 1, 479)  # beyond float32's exact integers once d is added
+        sides += [d, w, m, px]
+    got = _kernels.gather_hypotheses(*sides)
+    want = ref.gather_hypotheses(*sides)
+    dtypes = (np.uint32, np.float32, np.float32, np.float32, np.float32, np.uint8)
+    for g, w_, dt in zip(got, want, dtypes, strict=True):
+        assert g.dtype == dt
+        np.testing.assert_array_equal(g, w_.astype(dt))
+    assert got[0].size == np.isfinite(np.concatenate([sides[0], sides[4]])).sum()
+
+
 @pytest.mark.parametrize("kind", ["ordinary", "hostile", "empty"])
 def test_triangulate_rows(kind):
     rng = np.random.default_rng(5)

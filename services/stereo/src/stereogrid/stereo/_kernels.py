@@ -1561,6 +1561,48 @@ def argmin_disparity(curves, best_k, d_lo, subpixel, out):
         out[i] = _subpixel_d(c, kb, float(c[kb]), d_lo, subpixel)
 
 
+@njit(cache=True)
+def gather_hypotheses(d_l, w_l, m_l, px_l, d_r, w_r, m_r, px_r):
+    """The hypotheses of both images' features as rows: the (F, K) slots holding a finite
+    disparity, the left image's features first, each feature's in slot order (np.nonzero's
+    order over the stacked arrays). Returns feature_id (uint32, its row among the stacked
+    features), feature_px ((N, 2) float32: the rectified left-image pixel, x + d for a right-image
+    feature), disparity, weight, measure (float32) and rank (uint8, the slot)."""
+    F_l, K = d_l.shape
+    F_r = d_r.shape[0]
+    n = 0
+    for i in range(F_l):
+        for k in range(K):
+            n += 1 if math.isfinite(d_l[i, k]) else 0
+    for i in range(F_r):
+        for k in range(K):
+            n += 1 if math.isfinite(d_r[i, k]) else 0
+    fid = np.empty(n, np.uint32)
+    fpx = np.empty((n, 2), np.float32)
+    disp = np.empty(n, np.float32)
+    wgt = np.empty(n, np.float32)
+    meas = np.empty(n, np.float32)
+    rank = np.empty(n, np.uint8)
+    j = 0
+    for side in range(2):
+        d, w, m, px = (d_l, w_l, m_l, px_l) if side == 0 else (d_r, w_r, m_r, px_r)
+        for i in range(d.shape[0]):
+            for k in range(K):
+                v = d[i, k]
+                if not math.isfinite(v):
+                    continue
+                fid[j] = i + (F_l if side else 0)
+                x = np.float32(px[i, 0])
+                fpx[j, 0] = x + v if side else x
+                fpx[j, 1] = np.float32(px[i, 1])
+                disp[j] = v
+                wgt[j] = w[i, k]
+                meas[j] = m[i, k]
+                rank[j] = k
+                j += 1
+    return fid, fpx, disp, wgt, meas, rank
+
+
 # ---------------------------------------------------------------- triangulation
 
 

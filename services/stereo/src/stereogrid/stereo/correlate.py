@@ -485,16 +485,9 @@ def _match_features(
     feat_px = np.concatenate([fl.px, fr.px]).astype(np.int32)
     feat_source = np.concatenate([np.zeros(F_l, np.uint8), np.ones(len(fr), np.uint8)])
     K = cc.max_hypotheses
-    disp = np.concatenate([hl.disparity, hr.disparity])
-    wgt = np.concatenate([hl.weight, hr.weight])
-    meas = np.concatenate([hl.measure, hr.measure])
-    valid = np.isfinite(disp)
-    fid, rank = np.nonzero(valid)
-    d_rows = disp[fid, rank]
-    fx = feat_px[fid, 0].astype(np.float32)
-    fy = feat_px[fid, 1].astype(np.float32)
-    from_right = feat_source[fid] == RIGHT
-    fx = np.where(from_right, fx + d_rows, fx)
+    fid, feature_px, d_rows, w_rows, m_rows, rank = _kernels.gather_hypotheses(
+        hl.disparity, hl.weight, hl.measure, fl.px, hr.disparity, hr.weight, hr.measure, fr.px
+    )
     computed = cl.computed + cr.computed
     rejected = cl.rejected + cr.rejected
     result = MatchResult(
@@ -502,12 +495,12 @@ def _match_features(
         feat_source=feat_source,
         feat_strength=np.concatenate([fl.strength, fr.strength]).astype(np.float32),
         feat_strong=np.concatenate([fl.strong, fr.strong]),
-        feature_id=fid.astype(np.uint32),
-        feature_px=np.stack([fx, fy], axis=1).astype(np.float32),
-        disparity=d_rows.astype(np.float32),
-        weight=wgt[fid, rank].astype(np.float32),
-        measure=meas[fid, rank].astype(np.float32),
-        rank=rank.astype(np.uint8),
+        feature_id=fid,
+        feature_px=feature_px,
+        disparity=d_rows,
+        weight=w_rows,
+        measure=m_rows,
+        rank=rank,
         d_range=(lo, hi),
         k=K,
         curves=np.concatenate([cl.values, cr.values]) if return_curves else None,

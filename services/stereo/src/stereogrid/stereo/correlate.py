@@ -199,6 +199,11 @@ def correlate(
 
 def _correlate(a, b, pxi, lo, hi, config: CorrelatorConfig, sign: int, sums) -> Curves:
     """correlate() on validated float32 images and int64 feature pixels."""
+    return _correlate_xy(a, b, pxi[:, 0].copy(), pxi[:, 1].copy(), lo, hi, config, sign, sums)
+
+
+def _correlate_xy(a, b, x, y, lo, hi, config: CorrelatorConfig, sign: int, sums) -> Curves:
+    """_correlate with the feature pixels as contiguous int64 columns x and y."""
     h = config.window // 2
     n = float(config.window * config.window)
     if sums is None:
@@ -208,12 +213,12 @@ def _correlate(a, b, pxi, lo, hi, config: CorrelatorConfig, sign: int, sums) -> 
         if config.mean_reject_fraction > 0
         else 0.0
     )
-    out = np.empty((pxi.shape[0], hi - lo + 1), np.float32)
-    args = (a, b, sums[0], sums[1], pxi[:, 0].copy(), pxi[:, 1].copy(), lo, hi - lo + 1)
+    out = np.empty((x.shape[0], hi - lo + 1), np.float32)
+    args = (a, b, sums[0], sums[1], x, y, lo, hi - lo + 1)
     adjusted = config.measure == "adjusted"
     best_k = None
     if config.window_shift_rows <= 0:
-        best_k = np.empty(pxi.shape[0], np.int64)
+        best_k = np.empty(x.shape[0], np.int64)
         computed, rejected, outside = _kernels.match_curves_strip(
             *args, int(sign), h, int(config.window_shift), float(thr), adjusted, out, True, best_k
         )
@@ -283,9 +288,10 @@ def peaks(curves: Curves, config: CorrelatorConfig | None = None) -> Hypotheses:
 def _back_match_ok(src, dst, px, idx, d_best, d_range, cc, sign, sums) -> np.ndarray:
     """Left-right check of features idx whose best disparity is d_best (float32): the best match's
     window searched back in the feature's image lands within cross_check_px of it."""
-    back = np.stack([px[idx, 0] + sign * np.round(d_best).astype(np.int64), px[idx, 1]], axis=1)
-    inside = (back[:, 0] >= 0) & (back[:, 0] < src.shape[1])
-    back = np.where(inside[:, None], back, px[idx])
+    x = px[idx, 0].astype(np.int64)
+    xb = x + sign * np.round(d_best).astype(np.int64)
+    inside = (xb >= 0) & (xb < src.shape[1])
+    np.copyto(xb, x, where=~inside)
     one = CorrelatorConfig(
         **{
             **cc.__dict__,
@@ -294,16 +300,8 @@ def _back_match_ok(src, dst, px, idx, d_best, d_range, cc, sign, sums) -> np.nda
             "window_shift": cc.cross_check_shift,
         }
     )
-    curves = _correlate(
-        dst,
-        src,
-        back.astype(np.int64),
-        d_range[0],
-        d_range[1],
-        one,
-        -sign,
-        (sums[1], sums[0]),
-    )
+    y = px[idx, 1].astype(np.int64)
+    curves = _correlate_xy(dst, src, xb, y, d_range[0], d_range[1], one, -sign, (sums[1], sums[0]))
     d_back = best_disparity(curves, bool(cc.subpixel))
     return inside & (np.abs(d_back - d_best) <= cc.cross_check_px)
 
@@ -454,7 +452,10 @@ def _prepared(left_rect, right_rect, geom, config):
 def _row_sums(a, b, fl: Features, fr: Features, config: StereoConfig):
     """Both images' sliding window sums on the feature rows only: every search stays on its row."""
     h = config.correlator.window // 2
-    rows = np.unique(np.concatenate([fl.px[:, 1], fr.px[:, 1]])).astype(np.int64)
+    on = np.zeros(a.shape[0], np.bool_)  # the distinct rows, without np.unique's sort
+    on[fl.px[:, 1]] = True
+    on[fr.px[:, 1]] = True
+    rows = np.flatnonzero(on).astype(np.int64)
     return _kernels.box_sum_rows(a, h, rows), _kernels.box_sum_rows(b, h, rows)
 
 

@@ -67,6 +67,31 @@ def test_known_shift_recovered(d, measure):
     assert np.median(w[ok]) > 0.8
 
 
+def test_given_features_off_the_image_get_no_hypotheses():
+    """match_pair's features= override may hold pixels outside the image (or on its border rows):
+    those are searched nowhere, and the ones inside match as they would alone."""
+    from stereogrid.stereo.interest import Features
+
+    left = texture()
+    right = shifted(left, 9.0)
+    H, W = left.shape
+    inside = [(200, 60), (250, 120)]
+    off = [(200, -5), (200, H), (200, H + 40), (-3, 60), (W + 2, 60), (200, 0)]
+    px = np.array(inside + off, np.int32)
+
+    def feats(p):
+        n = len(p)
+        return Features(p, np.ones(n, np.float32), np.ones(n, np.float32), np.zeros(n, bool))
+
+    c = cfg(max_best_measure=0.0)
+    r = match_pair(left, right, None, c, features=(feats(px), Features.empty()))
+    alone = match_pair(left, right, None, c, features=(feats(px[:2]), Features.empty()))
+    assert r.n_features == len(px)
+    assert set(np.unique(r.feature_id)) <= {0, 1}  # no hypothesis for a pixel off the image
+    np.testing.assert_array_equal(r.disparity, alone.disparity)
+    assert np.abs(r.best()[0][:2] - 9.0).max() < 0.5
+
+
 def test_both_half_images_are_used_and_map_to_left_pixels():
     left = texture()
     right = shifted(left, 9.0)

@@ -453,8 +453,8 @@ def _row_sums(a, b, fl: Features, fr: Features, config: StereoConfig):
     """Both images' sliding window sums on the feature rows only: every search stays on its row."""
     h = config.correlator.window // 2
     on = np.zeros(a.shape[0], np.bool_)  # the distinct rows, without np.unique's sort
-    on[fl.px[:, 1]] = True
-    on[fr.px[:, 1]] = True
+    for ys in (fl.px[:, 1], fr.px[:, 1]):
+        on[ys[(ys >= 0) & (ys < on.size)]] = True  # given features may lie outside
     rows = np.flatnonzero(on).astype(np.int64)
     return _kernels.box_sum_rows(a, h, rows), _kernels.box_sum_rows(b, h, rows)
 

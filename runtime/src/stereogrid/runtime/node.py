@@ -211,10 +211,12 @@ class Node:
             asked = self._stop_requested_at
             self.stop()
             stopped = True
+            # without a request the loop ended by itself (its supervisor gone): no delay to give
+            after = f" {t_stop - asked:.2f} s after the stop request" if asked is not None else ""
             log.info(
-                "%s: the loop ended %.2f s after the stop request, its work stopped in %.2f s",
+                "%s: the loop ended%s, its work stopped in %.2f s",
                 self.source,
-                t_stop - asked if asked is not None else 0.0,
+                after,
                 time.monotonic() - t_stop,
             )
         finally:

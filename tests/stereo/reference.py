@@ -235,3 +235,28 @@ def triangulate_rows(px, d, fx, fy, cx, cy, baseline, T_wl):
     with np.errstate(divide="ignore"):
         far = np.where(d > 1.0, fb / np.maximum(d - 1.0, 1e-12), np.inf)
     return keep, ends, z, np.stack([fb / (d + 1.0), far], axis=1)
+
+
+def remap_bilinear(src: np.ndarray, map_x: np.ndarray, map_y: np.ndarray) -> np.ndarray:
+    """src (float32) sampled bilinearly at (map_x, map_y); NaN where one of the four pixels
+    lies outside or the point is not finite. float32 arithmetic in the kernel's order."""
+    src = np.asarray(src, np.float32)
+    H, W = src.shape
+    mx = np.asarray(map_x, np.float32)
+    my = np.asarray(map_y, np.float32)
+    with np.errstate(invalid="ignore"):
+        xf = np.floor(mx)
+        yf = np.floor(my)
+        ok = (xf >= 0) & (yf >= 0) & (xf <= W - 2) & (yf <= H - 2)
+        u = np.where(ok, mx - xf, 0).astype(np.float32)
+        v = np.where(ok, my - yf, 0).astype(np.float32)
+    i = np.where(ok, xf, 0).astype(np.int64)
+    j = np.where(ok, yf, 0).astype(np.int64)
+    i1 = np.minimum(i + 1, W - 1)
+    j1 = np.minimum(j + 1, H - 1)
+    a, b, c, d = src[j, i], src[j, i1], src[j1, i], src[j1, i1]
+    top = a + u * (b - a)
+    bot = c + u * (d - c)
+    with np.errstate(invalid="ignore"):
+        out = top + v * (bot - top)
+    return np.where(ok, out, np.float32(np.nan)).astype(np.float32)

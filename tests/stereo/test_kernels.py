@@ -620,3 +620,86 @@ def test_triangulate_rows(kind):
         np.testing.assert_allclose(g, w, rtol=1e-12)
     if kind == "hostile":
         assert 0 < len(got[0]) < n and np.isinf(got[3][:, 1]).any()
+
+
+def _remap_maps(kind, H=48, W=72, seed=3):
+    """(map_x, map_y) float32 of a kind: the identity, a lens (radial-tangential, rotated), a
+    strong barrel (rows curving over several source rows), maps leaving the image, NaN entries,
+    random points, a 2 x zoom (32-pixel spans overflow), huge values."""
+    import cv2
+
+    xs, ys = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    rng = np.random.default_rng(seed)
+    if kind == "identity":
+        return xs, ys
+    if kind in ("lens", "barrel"):
+        K = np.array([[W * 0.7, 0, W / 2], [0, W * 0.7, H / 2], [0, 0, 1]])
+        D = np.array([-0.28, 0.07, 2e-4, 2e-5]) if kind == "lens" else np.array([-0.9, 0.5, 0, 0])
+        R = cv2.Rodrigues(np.array([0.01, -0.02, 0.05]))[0]
+        return cv2.initUndistortRectifyMap(K, D, R, K, (W, H), cv2.CV_32FC1)
+    if kind == "outside":
+        return xs * 1.3 - 9.5, ys * 1.2 - 4.25
+    if kind == "nan":
+        mx, my = xs + 0.3, ys + 0.6
+        mx[rng.random(mx.shape) < 0.1] = np.nan
+        my[rng.random(my.shape) < 0.1] = np.nan
+        return mx, my
+    if kind == "random":
+        return (
+            rng.uniform(-2, W + 1, (H, W)).astype(np.float32),
+            rng.uniform(-2, H + 1, (H, W)).astype(np.float32),
+        )
+    if kind == "zoom":
+        return xs * 2.1 + 0.5, ys * 0.5 + 3.2
+    if kind == "huge":
+        mx, my = xs + 0.25, ys.copy()
+        mx[::3] = 3e38
+        my[:, ::5] = -3e38
+        mx[1, 1] = np.inf
+        return mx, my
+    raise ValueError(kind)
+
+
+REMAP_KINDS = ["identity", "lens", "barrel", "outside", "nan", "random", "zoom", "huge"]
+
+
+@pytest.mark.skipif(not _kernels.host_has_avx512(), reason="the permute kernel needs AVX-512F")
+@pytest.mark.parametrize("kind", REMAP_KINDS)
+@pytest.mark.parametrize("name,img", IMAGES, ids=[n for n, _ in IMAGES])
+def test_remap_bilinear_avx512(kind, name, img):
+    H, W = img.shape
+    for size in ((48, 72), (37, 131), (3, 16)):  # whole chunks, a partial chunk, one chunk row
+        mx, my = _remap_maps(kind, *size)
+        with np.errstate(over="ignore"):  # "huge": +-3e38 overflows to +-inf, also hostile
+            mx = mx * np.float32(W / size[1])
+            my = my * np.float32(H / size[0])
+        spans = _kernels.remap_spans(mx, my, W, H)
+        out = np.full(mx.shape, -1.0, np.float32)
+        _kernels.remap_bilinear_avx512(img, mx, my, *spans, out)
+        np.testing.assert_array_equal(out, ref.remap_bilinear(img, mx, my))
+
+
+def test_remap_spans_cover_their_chunks():
+    """Where a span is given, every valid tap of its chunk lies inside it and the span inside
+    the image; the lens maps take the permutes almost everywhere, the strong barrel's 4-row spans
+    included; random points never."""
+    W, H = 72, 48
+    for kind in REMAP_KINDS:
+        mx, my = _remap_maps(kind, H, W)
+        sx, sy, rows = _kernels.remap_spans(mx, my, W, H)
+        for r, ch in zip(*np.nonzero(rows), strict=True):
+            x = np.floor(mx[r, ch * 16 : ch * 16 + 16])
+            y = np.floor(my[r, ch * 16 : ch * 16 + 16])
+            ok = (x >= 0) & (y >= 0) & (x <= W - 2) & (y <= H - 2)
+            assert 0 <= sx[r, ch] <= W - 32 and 0 <= sy[r, ch] <= H - rows[r, ch]
+            assert (x[ok] >= sx[r, ch]).all() and (x[ok] + 1 <= sx[r, ch] + 31).all()
+            assert (y[ok] >= sy[r, ch]).all() and (y[ok] + 1 <= sy[r, ch] + rows[r, ch] - 1).all()
+        if kind in ("identity", "lens"):
+            assert (rows[:, : W // 16] > 0).mean() > 0.95, kind
+        if kind == "barrel":
+            assert (rows == 4).any() and (rows == 3).any()
+        if kind == "random":
+            assert (rows == 0).all()
+        assert (rows[:, W // 16 :] == 0).all()  # the partial chunk: pixel by pixel
+    tiny = _kernels.remap_spans(*_remap_maps("identity", 3, 40), 40, 3)
+    assert (tiny[2] == 0).all()  # fewer than 4 source rows: no span

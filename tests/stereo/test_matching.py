@@ -262,6 +262,41 @@ def test_rectifier_with_maps_remaps_and_marks_outside_nan():
     np.testing.assert_allclose(b[:-1, :-1], img[:-1, :-1], atol=1e-3)
 
 
+@pytest.mark.parametrize("backend", ["avx512", "opencv"])
+def test_rectifier_backends_remap_a_lens_as_cv2_does(backend):
+    """Both remap backends on EuRoC-like lens maps: cv2.remap's NaN pattern and values (ours to
+    float32 rounding), the vertical shift on top, spans shared by with_shift."""
+    from stereogrid.stereo import _kernels
+    from stereogrid.stereo.rectify import CameraParams, maps_for
+
+    if backend == "avx512" and not _kernels.host_has_avx512():
+        pytest.skip("the permute kernel needs AVX-512F")
+    cam = CameraParams(
+        320, 240, 230.0, 230.0, 160.0, 120.0, "radial_tangential", (-0.28, 0.07, 2e-4, 2e-5)
+    )
+    K = np.array([[220.0, 0, 158.0], [0, 220.0, 121.0], [0, 0, 1]])
+    maps = (maps_for(cam, K, (320, 240)), maps_for(cam, K, (320, 240)))
+    img = texture()
+    img[100:104, 50:60] = np.nan  # unknown raw pixels stay unknown
+    rect = Rectifier(maps, (320, 240), backend=backend)
+    a, b = rect.rectify(img, img)
+    want = cv2.remap(
+        img, *maps[0], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=float("nan")
+    )
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(want))
+    np.testing.assert_allclose(a, want, atol=2e-4, equal_nan=True)
+    assert np.isnan(a).any() and not np.isnan(a[120, 100:200]).any()
+    shifted_rect = rect.with_shift(1.5)
+    b2 = shifted_rect.rectify_right(img)
+    np.testing.assert_allclose(b2[:-3], shift_rows(b, 1.5)[:-3], atol=1e-4, equal_nan=True)
+    if backend == "avx512":
+        assert shifted_rect._spans is rect._spans and len(rect._spans) == 2
+    with pytest.raises(ValueError, match="backend"):
+        Rectifier(maps, (320, 240), backend="gpu")
+    with pytest.raises(ValueError, match="two 2D tables"):
+        Rectifier(((maps[0][0], maps[0][1][:-1]), maps[1]), (320, 240))
+
+
 def test_validation_errors_say_what_is_wrong():
     a = texture(60, 80)
     with pytest.raises(ValueError, match="must match"):

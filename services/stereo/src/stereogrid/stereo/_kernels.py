@@ -1642,3 +1642,216 @@ def triangulate_rows(px, d, fx, fy, cx, cy, baseline, T_wl):
         bounds[j, 0] = fb / (di + 1.0)
         bounds[j, 1] = fb / max(di - 1.0, 1e-12) if di > 1.0 else np.inf
     return keep, ends, depth, bounds
+
+
+# ---------------------------------------------------------------- rectification (bilinear remap)
+#
+# For each rectified pixel, its source point (x, y) in the raw image: the bilinear blend of the
+# four pixels around it, NaN when one of them lies outside the image (cv2.remap's rule with a NaN
+# border) or the point is not finite. Sixteen neighbouring rectified pixels draw on a narrow band
+# of the raw image (a calibration's maps vary slowly), so on AVX-512 a chunk's taps are picked out
+# of three or four rows' 32-pixel spans by two-source permutes instead of gathered one by one.
+
+_REMAP_SPAN = 2 * _CHUNK  # source pixels a chunk's permutes pick from, per row
+
+
+def host_has_avx512() -> bool:
+    """Whether numba compiles for this machine's own CPU and it has AVX-512F (the permutes of
+    remap_bilinear_avx512 exist nowhere else)."""
+    import platform
+
+    from numba.core import config
+
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return False
+    if config.CPU_NAME not in (None, "", "host"):  # a generic or named target: maybe not
+        return False
+    if config.CPU_FEATURES and "+avx512f" not in config.CPU_FEATURES:
+        return False
+    try:
+        import llvmlite.binding as llvm
+
+        return bool(llvm.get_host_cpu_features().get("avx512f", False))
+    except Exception:  # no feature list: take the portable path
+        return False
+
+
+@njit(cache=True, inline="always")
+def _bilinear_px(src, x, y):
+    """One rectified pixel from its float32 source point (x, y)."""
+    H, W = src.shape
+    xf = np.floor(x)
+    yf = np.floor(y)
+    if not (xf >= 0 and yf >= 0 and xf <= W - 2 and yf <= H - 2):  # NaN fails every test
+        return np.float32(np.nan)
+    i = int(xf)
+    j = int(yf)
+    u = x - xf
+    v = y - yf
+    a = src[j, i]
+    b = src[j, i + 1]
+    c = src[j + 1, i]
+    d = src[j + 1, i + 1]
+    top = a + u * (b - a)
+    bot = c + u * (d - c)
+    return top + v * (bot - top)
+
+
+def _make_bilinear_chunk(n_rows):
+    """The intrinsic for a chunk whose valid taps lie in source rows by .. by + n_rows - 1 and
+    columns lb .. lb + _REMAP_SPAN - 1: the same float32 operations as _bilinear_px, lane-wise."""
+
+    @intrinsic
+    def bilinear_chunk(typingctx, src, mx, my, r, c0, lb, by, out):
+        _require_rows(src, mx, my, out)
+        i8 = types.int64
+        sig = types.void(src, mx, my, i8, i8, i8, i8, out)
+
+        def codegen(context, builder, signature, args):
+            from numba.core import cgutils
+
+            s_ty, mx_ty, my_ty, _, _, _, _, o_ty = signature.args
+            s = context.make_array(s_ty)(context, builder, args[0])
+            ma = context.make_array(mx_ty)(context, builder, args[1])
+            na = context.make_array(my_ty)(context, builder, args[2])
+            oa = context.make_array(o_ty)(context, builder, args[7])
+            r, c0, lb, by = args[3:7]
+            L = _CHUNK
+            f32, i32, i64 = ir.FloatType(), ir.IntType(32), ir.IntType(64)
+            vf, vi = ir.VectorType(f32, L), ir.VectorType(i32, L)
+
+            def vload(ty, ary, inds):
+                p_ = cgutils.get_item_pointer(context, builder, ty, ary, inds)
+                return builder.load(builder.bitcast(p_, vf.as_pointer()), align=4)
+
+            x = vload(mx_ty, ma, [r, c0])
+            y = vload(my_ty, na, [r, c0])
+            floor = _vec_intrinsic(builder, f"llvm.floor.v{L}f32", vf, 1)
+            xf = builder.call(floor, [x])
+            yf = builder.call(floor, [y])
+            u = builder.fsub(x, xf)
+            v = builder.fsub(y, yf)
+            H, W = cgutils.unpack_tuple(builder, s.shape, 2)
+            two = ir.Constant(i64, 2)
+            zero = ir.Constant(vf, [0.0] * L)
+            w_max = _splat(builder, builder.sitofp(builder.sub(W, two), f32), L)
+            h_max = _splat(builder, builder.sitofp(builder.sub(H, two), f32), L)
+            valid = builder.and_(
+                builder.and_(
+                    builder.fcmp_ordered(">=", xf, zero), builder.fcmp_ordered("<=", xf, w_max)
+                ),
+                builder.and_(
+                    builder.fcmp_ordered(">=", yf, zero), builder.fcmp_ordered("<=", yf, h_max)
+                ),
+            )
+            # invalid lanes (NaN, far outside) point at the span's first pixel: converted
+            # safely, their result replaced by NaN below
+            lb32 = _splat(builder, builder.trunc(lb, i32), L)
+            by32 = _splat(builder, builder.trunc(by, i32), L)
+            col = builder.sub(builder.fptosi(builder.select(valid, xf, zero), vi), lb32)
+            col = builder.select(valid, col, ir.Constant(vi, [0] * L))
+            row = builder.sub(builder.fptosi(builder.select(valid, yf, zero), vi), by32)
+            row = builder.select(valid, row, ir.Constant(vi, [0] * L))
+            col1 = builder.add(col, ir.Constant(vi, [1] * L))
+            name = "llvm.x86.avx512.vpermi2var.ps.512"
+            try:
+                perm = builder.module.get_global(name)
+            except KeyError:
+                perm = ir.Function(builder.module, ir.FunctionType(vf, [vf, vi, vf]), name=name)
+            left_tap, right_tap = [], []  # per source row: each lane's pixel at col, col + 1
+            for k in range(n_rows):
+                yy = builder.add(by, ir.Constant(i64, k))
+                lo = vload(s_ty, s, [yy, lb])
+                hi = vload(s_ty, s, [yy, builder.add(lb, ir.Constant(i64, L))])
+                left_tap.append(builder.call(perm, [lo, col, hi]))
+                right_tap.append(builder.call(perm, [lo, col1, hi]))
+
+            def pick(taps, first):  # each lane's tap from row `row + first` of the span
+                out_v = taps[first]
+                for k in range(1, n_rows - 1):
+                    at = builder.icmp_signed("==", row, ir.Constant(vi, [k] * L))
+                    out_v = builder.select(at, taps[first + k], out_v)
+                return out_v
+
+            a, b = pick(left_tap, 0), pick(right_tap, 0)
+            c, d = pick(left_tap, 1), pick(right_tap, 1)
+            top = builder.fadd(a, builder.fmul(u, builder.fsub(b, a)))
+            bot = builder.fadd(c, builder.fmul(u, builder.fsub(d, c)))
+            res = builder.fadd(top, builder.fmul(v, builder.fsub(bot, top)))
+            res = builder.select(valid, res, ir.Constant(vf, [float("nan")] * L))
+            p_ = cgutils.get_item_pointer(context, builder, o_ty, oa, [r, c0])
+            builder.store(res, builder.bitcast(p_, vf.as_pointer()), align=4)
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    return bilinear_chunk
+
+
+_bilinear_chunk3 = _make_bilinear_chunk(3)
+_bilinear_chunk4 = _make_bilinear_chunk(4)
+
+
+@njit(cache=True)
+def remap_bilinear_avx512(src, map_x, map_y, span_x, span_y, span_rows, out):
+    """out[r, c] = src (float32) bilinear at (map_x[r, c], map_y[r, c]): _CHUNK pixels at a time
+    where remap_spans found a span, the others one by one (the same float32 operations either
+    way). AVX-512 only (host_has_avx512): elsewhere the permutes do not compile."""
+    Ho, Wo = map_x.shape
+    for r in range(Ho):
+        for ch in range(span_x.shape[1]):
+            c0 = ch * _CHUNK
+            n = span_rows[r, ch]
+            if n == 3:
+                _bilinear_chunk3(src, map_x, map_y, r, c0, span_x[r, ch], span_y[r, ch], out)
+            elif n == 4:
+                _bilinear_chunk4(src, map_x, map_y, r, c0, span_x[r, ch], span_y[r, ch], out)
+            else:
+                for c in range(c0, min(c0 + _CHUNK, Wo)):
+                    out[r, c] = _bilinear_px(src, map_x[r, c], map_y[r, c])
+
+
+@njit(cache=True)
+def remap_spans(map_x, map_y, W, H):
+    """Per chunk of _CHUNK rectified pixels (row r, columns ch * _CHUNK ..): the source span its
+    valid taps lie in, span_x (first column of _REMAP_SPAN), span_y (first row), span_rows (3 or
+    4 rows; 0: no span fits, or a partial chunk: pixel by pixel) for a W x H source."""
+    Ho, Wo = map_x.shape
+    nch = (Wo + _CHUNK - 1) // _CHUNK
+    span_x = np.zeros((Ho, nch), np.int64)
+    span_y = np.zeros((Ho, nch), np.int64)
+    span_rows = np.zeros((Ho, nch), np.int8)
+    if W < _REMAP_SPAN or H < 4:
+        return span_x, span_y, span_rows
+    for r in range(Ho):
+        for ch in range(Wo // _CHUNK):
+            x_lo = W
+            x_hi = -1
+            y_lo = H
+            y_hi = -1
+            for c in range(ch * _CHUNK, ch * _CHUNK + _CHUNK):
+                xf = np.floor(map_x[r, c])
+                yf = np.floor(map_y[r, c])
+                if xf >= 0 and yf >= 0 and xf <= W - 2 and yf <= H - 2:
+                    i = int(xf)
+                    j = int(yf)
+                    x_lo = min(x_lo, i)
+                    x_hi = max(x_hi, i)
+                    y_lo = min(y_lo, j)
+                    y_hi = max(y_hi, j)
+            if x_hi < 0:  # no valid tap: every lane NaN
+                x_lo = 0
+                x_hi = 0
+                y_lo = 0
+                y_hi = 0
+            x0 = min(x_lo, W - _REMAP_SPAN)
+            if x_hi + 1 - x0 >= _REMAP_SPAN:
+                continue
+            for n in (3, 4):
+                y0 = min(y_lo, H - n)
+                if y_hi + 1 - y0 <= n - 1:
+                    span_x[r, ch] = x0
+                    span_y[r, ch] = y0
+                    span_rows[r, ch] = n
+                    break
+    return span_x, span_y, span_rows

@@ -507,11 +507,7 @@ class StereoNode(Node):
         T_world_rig = frame["T_world_rig"] if frame["T_world_rig"] is not None else np.eye(4)
         cfg = self.settings.stereo
         t0 = time.perf_counter()
-        rectifier = Rectifier(
-            calib.rectifier.maps,
-            calib.rectifier.size,
-            calib.rectifier.vertical_shift_px + correction,
-        )
+        rectifier = calib.rectifier.with_shift(calib.rectifier.vertical_shift_px + correction)
         try:
             left, right = rectifier.rectify(frame["left"], frame["right"])
         except ValueError as exc:
@@ -599,7 +595,7 @@ class StereoNode(Node):
                 total,
                 calib.vertical_shift_px,
             )
-            right = Rectifier(rectifier.maps, rectifier.size, total).rectify_right(raw_right)
+            right = rectifier.with_shift(total).rectify_right(raw_right)
         self.metrics["vertical_shift_px"] = calib.vertical_shift_px + self.vertical_correction_px
         if self.rec is not None:
             rec = self.rec

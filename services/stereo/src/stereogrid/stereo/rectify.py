@@ -1,7 +1,12 @@
-"""Rectification with calibration lookup tables (cv2.remap), and the vertical-shift correction.
+"""Rectification with calibration lookup tables, and the vertical-shift correction.
 
 A rectified dataset needs no maps: the Rectifier is then the identity (grey conversion only).
 Rectified images are float32 grey with NaN where the rectified pixel has no source pixel.
+
+The remap is bilinear with cv2.remap's rule for a NaN border (NaN when one of the four source
+pixels lies outside). On AVX-512 machines our kernel does it (the same float32 arithmetic as the
+numpy reference in the tests, about 3 x faster than cv2.remap on one thread); elsewhere cv2.remap
+(its values agree to about 1e-5 grey levels).
 """
 
 from __future__ import annotations
@@ -11,7 +16,15 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from stereogrid.stereo import _kernels
 from stereogrid.stereo.images import to_grey
+
+REMAP_BACKENDS = ("avx512", "opencv")
+
+
+def default_remap_backend() -> str:
+    return "avx512" if _kernels.host_has_avx512() else "opencv"
+
 
 DISTORTION_MODELS = ("none", "radial_tangential", "kannala_brandt")
 
@@ -79,11 +92,36 @@ class Rectifier:
     the right image is resampled at y + shift so its rows line up with the left image's.
     """
 
-    def __init__(self, maps=None, size: tuple[int, int] | None = None, vertical_shift_px=0.0):
+    def __init__(
+        self,
+        maps=None,
+        size: tuple[int, int] | None = None,
+        vertical_shift_px=0.0,
+        *,
+        backend: str | None = None,
+    ):
         # maps: ((lx, ly), (rx, ry)) float32 tables, or None for the identity.
+        if maps is not None:
+            maps = tuple(
+                tuple(np.ascontiguousarray(m, dtype=np.float32) for m in side) for side in maps
+            )
+            for side in maps:
+                if len(side) != 2 or side[0].ndim != 2 or side[0].shape != side[1].shape:
+                    raise ValueError("each camera's maps must be two 2D tables of one shape")
         self.maps = maps
         self.size = size
         self.vertical_shift_px = float(vertical_shift_px)
+        self.backend = backend or default_remap_backend()
+        if self.backend not in REMAP_BACKENDS:
+            raise ValueError(f"remap backend {self.backend!r}: expected one of {REMAP_BACKENDS}")
+        self._spans: dict[tuple[int, tuple[int, int]], tuple] = {}  # (side, source shape)
+
+    def with_shift(self, vertical_shift_px: float) -> Rectifier:
+        """The same maps (and their precomputed spans) with another vertical shift."""
+        other = Rectifier(None, self.size, vertical_shift_px, backend=self.backend)
+        other.maps = self.maps
+        other._spans = self._spans
+        return other
 
     @staticmethod
     def identity(vertical_shift_px: float = 0.0) -> Rectifier:
@@ -130,6 +168,15 @@ class Rectifier:
 
     def _remap(self, img: np.ndarray, side: int) -> np.ndarray:
         m1, m2 = self.maps[side]
+        if self.backend == "avx512":
+            key = (side, img.shape)
+            spans = self._spans.get(key)
+            if spans is None:  # once per map and source size: which chunks take the permutes
+                spans = _kernels.remap_spans(m1, m2, img.shape[1], img.shape[0])
+                self._spans[key] = spans
+            out = np.empty(m1.shape, np.float32)
+            _kernels.remap_bilinear_avx512(img, m1, m2, *spans, out)
+            return out
         return cv2.remap(
             img,
             m1,

@@ -67,7 +67,7 @@ def test_box_sum_empty():
 
 
 @pytest.mark.parametrize("name,img", IMAGES, ids=[n for n, _ in IMAGES])
-@pytest.mark.parametrize("w,full", [(8, False), (8, True), (6, False), (5, True)])
+@pytest.mark.parametrize("w,full", [(8, False), (8, True), (6, False), (5, True), (4, False), (4, True)])
 def test_interest_raw(name, img, w, full):
     got = _kernels.interest_raw(img, w, full)
     want = ref.interest_raw(img, w, full)

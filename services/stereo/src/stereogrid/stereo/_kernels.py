@@ -138,6 +138,7 @@ def interest_raw(img, w, full):
         span = nx * w
         dsq = np.empty(span)
         acc = np.empty(nx)
+        q = dsq.reshape(nx, w)  # q[bx, k]: the k-th difference of window bx
         for by in range(ny):
             acc[:] = 0.0
             for y in range(by * w, by * w + w):
@@ -145,11 +146,14 @@ def interest_raw(img, w, full):
                 for x in range(span - 1):
                     d = row[x + 1] - row[x]
                     dsq[x] = d * d
+                if w == 4:  # the default: the window's three differences as one expression
+                    for bx in range(nx):
+                        acc[bx] += (q[bx, 0] + q[bx, 1]) + q[bx, 2]
+                    continue
                 for bx in range(nx):
-                    x0 = bx * w
                     sh = 0.0
-                    for x in range(x0, x0 + w - 1):
-                        sh += dsq[x]
+                    for k in range(w - 1):
+                        sh += q[bx, k]
                     acc[bx] += sh
             for bx in range(nx):
                 out[by, bx] = acc[bx] / n_hv

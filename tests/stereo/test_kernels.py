@@ -67,7 +67,9 @@ def test_box_sum_empty():
 
 
 @pytest.mark.parametrize("name,img", IMAGES, ids=[n for n, _ in IMAGES])
-@pytest.mark.parametrize("w,full", [(8, False), (8, True), (6, False), (5, True), (4, False), (4, True)])
+@pytest.mark.parametrize(
+    "w,full", [(8, False), (8, True), (6, False), (5, True), (4, False), (4, True)]
+)
 def test_interest_raw(name, img, w, full):
     got = _kernels.interest_raw(img, w, full)
     want = ref.interest_raw(img, w, full)
@@ -550,6 +552,50 @@ def test_match_curves_strip_long_searches(kind, n_d, h, sx, sign):
         )
         np.testing.assert_array_equal(got32, got)
     assert np.isfinite(got).sum() > (0 if kind == "nan" else 40)
+
+
+RUN_FEATURES = (  # rows of features 4 and 8 px apart (runs), 12 apart (no run), a run of 5
+    # (split), runs into the NaN hole and past the search's room at the right border
+    np.array([20, 24, 28, 32, 36, 44, 52, 56, 68, 72, 20, 24, 96, 100, 104, 108, 206, 214, 218,
+              222, 226, 230, 60, 68, 76, 84, 88, 120, 124, 132, 136, 140, 148]),
+    np.array([15, 15, 15, 15, 15, 15, 15, 15, 15, 15, 16, 16, 13, 13, 13, 13, 20, 20, 20,
+              20, 20, 20, 22, 22, 22, 22, 22, 18, 18, 18, 18, 18, 18]),
+)  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", ["textured", "nan", "flat", "bright", "fractional"])
+@pytest.mark.parametrize("n_d", [16, 37, 70])
+@pytest.mark.parametrize("sign", [-1, 1])
+def test_match_curves_strip_runs(kind, n_d, sign):
+    """Features of a row 4 or 8 px apart go through the shifted 9 x 9 window's chunks together,
+    sharing window columns: the same curves, best positions and counts as one at a time (to the
+    bit, fractional grey levels included: no reassociation differs between the two), and the
+    reference's curves."""
+    if kind == "fractional":  # remapped images: sums that float32 rounds
+        a, b = (im * np.float32(0.7317) + np.float32(0.123) for im in _wide_pair("textured"))
+    else:
+        a, b = _wide_pair(kind)
+    src, dst = (a, b) if sign < 0 else (b, a)
+    px, py = RUN_FEATURES
+    thr = 0.1 * 255 * 81
+    sums = (_kernels.box_sum(src, 4), _kernels.box_sum(dst, 4))
+    for adjusted in (True, False):
+        got, alone = (np.empty((px.size, n_d), np.float32) for _ in range(2))
+        k_got, k_alone = (np.empty(px.size, np.int64) for _ in range(2))
+        counts = _kernels.match_curves_strip(
+            src, dst, *sums, px, py, 2, n_d, sign, 4, 4, thr, adjusted, got, True, k_got, True
+        )
+        counts_alone = _kernels.match_curves_strip(
+            src, dst, *sums, px, py, 2, n_d, sign, 4, 4, thr, adjusted, alone, True, k_alone,
+            False,
+        )  # fmt: skip
+        np.testing.assert_array_equal(got, alone)
+        np.testing.assert_array_equal(k_got, k_alone)
+        assert tuple(counts) == tuple(counts_alone)
+        want = ref.match_curves(src, dst, px, py, 2, n_d, sign, 4, thr, adjusted, sx=4)
+        np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
+        np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-4, atol=1e-2)
+    assert np.isfinite(got).sum() > (0 if kind == "nan" else 100)
 
 
 @pytest.mark.parametrize("h,sx", [(3, 0), (3, 3), (4, 0), (4, 4)])

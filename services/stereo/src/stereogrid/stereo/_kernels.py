@@ -916,11 +916,12 @@ def _column_chunk(typingctx, src, dst, colq, xs, y0, ws, base, c, t0):
 
 
 def _finish_chunk(context, builder, o_ty, oa_, s_ty, st_, b, sd, e, thr, inv_n, first, sign, t_lo,
-                  t0, n_d, i):  # fmt: skip
+                  t0, n_d, i, state_at=()):  # fmt: skip
     """The end of a chunk (codegen): from each candidate's lowest measure b (inf: none), its dst
     window's sum sd (NaN: unknown) and the feature's window sum minus it, e: the pre-rejection,
     the values (NaN where none), their store in out[i] in k order, the running lowest per lane in
-    state, and the counts (rejected << 32) | computed over the lanes m >= first."""
+    state (state[*state_at] when given: one feature's of several), and the counts
+    (rejected << 32) | computed over the lanes m >= first."""
     from numba.core import cgutils
 
     L = _CHUNK
@@ -969,8 +970,8 @@ def _finish_chunk(context, builder, o_ty, oa_, s_ty, st_, b, sd, e, thr, inv_n, 
     builder.store(builder.select(up, vals, rev), vptr(o_ty, oa_, [i, pos], f32), align=4)
     # running lowest per lane (NaN never wins; ties to the lower k)
     kfl = builder.sitofp(kf, vec)
-    bvp = vptr(s_ty, st_, [ir.Constant(i64, 0), ir.Constant(i64, 0)], f32)
-    bkp = vptr(s_ty, st_, [ir.Constant(i64, 1), ir.Constant(i64, 0)], f32)
+    bvp = vptr(s_ty, st_, [*state_at, ir.Constant(i64, 0), ir.Constant(i64, 0)], f32)
+    bkp = vptr(s_ty, st_, [*state_at, ir.Constant(i64, 1), ir.Constant(i64, 0)], f32)
     bv = builder.load(bvp, align=4)
     bk = builder.load(bkp, align=4)
     win = builder.or_(
@@ -1141,13 +1142,91 @@ def _shifted_chunk(
     return sig, codegen
 
 
+class _WindowCode:
+    """Codegen shared by the unrolled chunks: the window columns' sums over the rows (each in its
+    own vector register) and each candidate's lowest measure over the shifts, for one window size
+    h and shift sx, reading the arrays src, dst, sum_src, sum_dst (numba structs ar, types tys)."""
+
+    def __init__(self, context, builder, tys, ar, h, sx, adjusted, inv_n):
+        self.context, self.builder, self.tys, self.ar = context, builder, tys, ar
+        self.h, self.sx, self.ws, self.rx = h, sx, 2 * h + 1, h + sx
+        self.cols = 2 * (h + sx) + 1
+        L = _CHUNK
+        self.f32, self.i64 = ir.FloatType(), ir.IntType(64)
+        self.vec = ir.VectorType(self.f32, L)
+        self.fma = _vec_intrinsic(builder, f"llvm.fma.v{L}f32", self.vec, 3)
+        self.zero = ir.Constant(self.vec, [0.0] * L)
+        self.inf = ir.Constant(self.vec, [float("inf")] * L)
+        self.adj_on = _bool_vec(builder, adjusted, L)
+        self.inv = _splat(builder, inv_n, L)
+
+    def const(self, v):
+        return ir.Constant(self.i64, v)
+
+    def vload(self, k, inds):
+        from numba.core import cgutils
+
+        aty = self.tys[k]
+        p_ = cgutils.get_item_pointer(self.context, self.builder, aty, self.ar[k], inds)
+        ety = self.context.get_data_type(aty.dtype)
+        v = self.builder.load(
+            self.builder.bitcast(p_, ir.VectorType(ety, _CHUNK).as_pointer()), align=4
+        )
+        return v if ety == self.f32 else self.builder.fptrunc(v, self.vec)
+
+    def sload(self, k, inds):
+        from numba.core import cgutils
+
+        p_ = cgutils.get_item_pointer(self.context, self.builder, self.tys[k], self.ar[k], inds)
+        v = self.builder.load(p_)
+        return v if v.type == self.f32 else self.builder.fptrunc(v, self.f32)
+
+    def columns(self, x, y, xs0, t0, which):
+        """{c: the sum over the window rows of (src[., x - rx + c] - dst[., xs0 - rx + t0 + c + t])^2
+        for the chunk's candidates t} for the column indices c in which."""
+        b, h = self.builder, self.h
+        acc = {c: self.zero for c in which}
+        base = b.add(b.sub(xs0, self.const(self.rx)), t0)
+        xl = b.sub(x, self.const(self.rx))
+        for r in range(self.ws):
+            yr = b.add(y, self.const(r - h))
+            for c in which:
+                sv = _splat(b, self.sload(0, [yr, b.add(xl, self.const(c))]), _CHUNK)
+                dv = self.vload(1, [yr, b.add(base, self.const(c))])
+                v = b.fsub(sv, dv)
+                acc[c] = b.call(self.fma, [v, v, acc[c]])
+        return acc
+
+    def lowest_over_shifts(self, acc, x, y, xs0, t0):
+        """Each candidate's lowest measure over the shifted windows, from the column sums acc."""
+        b = self.builder
+        bst = self.inf
+        # each window's column total from sums of 2 and 4 columns shared between the shifts
+        pair = {c: b.fadd(acc[c], acc[c + 1]) for c in range(self.cols - 1)}
+        quad = {c: b.fadd(pair[c], pair[c + 2]) for c in range(self.cols - 3)}
+        for ox in range(2 * self.sx + 1):
+            a = None
+            c = ox
+            while c + 4 <= ox + self.ws:
+                a = quad[c] if a is None else b.fadd(a, quad[c])
+                c += 4
+            while c < ox + self.ws:
+                a = acc[c] if a is None else b.fadd(a, acc[c])
+                c += 1
+            shift = self.const(ox - self.sx)
+            ea = _splat(b, self.sload(2, [y, b.add(x, shift)]), _CHUNK)
+            sd = self.vload(3, [y, b.add(b.add(xs0, shift), t0)])
+            e = b.fsub(ea, sd)
+            m_ = b.select(self.adj_on, b.fsub(a, b.fmul(b.fmul(e, e), self.inv)), a)
+            bst = b.select(b.fcmp_ordered("<", m_, bst), m_, bst)
+        return bst
+
+
 def _make_window_chunk(h, sx):
     """_centred_chunk / _shifted_chunk for one window size and shift, unrolled: each window
     column's sum over the rows stays in its own vector register (no column sums in memory), and
     each shifted window is summed from them directly (what sliding gives for integer images)."""
-    ws = 2 * h + 1
-    rx = h + sx
-    cols = 2 * rx + 1
+    cols = 2 * (h + sx) + 1
 
     @intrinsic
     def window_chunk(
@@ -1163,68 +1242,22 @@ def _make_window_chunk(h, sx):
             from numba.core import cgutils
 
             tys = signature.args
-            sa_, da_, ea_, ua_, oa_, st_ = [
-                context.make_array(tys[k])(context, builder, args[k]) for k in range(6)
-            ]
+            ar = [context.make_array(tys[k])(context, builder, args[k]) for k in range(6)]
             (x, y, xs0, t0, i, n_d, t_lo, sign, sa, thr, inv_n, adjusted, first) = args[6:]
+            code = _WindowCode(context, builder, tys, ar, h, sx, adjusted, inv_n)
             L = _CHUNK
             f32, i64 = ir.FloatType(), ir.IntType(64)
             vec = ir.VectorType(f32, L)
-            fma = _vec_intrinsic(builder, f"llvm.fma.v{L}f32", vec, 3)
-
-            def const(v):
-                return ir.Constant(i64, v)
-
-            def vload(aty, ary, inds):
-                p_ = cgutils.get_item_pointer(context, builder, aty, ary, inds)
-                ety = context.get_data_type(aty.dtype)
-                v = builder.load(builder.bitcast(p_, ir.VectorType(ety, L).as_pointer()), align=4)
-                return v if ety == f32 else builder.fptrunc(v, vec)
-
-            def sload(aty, ary, inds):
-                v = builder.load(cgutils.get_item_pointer(context, builder, aty, ary, inds))
-                return v if v.type == f32 else builder.fptrunc(v, f32)
-
-            zero = ir.Constant(vec, [0.0] * L)
-            inf = ir.Constant(vec, [float("inf")] * L)
-
-            def bst_of_chunk():  # each candidate's lowest measure over the shifts
-                acc = [zero] * cols
-                base = builder.add(builder.sub(xs0, const(rx)), t0)
-                xl = builder.sub(x, const(rx))
-                for r in range(ws):
-                    yr = builder.add(y, const(r - h))
-                    for c in range(cols):
-                        sv = _splat(builder, sload(tys[0], sa_, [yr, builder.add(xl, const(c))]), L)
-                        dv = vload(tys[1], da_, [yr, builder.add(base, const(c))])
-                        v = builder.fsub(sv, dv)
-                        acc[c] = builder.call(fma, [v, v, acc[c]])
-                adj_on = _bool_vec(builder, adjusted, L)
-                inv = _splat(builder, inv_n, L)
-                bst = inf
-                for ox in range(2 * sx + 1):
-                    a = zero
-                    for c in range(ox, ox + ws):
-                        a = builder.fadd(a, acc[c])
-                    shift = const(ox - sx)
-                    ea = _splat(builder, sload(tys[2], ea_, [y, builder.add(x, shift)]), L)
-                    sd = vload(tys[3], ua_, [y, builder.add(builder.add(xs0, shift), t0)])
-                    e = builder.fsub(ea, sd)
-                    m_ = builder.select(
-                        adj_on, builder.fsub(a, builder.fmul(builder.fmul(e, e), inv)), a
-                    )
-                    bst = builder.select(builder.fcmp_ordered("<", m_, bst), m_, bst)
-                return bst
 
             def window(bst, sd_c, e_c):
                 return _finish_chunk(
-                    context, builder, tys[4], oa_, tys[5], st_, bst, sd_c, e_c, thr, inv_n, first,
-                    sign, t_lo, t0, n_d, i,
+                    context, builder, tys[4], ar[4], tys[5], ar[5], bst, sd_c, e_c, thr, inv_n,
+                    first, sign, t_lo, t0, n_d, i,
                 )  # fmt: skip
 
             # The pre-rejection first: a chunk whose candidates are all rejected or unknown has
             # nothing to compute (its values stay the NaN out[i] starts with), only counts.
-            sd_c = vload(tys[3], ua_, [y, builder.add(xs0, t0)])
+            sd_c = code.vload(3, [y, builder.add(xs0, t0)])
             e_c = builder.fsub(_splat(builder, sa, L), sd_c)
             known = builder.fcmp_ordered("==", sd_c, sd_c)
             thr_on = _bool_vec(builder, builder.fcmp_ordered(">", thr, ir.Constant(f32, 0.0)), L)
@@ -1240,7 +1273,9 @@ def _make_window_chunk(h, sx):
             result = cgutils.alloca_once(builder, i64)
             with builder.if_else(any_live, likely=True) as (then, otherwise):
                 with then:
-                    builder.store(window(bst_of_chunk(), sd_c, e_c), result)
+                    acc = code.columns(x, y, xs0, t0, range(cols))
+                    bst = code.lowest_over_shifts(acc, x, y, xs0, t0)
+                    builder.store(window(bst, sd_c, e_c), result)
                 with otherwise:
                     lane = ir.Constant(ir.VectorType(i64, L), list(range(L)))
                     fresh = builder.icmp_signed(">=", lane, _splat(builder, first, L))
@@ -1248,12 +1283,87 @@ def _make_window_chunk(h, sx):
                     n_rej = builder.call(
                         ctpop, [builder.bitcast(builder.and_(rej, fresh), ir.IntType(L))]
                     )
-                    builder.store(builder.shl(builder.zext(n_rej, i64), const(32)), result)
+                    builder.store(builder.shl(builder.zext(n_rej, i64), code.const(32)), result)
             return builder.load(result)
 
         return sig, codegen
 
     return window_chunk
+
+
+# Features of one row spaced by one or two interest windows (4 or 8 px at the default) share
+# most window columns at the same candidates: feature k + 1's column c is feature k's c + step.
+_RUN_STEP = 4
+
+
+def _make_window_run(h, sx, n):
+    """_make_window_chunk's chunk for n features of one row (out rows i .. i + n - 1, state[k]
+    feature k's running lowest), feature k + 1 lying _RUN_STEP px right of feature k, or twice
+    that where bit k + 1 of `wide` is set: each feature adds only the window columns the one
+    before lacks, the others are that one's registers. Every chunk is computed (no all-rejected
+    shortcut: its values and counts come out the same). Same values."""
+    cols = 2 * (h + sx) + 1
+    step = _RUN_STEP
+
+    @intrinsic
+    def window_run(
+        typingctx, src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo, sign,
+        thr, inv_n, adjusted, first, wide,
+    ):  # fmt: skip
+        _require_rows(src, dst, sum_src, sum_dst, out, state)
+        i8, f4 = types.int64, types.float32
+        sig = types.int64(src, dst, sum_src, sum_dst, out, state, i8, i8, i8, i8, i8, i8, i8, i8,
+                          f4, f4, types.boolean, i8, i8)  # fmt: skip
+
+        def codegen(context, builder, signature, args):
+            tys = signature.args
+            ar = [context.make_array(tys[k])(context, builder, args[k]) for k in range(6)]
+            (x, y, xs0, t0, i, n_d, t_lo, sign, thr, inv_n, adjusted, first, wide) = args[6:]
+            code = _WindowCode(context, builder, tys, ar, h, sx, adjusted, inv_n)
+            total = code.const(0)
+            xk, xs0k = x, xs0
+            acc = code.columns(xk, y, xs0k, t0, range(cols))
+            for k in range(n):
+                if k > 0:
+                    bit = builder.and_(builder.lshr(wide, code.const(k)), code.const(1))
+                    two = builder.icmp_unsigned("!=", bit, code.const(0))
+                    off = builder.select(two, code.const(2 * step), code.const(step))
+                    xk = builder.add(xk, off)
+                    xs0k = builder.add(xs0k, off)
+                    # columns the one before holds at c + step (and, two steps over, at c + 2 step)
+                    nxt = {
+                        c: builder.select(two, acc[c + 2 * step], acc[c + step])
+                        for c in range(cols - 2 * step)
+                    }
+                    middle = range(cols - 2 * step, cols - step)
+                    with builder.if_else(two) as (then, otherwise):
+                        with then:
+                            fresh = code.columns(xk, y, xs0k, t0, middle)
+                            then_end = builder.block
+                        with otherwise:
+                            else_end = builder.block
+                    for c in middle:
+                        phi = builder.phi(code.vec)
+                        phi.add_incoming(fresh[c], then_end)
+                        phi.add_incoming(acc[c + step], else_end)
+                        nxt[c] = phi
+                    nxt.update(code.columns(xk, y, xs0k, t0, range(cols - step, cols)))
+                    acc = nxt
+                bst = code.lowest_over_shifts(acc, xk, y, xs0k, t0)
+                sd_c = code.vload(3, [y, builder.add(xs0k, t0)])
+                sa = code.sload(2, [y, xk])
+                e_c = builder.fsub(_splat(builder, sa, _CHUNK), sd_c)
+                res = _finish_chunk(
+                    context, builder, tys[4], ar[4], tys[5], ar[5], bst, sd_c, e_c, thr, inv_n,
+                    first, sign, t_lo, t0, n_d, builder.add(i, code.const(k)),
+                    state_at=(code.const(k),),
+                )  # fmt: skip
+                total = builder.add(total, res)
+            return total
+
+        return sig, codegen
+
+    return window_run
 
 
 # 7 x 7 windows centred (the pipeline's) and shifted by up to 3 columns; 9 x 9 windows centred
@@ -1262,6 +1372,11 @@ _window_chunk_3_0 = _make_window_chunk(3, 0)
 _window_chunk_3_3 = _make_window_chunk(3, 3)
 _window_chunk_4_0 = _make_window_chunk(4, 0)
 _window_chunk_4_4 = _make_window_chunk(4, 4)
+# runs of 2 .. 4 features of the defaults' shifted 9 x 9 window
+_window_run_4_4_2 = _make_window_run(4, 4, 2)
+_window_run_4_4_3 = _make_window_run(4, 4, 3)
+_window_run_4_4_4 = _make_window_run(4, 4, 4)
+_RUN_MAX = 4
 
 
 @intrinsic
@@ -1312,7 +1427,8 @@ def _column_sums_chunked(src, dst, x, y, h, rx, cols, xs0, nt, colq):
             t0 += _CHUNK
 
 
-@njit(cache=True, fastmath={"reassoc", "contract", "arcp", "nsz"})
+# no "reassoc": the optimiser would order a run member's sums and a lone feature's differently
+@njit(cache=True, fastmath={"contract", "arcp", "nsz"})
 def match_curves_strip(
     src,
     dst,
@@ -1330,6 +1446,7 @@ def match_curves_strip(
     out,
     slide=False,
     best_k=None,
+    runs=True,
 ):
     """The production correlator: match_curves_shiftable with horizontal shifts 0 .. sx, computed
     along the search strip so the inner loops run over consecutive candidate positions (SIMD).
@@ -1349,6 +1466,10 @@ def match_curves_strip(
     than from its 2h+1 columns, for every feature whose windows hold no unknown pixel (all the box
     sums of its shifted windows finite: a NaN column would poison the running sum); the others
     are summed directly. Same values (exact for integer images).
+
+    runs=True: consecutive features of one row spaced _RUN_STEP apart, each with its whole search
+    inside the image, go through the shifted 9 x 9 window's chunks together (_make_window_run:
+    each shares the one before's window columns). Same values.
     """
     H, W = dst.shape
     ws = 2 * h + 1
@@ -1360,11 +1481,15 @@ def match_curves_strip(
     acc = np.empty(n_d, dtype=np.float32)
     best = np.empty(n_d, dtype=np.float32)
     state = np.empty((2, _CHUNK), dtype=np.float32)  # _centred_chunk's lowest value per lane
+    state_run = np.empty((_RUN_MAX, 2, _CHUNK), dtype=np.float32)  # the same, per run member
+    skip_to = 0  # the features before it went through a run
     thr = np.float32(thr_sum)
     computed = 0
     rejected = 0
     outside = 0
     for i in range(px.shape[0]):
+        if i < skip_to:
+            continue
         x = px[i]
         y = py[i]
         for k in range(n_d):
@@ -1390,6 +1515,62 @@ def match_curves_strip(
         vector = nt >= _CHUNK
         # the unrolled sizes' chunks sum their window columns themselves; the others read colq
         unrolled = vector and (h == 3 or h == 4) and (sx == 0 or sx == h)
+        n_run = 1
+        wide = 0  # bit j: run member j lies two steps right of member j - 1
+        if runs and vector and h == 4 and sx == 4 and t_lo == 0 and nt == n_d:
+            xr = x
+            while n_run < _RUN_MAX and i + n_run < px.shape[0]:
+                dx = px[i + n_run] - xr
+                if not (
+                    py[i + n_run] == y
+                    and (dx == _RUN_STEP or dx == 2 * _RUN_STEP)
+                    and xr + dx < src.shape[1] - rx
+                    and W - rx - (x0 + xr + dx - x) >= n_d
+                    and not math.isnan(sum_src[y, xr + dx])
+                ):
+                    break
+                if dx == 2 * _RUN_STEP:
+                    wide |= 1 << n_run
+                xr += dx
+                n_run += 1
+        if n_run > 1:
+            for j in range(i + 1, i + n_run):
+                for k in range(n_d):
+                    out[j, k] = np.nan
+            for j in range(n_run):
+                for m in range(_CHUNK):
+                    state_run[j, 0, m] = np.inf
+                    state_run[j, 1, m] = -1.0
+            t0 = 0
+            counted = 0
+            while t0 < nt:
+                if t0 + _CHUNK > nt:
+                    t0 = nt - _CHUNK
+                first = counted - t0
+                if n_run == 2:
+                    r = _window_run_4_4_2(
+                        src, dst, sum_src, sum_dst, out, state_run, x, y, xs0, t0, i, n_d, t_lo,
+                        sign, thr, inv_n, adjusted, first, wide,
+                    )  # fmt: skip
+                elif n_run == 3:
+                    r = _window_run_4_4_3(
+                        src, dst, sum_src, sum_dst, out, state_run, x, y, xs0, t0, i, n_d, t_lo,
+                        sign, thr, inv_n, adjusted, first, wide,
+                    )  # fmt: skip
+                else:
+                    r = _window_run_4_4_4(
+                        src, dst, sum_src, sum_dst, out, state_run, x, y, xs0, t0, i, n_d, t_lo,
+                        sign, thr, inv_n, adjusted, first, wide,
+                    )  # fmt: skip
+                rejected += r >> 32
+                computed += r & 0xFFFFFFFF
+                counted = t0 + _CHUNK
+                t0 += _CHUNK
+            if best_k is not None:
+                for j in range(n_run):
+                    best_k[i + j] = _lowest_lane(state_run[j])
+            skip_to = i + n_run
+            continue
         if vector and not unrolled and sx > 0:
             _column_sums_chunked(src, dst, x, y, h, rx, cols, xs0, nt, colq)
         elif not vector:

@@ -260,3 +260,23 @@ def remap_bilinear(src: np.ndarray, map_x: np.ndarray, map_y: np.ndarray) -> np.
     with np.errstate(invalid="ignore"):
         out = top + v * (bot - top)
     return np.where(ok, out, np.float32(np.nan)).astype(np.float32)
+
+
+def back_check_pixels(px, idx, d_best, sign, W):
+    x = px[idx, 0].astype(np.int64)
+    with np.errstate(invalid="ignore"):
+        finite = np.abs(d_best) <= 1e15
+        xb = x + sign * np.round(np.where(finite, d_best, 0)).astype(np.int64)
+    inside = finite & (xb >= 0) & (xb < W)
+    return np.where(inside, xb, x), px[idx, 1].astype(np.int64), inside
+
+
+def back_check_drop(d_back, d_best, inside, tol, idx, disparity, weight, measure, count):
+    with np.errstate(invalid="ignore"):
+        ok = inside & (np.abs(d_back - d_best.astype(np.float64)) <= tol)
+    bad = idx[~ok]
+    disparity[bad] = np.nan
+    weight[bad] = 0.0
+    measure[bad] = np.nan
+    count[bad] = 0
+    return int(bad.size)

@@ -749,3 +749,39 @@ def test_remap_spans_cover_their_chunks():
         assert (rows[:, W // 16 :] == 0).all()  # the partial chunk: pixel by pixel
     tiny = _kernels.remap_spans(*_remap_maps("identity", 3, 40), 40, 3)
     assert (tiny[2] == 0).all()  # fewer than 4 source rows: no span
+
+
+@pytest.mark.parametrize("kind", ["ordinary", "hostile", "empty"])
+def test_back_check_pixels_and_drop(kind):
+    """The left-right check's start pixels and verdict against numpy: rounding half to even,
+    pixels leaving the image on either side, NaN / inf disparities, ties at the tolerance."""
+    rng = np.random.default_rng(5)
+    F, K, W = 60, 4, 50
+    px = np.stack([rng.integers(0, W, F), rng.integers(0, 30, F)], axis=1).astype(np.int32)
+    idx = np.sort(rng.choice(F, 0 if kind == "empty" else 40, replace=False)).astype(np.int64)
+    d_best = rng.uniform(0, 30, idx.size).astype(np.float32)
+    d_back = d_best.astype(np.float64) + rng.choice([0.0, 0.25, 0.5, 0.75, -0.5, -2.0], idx.size)
+    if kind == "hostile":
+        d_best[:6] = [2.5, 3.5, np.nan, np.inf, -np.inf, 60.0]  # halves, NaN, inf, far left
+        d_back[6] = np.nan
+        px[idx[7], 0] = 0
+        d_best[7] = 0.4
+    inside = None
+    for sign in (-1, 1):
+        got = _kernels.back_check_pixels(px, idx, d_best, sign, W)
+        want = ref.back_check_pixels(px, idx, d_best, sign, W)
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_array_equal(g, w)
+        inside = got[2]
+    if kind == "hostile":
+        assert not inside[2:5].any()  # NaN / inf disparities never count as inside
+    arrays = [rng.uniform(0, 1, (F, K)).astype(np.float32) for _ in range(3)]
+    count = rng.integers(1, K + 1, F).astype(np.int32)
+    mine = [a.copy() for a in arrays] + [count.copy()]
+    theirs = [a.copy() for a in arrays] + [count.copy()]
+    n = _kernels.back_check_drop(d_back, d_best, inside, 0.5, idx, *mine)
+    assert n == ref.back_check_drop(d_back, d_best, inside, 0.5, idx, *theirs)
+    for g, w in zip(mine, theirs, strict=True):
+        np.testing.assert_array_equal(g, w)
+    if kind != "empty":
+        assert 0 < n < idx.size

@@ -1747,6 +1747,48 @@ def argmin_disparity(curves, best_k, d_lo, subpixel, out):
 
 
 @njit(cache=True)
+def back_check_pixels(px, idx, d_best, sign, W):
+    """The left-right check's start pixels: for the features px[idx] (x, y) with best disparity
+    d_best (float32), xb = x + sign * round(d_best) (numpy's round half to even), or x itself
+    where that leaves the 0 .. W - 1 columns or d_best is not finite (inside False). Returns
+    (xb, y, inside)."""
+    n = idx.shape[0]
+    xb = np.empty(n, np.int64)
+    y = np.empty(n, np.int64)
+    inside = np.empty(n, np.bool_)
+    for j in range(n):
+        x = np.int64(px[idx[j], 0])
+        d = d_best[j]
+        finite = abs(d) <= 1e15  # NaN and inf fail; a finite d converts without overflow
+        v = x + sign * np.int64(np.round(d)) if finite else x
+        ok = finite & (v >= 0) & (v < W)
+        inside[j] = ok
+        xb[j] = v if ok else x
+        y[j] = px[idx[j], 1]
+    return xb, y, inside
+
+
+@njit(cache=True)
+def back_check_drop(d_back, d_best, inside, tol, idx, disparity, weight, measure, count):
+    """The left-right check's verdict: feature idx[j] keeps its hypotheses when inside[j] and
+    |d_back[j] - d_best[j]| <= tol (NaN fails); the others' rows are cleared in place (d, m NaN,
+    w 0, count 0). Returns the number dropped."""
+    dropped = 0
+    K = disparity.shape[1]
+    for j in range(idx.shape[0]):
+        if inside[j] and abs(d_back[j] - np.float64(d_best[j])) <= tol:
+            continue
+        i = idx[j]
+        for s in range(K):
+            disparity[i, s] = np.nan
+            weight[i, s] = 0.0
+            measure[i, s] = np.nan
+        count[i] = 0
+        dropped += 1
+    return dropped
+
+
+@njit(cache=True)
 def gather_hypotheses(d_l, w_l, m_l, px_l, d_r, w_r, m_r, px_r):
     """The hypotheses of both images' features as rows: the (F, K) slots holding a finite
     disparity, the left image's features first, each feature's in slot order (np.nonzero's

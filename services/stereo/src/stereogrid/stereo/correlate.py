@@ -285,13 +285,11 @@ def peaks(curves: Curves, config: CorrelatorConfig | None = None) -> Hypotheses:
     return Hypotheses(d, w, m, np.maximum(kept, 0).astype(np.int32), npk, int((kept < 0).sum()))
 
 
-def _back_match_ok(src, dst, px, idx, d_best, d_range, cc, sign, sums) -> np.ndarray:
-    """Left-right check of features idx whose best disparity is d_best (float32): the best match's
-    window searched back in the feature's image lands within cross_check_px of it."""
-    x = px[idx, 0].astype(np.int64)
-    xb = x + sign * np.round(d_best).astype(np.int64)
-    inside = (xb >= 0) & (xb < src.shape[1])
-    np.copyto(xb, x, where=~inside)
+def _back_search(src, dst, px, idx, d_best, d_range, cc, sign, sums):
+    """The left-right check's search of features idx whose best disparity is d_best (float32):
+    the best match's window searched back in the feature's image. Returns (d_back, inside):
+    the back search's best disparity, and whether the best match lies inside the image."""
+    xb, y, inside = _kernels.back_check_pixels(px, idx, d_best, int(sign), int(src.shape[1]))
     one = CorrelatorConfig(
         **{
             **cc.__dict__,
@@ -300,25 +298,30 @@ def _back_match_ok(src, dst, px, idx, d_best, d_range, cc, sign, sums) -> np.nda
             "window_shift": cc.cross_check_shift,
         }
     )
-    y = px[idx, 1].astype(np.int64)
     curves = _correlate_xy(dst, src, xb, y, d_range[0], d_range[1], one, -sign, (sums[1], sums[0]))
-    d_back = best_disparity(curves, bool(cc.subpixel))
+    return best_disparity(curves, bool(cc.subpixel)), inside
+
+
+def _back_match_ok(src, dst, px, idx, d_best, d_range, cc, sign, sums) -> np.ndarray:
+    """Whether features idx pass the left-right check: the back search lands within
+    cross_check_px of d_best."""
+    d_back, inside = _back_search(src, dst, px, idx, d_best, d_range, cc, sign, sums)
     return inside & (np.abs(d_back - d_best) <= cc.cross_check_px)
 
 
 def _cross_check(src, dst, px, hyp: Hypotheses, d_range, cc, sign, sums) -> int:
     """Drop (in place) the hypotheses of features whose best match does not match back."""
-    has = hyp.count > 0
-    if not has.any():
+    idx = np.flatnonzero(hyp.count > 0)
+    if idx.size == 0:
         return 0
-    idx = np.nonzero(has)[0]
-    ok = _back_match_ok(src, dst, px, idx, hyp.disparity[idx, 0], d_range, cc, sign, sums)
-    bad = idx[~ok]
-    hyp.disparity[bad] = np.nan
-    hyp.weight[bad] = 0.0
-    hyp.measure[bad] = np.nan
-    hyp.count[bad] = 0
-    return int(bad.size)
+    d_best = hyp.disparity[idx, 0]
+    d_back, inside = _back_search(src, dst, px, idx, d_best, d_range, cc, sign, sums)
+    return int(
+        _kernels.back_check_drop(
+            d_back, d_best, inside, float(cc.cross_check_px), idx, hyp.disparity, hyp.weight,
+            hyp.measure, hyp.count,
+        )
+    )  # fmt: skip
 
 
 def _checked_peaks(src, dst, px, curves: Curves, d_range, cc, sign, sums) -> tuple[Hypotheses, int]:

@@ -67,11 +67,25 @@ def test_world_frame_origins_and_bounds():
     np.testing.assert_allclose(ev.depth_bounds[:2, 1], [80.0 / 39, 80.0 / 7])
     assert np.isinf(ev.depth_bounds[2, 1])  # d - 1 <= 0: unbounded
     np.testing.assert_allclose(ev.weight, [1, 0.5, 0.2])
+    np.testing.assert_array_equal(ev.disparity, [40.0, 8.0, 0.5])
+    np.testing.assert_array_equal(ev.feature_px, [[320, 240], [420, 200], [100, 300]])
+    np.testing.assert_array_equal(ev.feature_id, [0, 1, 2])
     # each endpoint lies on the ray from either camera through it: distance from the left origin
     # scales with depth along the optical axis
     rays = ev.endpoints - ev.left_origin
     axis = T_wl[:3, :3] @ [0, 0, 1]
     np.testing.assert_allclose(rays @ axis, ev.depth, rtol=1e-9)
+
+
+def test_evidence_owns_its_arrays_when_every_row_is_kept():
+    g = StereoGeometry(400.0, 400.0, 320.0, 240.0, 0.2, 640, 480)
+    r = _result([[320, 240], [100, 50]], [10.0, 20.0], [1.0, 0.5])
+    r.feature_px = r.feature_px.astype(np.float64)  # already the evidence's dtype
+    ev = triangulate(r, g)
+    assert ev.dropped == 0 and len(ev) == 2
+    for name in ("feature_px", "disparity", "weight", "feature_id"):
+        assert not np.shares_memory(getattr(ev, name), getattr(r, name)), name
+    np.testing.assert_array_equal(ev.feature_px, r.feature_px)
 
 
 def test_bad_transform_is_refused():

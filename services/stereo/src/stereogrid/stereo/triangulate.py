@@ -74,14 +74,14 @@ def points_in_left(
 
 def triangulate(result, geom: StereoGeometry, T_world_rig: np.ndarray | None = None) -> Evidence3D:
     """The 3D endpoint of every hypothesis of a MatchResult, in the world frame through T_world_rig."""
-    T_wr = _check_T(np.eye(4) if T_world_rig is None else T_world_rig, "T_world_rig")
+    T_wr = np.eye(4) if T_world_rig is None else _check_T(T_world_rig, "T_world_rig")
     T_wl = T_wr @ geom.rig_left
     d = np.asarray(result.disparity)
     px = np.asarray(result.feature_px).reshape(-1, 2)
     if d.shape[0] != px.shape[0]:
         raise ValueError("disparity and feature_px must have the same number of rows")
-    px = np.ascontiguousarray(px, dtype=np.float64)
-    d = np.ascontiguousarray(d, dtype=np.float64)
+    px = np.array(px, dtype=np.float64, order="C")  # copies: the evidence owns its arrays
+    d = np.array(d, dtype=np.float64)
     keep, endpoints, depth, depth_bounds = _kernels.triangulate_rows(
         px,
         d,
@@ -92,6 +92,10 @@ def triangulate(result, geom: StereoGeometry, T_world_rig: np.ndarray | None = N
         float(geom.baseline_m),
         np.ascontiguousarray(T_wl, dtype=np.float64),
     )
+    weight = np.array(result.weight, dtype=np.float64)
+    feature_id = np.array(result.feature_id)
+    if keep.shape[0] < d.shape[0]:  # some rows without a finite depth (else all kept, in order)
+        px, d, weight, feature_id = px[keep], d[keep], weight[keep], feature_id[keep]
     left_origin = T_wl[:3, 3].copy()
     right_origin = T_wl[:3, :3] @ np.array([geom.baseline_m, 0.0, 0.0]) + T_wl[:3, 3]
     return Evidence3D(
@@ -100,9 +104,9 @@ def triangulate(result, geom: StereoGeometry, T_world_rig: np.ndarray | None = N
         right_origin=right_origin,
         depth=depth,
         depth_bounds=depth_bounds,
-        feature_px=px[keep],
-        disparity=d[keep],
-        weight=np.asarray(result.weight, dtype=np.float64)[keep],
-        feature_id=np.asarray(result.feature_id)[keep],
-        dropped=int(d.shape[0] - keep.shape[0]),
+        feature_px=px,
+        disparity=d,
+        weight=weight,
+        feature_id=feature_id,
+        dropped=int(np.asarray(result.disparity).shape[0] - keep.shape[0]),
     )

@@ -43,20 +43,21 @@ def test_box_sum(name, img, h):
 
 
 @pytest.mark.parametrize("name,img", IMAGES, ids=[n for n, _ in IMAGES])
-def test_box_sum_rows(name, img):
+@pytest.mark.parametrize("h", [3, 4])  # 4: the default 9 x 9 window's unrolled sums
+def test_box_sum_rows(name, img, h):
     rows = np.array([0, 3, 3, 7, 20, img.shape[0] - 1, img.shape[0] - 4], np.int64)
     rows = rows[(rows >= 0) & (rows < img.shape[0])]
-    got = _kernels.box_sum_rows(img, 3, rows)
+    got = _kernels.box_sum_rows(img, h, rows)
     assert got.dtype == np.float32  # the precision the correlator reads the sums in
     got = got[rows]
-    want = ref.box_sum(img, 3)[rows]
+    want = ref.box_sum(img, h)[rows]
     np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
     # whole-number images: every sum is exact in float32
     np.testing.assert_array_equal(got[~np.isnan(got)], want[~np.isnan(want)].astype(np.float32))
     # a fractional image: the float64 sum rounded once
     frac = img + np.float32(0.37)
-    got = _kernels.box_sum_rows(frac, 3, rows)[rows]
-    want = ref.box_sum(frac, 3)[rows]
+    got = _kernels.box_sum_rows(frac, h, rows)[rows]
+    want = ref.box_sum(frac, h)[rows]
     np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
     np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-6)
 

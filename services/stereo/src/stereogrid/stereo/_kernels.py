@@ -90,13 +90,24 @@ def box_sum_rows(img, h, rows):
         return out
     n = W - 2 * h  # windows along a row
     col = np.empty(W)
-    acc = np.empty(n)
     done = np.zeros(H, dtype=np.bool_)
     for j in range(rows.shape[0]):
         y = rows[j]
         if y < h or y >= H - h or done[y]:
             continue
         done[y] = True
+        o = out[y, h : W - h]
+        if side == 9:  # the default window: each sum one expression (the loop's order)
+            r0, r1, r2, r3, r4 = img[y - 4], img[y - 3], img[y - 2], img[y - 1], img[y]
+            r5, r6, r7, r8 = img[y + 1], img[y + 2], img[y + 3], img[y + 4]
+            for x in range(W):
+                v = np.float64(r0[x]) + r1[x]
+                col[x] = ((((((v + r2[x]) + r3[x]) + r4[x]) + r5[x]) + r6[x]) + r7[x]) + r8[x]
+            for x in range(n):
+                v = col[x] + col[x + 1]
+                v = (((v + col[x + 2]) + col[x + 3]) + col[x + 4]) + col[x + 5]
+                o[x] = ((v + col[x + 6]) + col[x + 7]) + col[x + 8]
+            continue
         first = img[y - h]
         for x in range(W):
             col[x] = first[x]
@@ -105,13 +116,10 @@ def box_sum_rows(img, h, rows):
             for x in range(W):
                 col[x] += row[x]
         for x in range(n):
-            acc[x] = col[x]
-        for q in range(1, side):
-            for x in range(n):
-                acc[x] += col[x + q]
-        o = out[y, h : W - h]
-        for x in range(n):
-            o[x] = acc[x]
+            v = col[x]
+            for q in range(1, side):
+                v += col[x + q]
+            o[x] = v
     return out
 
 

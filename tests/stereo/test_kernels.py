@@ -567,8 +567,9 @@ RUN_FEATURES = (  # rows of features 4 and 8 px apart (runs), 12 apart (no run),
 @pytest.mark.parametrize("kind", ["textured", "nan", "flat", "bright", "fractional"])
 @pytest.mark.parametrize("n_d", [16, 37, 70])
 @pytest.mark.parametrize("sign", [-1, 1])
-def test_match_curves_strip_runs(kind, n_d, sign):
-    """Features of a row 4 or 8 px apart go through the shifted 9 x 9 window's chunks together,
+@pytest.mark.parametrize("sx", [4, 0])  # the search's shifted windows, the back-check's centred
+def test_match_curves_strip_runs(kind, n_d, sign, sx):
+    """Features of a row 4 or 8 px apart go through the 9 x 9 window's chunks together,
     sharing window columns: the same curves, best positions and counts as one at a time (to the
     bit, fractional grey levels included: no reassociation differs between the two), and the
     reference's curves."""
@@ -584,16 +585,16 @@ def test_match_curves_strip_runs(kind, n_d, sign):
         got, alone = (np.empty((px.size, n_d), np.float32) for _ in range(2))
         k_got, k_alone = (np.empty(px.size, np.int64) for _ in range(2))
         counts = _kernels.match_curves_strip(
-            src, dst, *sums, px, py, 2, n_d, sign, 4, 4, thr, adjusted, got, True, k_got, True
+            src, dst, *sums, px, py, 2, n_d, sign, 4, sx, thr, adjusted, got, True, k_got, True
         )
         counts_alone = _kernels.match_curves_strip(
-            src, dst, *sums, px, py, 2, n_d, sign, 4, 4, thr, adjusted, alone, True, k_alone,
+            src, dst, *sums, px, py, 2, n_d, sign, 4, sx, thr, adjusted, alone, True, k_alone,
             False,
         )  # fmt: skip
         np.testing.assert_array_equal(got, alone)
         np.testing.assert_array_equal(k_got, k_alone)
         assert tuple(counts) == tuple(counts_alone)
-        want = ref.match_curves(src, dst, px, py, 2, n_d, sign, 4, thr, adjusted, sx=4)
+        want = ref.match_curves(src, dst, px, py, 2, n_d, sign, 4, thr, adjusted, sx=sx)
         np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
         np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-4, atol=1e-2)
     assert np.isfinite(got).sum() > (0 if kind == "nan" else 100)

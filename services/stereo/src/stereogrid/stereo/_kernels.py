@@ -1380,7 +1380,11 @@ _window_chunk_3_0 = _make_window_chunk(3, 0)
 _window_chunk_3_3 = _make_window_chunk(3, 3)
 _window_chunk_4_0 = _make_window_chunk(4, 0)
 _window_chunk_4_4 = _make_window_chunk(4, 4)
-# runs of 2 .. 4 features of the defaults' shifted 9 x 9 window
+# runs of 2 .. 4 features of the defaults' 9 x 9 windows: shifted (the search), centred (the
+# back-check, whose start pixels keep the features' spacing where their disparities agree)
+_window_run_4_0_2 = _make_window_run(4, 0, 2)
+_window_run_4_0_3 = _make_window_run(4, 0, 3)
+_window_run_4_0_4 = _make_window_run(4, 0, 4)
 _window_run_4_4_2 = _make_window_run(4, 4, 2)
 _window_run_4_4_3 = _make_window_run(4, 4, 3)
 _window_run_4_4_4 = _make_window_run(4, 4, 4)
@@ -1475,9 +1479,10 @@ def match_curves_strip(
     sums of its shifted windows finite: a NaN column would poison the running sum); the others
     are summed directly. Same values (exact for integer images).
 
-    runs=True: consecutive features of one row spaced _RUN_STEP apart, each with its whole search
-    inside the image, go through the shifted 9 x 9 window's chunks together (_make_window_run:
-    each shares the one before's window columns). Same values.
+    runs=True: consecutive features of one row spaced _RUN_STEP or twice that apart, each with its
+    whole search inside the image, go through the 9 x 9 window's chunks (shifted by 4 or centred)
+    up to _RUN_MAX together (_make_window_run: each shares the one before's window columns). Same
+    values.
     """
     H, W = dst.shape
     ws = 2 * h + 1
@@ -1525,7 +1530,7 @@ def match_curves_strip(
         unrolled = vector and (h == 3 or h == 4) and (sx == 0 or sx == h)
         n_run = 1
         wide = 0  # bit j: run member j lies two steps right of member j - 1
-        if runs and vector and h == 4 and sx == 4 and t_lo == 0 and nt == n_d:
+        if runs and vector and h == 4 and (sx == 4 or sx == 0) and t_lo == 0 and nt == n_d:
             xr = x
             while n_run < _RUN_MAX and i + n_run < px.shape[0]:
                 dx = px[i + n_run] - xr
@@ -1555,7 +1560,22 @@ def match_curves_strip(
                 if t0 + _CHUNK > nt:
                     t0 = nt - _CHUNK
                 first = counted - t0
-                if n_run == 2:
+                if sx == 0 and n_run == 2:
+                    r = _window_run_4_0_2(
+                        src, dst, sum_src, sum_dst, out, state_run, x, y, xs0, t0, i, n_d, t_lo,
+                        sign, thr, inv_n, adjusted, first, wide,
+                    )  # fmt: skip
+                elif sx == 0 and n_run == 3:
+                    r = _window_run_4_0_3(
+                        src, dst, sum_src, sum_dst, out, state_run, x, y, xs0, t0, i, n_d, t_lo,
+                        sign, thr, inv_n, adjusted, first, wide,
+                    )  # fmt: skip
+                elif sx == 0:
+                    r = _window_run_4_0_4(
+                        src, dst, sum_src, sum_dst, out, state_run, x, y, xs0, t0, i, n_d, t_lo,
+                        sign, thr, inv_n, adjusted, first, wide,
+                    )  # fmt: skip
+                elif n_run == 2:
                     r = _window_run_4_4_2(
                         src, dst, sum_src, sum_dst, out, state_run, x, y, xs0, t0, i, n_d, t_lo,
                         sign, thr, inv_n, adjusted, first, wide,

@@ -761,18 +761,16 @@ def extract_peaks(
                     n_live += 1
             npk = n_live
         total = 0.0
-        # stable insertion sort of the (few) peaks by measure (as a mergesort argsort, without
-        # allocating per curve)
+        # the (few) peaks in order of measure, ties in position order (a stable argsort): each
+        # peak's rank counted without branches (an insertion sort's mispredicted branches took
+        # longer), no allocation per curve
         for o in range(npk):
-            order[o] = o
-        for o in range(1, npk):
-            q = order[o]
-            vq = pv[q]
-            j = o - 1
-            while j >= 0 and pv[order[j]] > vq:
-                order[j + 1] = order[j]
-                j -= 1
-            order[j + 1] = q
+            v = pv[o]
+            r = 0
+            for q in range(npk):
+                u = pv[q]
+                r += 1 if (u < v) | ((u == v) & (q < o)) else 0
+            order[r] = o
         nacc = 0
         for o in range(npk):
             p = order[o]

@@ -401,8 +401,9 @@ def test_back_check_first_gives_the_same_hypotheses(shift):
 
 
 def test_warm_up_compiles_every_kernel_the_schemes_use():
-    """After warm_up, matching under any interest scheme and either window compiles nothing more
-    (the node warms up before its first frame, which must not wait for the compiler)."""
+    """After warm_up, matching under any interest scheme and either window, and a raw rig's
+    remap, compile nothing more (the node warms up before its first frame, which must not wait
+    for the compiler)."""
     import numba
 
     from stereogrid.stereo import _kernels, warm_up
@@ -424,5 +425,9 @@ def test_warm_up_compiles_every_kernel_the_schemes_use():
             c.interest.scheme = scheme
             c.correlator.window_shift = shift
             assert match_pair(left, right, None, c).n_matched > 0
+    ys, xs = np.mgrid[0:60, 0:96].astype(np.float32)  # a raw rig's remap, uint8 camera images
+    maps = ((xs * 0.97 + 1.3, ys * 1.01 - 0.2), (xs + 0.4, ys))
+    a, _ = Rectifier(maps, (96, 60)).rectify(left.astype(np.uint8), right.astype(np.uint8))
+    assert np.isfinite(a).mean() > 0.9
     after = {name: len(f.signatures) for name, f in kernels.items()}
     assert after == before

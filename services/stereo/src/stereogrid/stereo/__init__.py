@@ -52,6 +52,10 @@ def warm_up() -> None:
     full = StereoConfig(disparity_range=[0, 8])
     full.interest.scheme = "full_both"
     match_pair(left, right, geom, full)
+    # a raw rig's remap (the permute kernel on AVX-512 machines), from uint8 images as cameras give
+    ys, xs = np.mgrid[0:48, 0:64].astype(np.float32)
+    maps = ((xs + 0.5, ys + 0.25), (xs, ys))
+    Rectifier(maps, (64, 48)).rectify(left.astype(np.uint8), right.astype(np.uint8))
 
 
 __all__ = [

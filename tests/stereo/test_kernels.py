@@ -555,12 +555,13 @@ def test_match_curves_strip_long_searches(kind, n_d, h, sx, sign):
     assert np.isfinite(got).sum() > (0 if kind == "nan" else 40)
 
 
-RUN_FEATURES = (  # rows of features 4 and 8 px apart (runs), 12 apart (no run), a run of 5
-    # (split), runs into the NaN hole and past the search's room at the right border
+RUN_FEATURES = (  # rows of features 4 and 8 px apart (runs), 12 apart (no run), a run of 8 and
+    # one of 13 (split), runs into the NaN hole and past the search's room at the right border
     np.array([20, 24, 28, 32, 36, 44, 52, 56, 68, 72, 20, 24, 96, 100, 104, 108, 206, 214, 218,
-              222, 226, 230, 60, 68, 76, 84, 88, 120, 124, 132, 136, 140, 148]),
+              222, 226, 230, 60, 68, 76, 84, 88, 120, 124, 132, 136, 140, 148,
+              *range(100, 152, 4)]),
     np.array([15, 15, 15, 15, 15, 15, 15, 15, 15, 15, 16, 16, 13, 13, 13, 13, 20, 20, 20,
-              20, 20, 20, 22, 22, 22, 22, 22, 18, 18, 18, 18, 18, 18]),
+              20, 20, 20, 22, 22, 22, 22, 22, 18, 18, 18, 18, 18, 18, *[24] * 13]),
 )  # fmt: skip
 
 

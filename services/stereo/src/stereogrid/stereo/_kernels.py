@@ -7,6 +7,7 @@ Each kernel has a plain numpy reference in tests/stereo/.
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -1908,6 +1909,7 @@ def triangulate_rows(px, d, fx, fy, cx, cy, baseline, T_wl):
 _REMAP_SPAN = 2 * _CHUNK  # source pixels a chunk's permutes pick from, per row
 
 
+@functools.cache  # the host does not change; the feature query takes about 0.2 ms
 def host_has_avx512() -> bool:
     """Whether numba compiles for this machine's own CPU and it has AVX-512F (the permutes of
     remap_bilinear_avx512 exist nowhere else)."""

@@ -728,6 +728,28 @@ def test_remap_bilinear_avx512(kind, name, img):
         np.testing.assert_array_equal(out, ref.remap_bilinear(img, mx, my))
 
 
+@pytest.mark.skipif(not _kernels.host_has_avx512(), reason="the permute kernel needs AVX-512F")
+@pytest.mark.parametrize("kind", REMAP_KINDS)
+def test_remap_bilinear_avx512_reads_uint8(kind):
+    """A uint8 source (camera images) gives its float32 copy's values, to the bit, with the
+    saturated 0 and 255 included."""
+    rng = np.random.default_rng(11)
+    img = rng.integers(0, 256, (40, 90)).astype(np.uint8)
+    img[:4] = 255
+    img[-4:] = 0
+    for size in ((48, 72), (37, 131)):
+        mx, my = _remap_maps(kind, *size)
+        with np.errstate(over="ignore"):
+            mx = mx * np.float32(90 / size[1])
+            my = my * np.float32(40 / size[0])
+        spans = _kernels.remap_spans(mx, my, 90, 40)
+        out = np.full(mx.shape, -1.0, np.float32)
+        _kernels.remap_bilinear_avx512(img, mx, my, *spans, out)
+        want = ref.remap_bilinear(img.astype(np.float32), mx, my)
+        np.testing.assert_array_equal(out, want)
+        assert np.isfinite(want).any() or kind == "random"
+
+
 def test_remap_spans_cover_their_chunks():
     """Where a span is given, every valid tap of its chunk lies inside it and the span inside
     the image; the lens maps take the permutes almost everywhere, the strong barrel's 4-row spans

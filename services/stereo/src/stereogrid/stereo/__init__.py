@@ -56,6 +56,7 @@ def warm_up() -> None:
     ys, xs = np.mgrid[0:48, 0:64].astype(np.float32)
     maps = ((xs + 0.5, ys + 0.25), (xs, ys))
     Rectifier(maps, (64, 48)).rectify(left.astype(np.uint8), right.astype(np.uint8))
+    Rectifier(maps, (64, 48)).rectify(left, right)  # float32 sources (RGB, 16-bit, float)
 
 
 __all__ = [

@@ -1933,7 +1933,7 @@ def host_has_avx512() -> bool:
 
 @njit(cache=True, inline="always")
 def _bilinear_px(src, x, y):
-    """One rectified pixel from its float32 source point (x, y)."""
+    """One rectified pixel from its float32 source point (x, y) (src float32 or uint8)."""
     H, W = src.shape
     xf = np.floor(x)
     yf = np.floor(y)
@@ -1943,10 +1943,10 @@ def _bilinear_px(src, x, y):
     j = int(yf)
     u = x - xf
     v = y - yf
-    a = src[j, i]
-    b = src[j, i + 1]
-    c = src[j + 1, i]
-    d = src[j + 1, i + 1]
+    a = np.float32(src[j, i])
+    b = np.float32(src[j, i + 1])
+    c = np.float32(src[j + 1, i])
+    d = np.float32(src[j + 1, i + 1])
     top = a + u * (b - a)
     bot = c + u * (d - c)
     return top + v * (bot - top)
@@ -1958,7 +1958,11 @@ def _make_bilinear_chunk(n_rows):
 
     @intrinsic
     def bilinear_chunk(typingctx, src, mx, my, r, c0, lb, by, out):
+        from numba.core.errors import TypingError
+
         _require_rows(src, mx, my, out)
+        if src.dtype not in (types.float32, types.uint8):
+            raise TypingError(f"the remap reads float32 or uint8 images, got {src.dtype}")
         i8 = types.int64
         sig = types.void(src, mx, my, i8, i8, i8, i8, out)
 
@@ -1977,7 +1981,9 @@ def _make_bilinear_chunk(n_rows):
 
             def vload(ty, ary, inds):
                 p_ = cgutils.get_item_pointer(context, builder, ty, ary, inds)
-                return builder.load(builder.bitcast(p_, vf.as_pointer()), align=4)
+                ety = context.get_data_type(ty.dtype)
+                v_ = builder.load(builder.bitcast(p_, ir.VectorType(ety, L).as_pointer()), align=1)
+                return v_ if ety == f32 else builder.uitofp(v_, vf)  # uint8: exact
 
             x = vload(mx_ty, ma, [r, c0])
             y = vload(my_ty, na, [r, c0])
@@ -2049,7 +2055,8 @@ _bilinear_chunk4 = _make_bilinear_chunk(4)
 
 @njit(cache=True)
 def remap_bilinear_avx512(src, map_x, map_y, span_x, span_y, span_rows, out):
-    """out[r, c] = src (float32) bilinear at (map_x[r, c], map_y[r, c]): _CHUNK pixels at a time
+    """out[r, c] = src (float32, or uint8: the same values as its float32 copy, without making
+    it) bilinear at (map_x[r, c], map_y[r, c]): _CHUNK pixels at a time
     where remap_spans found a span, the others one by one (the same float32 operations either
     way). AVX-512 only (host_has_avx512): elsewhere the permutes do not compile."""
     Ho, Wo = map_x.shape

@@ -153,8 +153,8 @@ class Rectifier:
         return self.maps is None
 
     def rectify(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        a = to_grey(left, "left image")
-        b = to_grey(right, "right image")
+        a = self._source(left, "left image")
+        b = self._source(right, "right image")
         if a.shape != b.shape:
             raise ValueError(f"left image is {a.shape}, right image is {b.shape}; they must match")
         if self.maps is not None:
@@ -165,6 +165,20 @@ class Rectifier:
         if self.vertical_shift_px:
             b = shift_rows(b, self.vertical_shift_px)
         return a, b
+
+    def _source(self, image: np.ndarray, name: str) -> np.ndarray:
+        """What the remap reads: to_grey's float32 image, or a mono uint8 image as it is where
+        our remap takes one (the same values, without the float32 copy)."""
+        image = np.asarray(image)
+        if (
+            self.maps is not None
+            and self.backend == "avx512"
+            and image.dtype == np.uint8
+            and image.ndim == 2
+            and image.size
+        ):
+            return np.ascontiguousarray(image)
+        return to_grey(image, name)
 
     def _remap(self, img: np.ndarray, side: int) -> np.ndarray:
         m1, m2 = self.maps[side]
@@ -188,7 +202,7 @@ class Rectifier:
 
     def rectify_right(self, right: np.ndarray) -> np.ndarray:
         """The right image alone (remap, then the vertical-shift correction)."""
-        b = to_grey(right, "right image")
+        b = self._source(right, "right image")
         if self.maps is not None:
             b = self._remap(b, 1)
         return shift_rows(b, self.vertical_shift_px) if self.vertical_shift_px else b

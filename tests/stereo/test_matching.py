@@ -326,6 +326,25 @@ def test_validation_errors_say_what_is_wrong():
         StereoGeometry(100, 100, 40, 30, 0.0, 80, 60)
 
 
+def test_a_checked_pair_is_taken_as_it_is():
+    """check_images=False (the rectifier's own pair): the same result, and an error that says
+    what to do for a pair the rectifier did not make."""
+    img = np.round(texture(60, 96)).astype(np.uint8)
+    xs, ys = np.meshgrid(np.arange(96, dtype=np.float32), np.arange(60, dtype=np.float32))
+    a, b = Rectifier(((xs + 0.3, ys), (xs + 2.6, ys)), (96, 60)).rectify(img, img)
+    c = cfg()
+    want = match_pair(a, b, None, c)
+    got = match_pair(a, b, None, c, check_images=False)
+    assert got.n_matched > 0
+    np.testing.assert_array_equal(got.disparity, want.disparity)
+    np.testing.assert_array_equal(got.weight, want.weight)
+    for bad in (img, a.astype(np.float64), np.asfortranarray(a), a[:, ::2], a[None]):
+        with pytest.raises(ValueError, match="check_images=True"):
+            match_pair(bad, b, None, c, check_images=False)
+    with pytest.raises(ValueError, match="must match"):
+        match_pair(a, b[:, :90].copy(), None, c, check_images=False)
+
+
 def test_search_range_from_geometry_and_depth():
     g = StereoGeometry(500.0, 500.0, 320, 240, 0.156, 640, 480)
     c = StereoConfig(depth_min_m=1.0, depth_max_m=10.0)

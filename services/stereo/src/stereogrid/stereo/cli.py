@@ -335,7 +335,7 @@ def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
 
     def ours(rect=rectifier):
         a, b = rect.rectify(left, right)
-        r = match_pair(a, b, geom, c)
+        r = match_pair(a, b, geom, c, check_images=False)  # as the node: the rectifier's pair
         holder["result"] = r
         holder["ev"] = triangulate(r, geom)
 

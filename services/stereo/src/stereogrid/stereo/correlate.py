@@ -18,7 +18,7 @@ import numpy as np
 
 from stereogrid.stereo import _kernels, interest
 from stereogrid.stereo.config import CorrelatorConfig, StereoConfig, StereoGeometry, search_range
-from stereogrid.stereo.images import check_pair
+from stereogrid.stereo.images import check_pair, checked_pair
 from stereogrid.stereo.interest import Features
 
 LEFT = 0
@@ -390,13 +390,16 @@ def match_pair(
     *,
     return_curves: bool = False,
     features: tuple[Features, Features] | None = None,
+    check_images: bool = True,
 ) -> MatchResult:
     """Interest operator + correlator on a rectified pair: features and weighted hypotheses.
 
     geom bounds the disparity search through config's depth range unless config.disparity_range
     is set (geom may then be None). features overrides the interest operator's choice.
+    check_images=False: the pair comes from Rectifier.rectify or check_pair and is not converted
+    or scanned again (its form is still checked).
     """
-    config, a, b, d_range = _prepared(left_rect, right_rect, geom, config)
+    config, a, b, d_range = _prepared(left_rect, right_rect, geom, config, check_images)
     fl, fr = features if features is not None else half_image_features(a, b, config)
     return _match_features(a, b, fl, fr, d_range, config, return_curves)
 
@@ -410,6 +413,7 @@ def match_pair_parts(
     parts: int,
     taper: float = 1.0,
     return_curves: bool = False,
+    check_images: bool = True,
 ) -> Iterator[MatchResult]:
     """match_pair in `parts` pieces, for a consumer that takes each piece while the next is
     matched: the interest operator once, then its features (the left image's first, as
@@ -422,7 +426,7 @@ def match_pair_parts(
         raise ValueError(f"parts must be a positive integer, got {parts!r}")
     if not 0.0 < taper <= 1.0:
         raise ValueError(f"taper must lie in (0, 1], got {taper!r}")
-    config, a, b, d_range = _prepared(left_rect, right_rect, geom, config)
+    config, a, b, d_range = _prepared(left_rect, right_rect, geom, config, check_images)
     fl, fr = half_image_features(a, b, config)
     n_left, n = len(fl), len(fl) + len(fr)
     shares = np.cumsum(float(taper) ** np.arange(int(parts)))
@@ -441,10 +445,10 @@ def match_pair_parts(
     return pieces()  # the arguments are checked, and the interest operator run, at the call
 
 
-def _prepared(left_rect, right_rect, geom, config):
+def _prepared(left_rect, right_rect, geom, config, check_images=True):
     config = config or StereoConfig()
     config.validate()
-    a, b = check_pair(left_rect, right_rect)
+    a, b = (check_pair if check_images else checked_pair)(left_rect, right_rect)
     if geom is not None and (a.shape[1] != geom.width or a.shape[0] != geom.height):
         raise ValueError(
             f"images are {a.shape[1]} x {a.shape[0]} but the geometry is {geom.width} x {geom.height}"

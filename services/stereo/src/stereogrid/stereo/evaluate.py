@@ -369,7 +369,7 @@ def evaluate_pair(
         disparity_range=[float(rng[0]), float(rng[1])],
     )
     t0 = time.perf_counter()
-    result = match_pair(left, right, None, cfg)
+    result = match_pair(left, right, None, cfg, check_images=False)  # check_pair's, above
     ours_s = time.perf_counter() - t0
     peer_l = sgbm(pair.left, pair.right, rng, sgbm_params)
     peer_r = (

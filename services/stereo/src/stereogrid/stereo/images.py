@@ -41,3 +41,26 @@ def check_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndar
     if a.shape != b.shape:
         raise ValueError(f"left image is {a.shape}, right image is {b.shape}; they must match")
     return a, b
+
+
+def checked_pair(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A pair check_pair or Rectifier.rectify has already made, taken as it is: only its form is
+    checked (float32, 2D, C-contiguous, one shape), not every pixel again (the scan for inf took
+    about 0.1 ms of a 640 x 480 pair's match)."""
+    for name, img in (("left image", left), ("right image", right)):
+        if not (
+            isinstance(img, np.ndarray)
+            and img.dtype == np.float32
+            and img.ndim == 2
+            and img.size
+            and img.flags.c_contiguous
+        ):
+            raise ValueError(
+                f"{name} is not a checked image (float32, 2D, C-contiguous: what check_pair or "
+                "Rectifier.rectify return); pass check_images=True to convert and check it"
+            )
+    if left.shape != right.shape:
+        raise ValueError(
+            f"left image is {left.shape}, right image is {right.shape}; they must match"
+        )
+    return left, right

@@ -527,7 +527,7 @@ class StereoNode(Node):
         t_part = time.perf_counter()
         runs = match_pair_parts(
             left, right, g, cfg, parts=parts, taper=self.settings.evidence_taper,
-            return_curves=self.rec is not None,
+            return_curves=self.rec is not None, check_images=False,  # the rectifier's own pair
         )  # fmt: skip
         for q, piece in enumerate(runs):
             t_matched = time.perf_counter()

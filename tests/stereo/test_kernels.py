@@ -94,8 +94,12 @@ def test_interest_full_rejects_simple_edges():
         np.array([[5.0]]),
         np.where(RNG.uniform(size=(6, 6)) < 0.3, np.nan, RNG.uniform(0, 50, (6, 6))),
         np.zeros((0, 4)),
+        RNG.uniform(0, 9, (1, 5)),
+        RNG.uniform(0, 9, (5, 1)),
+        RNG.uniform(0, 9, (2, 2)),
+        np.array([[np.nan] * 4, [np.nan, 3.0, np.nan, 1.0], [np.nan] * 4, [2.0, np.nan, 7.0, 1.0]]),
     ],
-    ids=["ordinary", "single", "nan", "empty"],
+    ids=["ordinary", "single", "nan", "empty", "row", "column", "2x2", "no-neighbour"],
 )
 def test_highpass(raw):
     got = _kernels.highpass(np.ascontiguousarray(raw, np.float64))

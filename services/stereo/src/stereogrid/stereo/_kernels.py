@@ -141,6 +141,22 @@ def interest_raw(img, w, full):
     out = np.full((ny, nx), np.nan)
     n_hv = w * (w - 1)
     n_dg = (w - 1) * (w - 1)
+    if not full and w == 4:
+        # the default: each window's three differences per row as one expression, its rows
+        # added in order; the loop over the windows of a row reads them as strided vectors
+        for by in range(ny):
+            r0, r1, r2, r3 = img[4 * by], img[4 * by + 1], img[4 * by + 2], img[4 * by + 3]
+            o = out[by]
+            for bx in range(nx):
+                x = 4 * bx
+                acc = 0.0
+                for row in (r0, r1, r2, r3):
+                    d0 = row[x + 1] - row[x]
+                    d1 = row[x + 2] - row[x + 1]
+                    d2 = row[x + 3] - row[x + 2]
+                    acc += (np.float64(d0 * d0) + np.float64(d1 * d1)) + np.float64(d2 * d2)
+                o[bx] = acc / n_hv
+        return out
     if not full and nx > 0:
         # row by row: the row's squared differences in one (vector) pass, then each window's
         # share of them; NaN pixels make their windows' sums NaN
@@ -155,10 +171,6 @@ def interest_raw(img, w, full):
                 for x in range(span - 1):
                     d = row[x + 1] - row[x]
                     dsq[x] = d * d
-                if w == 4:  # the default: the window's three differences as one expression
-                    for bx in range(nx):
-                        acc[bx] += (q[bx, 0] + q[bx, 1]) + q[bx, 2]
-                    continue
                 for bx in range(nx):
                     sh = 0.0
                     for k in range(w - 1):
@@ -201,6 +213,29 @@ def interest_raw(img, w, full):
     return out
 
 
+@njit(cache=True, inline="always")
+def _highpass_at(raw, i, j):
+    """highpass' value at window (i, j), any window (the edges' fewer neighbours included)."""
+    ny, nx = raw.shape
+    v = raw[i, j]
+    if math.isnan(v):
+        return np.nan
+    s = 0.0
+    n = 0
+    for di in range(-1, 2):
+        for dj in range(-1, 2):
+            if di == 0 and dj == 0:
+                continue
+            ii = i + di
+            jj = j + dj
+            if 0 <= ii < ny and 0 <= jj < nx:
+                u = raw[ii, jj]
+                if not math.isnan(u):
+                    s += u
+                    n += 1
+    return v - s / n if n > 0 else np.nan
+
+
 @njit(cache=True)
 def highpass(raw):
     """Each window's raw interest minus the mean of its (up to 8) finite neighbours.
@@ -208,27 +243,27 @@ def highpass(raw):
     NaN where the window is NaN or has no finite neighbour.
     """
     ny, nx = raw.shape
-    out = np.full((ny, nx), np.nan)
+    out = np.empty((ny, nx))
     for i in range(ny):
-        for j in range(nx):
-            v = raw[i, j]
-            if math.isnan(v):
-                continue
+        if i == 0 or i == ny - 1 or nx < 3:
+            for j in range(nx):
+                out[i, j] = _highpass_at(raw, i, j)
+            continue
+        a, b, c = raw[i - 1], raw[i], raw[i + 1]
+        o = out[i]
+        o[0] = _highpass_at(raw, i, 0)
+        o[nx - 1] = _highpass_at(raw, i, nx - 1)
+        # inside: every neighbour exists; a NaN one adds 0.0 (no change: s is never -0.0) and
+        # no count, branch-free, in _highpass_at's order (the same sums)
+        for j in range(1, nx - 1):
             s = 0.0
             n = 0
-            for di in range(-1, 2):
-                for dj in range(-1, 2):
-                    if di == 0 and dj == 0:
-                        continue
-                    ii = i + di
-                    jj = j + dj
-                    if 0 <= ii < ny and 0 <= jj < nx:
-                        u = raw[ii, jj]
-                        if not math.isnan(u):
-                            s += u
-                            n += 1
-            if n > 0:
-                out[i, j] = v - s / n
+            for u in (a[j - 1], a[j], a[j + 1], b[j - 1], b[j + 1], c[j - 1], c[j], c[j + 1]):
+                known = u == u
+                s += u if known else 0.0
+                n += 1 if known else 0
+            v = b[j]
+            o[j] = v - s / n if (n > 0) & (v == v) else np.nan
     return out
 
 

@@ -7,6 +7,11 @@ import math
 import numpy as np
 
 
+def feature_rows(px_a: np.ndarray, px_b: np.ndarray, H: int) -> np.ndarray:
+    ys = np.concatenate([px_a[:, 1], px_b[:, 1]]).astype(np.int64)
+    return np.unique(ys[(ys >= 0) & (ys < H)])
+
+
 def box_sum(img: np.ndarray, h: int) -> np.ndarray:
     img = np.asarray(img, np.float64)
     H, W = img.shape

@@ -62,6 +62,23 @@ def test_box_sum_rows(name, img, h):
     np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-6)
 
 
+@pytest.mark.parametrize("kind", ["ordinary", "outside", "empty"])
+def test_feature_rows(kind):
+    """The distinct feature rows in order; rows off the image (given features) left out."""
+    rng = np.random.default_rng(2)
+    a = rng.integers(0, 40, (30, 2)).astype(np.int32)
+    b = rng.integers(0, 40, (12, 2)).astype(np.int64)
+    if kind == "outside":
+        a[:5, 1] = [-1, -7, 40, 41, 10**6]
+    if kind == "empty":
+        a, b = a[:0], b[:0]
+    got = _kernels.feature_rows(a, b, 40)
+    want = ref.feature_rows(a, b, 40)
+    assert got.dtype == np.int64
+    np.testing.assert_array_equal(got, want)
+    assert kind != "ordinary" or got.size > 10
+
+
 def test_box_sum_empty():
     got = _kernels.box_sum(np.zeros((0, 0), np.float32), 3)
     assert got.shape == (0, 0)

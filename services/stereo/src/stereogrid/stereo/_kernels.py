@@ -66,6 +66,29 @@ def box_sum(img, h):
     return out
 
 
+@njit(cache=True, inline="always")
+def _mark_rows(on, px):
+    for j in range(px.shape[0]):
+        y = px[j, 1]
+        if 0 <= y < on.shape[0]:
+            on[y] = True
+
+
+@njit(cache=True)
+def feature_rows(px_a, px_b, H):
+    """The distinct rows 0 .. H - 1 holding a feature of px_a or px_b ((F, 2) (x, y)), ascending
+    (int64): the rows box_sum_rows sums. Rows outside the image (given features) are left out."""
+    on = np.zeros(H, np.bool_)
+    _mark_rows(on, px_a)
+    _mark_rows(on, px_b)
+    rows = np.empty(H, np.int64)
+    n = 0
+    for y in range(H):
+        rows[n] = y
+        n += 1 if on[y] else 0
+    return rows[:n].copy()
+
+
 @njit(cache=True)
 def box_sum_rows(img, h, rows):
     """box_sum on the listed rows only: the correlator needs the sums on the feature rows alone.
@@ -404,14 +427,15 @@ def match_volume_2d(
 
 
 @njit(cache=True, inline="always")
-def _subpixel_d(c, kb, best, d_lo, subpixel):
-    """The disparity of curve c's minimum at position kb, value `best` (parabolic sub-pixel when
-    asked and both neighbours exist)."""
-    D = c.shape[0]
+def _subpixel_d(curves, i, kb, best, d_lo, subpixel):
+    """The disparity of curve i's minimum at position kb, value `best` (parabolic sub-pixel when
+    asked and both neighbours exist). The curves are indexed in place: a row view per curve
+    costs its reference counting (argmin_disparity 27 -> 6 us on 1,900 curves)."""
+    D = curves.shape[1]
     d = float(d_lo + kb)
     if subpixel and 0 < kb < D - 1:
-        a = c[kb - 1]
-        b = c[kb + 1]
+        a = curves[i, kb - 1]
+        b = curves[i, kb + 1]
         if not (math.isnan(a) or math.isnan(b)):
             den = a - 2.0 * best + b
             if den > 0.0:
@@ -683,7 +707,6 @@ def extract_peaks(
             out_d[i, s] = np.nan
             out_w[i, s] = 0.0
             out_m[i, s] = np.nan
-        c = curves[i]
         npk = 0
         cmin = np.inf
         tested = False
@@ -750,15 +773,15 @@ def extract_peaks(
                     m &= m - 1
                     k = done + b
                     pk[npk] = k
-                    pv[npk] = c[k]
+                    pv[npk] = curves[i, k]
                     npk += 1
                 done = k0 + _CHUNK
         else:
             # branch-free: every position is written, and the count moves on only past a peak
             for k in range(D):
-                v = c[k]
-                lv = c[k - 1] if k > 0 else np.float32(np.nan)
-                rv = c[k + 1] if k < D - 1 else np.float32(np.nan)
+                v = curves[i, k]
+                lv = curves[i, k - 1] if k > 0 else np.float32(np.nan)
+                rv = curves[i, k + 1] if k < D - 1 else np.float32(np.nan)
                 is_peak = (v == v) & ((lv != lv) | (v < lv)) & ((rv != rv) | (v <= rv))
                 pk[npk] = k
                 pv[npk] = v
@@ -837,7 +860,7 @@ def extract_peaks(
             if w < min_p:
                 break
             bestv = acc_v[a]
-            out_d[i, nsel] = _subpixel_d(c, acc_k[a], bestv, d_lo, subpixel)
+            out_d[i, nsel] = _subpixel_d(curves, i, acc_k[a], bestv, d_lo, subpixel)
             out_w[i, nsel] = w
             out_m[i, nsel] = bestv
             nsel += 1
@@ -1782,18 +1805,17 @@ def curve_argmin(curves, d_lo, subpixel, out):
     extract_peaks' first hypothesis."""
     N, D = curves.shape
     for i in range(N):
-        c = curves[i]
         best = np.inf
         kb = -1
         for k in range(D):
-            v = c[k]
+            v = curves[i, k]
             if v < best:
                 best = v
                 kb = k
         if kb < 0:
             out[i] = np.nan
             continue
-        out[i] = _subpixel_d(c, kb, best, d_lo, subpixel)
+        out[i] = _subpixel_d(curves, i, kb, best, d_lo, subpixel)
 
 
 @njit(cache=True)
@@ -1804,8 +1826,7 @@ def argmin_disparity(curves, best_k, d_lo, subpixel, out):
         if kb < 0:
             out[i] = np.nan
             continue
-        c = curves[i]
-        out[i] = _subpixel_d(c, kb, float(c[kb]), d_lo, subpixel)
+        out[i] = _subpixel_d(curves, i, kb, float(curves[i, kb]), d_lo, subpixel)
 
 
 @njit(cache=True)

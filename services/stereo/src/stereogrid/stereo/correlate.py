@@ -282,7 +282,8 @@ def peaks(curves: Curves, config: CorrelatorConfig | None = None) -> Hypotheses:
         float(config.max_best_measure),
         float(config.outlier_probability),
     )
-    return Hypotheses(d, w, m, np.maximum(kept, 0).astype(np.int32), npk, int((kept < 0).sum()))
+    unselected = int(np.count_nonzero(kept < 0))
+    return Hypotheses(d, w, m, np.maximum(kept, 0, out=kept), npk, unselected)  # kept: int32
 
 
 def _back_search(src, dst, px, idx, d_best, d_range, cc, sign, sums):
@@ -358,9 +359,11 @@ def _checked_peaks(src, dst, px, curves: Curves, d_range, cc, sign, sums) -> tup
     return hyp, int(idx.size - kept.size)
 
 
-def _mean_counted(npk: np.ndarray) -> float:
-    counted = npk[npk > 0]
-    return float(counted.mean()) if counted.size else 0.0
+def _peak_stats(npk: np.ndarray) -> tuple[float, int]:
+    """(the mean over the curves with peaks, how many have some) of the peak counts npk (>= 0):
+    the zeros add nothing to the sum, so no selection is needed."""
+    counted = int(np.count_nonzero(npk))
+    return (int(npk.sum(dtype=np.int64)) / counted if counted else 0.0), counted
 
 
 def half_image_features(
@@ -459,10 +462,7 @@ def _prepared(left_rect, right_rect, geom, config, check_images=True):
 def _row_sums(a, b, fl: Features, fr: Features, config: StereoConfig):
     """Both images' sliding window sums on the feature rows only: every search stays on its row."""
     h = config.correlator.window // 2
-    on = np.zeros(a.shape[0], np.bool_)  # the distinct rows, without np.unique's sort
-    for ys in (fl.px[:, 1], fr.px[:, 1]):
-        on[ys[(ys >= 0) & (ys < on.size)]] = True  # given features may lie outside
-    rows = np.flatnonzero(on).astype(np.int64)
+    rows = _kernels.feature_rows(fl.px, fr.px, a.shape[0])
     return _kernels.box_sum_rows(a, h, rows), _kernels.box_sum_rows(b, h, rows)
 
 
@@ -498,6 +498,7 @@ def _match_features(
     )
     computed = cl.computed + cr.computed
     rejected = cl.rejected + cr.rejected
+    peaks_mean, peaks_counted = _peak_stats(np.concatenate([hl.peaks, hr.peaks]))
     result = MatchResult(
         feat_px=feat_px,
         feat_source=feat_source,
@@ -521,8 +522,8 @@ def _match_features(
             "cross_check_dropped": dropped,
             "selection_dropped": unselected,
             # over the curves weighed (with the selection off, those the left-right check kept)
-            "peaks_mean": _mean_counted(np.concatenate([hl.peaks, hr.peaks])),
-            "peaks_counted": int((np.concatenate([hl.peaks, hr.peaks]) > 0).sum()),
+            "peaks_mean": peaks_mean,
+            "peaks_counted": peaks_counted,
         },
     )
     return result

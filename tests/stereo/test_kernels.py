@@ -146,6 +146,25 @@ def test_chosen_windows(shape, x_lo, x_hi, min_raw):
         assert 0 < len(got[0]) < raw.size
 
 
+@pytest.mark.parametrize("n", [0, 1, 2, 7, 8, 1751])
+def test_strong_windows(n):
+    """Against numpy's median, odd and even counts, with ties (whole numbers) and the exact
+    threshold itself present."""
+    rng = np.random.default_rng(n)
+    for whole in (False, True):
+        s = rng.gamma(1.0, 30.0, n).astype(np.float32)
+        if whole:
+            s = np.round(s).astype(np.float32)
+        if n > 2:
+            s[0] = np.float32(2.0 * float(np.median(s)))  # on the threshold: strong
+        want = s >= 2.0 * float(np.median(s)) if n else np.zeros(0, bool)
+        before = s.copy()
+        got = _kernels.strong_windows(s, 2.0)
+        np.testing.assert_array_equal(s, before)  # the median's selection works on a copy
+        assert got.dtype == np.bool_
+        np.testing.assert_array_equal(got, want)
+
+
 def _pair(kind: str):
     left = _textured(48, 80, seed=3)
     right = np.roll(left, -5, axis=1) + 12  # shift 5 px and a brightness offset

@@ -321,6 +321,20 @@ def chosen_windows(raw, hp, min_raw, w, off, x_off, x_lo, x_hi):
     return px, strength, rawv
 
 
+@njit(cache=True)
+def strong_windows(strength, factor):
+    """strength >= factor * median(strength) (the interest operator's strong features); numpy's
+    median (the two middle values' float32 mean for an even count)."""
+    n = strength.shape[0]
+    out = np.empty(n, np.bool_)
+    if n == 0:
+        return out
+    t = factor * float(np.median(strength))
+    for i in range(n):
+        out[i] = strength[i] >= t
+    return out
+
+
 # ---------------------------------------------------------------- correlator
 
 

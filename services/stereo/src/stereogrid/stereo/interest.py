@@ -117,8 +117,5 @@ def select_grey(
     px, strength, rawv = _kernels.chosen_windows(
         raw, hp, float(config.min_raw), w, off, x_off, x_lo, x_hi
     )
-    if strength.size:
-        strong = strength >= config.strong_factor * float(np.median(strength))
-    else:
-        strong = np.zeros(0, bool)
+    strong = _kernels.strong_windows(strength, float(config.strong_factor))
     return Features(px, strength, rawv, strong)

@@ -1530,6 +1530,8 @@ def match_curves_strip(
     slide=False,
     best_k=None,
     runs=True,
+    best_d=None,
+    subpixel=False,
 ):
     """The production correlator: match_curves_shiftable with horizontal shifts 0 .. sx, computed
     along the search strip so the inner loops run over consecutive candidate positions (SIMD).
@@ -1543,7 +1545,8 @@ def match_curves_strip(
 
     best_k: when given, best_k[i] = the position of curve i's lowest value (the first on a tie;
     -1 for a curve without one), found while it is written (argmin_disparity turns it into the
-    disparity curve_argmin gives).
+    disparity curve_argmin gives). best_d (with best_k): that disparity itself (sub-pixel when
+    asked; NaN for a curve without one), from the curve while it is still in the cache.
 
     slide=True: each shifted window's sum from the previous one (one column in, one out) rather
     than from its 2h+1 columns, for every feature whose windows hold no unknown pixel (all the box
@@ -1580,6 +1583,8 @@ def match_curves_strip(
             out[i, k] = np.nan
         if best_k is not None:
             best_k[i] = -1
+            if best_d is not None:
+                best_d[i] = np.nan
         if y < h or y >= H - h or x < rx or x >= src.shape[1] - rx:
             outside += n_d
             continue
@@ -1668,6 +1673,7 @@ def match_curves_strip(
             if best_k is not None:
                 for j in range(n_run):
                     best_k[i + j] = _lowest_lane(state_run[j])
+                    _write_best_d(out, best_k, best_d, i + j, d_lo, subpixel)
             skip_to = i + n_run
             continue
         if vector and not unrolled and sx > 0:
@@ -1745,6 +1751,7 @@ def match_curves_strip(
                 t0 += _CHUNK
             if best_k is not None:
                 best_k[i] = _lowest_lane(state)
+                _write_best_d(out, best_k, best_d, i, d_lo, subpixel)
             continue
         bst = best[:nt]
         for t in range(nt):
@@ -1809,7 +1816,15 @@ def match_curves_strip(
                     kb = t_lo + t
         if best_k is not None:
             best_k[i] = kb
+            _write_best_d(out, best_k, best_d, i, d_lo, subpixel)
     return computed, rejected, outside
+
+
+@njit(cache=True, inline="always")
+def _write_best_d(out, best_k, best_d, i, d_lo, subpixel):
+    if best_d is not None:
+        kb = best_k[i]
+        best_d[i] = np.nan if kb < 0 else _subpixel_d(out, i, kb, float(out[i, kb]), d_lo, subpixel)
 
 
 @njit(cache=True)

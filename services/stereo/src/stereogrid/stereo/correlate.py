@@ -35,6 +35,9 @@ class Curves:
     rejected: int = 0
     outside: int = 0
     best_k: np.ndarray | None = None  # (F,) int64 position of each curve's lowest value (-1: none)
+    # (F,) float64: best_disparity(self, best_d_subpixel), found while the curves were written
+    best_d: np.ndarray | None = None
+    best_d_subpixel: bool = False
 
     @property
     def disparities(self) -> np.ndarray:
@@ -197,13 +200,19 @@ def correlate(
     return _correlate(a, b, pxi, lo, hi, config, sign, sums)
 
 
-def _correlate(a, b, pxi, lo, hi, config: CorrelatorConfig, sign: int, sums) -> Curves:
+def _correlate(
+    a, b, pxi, lo, hi, config: CorrelatorConfig, sign: int, sums, best: bool = True
+) -> Curves:
     """correlate() on validated float32 images and int64 feature pixels."""
-    return _correlate_xy(a, b, pxi[:, 0].copy(), pxi[:, 1].copy(), lo, hi, config, sign, sums)
+    x, y = pxi[:, 0].copy(), pxi[:, 1].copy()
+    return _correlate_xy(a, b, x, y, lo, hi, config, sign, sums, best)
 
 
-def _correlate_xy(a, b, x, y, lo, hi, config: CorrelatorConfig, sign: int, sums) -> Curves:
-    """_correlate with the feature pixels as contiguous int64 columns x and y."""
+def _correlate_xy(
+    a, b, x, y, lo, hi, config: CorrelatorConfig, sign: int, sums, best: bool = True
+) -> Curves:
+    """_correlate with the feature pixels as contiguous int64 columns x and y. best: find each
+    curve's lowest value as it is written (Curves.best_k, best_d) where the strip kernel runs."""
     h = config.window // 2
     n = float(config.window * config.window)
     if sums is None:
@@ -216,12 +225,16 @@ def _correlate_xy(a, b, x, y, lo, hi, config: CorrelatorConfig, sign: int, sums)
     out = np.empty((x.shape[0], hi - lo + 1), np.float32)
     args = (a, b, sums[0], sums[1], x, y, lo, hi - lo + 1)
     adjusted = config.measure == "adjusted"
-    best_k = None
+    best_k = best_d = None
+    subpixel = bool(config.subpixel)
     if config.window_shift_rows <= 0:
-        best_k = np.empty(x.shape[0], np.int64)
+        if best:
+            best_k = np.empty(x.shape[0], np.int64)
+            best_d = np.empty(x.shape[0], np.float64)
         computed, rejected, outside = _kernels.match_curves_strip(
-            *args, int(sign), h, int(config.window_shift), float(thr), adjusted, out, True, best_k
-        )
+            *args, int(sign), h, int(config.window_shift), float(thr), adjusted, out, True, best_k,
+            True, best_d, subpixel,
+        )  # fmt: skip
     elif config.window_shift > 0:
         computed, rejected, outside = _kernels.match_curves_shiftable(
             *args,
@@ -237,13 +250,15 @@ def _correlate_xy(a, b, x, y, lo, hi, config: CorrelatorConfig, sign: int, sums)
         computed, rejected, outside = _kernels.match_curves(
             *args, int(sign), h, float(thr), adjusted, out
         )
-    return Curves(out, lo, int(computed), int(rejected), int(outside), best_k)
+    return Curves(out, lo, int(computed), int(rejected), int(outside), best_k, best_d, subpixel)
 
 
 def best_disparity(curves: Curves, subpixel: bool) -> np.ndarray:
     """(F,) float64 disparity of each curve's lowest value (extract_peaks' first hypothesis); NaN
     for a curve without one."""
     d = np.empty(curves.values.shape[0], np.float64)
+    if curves.best_d is not None and curves.best_d_subpixel == bool(subpixel):
+        return curves.best_d
     if curves.best_k is not None:
         _kernels.argmin_disparity(curves.values, curves.best_k, int(curves.d_lo), subpixel, d)
     else:
@@ -329,8 +344,7 @@ def _checked_peaks(src, dst, px, curves: Curves, d_range, cc, sign, sums) -> tup
     """peaks() then the left-right check, in the cheaper order when no selection runs: the check
     first, on each curve's best position (curve_argmin: extract_peaks' first hypothesis, same
     float32 value), then the peaks of the curves it keeps only. The same hypotheses either way."""
-    selection = cc.uniqueness_ratio > 0 or cc.max_best_measure > 0
-    if cc.cross_check_px <= 0 or selection:
+    if not _checks_first(cc):
         hyp = peaks(curves, cc)
         dropped = (
             _cross_check(src, dst, px, hyp, d_range, cc, sign, sums) if cc.cross_check_px > 0 else 0
@@ -357,6 +371,11 @@ def _checked_peaks(src, dst, px, curves: Curves, d_range, cc, sign, sums) -> tup
     hyp.count[kept] = sub.count
     hyp.peaks[kept] = sub.peaks  # the dropped curves' peaks are not counted (0)
     return hyp, int(idx.size - kept.size)
+
+
+def _checks_first(cc: CorrelatorConfig) -> bool:
+    """Whether _checked_peaks runs the left-right check before the peaks (no selection)."""
+    return cc.cross_check_px > 0 and not (cc.uniqueness_ratio > 0 or cc.max_best_measure > 0)
 
 
 def _peak_stats(npk: np.ndarray) -> tuple[float, int]:
@@ -483,8 +502,9 @@ def _match_features(
         sums = _row_sums(a, b, fl, fr, config)
     pl = fl.px.astype(np.int64)
     pr = fr.px.astype(np.int64)
-    cl = _correlate(a, b, pl, lo, hi, cc, -1, sums)
-    cr = _correlate(b, a, pr, lo, hi, cc, +1, (sums[1], sums[0]))
+    best = _checks_first(cc)  # the check starts from each curve's lowest value
+    cl = _correlate(a, b, pl, lo, hi, cc, -1, sums, best)
+    cr = _correlate(b, a, pr, lo, hi, cc, +1, (sums[1], sums[0]), best)
     hl, dropped_l = _checked_peaks(a, b, fl.px, cl, (lo, hi), cc, -1, sums)
     hr, dropped_r = _checked_peaks(b, a, fr.px, cr, (lo, hi), cc, +1, (sums[1], sums[0]))
     unselected = hl.unselected + hr.unselected

@@ -504,15 +504,6 @@ def test_strip_best_positions_give_curve_argmin(kind, sign, sx):
         _kernels.argmin_disparity(out, best_k, 2, subpixel, got)
         _kernels.curve_argmin(out, 2, subpixel, want)
         np.testing.assert_array_equal(got, want)
-        # the disparity itself, written by the strip kernel
-        best_d = np.full(px.size, -7.0)
-        again = np.empty_like(out)
-        _kernels.match_curves_strip(
-            src, dst, *sums, px, py, 2, 12, sign, 3, sx, 0.1 * 255 * 49, True, again, True,
-            best_k.copy(), True, best_d, subpixel,
-        )  # fmt: skip
-        np.testing.assert_array_equal(again, out)
-        np.testing.assert_array_equal(best_d, want)
     assert ((best_k >= 0) == np.isfinite(out).any(axis=1)).all()
 
 
@@ -539,8 +530,7 @@ def test_strip_best_positions_on_a_rendered_pair():
         _kernels.argmin_disparity(out, best_k, 4, True, got)
         _kernels.curve_argmin(out, 4, True, want)
         np.testing.assert_array_equal(got, want)
-    # the defaults' 9 x 9 windows on the interest grid (runs of features 4 and 8 px apart), the
-    # disparity written by the strip kernel itself
+    # the defaults' 9 x 9 windows on the interest grid (runs of features 4 and 8 px apart)
     ys, xs = np.mgrid[5 : a.shape[0] - 5 : 4, 9 : a.shape[1] - 9 : 4]
     keep = np.random.default_rng(4).random(xs.shape) < 0.6
     px, py = xs[keep].astype(np.int64), ys[keep].astype(np.int64)
@@ -549,15 +539,15 @@ def test_strip_best_positions_on_a_rendered_pair():
         src, dst, sm = (a, b, sums) if sign < 0 else (b, a, sums[::-1])
         out = np.empty((px.size, 48), np.float32)
         best_k = np.empty(px.size, np.int64)
-        best_d = np.empty(px.size)
         _kernels.match_curves_strip(
-            src, dst, *sm, px, py, 9, 48, sign, 4, sx, 0.1 * 255 * 81, True, out, True, best_k,
-            True, best_d, True,
-        )  # fmt: skip
+            src, dst, *sm, px, py, 9, 48, sign, 4, sx, 0.1 * 255 * 81, True, out, True, best_k
+        )
+        got = np.empty(px.size)
         want = np.empty(px.size)
+        _kernels.argmin_disparity(out, best_k, 9, True, got)
         _kernels.curve_argmin(out, 9, True, want)
-        np.testing.assert_array_equal(best_d, want)
-        assert np.isfinite(best_d).mean() > 0.9
+        np.testing.assert_array_equal(got, want)
+        assert np.isfinite(got).mean() > 0.9
 
 
 def _wide_pair(kind: str):
@@ -651,7 +641,8 @@ def test_match_curves_strip_runs(kind, n_d, sign, sx):
     thr = 0.1 * 255 * 81
     sums = (_kernels.box_sum(src, 4), _kernels.box_sum(dst, 4))
     for adjusted in (True, False):
-        got, alone = (np.empty((px.size, n_d), np.float32) for _ in range(2))
+        # a sentinel the kernel must overwrite everywhere (NaN where nothing is computed)
+        got, alone = (np.full((px.size, n_d), -5.0, np.float32) for _ in range(2))
         k_got, k_alone = (np.empty(px.size, np.int64) for _ in range(2))
         counts = _kernels.match_curves_strip(
             src, dst, *sums, px, py, 2, n_d, sign, 4, sx, thr, adjusted, got, True, k_got, True

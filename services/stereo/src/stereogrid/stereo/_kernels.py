@@ -1335,7 +1335,7 @@ def _make_window_chunk(h, sx):
                 )  # fmt: skip
 
             # The pre-rejection first: a chunk whose candidates are all rejected or unknown has
-            # nothing to compute (its values stay the NaN out[i] starts with), only counts.
+            # nothing to compute (its values are NaN), only counts.
             sd_c = code.vload(3, [y, builder.add(xs0, t0)])
             e_c = builder.fsub(_splat(builder, sa, L), sd_c)
             known = builder.fcmp_ordered("==", sd_c, sd_c)
@@ -1363,6 +1363,17 @@ def _make_window_chunk(h, sx):
                         ctpop, [builder.bitcast(builder.and_(rej, fresh), ir.IntType(L))]
                     )
                     builder.store(builder.shl(builder.zext(n_rej, i64), code.const(32)), result)
+                    # the chunk's values NaN (out[i] is not filled beforehand)
+                    up = builder.icmp_signed(">", sign, code.const(0))
+                    k_up = builder.add(t_lo, t0)
+                    k_dn = builder.sub(builder.sub(builder.sub(n_d, code.const(1)), t_lo), t0)
+                    pos = builder.select(up, k_up, builder.sub(k_dn, code.const(L - 1)))
+                    p_ = cgutils.get_item_pointer(context, builder, tys[4], ar[4], [i, pos])
+                    builder.store(
+                        ir.Constant(vec, [float("nan")] * L),
+                        builder.bitcast(p_, vec.as_pointer()),
+                        align=4,
+                    )
             return builder.load(result)
 
         return sig, codegen
@@ -1530,8 +1541,6 @@ def match_curves_strip(
     slide=False,
     best_k=None,
     runs=True,
-    best_d=None,
-    subpixel=False,
 ):
     """The production correlator: match_curves_shiftable with horizontal shifts 0 .. sx, computed
     along the search strip so the inner loops run over consecutive candidate positions (SIMD).
@@ -1545,8 +1554,8 @@ def match_curves_strip(
 
     best_k: when given, best_k[i] = the position of curve i's lowest value (the first on a tie;
     -1 for a curve without one), found while it is written (argmin_disparity turns it into the
-    disparity curve_argmin gives). best_d (with best_k): that disparity itself (sub-pixel when
-    asked; NaN for a curve without one), from the curve while it is still in the cache.
+    disparity curve_argmin gives; in a separate pass: read back here, right after the vector
+    stores, the values cost more, 0.87 -> 0.91 ms for the office pair's back-check).
 
     slide=True: each shifted window's sum from the previous one (one column in, one out) rather
     than from its 2h+1 columns, for every feature whose windows hold no unknown pixel (all the box
@@ -1579,23 +1588,22 @@ def match_curves_strip(
             continue
         x = px[i]
         y = py[i]
-        for k in range(n_d):
-            out[i, k] = np.nan
         if best_k is not None:
             best_k[i] = -1
-            if best_d is not None:
-                best_d[i] = np.nan
         if y < h or y >= H - h or x < rx or x >= src.shape[1] - rx:
+            out[i, :] = np.nan
             outside += n_d
             continue
         sa = np.float32(sum_src[y, x])
         if math.isnan(sa):
+            out[i, :] = np.nan
             continue
         # candidate centres xb(t) = x0 + t, t = 0 .. n_d - 1, ascending
         x0 = x - (d_lo + n_d - 1) if sign < 0 else x + d_lo
         t_lo = max(0, rx - x0)
         t_hi = min(n_d, W - rx - x0)  # exclusive
         if t_hi <= t_lo:
+            out[i, :] = np.nan
             outside += n_d
             continue
         nt = t_hi - t_lo
@@ -1604,6 +1612,8 @@ def match_curves_strip(
         vector = nt >= _CHUNK
         # the unrolled sizes' chunks sum their window columns themselves; the others read colq
         unrolled = vector and (h == 3 or h == 4) and (sx == 0 or sx == h)
+        if not (unrolled and t_lo == 0 and nt == n_d):  # else its chunks write every position
+            out[i, :] = np.nan
         n_run = 1
         wide = 0  # bit j: run member j lies two steps right of member j - 1
         if runs and vector and h == 4 and (sx == 4 or sx == 0) and t_lo == 0 and nt == n_d:
@@ -1623,9 +1633,6 @@ def match_curves_strip(
                 xr += dx
                 n_run += 1
         if n_run > 1:
-            for j in range(i + 1, i + n_run):
-                for k in range(n_d):
-                    out[j, k] = np.nan
             for j in range(n_run):
                 for m in range(_CHUNK):
                     state_run[j, 0, m] = np.inf
@@ -1673,7 +1680,6 @@ def match_curves_strip(
             if best_k is not None:
                 for j in range(n_run):
                     best_k[i + j] = _lowest_lane(state_run[j])
-                    _write_best_d(out, best_k, best_d, i + j, d_lo, subpixel)
             skip_to = i + n_run
             continue
         if vector and not unrolled and sx > 0:
@@ -1751,7 +1757,6 @@ def match_curves_strip(
                 t0 += _CHUNK
             if best_k is not None:
                 best_k[i] = _lowest_lane(state)
-                _write_best_d(out, best_k, best_d, i, d_lo, subpixel)
             continue
         bst = best[:nt]
         for t in range(nt):
@@ -1816,15 +1821,7 @@ def match_curves_strip(
                     kb = t_lo + t
         if best_k is not None:
             best_k[i] = kb
-            _write_best_d(out, best_k, best_d, i, d_lo, subpixel)
     return computed, rejected, outside
-
-
-@njit(cache=True, inline="always")
-def _write_best_d(out, best_k, best_d, i, d_lo, subpixel):
-    if best_d is not None:
-        kb = best_k[i]
-        best_d[i] = np.nan if kb < 0 else _subpixel_d(out, i, kb, float(out[i, kb]), d_lo, subpixel)
 
 
 @njit(cache=True)

@@ -35,9 +35,6 @@ class Curves:
     rejected: int = 0
     outside: int = 0
     best_k: np.ndarray | None = None  # (F,) int64 position of each curve's lowest value (-1: none)
-    # (F,) float64: best_disparity(self, best_d_subpixel), found while the curves were written
-    best_d: np.ndarray | None = None
-    best_d_subpixel: bool = False
 
     @property
     def disparities(self) -> np.ndarray:
@@ -211,8 +208,8 @@ def _correlate(
 def _correlate_xy(
     a, b, x, y, lo, hi, config: CorrelatorConfig, sign: int, sums, best: bool = True
 ) -> Curves:
-    """_correlate with the feature pixels as contiguous int64 columns x and y. best: find each
-    curve's lowest value as it is written (Curves.best_k, best_d) where the strip kernel runs."""
+    """_correlate with the feature pixels as contiguous int64 columns x and y. best: track each
+    curve's lowest position as it is written (Curves.best_k) where the strip kernel runs."""
     h = config.window // 2
     n = float(config.window * config.window)
     if sums is None:
@@ -225,16 +222,13 @@ def _correlate_xy(
     out = np.empty((x.shape[0], hi - lo + 1), np.float32)
     args = (a, b, sums[0], sums[1], x, y, lo, hi - lo + 1)
     adjusted = config.measure == "adjusted"
-    best_k = best_d = None
-    subpixel = bool(config.subpixel)
+    best_k = None
     if config.window_shift_rows <= 0:
         if best:
             best_k = np.empty(x.shape[0], np.int64)
-            best_d = np.empty(x.shape[0], np.float64)
         computed, rejected, outside = _kernels.match_curves_strip(
-            *args, int(sign), h, int(config.window_shift), float(thr), adjusted, out, True, best_k,
-            True, best_d, subpixel,
-        )  # fmt: skip
+            *args, int(sign), h, int(config.window_shift), float(thr), adjusted, out, True, best_k
+        )
     elif config.window_shift > 0:
         computed, rejected, outside = _kernels.match_curves_shiftable(
             *args,
@@ -250,15 +244,13 @@ def _correlate_xy(
         computed, rejected, outside = _kernels.match_curves(
             *args, int(sign), h, float(thr), adjusted, out
         )
-    return Curves(out, lo, int(computed), int(rejected), int(outside), best_k, best_d, subpixel)
+    return Curves(out, lo, int(computed), int(rejected), int(outside), best_k)
 
 
 def best_disparity(curves: Curves, subpixel: bool) -> np.ndarray:
     """(F,) float64 disparity of each curve's lowest value (extract_peaks' first hypothesis); NaN
     for a curve without one."""
     d = np.empty(curves.values.shape[0], np.float64)
-    if curves.best_d is not None and curves.best_d_subpixel == bool(subpixel):
-        return curves.best_d
     if curves.best_k is not None:
         _kernels.argmin_disparity(curves.values, curves.best_k, int(curves.d_lo), subpixel, d)
     else:

@@ -267,6 +267,11 @@ def remap_bilinear(src: np.ndarray, map_x: np.ndarray, map_y: np.ndarray) -> np.
     return np.where(ok, out, np.float32(np.nan)).astype(np.float32)
 
 
+def matched_best(count, disparity):
+    idx = np.flatnonzero(count > 0).astype(np.int64)
+    return idx, disparity[idx, 0].astype(np.float32)
+
+
 def back_check_pixels(px, idx, d_best, sign, W):
     x = px[idx, 0].astype(np.int64)
     with np.errstate(invalid="ignore"):

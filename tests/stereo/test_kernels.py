@@ -836,6 +836,25 @@ def test_remap_spans_cover_their_chunks():
 
 
 @pytest.mark.parametrize("kind", ["ordinary", "hostile", "empty"])
+def test_matched_best(kind):
+    """The features with a hypothesis and their best disparity, against numpy: NaN / inf
+    slots 0 carried as they are, negative counts (unselected) left out, no features."""
+    rng = np.random.default_rng(8)
+    F = 0 if kind == "empty" else 50
+    count = rng.integers(-1, 4, F).astype(np.int32)
+    disparity = rng.uniform(0, 60, (F, 4)).astype(np.float32)
+    if kind == "hostile":
+        disparity[:5, 0] = [np.nan, np.inf, -np.inf, 0.0, -3.5]
+        count[:5] = 1
+    got = _kernels.matched_best(count, disparity)
+    want = ref.matched_best(count, disparity)
+    for g, w in zip(got, want, strict=True):
+        assert g.dtype == w.dtype
+        np.testing.assert_array_equal(g, w)
+    assert kind == "empty" or 0 < got[0].size < F
+
+
+@pytest.mark.parametrize("kind", ["ordinary", "hostile", "empty"])
 def test_back_check_pixels_and_drop(kind):
     """The left-right check's start pixels and verdict against numpy: rounding half to even,
     pixels leaving the image on either side, NaN / inf disparities, ties at the tolerance."""

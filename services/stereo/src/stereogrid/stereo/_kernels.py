@@ -122,11 +122,14 @@ def box_sum_rows(img, h, rows):
         done[y] = True
         o = out[y, h : W - h]
         if side == 9:  # the default window: each sum one expression (the loop's order)
+            # the column sums in two passes of 5 and 4 rows (one loop over the ten rows took
+            # longer: 93 against 86 us for an office image's 119 rows)
             r0, r1, r2, r3, r4 = img[y - 4], img[y - 3], img[y - 2], img[y - 1], img[y]
+            for x in range(W):
+                col[x] = (((np.float64(r0[x]) + r1[x]) + r2[x]) + r3[x]) + r4[x]
             r5, r6, r7, r8 = img[y + 1], img[y + 2], img[y + 3], img[y + 4]
             for x in range(W):
-                v = np.float64(r0[x]) + r1[x]
-                col[x] = ((((((v + r2[x]) + r3[x]) + r4[x]) + r5[x]) + r6[x]) + r7[x]) + r8[x]
+                col[x] = (((col[x] + r5[x]) + r6[x]) + r7[x]) + r8[x]
             for x in range(n):
                 v = col[x] + col[x + 1]
                 v = (((v + col[x + 2]) + col[x + 3]) + col[x + 4]) + col[x + 5]
@@ -1853,6 +1856,24 @@ def argmin_disparity(curves, best_k, d_lo, subpixel, out):
             out[i] = np.nan
             continue
         out[i] = _subpixel_d(curves, i, kb, float(curves[i, kb]), d_lo, subpixel)
+
+
+@njit(cache=True)
+def matched_best(count, disparity):
+    """The features with a hypothesis (count > 0), ascending (int64), and their best one's
+    disparity (slot 0, float32): where the left-right check starts."""
+    n = 0
+    for i in range(count.shape[0]):
+        n += 1 if count[i] > 0 else 0
+    idx = np.empty(n, np.int64)
+    d = np.empty(n, np.float32)
+    j = 0
+    for i in range(count.shape[0]):
+        if count[i] > 0:
+            idx[j] = i
+            d[j] = disparity[i, 0]
+            j += 1
+    return idx, d
 
 
 @njit(cache=True)

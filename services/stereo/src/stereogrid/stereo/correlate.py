@@ -206,10 +206,12 @@ def _correlate(
 
 
 def _correlate_xy(
-    a, b, x, y, lo, hi, config: CorrelatorConfig, sign: int, sums, best: bool = True
+    a, b, x, y, lo, hi, config: CorrelatorConfig, sign: int, sums, best: bool = True, shift=None
 ) -> Curves:
     """_correlate with the feature pixels as contiguous int64 columns x and y. best: track each
-    curve's lowest position as it is written (Curves.best_k) where the strip kernel runs."""
+    curve's lowest position as it is written (Curves.best_k) where the strip kernel runs.
+    shift: the window shift in place of config.window_shift (the back-check's)."""
+    window_shift = int(config.window_shift if shift is None else shift)
     h = config.window // 2
     n = float(config.window * config.window)
     if sums is None:
@@ -227,15 +229,15 @@ def _correlate_xy(
         if best:
             best_k = np.empty(x.shape[0], np.int64)
         computed, rejected, outside = _kernels.match_curves_strip(
-            *args, int(sign), h, int(config.window_shift), float(thr), adjusted, out, True, best_k
+            *args, int(sign), h, window_shift, float(thr), adjusted, out, True, best_k
         )
-    elif config.window_shift > 0:
+    elif window_shift > 0:
         computed, rejected, outside = _kernels.match_curves_shiftable(
             *args,
             int(sign),
             h,
-            int(config.window_shift),
-            int(min(config.window_shift_rows, config.window_shift)),
+            window_shift,
+            int(min(config.window_shift_rows, window_shift)),
             float(thr),
             adjusted,
             out,
@@ -298,15 +300,9 @@ def _back_search(src, dst, px, idx, d_best, d_range, cc, sign, sums):
     the best match's window searched back in the feature's image. Returns (d_back, inside):
     the back search's best disparity, and whether the best match lies inside the image."""
     xb, y, inside = _kernels.back_check_pixels(px, idx, d_best, int(sign), int(src.shape[1]))
-    one = CorrelatorConfig(
-        **{
-            **cc.__dict__,
-            "max_hypotheses": 1,
-            "min_probability": 0.0,
-            "window_shift": cc.cross_check_shift,
-        }
-    )
-    curves = _correlate_xy(dst, src, xb, y, d_range[0], d_range[1], one, -sign, (sums[1], sums[0]))
+    lo, hi = d_range
+    back = (sums[1], sums[0])
+    curves = _correlate_xy(dst, src, xb, y, lo, hi, cc, -sign, back, shift=cc.cross_check_shift)
     return best_disparity(curves, bool(cc.subpixel)), inside
 
 
@@ -319,10 +315,9 @@ def _back_match_ok(src, dst, px, idx, d_best, d_range, cc, sign, sums) -> np.nda
 
 def _cross_check(src, dst, px, hyp: Hypotheses, d_range, cc, sign, sums) -> int:
     """Drop (in place) the hypotheses of features whose best match does not match back."""
-    idx = np.flatnonzero(hyp.count > 0)
+    idx, d_best = _kernels.matched_best(hyp.count, hyp.disparity)
     if idx.size == 0:
         return 0
-    d_best = hyp.disparity[idx, 0]
     d_back, inside = _back_search(src, dst, px, idx, d_best, d_range, cc, sign, sums)
     return int(
         _kernels.back_check_drop(

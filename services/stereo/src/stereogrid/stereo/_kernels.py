@@ -2168,9 +2168,11 @@ def remap_bilinear_avx512(src, map_x, map_y, span_x, span_y, span_rows, out):
             c0 = ch * _CHUNK
             n = span_rows[r, ch]
             if n == 3:
-                _bilinear_chunk3(src, map_x, map_y, r, c0, span_x[r, ch], span_y[r, ch], out)
+                _bilinear_chunk3(src, map_x, map_y, r, c0, np.int64(span_x[r, ch]),
+                                 np.int64(span_y[r, ch]), out)  # fmt: skip
             elif n == 4:
-                _bilinear_chunk4(src, map_x, map_y, r, c0, span_x[r, ch], span_y[r, ch], out)
+                _bilinear_chunk4(src, map_x, map_y, r, c0, np.int64(span_x[r, ch]),
+                                 np.int64(span_y[r, ch]), out)  # fmt: skip
             else:
                 for c in range(c0, min(c0 + _CHUNK, Wo)):
                     out[r, c] = _bilinear_px(src, map_x[r, c], map_y[r, c])
@@ -2183,8 +2185,9 @@ def remap_spans(map_x, map_y, W, H):
     4 rows; 0: no span fits, or a partial chunk: pixel by pixel) for a W x H source."""
     Ho, Wo = map_x.shape
     nch = (Wo + _CHUNK - 1) // _CHUNK
-    span_x = np.zeros((Ho, nch), np.int64)
-    span_y = np.zeros((Ho, nch), np.int64)
+    # int32: the three tables in about half the memory of int64 ones, read again every frame
+    span_x = np.zeros((Ho, nch), np.int32)
+    span_y = np.zeros((Ho, nch), np.int32)
     span_rows = np.zeros((Ho, nch), np.int8)
     if W < _REMAP_SPAN or H < 4:
         return span_x, span_y, span_rows

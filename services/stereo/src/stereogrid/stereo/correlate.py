@@ -497,8 +497,9 @@ def _match_features(
     unselected = hl.unselected + hr.unselected
     dropped = dropped_l + dropped_r
     F_l = len(fl)
-    feat_px = np.concatenate([fl.px, fr.px]).astype(np.int32)
-    feat_source = np.concatenate([np.zeros(F_l, np.uint8), np.ones(len(fr), np.uint8)])
+    feat_px = np.concatenate([fl.px, fr.px]).astype(np.int32, copy=False)
+    feat_source = np.zeros(F_l + len(fr), np.uint8)
+    feat_source[F_l:] = 1
     K = cc.max_hypotheses
     fid, feature_px, d_rows, w_rows, m_rows, rank = _kernels.gather_hypotheses(
         hl.disparity, hl.weight, hl.measure, fl.px, hr.disparity, hr.weight, hr.measure, fr.px
@@ -509,7 +510,7 @@ def _match_features(
     result = MatchResult(
         feat_px=feat_px,
         feat_source=feat_source,
-        feat_strength=np.concatenate([fl.strength, fr.strength]).astype(np.float32),
+        feat_strength=np.concatenate([fl.strength, fr.strength]).astype(np.float32, copy=False),
         feat_strong=np.concatenate([fl.strong, fr.strong]),
         feature_id=fid,
         feature_px=feature_px,

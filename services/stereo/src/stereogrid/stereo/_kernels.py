@@ -719,11 +719,10 @@ def extract_peaks(
     masks = np.empty(n_chunks, dtype=np.int64)
     starts = np.empty(n_chunks, dtype=np.int64)
     selecting = uniq_ratio > 0.0 or max_best > 0.0
+    out_d[:, :K] = np.nan  # the unused slots, all at once (a curve's own stores took longer)
+    out_w[:, :K] = 0.0
+    out_m[:, :K] = np.nan
     for i in range(N):
-        for s in range(K):
-            out_d[i, s] = np.nan
-            out_w[i, s] = 0.0
-            out_m[i, s] = np.nan
         npk = 0
         cmin = np.inf
         tested = False

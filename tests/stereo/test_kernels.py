@@ -828,6 +828,8 @@ def test_remap_spans_cover_their_chunks():
             assert (rows[:, : W // 16] > 0).mean() > 0.95, kind
         if kind == "barrel":
             assert (rows == 4).any() and (rows == 3).any()
+        if kind == "identity":  # every lane on the same two source rows
+            assert (rows[:, : W // 16] == 2).all()
         if kind == "random":
             assert (rows == 0).all()
         assert (rows[:, W // 16 :] == 0).all()  # the partial chunk: pixel by pixel

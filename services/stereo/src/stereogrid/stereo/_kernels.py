@@ -2151,6 +2151,7 @@ def _make_bilinear_chunk(n_rows):
     return bilinear_chunk
 
 
+_bilinear_chunk2 = _make_bilinear_chunk(2)  # every lane's taps on the same two source rows
 _bilinear_chunk3 = _make_bilinear_chunk(3)
 _bilinear_chunk4 = _make_bilinear_chunk(4)
 
@@ -2166,7 +2167,10 @@ def remap_bilinear_avx512(src, map_x, map_y, span_x, span_y, span_rows, out):
         for ch in range(span_x.shape[1]):
             c0 = ch * _CHUNK
             n = span_rows[r, ch]
-            if n == 3:
+            if n == 2:
+                _bilinear_chunk2(src, map_x, map_y, r, c0, np.int64(span_x[r, ch]),
+                                 np.int64(span_y[r, ch]), out)  # fmt: skip
+            elif n == 3:
                 _bilinear_chunk3(src, map_x, map_y, r, c0, np.int64(span_x[r, ch]),
                                  np.int64(span_y[r, ch]), out)  # fmt: skip
             elif n == 4:
@@ -2180,8 +2184,9 @@ def remap_bilinear_avx512(src, map_x, map_y, span_x, span_y, span_rows, out):
 @njit(cache=True)
 def remap_spans(map_x, map_y, W, H):
     """Per chunk of _CHUNK rectified pixels (row r, columns ch * _CHUNK ..): the source span its
-    valid taps lie in, span_x (first column of _REMAP_SPAN), span_y (first row), span_rows (3 or
-    4 rows; 0: no span fits, or a partial chunk: pixel by pixel) for a W x H source."""
+    valid taps lie in, span_x (first column of _REMAP_SPAN), span_y (first row), span_rows (2, 3
+    or 4 rows, the fewest that hold them; 0: no span fits, or a partial chunk: pixel by pixel) for
+    a W x H source."""
     Ho, Wo = map_x.shape
     nch = (Wo + _CHUNK - 1) // _CHUNK
     # int32: the three tables in about half the memory of int64 ones, read again every frame
@@ -2214,7 +2219,7 @@ def remap_spans(map_x, map_y, W, H):
             x0 = min(x_lo, W - _REMAP_SPAN)
             if x_hi + 1 - x0 >= _REMAP_SPAN:
                 continue
-            for n in (3, 4):
+            for n in (2, 3, 4):
                 y0 = min(y_lo, H - n)
                 if y_hi + 1 - y0 <= n - 1:
                     span_x[r, ch] = x0

@@ -6,7 +6,8 @@ Rectified images are float32 grey with NaN where the rectified pixel has no sour
 The remap is bilinear with cv2.remap's rule for a NaN border (NaN when one of the four source
 pixels lies outside). On AVX-512 machines our kernel does it (the same float32 arithmetic as the
 numpy reference in the tests, 1.5-3 x faster than cv2.remap on one thread: 0.38 / 0.18 ms for a
-640 x 480 lens / identity map); elsewhere cv2.remap (its values agree to about 1e-5 grey levels).
+640 x 480 lens / identity map), reading a mono uint8 camera image as it is; elsewhere cv2.remap
+(its values agree to about 1e-5 grey levels).
 """
 
 from __future__ import annotations

@@ -96,6 +96,23 @@ def test_interest_raw(name, img, w, full):
     np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("name,img", IMAGES, ids=[n for n, _ in IMAGES])
+@pytest.mark.parametrize("w,full", [(8, False), (5, True), (4, False), (4, True)])
+def test_interest_raw_column_range(name, img, w, full):
+    """The windows from column x_off on, at most n of them: the values of the view's windows."""
+    W = img.shape[1]
+    for x_off, n in ((0, -1), (w, 2), (3, 100), (max(W - w, 0), 5), (W, 3), (W + 4, -1)):
+        got = _kernels.interest_raw(img, w, full, x_off, n)
+        view = np.ascontiguousarray(img[:, x_off:])
+        want = _kernels.interest_raw(view, w, full)
+        if n >= 0:
+            want = want[:, :n]
+        assert got.shape == want.shape
+        np.testing.assert_array_equal(got, want)
+    with pytest.raises(ValueError, match="x_off"):
+        _kernels.interest_raw(img, w, full, -1, -1)
+
+
 def test_interest_full_rejects_simple_edges():
     """A vertical edge has horizontal but no vertical variation: full interest 0, horizontal > 0."""
     img = np.zeros((16, 16), np.float32)

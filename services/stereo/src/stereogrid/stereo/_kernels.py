@@ -154,16 +154,24 @@ def box_sum_rows(img, h, rows):
 
 
 @njit(cache=True)
-def interest_raw(img, w, full):
+def interest_raw(img, w, full, x_off=0, nx_max=-1):
     """Raw interest of each non-overlapping w x w window: (H // w, W // w) float64.
 
     Mean squared difference of adjacent pixels inside the window, horizontally (full=False) or the
     minimum over the horizontal, vertical and two diagonal directions (full=True). NaN when the
     window holds a NaN pixel.
+
+    x_off, nx_max: the windows from column x_off on, at most nx_max of them (< 0: all), the same
+    values as for the view img[:, x_off:] (whose strides cost the loops their vectors: 50 against
+    31 us for the office's half image).
     """
     H, W = img.shape
+    if x_off < 0:
+        raise ValueError("interest_raw: x_off must not be negative")
     ny = H // w
-    nx = W // w
+    nx = max(W - x_off, 0) // w
+    if nx_max >= 0:
+        nx = min(nx, nx_max)
     out = np.full((ny, nx), np.nan)
     n_hv = w * (w - 1)
     n_dg = (w - 1) * (w - 1)
@@ -174,7 +182,7 @@ def interest_raw(img, w, full):
             r0, r1, r2, r3 = img[4 * by], img[4 * by + 1], img[4 * by + 2], img[4 * by + 3]
             o = out[by]
             for bx in range(nx):
-                x = 4 * bx
+                x = x_off + 4 * bx
                 acc = 0.0
                 for row in (r0, r1, r2, r3):
                     d0 = row[x + 1] - row[x]
@@ -193,7 +201,7 @@ def interest_raw(img, w, full):
         for by in range(ny):
             acc[:] = 0.0
             for y in range(by * w, by * w + w):
-                row = img[y, :span]
+                row = img[y, x_off : x_off + span]
                 for x in range(span - 1):
                     d = row[x + 1] - row[x]
                     dsq[x] = d * d
@@ -208,7 +216,7 @@ def interest_raw(img, w, full):
     for by in range(ny):
         y0 = by * w
         for bx in range(nx):
-            x0 = bx * w
+            x0 = x_off + bx * w
             sh = 0.0
             for y in range(y0, y0 + w):
                 for x in range(x0, x0 + w - 1):

@@ -100,13 +100,13 @@ def select_grey(
     _check(w, directions)
     # only the windows of x_range and one ring of neighbours are needed for the high-pass
     x_off = 0
-    part = img
+    n_windows = -1
     if x_range is not None:
         first = max(0, int(x_range[0]) // w - 1)
         last = min(img.shape[1] // w, -(-int(x_range[1]) // w) + 1)
         x_off = first * w
-        part = img[:, x_off : last * w]  # a view: the kernel reads it in place
-    raw = _kernels.interest_raw(part, w, directions == "full")
+        n_windows = max(last - first, 0)
+    raw = _kernels.interest_raw(img, w, directions == "full", x_off, n_windows)
     hp = _kernels.highpass(raw)
     if x_range is not None and x_off > 0:
         hp[:, 0] = np.nan  # the crop's edge windows lack neighbours: never chosen

@@ -536,35 +536,33 @@ def test_strip_best_positions_on_a_rendered_pair():
     px, py = xs.ravel().astype(np.int64), ys.ravel().astype(np.int64)
     sums = (_kernels.box_sum(a, 3), _kernels.box_sum(b, 3))
     for sign, sx in ((-1, 0), (1, 0), (-1, 3)):
-        src, dst, sm = (a, b, sums) if sign < 0 else (b, a, sums[::-1])
-        out = np.empty((px.size, 170), np.float32)
-        best_k = np.empty(px.size, np.int64)
-        _kernels.match_curves_strip(
-            src, dst, *sm, px, py, 4, 170, sign, 3, sx, 0.1 * 255 * 49, True, out, True, best_k
-        )
-        got = np.empty(px.size)
-        want = np.empty(px.size)
-        _kernels.argmin_disparity(out, best_k, 4, True, got)
-        _kernels.curve_argmin(out, 4, True, want)
-        np.testing.assert_array_equal(got, want)
+        _best_positions_match(a, b, sums, px, py, 4, 170, sign, 3, sx)
     # the defaults' 9 x 9 windows on the interest grid (runs of features 4 and 8 px apart)
     ys, xs = np.mgrid[5 : a.shape[0] - 5 : 4, 9 : a.shape[1] - 9 : 4]
     keep = np.random.default_rng(4).random(xs.shape) < 0.6
     px, py = xs[keep].astype(np.int64), ys[keep].astype(np.int64)
     sums = (_kernels.box_sum_rows(a, 4, np.unique(py)), _kernels.box_sum_rows(b, 4, np.unique(py)))
     for sign, sx in ((-1, 4), (1, 0)):
-        src, dst, sm = (a, b, sums) if sign < 0 else (b, a, sums[::-1])
-        out = np.empty((px.size, 48), np.float32)
-        best_k = np.empty(px.size, np.int64)
-        _kernels.match_curves_strip(
-            src, dst, *sm, px, py, 9, 48, sign, 4, sx, 0.1 * 255 * 81, True, out, True, best_k
-        )
-        got = np.empty(px.size)
-        want = np.empty(px.size)
-        _kernels.argmin_disparity(out, best_k, 9, True, got)
-        _kernels.curve_argmin(out, 9, True, want)
-        np.testing.assert_array_equal(got, want)
+        got = _best_positions_match(a, b, sums, px, py, 9, 48, sign, 4, sx)
         assert np.isfinite(got).mean() > 0.9
+
+
+def _best_positions_match(a, b, sums, px, py, d_lo, n_d, sign, h, sx):
+    """The strip kernel's tracked best positions as disparities equal curve_argmin's over the
+    curves it wrote; returns them."""
+    src, dst, sm = (a, b, sums) if sign < 0 else (b, a, sums[::-1])
+    out = np.empty((px.size, n_d), np.float32)
+    best_k = np.empty(px.size, np.int64)
+    thr = 0.1 * 255 * (2 * h + 1) ** 2
+    _kernels.match_curves_strip(
+        src, dst, *sm, px, py, d_lo, n_d, sign, h, sx, thr, True, out, True, best_k
+    )
+    got = np.empty(px.size)
+    want = np.empty(px.size)
+    _kernels.argmin_disparity(out, best_k, d_lo, True, got)
+    _kernels.curve_argmin(out, d_lo, True, want)
+    np.testing.assert_array_equal(got, want)
+    return got
 
 
 def _wide_pair(kind: str):

@@ -172,8 +172,10 @@ def test_strong_windows(n):
         s = rng.gamma(1.0, 30.0, n).astype(np.float32)
         if whole:
             s = np.round(s).astype(np.float32)
-        if n > 2:
-            s[0] = np.float32(2.0 * float(np.median(s)))  # on the threshold: strong
+        if n > 2:  # a value above the median moved onto the threshold (the median stays)
+            med = float(np.median(s))
+            s[np.argmax(s)] = np.float32(2.0 * med)
+            assert float(np.median(s)) == med and (s == np.float32(2.0 * med)).any()
         want = s >= 2.0 * float(np.median(s)) if n else np.zeros(0, bool)
         before = s.copy()
         got = _kernels.strong_windows(s, 2.0)

@@ -1643,10 +1643,11 @@ def match_curves_strip(
                 xr += dx
                 n_run += 1
         if n_run > 1:
-            for j in range(n_run):
-                for m in range(_CHUNK):
-                    state_run[j, 0, m] = np.inf
-                    state_run[j, 1, m] = -1.0
+            if best_k is not None:  # else the chunks' running lowest is never read
+                for j in range(n_run):
+                    for m in range(_CHUNK):
+                        state_run[j, 0, m] = np.inf
+                        state_run[j, 1, m] = -1.0
             t0 = 0
             counted = 0
             while t0 < nt:
@@ -1722,9 +1723,10 @@ def match_curves_strip(
         if vector:
             # _CHUNK candidates at a time, the last chunk overlapping the one before (its lanes
             # already counted are masked off): the defaults unrolled, other sizes in general chunks
-            for m in range(_CHUNK):
-                state[0, m] = np.inf
-                state[1, m] = -1.0
+            if best_k is not None:
+                for m in range(_CHUNK):
+                    state[0, m] = np.inf
+                    state[1, m] = -1.0
             t0 = 0
             counted = 0
             while t0 < nt:

@@ -1005,7 +1005,7 @@ def _column_chunk(typingctx, src, dst, colq, xs, y0, ws, base, c, t0):
 
 
 def _finish_chunk(context, builder, o_ty, oa_, s_ty, st_, b, sd, e, thr, inv_n, first, sign, t_lo,
-                  t0, n_d, i, state_at=()):  # fmt: skip
+                  t0, n_d, i, state_at=(), track=None):  # fmt: skip
     """The end of a chunk (codegen): from each candidate's lowest measure b (inf: none), its dst
     window's sum sd (NaN: unknown) and the feature's window sum minus it, e: the pre-rejection,
     the values (NaN where none), their store in out[i] in k order, the running lowest per lane in
@@ -1057,18 +1057,21 @@ def _finish_chunk(context, builder, o_ty, oa_, s_ty, st_, b, sd, e, thr, inv_n, 
     )
     pos = builder.select(up, k_up, builder.sub(k_dn, ir.Constant(i64, L - 1)))
     builder.store(builder.select(up, vals, rev), vptr(o_ty, oa_, [i, pos], f32), align=4)
-    # running lowest per lane (NaN never wins; ties to the lower k)
-    kfl = builder.sitofp(kf, vec)
-    bvp = vptr(s_ty, st_, [*state_at, ir.Constant(i64, 0), ir.Constant(i64, 0)], f32)
-    bkp = vptr(s_ty, st_, [*state_at, ir.Constant(i64, 1), ir.Constant(i64, 0)], f32)
-    bv = builder.load(bvp, align=4)
-    bk = builder.load(bkp, align=4)
-    win = builder.or_(
-        builder.fcmp_ordered("<", vals, bv),
-        builder.and_(builder.fcmp_ordered("==", vals, bv), builder.fcmp_ordered("<", kfl, bk)),
-    )
-    builder.store(builder.select(win, vals, bv), bvp, align=4)
-    builder.store(builder.select(win, kfl, bk), bkp, align=4)
+    # running lowest per lane (NaN never wins; ties to the lower k), where it is kept (track:
+    # an i1, None: always)
+    with builder.if_then(track if track is not None else ir.Constant(ir.IntType(1), 1)):
+        kfl = builder.sitofp(kf, vec)
+        bvp = vptr(s_ty, st_, [*state_at, ir.Constant(i64, 0), ir.Constant(i64, 0)], f32)
+        bkp = vptr(s_ty, st_, [*state_at, ir.Constant(i64, 1), ir.Constant(i64, 0)], f32)
+        bv = builder.load(bvp, align=4)
+        bk = builder.load(bkp, align=4)
+        lower = builder.fcmp_ordered("<", kfl, bk)
+        win = builder.or_(
+            builder.fcmp_ordered("<", vals, bv),
+            builder.and_(builder.fcmp_ordered("==", vals, bv), lower),
+        )
+        builder.store(builder.select(win, vals, bv), bvp, align=4)
+        builder.store(builder.select(win, kfl, bk), bkp, align=4)
     res = builder.or_(
         builder.shl(builder.zext(n_rej, i64), ir.Constant(i64, 32)), builder.zext(n_ok, i64)
     )
@@ -1311,6 +1314,13 @@ class _WindowCode:
         return bst
 
 
+def _as_i1(builder, flag):
+    """A numba boolean argument (i1 or i8) as an i1."""
+    if flag.type == ir.IntType(1):
+        return flag
+    return builder.icmp_unsigned("!=", flag, ir.Constant(flag.type, 0))
+
+
 def _make_window_chunk(h, sx):
     """_centred_chunk / _shifted_chunk for one window size and shift, unrolled: each window
     column's sum over the rows stays in its own vector register (no column sums in memory), and
@@ -1320,19 +1330,20 @@ def _make_window_chunk(h, sx):
     @intrinsic
     def window_chunk(
         typingctx, src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo, sign, sa,
-        thr, inv_n, adjusted, first,
+        thr, inv_n, adjusted, first, track,
     ):  # fmt: skip
         _require_rows(src, dst, sum_src, sum_dst, out, state)
         i8, f4 = types.int64, types.float32
         sig = types.int64(src, dst, sum_src, sum_dst, out, state, i8, i8, i8, i8, i8, i8, i8, i8,
-                          f4, f4, f4, types.boolean, i8)  # fmt: skip
+                          f4, f4, f4, types.boolean, i8, types.boolean)  # fmt: skip
 
         def codegen(context, builder, signature, args):
             from numba.core import cgutils
 
             tys = signature.args
             ar = [context.make_array(tys[k])(context, builder, args[k]) for k in range(6)]
-            (x, y, xs0, t0, i, n_d, t_lo, sign, sa, thr, inv_n, adjusted, first) = args[6:]
+            (x, y, xs0, t0, i, n_d, t_lo, sign, sa, thr, inv_n, adjusted, first) = args[6:19]
+            track = _as_i1(builder, args[19])
             code = _WindowCode(context, builder, tys, ar, h, sx, adjusted, inv_n)
             L = _CHUNK
             f32, i64 = ir.FloatType(), ir.IntType(64)
@@ -1341,7 +1352,7 @@ def _make_window_chunk(h, sx):
             def window(bst, sd_c, e_c):
                 return _finish_chunk(
                     context, builder, tys[4], ar[4], tys[5], ar[5], bst, sd_c, e_c, thr, inv_n,
-                    first, sign, t_lo, t0, n_d, i,
+                    first, sign, t_lo, t0, n_d, i, track=track,
                 )  # fmt: skip
 
             # The pre-rejection first: a chunk whose candidates are all rejected or unknown has
@@ -1408,17 +1419,18 @@ def _make_window_run(h, sx, n):
     @intrinsic
     def window_run(
         typingctx, src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo, sign,
-        thr, inv_n, adjusted, first, wide,
+        thr, inv_n, adjusted, first, wide, track,
     ):  # fmt: skip
         _require_rows(src, dst, sum_src, sum_dst, out, state)
         i8, f4 = types.int64, types.float32
         sig = types.int64(src, dst, sum_src, sum_dst, out, state, i8, i8, i8, i8, i8, i8, i8, i8,
-                          f4, f4, types.boolean, i8, i8)  # fmt: skip
+                          f4, f4, types.boolean, i8, i8, types.boolean)  # fmt: skip
 
         def codegen(context, builder, signature, args):
             tys = signature.args
             ar = [context.make_array(tys[k])(context, builder, args[k]) for k in range(6)]
-            (x, y, xs0, t0, i, n_d, t_lo, sign, thr, inv_n, adjusted, first, wide) = args[6:]
+            (x, y, xs0, t0, i, n_d, t_lo, sign, thr, inv_n, adjusted, first, wide) = args[6:19]
+            track = _as_i1(builder, args[19])
             code = _WindowCode(context, builder, tys, ar, h, sx, adjusted, inv_n)
             total = code.const(0)
             xk, xs0k = x, xs0
@@ -1456,7 +1468,7 @@ def _make_window_run(h, sx, n):
                 res = _finish_chunk(
                     context, builder, tys[4], ar[4], tys[5], ar[5], bst, sd_c, e_c, thr, inv_n,
                     first, sign, t_lo, t0, n_d, builder.add(i, code.const(k)),
-                    state_at=(code.const(k),),
+                    state_at=(code.const(k),), track=track,
                 )  # fmt: skip
                 total = builder.add(total, res)
             return total
@@ -1589,6 +1601,7 @@ def match_curves_strip(
     state = np.empty((2, _CHUNK), dtype=np.float32)  # _centred_chunk's lowest value per lane
     state_run = np.empty((_RUN_MAX, 2, _CHUNK), dtype=np.float32)  # the same, per run member
     skip_to = 0  # the features before it went through a run
+    track = best_k is not None  # the chunks keep each lane's running lowest
     thr = np.float32(thr_sum)
     computed = 0
     rejected = 0
@@ -1657,32 +1670,32 @@ def match_curves_strip(
                 if sx == 0 and n_run == 2:
                     r = _window_run_4_0_2(
                         src, dst, sum_src, sum_dst, out, state_run, x, y, xs0, t0, i, n_d, t_lo,
-                        sign, thr, inv_n, adjusted, first, wide,
+                        sign, thr, inv_n, adjusted, first, wide, track,
                     )  # fmt: skip
                 elif sx == 0 and n_run == 3:
                     r = _window_run_4_0_3(
                         src, dst, sum_src, sum_dst, out, state_run, x, y, xs0, t0, i, n_d, t_lo,
-                        sign, thr, inv_n, adjusted, first, wide,
+                        sign, thr, inv_n, adjusted, first, wide, track,
                     )  # fmt: skip
                 elif sx == 0:
                     r = _window_run_4_0_4(
                         src, dst, sum_src, sum_dst, out, state_run, x, y, xs0, t0, i, n_d, t_lo,
-                        sign, thr, inv_n, adjusted, first, wide,
+                        sign, thr, inv_n, adjusted, first, wide, track,
                     )  # fmt: skip
                 elif n_run == 2:
                     r = _window_run_4_4_2(
                         src, dst, sum_src, sum_dst, out, state_run, x, y, xs0, t0, i, n_d, t_lo,
-                        sign, thr, inv_n, adjusted, first, wide,
+                        sign, thr, inv_n, adjusted, first, wide, track,
                     )  # fmt: skip
                 elif n_run == 3:
                     r = _window_run_4_4_3(
                         src, dst, sum_src, sum_dst, out, state_run, x, y, xs0, t0, i, n_d, t_lo,
-                        sign, thr, inv_n, adjusted, first, wide,
+                        sign, thr, inv_n, adjusted, first, wide, track,
                     )  # fmt: skip
                 else:
                     r = _window_run_4_4_4(
                         src, dst, sum_src, sum_dst, out, state_run, x, y, xs0, t0, i, n_d, t_lo,
-                        sign, thr, inv_n, adjusted, first, wide,
+                        sign, thr, inv_n, adjusted, first, wide, track,
                     )  # fmt: skip
                 rejected += r >> 32
                 computed += r & 0xFFFFFFFF
@@ -1736,22 +1749,22 @@ def match_curves_strip(
                 if h == 3 and sx == 0:
                     r = _window_chunk_3_0(
                         src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo,
-                        sign, sa, thr, inv_n, adjusted, first,
+                        sign, sa, thr, inv_n, adjusted, first, track,
                     )  # fmt: skip
                 elif h == 3 and sx == 3:
                     r = _window_chunk_3_3(
                         src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo,
-                        sign, sa, thr, inv_n, adjusted, first,
+                        sign, sa, thr, inv_n, adjusted, first, track,
                     )  # fmt: skip
                 elif h == 4 and sx == 0:
                     r = _window_chunk_4_0(
                         src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo,
-                        sign, sa, thr, inv_n, adjusted, first,
+                        sign, sa, thr, inv_n, adjusted, first, track,
                     )  # fmt: skip
                 elif h == 4 and sx == 4:
                     r = _window_chunk_4_4(
                         src, dst, sum_src, sum_dst, out, state, x, y, xs0, t0, i, n_d, t_lo,
-                        sign, sa, thr, inv_n, adjusted, first,
+                        sign, sa, thr, inv_n, adjusted, first, track,
                     )  # fmt: skip
                 elif sx == 0:
                     r = _centred_chunk(

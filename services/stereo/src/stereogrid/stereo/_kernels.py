@@ -495,11 +495,16 @@ def _splat(builder, x, n):
     return v
 
 
+def _as_i1(builder, flag):
+    """A numba boolean argument (i1 or i8) as an i1."""
+    if flag.type == ir.IntType(1):
+        return flag
+    return builder.icmp_unsigned("!=", flag, ir.Constant(flag.type, 0))
+
+
 def _bool_vec(builder, flag, n):
     """A scalar boolean (i1, or numba's i8) splat to <n x i1>."""
-    if flag.type != ir.IntType(1):
-        flag = builder.icmp_unsigned("!=", flag, ir.Constant(flag.type, 0))
-    return _splat(builder, flag, n)
+    return _splat(builder, _as_i1(builder, flag), n)
 
 
 def _require_rows(*arrays):
@@ -1195,11 +1200,7 @@ def _shifted_chunk(
         ac = cgutils.alloca_once(builder, vec)
         bst = cgutils.alloca_once(builder, vec)
         builder.store(inf, bst)
-        sliding = (
-            builder.icmp_unsigned("!=", slide, ir.Constant(slide.type, 0))
-            if slide.type != ir.IntType(1)
-            else slide
-        )
+        sliding = _as_i1(builder, slide)
         adj_on = _bool_vec(builder, adjusted, L)
         n_ox = builder.add(builder.add(sx, sx), one)
         with cgutils.for_range(builder, n_ox) as lo_:
@@ -1312,13 +1313,6 @@ class _WindowCode:
             m_ = b.select(self.adj_on, b.fsub(a, b.fmul(b.fmul(e, e), self.inv)), a)
             bst = b.select(b.fcmp_ordered("<", m_, bst), m_, bst)
         return bst
-
-
-def _as_i1(builder, flag):
-    """A numba boolean argument (i1 or i8) as an i1."""
-    if flag.type == ir.IntType(1):
-        return flag
-    return builder.icmp_unsigned("!=", flag, ir.Constant(flag.type, 0))
 
 
 def _make_window_chunk(h, sx):
@@ -1656,7 +1650,7 @@ def match_curves_strip(
                 xr += dx
                 n_run += 1
         if n_run > 1:
-            if best_k is not None:  # else the chunks' running lowest is never read
+            if track:  # else the chunks' running lowest is never read
                 for j in range(n_run):
                     for m in range(_CHUNK):
                         state_run[j, 0, m] = np.inf
@@ -1736,7 +1730,7 @@ def match_curves_strip(
         if vector:
             # _CHUNK candidates at a time, the last chunk overlapping the one before (its lanes
             # already counted are masked off): the defaults unrolled, other sizes in general chunks
-            if best_k is not None:
+            if track:
                 for m in range(_CHUNK):
                     state[0, m] = np.inf
                     state[1, m] = -1.0

@@ -16,7 +16,7 @@ export RERUN_ANALYTICS := 0
 	$(PYTHON) -m venv .bootstrap
 	.bootstrap/bin/pip install --quiet --disable-pip-version-check uv
 
-$(STAMP): $(UV) pyproject.toml uv.lock proto/pyproject.toml runtime/pyproject.toml cli/pyproject.toml $(wildcard services/*/pyproject.toml)
+$(STAMP): $(UV) pyproject.toml uv.lock proto/pyproject.toml geometry/pyproject.toml messages/pyproject.toml simd/pyproject.toml runtime/pyproject.toml cli/pyproject.toml pipeline/pyproject.toml $(wildcard services/*/pyproject.toml)
 	$(UV) sync --locked --python $(PYTHON)
 	@touch $(STAMP)
 

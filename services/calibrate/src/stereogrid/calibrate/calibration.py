@@ -36,9 +36,10 @@ HEADER = """\
 #                       pixel radius fx * theta_d.
 #   model flatfish:     params c1..cn: with r = fx tan(theta) the ideal pinhole radius, the pixel radius
 #                       about the optical axis (cx, cy) is sum_i c_i r^i (c1 = 1); vertical offsets scale
-#                       by fy / fx (the aspect ratio). roll_deg: the pattern's rotation against the pixel
+#                       by fy / fx (the aspect ratio). roll_rad: the pattern's rotation against the pixel
 #                       rows (applied through R_rect).
-#   max_angle_deg: rays farther off the axis are not imaged (beyond the calibrated field).
+#   max_angle_rad: rays farther off the axis are not imaged (beyond the calibrated field). Angles
+#                  are radians as the model holds them; files with roll_deg / max_angle_deg still read.
 #   R_rect: row-major 3x3 rotation from the raw camera frame into its rectified frame.
 # rectified: the ideal pinhole geometry both cameras are remapped into; the right rectified camera
 #   sits baseline_m along the left one's +x, so rows align and disparity = fx * baseline_m / depth.
@@ -139,12 +140,20 @@ def _model_dict(m: CameraModel, R_rect: np.ndarray | None) -> dict:
         "cy": float(m.cy),
         "skew": float(m.skew),
         "params": [float(v) for v in m.params],
-        "roll_deg": math.degrees(m.roll),
-        "max_angle_deg": math.degrees(m.max_angle_rad),
+        # radians as the model holds them: a degree form would not read back to the last bit
+        "roll_rad": float(m.roll),
+        "max_angle_rad": float(m.max_angle_rad),
     }
     if R_rect is not None:
         d["R_rect"] = [float(v) for v in np.asarray(R_rect).reshape(-1)]
     return d
+
+
+def _angle(d: dict, name: str, default_deg: float) -> float:
+    """An angle stored as name_rad, or as name_deg by files written before radians were kept."""
+    if f"{name}_rad" in d:
+        return float(d[f"{name}_rad"])
+    return math.radians(float(d.get(f"{name}_deg", default_deg)))
 
 
 def _model_from(d: dict, where: str) -> tuple[CameraModel, np.ndarray | None]:
@@ -159,8 +168,8 @@ def _model_from(d: dict, where: str) -> tuple[CameraModel, np.ndarray | None]:
             str(d.get("model", "pinhole")),
             tuple(float(v) for v in d.get("params", ())),
             skew=float(d.get("skew", 0.0)),
-            roll=math.radians(float(d.get("roll_deg", 0.0))),
-            max_angle_rad=math.radians(float(d.get("max_angle_deg", 89.0))),
+            roll=_angle(d, "roll", 0.0),
+            max_angle_rad=_angle(d, "max_angle", 89.0),
         )
         R = np.array(d["R_rect"], dtype=np.float64).reshape(3, 3) if "R_rect" in d else None
     except (KeyError, TypeError, ValueError) as exc:

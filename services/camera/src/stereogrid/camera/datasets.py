@@ -777,7 +777,7 @@ def _model_to_dict(m: CameraModel) -> dict:
         "model": m.model,
         "params": list(m.params),
         "roll": m.roll,
-        "max_angle_deg": math.degrees(m.max_angle_rad),
+        "max_angle_rad": m.max_angle_rad,  # as held: degrees would not read back to the last bit
     }
 
 
@@ -793,7 +793,9 @@ def _model_from_dict(d: dict, where: str) -> CameraModel:
             str(d.get("model", "pinhole")),
             tuple(float(v) for v in d.get("params", ())),
             roll=float(d.get("roll", 0.0)),
-            max_angle_rad=math.radians(float(d.get("max_angle_deg", 89.0))),
+            max_angle_rad=float(d["max_angle_rad"])
+            if "max_angle_rad" in d
+            else math.radians(float(d.get("max_angle_deg", 89.0))),
         )
     except (KeyError, TypeError, ValueError) as exc:
         raise SourceError(f"{where}: camera is malformed ({type(exc).__name__}: {exc})") from None

@@ -1,0 +1,2 @@
+"""stereogrid.geometry: one definition of each geometric thing every service shares (camera models,
+stereo rigs, rigid transforms, rectification). Pure numpy; no zenoh, rerun or protobuf."""

@@ -11,7 +11,8 @@ import pytest
 
 from stereogrid.calibrate import calibration, flatfish
 from stereogrid.calibrate.node import CalibrateConfig, CalibrateNode, from_message
-from stereogrid.runtime import bus, codec, keys
+from stereogrid.messages import codec
+from stereogrid.runtime import bus, keys
 from stereogrid.runtime.node import NodeConfig
 from stereogrid.v1 import calibration_pb2
 from tests.calibrate.conftest import DISTANCE

@@ -16,7 +16,8 @@ import pytest
 
 from stereogrid.camera import open_source
 from stereogrid.cli.main import main
-from stereogrid.runtime import bus, codec, keys
+from stereogrid.messages import codec
+from stereogrid.runtime import bus, keys
 from stereogrid.v1 import stereo_frame_pb2
 
 STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))

@@ -14,7 +14,8 @@ import pytest
 
 from stereogrid.camera import SimSource, SourceError, open_source, write_folder
 from stereogrid.camera.node import CameraConfig, CameraNode, calibration_to_rig, rig_to_calibration
-from stereogrid.runtime import bus, codec, keys, recording
+from stereogrid.messages import codec
+from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import NodeConfig
 from stereogrid.runtime.recording import RecordingConfig
 from stereogrid.v1 import calibration_pb2, grid_pb2, stereo_frame_pb2

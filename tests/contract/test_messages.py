@@ -7,7 +7,8 @@ import time
 import pytest
 from google.protobuf.descriptor import FieldDescriptor
 
-from stereogrid.runtime import bus, codec, keys
+from stereogrid.messages import codec
+from stereogrid.runtime import bus, keys
 
 ALL_TYPES = sorted(codec.MESSAGE_TYPES)
 

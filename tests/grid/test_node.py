@@ -16,7 +16,8 @@ import pytest
 
 from stereogrid.grid import EvidenceGrid
 from stereogrid.grid.node import evidence_to_msg, msg_to_snapshot
-from stereogrid.runtime import bus, codec, keys
+from stereogrid.messages import codec
+from stereogrid.runtime import bus, keys
 from stereogrid.v1 import array_pb2, evidence_pb2, grid_pb2, pose_pb2, status_pb2
 
 FB = 665.0 * 0.156

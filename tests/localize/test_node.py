@@ -12,7 +12,8 @@ import pytest
 from stereogrid.grid import EvidenceGrid, GridSpec, SensorModel
 from stereogrid.localize import errors, perturb, pose
 from stereogrid.localize.node import LocalizeNode, LocalizeNodeConfig, snapshot_message
-from stereogrid.runtime import bus, codec, keys
+from stereogrid.messages import codec
+from stereogrid.runtime import bus, keys
 from stereogrid.runtime.bus import RpcError
 from stereogrid.runtime.node import NodeConfig
 from stereogrid.stereo import Evidence3D

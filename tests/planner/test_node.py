@@ -9,6 +9,7 @@ import threading
 import numpy as np
 import pytest
 
+from stereogrid.messages import codec
 from stereogrid.planner import Checker, CollisionMap, RobotShape
 from stereogrid.planner.node import (
     PlannerConfig,
@@ -18,7 +19,7 @@ from stereogrid.planner.node import (
     snapshot_message,
 )
 from stereogrid.planner.path import Line, Path
-from stereogrid.runtime import bus, codec, keys, recording
+from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import NodeConfig
 from stereogrid.runtime.recording import RecordingConfig
 from stereogrid.v1 import geometry_pb2, grid_pb2, planner_pb2
@@ -164,8 +165,8 @@ def test_the_recording_holds_the_plan(running):
 
 
 def test_snapshot_decoding_rejects_bad_messages():
+    from stereogrid.messages.codec import MessageError
     from stereogrid.planner.node import decode_snapshot
-    from stereogrid.runtime.codec import MessageError
 
     good = snapshot_message(_evidence(), SPEC, SCALE)
     spec, ev, scale = decode_snapshot(good)

@@ -7,7 +7,8 @@ import time
 
 import numpy as np
 
-from stereogrid.runtime import bus, codec, keys
+from stereogrid.messages import codec
+from stereogrid.runtime import bus, keys
 from stereogrid.v1 import geometry_pb2, header_pb2, stereo_frame_pb2
 
 

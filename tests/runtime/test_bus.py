@@ -9,7 +9,8 @@ import time
 import numpy as np
 import pytest
 
-from stereogrid.runtime import bus, codec, keys
+from stereogrid.messages import codec
+from stereogrid.runtime import bus, keys
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import geometry_pb2, grid_pb2, header_pb2, status_pb2, stereo_frame_pb2
 from tests.conftest import wait_until

@@ -8,7 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from stereogrid.runtime import bus, codec, keys
+from stereogrid.messages import codec
+from stereogrid.runtime import bus, keys
 from stereogrid.runtime.node import NodeConfig
 from stereogrid.stereo.node import StereoNode, StereoNodeConfig, msg_to_evidence
 from stereogrid.v1 import calibration_pb2, evidence_pb2, status_pb2, stereo_frame_pb2
@@ -293,7 +294,7 @@ def test_rerun_recording_holds_the_stage(bus_port, client, tmp_path):
 
 
 def test_calibration_messages_to_rectifiers():
-    from stereogrid.runtime.codec import MessageError
+    from stereogrid.messages.codec import MessageError
     from stereogrid.stereo.node import calibration_from_msg
 
     # a rectified rig: identity, whether the right model carries the residual shift or not
@@ -409,7 +410,7 @@ def test_a_pairs_evidence_in_parts_joins_to_the_whole_pair(bus_port, client):
 
 
 def test_evidence_joiner_takes_whole_pairs_and_drops_broken_ones():
-    from stereogrid.runtime.codec import MessageError
+    from stereogrid.messages.codec import MessageError
     from stereogrid.stereo.node import EvidenceJoiner
 
     def part(frame_index, q, n, rows=2):

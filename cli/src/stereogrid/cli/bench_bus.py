@@ -16,7 +16,8 @@ import time
 
 import numpy as np
 
-from stereogrid.runtime import codec, keys
+from stereogrid.messages import codec
+from stereogrid.runtime import keys
 from stereogrid.runtime.bus import encoding_for, free_port, loopback, open_session
 from stereogrid.v1 import stereo_frame_pb2
 

@@ -84,8 +84,9 @@ def _fisheye_prepare(office, configs: dict, held: dict):
     sent to the calibrate procedure; the calibration it returns (and latches) is the one stereo
     rectifies with and grid's sensor model uses."""
     from stereogrid.camera.targets import render_spot_target_pair
+    from stereogrid.messages import codec
     from stereogrid.pipeline import bus_run
-    from stereogrid.runtime import codec, keys
+    from stereogrid.runtime import keys
     from stereogrid.runtime.bus import RpcError, call
     from stereogrid.v1 import calibration_pb2
 

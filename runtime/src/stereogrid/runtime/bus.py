@@ -21,8 +21,8 @@ import json5
 import zenoh
 from google.protobuf.message import Message
 
-from stereogrid.runtime import codec
-from stereogrid.runtime.codec import MessageError
+from stereogrid.messages import codec
+from stereogrid.messages.codec import MessageError
 from stereogrid.v1 import status_pb2
 
 log = logging.getLogger("stereogrid.bus")

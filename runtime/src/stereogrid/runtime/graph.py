@@ -18,7 +18,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from stereogrid.runtime import codec, keys, node, recording
+from stereogrid.messages import codec
+from stereogrid.runtime import keys, node, recording
 from stereogrid.runtime.config import ConfigError, read_json5
 
 log = logging.getLogger("stereogrid.graph")

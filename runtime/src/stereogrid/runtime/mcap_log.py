@@ -17,7 +17,7 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from stereogrid.runtime import codec
+from stereogrid.messages import codec
 
 log = logging.getLogger("stereogrid.mcap")
 

@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from stereogrid.runtime import bus, codec, keys, recording
+from stereogrid.messages import codec
+from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.bus import BusConfig, Counters, Latched
 from stereogrid.runtime.config import write_resolved
 from stereogrid.runtime.recording import RecordingConfig

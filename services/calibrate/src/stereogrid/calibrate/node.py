@@ -26,7 +26,8 @@ from stereogrid.calibrate import flatfish, standard
 from stereogrid.calibrate.calibration import Calibration, load, save
 from stereogrid.calibrate.errors import CalibrationError, check_same_size
 from stereogrid.camera.node import calibration_to_rig, rig_to_calibration
-from stereogrid.runtime import bus, codec
+from stereogrid.messages import codec
+from stereogrid.runtime import bus
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import calibration_pb2
 

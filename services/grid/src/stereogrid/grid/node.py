@@ -28,8 +28,9 @@ from stereogrid.grid.grid import EvidenceGrid, Forgetting
 from stereogrid.grid.model import EVIDENCE_SCALE, SensorModel
 from stereogrid.grid.persist import CheckpointError
 from stereogrid.grid.spec import GridSpec
-from stereogrid.runtime import bus, codec, keys, recording
-from stereogrid.runtime.codec import MessageError
+from stereogrid.messages import codec
+from stereogrid.messages.codec import MessageError
+from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import array_pb2, evidence_pb2, geometry_pb2, grid_pb2, pose_pb2
 

@@ -29,9 +29,10 @@ from stereogrid.localize.continuous import ContinuousConfig, ContinuousLocalizer
 from stereogrid.localize.local import FrameEvidence
 from stereogrid.localize.pyramid import MapPyramid
 from stereogrid.localize.search import global_localize, register, score_surfaces
-from stereogrid.runtime import bus, codec, keys, recording
+from stereogrid.messages import codec
+from stereogrid.messages.codec import MessageError
+from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.bus import BadRequest, RpcError
-from stereogrid.runtime.codec import MessageError
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import evidence_pb2, grid_pb2, pose_pb2
 

@@ -23,14 +23,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereogrid.grid import GridSpec
+from stereogrid.messages import codec
+from stereogrid.messages.codec import MessageError
 from stereogrid.planner import viz
 from stereogrid.planner.astar import PlanOptions, plan
 from stereogrid.planner.check import Checker
 from stereogrid.planner.cmap import CollisionMap
 from stereogrid.planner.path import Arc, Line, Path
 from stereogrid.planner.robot import RobotShape, RobotTemplates
-from stereogrid.runtime import bus, codec, keys, recording
-from stereogrid.runtime.codec import MessageError
+from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import geometry_pb2, grid_pb2, planner_pb2
 

@@ -23,8 +23,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stereogrid.runtime import bus, codec, keys, recording
-from stereogrid.runtime.codec import MessageError
+from stereogrid.messages import codec
+from stereogrid.messages.codec import MessageError
+from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.stereo import warm_up as compile_kernels
 from stereogrid.stereo.align import Alignment, check_vertical_alignment

@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from stereogrid.runtime import codec
-from stereogrid.runtime.codec import MessageError
+from stereogrid.messages import codec
+from stereogrid.messages.codec import MessageError
 from stereogrid.v1 import array_pb2, image_pb2, stereo_frame_pb2
 
 COMPRESSIONS = [array_pb2.COMPRESSION_NONE, array_pb2.COMPRESSION_ZLIB, array_pb2.COMPRESSION_ZSTD]

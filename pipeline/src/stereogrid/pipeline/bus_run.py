@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stereogrid.grid import GridSpec
+from stereogrid.geometry import GridSpec
 from stereogrid.pipeline.config import PipelineConfig
 from stereogrid.runtime import keys, recording
 from stereogrid.runtime.bus import (

@@ -19,7 +19,8 @@ import numpy as np
 from stereogrid.camera import StereoPair, StereoRig
 from stereogrid.camera.rectify import rectify_maps
 from stereogrid.camera.rectify import rectify_pair as camera_rectify
-from stereogrid.grid import EvidenceGrid, GridSpec, SensorModel
+from stereogrid.geometry import GridSpec
+from stereogrid.grid import EvidenceGrid, SensorModel
 from stereogrid.pipeline.config import PipelineConfig
 from stereogrid.stereo import MatchResult, StereoGeometry, match_pair, triangulate
 from stereogrid.stereo.triangulate import Evidence3D

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from stereogrid.camera import StereoPair, StereoRig
-from stereogrid.grid import GridSpec
+from stereogrid.geometry import GridSpec
 
 # ---------------------------------------------------------------- scoring
 

@@ -13,7 +13,8 @@ import math
 
 import numpy as np
 
-from stereogrid.grid import EXAMPLES, GridSpec
+from stereogrid.geometry import GridSpec
+from stereogrid.grid import EXAMPLES
 
 MAX_CELLS = 64_000_000  # 128 MiB of int16 evidence
 MAX_AXIS = 1024

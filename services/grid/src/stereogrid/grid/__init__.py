@@ -11,6 +11,7 @@ persistence and exports (the report's volsense and wrapfish, and its future work
 Evidence is int16 log-odds, EVIDENCE_SCALE (256) units per nat; 0 = no evidence.
 """
 
+from stereogrid.geometry.grid_spec import BYTES_PER_CELL, EXAMPLES, GridSpec
 from stereogrid.grid.grid import (
     EvidenceGrid,
     Forgetting,
@@ -21,7 +22,6 @@ from stereogrid.grid.grid import (
 )
 from stereogrid.grid.model import EVIDENCE_SCALE, ModelTables, SensorModel, log_odds_to_units
 from stereogrid.grid.persist import CheckpointError, load_grid, save_grid
-from stereogrid.grid.spec import BYTES_PER_CELL, EXAMPLES, GridSpec
 
 __all__ = [
     "BYTES_PER_CELL",

@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
+from stereogrid.geometry.grid_spec import EXAMPLES, GridSpec
 from stereogrid.grid.grid import EvidenceGrid
 from stereogrid.grid.model import SensorModel
-from stereogrid.grid.spec import EXAMPLES, GridSpec
 
 CELL = 6.0 / 256
 HEIGHT = 1.25

@@ -14,8 +14,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from stereogrid.geometry.grid_spec import GridSpec
 from stereogrid.grid.grid import EvidenceGrid
-from stereogrid.grid.spec import GridSpec
 
 AXES = "xyz"
 

@@ -22,9 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stereogrid.geometry.grid_spec import GridSpec
 from stereogrid.grid import _kernels as K
 from stereogrid.grid.model import EVIDENCE_SCALE, SensorModel, log_odds_to_units
-from stereogrid.grid.spec import GridSpec
 
 INT16_LIMIT = 32767
 

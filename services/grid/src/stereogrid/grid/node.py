@@ -23,11 +23,11 @@ from pathlib import Path
 
 import numpy as np
 
+from stereogrid.geometry.grid_spec import GridSpec
 from stereogrid.grid import export
 from stereogrid.grid.grid import EvidenceGrid, Forgetting
 from stereogrid.grid.model import EVIDENCE_SCALE, SensorModel
 from stereogrid.grid.persist import CheckpointError
-from stereogrid.grid.spec import GridSpec
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
 from stereogrid.runtime import bus, keys, recording

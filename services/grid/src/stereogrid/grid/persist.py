@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from stereogrid.geometry.grid_spec import GridSpec
 from stereogrid.grid.model import EVIDENCE_SCALE
-from stereogrid.grid.spec import GridSpec
 
 MAGIC = b"SGGRID 1\n"
 MAX_HEADER = 1 << 20

@@ -38,7 +38,7 @@ def warm_up() -> None:
     """Compile every kernel (numba caches them on disk) on a tiny map."""
     import numpy as np
 
-    from stereogrid.grid import GridSpec
+    from stereogrid.geometry import GridSpec
 
     spec = GridSpec((0.0, 0.0, 0.0), 0.1, (16, 16, 8))
     ev = np.zeros(spec.dims, np.int16)

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.grid import EVIDENCE_SCALE, GridSpec
+from stereogrid.geometry import GridSpec
+from stereogrid.grid import EVIDENCE_SCALE
 
 OCCUPIED = 1
 FREE = 0

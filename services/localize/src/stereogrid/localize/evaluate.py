@@ -26,7 +26,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from stereogrid.grid import EvidenceGrid, GridSpec, SensorModel
+from stereogrid.geometry import GridSpec
+from stereogrid.grid import EvidenceGrid, SensorModel
 from stereogrid.localize import viz
 from stereogrid.localize.cloud import cloud_from_grid
 from stereogrid.localize.continuous import ContinuousConfig, ContinuousLocalizer

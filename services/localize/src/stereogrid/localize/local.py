@@ -9,7 +9,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.grid import EvidenceGrid, GridSpec, SensorModel
+from stereogrid.geometry import GridSpec
+from stereogrid.grid import EvidenceGrid, SensorModel
 from stereogrid.localize.cloud import LocalCloud, cloud_from_grid
 from stereogrid.localize.poses import check_pose, invert
 

@@ -23,7 +23,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stereogrid.grid import EVIDENCE_SCALE, EvidenceGrid, GridSpec, SensorModel
+from stereogrid.geometry import GridSpec
+from stereogrid.grid import EVIDENCE_SCALE, EvidenceGrid, SensorModel
 from stereogrid.localize import viz
 from stereogrid.localize.continuous import ContinuousConfig, ContinuousLocalizer, Estimate
 from stereogrid.localize.local import FrameEvidence

@@ -26,7 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.grid import EVIDENCE_SCALE, GridSpec
+from stereogrid.geometry import GridSpec
+from stereogrid.grid import EVIDENCE_SCALE
 from stereogrid.localize import _kernels as K
 
 

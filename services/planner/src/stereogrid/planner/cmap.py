@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.grid import GridSpec
+from stereogrid.geometry import GridSpec
 from stereogrid.planner import _kernels as K
 from stereogrid.planner.robot import RobotTemplates
 

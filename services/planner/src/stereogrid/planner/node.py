@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.grid import GridSpec
+from stereogrid.geometry import GridSpec
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
 from stereogrid.planner import viz

@@ -15,7 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.grid import EVIDENCE_SCALE, EvidenceGrid, GridSpec
+from stereogrid.geometry import GridSpec
+from stereogrid.grid import EVIDENCE_SCALE, EvidenceGrid
 
 OFFICE_SPEC = GridSpec((0.0, 0.0, 0.0), 0.025, (240, 240, 80))  # 6 x 6 x 2 m
 TABLE_XY = (3.2, 4.5, 4.0, 5.2)  # x0, y0, x1, y1 of the tall table

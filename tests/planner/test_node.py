@@ -9,6 +9,7 @@ import threading
 import numpy as np
 import pytest
 
+from stereogrid.geometry.path2d import Line, Path
 from stereogrid.messages import codec
 from stereogrid.planner import Checker, CollisionMap, RobotShape
 from stereogrid.planner.node import (
@@ -18,7 +19,6 @@ from stereogrid.planner.node import (
     robot_to_msg,
     snapshot_message,
 )
-from stereogrid.planner.path import Line, Path
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import NodeConfig
 from stereogrid.runtime.recording import RecordingConfig

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
+from stereogrid.geometry.path2d import path_length
 from stereogrid.planner import Arc, Line, Path, sample_path
-from stereogrid.planner.path import path_length
 
 
 def _max_point_step(poses, radius):

@@ -12,6 +12,7 @@ section 14.1), coarse to fine, inside an A* search over (x, y, heading).
 P (collision at a pose) = 1 - prod(1 - p_map * p_robot) over overlapping cells, summed as logs.
 """
 
+from stereogrid.geometry.path2d import Arc, Line, Path, path_length, sample_path
 from stereogrid.planner.astar import PlanOptions, PlanResult, plan
 from stereogrid.planner.check import (
     KIND_EXACT,
@@ -23,7 +24,6 @@ from stereogrid.planner.check import (
     PoseChecks,
 )
 from stereogrid.planner.cmap import Band, CollisionMap
-from stereogrid.planner.path import Arc, Line, Path, path_length, sample_path
 from stereogrid.planner.robot import RobotShape, RobotTemplates
 
 __all__ = [

@@ -20,9 +20,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from stereogrid.geometry.path2d import Path, path_length
 from stereogrid.planner import _kernels as K
 from stereogrid.planner.check import Checker, _slack, _t_log, validate_threshold
-from stereogrid.planner.path import Path, path_length
 
 _DIRS = np.array(
     [(1, 0), (2, 1), (1, 1), (1, 2), (0, 1), (-1, 2), (-1, 1), (-2, 1),

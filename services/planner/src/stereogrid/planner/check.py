@@ -25,9 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stereogrid.geometry.path2d import Path, sample_path
 from stereogrid.planner import _kernels as K
 from stereogrid.planner.cmap import CollisionMap
-from stereogrid.planner.path import Path, sample_path
 from stereogrid.planner.robot import RobotTemplates
 
 KIND_UPPER, KIND_EXACT, KIND_LOWER, KIND_NONE = (

@@ -9,11 +9,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from stereogrid.geometry.path2d import Arc, Line, Path, sample_path
 from stereogrid.planner import office
 from stereogrid.planner.astar import PlanOptions, plan
 from stereogrid.planner.check import Checker, _t_log
 from stereogrid.planner.cmap import CollisionMap
-from stereogrid.planner.path import Arc, Line, Path, sample_path
 from stereogrid.planner.robot import RobotShape
 
 LOW = RobotShape.box(0.4, 0.4, 0.75, clearance=0.05, name="low")  # top at 0.80 m

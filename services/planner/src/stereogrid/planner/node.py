@@ -23,13 +23,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereogrid.geometry import GridSpec
+from stereogrid.geometry.path2d import Arc, Line, Path
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
 from stereogrid.planner import viz
 from stereogrid.planner.astar import PlanOptions, plan
 from stereogrid.planner.check import Checker
 from stereogrid.planner.cmap import CollisionMap
-from stereogrid.planner.path import Arc, Line, Path
 from stereogrid.planner.robot import RobotShape, RobotTemplates
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig

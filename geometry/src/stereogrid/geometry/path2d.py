@@ -1,6 +1,6 @@
-"""Paths: a start pose and segments (straight lines to a pose, or circular arcs), sampled into
-poses so that no point of the robot moves more than `spacing` (at most one cell) between two
-consecutive poses: n >= (distance + radius * |turn|) / spacing.
+"""Planar paths over (x, y, yaw): a start pose and segments (straight lines to a pose, or circular
+arcs), sampled into poses so that no point of a robot moves more than `spacing` (at most one cell)
+between two consecutive poses: n >= (distance + radius * |turn|) / spacing.
 
 A line moves the robot's origin straight to the end pose, its heading turning evenly from the
 start heading to the end heading by the shorter way (same position, other heading: a turn in

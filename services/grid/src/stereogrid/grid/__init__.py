@@ -17,11 +17,12 @@ from stereogrid.grid.grid import (
     Forgetting,
     InsertStats,
     RayPlan,
+    load_grid,
     plan_model_rays,
     traverse,
 )
 from stereogrid.grid.model import EVIDENCE_SCALE, ModelTables, SensorModel, log_odds_to_units
-from stereogrid.grid.persist import CheckpointError, load_grid, save_grid
+from stereogrid.grid.persist import CheckpointError, save_grid
 
 __all__ = [
     "BYTES_PER_CELL",

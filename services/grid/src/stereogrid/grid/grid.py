@@ -25,6 +25,7 @@ import numpy as np
 from stereogrid.geometry.grid_spec import GridSpec
 from stereogrid.grid import _kernels as K
 from stereogrid.grid.model import EVIDENCE_SCALE, SensorModel, log_odds_to_units
+from stereogrid.grid.persist import read_grid, save_grid
 
 INT16_LIMIT = 32767
 
@@ -584,16 +585,22 @@ class EvidenceGrid:
 
     # ------------------------------------------------------------ persistence
     def save(self, path) -> None:
-        from stereogrid.grid.persist import save_grid
-
         save_grid(self, path)
 
     @classmethod
     def load(cls, path, **kwargs) -> EvidenceGrid:
         """The grid saved at path; CheckpointError when it is missing, damaged or foreign."""
-        from stereogrid.grid.persist import load_grid
+        header, spec, data = read_grid(path)
+        clamp = tuple(int(v) for v in header.get("clamp", (-32767, 32767)))
+        grid = cls(spec, clamp=kwargs.pop("clamp", clamp), **kwargs)
+        grid.data = data
+        grid.updates = int(header.get("updates", 0))
+        return grid
 
-        return load_grid(path, **kwargs)
+
+def load_grid(path, **kwargs) -> EvidenceGrid:
+    """The grid saved at path (EvidenceGrid.load)."""
+    return EvidenceGrid.load(path, **kwargs)
 
 
 # ---------------------------------------------------------------- ray planning

@@ -126,15 +126,10 @@ def decode_grid(blob: bytes, where: str = "checkpoint"):
     return header, spec, data
 
 
-def load_grid(path: str | Path, **grid_kwargs):
-    from stereogrid.grid.grid import EvidenceGrid
-
+def read_grid(path: str | Path):
+    """(header, spec, evidence array) of the checkpoint file at path; CheckpointError when it is
+    missing, damaged or foreign. EvidenceGrid.load builds the grid from them."""
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"checkpoint {path} does not exist")
-    header, spec, data = decode_grid(path.read_bytes(), str(path))
-    clamp = tuple(int(v) for v in header.get("clamp", (-32767, 32767)))
-    grid = EvidenceGrid(spec, clamp=grid_kwargs.pop("clamp", clamp), **grid_kwargs)
-    grid.data = data
-    grid.updates = int(header.get("updates", 0))
-    return grid
+    return decode_grid(path.read_bytes(), str(path))

@@ -116,8 +116,8 @@ def test_bench_sim_json_last_line():
 def test_the_carpet_flags_reach_the_sim():
     from stereogrid.camera.cli import _sim_options
     from stereogrid.camera.worlds import CARPETS
-    from stereogrid.cli.common import CARPETS as FLAG_CHOICES
     from stereogrid.cli.main import build_parser
+    from stereogrid.runtime.cli_common import CARPETS as FLAG_CHOICES
 
     assert set(FLAG_CHOICES) == set(CARPETS)
 

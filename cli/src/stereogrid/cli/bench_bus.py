@@ -232,7 +232,7 @@ def main(args: argparse.Namespace) -> int:
             print(
                 f"  shared memory: p50 {out['shm_p50_ms']:.3f} ms, p99 {out['shm_p99_ms']:.3f} ms"
             )
-    from stereogrid.cli.common import print_json
+    from stereogrid.runtime.cli_common import print_json
 
     print_json(out)
     return 0

@@ -13,8 +13,8 @@ log = logging.getLogger("stereogrid.cli")
 
 
 def _cmd_record(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import node_config
     from stereogrid.recorder import RecorderConfig, RecorderNode
+    from stereogrid.runtime.cli_common import node_config
     from stereogrid.runtime.config import resolve
 
     defaults = RecorderConfig(
@@ -28,9 +28,9 @@ def _cmd_record(args: argparse.Namespace) -> int:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import bus_config
     from stereogrid.recorder import replay
     from stereogrid.runtime.bus import open_session
+    from stereogrid.runtime.cli_common import bus_config
 
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -121,9 +121,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import bus_config
     from stereogrid.runtime import keys
     from stereogrid.runtime.bus import alive_keys, fetch_all, open_session
+    from stereogrid.runtime.cli_common import bus_config
     from stereogrid.v1 import status_pb2
 
     with open_session(bus_config(args)) as session:
@@ -161,8 +161,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentParser:
     """The whole command line; `plugins` limits which service modules are imported (all by default)."""
-    from stereogrid.cli.common import add_bus_args, add_json_arg, add_node_args
     from stereogrid.runtime import keys
+    from stereogrid.runtime.cli_common import add_bus_args, add_json_arg, add_node_args
 
     parser = argparse.ArgumentParser(
         prog="stereogrid", description="stereo vision into 3D evidence grids"
@@ -317,7 +317,7 @@ def _plugins(names: tuple[str, ...]):
 
 
 def main(argv: list[str] | None = None) -> int:
-    from stereogrid.cli.common import setup_logging
+    from stereogrid.runtime.cli_common import setup_logging
     from stereogrid.runtime.memory import keep_freed_memory
 
     # every command maps frame after frame (the services too): no fresh pages for each one

@@ -51,8 +51,8 @@ def _cmd_map(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval_map(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import print_json
     from stereogrid.pipeline.runs import eval_map
+    from stereogrid.runtime.cli_common import print_json
 
     cfg = _config(args, "sim:office")
     result = eval_map(
@@ -74,8 +74,8 @@ def _cmd_eval_map(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval_heldout(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import print_json
     from stereogrid.pipeline.runs import eval_heldout
+    from stereogrid.runtime.cli_common import print_json
 
     cfg = _config(args, args.source)
     if not args.poses:
@@ -93,8 +93,8 @@ def _cmd_eval_heldout(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import print_json
     from stereogrid.pipeline.runs import bench_pipeline
+    from stereogrid.runtime.cli_common import print_json
 
     kitti = None if args.no_kitti else args.kitti
     if args.rounds < 1 or args.interleaved_rounds < 0:
@@ -122,7 +122,7 @@ def _add_config_args(p) -> None:
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.cli.common import add_carpet_arg, add_json_arg
+    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg
 
     p = commands.add_parser(
         "map", help="camera -> stereo -> grid in one process: grid, slices, PLY, .rrd, summary"

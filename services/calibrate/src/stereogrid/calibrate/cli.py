@@ -26,7 +26,7 @@ def _read_grey(path: str):
 
 def _finish(cal, args, extra: dict | None = None) -> int:
     from stereogrid.calibrate.calibration import save
-    from stereogrid.cli.common import print_json
+    from stereogrid.runtime.cli_common import print_json
 
     if args.out:
         save(cal, args.out)
@@ -204,7 +204,7 @@ def _cmd_rectify(args: argparse.Namespace) -> int:
 
 def _cmd_node(args: argparse.Namespace) -> int:
     from stereogrid.calibrate.node import CalibrateConfig, CalibrateNode
-    from stereogrid.cli.common import node_config
+    from stereogrid.runtime.cli_common import node_config
     from stereogrid.runtime.config import resolve
 
     cfg = resolve(CalibrateConfig(), args.config, args.set)
@@ -220,7 +220,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
     from stereogrid.calibrate import evaluate, imports, maps, standard
     from stereogrid.camera.sources import shared_data_dir
-    from stereogrid.cli.common import print_json
+    from stereogrid.runtime.cli_common import print_json
 
     out: dict = {}
     sims = []
@@ -360,7 +360,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     from stereogrid.calibrate import flatfish, maps
     from stereogrid.camera.lens import fisheye
     from stereogrid.camera.targets import render_spot_target
-    from stereogrid.cli.common import print_json
+    from stereogrid.runtime.cli_common import print_json
 
     cam = fisheye(640, 480, 90.0)
     img, truth = render_spot_target(cam, 2.0, roll_rad=0.02)
@@ -468,7 +468,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.cli.common import add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_json_arg, add_node_args
 
     cal = commands.add_parser(
         "calibrate", help="calibrate cameras: flatfish spot patterns, targets, imports"

@@ -93,8 +93,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         )
     if args.rerun:
         from stereogrid.camera.node import log_pair, log_truth_grid
-        from stereogrid.cli.common import node_config
         from stereogrid.runtime import recording
+        from stereogrid.runtime.cli_common import node_config
 
         rec = recording.open_recording(
             node_config(argparse.Namespace(**{**_bus_defaults(), "rerun": args.rerun})).rerun
@@ -174,8 +174,8 @@ def _bus_defaults() -> dict:
 
 def _cmd_camera(args: argparse.Namespace) -> int:
     from stereogrid.camera.node import CameraConfig, CameraNode
-    from stereogrid.cli.common import node_config
     from stereogrid.runtime import keys
+    from stereogrid.runtime.cli_common import node_config
     from stereogrid.runtime.config import resolve
 
     overrides = list(args.set)
@@ -209,7 +209,7 @@ def _cmd_camera(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from stereogrid.camera import SimSource
     from stereogrid.camera.evaluate import sgbm_disparity
-    from stereogrid.cli.common import print_json
+    from stereogrid.runtime.cli_common import print_json
 
     # compile (or load cached) kernels on a tiny render first
     SimSource(scene="office", width=32, height=24, frames=1)[0]
@@ -254,7 +254,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _cmd_eval(args: argparse.Namespace) -> int:
     from stereogrid.camera import SimSource
     from stereogrid.camera.evaluate import evaluate_sgbm
-    from stereogrid.cli.common import print_json
+    from stereogrid.runtime.cli_common import print_json
 
     src = SimSource(
         scene=args.scene,
@@ -286,7 +286,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 def register(commands, bench, evals) -> None:
     from stereogrid.camera.sim import SCENES
-    from stereogrid.cli.common import add_carpet_arg, add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, add_node_args
 
     p = commands.add_parser(
         "sim", help="render a synthetic scene with exact ground truth to a folder"

@@ -15,8 +15,8 @@ from pathlib import Path
 
 
 def _cmd_grid(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import node_config
     from stereogrid.grid.node import GridNode, GridNodeConfig
+    from stereogrid.runtime.cli_common import node_config
     from stereogrid.runtime.config import ConfigError, resolve
 
     try:
@@ -72,8 +72,8 @@ def _cmd_model(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_rays(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import print_json
     from stereogrid.grid import bench
+    from stereogrid.runtime.cli_common import print_json
 
     try:
         result = bench.run(args.rays, args.rays_large, reps=args.reps or bench.REPS)
@@ -88,7 +88,7 @@ def _cmd_bench_rays(args: argparse.Namespace) -> int:
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.cli.common import add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_json_arg, add_node_args
 
     p = commands.add_parser("grid", help="run the grid node: StereoEvidence in, GridSnapshot out")
     add_node_args(p)

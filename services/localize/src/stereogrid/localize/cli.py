@@ -14,8 +14,8 @@ def _log(quiet: bool):
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import print_json
     from stereogrid.localize import evaluate
+    from stereogrid.runtime.cli_common import print_json
 
     log = _log(args.json)
     result = {}
@@ -52,8 +52,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import print_json
     from stereogrid.localize import evaluate
+    from stereogrid.runtime.cli_common import print_json
 
     result = evaluate.bench(repeats=args.repeats, log=_log(args.json))
     if args.json:
@@ -64,8 +64,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_node(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import node_config
     from stereogrid.localize.node import LocalizeNode, LocalizeNodeConfig
+    from stereogrid.runtime.cli_common import node_config
     from stereogrid.runtime.config import resolve
 
     settings = resolve(LocalizeNodeConfig(map_file=args.map or ""), args.config, args.set)
@@ -73,7 +73,7 @@ def _cmd_node(args: argparse.Namespace) -> int:
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.cli.common import add_carpet_arg, add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, add_node_args
 
     p = evals.add_parser(
         "localize", help="continuous localization, grid-to-grid vs GICP, KITTI teach and repeat"

@@ -16,8 +16,8 @@ def _progress(done: int, total: int) -> None:
 
 
 def _cmd_node(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import node_config
     from stereogrid.planner.node import PlannerConfig, PlannerNode
+    from stereogrid.runtime.cli_common import node_config
     from stereogrid.runtime.config import resolve
 
     planner = resolve(PlannerConfig(), args.config, args.set)
@@ -25,8 +25,8 @@ def _cmd_node(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import print_json
     from stereogrid.planner.evaluate import EvalConfig, run_eval
+    from stereogrid.runtime.cli_common import print_json
     from stereogrid.runtime.config import write_resolved
 
     cfg = EvalConfig(paths=args.paths, seed=args.seed, threshold=args.threshold,
@@ -77,8 +77,8 @@ def _log_eval(sink: str, result: dict, plans: dict, cfg) -> None:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import print_json
     from stereogrid.planner.evaluate import BenchConfig, run_bench
+    from stereogrid.runtime.cli_common import print_json
 
     result = run_bench(BenchConfig(paths=args.paths, seed=args.seed, repeats=args.repeats))
     if args.json:
@@ -89,7 +89,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.cli.common import add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_json_arg, add_node_args
 
     p = commands.add_parser(
         "planner", help="the planner node: check_path and plan against the latest grid snapshot"

@@ -12,7 +12,7 @@ import numpy as np
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.cli.common import add_carpet_arg, add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, add_node_args
 
     p = commands.add_parser("stereo", help="run the stereo node: frames + calibration -> evidence")
     add_node_args(p)
@@ -88,7 +88,7 @@ def _stereo_config(args):
 
 
 def _cmd_node(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import node_config
+    from stereogrid.runtime.cli_common import node_config
     from stereogrid.runtime.config import resolve
     from stereogrid.stereo.node import StereoNode, StereoNodeConfig
 
@@ -128,7 +128,7 @@ def _print_table(rows: list[dict], title: str, quiet: bool) -> None:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import print_json
+    from stereogrid.runtime.cli_common import print_json
     from stereogrid.runtime.config import to_dict, write_resolved
     from stereogrid.stereo import evaluate as E
     from stereogrid.stereo import warm_up
@@ -383,7 +383,7 @@ def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import print_json
+    from stereogrid.runtime.cli_common import print_json
     from stereogrid.stereo import evaluate as E
     from stereogrid.stereo.config import StereoGeometry
 

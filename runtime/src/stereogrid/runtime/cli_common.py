@@ -1,4 +1,5 @@
-"""Arguments every bus-facing command shares, and their translation into runtime configs."""
+"""What every command line shares (each service's cli.py and the `stereogrid` command): bus and
+node arguments and their translation into runtime configs, logging, the --json result line."""
 
 from __future__ import annotations
 

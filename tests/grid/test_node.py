@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 
 from stereogrid.grid import EvidenceGrid
-from stereogrid.grid.node import evidence_to_msg, msg_to_snapshot
+from stereogrid.grid.node import evidence_to_msg
 from stereogrid.messages import codec
+from stereogrid.messages.grid import msg_to_snapshot
 from stereogrid.runtime import bus, keys
 from stereogrid.v1 import array_pb2, evidence_pb2, grid_pb2, pose_pb2, status_pb2
 
@@ -137,7 +138,7 @@ def test_sigkill_restart_restores_the_last_checkpoint_exactly(loop, tmp_path):
     a = start_node(loop.port, tmp_path, ckpt, name="a")
     try:
         first = wait_ready(session, a)
-        spec, data = msg_to_snapshot(first)
+        spec, data = region_and_evidence(first)
         assert spec.dims == (60, 60, 30) and not data.any()
         sent = 0
         deadline = time.monotonic() + 30
@@ -156,7 +157,7 @@ def test_sigkill_restart_restores_the_last_checkpoint_exactly(loop, tmp_path):
             pub.put(msg)
             sent += 1
             time.sleep(0.02)
-        live = msg_to_snapshot(snapshot(session))[1]
+        live = region_and_evidence(snapshot(session))[1]
         # One GridUpdate per sensing, in order, each naming the evidence it folded in.
         got = list(updates)
         assert [u.sensings for u in got] == list(range(1, len(got) + 1)), got[:3]
@@ -181,7 +182,7 @@ def test_sigkill_restart_restores_the_last_checkpoint_exactly(loop, tmp_path):
     b = start_node(loop.port, tmp_path, ckpt, name="b")
     try:
         restored = wait_ready(session, b)
-        spec, data = msg_to_snapshot(restored)
+        spec, data = region_and_evidence(restored)
         assert restored.updates == last.updates
         np.testing.assert_array_equal(data, last.data)
         assert status(session).metrics["restored_sensings"] == last.updates
@@ -207,15 +208,16 @@ def test_sigkill_restart_restores_the_last_checkpoint_exactly(loop, tmp_path):
         st = status(session)
         assert st.rejected >= 4, st
         assert b.poll() is None
-        np.testing.assert_array_equal(msg_to_snapshot(snapshot(session))[1], last.data)
+        np.testing.assert_array_equal(region_and_evidence(snapshot(session))[1], last.data)
         # A region query answers with its offset; a backwards box is a bad request.
         q = grid_pb2.GridRegionQuery(compression=array_pb2.COMPRESSION_ZLIB)
         q.min_corner.CopyFrom(codec.vector_to_msg([1.0, -0.5, 0.25]))
         q.max_corner.CopyFrom(codec.vector_to_msg([1.5, 0.5, 0.5]))
         region = snapshot(session, q)
-        rspec, rdata = msg_to_snapshot(region)
+        rspec, rdata = region_and_evidence(region)
         assert rspec.dims == (10, 20, 5) and rspec.origin == pytest.approx((1.0, -0.5, 0.25))
         assert (region.offset_i, region.offset_j, region.offset_k) == (20, 20, 5)
+        assert msg_to_snapshot(region).spec == spec  # the whole grid's, the block at the offset
         np.testing.assert_array_equal(rdata, last.data[20:30, 20:40, 5:10])
         q.max_corner.CopyFrom(codec.vector_to_msg([0.0, -0.5, 0.25]))
         with pytest.raises(bus.RpcError, match="bad_request"):
@@ -225,7 +227,7 @@ def test_sigkill_restart_restores_the_last_checkpoint_exactly(loop, tmp_path):
         deadline = time.monotonic() + 10
         while snapshot(session).updates == last.updates and time.monotonic() < deadline:
             time.sleep(0.1)
-        final = msg_to_snapshot(snapshot(session))[1]
+        final = region_and_evidence(snapshot(session))[1]
         # the bad messages made no update; the good one after them did
         deadline = time.monotonic() + 5
         while updates[-1].frame_index != 2000 and time.monotonic() < deadline:
@@ -262,13 +264,19 @@ def test_corrupt_checkpoint_is_reported_never_loaded(loop, tmp_path):
     b = start_node(loop.port, tmp_path, ckpt, "--set", "on_corrupt_checkpoint=fresh", name="fresh")
     try:
         snap = wait_ready(session, b)
-        assert not msg_to_snapshot(snap)[1].any() and snap.updates == 0
+        assert not region_and_evidence(snap)[1].any() and snap.updates == 0
         st = status(session)
         assert "checksum" in st.last_error and st.metrics["checkpoint_rejected"] == 1.0
         aside = [p for p in tmp_path.iterdir() if p.name.startswith("grid.sggrid.corrupt-")]
         assert len(aside) == 1 and aside[0].read_bytes() == bytes(blob)
     finally:
         stop(b, signal.SIGKILL)
+
+
+def region_and_evidence(msg):
+    """(spec of the cells a snapshot holds, its evidence)."""
+    snap = msg_to_snapshot(msg)
+    return snap.region_spec, snap.evidence
 
 
 def msg_to_snapshot_spec():
@@ -320,7 +328,7 @@ def test_evidence_is_accumulated_at_the_localized_pose(loop, tmp_path):
         while snapshot(loop.session).updates < 1:
             assert time.monotonic() < deadline, "the evidence was not folded in"
             time.sleep(0.2)
-        _, got = msg_to_snapshot(snapshot(loop.session))
+        _, got = region_and_evidence(snapshot(loop.session))
         s = status(loop.session)
         assert s.rejected >= 1 and "norm" in s.last_error
     finally:
@@ -438,7 +446,7 @@ def test_a_pair_in_parts_is_one_sensing(loop, tmp_path):
         while len(updates) < 4:
             assert time.monotonic() < deadline, f"{len(updates)} updates: {updates}"
             time.sleep(0.1)
-        _, got = msg_to_snapshot(snapshot(loop.session))
+        _, got = region_and_evidence(snapshot(loop.session))
         st = wait_incomplete(loop.session, 2.0)
     assert [u.frame_index for u in updates] == [1, 2, 3, 4]
     assert [u.sensings for u in updates] == [1, 2, 3, 4]
@@ -472,7 +480,7 @@ def test_a_pair_whose_last_part_is_rejected_closes_at_once(loop, tmp_path):
             assert time.monotonic() - t0 < 10, "the pair was not closed after its last part"
             time.sleep(0.05)
         closed_after = time.monotonic() - t0
-        _, got = msg_to_snapshot(snapshot(loop.session))
+        _, got = region_and_evidence(snapshot(loop.session))
         st = wait_incomplete(loop.session, 1.0)
     assert closed_after < 10 and [u.frame_index for u in updates] == [7]
     assert st.rejected == 1 and "baseline" in st.last_error

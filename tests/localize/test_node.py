@@ -9,10 +9,11 @@ import time
 import numpy as np
 import pytest
 
-from stereogrid.grid import EvidenceGrid, GridSpec, SensorModel
+from stereogrid.grid import EVIDENCE_SCALE, EvidenceGrid, GridSpec, SensorModel
 from stereogrid.localize import errors, perturb, pose
-from stereogrid.localize.node import LocalizeNode, LocalizeNodeConfig, snapshot_message
+from stereogrid.localize.node import LocalizeNode, LocalizeNodeConfig
 from stereogrid.messages import codec
+from stereogrid.messages.grid import snapshot_to_msg
 from stereogrid.runtime import bus, keys
 from stereogrid.runtime.bus import RpcError
 from stereogrid.runtime.node import NodeConfig
@@ -38,6 +39,14 @@ def _evidence_msg(frame, model: SensorModel, seq: int) -> evidence_pb2.StereoEvi
     return evidence_to_msg(
         ev, stamp_ns=1_000 + seq, seq=seq, source="test", rig_id="room", T_world_rig=frame.T_world_rig,
         frame_index=seq,
+    )  # fmt: skip
+
+
+def snapshot_message(grid: EvidenceGrid, map_id: str = "") -> grid_pb2.GridSnapshot:
+    """The whole grid as the grid service publishes it."""
+    return snapshot_to_msg(
+        grid.spec, grid.data, evidence_scale=EVIDENCE_SCALE, header=codec.header(0),
+        updates=grid.updates, map_id=map_id,
     )  # fmt: skip
 
 
@@ -131,11 +140,10 @@ def test_node_end_to_end(running):
     assert "mismatch" in node.counters.last_error and node.pyramid.spec == SPEC
 
     # a region snapshot updates the map in place
-    region = grid_pb2.GridSnapshot(
-        evidence_scale=256.0, map_id="room", offset_i=10, offset_j=10, offset_k=0
-    )
-    region.spec.CopyFrom(snapshot_message(grid).spec)
-    region.evidence.CopyFrom(codec.array_to_msg(grid.data[10:20, 10:20, :]))
+    region = snapshot_to_msg(
+        SPEC, grid.data[10:20, 10:20, :], evidence_scale=EVIDENCE_SCALE,
+        header=codec.header(0), map_id="room", offset=(10, 10, 0),
+    )  # fmt: skip
     updates = node.pyramid.updates
     snaps.put(region)
     assert _wait(lambda: node.pyramid.updates > updates)

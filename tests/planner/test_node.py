@@ -11,13 +11,13 @@ import pytest
 
 from stereogrid.geometry.path2d import Line, Path
 from stereogrid.messages import codec
+from stereogrid.messages.grid import msg_to_snapshot, snapshot_to_msg
 from stereogrid.planner import Checker, CollisionMap, RobotShape
 from stereogrid.planner.node import (
     PlannerConfig,
     PlannerNode,
     path_to_msg,
     robot_to_msg,
-    snapshot_message,
 )
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import NodeConfig
@@ -28,6 +28,13 @@ from ..conftest import wait_connected, wait_until
 from .test_astar import GOAL, SPEC, START, _wall_map
 
 SCALE = 256.0
+
+
+def snapshot_message(evidence, map_id: str = "") -> grid_pb2.GridSnapshot:
+    """A snapshot of `evidence`: the whole map, or a block of it at offset 0."""
+    return snapshot_to_msg(
+        SPEC, evidence, evidence_scale=SCALE, header=codec.header(0), map_id=map_id
+    )
 
 
 def _evidence() -> np.ndarray:
@@ -82,7 +89,7 @@ def test_node_serves_checks_and_plans(running):
     with pytest.raises(bus.RpcError) as err:
         _call(client, "check_path", _query(THROUGH), planner_pb2.PathCheck)
     assert err.value.code == "no_map"
-    _publish(client, snapshot_message(_evidence(), SPEC, SCALE, map_id="walls"))
+    _publish(client, snapshot_message(_evidence(), map_id="walls"))
     wait_until(lambda: node.metrics["maps"] >= 1, timeout=20)
 
     reply = _call(client, "check_path", _query(THROUGH, threshold=0.5), planner_pb2.PathCheck)
@@ -135,7 +142,8 @@ def test_node_serves_checks_and_plans(running):
 
     # a bad snapshot is rejected and counted; the node keeps the old map and keeps serving
     rejected = node.counters.rejected
-    broken_snap = snapshot_message(np.zeros((3, 3), np.int16), SPEC, SCALE)
+    broken_snap = snapshot_message(_evidence())
+    broken_snap.evidence.CopyFrom(codec.array_to_msg(np.zeros((3, 3), np.int16)))
     _publish(client, broken_snap)
     wait_until(lambda: node.counters.rejected > rejected, timeout=10)
     again = _call(client, "check_path", _query(THROUGH), planner_pb2.PathCheck)
@@ -143,7 +151,7 @@ def test_node_serves_checks_and_plans(running):
 
     # a region snapshot replaces the map: a block without the wall
     region = _evidence()[:28]
-    msg = snapshot_message(region, SPEC, SCALE, map_id="west")
+    msg = snapshot_message(region, map_id="west")
     _publish(client, msg)
     wait_until(lambda: node.metrics["maps"] >= 2, timeout=20)
     west = _call(client, "check_path", _query(Path((0.5, 0.4, 0.0), [Line((1.0, 0.4, 0.0))])),
@@ -166,28 +174,27 @@ def test_the_recording_holds_the_plan(running):
 
 def test_snapshot_decoding_rejects_bad_messages():
     from stereogrid.messages.codec import MessageError
-    from stereogrid.planner.node import decode_snapshot
 
-    good = snapshot_message(_evidence(), SPEC, SCALE)
-    spec, ev, scale = decode_snapshot(good)
-    assert spec == SPEC and ev.shape == SPEC.dims and scale == SCALE
+    good = snapshot_message(_evidence())
+    snap = msg_to_snapshot(good)
+    assert snap.spec == SPEC and snap.evidence.shape == SPEC.dims and snap.evidence_scale == SCALE
     bad = grid_pb2.GridSnapshot()
     bad.CopyFrom(good)
     bad.evidence_scale = 0.0
     with pytest.raises(MessageError, match="evidence_scale"):
-        decode_snapshot(bad)
+        msg_to_snapshot(bad)
     bad.CopyFrom(good)
     bad.evidence.CopyFrom(codec.array_to_msg(np.zeros(SPEC.dims, np.float32)))
     with pytest.raises(MessageError, match="dtype"):
-        decode_snapshot(bad)
+        msg_to_snapshot(bad)
     bad.CopyFrom(good)
     bad.offset_i = 50
     with pytest.raises(MessageError, match="does not fit"):
-        decode_snapshot(bad)
+        msg_to_snapshot(bad)
     bad.CopyFrom(good)
     bad.spec.cell_size_m = -1.0
     with pytest.raises(MessageError, match="grid spec"):
-        decode_snapshot(bad)
+        msg_to_snapshot(bad)
 
 
 def test_bad_node_configs_are_refused():
@@ -207,7 +214,7 @@ def test_the_default_robot_can_come_from_a_voxel_file(tmp_path):
     with pytest.raises(bus.RpcError) as err:
         node.handle_check_path(_query(THROUGH))
     assert err.value.code == "no_map"
-    node.install_snapshot(snapshot_message(_evidence(), SPEC, SCALE))
+    node.install_snapshot(snapshot_message(_evidence()))
     reply = node.handle_check_path(_query(THROUGH, threshold=0.5))
     cm = CollisionMap.from_evidence(_evidence(), SPEC, SCALE, unknown_prior=0.5)
     want = Checker(cm, RobotShape.load(tmp_path / "robot.npz").templates(0.05, 16, 2))

@@ -46,12 +46,12 @@ EXPECTED_PATHS = (
 
 def _grid_from_snapshot(msg):
     from stereogrid.grid import EvidenceGrid
-    from stereogrid.grid.node import msg_to_snapshot
+    from stereogrid.messages.grid import msg_to_snapshot
 
-    spec, data = msg_to_snapshot(msg)
-    grid = EvidenceGrid(spec)
-    grid.data[...] = data
-    grid.updates = int(msg.updates)
+    snap = msg_to_snapshot(msg)
+    grid = EvidenceGrid(snap.region_spec)
+    grid.data[...] = snap.evidence
+    grid.updates = snap.updates
     return grid
 
 

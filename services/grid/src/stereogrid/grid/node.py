@@ -30,9 +30,10 @@ from stereogrid.grid.model import EVIDENCE_SCALE, SensorModel
 from stereogrid.grid.persist import CheckpointError
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
+from stereogrid.messages.grid import grid_update_to_msg, msg_to_region_query, snapshot_to_msg
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
-from stereogrid.v1 import array_pb2, evidence_pb2, geometry_pb2, grid_pb2, pose_pb2
+from stereogrid.v1 import array_pb2, evidence_pb2, grid_pb2, pose_pb2
 
 log = logging.getLogger("stereogrid.grid")
 
@@ -132,60 +133,6 @@ _COMPRESSION = {
 
 
 # ---------------------------------------------------------------- message <-> core
-
-
-def spec_to_msg(spec: GridSpec) -> grid_pb2.GridSpec:
-    return grid_pb2.GridSpec(
-        origin=geometry_pb2.Vector3(x=spec.origin[0], y=spec.origin[1], z=spec.origin[2]),
-        cell_size_m=spec.cell_size,
-        nx=spec.dims[0],
-        ny=spec.dims[1],
-        nz=spec.dims[2],
-    )
-
-
-def msg_to_spec(msg: grid_pb2.GridSpec) -> GridSpec:
-    try:
-        return GridSpec(
-            tuple(codec.msg_to_vector(msg.origin, name="grid origin")),
-            msg.cell_size_m,
-            (msg.nx, msg.ny, msg.nz),
-        )
-    except ValueError as exc:
-        raise MessageError(f"grid spec: {exc}") from None
-
-
-def snapshot_to_msg(
-    spec: GridSpec,
-    evidence: np.ndarray,
-    *,
-    header,
-    updates: int,
-    map_id: str,
-    offset=(0, 0, 0),
-    compression: int = array_pb2.COMPRESSION_ZSTD,
-) -> grid_pb2.GridSnapshot:
-    msg = grid_pb2.GridSnapshot(
-        evidence_scale=EVIDENCE_SCALE,
-        updates=int(updates),
-        map_id=map_id,
-        offset_i=int(offset[0]),
-        offset_j=int(offset[1]),
-        offset_k=int(offset[2]),
-    )
-    msg.header.CopyFrom(header)
-    msg.spec.CopyFrom(spec_to_msg(spec))
-    msg.evidence.CopyFrom(codec.array_to_msg(evidence.astype(np.int16), compression=compression))
-    return msg
-
-
-def msg_to_snapshot(msg: grid_pb2.GridSnapshot) -> tuple[GridSpec, np.ndarray]:
-    """(spec of the region, int16 evidence) of a GridSnapshot, validated."""
-    spec = msg_to_spec(msg.spec)
-    data = codec.msg_to_array(msg.evidence, name="evidence", dtype=np.int16, shape=spec.dims)
-    if msg.evidence_scale != EVIDENCE_SCALE:
-        raise MessageError(f"evidence_scale {msg.evidence_scale} differs from {EVIDENCE_SCALE}")
-    return spec, data
 
 
 @dataclass
@@ -555,16 +502,16 @@ class GridNode(Node):
     def _publish_update(self, pair: _OpenPair) -> None:
         """The small per-sensing notice, out before any snapshot is built."""
         sensings = self.grid.updates
-        msg = grid_pb2.GridUpdate(
+        msg = grid_update_to_msg(
+            header=codec.header(pair.stamp_ns, sensings, "world", self.source),
             sensings=sensings,
-            frame_index=int(pair.frame_index),  # a uint32 from the StereoEvidence it came in
+            frame_index=pair.frame_index,  # a uint32 from the StereoEvidence it came in
             rays=pair.rays,
             cell_updates=pair.cell_updates,
             insert_ms=pair.insert_s * 1e3,
             map_id=self.cfg.map_id,
             frame_published_ns=pair.frame_published_ns,
         )
-        msg.header.CopyFrom(codec.header(pair.stamp_ns, sensings, "world", self.source))
         self._update_pub.put(msg)
 
     def checkpoint(self) -> None:
@@ -585,20 +532,18 @@ class GridNode(Node):
     ) -> grid_pb2.GridSnapshot:
         with self._lock:
             if min_corner is None:
-                spec, data, offset = self.spec, self.grid.data.copy(), (0, 0, 0)
+                data, offset = self.grid.data.copy(), (0, 0, 0)
             else:
                 offset, data = self.grid.region_cells(min_corner, max_corner)
-                origin = np.asarray(self.spec.origin) + np.asarray(offset) * self.spec.cell_size
-                dims = tuple(data.shape)
-                if min(dims) == 0:
+                if min(data.shape) == 0:
                     raise bus.BadRequest(
                         f"region {list(min_corner)} .. {list(max_corner)} lies outside the grid"
                     )
-                spec = GridSpec(tuple(origin), self.spec.cell_size, dims)
             updates = self.grid.updates
         header = codec.header(self._last_stamp or time.time_ns(), updates, "world", self.source)
         return snapshot_to_msg(
-            spec, data, header=header, updates=updates, map_id=self.cfg.map_id, offset=offset,
+            self.spec, data, evidence_scale=EVIDENCE_SCALE, header=header, updates=updates,
+            map_id=self.cfg.map_id, offset=offset,
             compression=_COMPRESSION[self.cfg.snapshot_compression] if compression is None else compression,
         )  # fmt: skip
 
@@ -608,19 +553,11 @@ class GridNode(Node):
         self._dirty_snapshot = False
         self.metrics["snapshot_bytes"] = float(len(msg.evidence.data))
 
-    def _on_query(self, query: grid_pb2.GridRegionQuery) -> grid_pb2.GridSnapshot:
-        compression = query.compression or array_pb2.COMPRESSION_ZSTD
-        if compression not in _COMPRESSION.values():
-            raise bus.BadRequest(f"compression {compression} is not supported")
-        lo = codec.msg_to_vector(query.min_corner, name="min_corner")
-        hi = codec.msg_to_vector(query.max_corner, name="max_corner")
-        if not (query.HasField("min_corner") or query.HasField("max_corner")) or (
-            not lo.any() and not hi.any()
-        ):
-            return self._snapshot(compression=compression)
-        if (hi < lo).any():
-            raise bus.BadRequest(f"max_corner {hi.tolist()} is below min_corner {lo.tolist()}")
-        return self._snapshot(lo, hi, compression)
+    def _on_query(self, msg: grid_pb2.GridRegionQuery) -> grid_pb2.GridSnapshot:
+        query = msg_to_region_query(msg)  # a MessageError answers bad_request
+        if query.whole:
+            return self._snapshot(compression=query.compression)
+        return self._snapshot(query.min_corner, query.max_corner, query.compression)
 
     # ------------------------------------------------------------ rerun
     def _log_model_picture(self) -> None:

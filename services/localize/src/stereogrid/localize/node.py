@@ -32,6 +32,7 @@ from stereogrid.localize.pyramid import MapPyramid
 from stereogrid.localize.search import global_localize, register, score_surfaces
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
+from stereogrid.messages.grid import msg_to_snapshot
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.bus import BadRequest, RpcError
 from stereogrid.runtime.node import Node, NodeConfig
@@ -52,48 +53,6 @@ class LocalizeNodeConfig:
     relocalize_window_m: float = 1.0  # defaults when a request names a prior but no window
     relocalize_window_deg: float = 30.0
     surfaces_every: int = 10  # log the score surfaces every this many frames (0 = never)
-
-
-def snapshot_to_arrays(
-    msg: grid_pb2.GridSnapshot,
-) -> tuple[GridSpec, np.ndarray, tuple[int, int, int]]:
-    """(spec of the whole map, region evidence int16, region offset) of a GridSnapshot."""
-    o = msg.spec.origin
-    try:
-        spec = GridSpec(
-            (o.x, o.y, o.z), msg.spec.cell_size_m, (msg.spec.nx, msg.spec.ny, msg.spec.nz)
-        )
-    except ValueError as exc:
-        raise MessageError(f"snapshot spec: {exc}") from None
-    if msg.evidence_scale and abs(msg.evidence_scale - EVIDENCE_SCALE) > 1e-9:
-        raise MessageError(
-            f"snapshot evidence scale is {msg.evidence_scale}, expected {EVIDENCE_SCALE} units per nat"
-        )
-    ev = codec.msg_to_array(
-        msg.evidence, name="snapshot evidence", dtype=np.int16, shape=(None, None, None)
-    )
-    offset = (int(msg.offset_i), int(msg.offset_j), int(msg.offset_k))
-    if any(a + b > d for a, b, d in zip(offset, ev.shape, spec.dims, strict=True)):
-        raise MessageError(
-            f"snapshot region {ev.shape} at {offset} does not fit the map dims {spec.dims}"
-        )
-    return spec, ev, offset
-
-
-def snapshot_message(grid: EvidenceGrid, *, stamp_ns: int = 0, map_id: str = "", source: str = ""):
-    """A whole-grid GridSnapshot (what the grid service publishes), for tests and tools."""
-    msg = grid_pb2.GridSnapshot(
-        evidence_scale=EVIDENCE_SCALE, updates=int(grid.updates), map_id=map_id
-    )
-    msg.header.CopyFrom(codec.header(stamp_ns, 0, "world", source))
-    s = grid.spec
-    msg.spec.origin.CopyFrom(codec.vector_to_msg(s.origin))
-    msg.spec.cell_size_m = s.cell_size
-    msg.spec.nx, msg.spec.ny, msg.spec.nz = s.dims
-    msg.evidence.CopyFrom(
-        codec.array_to_msg(grid.data, compression=codec.array_pb2.COMPRESSION_ZSTD)
-    )
-    return msg
 
 
 def model_from_evidence(ev: dict) -> SensorModel:
@@ -198,9 +157,15 @@ class LocalizeNode(Node):
 
     # ------------------------------------------------------------ the map
     def set_map(
-        self, spec: GridSpec, evidence: np.ndarray, offset=(0, 0, 0), map_id: str = ""
+        self,
+        spec: GridSpec,
+        evidence: np.ndarray,
+        offset=(0, 0, 0),
+        map_id: str = "",
+        scale: float = EVIDENCE_SCALE,
     ) -> None:
-        """Fold a map (or a region of it) in; raises ValueError for an empty or mismatched map."""
+        """Fold a map (or a region of it at offset in the map `spec`) in; raises ValueError for an
+        empty or mismatched map."""
         with self._lock:
             if self.pyramid is None:
                 if tuple(offset) != (0, 0, 0) or evidence.shape != spec.dims:
@@ -210,7 +175,7 @@ class LocalizeNode(Node):
                     )
                 if not (evidence != 0).any():
                     raise ValueError("map is empty: every cell holds zero evidence")
-                self.pyramid = MapPyramid(spec, evidence, map_id=map_id)
+                self.pyramid = MapPyramid(spec, evidence, map_id=map_id, scale=scale)
                 self.localizer = (
                     ContinuousLocalizer(self.pyramid, self.model, self.settings.localize)
                     if self.model is not None
@@ -223,6 +188,11 @@ class LocalizeNode(Node):
                 raise ValueError(
                     f"map mismatch: snapshot spec {spec.describe()} at origin {spec.origin} differs "
                     f"from the map's {self.pyramid.spec.describe()} at {self.pyramid.spec.origin}"
+                )
+            if scale != self.pyramid.scale:
+                raise ValueError(
+                    f"map mismatch: snapshot evidence scale {scale} differs from the map's "
+                    f"{self.pyramid.scale} units per nat"
                 )
             self.pyramid.update(evidence, offset)
             if map_id:
@@ -237,8 +207,10 @@ class LocalizeNode(Node):
             pending, self._pending_snapshots = self._pending_snapshots, []
         for msg in pending:
             try:
-                spec, ev, offset = snapshot_to_arrays(msg)
-                self.set_map(spec, ev, offset, msg.map_id)
+                snap = msg_to_snapshot(msg)
+                self.set_map(
+                    snap.spec, snap.evidence, snap.offset, snap.map_id, snap.evidence_scale
+                )
             except (MessageError, ValueError) as exc:
                 self.counters.reject(f"{self.snapshot_key}: {exc}")
         return bool(pending)

@@ -26,6 +26,7 @@ from stereogrid.geometry import GridSpec
 from stereogrid.geometry.path2d import Arc, Line, Path
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
+from stereogrid.messages.grid import msg_to_snapshot
 from stereogrid.planner import viz
 from stereogrid.planner.astar import PlanOptions, plan
 from stereogrid.planner.check import Checker
@@ -36,8 +37,6 @@ from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import geometry_pb2, grid_pb2, planner_pb2
 
 log = logging.getLogger("stereogrid.planner")
-
-_EVIDENCE_DTYPES = (np.dtype("<i1"), np.dtype("<i2"), np.dtype("<i4"))
 
 
 @dataclass
@@ -64,52 +63,6 @@ class PlannerConfig:
 
 
 # ---------------------------------------------------------------------- messages
-
-
-def spec_from_msg(msg: grid_pb2.GridSpec) -> GridSpec:
-    o = codec.msg_to_vector(msg.origin, name="grid origin")
-    return GridSpec(tuple(o), msg.cell_size_m, (msg.nx, msg.ny, msg.nz))
-
-
-def spec_to_msg(spec: GridSpec) -> grid_pb2.GridSpec:
-    nx, ny, nz = spec.dims
-    return grid_pb2.GridSpec(
-        origin=codec.vector_to_msg(np.asarray(spec.origin)), cell_size_m=spec.cell_size,
-        nx=nx, ny=ny, nz=nz,
-    )  # fmt: skip
-
-
-def snapshot_message(evidence: np.ndarray, spec: GridSpec, scale: float, *, stamp_ns: int = 0,
-                     map_id: str = "", updates: int = 0, source: str = "") -> grid_pb2.GridSnapshot:  # fmt: skip
-    """A whole-grid GridSnapshot (used by tests and tools; the grid node publishes its own)."""
-    return grid_pb2.GridSnapshot(
-        header=codec.header(stamp_ns, 0, "world", source), spec=spec_to_msg(spec),
-        evidence=codec.array_to_msg(np.asarray(evidence)), evidence_scale=scale,
-        updates=updates, map_id=map_id,
-    )  # fmt: skip
-
-
-def decode_snapshot(msg: grid_pb2.GridSnapshot) -> tuple[GridSpec, np.ndarray, float]:
-    """(spec of the cells the evidence covers, evidence, scale); raises MessageError."""
-    try:
-        spec = spec_from_msg(msg.spec)
-    except ValueError as exc:
-        raise MessageError(f"grid spec: {exc}") from None
-    if not (math.isfinite(msg.evidence_scale) and msg.evidence_scale > 0):
-        raise MessageError(f"evidence_scale must be positive, got {msg.evidence_scale!r}")
-    ev = codec.msg_to_array(msg.evidence, name="evidence", dtype=_EVIDENCE_DTYPES)
-    if ev.ndim != 3:
-        raise MessageError(f"evidence must be 3D, got shape {ev.shape}")
-    off = (msg.offset_i, msg.offset_j, msg.offset_k)
-    if ev.shape != spec.dims or any(off):
-        # a region: the spec is the full grid's, the evidence a block of it at the offset
-        if any(o + s > d for o, s, d in zip(off, ev.shape, spec.dims, strict=True)):
-            raise MessageError(
-                f"evidence region {ev.shape} at offset {off} does not fit the grid {spec.dims}"
-            )
-        origin = np.asarray(spec.origin) + np.asarray(off) * spec.cell_size
-        spec = GridSpec(tuple(origin), spec.cell_size, ev.shape)
-    return spec, ev, float(msg.evidence_scale)
 
 
 def robot_from_msg(msg: planner_pb2.RobotModel) -> RobotShape | None:
@@ -275,7 +228,7 @@ class PlannerNode(Node):
     # ------------------------------------------------------------ maps
     def _on_snapshot(self, item: bus.Received) -> None:
         try:
-            decode_snapshot(item.message)  # reject bad snapshots at once, with their reason
+            msg_to_snapshot(item.message)  # reject bad snapshots at once, with their reason
         except MessageError as exc:
             self.counters.reject(f"{item.key}: {exc}")
             return
@@ -284,13 +237,20 @@ class PlannerNode(Node):
 
     def _install(self, msg: grid_pb2.GridSnapshot) -> None:
         try:
-            spec, ev, scale = decode_snapshot(msg)
+            snap = msg_to_snapshot(msg)
         except MessageError as exc:
             self.counters.reject(f"snapshot: {exc}")
             return
+        spec = snap.region_spec  # a region replaces the map by the block it holds
         with self._lock:
             self._version += 1
-            self._map = (spec, np.array(ev), scale, msg.map_id, self._version)
+            self._map = (
+                spec,
+                np.array(snap.evidence),
+                snap.evidence_scale,
+                msg.map_id,
+                self._version,
+            )
             self._map_msg_stamp = msg.header.stamp_ns
             self._cmaps.clear()
             self._checkers.clear()

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from stereogrid.grid import EvidenceGrid
-from stereogrid.grid.node import evidence_to_msg
 from stereogrid.messages import codec
+from stereogrid.messages.evidence import evidence_to_msg, msg_to_evidence
 from stereogrid.messages.grid import msg_to_snapshot
 from stereogrid.runtime import bus, keys
 from stereogrid.v1 import array_pb2, evidence_pb2, grid_pb2, pose_pb2, status_pb2
@@ -297,7 +297,7 @@ def pose_estimate(shift_x: float) -> pose_pb2.PoseEstimate:
 def test_evidence_is_accumulated_at_the_localized_pose(loop, tmp_path):
     """With use_localized_poses the node moves evidence by localize's correction before throwing
     it; the grid then equals one built in process from the moved evidence."""
-    from stereogrid.grid.node import GridNodeConfig, corrected, decode_evidence
+    from stereogrid.grid.node import GridNodeConfig
 
     proc = start_node(
         loop.port, tmp_path, tmp_path / "ckpt.sggrid", "--set", "use_localized_poses=true"
@@ -336,7 +336,7 @@ def test_evidence_is_accumulated_at_the_localized_pose(loop, tmp_path):
     cfg = GridNodeConfig(dims=[60, 60, 30], cell_size=0.05, origin=[0, -1.5, 0])
     shifted = np.eye(4)
     shifted[0, 3] = 0.2
-    ev = corrected(decode_evidence(msg), shifted)
+    ev = msg_to_evidence(msg).moved(shifted)
     want = EvidenceGrid(cfg.spec(), forgetting=cfg.forgetting)
     want.insert_stereo(
         ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities, cfg.model.build(),
@@ -344,7 +344,7 @@ def test_evidence_is_accumulated_at_the_localized_pose(loop, tmp_path):
     )  # fmt: skip
     np.testing.assert_array_equal(got, want.data)
     plain = EvidenceGrid(cfg.spec(), forgetting=cfg.forgetting)
-    raw = decode_evidence(msg)
+    raw = msg_to_evidence(msg)
     plain.insert_stereo(
         raw.left_origin, raw.right_origin, raw.endpoints, raw.weights, raw.disparities,
         cfg.model.build(), rays=cfg.rays,
@@ -408,14 +408,14 @@ def wait_incomplete(session, n: float) -> status_pb2.NodeStatus:
 
 def twin_grid():
     """An in-process grid with the node's settings in these tests, and a throw(msg) into it."""
-    from stereogrid.grid.node import GridNodeConfig, decode_evidence
+    from stereogrid.grid.node import GridNodeConfig
 
     cfg = GridNodeConfig(dims=[60, 60, 30], cell_size=0.05, origin=[0, -1.5, 0])
     model = cfg.model.build()
     want = EvidenceGrid(cfg.spec(), forgetting=cfg.forgetting)
 
     def throw(msg):
-        ev = decode_evidence(msg)
+        ev = msg_to_evidence(msg)
         want.insert_stereo(
             ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities, model,
             rays=cfg.rays,

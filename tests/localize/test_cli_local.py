@@ -12,6 +12,7 @@ from stereogrid.grid import SensorModel
 from stereogrid.localize import FrameEvidence, LocalGridBuilder, LocalGridConfig, errors, pose
 from stereogrid.localize.evaluate import drifting_odometry
 from stereogrid.localize.node import model_from_evidence
+from stereogrid.messages.evidence import StereoEvidence
 
 
 def test_commands_are_registered():
@@ -75,11 +76,10 @@ def test_local_grid_builder_keeps_the_last_frames_in_the_rig_frame():
 def test_model_from_evidence_recovers_focal_length_and_baseline():
     d = np.array([10.0, 20.0, 40.0], np.float32)
     fb = 500.0 * 0.15
-    ev = {
-        "left_origin": np.zeros(3),
-        "right_origin": np.array([0.0, -0.15, 0.0]),
-        "disparity": d,
-        "depth_bounds": np.stack([fb / (d + 1), fb / (d - 1)], 1).astype(np.float32),
-    }
+    ev = StereoEvidence(
+        left_origin=np.zeros(3), right_origin=np.array([0.0, -0.15, 0.0]),
+        endpoints=np.zeros((3, 3)), weights=np.ones(3), disparities=d,
+        depth_bounds=np.stack([fb / (d + 1), fb / (d - 1)], 1).astype(np.float32),
+    )  # fmt: skip
     m = model_from_evidence(ev)
     assert m.baseline_m == pytest.approx(0.15) and m.focal_px == pytest.approx(500.0, rel=1e-5)

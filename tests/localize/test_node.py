@@ -13,12 +13,11 @@ from stereogrid.grid import EVIDENCE_SCALE, EvidenceGrid, GridSpec, SensorModel
 from stereogrid.localize import errors, perturb, pose
 from stereogrid.localize.node import LocalizeNode, LocalizeNodeConfig
 from stereogrid.messages import codec
+from stereogrid.messages.evidence import evidence_to_msg
 from stereogrid.messages.grid import snapshot_to_msg
 from stereogrid.runtime import bus, keys
 from stereogrid.runtime.bus import RpcError
 from stereogrid.runtime.node import NodeConfig
-from stereogrid.stereo import Evidence3D
-from stereogrid.stereo.node import evidence_to_msg
 from stereogrid.v1 import evidence_pb2, grid_pb2, pose_pb2
 
 from .test_search import _stereo_like_frame
@@ -30,15 +29,13 @@ ROBOT = "robot1"
 def _evidence_msg(frame, model: SensorModel, seq: int) -> evidence_pb2.StereoEvidence:
     d = frame.disparities
     fb = model.fb
-    ev = Evidence3D(
-        endpoints=frame.endpoints, left_origin=frame.left_origin, right_origin=frame.right_origin,
-        depth=fb / d, depth_bounds=np.stack([fb / (d + 1), fb / (d - 1)], axis=1),
-        feature_px=np.zeros((len(d), 2)), disparity=d, weight=frame.weights,
-        feature_id=np.arange(len(d), dtype=np.uint32),
-    )  # fmt: skip
+    with np.errstate(divide="ignore"):
+        bounds = np.stack([fb / (d + 1), np.minimum(fb / (d - 1), 1e6)], axis=1)
     return evidence_to_msg(
-        ev, stamp_ns=1_000 + seq, seq=seq, source="test", rig_id="room", T_world_rig=frame.T_world_rig,
-        frame_index=seq,
+        frame.left_origin, frame.right_origin, frame.endpoints, frame.weights, d,
+        header=codec.header(1_000 + seq, seq, "world", "test"), feature_px=np.zeros((len(d), 2)),
+        feature_id=np.arange(len(d), dtype=np.uint32), depth_bounds=bounds,
+        T_world_rig=frame.T_world_rig, rig_id="room", frame_index=seq,
     )  # fmt: skip
 
 

@@ -12,11 +12,11 @@ import pytest
 from stereogrid.geometry.path2d import Line, Path
 from stereogrid.messages import codec
 from stereogrid.messages.grid import msg_to_snapshot, snapshot_to_msg
+from stereogrid.messages.path import path_to_msg
 from stereogrid.planner import Checker, CollisionMap, RobotShape
 from stereogrid.planner.node import (
     PlannerConfig,
     PlannerNode,
-    path_to_msg,
     robot_to_msg,
 )
 from stereogrid.runtime import bus, keys, recording

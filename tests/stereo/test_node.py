@@ -11,7 +11,8 @@ import pytest
 from stereogrid.messages import codec
 from stereogrid.runtime import bus, keys
 from stereogrid.runtime.node import NodeConfig
-from stereogrid.stereo.node import StereoNode, StereoNodeConfig, msg_to_evidence
+from stereogrid.messages.evidence import EvidenceJoiner, join_evidence, msg_to_evidence
+from stereogrid.stereo.node import StereoNode, StereoNodeConfig
 from stereogrid.v1 import calibration_pb2, evidence_pb2, status_pb2, stereo_frame_pb2
 from tests.conftest import wait_connected, wait_until
 from tests.stereo.test_matching import shifted, texture
@@ -139,15 +140,15 @@ def test_frame_without_calibration_is_rejected_then_evidence_flows(bus_port, cli
         assert item is not None
         ev = msg_to_evidence(item.message)
         assert item.message.frame_index == 1 and item.message.header.stamp_ns == 1_000_000_001
-        assert ev["disparity"].size > 200
-        assert (ev["weight"] > 0).all() and (ev["weight"] <= 1).all()
+        assert ev.disparities.size > 200
+        assert (ev.weights > 0).all() and (ev.weights <= 1).all()
         # the rig is at (1, 2, 0) with identity rotation: z of the endpoints is the depth, 2.5 m
-        best = np.abs(ev["disparity"] - DISP) < 0.5
+        best = np.abs(ev.disparities - DISP) < 0.5
         assert best.mean() > 0.9
-        assert np.median(ev["endpoint"][best, 2]) == pytest.approx(2.5, abs=0.05)
-        np.testing.assert_allclose(ev["left_origin"], [1, 2, 0])
-        np.testing.assert_allclose(ev["right_origin"], [1.1, 2, 0])
-        assert (ev["depth_bounds"][:, 0] < ev["endpoint"][:, 2] + 1e-4).all()
+        assert np.median(ev.endpoints[best, 2]) == pytest.approx(2.5, abs=0.05)
+        np.testing.assert_allclose(ev.left_origin, [1, 2, 0])
+        np.testing.assert_allclose(ev.right_origin, [1.1, 2, 0])
+        assert (ev.depth_bounds[:, 0] < ev.endpoints[:, 2] + 1e-4).all()
         # a frame from another calibration is refused and says so
         frames.put(frame(2, calibration_id="other"))
         wait_until(lambda: "other" in node.counters.last_error, timeout=10)
@@ -374,7 +375,6 @@ def test_a_pairs_evidence_in_parts_joins_to_the_whole_pair(bus_port, client):
     joined they are match_pair + triangulate on the same rectified pair (feature ids go on
     across the parts)."""
     from stereogrid.stereo import match_pair, triangulate
-    from stereogrid.stereo.node import join_evidence
 
     settings = StereoNodeConfig(calibration_fetch_s=0.5, evidence_parts=3)
     with Running(bus_port, settings) as node:
@@ -398,20 +398,19 @@ def test_a_pairs_evidence_in_parts_joins_to_the_whole_pair(bus_port, client):
     # each part names when the frame was published (its zenoh timestamp, wall clock)
     assert len({m.frame_published_ns for m in parts}) == 1
     assert abs(parts[0].frame_published_ns - time.time_ns()) < 60e9
-    assert all(len(msg_to_evidence(m)["weight"]) > 50 for m in parts)
+    assert all(len(msg_to_evidence(m).weights) > 50 for m in parts)
     whole = msg_to_evidence(join_evidence(parts))
     T = np.eye(4)
     T[:3, 3] = [1.0, 2.0, 0.0]
     want = triangulate(match_pair(left, right, g, settings.stereo), g, T)
-    np.testing.assert_array_equal(whole["feature_id"], want.feature_id)
-    np.testing.assert_array_equal(whole["disparity"], want.disparity.astype(np.float32))
-    np.testing.assert_array_equal(whole["weight"], want.weight.astype(np.float32))
-    np.testing.assert_array_equal(whole["endpoint"], want.endpoints.astype(np.float32))
+    np.testing.assert_array_equal(whole.feature_id, want.feature_id)
+    np.testing.assert_array_equal(whole.disparities, want.disparity.astype(np.float32))
+    np.testing.assert_array_equal(whole.weights, want.weight.astype(np.float32))
+    np.testing.assert_array_equal(whole.endpoints, want.endpoints.astype(np.float32))
 
 
 def test_evidence_joiner_takes_whole_pairs_and_drops_broken_ones():
     from stereogrid.messages.codec import MessageError
-    from stereogrid.stereo.node import EvidenceJoiner
 
     def part(frame_index, q, n, rows=2):
         m = evidence_pb2.StereoEvidence(frame_index=frame_index, part=q, parts=n)
@@ -420,7 +419,7 @@ def test_evidence_joiner_takes_whole_pairs_and_drops_broken_ones():
             a = np.full((rows, cols), q, np.float32)
             getattr(m, name).CopyFrom(codec.array_to_msg(a))
         for name, dtype in (("disparity", np.float32), ("weight", np.float32)):
-            getattr(m, name).CopyFrom(codec.array_to_msg(np.full(rows, 0.5 + q, dtype)))
+            getattr(m, name).CopyFrom(codec.array_to_msg(np.full(rows, 0.25 + 0.25 * q, dtype)))
         m.feature_id.CopyFrom(codec.array_to_msg(np.arange(rows, dtype=np.uint32) + 10 * q))
         m.left_origin.x, m.right_origin.x = 0.0, 0.1
         return m
@@ -430,8 +429,8 @@ def test_evidence_joiner_takes_whole_pairs_and_drops_broken_ones():
     whole = j.add(part(1, 2, 3))
     assert (whole.part, whole.parts, whole.frame_index) == (0, 1, 1) and j.dropped is None
     ev = msg_to_evidence(whole)
-    assert ev["feature_id"].tolist() == [0, 1, 10, 11, 20, 21]
-    assert ev["endpoint"].shape == (6, 3) and ev["endpoint"][:, 0].tolist() == [0, 0, 1, 1, 2, 2]
+    assert ev.feature_id.tolist() == [0, 1, 10, 11, 20, 21]
+    assert ev.endpoints.shape == (6, 3) and ev.endpoints[:, 0].tolist() == [0, 0, 1, 1, 2, 2]
     single = evidence_pb2.StereoEvidence(frame_index=7)  # parts unset: a whole pair
     assert j.add(single) is single
     # frame 2 loses its last part: frame 3's first part drops it, and frame 3 goes on

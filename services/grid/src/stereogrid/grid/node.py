@@ -30,7 +30,9 @@ from stereogrid.grid.model import EVIDENCE_SCALE, SensorModel
 from stereogrid.grid.persist import CheckpointError
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
+from stereogrid.messages.evidence import msg_to_evidence
 from stereogrid.messages.grid import grid_update_to_msg, msg_to_region_query, snapshot_to_msg
+from stereogrid.messages.pose import msg_to_pose_estimate
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import array_pb2, evidence_pb2, grid_pb2, pose_pb2
@@ -130,82 +132,6 @@ _COMPRESSION = {
     "zlib": array_pb2.COMPRESSION_ZLIB,
     "none": array_pb2.COMPRESSION_NONE,
 }
-
-
-# ---------------------------------------------------------------- message <-> core
-
-
-@dataclass
-class Evidence:
-    left_origin: np.ndarray
-    right_origin: np.ndarray
-    endpoints: np.ndarray
-    weights: np.ndarray
-    disparities: np.ndarray
-    stamp_ns: int
-    frame_index: int
-
-
-def decode_evidence(msg: evidence_pb2.StereoEvidence) -> Evidence:
-    """Validated arrays of a StereoEvidence, or MessageError saying what is wrong."""
-    if not msg.HasField("endpoint"):
-        raise MessageError("stereo evidence: endpoint array is missing")
-    endpoints = codec.msg_to_array(
-        msg.endpoint, name="endpoint", dtype=np.float32, shape=(None, 3), finite=True
-    )
-    n = endpoints.shape[0]
-    weights = codec.msg_to_array(
-        msg.weight, name="weight", dtype=np.float32, shape=(n,), finite=True
-    )
-    disp = codec.msg_to_array(
-        msg.disparity, name="disparity", dtype=np.float32, shape=(n,), finite=True
-    )
-    if n and ((weights < 0) | (weights > 1)).any():
-        raise MessageError(
-            f"weight: {int(((weights < 0) | (weights > 1)).sum())} values outside [0, 1]"
-        )
-    if n and (disp <= 0).any():
-        raise MessageError(f"disparity: {int((disp <= 0).sum())} values are not positive")
-    if not msg.HasField("left_origin") or not msg.HasField("right_origin"):
-        raise MessageError("stereo evidence: left_origin or right_origin is missing")
-    lo = codec.msg_to_vector(msg.left_origin, name="left_origin")
-    ro = codec.msg_to_vector(msg.right_origin, name="right_origin")
-    return Evidence(
-        lo, ro, endpoints.astype(np.float64), weights.astype(np.float64),
-        disp.astype(np.float64), msg.header.stamp_ns, msg.frame_index,
-    )  # fmt: skip
-
-
-def pose_correction(msg: pose_pb2.PoseEstimate) -> np.ndarray:
-    """T_world_world that moves evidence taken at the prior to where the estimate puts it."""
-    if not msg.HasField("prior") or not msg.HasField("estimate"):
-        raise MessageError("pose estimate: prior or estimate is missing")
-    prior = codec.transform_to_matrix(msg.prior, name="prior")
-    estimate = codec.transform_to_matrix(msg.estimate, name="estimate")
-    return estimate @ np.linalg.inv(prior)
-
-
-def corrected(ev: Evidence, T: np.ndarray) -> Evidence:
-    """The same evidence with its camera centres and endpoints moved by the rigid T."""
-    R, t = T[:3, :3], T[:3, 3]
-    return Evidence(
-        R @ ev.left_origin + t, R @ ev.right_origin + t, ev.endpoints @ R.T + t,
-        ev.weights, ev.disparities, ev.stamp_ns, ev.frame_index,
-    )  # fmt: skip
-
-
-def evidence_to_msg(
-    left_origin, right_origin, endpoints, weights, disparities, *, header, frame_index=0
-) -> evidence_pb2.StereoEvidence:
-    """A StereoEvidence message (for tests, benches and tools that feed the grid)."""
-    msg = evidence_pb2.StereoEvidence(frame_index=frame_index)
-    msg.header.CopyFrom(header)
-    msg.left_origin.CopyFrom(codec.vector_to_msg(left_origin))
-    msg.right_origin.CopyFrom(codec.vector_to_msg(right_origin))
-    msg.endpoint.CopyFrom(codec.array_to_msg(np.asarray(endpoints, np.float32).reshape(-1, 3)))
-    msg.weight.CopyFrom(codec.array_to_msg(np.asarray(weights, np.float32)))
-    msg.disparity.CopyFrom(codec.array_to_msg(np.asarray(disparities, np.float32)))
-    return msg
 
 
 @dataclass
@@ -339,7 +265,7 @@ class GridNode(Node):
                 pose_pb2.PoseEstimate,
                 counters=self.counters,
                 callback=self._on_pose,
-                validate=pose_correction,
+                validate=msg_to_pose_estimate,
             )
         now = time.monotonic()
         self._next_checkpoint = now + self.cfg.checkpoint_period_s
@@ -398,7 +324,7 @@ class GridNode(Node):
 
     # ------------------------------------------------------------ work
     def _on_pose(self, item) -> None:
-        T = pose_correction(item.message)
+        T = msg_to_pose_estimate(item.message).correction
         with self._lock:
             self._correction = T
         self.metrics["pose_correction_m"] = float(np.linalg.norm(T[:3, 3]))
@@ -408,9 +334,7 @@ class GridNode(Node):
         msg = item.message
         parts, part = max(1, msg.parts), msg.part
         try:
-            if part >= parts:
-                raise MessageError(f"part {part} of a pair in {parts} parts")
-            ev = decode_evidence(msg)
+            ev = msg_to_evidence(msg)  # refuses a part beyond the pair's parts
             baseline = float(np.linalg.norm(ev.right_origin - ev.left_origin))
             want = self.model.baseline_m
             if abs(baseline - want) > self.cfg.baseline_tolerance * want:
@@ -439,7 +363,7 @@ class GridNode(Node):
                         msg.frame_published_ns, self._correction,
                     )  # fmt: skip
                 if pair.correction is not None:
-                    ev = corrected(ev, pair.correction)
+                    ev = ev.moved(pair.correction)
                 stats = self.grid.insert_stereo(
                     ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities,
                     self.model, rays=self.cfg.rays, threads=self.cfg.threads,

@@ -32,7 +32,9 @@ from stereogrid.localize.pyramid import MapPyramid
 from stereogrid.localize.search import global_localize, register, score_surfaces
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
+from stereogrid.messages.evidence import EvidenceJoiner, StereoEvidence, msg_to_evidence
 from stereogrid.messages.grid import msg_to_snapshot
+from stereogrid.messages.pose import pose_estimate_to_msg
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.bus import BadRequest, RpcError
 from stereogrid.runtime.node import Node, NodeConfig
@@ -55,14 +57,16 @@ class LocalizeNodeConfig:
     surfaces_every: int = 10  # log the score surfaces every this many frames (0 = never)
 
 
-def model_from_evidence(ev: dict) -> SensorModel:
+def model_from_evidence(ev: StereoEvidence) -> SensorModel:
     """The stereo sensor model implied by a StereoEvidence: baseline from the camera origins,
     focal length from the depth at disparity + 1 px (depth_bounds[:, 0] = f b / (d + 1))."""
-    b = float(np.linalg.norm(ev["right_origin"] - ev["left_origin"]))
+    b = float(np.linalg.norm(ev.right_origin - ev.left_origin))
     if not (b > 0 and math.isfinite(b)):
         raise MessageError("evidence: left and right camera origins coincide (no baseline)")
-    d = ev["disparity"].astype(np.float64)
-    near = ev["depth_bounds"][:, 0].astype(np.float64)
+    if ev.depth_bounds is None:
+        raise MessageError("evidence: no depth_bounds, so no focal length to read the model from")
+    d = ev.disparities.astype(np.float64)
+    near = ev.depth_bounds[:, 0].astype(np.float64)
     ok = (d > 0) & (near > 0) & np.isfinite(near)
     if not ok.any():
         raise MessageError("evidence: no hypothesis with a positive disparity and depth bound")
@@ -71,17 +75,11 @@ def model_from_evidence(ev: dict) -> SensorModel:
 
 
 def estimate_message(est: Estimate, *, seq: int, source: str, map_id: str) -> pose_pb2.PoseEstimate:
-    msg = pose_pb2.PoseEstimate(
-        score=float(est.score), converged=bool(est.converged), map_id=map_id,
-        frame_index=int(est.frame_index),
+    return pose_estimate_to_msg(
+        est.prior, est.pose, header=codec.header(est.stamp_ns, seq, "world", source),
+        score=est.score, covariance=est.covariance, converged=est.converged, map_id=map_id,
+        frame_index=est.frame_index,
     )  # fmt: skip
-    msg.header.CopyFrom(codec.header(est.stamp_ns, seq, "world", source))
-    msg.prior.CopyFrom(codec.matrix_to_transform(est.prior))
-    msg.estimate.CopyFrom(codec.matrix_to_transform(est.pose))
-    cov = np.asarray(est.covariance, dtype=np.float64)
-    if np.isfinite(cov).all():
-        msg.covariance.extend(cov.reshape(-1).tolist())
-    return msg
 
 
 class LocalizeNode(Node):
@@ -98,8 +96,6 @@ class LocalizeNode(Node):
         self.model: SensorModel | None = None
         self._pending_snapshots: list[grid_pb2.GridSnapshot] = []
         self._evidence: bus.Subscriber | None = None
-        from stereogrid.stereo.node import EvidenceJoiner
-
         self._joiner = EvidenceJoiner()
         self._pairs_incomplete = 0
         self._snapshots: bus.Subscriber | None = None
@@ -234,19 +230,12 @@ class LocalizeNode(Node):
         return True
 
     def handle_evidence(self, msg: evidence_pb2.StereoEvidence) -> Estimate | None:
-        from stereogrid.stereo.node import msg_to_evidence
-
-        if not msg.HasField("t_world_rig"):
-            raise MessageError("evidence has no t_world_rig (odometry pose)")
-        T_odom = codec.transform_to_matrix(msg.t_world_rig, name="t_world_rig")
         ev = msg_to_evidence(msg)
-        if len(ev["disparity"]) and (ev["disparity"] <= 0).any():
-            raise MessageError("evidence: disparities must be positive")
-        if len(ev["weight"]) and ((ev["weight"] < 0) | (ev["weight"] > 1)).any():
-            raise MessageError("evidence: weights must lie in [0, 1]")
+        if ev.T_world_rig is None:
+            raise MessageError("evidence has no t_world_rig (odometry pose)")
         frame = FrameEvidence(
-            ev["endpoint"], ev["left_origin"], ev["right_origin"], ev["weight"], ev["disparity"],
-            T_odom, msg.header.stamp_ns, msg.frame_index,
+            ev.endpoints, ev.left_origin, ev.right_origin, ev.weights, ev.disparities,
+            ev.T_world_rig, ev.stamp_ns, ev.frame_index,
         )  # fmt: skip
         with self._lock:
             if self.model is None and len(frame):

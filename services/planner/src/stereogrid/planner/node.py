@@ -23,10 +23,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereogrid.geometry import GridSpec
-from stereogrid.geometry.path2d import Arc, Line, Path
+from stereogrid.geometry.path2d import Line, Path
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
 from stereogrid.messages.grid import msg_to_snapshot
+from stereogrid.messages.path import msg_to_path, pose2_to_msg
 from stereogrid.planner import viz
 from stereogrid.planner.astar import PlanOptions, plan
 from stereogrid.planner.check import Checker
@@ -34,7 +35,7 @@ from stereogrid.planner.cmap import CollisionMap
 from stereogrid.planner.robot import RobotShape, RobotTemplates
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
-from stereogrid.v1 import geometry_pb2, grid_pb2, planner_pb2
+from stereogrid.v1 import grid_pb2, planner_pb2
 
 log = logging.getLogger("stereogrid.planner")
 
@@ -94,38 +95,6 @@ def robot_to_msg(shape: RobotShape, robot_id: str = "") -> planner_pb2.RobotMode
         msg.cylinders.add(base_centre=codec.vector_to_msg(c[:3]), radius_m=float(c[3]),
                           height_m=float(c[4]), probability=float(c[5]))  # fmt: skip
     return msg
-
-
-def path_from_msg(msg: planner_pb2.Path) -> Path:
-    start = (msg.start.x, msg.start.y, msg.start.yaw)
-    segs = []
-    for n, s in enumerate(msg.segments):
-        kind = s.WhichOneof("kind")
-        if kind == "line":
-            segs.append(Line((s.line.end.x, s.line.end.y, s.line.end.yaw)))
-        elif kind == "arc":
-            segs.append(Arc(s.arc.length_m, s.arc.turn_rad))
-        else:
-            raise ValueError(f"path segment {n} is neither a line nor an arc")
-    p = Path(start, segs)
-    p.validate()
-    return p
-
-
-def path_to_msg(path: Path) -> planner_pb2.Path:
-    msg = planner_pb2.Path(start=geometry_pb2.Pose2(x=path.start[0], y=path.start[1],
-                                                    yaw=path.start[2]))  # fmt: skip
-    for s in path.segments:
-        if isinstance(s, Line):
-            msg.segments.add(line=planner_pb2.LineSegment(
-                end=geometry_pb2.Pose2(x=s.end[0], y=s.end[1], yaw=s.end[2])))  # fmt: skip
-        else:
-            msg.segments.add(arc=planner_pb2.ArcSegment(length_m=s.length_m, turn_rad=s.turn_rad))
-    return msg
-
-
-def _pose2(p) -> geometry_pb2.Pose2:
-    return geometry_pb2.Pose2(x=float(p[0]), y=float(p[1]), yaw=float(p[2]))
 
 
 # ---------------------------------------------------------------------- the node
@@ -325,7 +294,7 @@ class PlannerNode(Node):
         if not q.HasField("path"):
             raise bus.BadRequest("the query holds no path")
         try:
-            path = path_from_msg(q.path)
+            path = msg_to_path(q.path)
         except ValueError as exc:
             raise bus.BadRequest(f"invalid path: {exc}") from None
         ch = self.checker(q.robot, prior)
@@ -345,7 +314,7 @@ class PlannerNode(Node):
             collision_free=r.collision_free,
         )  # fmt: skip
         reply.probabilities.extend(r.probabilities.tolist())
-        reply.poses.extend(_pose2(p) for p in r.poses)
+        reply.poses.extend(pose2_to_msg(p) for p in r.poses)
         ms = (time.perf_counter() - t0) * 1e3
         self.counters.latency(ms)
         self.metrics["checks"] += 1
@@ -381,7 +350,7 @@ class PlannerNode(Node):
             expanded=r.expanded, reason=r.reason,
         )  # fmt: skip
         if r.found:
-            reply.poses.extend(_pose2(p) for p in r.poses)
+            reply.poses.extend(pose2_to_msg(p) for p in r.poses)
         ms = (time.perf_counter() - t0) * 1e3
         self.counters.latency(ms)
         self.metrics["plans"] += 1

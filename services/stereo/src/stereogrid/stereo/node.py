@@ -25,6 +25,7 @@ import numpy as np
 
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
+from stereogrid.messages.evidence import evidence_to_msg
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.stereo import warm_up as compile_kernels
@@ -200,123 +201,6 @@ def _lens_table_rectifier(msg: calibration_pb2.StereoCalibration, size) -> Recti
     # -1 marks a rectified pixel without a source: remapped as NaN (outside the raw image)
     tables = ((maps.left_x, maps.left_y), (maps.right_x, maps.right_y))
     return Rectifier(tables, size, msg.vertical_shift_px)
-
-
-# ---------------------------------------------------------------- evidence
-
-
-def evidence_to_msg(
-    ev: Evidence3D,
-    *,
-    stamp_ns: int,
-    seq: int,
-    source: str,
-    rig_id: str,
-    T_world_rig: np.ndarray,
-    frame_index: int,
-    part: int = 0,
-    parts: int = 1,
-    frame_published_ns: int = 0,
-) -> evidence_pb2.StereoEvidence:
-    """ev as a StereoEvidence, part `part` of a pair's `parts`."""
-    msg = evidence_pb2.StereoEvidence(
-        rig_id=rig_id,
-        frame_index=int(frame_index),
-        part=int(part),
-        parts=int(parts),
-        frame_published_ns=int(frame_published_ns),
-    )
-    msg.header.CopyFrom(codec.header(stamp_ns, seq, "world", source))
-    msg.t_world_rig.CopyFrom(codec.matrix_to_transform(T_world_rig))
-    msg.left_origin.CopyFrom(codec.vector_to_msg(ev.left_origin))
-    msg.right_origin.CopyFrom(codec.vector_to_msg(ev.right_origin))
-    bounds = np.minimum(ev.depth_bounds, FAR_CAP_M)
-    msg.feature_px.CopyFrom(codec.array_to_msg(ev.feature_px.astype(np.float32).reshape(-1, 2)))
-    msg.disparity.CopyFrom(codec.array_to_msg(ev.disparity.astype(np.float32)))
-    msg.weight.CopyFrom(codec.array_to_msg(ev.weight.astype(np.float32)))
-    msg.endpoint.CopyFrom(codec.array_to_msg(ev.endpoints.astype(np.float32).reshape(-1, 3)))
-    msg.feature_id.CopyFrom(codec.array_to_msg(ev.feature_id.astype(np.uint32)))
-    msg.depth_bounds.CopyFrom(codec.array_to_msg(bounds.astype(np.float32).reshape(-1, 2)))
-    return msg
-
-
-def msg_to_evidence(msg: evidence_pb2.StereoEvidence) -> dict:
-    """Validated arrays of a StereoEvidence (for consumers and tests)."""
-    n = None
-    out = {}
-    for name, cols, dtype in (
-        ("feature_px", 2, np.float32),
-        ("disparity", None, np.float32),
-        ("weight", None, np.float32),
-        ("endpoint", 3, np.float32),
-        ("feature_id", None, np.uint32),
-        ("depth_bounds", 2, np.float32),
-    ):
-        shape = (None,) if cols is None else (None, cols)
-        arr = codec.msg_to_array(
-            getattr(msg, name), name=name, dtype=dtype, shape=shape, finite=True
-        )
-        if n is None:
-            n = arr.shape[0]
-        elif arr.shape[0] != n:
-            raise MessageError(f"{name} has {arr.shape[0]} rows, expected {n}")
-        out[name] = arr
-    out["left_origin"] = codec.msg_to_vector(msg.left_origin, name="left_origin")
-    out["right_origin"] = codec.msg_to_vector(msg.right_origin, name="right_origin")
-    return out
-
-
-_EVIDENCE_ARRAYS = ("feature_px", "disparity", "weight", "endpoint", "feature_id", "depth_bounds")
-
-
-def join_evidence(msgs: list[evidence_pb2.StereoEvidence]) -> evidence_pb2.StereoEvidence:
-    """The parts of one pair's evidence, in order, as one message (part 0 of 1)."""
-    if not msgs:
-        raise MessageError("no evidence parts to join")
-    arrays = [msg_to_evidence(m) for m in msgs]
-    out = evidence_pb2.StereoEvidence()
-    out.CopyFrom(msgs[0])
-    out.part, out.parts = 0, 1
-    for name in _EVIDENCE_ARRAYS:
-        getattr(out, name).CopyFrom(codec.array_to_msg(np.concatenate([a[name] for a in arrays])))
-    return out
-
-
-class EvidenceJoiner:
-    """Whole pairs from a stream of StereoEvidence parts, for consumers that work on whole pairs.
-
-    add() returns the joined pair once its last part is in (a message of one part at once), and
-    None before that. A pair whose parts do not arrive all and in order is dropped, and
-    `dropped` says why (the caller counts it)."""
-
-    def __init__(self):
-        self._pending: list[evidence_pb2.StereoEvidence] = []
-        self.dropped: str | None = None
-
-    def add(self, msg: evidence_pb2.StereoEvidence) -> evidence_pb2.StereoEvidence | None:
-        self.dropped = None
-        parts, part = max(1, msg.parts), msg.part
-        if part >= parts:
-            raise MessageError(f"part {part} of a pair in {parts} parts")
-        key = (msg.header.stamp_ns, msg.frame_index)
-        if self._pending:
-            first = self._pending[0]
-            if (first.header.stamp_ns, first.frame_index) != key or part != len(self._pending):
-                self.dropped = (
-                    f"frame {first.frame_index} dropped: {len(self._pending)} of its "
-                    f"{max(1, first.parts)} parts came"
-                )
-                self._pending = []
-        if part != len(self._pending):
-            self.dropped = f"frame {msg.frame_index} dropped: its parts before {part} are missing"
-            return None
-        if parts == 1:
-            return msg
-        self._pending.append(msg)
-        if len(self._pending) < parts:
-            return None
-        joined, self._pending = join_evidence(self._pending), []
-        return joined
 
 
 # ---------------------------------------------------------------- the node
@@ -537,12 +421,17 @@ class StereoNode(Node):
             ev_q.feature_id = ev_q.feature_id.astype(np.uint32) + np.uint32(offset)
             self._evidence.put(
                 evidence_to_msg(
-                    ev_q,
-                    stamp_ns=frame["stamp_ns"],
-                    seq=self._frames_done,
-                    source=self.source,
-                    rig_id=frame["rig_id"] or calib.rig_id,
+                    ev_q.left_origin,
+                    ev_q.right_origin,
+                    ev_q.endpoints,
+                    ev_q.weight,
+                    ev_q.disparity,
+                    header=codec.header(frame["stamp_ns"], self._frames_done, "world", self.source),
+                    feature_px=ev_q.feature_px,
+                    feature_id=ev_q.feature_id,
+                    depth_bounds=np.minimum(ev_q.depth_bounds, FAR_CAP_M),
                     T_world_rig=T_world_rig,
+                    rig_id=frame["rig_id"] or calib.rig_id,
                     frame_index=frame["frame_index"],
                     part=q,
                     parts=parts,

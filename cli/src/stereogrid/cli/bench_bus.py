@@ -16,7 +16,8 @@ import time
 
 import numpy as np
 
-from stereogrid.runtime import codec, keys
+from stereogrid.messages import codec
+from stereogrid.runtime import keys
 from stereogrid.runtime.bus import encoding_for, free_port, loopback, open_session
 from stereogrid.v1 import stereo_frame_pb2
 
@@ -231,7 +232,7 @@ def main(args: argparse.Namespace) -> int:
             print(
                 f"  shared memory: p50 {out['shm_p50_ms']:.3f} ms, p99 {out['shm_p99_ms']:.3f} ms"
             )
-    from stereogrid.cli.common import print_json
+    from stereogrid.runtime.cli_common import print_json
 
     print_json(out)
     return 0

@@ -11,17 +11,18 @@ persistence and exports (the report's volsense and wrapfish, and its future work
 Evidence is int16 log-odds, EVIDENCE_SCALE (256) units per nat; 0 = no evidence.
 """
 
+from stereogrid.geometry.grid_spec import BYTES_PER_CELL, EXAMPLES, GridSpec
 from stereogrid.grid.grid import (
     EvidenceGrid,
     Forgetting,
     InsertStats,
     RayPlan,
+    load_grid,
     plan_model_rays,
     traverse,
 )
 from stereogrid.grid.model import EVIDENCE_SCALE, ModelTables, SensorModel, log_odds_to_units
-from stereogrid.grid.persist import CheckpointError, load_grid, save_grid
-from stereogrid.grid.spec import BYTES_PER_CELL, EXAMPLES, GridSpec
+from stereogrid.grid.persist import CheckpointError, save_grid
 
 __all__ = [
     "BYTES_PER_CELL",

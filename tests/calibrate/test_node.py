@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from stereogrid.calibrate import calibration, flatfish
-from stereogrid.calibrate.node import CalibrateConfig, CalibrateNode, from_message
+from stereogrid.calibrate.config import CalibrateConfig
+from stereogrid.calibrate.node import CalibrateNode, from_message
 from stereogrid.messages import codec
 from stereogrid.runtime import bus, keys
 from stereogrid.runtime.node import NodeConfig

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from stereogrid.camera import SimSource, SourceError, open_source, write_folder
-from stereogrid.camera.node import CameraConfig, CameraNode, calibration_to_rig, rig_to_calibration
+from stereogrid.camera.config import CameraConfig
+from stereogrid.camera.node import CameraNode, calibration_to_rig, rig_to_calibration
 from stereogrid.messages import codec
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import NodeConfig

@@ -12,7 +12,7 @@ from stereogrid.cli.demo import EXPECTED_PATHS
 from stereogrid.grid import EvidenceGrid
 from stereogrid.runtime import recording
 from stereogrid.runtime.mcap_log import read_bus_log
-from stereogrid.stereo.node import StereoNodeConfig
+from stereogrid.stereo.config import StereoNodeConfig
 
 PARTS = StereoNodeConfig().evidence_parts  # evidence messages per pair
 

@@ -105,7 +105,8 @@ def test_cli_export_and_model_picture(tmp_path):
 
 
 def test_rerun_views_of_the_grid(tmp_path):
-    from stereogrid.grid.node import GridNode, GridNodeConfig
+    from stereogrid.grid.config import GridNodeConfig
+    from stereogrid.grid.node import GridNode
     from stereogrid.runtime import recording
     from stereogrid.runtime.node import NodeConfig
     from stereogrid.runtime.recording import RecordingConfig

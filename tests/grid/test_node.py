@@ -297,7 +297,7 @@ def pose_estimate(shift_x: float) -> pose_pb2.PoseEstimate:
 def test_evidence_is_accumulated_at_the_localized_pose(loop, tmp_path):
     """With use_localized_poses the node moves evidence by localize's correction before throwing
     it; the grid then equals one built in process from the moved evidence."""
-    from stereogrid.grid.node import GridNodeConfig
+    from stereogrid.grid.config import GridNodeConfig
 
     proc = start_node(
         loop.port, tmp_path, tmp_path / "ckpt.sggrid", "--set", "use_localized_poses=true"
@@ -408,7 +408,7 @@ def wait_incomplete(session, n: float) -> status_pb2.NodeStatus:
 
 def twin_grid():
     """An in-process grid with the node's settings in these tests, and a throw(msg) into it."""
-    from stereogrid.grid.node import GridNodeConfig
+    from stereogrid.grid.config import GridNodeConfig
 
     cfg = GridNodeConfig(dims=[60, 60, 30], cell_size=0.05, origin=[0, -1.5, 0])
     model = cfg.model.build()

@@ -11,7 +11,8 @@ import pytest
 
 from stereogrid.grid import EVIDENCE_SCALE, EvidenceGrid, GridSpec, SensorModel
 from stereogrid.localize import errors, perturb, pose
-from stereogrid.localize.node import LocalizeNode, LocalizeNodeConfig
+from stereogrid.localize.config import LocalizeNodeConfig
+from stereogrid.localize.node import LocalizeNode
 from stereogrid.messages import codec
 from stereogrid.messages.evidence import evidence_to_msg
 from stereogrid.messages.grid import snapshot_to_msg

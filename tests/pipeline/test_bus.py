@@ -34,7 +34,7 @@ def test_the_services_build_the_in_process_map(tmp_path):
     # the same frames through the same cores in this process (the first 3 of a 3-frame source)
     local = Mapper(src.rig, spec, cfg)
     map_pairs(local, src)
-    a = over_bus.classify(cfg.occupied_threshold, cfg.free_threshold)
+    a = over_bus.classify(cfg.thresholds.occupied, cfg.thresholds.free)
     b = local.classes()
     assert (b == 1).sum() > 100
     agree = float((a == b).mean())
@@ -67,7 +67,7 @@ def test_deploy_local_graph_runs_the_pipeline_settings():
         list(spec.dims),
     )
     assert grid["rays"] == cfg.rays
-    assert (grid["occ_thresh"], grid["free_thresh"]) == (cfg.occupied_threshold, cfg.free_threshold)
+    assert grid["thresholds"] == {"occupied": cfg.thresholds.occupied, "free": cfg.thresholds.free}
     model = grid["model"]
     assert (
         abs(model["focal_px"] - full.rig.fx) < 1e-6 and model["baseline_m"] == full.rig.baseline_m

@@ -13,9 +13,9 @@ from stereogrid.geometry.path2d import Line, Path
 from stereogrid.messages import codec
 from stereogrid.messages.grid import msg_to_snapshot, snapshot_to_msg
 from stereogrid.messages.path import path_to_msg
-from stereogrid.planner import Checker, CollisionMap, RobotShape
+from stereogrid.planner import Checker, CollisionMap, PlanOptions, RobotShape
+from stereogrid.planner.config import PlannerConfig
 from stereogrid.planner.node import (
-    PlannerConfig,
     PlannerNode,
     robot_to_msg,
 )
@@ -199,8 +199,9 @@ def test_snapshot_decoding_rejects_bad_messages():
 
 def test_bad_node_configs_are_refused():
     cfg = NodeConfig(robot="robot1")
-    for bad in (dict(threshold=0.0), dict(unknown_prior=2.0), dict(heuristic="bfs"),
-                dict(n_headings=0), dict(ground_z=math.nan)):  # fmt: skip
+    for bad in (dict(plan=PlanOptions(threshold=0.0)), dict(unknown_prior=2.0),
+                dict(plan=PlanOptions(heuristic="bfs")), dict(n_headings=0),
+                dict(ground_z=math.nan)):  # fmt: skip
         with pytest.raises(ValueError):
             PlannerNode(cfg, PlannerConfig(**bad))
 

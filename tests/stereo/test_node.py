@@ -12,7 +12,8 @@ from stereogrid.messages import codec
 from stereogrid.messages.evidence import EvidenceJoiner, join_evidence, msg_to_evidence
 from stereogrid.runtime import bus, keys
 from stereogrid.runtime.node import NodeConfig
-from stereogrid.stereo.node import StereoNode, StereoNodeConfig
+from stereogrid.stereo.config import StereoNodeConfig
+from stereogrid.stereo.node import StereoNode
 from stereogrid.v1 import calibration_pb2, evidence_pb2, status_pb2, stereo_frame_pb2
 from tests.conftest import wait_connected, wait_until
 from tests.stereo.test_matching import shifted, texture

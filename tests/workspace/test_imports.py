@@ -151,8 +151,6 @@ KNOWN_NODE_IMPORTS = {
     # the calibration decoder moves into stereogrid.messages with the one camera model
     "services/calibrate/src/stereogrid/calibrate/node.py imports stereogrid.camera.node",
     "services/stereo/src/stereogrid/stereo/node.py imports stereogrid.camera.node",
-    # StereoNodeConfig moves into stereogrid.stereo.config with the settings
-    "pipeline/src/stereogrid/pipeline/runs.py imports stereogrid.stereo.node",
 }
 
 

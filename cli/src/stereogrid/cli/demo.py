@@ -230,15 +230,15 @@ def main(args: argparse.Namespace) -> int:
     quality = counts = None
     if run.snapshot is not None:
         grid = _grid_from_snapshot(run.snapshot)
-        counts = grid.counts(config.occupied_threshold, config.free_threshold)
+        counts = grid.counts(config.thresholds.occupied, config.thresholds.free)
         occ, free, vis = office.scene.ground_truth_grid(spec.origin, spec.cell_size, spec.dims)
-        c = grid.classify(config.occupied_threshold, config.free_threshold)
+        c = grid.classify(config.thresholds.occupied, config.thresholds.free)
         quality = score_map(c == 1, c == -1, occ, free, vis)
         grid.save(out / "map.sggrid")
         from stereogrid.grid import export
 
         export.export_slices(grid, out)
-        export.export_ply(grid, out / "occupied.ply", config.occupied_threshold)
+        export.export_ply(grid, out / "occupied.ply", config.thresholds.occupied)
 
     mcap_path = out / "bus.mcap"
     messages = list(read_bus_log(mcap_path)) if mcap_path.exists() else []

@@ -12,15 +12,24 @@ import time
 log = logging.getLogger("stereogrid.cli")
 
 
-def _cmd_record(args: argparse.Namespace) -> int:
-    from stereogrid.recorder import RecorderConfig, RecorderNode
-    from stereogrid.runtime.cli_common import node_config
+def record_settings(args: argparse.Namespace, config=None):
+    """The recorder's settings: the defaults, then config (a file or a table), then the command
+    line (the output file, --keys, --flush-period, then --set)."""
+    import json
+
+    from stereogrid.recorder.config import RecorderConfig
     from stereogrid.runtime.config import resolve
 
-    defaults = RecorderConfig(
-        output=args.output, key_expr=args.keys, flush_period_s=args.flush_period
-    )
-    recorder = resolve(defaults, args.config, args.set)
+    given = {"output": args.output, "key_expr": args.keys, "flush_period_s": args.flush_period}
+    flags = [f"{k}={json.dumps(v)}" for k, v in given.items() if v is not None]
+    return resolve(RecorderConfig(), config, flags + list(args.set))
+
+
+def _cmd_record(args: argparse.Namespace) -> int:
+    from stereogrid.recorder import RecorderNode
+    from stereogrid.runtime.cli_common import node_config
+
+    recorder = record_settings(args, args.config)
     config = node_config(args)
     # The resolved config goes beside the result unless told otherwise.
     config.resolved_config_path = config.resolved_config_path or f"{recorder.output}.config.json"
@@ -50,6 +59,53 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def service_settings(spec):
+    """A graph service's resolved settings, as its command would resolve them at start (its own
+    command line, then the graph's config table). GraphError when the command is not a stereogrid
+    node command or the settings do not fit (naming the wrong key or value)."""
+    import contextlib
+    import io
+    import shlex
+
+    from stereogrid.runtime.config import ConfigError
+    from stereogrid.runtime.graph import GraphError
+
+    command = list(spec.command)
+    shown = shlex.join(command) or "(empty)"
+    if not command or command[0] != "stereogrid":
+        raise GraphError(f"service {spec.id!r}: command {shown} is not a stereogrid command")
+    argv = command[1:]
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+            args = build_parser(plugins_for(argv)).parse_args(argv)
+    except SystemExit:
+        lines = [line for line in err.getvalue().splitlines() if line.strip()]
+        why = lines[-1].partition("error: ")[2] or lines[-1] if lines else "it does not parse"
+        raise GraphError(f"service {spec.id!r}: command {shown} does not exist ({why})") from None
+    settings = getattr(args, "settings", None)
+    if settings is None:
+        raise GraphError(f"service {spec.id!r}: {shown} is not a node command (no settings)")
+    try:
+        return settings(args, spec.config or None)
+    except ConfigError as exc:
+        raise GraphError(f"service {spec.id!r}: {exc}") from None
+
+
+def graph_problems(graph) -> list[str]:
+    """What `stereogrid validate` finds: the graph's wiring, then each service's command and
+    settings."""
+    from stereogrid.runtime import graph as g
+
+    problems = g.validate(graph)
+    for spec in graph.services:
+        try:
+            service_settings(spec)
+        except g.GraphError as exc:
+            problems.append(str(exc))
+    return problems
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from stereogrid.runtime import graph as g
 
@@ -58,14 +114,15 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     except g.GraphError as exc:
         print(f"invalid: {exc}")
         return 1
-    problems = g.validate(graph)
+    problems = graph_problems(graph)
     for p in problems:
         print(f"problem: {p}")
     if problems:
         return 1
     hosts = sorted({s.host for s in graph.services})
     print(
-        f"{args.graph}: {len(graph.services)} services on {', '.join(hosts)}; every input has a producer"
+        f"{args.graph}: {len(graph.services)} services on {', '.join(hosts)}; every input has a "
+        "producer, every command and its settings resolve"
     )
     return 0
 
@@ -79,7 +136,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except g.GraphError as exc:
         print(f"invalid: {exc}", file=sys.stderr)
         return 1
-    problems = g.validate(graph)
+    problems = graph_problems(graph)
     if problems:
         for p in problems:
             print(f"problem: {p}", file=sys.stderr)
@@ -185,14 +242,10 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
 
     p = sub.add_parser("record", help="record bus messages to an MCAP file")
     p.add_argument("output", help="the .mcap file to write")
-    p.add_argument(
-        "--keys", default=keys.ALL, help=f"key expression to record (default {keys.ALL})"
-    )
-    p.add_argument(
-        "--flush-period", type=float, default=1.0, help="close a chunk at least this often (s)"
-    )
+    p.add_argument("--keys", help=f"key expression to record (default {keys.ALL})")
+    p.add_argument("--flush-period", type=float, help="close a chunk at least this often (s)")
     add_node_args(p)
-    p.set_defaults(func=_cmd_record)
+    p.set_defaults(func=_cmd_record, settings=record_settings)
 
     p = sub.add_parser("replay", help="publish an MCAP file back on its keys")
     p.add_argument("input", help="the .mcap file to replay")
@@ -220,7 +273,9 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser(
-        "validate", help="check that every input of a graph has a producer of its type"
+        "validate",
+        help="check a graph: every input has a producer of its type, every service's command "
+        "exists and its settings resolve",
     )
     p.add_argument("graph")
     p.set_defaults(func=_cmd_validate)
@@ -325,7 +380,15 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser(plugins_for(argv)).parse_args(argv)
     setup_logging(args.verbose)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except ValueError as exc:
+        from stereogrid.runtime.config import ConfigError
+
+        if not isinstance(exc, ConfigError):
+            raise
+        print(f"stereogrid {args.command}: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

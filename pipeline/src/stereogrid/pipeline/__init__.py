@@ -10,7 +10,7 @@ behind `make demo` and `stereogrid bench pipeline`.
         mapper.add_pair(pair)
 """
 
-from stereogrid.pipeline.config import ModelConfig, PipelineConfig, defaults_for
+from stereogrid.pipeline.config import PipelineConfig, defaults_for
 from stereogrid.pipeline.core import STAGES, Mapper, MapRun, PipelineError, Step, map_pairs
 from stereogrid.pipeline.evaluate import dilate1, heldout_scores, score_map
 from stereogrid.pipeline.grids import GridSpecError, parse_grid
@@ -20,7 +20,6 @@ __all__ = [
     "GridSpecError",
     "MapRun",
     "Mapper",
-    "ModelConfig",
     "PipelineConfig",
     "PipelineError",
     "Step",

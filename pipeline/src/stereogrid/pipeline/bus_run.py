@@ -54,7 +54,6 @@ def node_configs(
     """The camera, stereo and grid node configs that run the in-process pipeline's settings.
     lockstep: the camera sends each frame once the grid's update for the one before it is out
     (no idle gaps, no drops, as the in-process pipeline maps pairs back to back)."""
-    m = config.model
     return {
         "camera": {
             "source": source,
@@ -88,15 +87,7 @@ def node_configs(
             "model": {
                 "focal_px": float(rig.fx),
                 "baseline_m": float(rig.baseline_m),
-                "window_px": m.window_px,
-                "beam_px": m.beam_px,
-                "disparity_sigma_px": m.disparity_sigma_px,
-                "empty_log_odds": m.empty_log_odds,
-                "occupied_log_odds": m.occupied_log_odds,
-                "occupied_cap_log_odds": m.occupied_cap_log_odds,
-                "min_range_m": m.min_range_m,
-                "max_range_m": m.max_range_m,
-                "levels": m.levels,
+                **to_dict(config.model),
             },
             # the map keeps everything it saw, as the in-process pipeline does
             "forgetting": {"enabled": False},
@@ -104,8 +95,7 @@ def node_configs(
             "snapshot_period_s": snapshot_period_s,
             "snapshot_compression": "zstd",
             "rerun_period_s": 1.0,
-            "occ_thresh": config.occupied_threshold,
-            "free_thresh": config.free_threshold,
+            "thresholds": to_dict(config.thresholds),
         },
     }
 

@@ -1,20 +1,25 @@
 """Typed settings of the in-process pipeline: the stereo stage, the sensor model, the grid, the
 classification thresholds, and the defaults each kind of source starts from.
 
-The defaults were chosen on the synthetic office (seeds 0-2, odometry poses, 4.7 cm cells): every
-5 x 5 interest window of both images, the report's centred 7 x 7 correlation window, sub-pixel
-disparities trusted to 0.3 px, one-pixel (thin) evidence rays with -0.35 nats of empty evidence per
-cell crossed, a cell called occupied from p = 0.51 and empty from p = 0.3.
+Every setting is the owning core's (StereoConfig, grid.SensorModelConfig, grid.Thresholds); what
+is here is the pipeline's tuning of them, chosen on the synthetic office (seeds 0-2, odometry
+poses, 4.7 cm cells): every 5 x 5 interest window of both images, the report's centred 7 x 7
+correlation window, sub-pixel disparities trusted to 0.3 px, one-pixel (thin) evidence rays with
+-0.35 nats of empty evidence per cell crossed, a cell called occupied from p = 0.51 and empty
+from p = 0.3.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Annotated, Literal, get_args
 
+from annotated_types import Ge
+
+from stereogrid.grid import SensorModelConfig, Thresholds
+from stereogrid.grid.config import Rays
 from stereogrid.stereo import StereoConfig
-
-POSES = ("odometry", "truth", "none")  # none: every pair at the origin (single-pair sources)
 
 
 def _map_weights(cfg: StereoConfig) -> StereoConfig:
@@ -41,7 +46,7 @@ def _office_stereo() -> StereoConfig:
 
 def _map_window(cfg: StereoConfig) -> StereoConfig:
     """The report's centred 7 x 7 window and the 1 px left-right check, which the sensor model
-    (ModelConfig.window_px) and the map figures were tuned with. In the grid the centred window
+    (SensorModelConfig.window_px) and the map figures were tuned with. In the grid the centred window
     maps better than shiftable ones (F1 0.68-0.70 against 0.66 on seeds 0-2, either poses) at
     about half the correlation cost; the stereo service's own defaults (9 x 9 shifted by up to 4,
     a 0.5 px check) were chosen for its best hypothesis alone."""
@@ -51,26 +56,25 @@ def _map_window(cfg: StereoConfig) -> StereoConfig:
     return cfg
 
 
-@dataclass
-class ModelConfig:
-    """The stereo sensor model's constants (stereogrid.grid.SensorModel) other than the rig's
-    focal length and baseline."""
+def _office_model() -> SensorModelConfig:
+    """The sensor model the office map was tuned with (the module's figures): a one-pixel beam,
+    disparities trusted to 0.3 px, -0.35 nats of empty evidence per cell crossed."""
+    return SensorModelConfig(beam_px=1.0, disparity_sigma_px=0.3, empty_log_odds=-0.35)
 
-    window_px: int = 7
-    beam_px: float = 1.0
-    disparity_sigma_px: float = 0.3
-    empty_log_odds: float = -0.35
-    occupied_log_odds: float = 5.0
-    occupied_cap_log_odds: float = 1.5
-    min_range_m: float = 0.3
-    max_range_m: float = 12.0
-    levels: int = 16
+
+def _office_thresholds() -> Thresholds:
+    return Thresholds(occupied=0.51, free=0.3)
+
+
+Poses = Literal["odometry", "truth", "none"]  # none: every pair at the origin (single pairs)
+POSES = get_args(Poses)
 
 
 @dataclass
 class PipelineConfig:
     stereo: StereoConfig = field(default_factory=_office_stereo)
-    model: ModelConfig = field(default_factory=ModelConfig)
+    # the sensor model's constants; the rig gives its focal length and baseline
+    model: SensorModelConfig = field(default_factory=_office_model)
     # "auto" (from the source: a sim scene's bounds, a dataset's poses), a name, a cell size in
     # metres, or "x0,y0,z0:cell:nx,ny,nz" (see grids.parse_grid).
     grid: str = "auto"
@@ -78,22 +82,16 @@ class PipelineConfig:
     auto_cells: int = 128
     # Cell size "auto" uses for a dataset (metres), and the margin around its poses.
     dataset_cell_m: float = 0.2
-    dataset_margin_m: float = 20.0
-    rays: str = "thin"  # "thin" (one cell wide) or "fat" (the model's cone)
-    occupied_threshold: float = 0.51
-    free_threshold: float = 0.3
+    dataset_margin_m: Annotated[float, Ge(0)] = 20.0
+    rays: Rays = "thin"  # "thin" (one cell wide) or "fat" (the model's cone)
+    thresholds: Thresholds = field(default_factory=_office_thresholds)
     threads: int = 1
-    poses: str = "odometry"
+    poses: Poses = "odometry"
 
     def validate(self) -> None:
         self.stereo.validate()
-        if self.rays not in ("thin", "fat"):
-            raise ValueError(f"rays {self.rays!r}: expected 'thin' or 'fat'")
-        if not 0.0 < self.free_threshold < self.occupied_threshold < 1.0:
-            raise ValueError(
-                f"thresholds: need 0 < free_threshold ({self.free_threshold}) < "
-                f"occupied_threshold ({self.occupied_threshold}) < 1"
-            )
+        if self.rays not in get_args(Rays):
+            raise ValueError(f"rays {self.rays!r}: expected one of {get_args(Rays)}")
         if self.poses not in POSES:
             raise ValueError(f"poses {self.poses!r}: expected one of {', '.join(POSES)}")
         if self.threads < 1:

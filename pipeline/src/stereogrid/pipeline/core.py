@@ -89,20 +89,7 @@ def pose_of(pair: StereoPair, poses: str) -> np.ndarray:
 
 
 def sensor_model(rig: StereoRig, config: PipelineConfig) -> SensorModel:
-    m = config.model
-    return SensorModel(
-        focal_px=float(rig.fx),
-        baseline_m=float(rig.baseline_m),
-        window_px=m.window_px,
-        beam_px=m.beam_px,
-        disparity_sigma_px=m.disparity_sigma_px,
-        empty_log_odds=m.empty_log_odds,
-        occupied_log_odds=m.occupied_log_odds,
-        occupied_cap_log_odds=m.occupied_cap_log_odds,
-        min_range_m=m.min_range_m,
-        max_range_m=m.max_range_m,
-        levels=m.levels,
-    )
+    return config.model.for_rig(float(rig.fx), float(rig.baseline_m))
 
 
 class Mapper:
@@ -179,10 +166,10 @@ class Mapper:
 
     def classes(self) -> np.ndarray:
         """int8 per cell: 1 occupied, -1 empty, 0 unknown, at the config's thresholds."""
-        return self.grid.classify(self.config.occupied_threshold, self.config.free_threshold)
+        return self.grid.classify(self.config.thresholds.occupied, self.config.thresholds.free)
 
     def counts(self) -> dict[str, int]:
-        return self.grid.counts(self.config.occupied_threshold, self.config.free_threshold)
+        return self.grid.counts(self.config.thresholds.occupied, self.config.thresholds.free)
 
 
 def warm_up() -> None:

@@ -116,11 +116,11 @@ def run_map(
             bar.close()
     counts = mapper.counts()
     quality = truth_scores(source, mapper)
-    outputs = export_grid(mapper.grid, out, config.occupied_threshold)
+    outputs = export_grid(mapper.grid, out, config.thresholds.occupied)
     if rec is not None:
         if last:
             recording.set_time(rec, last["stamp_ns"], last["index"])
-        record.log_grid(rec, mapper.grid, config.occupied_threshold)
+        record.log_grid(rec, mapper.grid, config.thresholds.occupied)
         record.log_counts(rec, counts)
         rec.flush()
         rec.disconnect()
@@ -153,7 +153,7 @@ def summarize(source_spec, source, spec, run: MapRun, counts, quality, config) -
         else 0.0,
         "cells": counts,
         "quality": quality,
-        "thresholds": [config.occupied_threshold, config.free_threshold],
+        "thresholds": [config.thresholds.occupied, config.thresholds.free],
     }
 
 

@@ -387,7 +387,7 @@ def bench_pipeline(kitti: str | None, bus: bool = True, count: int = 10, bus_pai
         result["bus_in_process_ms"] = in_process
         result["bus_in_process_after_ms"] = after
         result["bus_latency_p50_ms"] = median("bus_latency_p50_ms")
-        from stereogrid.stereo.node import StereoNodeConfig
+        from stereogrid.stereo.config import StereoNodeConfig
 
         result["evidence_parts"] = StereoNodeConfig().evidence_parts  # the graph runs the default
         result["bus_latency_one_part_p50_ms"] = median("bus_latency_one_part_p50_ms")

@@ -8,6 +8,7 @@ import json
 import logging
 import sys
 
+from stereogrid import simd
 from stereogrid.runtime.bus import BusConfig
 from stereogrid.runtime.node import NodeConfig, node_config_from_env
 from stereogrid.runtime.recording import RecordingConfig
@@ -36,6 +37,11 @@ def add_node_args(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--rerun", metavar="SINK", help="off, file:PATH.rrd or grpc:URL")
     g.add_argument("--resolved-config", metavar="FILE", help="write the resolved config here")
+    g.add_argument(
+        "--simd",
+        choices=simd.MODES,
+        help=f"vector kernels (auto) or their portable twins (off); default ${simd.ENV} or auto",
+    )
 
 
 def bus_config(args: argparse.Namespace) -> BusConfig:
@@ -65,6 +71,7 @@ def node_config(args: argparse.Namespace) -> NodeConfig:
         bus=bus_config(args),
         rerun=rerun,
         resolved_config_path=getattr(args, "resolved_config", None) or "",
+        simd=getattr(args, "simd", None) or "",
     )
     resolved = node_config_from_env(config)
     if args.robot:

@@ -1,8 +1,15 @@
-"""Deploy graphs: which service runs where, what it consumes and produces.
+"""Deploy graphs: which service runs where, what it consumes and produces, with which settings.
 
-A graph is a json5 file (see deploy/local.json5). `validate` checks that every input has a producer
-of the right message type; `Supervisor` starts a host's services as processes, restarts a crashed one
-with back-off and stops them all on request.
+A graph is a json5 file (see deploy/local.json5). A file may name a `base` graph (a path relative
+to it) and hold only its changes: top-level keys and each service (matched by id) are merged into
+the base's as a JSON merge patch (RFC 7386: tables merge key by key, null removes a key), and a
+service the base lacks is added (deploy/local_fisheye.json5 is local.json5 with a calibrate
+service). `simd` ("auto" or "off"), at the top or per service, is handed to each node as
+`--simd`, which it applies with stereogrid.simd.configure() as it starts; unset, a node follows
+STEREOGRID_SIMD in the runner's environment.
+
+`validate` checks that every input has a producer of the right message type; `Supervisor` starts a
+host's services as processes, restarts a crashed one with back-off and stops them all on request.
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from stereogrid import simd
 from stereogrid.messages import codec
 from stereogrid.runtime import keys, node, recording
 from stereogrid.runtime.config import ConfigError, read_json5
@@ -39,6 +47,7 @@ class ServiceSpec:
     # output name -> message type.
     outputs: dict[str, str] = field(default_factory=dict)
     config: dict = field(default_factory=dict)
+    simd: str = ""  # the node's SIMD setting ("" = the graph's)
 
 
 @dataclass
@@ -50,6 +59,7 @@ class Graph:
     zenoh_config: str = ""
     rerun_dir: str = ""
     path: Path | None = None
+    simd: str = ""  # every node's SIMD setting ("" = the runner's environment)
 
     def for_host(self, host: str) -> list[ServiceSpec]:
         return [s for s in self.services if s.host == host]
@@ -64,14 +74,61 @@ def _type_name(name: str) -> str:
     return full
 
 
-def load(path: str | Path) -> Graph:
-    path = Path(path)
+def merge_patch(target, patch):
+    """target with patch applied as a JSON merge patch (RFC 7386): tables merge key by key, null
+    removes a key, anything else replaces."""
+    if not isinstance(patch, dict):
+        return patch
+    out = dict(target) if isinstance(target, dict) else {}
+    for key, value in patch.items():
+        if value is None:
+            out.pop(key, None)
+        else:
+            out[key] = merge_patch(out.get(key), value)
+    return out
+
+
+def _read(path: Path, chain: tuple[Path, ...] = ()) -> dict:
+    """A graph file's contents with its base graphs' applied under it."""
     try:
         data = read_json5(path, "graph file")
     except ConfigError as exc:
         raise GraphError(str(exc)) from None
     if not isinstance(data, dict) or not isinstance(data.get("services"), list):
         raise GraphError(f"{path}: expected a table with a 'services' list")
+    base = data.pop("base", None)
+    if base is None:
+        return data
+    base_path = (path.parent / str(base)).resolve()
+    if base_path in chain or base_path == path.resolve():
+        raise GraphError(f"{path}: base {base!r} leads back to itself")
+    under = _read(base_path, (*chain, path.resolve()))
+    services = [dict(s) for s in under["services"] if isinstance(s, dict)]
+    index = {s.get("id"): i for i, s in enumerate(services)}
+    for i, change in enumerate(data.pop("services")):
+        if not isinstance(change, dict) or "id" not in change:
+            raise GraphError(f"{path}: services[{i}]: each service needs an 'id'")
+        if change["id"] in index:
+            j = index[change["id"]]
+            services[j] = merge_patch(services[j], change)
+        else:
+            services.append(change)
+    out = merge_patch({k: v for k, v in under.items() if k != "services"}, data)
+    out["services"] = services
+    return out
+
+
+def _simd(value, where: str) -> str:
+    if value in (None, ""):
+        return ""
+    if value not in simd.MODES:
+        raise GraphError(f"{where}: simd is {value!r}; expected one of {', '.join(simd.MODES)}")
+    return str(value)
+
+
+def load(path: str | Path) -> Graph:
+    path = Path(path)
+    data = _read(path)
     services = []
     for i, raw in enumerate(data["services"]):
         where = f"{path}: services[{i}]"
@@ -101,6 +158,7 @@ def load(path: str | Path) -> Graph:
                 inputs=inputs,
                 outputs=outputs,
                 config=dict(raw.get("config") or {}),
+                simd=_simd(raw.get("simd"), f"{where} ({raw['id']})"),
             )
         )
     zenoh_part = data.get("zenoh") or {}
@@ -112,6 +170,7 @@ def load(path: str | Path) -> Graph:
         zenoh_config=str(zenoh_part.get("config", "")),
         rerun_dir=str((data.get("rerun") or {}).get("dir", "")),
         path=path,
+        simd=_simd(data.get("simd"), str(path)),
     )
 
 
@@ -213,6 +272,8 @@ class Supervisor:
             config_path = self.run_dir / f"{child.spec.id}.config.json"
             config_path.write_text(json.dumps(child.spec.config, indent=2))
             command += ["--config", str(config_path)]
+        if child.spec.simd or self.graph.simd:
+            command += ["--simd", child.spec.simd or self.graph.simd]
         log_path = self.run_dir / f"{child.spec.id}.log"
         with open(log_path, "ab") as log_file:
             child.proc = subprocess.Popen(

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from stereogrid import simd
 from stereogrid.messages import codec
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.bus import BusConfig, Counters, Latched
@@ -56,6 +57,10 @@ class NodeConfig:
     rerun: RecordingConfig = field(default_factory=RecordingConfig)
     # Where the resolved config is written at start ("" = nowhere).
     resolved_config_path: str = ""
+    # The SIMD switch for this process, set through stereogrid.simd.configure() when the node
+    # starts: "auto" (vector kernels where the target has them) or "off" (the portable twins);
+    # "" = STEREOGRID_SIMD from the environment, else auto.
+    simd: str = ""
 
 
 def node_config_from_env(config: NodeConfig) -> NodeConfig:
@@ -82,6 +87,7 @@ def node_config_from_env(config: NodeConfig) -> NodeConfig:
         bus=bus_cfg,
         rerun=recording.from_env(config.rerun),
         resolved_config_path=config.resolved_config_path,
+        simd=config.simd,
     )
 
 
@@ -174,6 +180,8 @@ class Node:
             resolved = {"node": self.config, "service": self.service_config}
             write_resolved(resolved, Path(self.config.resolved_config_path))
         supervisor = supervisor_pid()
+        if self.config.simd:
+            simd.configure(self.config.simd)  # before warm_up compiles the chosen kernels
         self.rec = recording.open_recording(self.config.rerun)
         self.warm_up()
         self.session = bus.open_session(self.config.bus)

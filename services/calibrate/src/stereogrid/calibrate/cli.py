@@ -57,6 +57,7 @@ def _fail(exc: Exception) -> int:
 
 def _cmd_flatfish(args: argparse.Namespace) -> int:
     from stereogrid.calibrate import flatfish, trace
+    from stereogrid.calibrate.config import CalibrateConfig
     from stereogrid.calibrate.errors import CalibrationError
     from stereogrid.calibrate.maps import rectification_maps
 
@@ -67,7 +68,8 @@ def _cmd_flatfish(args: argparse.Namespace) -> int:
             raise CalibrationError(
                 f"{len(images)} images need {len(images)} --aim X Y, got {len(aims)}"
             )
-        common = dict(distance_m=args.distance, spacing_m=args.spacing, hfov_deg=args.hfov)
+        hfov = CalibrateConfig.default_hfov_deg if args.hfov is None else args.hfov
+        common = dict(distance_m=args.distance, spacing_m=args.spacing, hfov_deg=hfov)
         if len(images) == 1:
             ff = flatfish.calibrate_camera(images[0], aim=tuple(aims[0]), **common)
             cal = flatfish.camera_calibration(ff, args.rig_id)
@@ -115,6 +117,7 @@ def _cmd_flatfish(args: argparse.Namespace) -> int:
 
 def _cmd_target(args: argparse.Namespace) -> int:
     from stereogrid.calibrate import standard
+    from stereogrid.calibrate.config import CalibrateConfig
     from stereogrid.calibrate.errors import CalibrationError
 
     try:
@@ -122,12 +125,18 @@ def _cmd_target(args: argparse.Namespace) -> int:
         rights = sorted(glob.glob(args.right))
         if not lefts:
             raise CalibrationError(f"no images match {args.left}")
-        target = standard.Target(args.kind, args.cols, args.rows, args.spacing)
+        d = CalibrateConfig
+        target = standard.Target(
+            args.kind,
+            d.target_cols if args.cols is None else args.cols,
+            d.target_rows if args.rows is None else args.rows,
+            d.target_spacing if args.spacing is None else args.spacing,
+        )
         cal = standard.calibrate_stereo_views(
             [_read_grey(p) for p in lefts],
             [_read_grey(p) for p in rights],
             target,
-            args.model,
+            d.camera_model if args.model is None else args.model,
             hfov_deg=args.hfov,
             rig_id=args.rig_id,
         )
@@ -202,13 +211,19 @@ def _cmd_rectify(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_node(args: argparse.Namespace) -> int:
-    from stereogrid.calibrate.node import CalibrateConfig, CalibrateNode
-    from stereogrid.runtime.cli_common import node_config
+def node_settings(args: argparse.Namespace, config=None):
+    """The calibrate node's settings: the defaults, then config (a file or a table), then --set."""
+    from stereogrid.calibrate.config import CalibrateConfig
     from stereogrid.runtime.config import resolve
 
-    cfg = resolve(CalibrateConfig(), args.config, args.set)
-    return CalibrateNode(node_config(args), cfg).run()
+    return resolve(CalibrateConfig(), config, args.set)
+
+
+def _cmd_node(args: argparse.Namespace) -> int:
+    from stereogrid.calibrate.node import CalibrateNode
+    from stereogrid.runtime.cli_common import node_config
+
+    return CalibrateNode(node_config(args), node_settings(args, args.config)).run()
 
 
 # ----------------------------------------------------------------------- eval / bench
@@ -482,7 +497,9 @@ def register(commands, bench, evals) -> None:
         "--spacing", type=float, required=True, help="the pattern's spot spacing, metres"
     )
     p.add_argument(
-        "--hfov", type=float, default=90.0, help="rectified horizontal field of view, degrees"
+        "--hfov",
+        type=float,
+        help="rectified horizontal field of view, degrees (default: default_hfov_deg)",
     )
     p.add_argument(
         "--aim",
@@ -509,12 +526,11 @@ def register(commands, bench, evals) -> None:
         default="chessboard",
         choices=["chessboard", "circle_grid", "asymmetric_circle_grid"],
     )
-    p.add_argument("--cols", type=int, default=9)
-    p.add_argument("--rows", type=int, default=6)
-    p.add_argument(
-        "--spacing", type=float, default=1.0, help="square or circle spacing (baseline unit)"
-    )
-    p.add_argument("--model", default="radtan", choices=["radtan", "fisheye"])
+    # unset: the calibrate node's defaults (stereogrid.calibrate.config.CalibrateConfig)
+    p.add_argument("--cols", type=int)
+    p.add_argument("--rows", type=int)
+    p.add_argument("--spacing", type=float, help="square or circle spacing (baseline unit)")
+    p.add_argument("--model", choices=["radtan", "fisheye"])
     p.add_argument(
         "--hfov", type=float, default=None, help="rectified field of view (default: automatic)"
     )
@@ -552,7 +568,7 @@ def register(commands, bench, evals) -> None:
 
     p = sub.add_parser("node", help="run the calibrate node (procedure + latched calibration)")
     add_node_args(p)
-    p.set_defaults(func=_cmd_node)
+    p.set_defaults(func=_cmd_node, settings=node_settings)
 
     p = evals.add_parser("calibrate", help="flatfish on synthetic lenses; rectified real pairs")
     p.add_argument(

@@ -17,13 +17,13 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from stereogrid.calibrate import flatfish, standard
 from stereogrid.calibrate.calibration import Calibration, load, save
+from stereogrid.calibrate.config import CalibrateConfig
 from stereogrid.calibrate.errors import CalibrationError, check_same_size
 from stereogrid.camera.node import calibration_to_rig, rig_to_calibration
 from stereogrid.messages import codec
@@ -32,23 +32,6 @@ from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import calibration_pb2
 
 log = logging.getLogger("stereogrid.calibrate")
-
-
-@dataclass
-class CalibrateConfig:
-    spot_spacing_m: float = 0.08  # the flatfish pattern's spot spacing
-    default_hfov_deg: float = 90.0  # flatfish rectified field of view when a request gives none
-    target_cols: int = 9  # chessboard inner corners / circles per row
-    target_rows: int = 6
-    target_spacing: float = 1.0  # square or circle spacing (the baseline comes out in this unit)
-    camera_model: str = "radtan"  # standard targets: radtan or fisheye
-    initial_calibration: str = ""  # a calibration file published at start ("" = none)
-    save_dir: str = ""  # each new calibration is also written here ("" = nowhere)
-    trace_dir: str = ""  # flatfish trace PNGs per request ("" = none)
-    # The rectified left camera's mount in the rig frame, T_rig_left (16 numbers, row-major),
-    # from the robot's design: a target calibrates the cameras, not where they sit on the robot.
-    # Empty: the method's own (a level camera looking along the rig's x axis).
-    T_rig_left: list[float] = field(default_factory=list)
 
 
 def with_mount(cal: Calibration, T_rig_left: list[float]) -> Calibration:

@@ -172,8 +172,10 @@ def _bus_defaults() -> dict:
 # ----------------------------------------------------------------------- stereogrid camera
 
 
-def _cmd_camera(args: argparse.Namespace) -> int:
-    from stereogrid.camera.node import CameraConfig, CameraNode
+def camera_settings(args: argparse.Namespace, config=None):
+    """The camera node's settings: the defaults, then config (a file or a table), then the
+    command line (its flags, then --set)."""
+    from stereogrid.camera.config import CameraConfig
     from stereogrid.runtime import keys
     from stereogrid.runtime.cli_common import node_config
     from stereogrid.runtime.config import resolve
@@ -193,14 +195,20 @@ def _cmd_camera(args: argparse.Namespace) -> int:
         overrides.insert(0, "loop=true")
     if args.hold:
         overrides.insert(0, "exit_at_end=false")
-    node = node_config(args)
     if args.lockstep:
         # each frame once this robot's grid has folded in the one before (as fast as it maps)
-        overrides.insert(0, f"pace_topic={json.dumps(keys.topic(node.robot, 'grid', 'updates'))}")
+        robot = node_config(args).robot
+        overrides.insert(0, f"pace_topic={json.dumps(keys.topic(robot, 'grid', 'updates'))}")
         if args.rate is None:
             overrides.insert(0, "rate_hz=0")
-    camera = resolve(CameraConfig(), args.config, overrides)
-    return CameraNode(node, camera).run()
+    return resolve(CameraConfig(), config, overrides)
+
+
+def _cmd_camera(args: argparse.Namespace) -> int:
+    from stereogrid.camera.node import CameraNode
+    from stereogrid.runtime.cli_common import node_config
+
+    return CameraNode(node_config(args), camera_settings(args, args.config)).run()
 
 
 # ----------------------------------------------------------------------- bench / eval
@@ -352,7 +360,7 @@ def register(commands, bench, evals) -> None:
         help="send each frame once the grid has folded in the one before (pace_topic)",
     )
     add_node_args(p)
-    p.set_defaults(func=_cmd_camera)
+    p.set_defaults(func=_cmd_camera, settings=camera_settings)
 
     p = bench.add_parser("sim", help="render speed: one 640×480 pair and the 20-pair office")
     add_json_arg(p)

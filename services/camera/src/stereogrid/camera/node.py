@@ -13,10 +13,11 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass
+from typing import get_args
 
 import numpy as np
 
+from stereogrid.camera.config import CameraConfig, Congestion
 from stereogrid.camera.datasets import FileSource
 from stereogrid.camera.lens import CameraModel
 from stereogrid.camera.rig import SourceError, StereoPair, StereoRig
@@ -27,42 +28,6 @@ from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import calibration_pb2, geometry_pb2, grid_pb2, stereo_frame_pb2
 
 log = logging.getLogger("stereogrid.camera")
-
-
-@dataclass
-class CameraConfig:
-    source: str = "sim:office"
-    seed: int = 0
-    rate_hz: float = 2.0  # 0: as fast as the slowest subscriber keeps up
-    loop: bool = False
-    start: int = 0
-    count: int = 0  # frames to publish (0: to the end of the source)
-    # Before the first frame, wait up to this long for a subscriber (0: do not wait).
-    wait_for_subscriber_s: float = 5.0
-    # Once a subscriber is matched, wait this long before frame 0 (its routes settle).
-    settle_s: float = 0.25
-    exit_at_end: bool = (
-        True  # stop the node when the source is done (else keep serving calibration)
-    )
-    # sim only: image size (0 = the scene's default)
-    width: int = 0
-    height: int = 0
-    # rerun: log the ground-truth occupied cells of a sim scene once, at this cell size (0: off)
-    truth_grid_cell_m: float = 0.0
-    # The calibration the frames are taken under when another service publishes it (e.g. the
-    # calibrate service's, for a raw fisheye rig): frames carry this id and the camera publishes
-    # no calibration of its own. "" = the source's own, latched on camera/calibration.
-    calibration_id: str = ""
-    # Lock-step replay: a key carrying GridUpdates (e.g. "sg/@v1/robot1/grid/updates"); each
-    # frame then waits until the update for the one before it arrives (or pace_timeout_s passes,
-    # counted as pace_timeouts), so the pipeline takes every frame as fast as it can, with no
-    # drops and no idle gaps. "" = paced by rate_hz alone.
-    pace_topic: str = ""
-    pace_timeout_s: float = 5.0
-    # A frame that meets a congested link on the way (zenoh, at this node or at a router): "drop"
-    # it (a live camera: the next frame is fresher), "block" until it goes (a run that maps every
-    # frame), or "auto": drop at a fixed rate_hz, block when rate_hz is 0.
-    congestion: str = "auto"
 
 
 # ----------------------------------------------------------------------- calibration messages
@@ -323,9 +288,9 @@ class CameraNode(Node):
         return self.source  # "{service}/{node_id}" (Node.source)
 
     def warm_up(self) -> None:
-        if self.camera.congestion not in ("auto", "block", "drop"):
+        if self.camera.congestion not in get_args(Congestion):
             raise ValueError(
-                f"congestion {self.camera.congestion!r}: expected 'auto', 'block' or 'drop'"
+                f"congestion {self.camera.congestion!r}: expected one of {get_args(Congestion)}"
             )
         if self.src is None:
             opts = {}

@@ -17,11 +17,18 @@ from stereogrid.grid.grid import (
     Forgetting,
     InsertStats,
     RayPlan,
+    Thresholds,
     load_grid,
     plan_model_rays,
     traverse,
 )
-from stereogrid.grid.model import EVIDENCE_SCALE, ModelTables, SensorModel, log_odds_to_units
+from stereogrid.grid.model import (
+    EVIDENCE_SCALE,
+    ModelTables,
+    SensorModel,
+    SensorModelConfig,
+    log_odds_to_units,
+)
 from stereogrid.grid.persist import CheckpointError, save_grid
 
 __all__ = [
@@ -36,6 +43,8 @@ __all__ = [
     "ModelTables",
     "RayPlan",
     "SensorModel",
+    "SensorModelConfig",
+    "Thresholds",
     "load_grid",
     "log_odds_to_units",
     "plan_model_rays",

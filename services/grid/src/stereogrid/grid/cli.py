@@ -14,13 +14,21 @@ import sys
 from pathlib import Path
 
 
+def grid_settings(args: argparse.Namespace, config=None):
+    """The grid node's settings: the defaults, then config (a file or a table), then --set."""
+    from stereogrid.grid.config import GridNodeConfig
+    from stereogrid.runtime.config import resolve
+
+    return resolve(GridNodeConfig(), config, args.set)
+
+
 def _cmd_grid(args: argparse.Namespace) -> int:
-    from stereogrid.grid.node import GridNode, GridNodeConfig
+    from stereogrid.grid.node import GridNode
     from stereogrid.runtime.cli_common import node_config
-    from stereogrid.runtime.config import ConfigError, resolve
+    from stereogrid.runtime.config import ConfigError
 
     try:
-        cfg = resolve(GridNodeConfig(), args.config, args.set)
+        cfg = grid_settings(args, args.config)
         node = GridNode(node_config(args), cfg)
     except (ConfigError, ValueError) as exc:
         print(f"grid: {exc}", file=sys.stderr)
@@ -30,8 +38,18 @@ def _cmd_grid(args: argparse.Namespace) -> int:
 
 def _cmd_export(args: argparse.Namespace) -> int:
     from stereogrid.grid import export
-    from stereogrid.grid.grid import EvidenceGrid
+    from stereogrid.grid.grid import EvidenceGrid, Thresholds
     from stereogrid.grid.persist import CheckpointError
+
+    try:
+        thresholds = Thresholds(
+            Thresholds.occupied if args.occ is None else args.occ,
+            Thresholds.free if args.free is None else args.free,
+        )
+    except ValueError as exc:
+        print(f"grid-export: {exc}", file=sys.stderr)
+        return 2
+    occ, free = thresholds.occupied, thresholds.free
 
     try:
         grid = EvidenceGrid.load(args.checkpoint)
@@ -43,29 +61,37 @@ def _cmd_export(args: argparse.Namespace) -> int:
     everything = not (args.slices or args.ply or args.bt)
     spotlights = export.load_spotlights(args.spotlights) if args.spotlights else None
     report: dict[str, object] = {"grid": grid.spec.describe(), "sensings": grid.updates}
-    report.update(grid.counts(args.occ, args.free))
+    report.update(grid.counts(occ, free))
     if args.slices or everything:
         report["slices"] = [str(p) for p in export.export_slices(grid, out, scale=args.scale)]
     if args.ply or everything:
-        n = export.export_ply(grid, out / "occupied.ply", args.occ, spotlights)
+        n = export.export_ply(grid, out / "occupied.ply", occ, spotlights)
         report["ply"] = str(out / "occupied.ply")
         report["ply_points"] = n
     if args.bt or everything:
         report["octomap"] = str(out / "grid.bt")
-        report["octomap_cells"] = export.export_octomap(grid, out / "grid.bt", args.occ, args.free)
+        report["octomap_cells"] = export.export_octomap(grid, out / "grid.bt", occ, free)
     print(json.dumps(report, sort_keys=True))
     return 0
 
 
 def _cmd_model(args: argparse.Namespace) -> int:
-    from stereogrid.grid import export
-    from stereogrid.grid.model import SensorModel
+    import dataclasses
 
-    model = SensorModel(
-        focal_px=args.focal, baseline_m=args.baseline, window_px=args.window,
-        beam_px=args.beam or None, max_range_m=args.max_range,
-    )  # fmt: skip
-    img = model.picture(args.cell)
+    from stereogrid.grid import export
+    from stereogrid.grid.config import GridModelConfig, GridNodeConfig
+
+    given = {"focal_px": args.focal, "baseline_m": args.baseline, "window_px": args.window,
+             "beam_px": args.beam, "max_range_m": args.max_range}  # fmt: skip
+    try:
+        config = dataclasses.replace(
+            GridModelConfig(), **{k: v for k, v in given.items() if v is not None}
+        )
+    except ValueError as exc:
+        print(f"grid-model: {exc}", file=sys.stderr)
+        return 2
+    model = config.build()
+    img = model.picture(GridNodeConfig.cell_size if args.cell is None else args.cell)
     export.write_png(args.out, img)
     print(f"wrote {args.out}: {img.shape[1]} x {img.shape[0]}, {model.max_disparity} disparities")
     return 0
@@ -92,7 +118,7 @@ def register(commands, bench, evals) -> None:
 
     p = commands.add_parser("grid", help="run the grid node: StereoEvidence in, GridSnapshot out")
     add_node_args(p)
-    p.set_defaults(func=_cmd_grid)
+    p.set_defaults(func=_cmd_grid, settings=grid_settings)
 
     p = commands.add_parser("grid-export", help="slices (PNG), occupied cells (PLY), OctoMap .bt")
     p.add_argument("checkpoint", help="a grid checkpoint (.sggrid) written by the node or save()")
@@ -101,19 +127,24 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--ply", action="store_true", help="occupied cells as coloured points")
     p.add_argument("--bt", action="store_true", help="OctoMap binary tree")
     p.add_argument("--spotlights", help="json5 list of {name, min, max, color} boxes for the PLY")
-    p.add_argument("--occ", type=float, default=0.7, help="occupied threshold (probability)")
-    p.add_argument("--free", type=float, default=0.3, help="free threshold (probability)")
+    p.add_argument(
+        "--occ", type=float, help="occupied threshold (probability; default: Thresholds.occupied)"
+    )
+    p.add_argument(
+        "--free", type=float, help="free threshold (probability; default: Thresholds.free)"
+    )
     p.add_argument("--scale", type=int, default=2, help="pixels per cell in the slices")
     p.set_defaults(func=_cmd_export)
 
     p = commands.add_parser("grid-model", help="the stereo sensor model as a picture (PNG)")
     p.add_argument("--out", default="out/sensor_model.png")
-    p.add_argument("--focal", type=float, default=665.0, help="focal length, pixels")
-    p.add_argument("--baseline", type=float, default=0.156, help="baseline, metres")
-    p.add_argument("--window", type=int, default=7, help="correlation window, pixels")
-    p.add_argument("--beam", type=float, default=0.0, help="beam width in pixels (0 = window)")
-    p.add_argument("--cell", type=float, default=6.0 / 256, help="cell size, metres")
-    p.add_argument("--max-range", type=float, default=8.0)
+    # unset: the grid node's defaults (stereogrid.grid.config)
+    p.add_argument("--focal", type=float, help="focal length, pixels")
+    p.add_argument("--baseline", type=float, help="baseline, metres")
+    p.add_argument("--window", type=int, help="correlation window, pixels")
+    p.add_argument("--beam", type=float, help="beam width in pixels (default: the window)")
+    p.add_argument("--cell", type=float, help="cell size, metres")
+    p.add_argument("--max-range", type=float, help="metres")
     p.set_defaults(func=_cmd_model)
 
     p = bench.add_parser("rays", help="thin and fat evidence rays against OctoMap insertPointCloud")

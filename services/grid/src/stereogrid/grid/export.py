@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 from stereogrid.geometry.grid_spec import GridSpec
-from stereogrid.grid.grid import EvidenceGrid
+from stereogrid.grid.grid import EvidenceGrid, Thresholds
 
 AXES = "xyz"
 
@@ -67,7 +67,9 @@ def load_spotlights(path: str | Path) -> list[Spotlight]:
 
 
 def occupied_points(
-    grid: EvidenceGrid, occ_thresh: float = 0.7, spotlights: list[Spotlight] | None = None
+    grid: EvidenceGrid,
+    occ_thresh: float = Thresholds.occupied,
+    spotlights: list[Spotlight] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(world centres (M, 3), RGB (M, 3), evidence units (M,)) of occupied cells; a cell inside a
     spotlight box takes the box's colour (the last box listed wins)."""
@@ -115,7 +117,7 @@ def read_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return np.stack([rec["x"], rec["y"], rec["z"]], 1), np.stack([rec["r"], rec["g"], rec["b"]], 1)
 
 
-def export_ply(grid: EvidenceGrid, path, occ_thresh=0.7, spotlights=None) -> int:
+def export_ply(grid: EvidenceGrid, path, occ_thresh=Thresholds.occupied, spotlights=None) -> int:
     xyz, rgb, _ = occupied_points(grid, occ_thresh, spotlights)
     write_ply(path, xyz, rgb)
     return len(xyz)
@@ -230,7 +232,10 @@ def export_slices(grid: EvidenceGrid, folder, scale: int = 2) -> list[Path]:
 
 
 def export_octomap(
-    grid: EvidenceGrid, path: str | Path, occ_thresh: float = 0.7, free_thresh: float = 0.3
+    grid: EvidenceGrid,
+    path: str | Path,
+    occ_thresh: float = Thresholds.occupied,
+    free_thresh: float = Thresholds.free,
 ) -> dict[str, int]:
     """An OctoMap .bt (binary, max-likelihood occupied/free) of the grid's classified cells, via
     pyoctomap. OctoMap keys cells by their centres at the same resolution; our grid's origin need

@@ -56,6 +56,22 @@ class Forgetting:
         return round((1.0 - fraction) * 65536)
 
 
+@dataclass(frozen=True)
+class Thresholds:
+    """When a cell counts as occupied (p >= occupied) or free (p <= free): the classification
+    behind counts, exports, the node's views and the map scores."""
+
+    occupied: float = 0.7
+    free: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not (0.0 < self.free < self.occupied < 1.0):
+            raise ValueError(
+                f"thresholds: need 0 < free < occupied < 1, got free {self.free!r}, "
+                f"occupied {self.occupied!r}"
+            )
+
+
 @dataclass
 class InsertStats:
     rays: int = 0  # rays thrown
@@ -523,12 +539,11 @@ class EvidenceGrid:
         p = _points("points", points)
         return self.cell_probability(self.spec.world_to_cell(p))
 
-    def classify(self, occ_thresh: float = 0.7, free_thresh: float = 0.3) -> np.ndarray:
+    def classify(
+        self, occ_thresh: float = Thresholds.occupied, free_thresh: float = Thresholds.free
+    ) -> np.ndarray:
         """int8 per cell: 1 occupied (p >= occ_thresh), -1 free (p <= free_thresh), 0 unknown."""
-        if not (0.0 < free_thresh < occ_thresh < 1.0):
-            raise ValueError(
-                f"need 0 < free_thresh < occ_thresh < 1, got {free_thresh!r}, {occ_thresh!r}"
-            )
+        Thresholds(occ_thresh, free_thresh)  # checks 0 < free < occupied < 1
         occ_u = self.probability_to_units(occ_thresh)
         free_u = self.probability_to_units(free_thresh)
         out = np.zeros(self.spec.dims, dtype=np.int8)
@@ -536,7 +551,9 @@ class EvidenceGrid:
         out[self.data <= free_u] = -1
         return out
 
-    def counts(self, occ_thresh: float = 0.7, free_thresh: float = 0.3) -> dict[str, int]:
+    def counts(
+        self, occ_thresh: float = Thresholds.occupied, free_thresh: float = Thresholds.free
+    ) -> dict[str, int]:
         c = self.classify(occ_thresh, free_thresh)
         occ = int((c == 1).sum())
         free = int((c == -1).sum())
@@ -578,7 +595,9 @@ class EvidenceGrid:
             raise ValueError(f"slice index {index} is outside 0..{n - 1} on axis {axis}")
         return np.take(self.data, int(index), axis=axis).copy()
 
-    def occupied_cells(self, occ_thresh: float = 0.7) -> tuple[np.ndarray, np.ndarray]:
+    def occupied_cells(
+        self, occ_thresh: float = Thresholds.occupied
+    ) -> tuple[np.ndarray, np.ndarray]:
         """(cells (M, 3), evidence units (M,)) of cells at or above the occupied threshold."""
         idx = np.argwhere(self.data >= self.probability_to_units(occ_thresh))
         return idx, self.data[idx[:, 0], idx[:, 1], idx[:, 2]]

@@ -28,7 +28,7 @@ Evidence values are integers: log-odds (nats) times ``EVIDENCE_SCALE``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -113,12 +113,12 @@ def run_tables(
     return prof_sq, flat_value, run_end
 
 
-@dataclass(frozen=True)
-class SensorModel:
-    """The stereo evidence-ray model; every constant is a field (log-odds in nats)."""
+@dataclass(frozen=True, kw_only=True)
+class SensorModelConfig:
+    """The sensor model's constants other than the rig's focal length and baseline (log-odds in
+    nats): the settings a graph, the grid node and the pipeline give it. The defaults are the
+    report's model (one pixel of disparity uncertainty, the correlation window's beam)."""
 
-    focal_px: float
-    baseline_m: float
     window_px: int = 7
     beam_px: float | None = None  # full beam angle in pixels; None = the correlation window
     disparity_sigma_px: float = 1.0
@@ -130,12 +130,9 @@ class SensorModel:
     max_range_m: float = 12.0
     min_radius_cells: float = 0.87  # half a cell diagonal: covers every cell the axis crosses
     levels: int = 16
-    _cache: dict = field(default_factory=dict, compare=False, repr=False, hash=False)
 
     def __post_init__(self) -> None:
         checks = [
-            (self.focal_px > 0, "focal_px must be positive"),
-            (self.baseline_m > 0, "baseline_m must be positive"),
             (self.window_px >= 1, "window_px must be at least 1"),
             (1.0 <= self.beam <= self.window_px, "beam_px must lie between 1 and window_px"),
             (self.disparity_sigma_px > 0, "disparity_sigma_px must be positive"),
@@ -147,7 +144,7 @@ class SensorModel:
             (self.min_radius_cells > 0, "min_radius_cells must be positive"),
             (2 <= self.levels <= 256, "levels must lie in 2..256 (8 or 16 are usual)"),
         ]
-        for value in (self.focal_px, self.baseline_m, self.max_range_m, self.min_range_m):
+        for value in (self.max_range_m, self.min_range_m):
             if not math.isfinite(value):
                 raise ValueError(f"sensor model constants must be finite, got {value!r}")
         for ok, message in checks:
@@ -157,6 +154,33 @@ class SensorModel:
     @property
     def beam(self) -> float:
         return float(self.window_px if self.beam_px is None else self.beam_px)
+
+    def constants(self) -> dict:
+        """The constants as keyword arguments (for SensorModel, or another config)."""
+        return {f.name: getattr(self, f.name) for f in fields(SensorModelConfig)}
+
+    def for_rig(self, focal_px: float, baseline_m: float) -> SensorModel:
+        """The model for a rig with this focal length (pixels) and baseline (metres)."""
+        return SensorModel(focal_px=focal_px, baseline_m=baseline_m, **self.constants())
+
+
+@dataclass(frozen=True)
+class SensorModel(SensorModelConfig):
+    """The stereo evidence-ray model: a rig's focal length and baseline with the constants."""
+
+    focal_px: float
+    baseline_m: float
+    _cache: dict = field(default_factory=dict, compare=False, repr=False, hash=False)
+
+    def __post_init__(self) -> None:
+        for value in (self.focal_px, self.baseline_m):
+            if not math.isfinite(value):
+                raise ValueError(f"sensor model constants must be finite, got {value!r}")
+        if not self.focal_px > 0:
+            raise ValueError("sensor model: focal_px must be positive")
+        if not self.baseline_m > 0:
+            raise ValueError("sensor model: baseline_m must be positive")
+        super().__post_init__()
 
     @property
     def fb(self) -> float:

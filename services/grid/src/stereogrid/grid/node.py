@@ -18,15 +18,16 @@ import logging
 import os
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from stereogrid.geometry.grid_spec import GridSpec
 from stereogrid.grid import export
+from stereogrid.grid.config import GridNodeConfig
 from stereogrid.grid.grid import EvidenceGrid, Forgetting
-from stereogrid.grid.model import EVIDENCE_SCALE, SensorModel
+from stereogrid.grid.model import EVIDENCE_SCALE
 from stereogrid.grid.persist import CheckpointError
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
@@ -38,93 +39,6 @@ from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import array_pb2, evidence_pb2, grid_pb2, pose_pb2
 
 log = logging.getLogger("stereogrid.grid")
-
-
-@dataclass
-class ModelConfig:
-    """SensorModel constants (the focal length and baseline come from here; the baseline is
-    checked against the distance between the message's camera centres)."""
-
-    focal_px: float = 665.0
-    baseline_m: float = 0.156
-    window_px: int = 7
-    beam_px: float = 0.0  # 0 = the correlation window
-    disparity_sigma_px: float = 1.0
-    empty_log_odds: float = -0.12
-    occupied_log_odds: float = 5.0
-    occupied_cap_log_odds: float = 1.5
-    min_range_m: float = 0.3
-    max_range_m: float = 12.0
-    min_radius_cells: float = 0.87
-    levels: int = 16
-
-    def build(self) -> SensorModel:
-        return SensorModel(
-            focal_px=self.focal_px,
-            baseline_m=self.baseline_m,
-            window_px=self.window_px,
-            beam_px=self.beam_px or None,
-            disparity_sigma_px=self.disparity_sigma_px,
-            empty_log_odds=self.empty_log_odds,
-            occupied_log_odds=self.occupied_log_odds,
-            occupied_cap_log_odds=self.occupied_cap_log_odds,
-            min_range_m=self.min_range_m,
-            max_range_m=self.max_range_m,
-            min_radius_cells=self.min_radius_cells,
-            levels=self.levels,
-        )
-
-
-def _live_forgetting() -> Forgetting:
-    return Forgetting(enabled=True, per_sensing=0.05, unsensed=0.0, blur=0.0, blur_every=0)
-
-
-@dataclass
-class GridNodeConfig:
-    origin: list[float] = field(default_factory=lambda: [0.0, -3.0, 0.0])
-    cell_size: float = 6.0 / 256
-    dims: list[int] = field(default_factory=lambda: [256, 256, 64])
-    rays: str = "fat"  # "fat" or "thin"
-    threads: int = 1
-    clamp: list[int] = field(default_factory=lambda: [-32767, 32767])
-    model: ModelConfig = field(default_factory=ModelConfig)
-    forgetting: Forgetting = field(default_factory=_live_forgetting)  # on in the live node
-    evidence_topic: str = ""  # "" = sg/@v1/{robot}/stereo/evidence
-    # Accumulate with the localize service's corrected poses: evidence is moved by the latest
-    # PoseEstimate's correction (estimate · prior⁻¹) before it is thrown, so the map tightens.
-    use_localized_poses: bool = False
-    pose_topic: str = ""  # "" = sg/@v1/{robot}/localize/pose
-    queue_size: int = 16
-    map_id: str = "map"
-    snapshot_period_s: float = 1.0  # at most one GridSnapshot per period ("0" = none published)
-    snapshot_compression: str = "zstd"  # "zstd", "zlib" or "none"
-    checkpoint_path: str = ""  # "" = no checkpoints
-    checkpoint_period_s: float = 10.0
-    on_corrupt_checkpoint: str = (
-        "fail"  # "fail" (refuse to start) or "fresh" (set aside, start empty)
-    )
-    rerun_period_s: float = 2.0
-    occ_thresh: float = 0.7
-    free_thresh: float = 0.3
-    baseline_tolerance: float = 0.2  # relative mismatch between message and model baselines
-    part_timeout_s: float = 1.0  # a pair in parts is closed this long after its latest part
-
-    def spec(self) -> GridSpec:
-        return GridSpec(tuple(self.origin), self.cell_size, tuple(self.dims))
-
-    def validate(self) -> None:
-        if self.rays not in ("fat", "thin"):
-            raise ValueError(f"grid.rays must be 'fat' or 'thin', got {self.rays!r}")
-        if self.snapshot_compression not in _COMPRESSION:
-            raise ValueError(f"grid.snapshot_compression must be one of {sorted(_COMPRESSION)}")
-        if self.on_corrupt_checkpoint not in ("fail", "fresh"):
-            raise ValueError("grid.on_corrupt_checkpoint must be 'fail' or 'fresh'")
-        if self.threads < 1 or self.queue_size < 1:
-            raise ValueError("grid.threads and grid.queue_size must be at least 1")
-        if not self.part_timeout_s > 0:
-            raise ValueError(f"grid.part_timeout_s must be positive, got {self.part_timeout_s}")
-        self.forgetting.validate()
-        self.spec()
 
 
 _COMPRESSION = {
@@ -495,7 +409,7 @@ class GridNode(Node):
 
         with self._lock:
             view = self.grid.copy()
-        xyz, rgb, _ = export.occupied_points(view, self.cfg.occ_thresh)
+        xyz, rgb, _ = export.occupied_points(view, self.cfg.thresholds.occupied)
         self.rec.log(
             "world/grid/occupied",
             rr.Boxes3D(
@@ -507,7 +421,7 @@ class GridNode(Node):
         for axis, name in enumerate("xyz"):
             idx = self.spec.dims[axis] // 2
             self.rec.log(f"world/grid/slices/{name}", rr.Image(export.slice_image(view, axis, idx)))
-        counts = view.counts(self.cfg.occ_thresh, self.cfg.free_thresh)
+        counts = view.counts(self.cfg.thresholds.occupied, self.cfg.thresholds.free)
         for key, value in counts.items():
             recording.log_stat(self.rec, "grid", f"{key}_cells", value)
         self.metrics.update({f"{k}_cells": float(v) for k, v in counts.items()})

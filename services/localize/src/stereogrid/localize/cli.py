@@ -63,13 +63,21 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_node(args: argparse.Namespace) -> int:
-    from stereogrid.localize.node import LocalizeNode, LocalizeNodeConfig
-    from stereogrid.runtime.cli_common import node_config
+def node_settings(args: argparse.Namespace, config=None):
+    """The localize node's settings: the defaults, then config (a file or a table), then --map
+    and --set."""
+    from stereogrid.localize.config import LocalizeNodeConfig
     from stereogrid.runtime.config import resolve
 
-    settings = resolve(LocalizeNodeConfig(map_file=args.map or ""), args.config, args.set)
-    return LocalizeNode(node_config(args), settings).run()
+    overrides = ([f"map_file={json.dumps(args.map)}"] if args.map else []) + list(args.set)
+    return resolve(LocalizeNodeConfig(), config, overrides)
+
+
+def _cmd_node(args: argparse.Namespace) -> int:
+    from stereogrid.localize.node import LocalizeNode
+    from stereogrid.runtime.cli_common import node_config
+
+    return LocalizeNode(node_config(args), node_settings(args, args.config)).run()
 
 
 def register(commands, bench, evals) -> None:
@@ -107,4 +115,4 @@ def register(commands, bench, evals) -> None:
     )
     p.add_argument("--map", help="a map file (.sggrid) instead of the grid service's snapshots")
     add_node_args(p)
-    p.set_defaults(func=_cmd_node)
+    p.set_defaults(func=_cmd_node, settings=node_settings)

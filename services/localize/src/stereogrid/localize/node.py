@@ -19,14 +19,14 @@ from __future__ import annotations
 import logging
 import math
 import threading
-from dataclasses import dataclass, field
 
 import numpy as np
 
 from stereogrid.geometry import GridSpec
 from stereogrid.grid import EVIDENCE_SCALE, EvidenceGrid, SensorModel
 from stereogrid.localize import viz
-from stereogrid.localize.continuous import ContinuousConfig, ContinuousLocalizer, Estimate
+from stereogrid.localize.config import LocalizeNodeConfig
+from stereogrid.localize.continuous import ContinuousLocalizer, Estimate
 from stereogrid.localize.local import FrameEvidence
 from stereogrid.localize.pyramid import MapPyramid
 from stereogrid.localize.search import global_localize, register, score_surfaces
@@ -41,20 +41,6 @@ from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import evidence_pb2, grid_pb2, pose_pb2
 
 log = logging.getLogger("stereogrid.localize")
-
-
-@dataclass
-class LocalizeNodeConfig:
-    localize: ContinuousConfig = field(default_factory=ContinuousConfig)
-    evidence_service: str = "stereo"
-    evidence_output: str = "evidence"
-    grid_service: str = "grid"
-    snapshot_output: str = "snapshot"
-    map_file: str = ""  # a .sggrid file instead of snapshots
-    queue_size: int = 16  # messages: a pair's evidence may come in several parts
-    relocalize_window_m: float = 1.0  # defaults when a request names a prior but no window
-    relocalize_window_deg: float = 30.0
-    surfaces_every: int = 10  # log the score surfaces every this many frames (0 = never)
 
 
 def model_from_evidence(ev: StereoEvidence) -> SensorModel:

@@ -15,13 +15,19 @@ def _progress(done: int, total: int) -> None:
     sys.stderr.flush()
 
 
-def _cmd_node(args: argparse.Namespace) -> int:
-    from stereogrid.planner.node import PlannerConfig, PlannerNode
-    from stereogrid.runtime.cli_common import node_config
+def node_settings(args: argparse.Namespace, config=None):
+    """The planner node's settings: the defaults, then config (a file or a table), then --set."""
+    from stereogrid.planner.config import PlannerConfig
     from stereogrid.runtime.config import resolve
 
-    planner = resolve(PlannerConfig(), args.config, args.set)
-    return PlannerNode(node_config(args), planner).run()
+    return resolve(PlannerConfig(), config, args.set)
+
+
+def _cmd_node(args: argparse.Namespace) -> int:
+    from stereogrid.planner.node import PlannerNode
+    from stereogrid.runtime.cli_common import node_config
+
+    return PlannerNode(node_config(args), node_settings(args, args.config)).run()
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -29,9 +35,10 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     from stereogrid.runtime.cli_common import print_json
     from stereogrid.runtime.config import write_resolved
 
-    cfg = EvalConfig(paths=args.paths, seed=args.seed, threshold=args.threshold,
-                     unknown_prior=args.unknown_prior, ray_map=not args.no_ray_map,
-                     random_plans=args.random_plans, sweep_paths=args.sweep_paths)  # fmt: skip
+    given = {"threshold": args.threshold, "unknown_prior": args.unknown_prior}
+    cfg = EvalConfig(paths=args.paths, seed=args.seed, ray_map=not args.no_ray_map,
+                     random_plans=args.random_plans, sweep_paths=args.sweep_paths,
+                     **{k: v for k, v in given.items() if v is not None})  # fmt: skip
     result = run_eval(cfg, progress=None if args.json else _progress)
     plans = result.pop("_plans")
     if args.rerun:
@@ -95,7 +102,7 @@ def register(commands, bench, evals) -> None:
         "planner", help="the planner node: check_path and plan against the latest grid snapshot"
     )
     add_node_args(p)
-    p.set_defaults(func=_cmd_node)
+    p.set_defaults(func=_cmd_node, settings=node_settings)
 
     p = evals.add_parser(
         "planner", help="coarse to fine vs dense on random office paths; the tall-table plans"
@@ -103,8 +110,8 @@ def register(commands, bench, evals) -> None:
     add_json_arg(p)
     p.add_argument("--paths", type=int, default=10_000)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threshold", type=float, default=0.5)
-    p.add_argument("--unknown-prior", type=float, default=0.5)
+    p.add_argument("--threshold", type=float, help="default: the planner's (PlanOptions)")
+    p.add_argument("--unknown-prior", type=float, help="default: the planner's")
     p.add_argument("--random-plans", type=int, default=8,
                    help="plans between random free poses per robot, for plan_ms_median")  # fmt: skip
     p.add_argument("--sweep-paths", type=int, default=1000,

@@ -45,13 +45,17 @@ class Band:
         )
 
 
+# The occupancy probability a cell without evidence counts with (the planner's default).
+UNKNOWN_PRIOR = 0.5
+
+
 class CollisionMap:
     def __init__(
         self,
         probability: np.ndarray,
         spec: GridSpec,
         *,
-        unknown_prior: float = 0.5,
+        unknown_prior: float = UNKNOWN_PRIOR,
         unknown: np.ndarray | None = None,
         ground_z: float | None = None,
     ):

@@ -13,8 +13,8 @@ from stereogrid.geometry.path2d import Arc, Line, Path, sample_path
 from stereogrid.planner import office
 from stereogrid.planner.astar import PlanOptions, plan
 from stereogrid.planner.check import Checker, _t_log
-from stereogrid.planner.cmap import CollisionMap
-from stereogrid.planner.robot import RobotShape
+from stereogrid.planner.cmap import UNKNOWN_PRIOR, CollisionMap
+from stereogrid.planner.robot import LEVELS, N_HEADINGS, RobotShape
 
 LOW = RobotShape.box(0.4, 0.4, 0.75, clearance=0.05, name="low")  # top at 0.80 m
 TALL = RobotShape.box(0.4, 0.4, 1.35, clearance=0.05, name="tall")  # top at 1.40 m
@@ -25,10 +25,10 @@ ROUND = RobotShape(cylinders=np.array([[0.0, 0.0, 0.05, 0.22, 0.9, 1.0]]), name=
 class EvalConfig:
     paths: int = 10_000
     seed: int = 0
-    threshold: float = 0.5
-    unknown_prior: float = 0.5
-    n_headings: int = 64
-    levels: int = 4
+    threshold: float = PlanOptions.threshold
+    unknown_prior: float = UNKNOWN_PRIOR
+    n_headings: int = N_HEADINGS
+    levels: int = LEVELS
     random_plans: int = 8
     ray_map: bool = True
     # (threshold, unknown prior) settings checked on sweep_paths more paths each

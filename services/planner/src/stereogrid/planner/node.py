@@ -18,7 +18,7 @@ import math
 import threading
 import time
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import replace
 
 import numpy as np
 
@@ -32,35 +32,13 @@ from stereogrid.planner import viz
 from stereogrid.planner.astar import PlanOptions, plan
 from stereogrid.planner.check import Checker
 from stereogrid.planner.cmap import CollisionMap
+from stereogrid.planner.config import PlannerConfig
 from stereogrid.planner.robot import RobotShape, RobotTemplates
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import grid_pb2, planner_pb2
 
 log = logging.getLogger("stereogrid.planner")
-
-
-@dataclass
-class PlannerConfig:
-    grid_robot: str = ""  # whose grid snapshots to follow ("" = this node's robot)
-    threshold: float = 0.5
-    unknown_prior: float = 0.5
-    risk_weight: float = 1.0
-    turn_cost: float = 0.05
-    step_m: float = 0.0  # A* lattice step (0: 4 cells)
-    timeout_s: float = 5.0
-    max_expansions: int = 500_000
-    heuristic: str = "euclid"  # or "lattice" (see PlanOptions)
-    heuristic_weight: float = 1.0
-    n_headings: int = 64
-    levels: int = 4
-    ground_z: float = 0.0  # world z of the floor the robot stands on
-    # The robot used when a request's RobotModel is empty: a voxel file, or a box.
-    robot_file: str = ""
-    robot_box: tuple[float, float, float] = (0.4, 0.4, 0.75)
-    robot_clearance: float = 0.05
-    max_path_poses: int = 200_000
-    log_swept_volume: bool = True
 
 
 # ---------------------------------------------------------------------- messages
@@ -132,21 +110,9 @@ class PlannerNode(Node):
         self._checkers = _LRU(8)
         self._sub = None
         self._procs = []
-        self._validate_config()
+        self.cfg.validate()
         self._default_robot = self._load_default_robot()
         self.metrics.update(maps=0, checks=0, plans=0)
-
-    def _validate_config(self) -> None:
-        c = self.cfg
-        PlanOptions(threshold=c.threshold, risk_weight=c.risk_weight, turn_cost=c.turn_cost,
-                    step=c.step_m, max_expansions=c.max_expansions, heuristic=c.heuristic,
-                    heuristic_weight=c.heuristic_weight, timeout_s=c.timeout_s).validate()  # fmt: skip
-        if not (0.0 <= c.unknown_prior <= 1.0):
-            raise ValueError(f"unknown_prior must lie in [0, 1], got {c.unknown_prior!r}")
-        if not (1 <= c.n_headings <= 1024 and 0 <= c.levels <= 8):
-            raise ValueError("n_headings must lie in 1..1024 and levels in 0..8")
-        if not math.isfinite(c.ground_z):
-            raise ValueError(f"ground_z must be finite, got {c.ground_z!r}")
 
     def _load_default_robot(self) -> RobotShape:
         if self.cfg.robot_file:
@@ -289,7 +255,7 @@ class PlannerNode(Node):
     # ------------------------------------------------------------ procedures
     def handle_check_path(self, q: planner_pb2.PathQuery) -> planner_pb2.PathCheck:
         t0 = time.perf_counter()
-        thr = self._field("threshold", q.threshold, self.cfg.threshold, 0.0, 1.0, lo_open=True)
+        thr = self._field("threshold", q.threshold, self.cfg.plan.threshold, 0.0, 1.0, lo_open=True)
         prior = self._field("unknown_prior", q.unknown_prior, self.cfg.unknown_prior, 0.0, 1.0)
         if not q.HasField("path"):
             raise bus.BadRequest("the query holds no path")
@@ -327,19 +293,16 @@ class PlannerNode(Node):
 
     def handle_plan(self, q: planner_pb2.PlanRequest) -> planner_pb2.Plan:
         t0 = time.perf_counter()
-        thr = self._field("threshold", q.threshold, self.cfg.threshold, 0.0, 1.0, lo_open=True)
+        thr = self._field("threshold", q.threshold, self.cfg.plan.threshold, 0.0, 1.0, lo_open=True)
         prior = self._field("unknown_prior", q.unknown_prior, self.cfg.unknown_prior, 0.0, 1.0)
-        risk = self._field("risk_weight", q.risk_weight, self.cfg.risk_weight, 0.0, 1e6)
-        timeout = self._field("timeout_s", q.timeout_s, self.cfg.timeout_s, 0.0, 600.0, True)
+        risk = self._field("risk_weight", q.risk_weight, self.cfg.plan.risk_weight, 0.0, 1e6)
+        timeout = self._field("timeout_s", q.timeout_s, self.cfg.plan.timeout_s, 0.0, 600.0, True)
         if not (q.HasField("start") and q.HasField("goal")):
             raise bus.BadRequest("a plan request needs a start and a goal")
         start = (q.start.x, q.start.y, q.start.yaw)
         goal = (q.goal.x, q.goal.y, q.goal.yaw)
         ch = self.checker(q.robot, prior)
-        opt = PlanOptions(threshold=thr, risk_weight=risk, turn_cost=self.cfg.turn_cost,
-                          step=self.cfg.step_m, max_expansions=self.cfg.max_expansions,
-                          heuristic=self.cfg.heuristic, heuristic_weight=self.cfg.heuristic_weight,
-                          timeout_s=timeout)  # fmt: skip
+        opt = replace(self.cfg.plan, threshold=thr, risk_weight=risk, timeout_s=timeout)
         try:
             r = plan(ch, start, goal, opt)
         except ValueError as exc:

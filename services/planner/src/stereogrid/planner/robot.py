@@ -28,6 +28,8 @@ from stereogrid.planner import _kernels as K
 _EMPTY7 = np.zeros((0, 7), dtype=np.float64)
 _EMPTY6 = np.zeros((0, 6), dtype=np.float64)
 _NO_VOX = np.zeros((1, 1, 1), dtype=np.float32)
+N_HEADINGS = 64  # templates: headings over the full turn
+LEVELS = 4  # templates: coarse-to-fine pyramid levels above the voxels
 
 
 def _finite(name: str, a: np.ndarray) -> None:
@@ -200,7 +202,7 @@ class RobotShape:
         return RobotShape(boxes=b, cylinders=c, name=f"{self.name}_2d")
 
     # ------------------------------------------------------------ templates
-    def templates(self, cell_size: float, n_headings: int = 64, levels: int = 4,
+    def templates(self, cell_size: float, n_headings: int = N_HEADINGS, levels: int = LEVELS,
                   subsamples: tuple[int, int] = (4, 2)) -> RobotTemplates:  # fmt: skip
         cs = float(cell_size)
         if not (math.isfinite(cs) and cs > 0):

@@ -1,5 +1,6 @@
 """stereogrid recorder service: bus ⇄ MCAP."""
 
-from stereogrid.recorder.node import RecorderConfig, RecorderNode, ReplayResult, replay
+from stereogrid.recorder.config import RecorderConfig
+from stereogrid.recorder.node import RecorderNode, ReplayResult, replay
 
 __all__ = ["RecorderConfig", "RecorderNode", "ReplayResult", "replay"]

@@ -12,21 +12,12 @@ from pathlib import Path
 
 import zenoh
 
-from stereogrid.runtime import bus, keys
+from stereogrid.recorder.config import RecorderConfig
+from stereogrid.runtime import bus
 from stereogrid.runtime.mcap_log import BusLogWriter, read_bus_log
 from stereogrid.runtime.node import Node, NodeConfig
 
 log = logging.getLogger("stereogrid.recorder")
-
-
-@dataclass
-class RecorderConfig:
-    output: str = "out/bus.mcap"
-    key_expr: str = keys.ALL
-    # A chunk is closed at least this often, bounding what a SIGKILL can lose.
-    flush_period_s: float = 1.0
-    chunk_size: int = 4 * 1024 * 1024
-    compression: str = "zstd"
 
 
 class RecorderNode(Node):

@@ -16,8 +16,8 @@ def register(commands, bench, evals) -> None:
 
     p = commands.add_parser("stereo", help="run the stereo node: frames + calibration -> evidence")
     add_node_args(p)
-    p.add_argument("--camera", default="camera", help="service publishing frames and calibration")
-    p.set_defaults(func=_cmd_node)
+    p.add_argument("--camera", help="service publishing frames and calibration (camera_service)")
+    p.set_defaults(func=_cmd_node, settings=node_settings)
 
     p = evals.add_parser(
         "stereo", help="features, bad-2 against SGBM, truth among hypotheses, weight calibration"
@@ -79,22 +79,29 @@ def _stereo_config(args):
     from stereogrid.runtime.config import resolve
     from stereogrid.stereo.config import StereoConfig
 
-    cfg = resolve(StereoConfig(), args.config, args.set)
-    cfg.validate()
-    return cfg
+    return resolve(StereoConfig(), args.config, args.set)
 
 
 # ---------------------------------------------------------------- the node
 
 
+def node_settings(args: argparse.Namespace, config=None):
+    """The stereo node's settings: the defaults, then config (a file or a table), then --set
+    and --camera."""
+    from stereogrid.runtime.config import resolve
+    from stereogrid.stereo.config import StereoNodeConfig
+
+    overrides = list(args.set)
+    if args.camera is not None:
+        overrides.append(f"camera_service={json.dumps(args.camera)}")
+    return resolve(StereoNodeConfig(), config, overrides)
+
+
 def _cmd_node(args: argparse.Namespace) -> int:
     from stereogrid.runtime.cli_common import node_config
-    from stereogrid.runtime.config import resolve
-    from stereogrid.stereo.node import StereoNode, StereoNodeConfig
+    from stereogrid.stereo.node import StereoNode
 
-    settings = resolve(StereoNodeConfig(camera_service=args.camera), args.config, args.set)
-    settings.stereo.validate()
-    return StereoNode(node_config(args), settings).run()
+    return StereoNode(node_config(args), node_settings(args, args.config)).run()
 
 
 # ---------------------------------------------------------------- eval

@@ -12,12 +12,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Annotated, Literal, get_args
 
 import numpy as np
+from annotated_types import Ge, Gt, Interval
 
-INTEREST_DIRECTIONS = ("horizontal", "full")
-INTEREST_SCHEMES = ("half", "full_left", "full_both")
-MEASURES = ("adjusted", "ssd")
+InterestDirections = Literal["horizontal", "full"]
+InterestScheme = Literal["half", "full_left", "full_both"]
+Measure = Literal["adjusted", "ssd"]
+INTEREST_DIRECTIONS = get_args(InterestDirections)
+INTEREST_SCHEMES = get_args(InterestScheme)
+MEASURES = get_args(Measure)
 
 
 @dataclass
@@ -28,17 +33,17 @@ class InterestConfig:
     window: int = 4
     # "horizontal": horizontal differences only (routine stereo); "full": the minimum over the
     # horizontal, vertical and both diagonal directions (vertical alignment).
-    directions: str = "horizontal"
+    directions: InterestDirections = "horizontal"
     # "half": the report's scheme (right half of the left image, left half of the right image,
     # each matched in the other image); "full_left": every window of the left image;
     # "full_both": every window of both images.
-    scheme: str = "half"
+    scheme: InterestScheme = "half"
     # Raw interest (mean squared difference per adjacent pair, grey levels^2) below which a window
     # is never chosen, whatever its neighbours: keeps flat walls and sensor noise out.
-    min_raw: float = 1.0
+    min_raw: Annotated[float, Ge(0)] = 1.0
     # A feature is "strong" when its high-passed interest is at least this multiple of the median
     # high-passed interest of the chosen windows (the report's X against its dots).
-    strong_factor: float = 2.0
+    strong_factor: Annotated[float, Gt(0)] = 2.0
 
 
 @dataclass
@@ -47,10 +52,10 @@ class CorrelatorConfig:
     # to 4 columns meets the goals on teddy, where 7 left it short (README, "The 9 x 9 window").
     window: int = 9
     # "adjusted": sum (a-b)^2 - (sum a - sum b)^2 / n (means removed); "ssd": plain sum (a-b)^2.
-    measure: str = "adjusted"
+    measure: Measure = "adjusted"
     # Reject a position without the full sum when the window means differ by more than this
     # fraction of the brightness range (<= 0 turns the pre-rejection off).
-    mean_reject_fraction: float = 0.10
+    mean_reject_fraction: Annotated[float, Interval(le=1)] = 0.10
     # Brightness range of the images (grey levels) the fraction refers to.
     brightness_range: float = 255.0
     # p_rel = exp(-(m / n) / C); m / n in grey levels^2 per pixel; C = cscale (the report's,
@@ -69,7 +74,7 @@ class CorrelatorConfig:
     # cscale_offset) (cscale then dimensionless); <= 0: the report's absolute Cscale.
     cscale_offset: float = 1.0
     # A peak within this many pixels of a better one is folded into it (0: every minimum counts).
-    peak_merge_px: int = 2
+    peak_merge_px: Annotated[int, Ge(0)] = 2
     # At most this many hypotheses per feature.
     max_hypotheses: int = 4
     # Hypotheses whose normalised probability is below this are dropped.
@@ -78,14 +83,14 @@ class CorrelatorConfig:
     subpixel: bool = True
     # Shiftable windows: each position's measure is the best over windows offset by up to this
     # many pixels that still contain the feature pixel (0: the report's centred window only).
-    window_shift: int = 4
+    window_shift: Annotated[int, Ge(0)] = 4
     # Vertical extent of the shifts (rows, at most window_shift).
-    window_shift_rows: int = 0
+    window_shift_rows: Annotated[int, Ge(0)] = 0
     # Left-right check: the best match's window is searched back in the feature's image; a feature
     # whose back-match lands more than cross_check_px from it is dropped (<= 0: no check).
     cross_check_px: float = 0.5
     # Horizontal window shift of the back search (0: centred windows, the cheaper check).
-    cross_check_shift: int = 0
+    cross_check_shift: Annotated[int, Ge(0)] = 0
     # Feature selection by the match curve (before the back-check; a dropped feature keeps no
     # hypothesis). Distinctiveness: keep a feature only when the lowest peak of its curve lying
     # more than peak_merge_px from the best, m2, satisfies m2 >= uniqueness_ratio * m1 +
@@ -101,15 +106,15 @@ class AlignmentConfig:
     # Vertical extent of the 2D correlator: rows -max_dy .. +max_dy.
     max_dy: int = 2
     # Features sampled (full interest operator) per check.
-    sample: int = 400
+    sample: Annotated[int, Ge(1)] = 400
     # Histogram bin width of the sub-pixel vertical offsets (rows).
-    bin_px: float = 0.125
+    bin_px: Annotated[float, Gt(0)] = 0.125
     # Apply a correction when the estimate differs from the calibration's by more than this.
-    tolerance_px: float = 0.25
+    tolerance_px: Annotated[float, Ge(0)] = 0.25
     # Best matches whose m/n is above this are not counted (grey levels^2).
-    max_measure: float = 200.0
+    max_measure: Annotated[float, Gt(0)] = 200.0
     # The node runs the check every this many frames (0 = only on demand / the first frame).
-    every_n_frames: int = 50
+    every_n_frames: Annotated[int, Ge(0)] = 50
 
 
 @dataclass
@@ -244,3 +249,31 @@ def search_range(geom: StereoGeometry | None, config: StereoConfig) -> tuple[int
             f"disparity search {lo:.2f} .. {hi:.2f} px"
         )
     return lo_i, hi_i
+
+
+@dataclass
+class StereoNodeConfig:
+    """The stereo node's settings: the stage's (StereoConfig) and where its input comes from,
+    how it queues, logs and parts its output."""
+
+    stereo: StereoConfig = field(default_factory=StereoConfig)
+    # Where frames and the calibration come from: keys.topic(robot, camera_service, output).
+    camera_service: str = "camera"
+    frames_output: str = "frames"
+    calibration_output: str = "calibration"
+    # The service whose latched calibration the frames are taken under ("" = camera_service;
+    # e.g. "calibrate" for a rig the calibrate service calibrated).
+    calibration_service: str = ""
+    # Frames waiting beyond this many are dropped (oldest first) and counted.
+    queue_size: Annotated[int, Ge(1)] = 2
+    # Take every queued frame in turn (a batch run that maps each pair) rather than only the
+    # newest (a live robot, which wants the freshest view).
+    in_order: bool = False
+    # Correlation curves logged to rerun per frame (0 = none).
+    rerun_curves: Annotated[int, Ge(0)] = 4
+    # Seconds to wait for a latched calibration at start.
+    calibration_fetch_s: Annotated[float, Ge(0)] = 1.0
+    # Messages per pair's evidence (1 = the whole pair in one), each with evidence_taper times
+    # the features of the one before (1 = equal parts).
+    evidence_parts: Annotated[int, Ge(1)] = 4
+    evidence_taper: Annotated[float, Interval(gt=0, le=1)] = 0.6

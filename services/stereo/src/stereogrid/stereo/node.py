@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -30,7 +30,7 @@ from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.stereo import warm_up as compile_kernels
 from stereogrid.stereo.align import Alignment, check_vertical_alignment
-from stereogrid.stereo.config import StereoConfig, StereoGeometry
+from stereogrid.stereo.config import StereoGeometry, StereoNodeConfig
 from stereogrid.stereo.correlate import RIGHT, MatchResult, match_pair_parts
 from stereogrid.stereo.rectify import CameraParams, Rectifier
 from stereogrid.stereo.triangulate import Evidence3D, triangulate
@@ -39,31 +39,6 @@ from stereogrid.v1 import calibration_pb2, evidence_pb2, status_pb2, stereo_fram
 log = logging.getLogger("stereogrid.stereo")
 
 FAR_CAP_M = 1.0e6  # depth_bounds' far value where disparity - 1 px <= 0 (an unbounded ray)
-
-
-@dataclass
-class StereoNodeConfig:
-    stereo: StereoConfig = field(default_factory=StereoConfig)
-    # Where frames and the calibration come from: keys.topic(robot, camera_service, output).
-    camera_service: str = "camera"
-    frames_output: str = "frames"
-    calibration_output: str = "calibration"
-    # The service whose latched calibration the frames are taken under ("" = camera_service;
-    # e.g. "calibrate" for a rig the calibrate service calibrated).
-    calibration_service: str = ""
-    # Frames waiting beyond this many are dropped (oldest first) and counted.
-    queue_size: int = 2
-    # Take every queued frame in turn (a batch run that maps each pair) rather than only the
-    # newest (a live robot, which wants the freshest view).
-    in_order: bool = False
-    # Correlation curves logged to rerun per frame (0 = none).
-    rerun_curves: int = 4
-    # Seconds to wait for a latched calibration at start.
-    calibration_fetch_s: float = 1.0
-    # Messages per pair's evidence (1 = the whole pair in one), each with evidence_taper times
-    # the features of the one before (1 = equal parts).
-    evidence_parts: int = 4
-    evidence_taper: float = 0.6
 
 
 # ---------------------------------------------------------------- calibration

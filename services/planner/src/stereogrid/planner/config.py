@@ -1,0 +1,45 @@
+"""The planner node's settings: the search's defaults (PlanOptions), the collision map's and the
+robot templates', and the robot a request without one gets."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Annotated
+
+from annotated_types import Ge, Gt
+
+from stereogrid.planner.astar import PlanOptions
+from stereogrid.planner.cmap import UNKNOWN_PRIOR
+from stereogrid.planner.robot import LEVELS, N_HEADINGS
+
+
+@dataclass
+class PlannerConfig:
+    grid_robot: str = ""  # whose grid snapshots to follow ("" = this node's robot)
+    # The search: a request's fields left at 0 take these (threshold, risk_weight, timeout_s);
+    # the rest (turn cost, lattice step, heuristic, expansions) are the node's alone.
+    plan: PlanOptions = field(default_factory=PlanOptions)
+    unknown_prior: float = UNKNOWN_PRIOR  # a request's 0 takes this
+    n_headings: int = N_HEADINGS
+    levels: int = LEVELS
+    ground_z: float = 0.0  # world z of the floor the robot stands on
+    # The robot used when a request's RobotModel is empty: a voxel file, or a box.
+    robot_file: str = ""
+    robot_box: tuple[Annotated[float, Gt(0)], Annotated[float, Gt(0)], Annotated[float, Gt(0)]] = (
+        0.4,
+        0.4,
+        0.75,
+    )
+    robot_clearance: Annotated[float, Ge(0)] = 0.05
+    max_path_poses: Annotated[int, Ge(1)] = 200_000
+    log_swept_volume: bool = True
+
+    def validate(self) -> None:
+        self.plan.validate()
+        if not (0.0 <= self.unknown_prior <= 1.0):
+            raise ValueError(f"unknown_prior must lie in [0, 1], got {self.unknown_prior!r}")
+        if not (1 <= self.n_headings <= 1024 and 0 <= self.levels <= 8):
+            raise ValueError("n_headings must lie in 1..1024 and levels in 0..8")
+        if not math.isfinite(self.ground_z):
+            raise ValueError(f"ground_z must be finite, got {self.ground_z!r}")

@@ -29,6 +29,110 @@ def test_the_shipped_local_graph_validates():
     assert "every input has a producer" in result.stdout
 
 
+def _shipped_with(tmp_path: Path, edit) -> Path:
+    """deploy/local.json5 with edit(services) applied, written beside it in tmp_path."""
+    from stereogrid.runtime.config import read_json5
+
+    data = read_json5(REPO / "deploy" / "local.json5")
+    edit({s["id"]: s for s in data["services"]})
+    path = tmp_path / "graph.json5"
+    path.write_text(json.dumps(data))
+    return path
+
+
+def _validate(path: Path) -> subprocess.CompletedProcess:
+    return subprocess.run([STEREOGRID, "validate", str(path)], capture_output=True, text=True)
+
+
+def test_validate_refuses_a_misspelt_setting_naming_the_key_and_the_nearest(tmp_path):
+    def misspell(services):
+        services["camera"]["config"]["rate_hzz"] = services["camera"]["config"].pop("rate_hz")
+
+    result = _validate(_shipped_with(tmp_path, misspell))
+    assert result.returncode == 1
+    assert "service 'camera': config: unknown setting 'rate_hzz'" in result.stdout
+    assert "did you mean 'rate_hz'?" in result.stdout
+
+
+def test_validate_refuses_a_value_out_of_bounds_or_of_the_wrong_type(tmp_path):
+    def bad_values(services):
+        services["grid"]["config"]["thresholds"] = {"occupied": 0.2, "free": 0.3}
+        services["stereo"]["config"]["queue_size"] = 0
+        services["camera"]["config"]["seed"] = "zero"
+
+    result = _validate(_shipped_with(tmp_path, bad_values))
+    assert result.returncode == 1
+    out = result.stdout
+    assert "service 'grid'" in out and "need 0 < free < occupied < 1" in out
+    assert "service 'stereo': config: queue_size is 0, out of bounds: it must be >= 1" in out
+    assert "service 'camera': config: seed: expected an integer, got 'zero'" in out
+
+
+def test_validate_refuses_a_command_that_does_not_exist(tmp_path):
+    def bad_commands(services):
+        services["grid"]["command"] = ["stereogrid", "gird"]
+        services["recorder"]["command"] = ["no-such-program-here"]
+
+    result = _validate(_shipped_with(tmp_path, bad_commands))
+    assert result.returncode == 1
+    assert (
+        "service 'grid': command stereogrid gird does not exist (argument command: invalid choice: 'gird'"
+        in result.stdout
+    )
+    assert (
+        "service 'recorder': command no-such-program-here: 'no-such-program-here' is not found"
+        in result.stdout
+    )
+
+
+def test_every_shipped_graph_resolves_its_services_settings():
+    from stereogrid.cli.main import graph_problems
+
+    for path in sorted((REPO / "deploy").glob("*.json5")):
+        assert graph_problems(graph.load(path)) == [], path
+
+
+def test_the_demo_runs_the_graph_file_as_it_is():
+    """Every service's settings, resolved from deploy/local.json5 and from what the demo hands the
+    supervisor, are equal but for what a demo run sets (the demo's RUN_SETTINGS); and the file's
+    are the in-process pipeline's (`stereogrid map`, PipelineConfig)."""
+    from stereogrid.camera import open_source
+    from stereogrid.cli import demo
+    from stereogrid.pipeline import PipelineConfig, bus_run
+    from stereogrid.pipeline.grids import parse_grid
+    from stereogrid.runtime.config import to_dict
+
+    def resolved(g, skip=demo.RUN_SETTINGS) -> dict:
+        out = {}
+        for sid, settings in demo.graph_settings(g).items():
+            d = to_dict(settings)
+            out[sid] = {k: v for k, v in d.items() if k not in skip.get(sid, ())}
+        return out
+
+    for path in (demo.GRAPH, demo.FISHEYE_GRAPH):
+        shipped = graph.load(REPO / path)
+        configs = demo.run_configs(shipped, frames=7, rate_hz=0.0)
+        ran = bus_run.local_graph("tcp/127.0.0.1:1", REPO / "out" / "t", configs, base=shipped)
+        assert [s.command for s in ran.services] == [s.command for s in shipped.services]
+        assert [s.inputs for s in ran.services] == [s.inputs for s in shipped.services]
+        assert resolved(ran) == resolved(shipped), path
+        run_settings = demo.graph_settings(ran)
+        assert (run_settings["camera"].count, run_settings["camera"].rate_hz) == (7, 0.0)
+        assert run_settings["recorder"].output == str(REPO / "out" / "t" / "bus.mcap")
+
+    # the file's settings are the pipeline's (the demo's F1 is the in-process map's)
+    shipped = graph.load(REPO / demo.GRAPH)
+    cfg = PipelineConfig()
+    office = open_source("sim:office", seed=0)
+    spec = parse_grid(cfg.grid, office, cfg)
+    configs = bus_run.node_configs(cfg, spec, office.rig, rate_hz=2.0)
+    configs["camera"]["truth_grid_cell_m"] = spec.cell_size  # what the demo logs to rerun
+    built = bus_run.local_graph("tcp/127.0.0.1:1", REPO / "out" / "local", configs)
+    assert resolved(built, {"recorder": ("output",)}) == resolved(
+        shipped, {"recorder": ("output",)}
+    )
+
+
 def write_graph(tmp_path: Path, services: list[dict], router: str = "") -> Path:
     path = tmp_path / "graph.json5"
     path.write_text(

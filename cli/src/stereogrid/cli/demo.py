@@ -1,6 +1,9 @@
 """`stereogrid demo` (`make demo`): the synthetic office mapped by the real services over the bus.
 
-The runtime's graph Supervisor starts the local graph's camera, stereo, grid and recorder as
+The demo runs the graph file deploy/local.json5 (deploy/local_fisheye.json5 with --fisheye) as it
+is: its services, commands and settings; a run changes only what `RUN_SETTINGS` lists (the
+frames to send and their rate, where the MCAP goes) and runs on its own router port, with its
+rerun files under --out. The runtime's graph Supervisor starts the graph's camera, stereo, grid and recorder as
 separate processes on a zenoh router on loopback. The camera renders the office's stereo pairs,
 stereo turns them into weighted 3D hypotheses, grid throws the evidence rays into a 3D evidence
 grid and publishes snapshots, the recorder writes the bus to MCAP, and every process logs its stage
@@ -75,6 +78,27 @@ def _stage_ms(statuses: dict) -> dict[str, float]:
     return out
 
 
+GRAPH = Path("deploy/local.json5")
+FISHEYE_GRAPH = Path("deploy/local_fisheye.json5")
+# What a demo run sets over the graph file, per service (the rest is the file's).
+RUN_SETTINGS = {"camera": ("count", "rate_hz"), "recorder": ("output",)}
+
+
+def run_configs(graph, frames: int, rate_hz: float) -> dict[str, dict]:
+    """Each service's config as the demo runs the graph: the file's, with the frames to send and
+    their rate (the recorder's output is the run's, set by bus_run.local_graph)."""
+    configs = {s.id: dict(s.config) for s in graph.services}
+    configs["camera"].update(count=frames, rate_hz=rate_hz)
+    return configs
+
+
+def graph_settings(graph) -> dict:
+    """Each service's resolved settings (as `stereogrid validate` resolves them)."""
+    from stereogrid.cli.main import service_settings
+
+    return {s.id: service_settings(s) for s in graph.services}
+
+
 FLATFISH_DISTANCE_M = 2.0  # the spot target's distance from the rig in the fisheye variant
 
 
@@ -94,7 +118,7 @@ def _fisheye_prepare(office, configs: dict, held: dict):
     img_l, img_r, tl, tr = render_spot_target_pair(
         rig.left_model, rig.right_model, rig.baseline_m, FLATFISH_DISTANCE_M, aim=(0.2, 0.1), seed=0
     )
-    configs["calibrate"]["spot_spacing_m"] = float(tl.spacing_m)
+    configs["calibrate"]["spot_spacing_m"] = float(tl.spacing_m)  # the target this run renders
     hfov = float(np.degrees(2 * np.arctan(rig.width / (2 * rig.fx))))
     request = calibration_pb2.CalibrateRequest(
         target_images=[codec.image_to_msg(img_l), codec.image_to_msg(img_r)],
@@ -132,27 +156,34 @@ def _fisheye_prepare(office, configs: dict, held: dict):
 def main(args: argparse.Namespace) -> int:
     from stereogrid.camera import open_source
     from stereogrid.pipeline import bus_run, record
-    from stereogrid.pipeline.config import PipelineConfig
     from stereogrid.pipeline.evaluate import score_map
-    from stereogrid.pipeline.grids import parse_grid
+    from stereogrid.runtime import graph
 
     t_start = time.monotonic()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     for stale in (out / "demo.rrd", out / "bus.mcap"):
         stale.unlink(missing_ok=True)
-    config = PipelineConfig()
     fisheye = bool(getattr(args, "fisheye", False))
-    scene = "sim:office_fisheye" if fisheye else "sim:office"
-    office = open_source(scene, seed=0)
+    path = Path(getattr(args, "graph", None) or (FISHEYE_GRAPH if fisheye else GRAPH))
+    try:
+        shipped = graph.load(path)
+        settings = graph_settings(shipped)
+    except graph.GraphError as exc:
+        print(f"problem: {exc}", file=sys.stderr)
+        return 1
+    camera, grid_cfg = settings["camera"], settings["grid"]
+    thresholds = grid_cfg.thresholds
+    scene = camera.source
+    office = open_source(scene, seed=camera.seed)
     frames = max(1, min(int(args.frames), len(office)))
-    spec = parse_grid(config.grid, office, config)
+    spec = grid_cfg.spec()
     recording_id = recording.new_recording_id()
 
     print("stereogrid demo: the synthetic office (the 1996 report's set-up) mapped by the real")
     print("services over zenoh on loopback: camera -> stereo -> grid, with the recorder, each its")
     print("own process started by the graph supervisor; every stage logs into one rerun recording.")
-    print(f"grid: {spec.describe()}\n")
+    print(f"graph: {path}; grid: {spec.describe()}\n")
 
     # The demo's own part of the recording: the layout (blueprint) and a note on what it holds.
     rec = recording.open_recording(
@@ -162,14 +193,9 @@ def main(args: argparse.Namespace) -> int:
     )
     record.send_blueprint(rec)
 
-    configs = bus_run.node_configs(
-        config, spec, office.rig, source=scene, seed=0, rate_hz=args_rate(args), count=frames
-    )
-    configs["camera"]["truth_grid_cell_m"] = spec.cell_size
+    configs = run_configs(shipped, frames, args_rate(args))
     prepare, held = None, {}
-    if fisheye:
-        configs["calibrate"] = {"T_rig_left": np.asarray(office.rig.T_rig_left).ravel().tolist()}
-        configs["stereo"]["calibration_service"] = "calibrate"
+    if "calibrate" in configs:
         prepare = _fisheye_prepare(office, configs, held)
 
     # Compile (or load) the camera's kernels here while stereo and grid start up and compile
@@ -201,6 +227,7 @@ def main(args: argparse.Namespace) -> int:
             recording_id=recording_id,
             on_progress=progress,
             prepare=prepare,
+            base=shipped,
         )
     except RpcError as exc:
         print(f"problem: the calibrate procedure failed: {exc}", file=sys.stderr)
@@ -218,9 +245,9 @@ def main(args: argparse.Namespace) -> int:
         problems.append(
             f"the grid folded in {run.sensings} of {frames} pairs" + _losses(run.statuses)
         )
-    if fisheye and "calibration" not in held:
+    if prepare is not None and "calibration" not in held:
         problems.append("the calibrate service returned no calibration")
-    for service in (*(("calibrate",) if fisheye else ()), *bus_run.SERVICES, "recorder"):
+    for service in configs:
         code = run.exit_codes.get(service)
         if code not in (0, None):
             problems.append(
@@ -230,15 +257,15 @@ def main(args: argparse.Namespace) -> int:
     quality = counts = None
     if run.snapshot is not None:
         grid = _grid_from_snapshot(run.snapshot)
-        counts = grid.counts(config.thresholds.occupied, config.thresholds.free)
+        counts = grid.counts(thresholds.occupied, thresholds.free)
         occ, free, vis = office.scene.ground_truth_grid(spec.origin, spec.cell_size, spec.dims)
-        c = grid.classify(config.thresholds.occupied, config.thresholds.free)
+        c = grid.classify(thresholds.occupied, thresholds.free)
         quality = score_map(c == 1, c == -1, occ, free, vis)
         grid.save(out / "map.sggrid")
         from stereogrid.grid import export
 
         export.export_slices(grid, out)
-        export.export_ply(grid, out / "occupied.ply", config.thresholds.occupied)
+        export.export_ply(grid, out / "occupied.ply", thresholds.occupied)
 
     mcap_path = out / "bus.mcap"
     messages = list(read_bus_log(mcap_path)) if mcap_path.exists() else []

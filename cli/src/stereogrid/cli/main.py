@@ -61,19 +61,26 @@ def _cmd_replay(args: argparse.Namespace) -> int:
 
 def service_settings(spec):
     """A graph service's resolved settings, as its command would resolve them at start (its own
-    command line, then the graph's config table). GraphError when the command is not a stereogrid
-    node command or the settings do not fit (naming the wrong key or value)."""
+    command line, then the graph's config table); None for a program other than stereogrid.
+    GraphError when the command does not exist, is not a node command, or the settings do not
+    fit (naming the wrong key or value)."""
     import contextlib
     import io
     import shlex
+    import shutil
 
     from stereogrid.runtime.config import ConfigError
     from stereogrid.runtime.graph import GraphError
 
     command = list(spec.command)
     shown = shlex.join(command) or "(empty)"
-    if not command or command[0] != "stereogrid":
-        raise GraphError(f"service {spec.id!r}: command {shown} is not a stereogrid command")
+    if not command:
+        raise GraphError(f"service {spec.id!r}: no command")
+    if command[0] != "stereogrid":
+        # another program: it must exist; its settings are its own business
+        if shutil.which(command[0]) is None:
+            raise GraphError(f"service {spec.id!r}: command {shown}: {command[0]!r} is not found")
+        return None
     argv = command[1:]
     err = io.StringIO()
     try:
@@ -233,6 +240,10 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     p.add_argument("--out", default="out/demo", help="output folder")
     p.add_argument("--frames", type=int, default=20, help="office pairs to map (at most 20)")
     p.add_argument(
+        "--graph",
+        help="the graph file to run (default deploy/local.json5, or local_fisheye.json5)",
+    )
+    p.add_argument(
         "--fisheye",
         action="store_true",
         help="the office through a raw fisheye rig, calibrated on the bus by the calibrate "
@@ -241,7 +252,9 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     p.set_defaults(func=_cmd_demo)
 
     p = sub.add_parser("record", help="record bus messages to an MCAP file")
-    p.add_argument("output", help="the .mcap file to write")
+    p.add_argument(
+        "output", nargs="?", help="the .mcap file to write (default: its output setting)"
+    )
     p.add_argument("--keys", help=f"key expression to record (default {keys.ALL})")
     p.add_argument("--flush-period", type=float, help="close a chunk at least this often (s)")
     add_node_args(p)

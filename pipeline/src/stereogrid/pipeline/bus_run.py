@@ -9,6 +9,7 @@ it keeps the last snapshot: the map the services built.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 from dataclasses import dataclass, field
@@ -106,10 +107,22 @@ def _T(name: str) -> str:
 
 
 def local_graph(
-    endpoint: str, out: Path, configs: dict[str, dict], *, recorder: bool = True, rerun: bool = True
+    endpoint: str,
+    out: Path,
+    configs: dict[str, dict],
+    *,
+    recorder: bool = True,
+    rerun: bool = True,
+    base: Graph | None = None,
 ) -> Graph:
     """camera, stereo, grid (and the recorder); with a "calibrate" config, the calibrate service
-    too, first, and stereo takes its calibration from it (a raw rig calibrated on the bus)."""
+    too, first, and stereo takes its calibration from it (a raw rig calibrated on the bus).
+
+    base: a graph file's graph (deploy/local.json5), run as it is: its services, commands and
+    wiring, each service's config from configs, on this run's router, rerun folder and MCAP file
+    (out/bus.mcap)."""
+    if base is not None:
+        return _run_of(base, endpoint, out, configs, recorder=recorder, rerun=rerun)
     calib_from = configs["stereo"].get("calibration_service") or "camera"
     pace = configs["camera"].get("pace_topic")
     pace_key = keys.parse(pace) if pace else None
@@ -153,9 +166,10 @@ def local_graph(
         services.append(
             ServiceSpec(
                 id="recorder",
-                command=["stereogrid", "record", str(out / "bus.mcap")],
+                command=["stereogrid", "record"],
                 inputs={"*/*": "*"},
                 outputs={"status": _T("NodeStatus")},
+                config={"output": str(out / "bus.mcap")},
             )
         )
     return Graph(
@@ -164,6 +178,22 @@ def local_graph(
         router=endpoint,
         rerun_dir=str(out / "rerun") if rerun else "",
         services=services,
+    )
+
+
+def _run_of(
+    base: Graph, endpoint: str, out: Path, configs: dict[str, dict], *, recorder: bool, rerun: bool
+) -> Graph:
+    services = []
+    for spec in base.services:
+        if spec.id == "recorder" and not recorder:
+            continue
+        config = dict(configs.get(spec.id, spec.config))
+        if spec.id == "recorder":
+            config["output"] = str(out / "bus.mcap")
+        services.append(dataclasses.replace(spec, config=config))
+    return dataclasses.replace(
+        base, router=endpoint, rerun_dir=str(out / "rerun") if rerun else "", services=services
     )
 
 
@@ -282,6 +312,7 @@ def run_graph(
     on_progress=None,
     prepare=None,
     attach=None,
+    base: Graph | None = None,
 ) -> BusRun:
     """Start the graph, wait until the grid has folded in `expected` pairs (or every frame is
     published and the grid has been quiet for idle_s, or timeout_s), then stop it.
@@ -290,11 +321,11 @@ def run_graph(
     is alive (e.g. calls its procedure); prepare returns config updates per service id, merged into
     configs before the other services start. attach(session), when given, runs once the consumers
     are alive and before the camera starts (e.g. a participant the camera is paced by); it returns
-    a function run before the session closes."""
+    a function run before the session closes. base: the graph file to run (see local_graph)."""
     out.mkdir(parents=True, exist_ok=True)
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    graph = local_graph(endpoint, out, configs, recorder=recorder, rerun=rerun)
+    graph = local_graph(endpoint, out, configs, recorder=recorder, rerun=rerun, base=base)
     # this graph's files from an earlier run (the caller's own .rrd beside them stays)
     for stale in [out / "bus.mcap", *(out / "rerun" / f"{s.id}.rrd" for s in graph.services)]:
         stale.unlink(missing_ok=True)
@@ -338,7 +369,9 @@ def run_graph(
                 updates = prepare(session) if prepare is not None else {}
                 for sid, values in (updates or {}).items():
                     configs[sid] = {**configs[sid], **values}
-                graph = local_graph(endpoint, out, configs, recorder=recorder, rerun=rerun)
+                graph = local_graph(
+                    endpoint, out, configs, recorder=recorder, rerun=rerun, base=base
+                )
             # The consumers next: the camera starts once stereo, grid (and the recorder) are
             # alive, so that no frame or evidence is published before its subscriber exists.
             start_alive(session, stage({s.id for s in graph.services} - {"camera", "calibrate"}))

@@ -143,7 +143,7 @@ def relocate(frame: FrameEvidence, T_from: np.ndarray, T_to: np.ndarray) -> Fram
 def single_cloud(frame: FrameEvidence, T: np.ndarray, model, cell, lcfg: LocalGridConfig):
     grid = local_grid([frame], T, model, lcfg.spec(cell), rays=lcfg.rays)
     cloud = cloud_from_grid(
-        grid.spec, grid.data, occ_thresh=lcfg.occ_thresh, free_thresh=lcfg.free_thresh,
+        grid.spec, grid.data, occ_thresh=lcfg.thresholds.occupied, free_thresh=lcfg.thresholds.free,
         free_weight=lcfg.free_weight, free_stride=lcfg.free_stride,
     )  # fmt: skip
     return grid, cloud

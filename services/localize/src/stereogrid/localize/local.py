@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import collections
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from stereogrid.geometry import GridSpec
-from stereogrid.grid import EvidenceGrid, SensorModel
+from stereogrid.grid import EvidenceGrid, SensorModel, Thresholds
 from stereogrid.localize.cloud import LocalCloud, cloud_from_grid
 from stereogrid.localize.poses import check_pose, invert
 
@@ -77,8 +77,8 @@ class LocalGridConfig:
     z_range: tuple[float, float] = (-1.5, 0.5)
     cell_size: float | None = None  # None: the map's
     rays: str = "thin"  # one cell wide: the positive evidence stays concentrated at the endpoint
-    occ_thresh: float = 0.7
-    free_thresh: float = 0.3
+    # the cells sampled as occupied and as free (the grid's classification, grid.Thresholds)
+    thresholds: Thresholds = field(default_factory=Thresholds)
     free_weight: float = 0.05
     free_stride: int = 2
 
@@ -156,7 +156,7 @@ class LocalGridBuilder:
         )
         self.last_grid = grid
         cloud = cloud_from_grid(
-            grid.spec, grid.data, occ_thresh=c.occ_thresh, free_thresh=c.free_thresh,
+            grid.spec, grid.data, occ_thresh=c.thresholds.occupied, free_thresh=c.thresholds.free,
             free_weight=c.free_weight, free_stride=c.free_stride,
         )  # fmt: skip
         return grid, cloud

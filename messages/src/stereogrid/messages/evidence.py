@@ -71,6 +71,11 @@ class StereoEvidence:
 
 
 def _check(ev: dict, where: str) -> None:
+    """One row per hypothesis in every array; weights in [0, 1]; disparities positive."""
+    n = len(ev["endpoint"])
+    for name, a in ev.items():
+        if a is not None and len(a) != n:
+            raise MessageError(f"{where}: {name} has {len(a)} rows, expected {n}")
     w, d = ev["weight"], ev["disparity"]
     if len(w) and ((w < 0) | (w > 1)).any():
         raise MessageError(
@@ -105,7 +110,6 @@ def evidence_to_msg(
         "endpoint": endpoints, "weight": weights, "disparity": disparities,
         "feature_px": feature_px, "feature_id": feature_id, "depth_bounds": depth_bounds,
     }  # fmt: skip
-    n = None
     for name, cols, dtype, required in _ARRAYS:
         a = arrays[name]
         if a is None:
@@ -116,10 +120,6 @@ def evidence_to_msg(
         a = a.reshape(-1) if cols is None else a.reshape(-1, cols)
         if a.dtype.kind == "f" and not np.isfinite(a).all():
             raise MessageError(f"stereo evidence: {name} holds NaN or infinite values")
-        if n is None:
-            n = a.shape[0]
-        elif a.shape[0] != n:
-            raise MessageError(f"stereo evidence: {name} has {a.shape[0]} rows, expected {n}")
         arrays[name] = a
     _check(arrays, "stereo evidence")
     if not 0 <= part < max(1, parts):
@@ -145,7 +145,6 @@ def evidence_to_msg(
 def msg_to_evidence(msg: evidence_pb2.StereoEvidence) -> StereoEvidence:
     """The validated content of a StereoEvidence; MessageError says what is wrong."""
     out: dict = {}
-    n = None
     for name, cols, dtype, required in _ARRAYS:
         if not msg.HasField(name):
             if required:
@@ -154,10 +153,6 @@ def msg_to_evidence(msg: evidence_pb2.StereoEvidence) -> StereoEvidence:
             continue
         shape = (None,) if cols is None else (None, cols)
         a = codec.msg_to_array(getattr(msg, name), name=name, dtype=dtype, shape=shape, finite=True)
-        if n is None:
-            n = a.shape[0]
-        elif a.shape[0] != n:
-            raise MessageError(f"stereo evidence: {name} has {a.shape[0]} rows, expected {n}")
         out[name] = a
     _check(out, "stereo evidence")
     if not msg.HasField("left_origin") or not msg.HasField("right_origin"):

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from stereogrid import simd
 from stereogrid.cli.main import main
 from stereogrid.stereo import evaluate as E
 from stereogrid.stereo.cli import OFFICE_SUPERSAMPLE
@@ -125,6 +126,7 @@ def test_bench_stereo_json(capsys):
     rc = main(["bench", "stereo", "--json", "--repeat", "1"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert (out["simd"], out["cpu"]) == (simd.path(), simd.cpu())  # the path that ran, where
     m = out["pairs"]["motorcycle"]
     assert m["size"] == [741, 500] and m["k"] == 4
     assert m["our_ms"] > 0 and m["sgbm_3way_ms"] > 0

@@ -5,8 +5,51 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stereogrid.stereo import _kernels
+from stereogrid import simd
+from stereogrid.stereo._kernels import (
+    curves,
+    hypotheses,
+    interest,
+    peaks,
+    remap,
+    strip,
+    triangulate,
+    windows,
+)
 from tests.stereo import reference as ref
+
+# Every hand-written vector kernel and its portable twin (what STEREOGRID_SIMD=off runs).
+PATHS = ["vector", "portable"]
+
+
+def strip_kernel(path):
+    """match_curves_strip (the vector kernel or its twin) with its search as plain arguments."""
+    kernel = strip.match_curves_strip if path == "vector" else strip.match_curves_strip_portable
+
+    def run(src, dst, sum_src, sum_dst, px, py, d_lo, n_d, sign, h, sx, thr, adjusted, out,
+            slide=False, best_k=None, runs=True):  # fmt: skip
+        search = curves.make_search(d_lo, n_d, sign, h, thr, adjusted, sx, 0, slide, runs)
+        return kernel(src, dst, sum_src, sum_dst, px, py, search, out, best_k)
+
+    return run
+
+
+def peaks_kernel(path):
+    """extract_peaks (the vector kernel or its twin) with its rule as plain arguments."""
+    kernel = peaks.extract_peaks if path == "vector" else peaks.extract_peaks_portable
+
+    def run(c, d_lo, K, cscale, min_p, subpixel, d, w, m, npk, *rule):
+        return kernel(
+            c, peaks.make_peak_rule(d_lo, K, cscale, min_p, subpixel, *rule), d, w, m, npk
+        )
+
+    return run
+
+
+def match_curves(src, dst, sum_src, sum_dst, px, py, d_lo, n_d, sign, h, thr, adjusted, out):
+    search = curves.make_search(d_lo, n_d, sign, h, thr, adjusted)
+    return curves.match_curves(src, dst, sum_src, sum_dst, px, py, search, out)
+
 
 RNG = np.random.default_rng(7)
 
@@ -36,7 +79,7 @@ IMAGES = _images()
 @pytest.mark.parametrize("name,img", IMAGES, ids=[n for n, _ in IMAGES])
 @pytest.mark.parametrize("h", [1, 3])
 def test_box_sum(name, img, h):
-    got = _kernels.box_sum(img, h)
+    got = windows.box_sum(img, h)
     want = ref.box_sum(img, h)
     np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
     np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-9, atol=1e-6)
@@ -47,7 +90,7 @@ def test_box_sum(name, img, h):
 def test_box_sum_rows(name, img, h):
     rows = np.array([0, 3, 3, 7, 20, img.shape[0] - 1, img.shape[0] - 4], np.int64)
     rows = rows[(rows >= 0) & (rows < img.shape[0])]
-    got = _kernels.box_sum_rows(img, h, rows)
+    got = windows.box_sum_rows(img, h, rows)
     assert got.dtype == np.float32  # the precision the correlator reads the sums in
     got = got[rows]
     want = ref.box_sum(img, h)[rows]
@@ -56,7 +99,7 @@ def test_box_sum_rows(name, img, h):
     np.testing.assert_array_equal(got[~np.isnan(got)], want[~np.isnan(want)].astype(np.float32))
     # a fractional image: the float64 sum rounded once
     frac = img + np.float32(0.37)
-    got = _kernels.box_sum_rows(frac, h, rows)[rows]
+    got = windows.box_sum_rows(frac, h, rows)[rows]
     want = ref.box_sum(frac, h)[rows]
     np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
     np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-6)
@@ -72,7 +115,7 @@ def test_feature_rows(kind):
         a[:5, 1] = [-1, -7, 40, 41, 10**6]
     if kind == "empty":
         a, b = a[:0], b[:0]
-    got = _kernels.feature_rows(a, b, 40)
+    got = windows.feature_rows(a, b, 40)
     want = ref.feature_rows(a, b, 40)
     assert got.dtype == np.int64
     np.testing.assert_array_equal(got, want)
@@ -80,7 +123,7 @@ def test_feature_rows(kind):
 
 
 def test_box_sum_empty():
-    got = _kernels.box_sum(np.zeros((0, 0), np.float32), 3)
+    got = windows.box_sum(np.zeros((0, 0), np.float32), 3)
     assert got.shape == (0, 0)
 
 
@@ -89,7 +132,7 @@ def test_box_sum_empty():
     "w,full", [(8, False), (8, True), (6, False), (5, True), (4, False), (4, True)]
 )
 def test_interest_raw(name, img, w, full):
-    got = _kernels.interest_raw(img, w, full)
+    got = interest.interest_raw(img, w, full)
     want = ref.interest_raw(img, w, full)
     assert got.shape == want.shape
     np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
@@ -102,23 +145,23 @@ def test_interest_raw_column_range(name, img, w, full):
     """The windows from column x_off on, at most n of them: the values of the view's windows."""
     W = img.shape[1]
     for x_off, n in ((0, -1), (w, 2), (3, 100), (max(W - w, 0), 5), (W, 3), (W + 4, -1)):
-        got = _kernels.interest_raw(img, w, full, x_off, n)
+        got = interest.interest_raw(img, w, full, x_off, n)
         view = np.ascontiguousarray(img[:, x_off:])
-        want = _kernels.interest_raw(view, w, full)
+        want = interest.interest_raw(view, w, full)
         if n >= 0:
             want = want[:, :n]
         assert got.shape == want.shape
         np.testing.assert_array_equal(got, want)
     with pytest.raises(ValueError, match="x_off"):
-        _kernels.interest_raw(img, w, full, -1, -1)
+        interest.interest_raw(img, w, full, -1, -1)
 
 
 def test_interest_full_rejects_simple_edges():
     """A vertical edge has horizontal but no vertical variation: full interest 0, horizontal > 0."""
     img = np.zeros((16, 16), np.float32)
     img[:, 3:] = 200
-    assert _kernels.interest_raw(img, 8, False)[0, 0] > 0
-    assert _kernels.interest_raw(img, 8, True)[0, 0] == 0
+    assert interest.interest_raw(img, 8, False)[0, 0] > 0
+    assert interest.interest_raw(img, 8, True)[0, 0] == 0
 
 
 @pytest.mark.parametrize(
@@ -136,7 +179,7 @@ def test_interest_full_rejects_simple_edges():
     ids=["ordinary", "single", "nan", "empty", "row", "column", "2x2", "no-neighbour"],
 )
 def test_highpass(raw):
-    got = _kernels.highpass(np.ascontiguousarray(raw, np.float64))
+    got = interest.highpass(np.ascontiguousarray(raw, np.float64))
     want = ref.highpass(raw)
     np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
     np.testing.assert_allclose(got[~np.isnan(got)], want[~np.isnan(want)], rtol=1e-12)
@@ -154,7 +197,7 @@ def test_chosen_windows(shape, x_lo, x_hi, min_raw):
     hp[RNG.uniform(size=shape) < 0.1] = np.nan
     if hp.size:
         hp.flat[0] = 0.0  # zero high-pass: not chosen
-    got = _kernels.chosen_windows(raw, hp, min_raw, 4, 1, 8, x_lo, x_hi)
+    got = interest.chosen_windows(raw, hp, min_raw, 4, 1, 8, x_lo, x_hi)
     want = ref.chosen_windows(raw, hp, min_raw, 4, 1, 8, x_lo, x_hi)
     for g, e in zip(got, want, strict=True):
         assert g.dtype == e.dtype
@@ -178,7 +221,7 @@ def test_strong_windows(n):
             assert float(np.median(s)) == med and (s == np.float32(2.0 * med)).any()
         want = s >= 2.0 * float(np.median(s)) if n else np.zeros(0, bool)
         before = s.copy()
-        got = _kernels.strong_windows(s, 2.0)
+        got = interest.strong_windows(s, 2.0)
         np.testing.assert_array_equal(s, before)  # the median's selection works on a copy
         assert got.dtype == np.bool_
         np.testing.assert_array_equal(got, want)
@@ -208,15 +251,16 @@ FEATURES = (  # several share rows (as interest windows do), some at or past the
 @pytest.mark.parametrize("kind", ["textured", "nan", "flat", "saturated"])
 @pytest.mark.parametrize("adjusted", [True, False])
 @pytest.mark.parametrize("thr", [0.0, 0.1 * 255 * 49])
-def test_match_curves(kind, adjusted, thr):
+@pytest.mark.parametrize("path", PATHS)
+def test_match_curves(path, kind, adjusted, thr):
     a, b = _pair(kind)
     px, py = FEATURES
     out = np.empty((px.size, 16), np.float32)
-    _kernels.match_curves(
+    match_curves(
         a,
         b,
-        _kernels.box_sum(a, 3),
-        _kernels.box_sum(b, 3),
+        windows.box_sum(a, 3),
+        windows.box_sum(b, 3),
         px,
         py,
         0,
@@ -230,12 +274,12 @@ def test_match_curves(kind, adjusted, thr):
     want = ref.match_curves(a, b, px, py, 0, 16, -1, 3, thr, adjusted)
     np.testing.assert_array_equal(np.isnan(out), np.isnan(want))
     np.testing.assert_allclose(out[~np.isnan(out)], want[~np.isnan(want)], rtol=1e-5, atol=1e-3)
-    strip = np.empty_like(out)
-    _kernels.match_curves_strip(
+    on_strip = np.empty_like(out)
+    strip_kernel(path)(
         a,
         b,
-        _kernels.box_sum(a, 3),
-        _kernels.box_sum(b, 3),
+        windows.box_sum(a, 3),
+        windows.box_sum(b, 3),
         px,
         py,
         0,
@@ -245,37 +289,39 @@ def test_match_curves(kind, adjusted, thr):
         0,
         thr,
         adjusted,
-        strip,
+        on_strip,
     )
-    np.testing.assert_array_equal(np.isnan(strip), np.isnan(want))
-    np.testing.assert_allclose(strip[~np.isnan(strip)], want[~np.isnan(want)], rtol=1e-4, atol=1e-2)
+    np.testing.assert_array_equal(np.isnan(on_strip), np.isnan(want))
+    np.testing.assert_allclose(
+        on_strip[~np.isnan(on_strip)], want[~np.isnan(want)], rtol=1e-4, atol=1e-2
+    )
 
 
 @pytest.mark.parametrize("kind", ["textured", "nan", "flat", "saturated"])
 @pytest.mark.parametrize("adjusted", [True, False])
 @pytest.mark.parametrize("sx,sy", [(3, 0), (2, 1)])
-def test_match_curves_shiftable(kind, adjusted, sx, sy):
+@pytest.mark.parametrize("path", PATHS)
+def test_match_curves_shiftable(path, kind, adjusted, sx, sy):
     a, b = _pair(kind)
     px, py = FEATURES
     thr = 0.1 * 255 * 49
-    sums = (_kernels.box_sum(a, 3), _kernels.box_sum(b, 3))
+    sums = (windows.box_sum(a, 3), windows.box_sum(b, 3))
     out = np.empty((px.size, 12), np.float32)
     want = ref.match_curves(a, b, px, py, 2, 12, -1, 3, thr, adjusted, sx=sx, sy=sy)
-    _kernels.match_curves_shiftable(a, b, *sums, px, py, 2, 12, -1, 3, sx, sy, thr, adjusted, out)
+    search = curves.make_search(2, 12, -1, 3, thr, adjusted, sx, sy)
+    curves.match_curves_shiftable(a, b, *sums, px, py, search, out)
     np.testing.assert_array_equal(np.isnan(out), np.isnan(want))
     np.testing.assert_allclose(out[~np.isnan(out)], want[~np.isnan(want)], rtol=1e-5, atol=1e-3)
     if sy == 0:
-        strip = np.empty_like(out)
-        _kernels.match_curves_strip(a, b, *sums, px, py, 2, 12, -1, 3, sx, thr, adjusted, strip)
-        np.testing.assert_array_equal(np.isnan(strip), np.isnan(want))
+        on_strip = np.empty_like(out)
+        strip_kernel(path)(a, b, *sums, px, py, 2, 12, -1, 3, sx, thr, adjusted, on_strip)
+        np.testing.assert_array_equal(np.isnan(on_strip), np.isnan(want))
         np.testing.assert_allclose(
-            strip[~np.isnan(strip)], want[~np.isnan(want)], rtol=1e-4, atol=1e-2
+            on_strip[~np.isnan(on_strip)], want[~np.isnan(want)], rtol=1e-4, atol=1e-2
         )
         # searching right-image features in the left image (x + d)
         strip_r = np.empty_like(out)
-        _kernels.match_curves_strip(
-            b, a, *sums[::-1], px, py, 2, 12, 1, 3, sx, thr, adjusted, strip_r
-        )
+        strip_kernel(path)(b, a, *sums[::-1], px, py, 2, 12, 1, 3, sx, thr, adjusted, strip_r)
         want_r = ref.match_curves(b, a, px, py, 2, 12, 1, 3, thr, adjusted, sx=sx)
         np.testing.assert_array_equal(np.isnan(strip_r), np.isnan(want_r))
         np.testing.assert_allclose(
@@ -284,9 +330,7 @@ def test_match_curves_shiftable(kind, adjusted, sx, sy):
         # sliding shifted-window sums (features whose windows touch unknown pixels: direct)
         for src, dst, sg, sm, w in ((a, b, -1, sums, want), (b, a, 1, sums[::-1], want_r)):
             slid = np.empty_like(out)
-            _kernels.match_curves_strip(
-                src, dst, *sm, px, py, 2, 12, sg, 3, sx, thr, adjusted, slid, True
-            )
+            strip_kernel(path)(src, dst, *sm, px, py, 2, 12, sg, 3, sx, thr, adjusted, slid, True)
             np.testing.assert_array_equal(np.isnan(slid), np.isnan(w))
             np.testing.assert_allclose(slid[~np.isnan(slid)], w[~np.isnan(w)], rtol=1e-4, atol=1e-2)
 
@@ -296,8 +340,8 @@ def test_match_curves_right_to_left_and_true_shift_is_best():
     px, py = np.array([20, 30, 50]), np.array([10, 20, 30])
     out = np.empty((3, 12), np.float32)
     # right-image features searched in the left image at x + d
-    _kernels.match_curves(
-        b, a, _kernels.box_sum(b, 3), _kernels.box_sum(a, 3), px, py, 0, 12, 1, 3, 0.0, True, out
+    match_curves(
+        b, a, windows.box_sum(b, 3), windows.box_sum(a, 3), px, py, 0, 12, 1, 3, 0.0, True, out
     )
     want = ref.match_curves(b, a, px, py, 0, 12, 1, 3, 0.0, True)
     np.testing.assert_allclose(out, want, rtol=1e-5, atol=1e-3)
@@ -312,22 +356,9 @@ def test_match_volume_2d(kind):
     px, py = FEATURES
     thr = 0.1 * 255 * 49
     out = np.empty((px.size, 10, 5), np.float32)
-    _kernels.match_volume_2d(
-        a,
-        b,
-        _kernels.box_sum(a, 3),
-        _kernels.box_sum(b, 3),
-        px,
-        py,
-        0,
-        10,
-        -1,
-        3,
-        2,
-        thr,
-        True,
-        out,
-    )
+    sums = (windows.box_sum(a, 3), windows.box_sum(b, 3))
+    search = curves.make_search(0, 10, -1, 3, thr, True)
+    curves.match_volume_2d(a, b, *sums, px, py, search, 2, out)
     want = ref.match_volume_2d(a, b, px, py, 0, 10, -1, 3, 2, thr, True)
     np.testing.assert_array_equal(np.isnan(out), np.isnan(want))
     np.testing.assert_allclose(out[~np.isnan(out)], want[~np.isnan(want)], rtol=1e-5, atol=1e-3)
@@ -359,7 +390,8 @@ def _curves(n_d=30):
 @pytest.mark.parametrize("rel", [-1.0, 1.0])
 @pytest.mark.parametrize("n_d", [30, 12, 16, 47])
 @pytest.mark.parametrize("outlier", [0.0, 0.05])
-def test_extract_peaks(K, cscale, min_p, subpixel, null, merge, rel, n_d, outlier):
+@pytest.mark.parametrize("path", PATHS)
+def test_extract_peaks(path, K, cscale, min_p, subpixel, null, merge, rel, n_d, outlier):
     c = _curves(n_d)
     F = c.shape[0]
     d = np.empty((F, K), np.float32)
@@ -368,7 +400,7 @@ def test_extract_peaks(K, cscale, min_p, subpixel, null, merge, rel, n_d, outlie
     npk = np.empty(F, np.int32)
     if rel > 0:
         cscale = cscale / 20.0  # dimensionless: C = cscale * (m_best + rel)
-    kept = _kernels.extract_peaks(
+    kept = peaks_kernel(path)(
         c, 3, K, cscale, min_p, subpixel, d, w, m, npk, null, merge, rel, 0.0, 0.5, 0.0, outlier
     )
     want = ref.extract_peaks(c, 3, K, cscale, min_p, subpixel, null, merge, rel, outlier_p=outlier)
@@ -402,7 +434,8 @@ def test_extract_peaks(K, cscale, min_p, subpixel, null, merge, rel, n_d, outlie
 )
 @pytest.mark.parametrize("merge", [0, 2])
 @pytest.mark.parametrize("n_d", [30, 12])
-def test_extract_peaks_selection(ratio, margin, max_best, merge, n_d):
+@pytest.mark.parametrize("path", PATHS)
+def test_extract_peaks_selection(path, ratio, margin, max_best, merge, n_d):
     c = _curves(n_d)
     c[0, 5] = 1.0  # a clear best, a distinct second minimum
     c[0, n_d - 3] = 2.0
@@ -413,7 +446,7 @@ def test_extract_peaks_selection(ratio, margin, max_best, merge, n_d):
     m = np.empty((F, 4), np.float32)
     npk = np.empty(F, np.int32)
     args = (2.0, 0.02, True)
-    kept = _kernels.extract_peaks(
+    kept = peaks_kernel(path)(
         c, 3, 4, *args, d, w, m, npk, 20.0, merge, -1.0, ratio, margin, max_best
     )
     want = ref.extract_peaks(c, 3, 4, *args, 20.0, merge, -1.0, ratio, margin, max_best)
@@ -435,7 +468,8 @@ def test_extract_peaks_selection(ratio, margin, max_best, merge, n_d):
 @pytest.mark.parametrize("n_d", [16, 17, 31, 48, 64, 170])
 @pytest.mark.parametrize("merge", [0, 2, 5])
 @pytest.mark.parametrize("ratio,max_best", [(1.5, 15.0), (1.1, 0.0), (0.0, 12.0)])
-def test_extract_peaks_selection_many_curves(n_d, merge, ratio, max_best):
+@pytest.mark.parametrize("path", PATHS)
+def test_extract_peaks_selection_many_curves(path, n_d, merge, ratio, max_best):
     """The selection made from the chunks' masks before the peaks are listed: random-walk curves
     (many minima, near ties, plateaus, NaN runs, minima on the ends and on the chunk seams)."""
     rng = np.random.default_rng(n_d * 31 + merge)
@@ -452,9 +486,7 @@ def test_extract_peaks_selection_many_curves(n_d, merge, ratio, max_best):
     K = 4
     d, w, m = (np.empty((F, K), np.float32) for _ in range(3))
     npk = np.empty(F, np.int32)
-    kept = _kernels.extract_peaks(
-        c, 3, K, *args, d, w, m, npk, 20.0, merge, -1.0, ratio, 0.5, max_best
-    )
+    kept = peaks_kernel(path)(c, 3, K, *args, d, w, m, npk, 20.0, merge, -1.0, ratio, 0.5, max_best)
     want = ref.extract_peaks(c, 3, K, *args, 20.0, merge, -1.0, ratio, 0.5, max_best)
     n_dropped = 0
     for i, (ds, ws, _, n) in enumerate(want):
@@ -470,7 +502,8 @@ def test_extract_peaks_selection_many_curves(n_d, merge, ratio, max_best):
 
 
 @pytest.mark.parametrize("shift", [0.0, -50.0])
-def test_extract_peaks_lists_every_peak_that_can_weigh(shift):
+@pytest.mark.parametrize("path", PATHS)
+def test_extract_peaks_lists_every_peak_that_can_weigh(path, shift):
     """Only the peaks that can get a weight are listed (a float32 bound over the exact test);
     negative curves (not the correlator's) are listed whole. Both against the reference."""
     rng = np.random.default_rng(3)
@@ -479,7 +512,7 @@ def test_extract_peaks_lists_every_peak_that_can_weigh(shift):
     F, K = c.shape[0], 4
     d, w, m = (np.empty((F, K), np.float32) for _ in range(3))
     npk = np.empty(F, np.int32)
-    kept = _kernels.extract_peaks(c, 3, K, 0.15, 0.02, True, d, w, m, npk, 30.0, 2, 1.0)
+    kept = peaks_kernel(path)(c, 3, K, 0.15, 0.02, True, d, w, m, npk, 30.0, 2, 1.0)
     want = ref.extract_peaks(c, 3, K, 0.15, 0.02, True, 30.0, 2, 1.0)
     for i, (ds, ws, _, n) in enumerate(want):
         assert kept[i] == len(ds) and npk[i] == n, i
@@ -494,7 +527,7 @@ def test_curve_argmin_is_the_first_hypothesis(subpixel):
     c = _curves()
     F = c.shape[0]
     got = np.empty(F)
-    _kernels.curve_argmin(c, 3, subpixel, got)
+    peaks.curve_argmin(c, 3, subpixel, got)
     want = ref.extract_peaks(c, 3, 1, 1.0, 0.0, subpixel)
     for i, (ds, _, _, _) in enumerate(want):
         if ds:
@@ -505,28 +538,30 @@ def test_curve_argmin_is_the_first_hypothesis(subpixel):
 
 @pytest.mark.parametrize("kind", ["textured", "nan", "flat", "saturated"])
 @pytest.mark.parametrize("sign,sx", [(-1, 0), (-1, 3), (1, 0), (1, 2)])
-def test_strip_best_positions_give_curve_argmin(kind, sign, sx):
+@pytest.mark.parametrize("path", PATHS)
+def test_strip_best_positions_give_curve_argmin(path, kind, sign, sx):
     """The lowest position the strip correlator tracks while writing each curve, turned into a
     disparity, equals curve_argmin over the written curve (ties: the first position)."""
     a, b = _pair(kind)
     src, dst = (a, b) if sign < 0 else (b, a)
-    sums = (_kernels.box_sum(src, 3), _kernels.box_sum(dst, 3))
+    sums = (windows.box_sum(src, 3), windows.box_sum(dst, 3))
     px, py = FEATURES
     out = np.empty((px.size, 12), np.float32)
     best_k = np.empty(px.size, np.int64)
-    _kernels.match_curves_strip(
+    strip_kernel(path)(
         src, dst, *sums, px, py, 2, 12, sign, 3, sx, 0.1 * 255 * 49, True, out, True, best_k
     )
     for subpixel in (True, False):
         got = np.empty(px.size)
         want = np.empty(px.size)
-        _kernels.argmin_disparity(out, best_k, 2, subpixel, got)
-        _kernels.curve_argmin(out, 2, subpixel, want)
+        peaks.argmin_disparity(out, best_k, 2, subpixel, got)
+        peaks.curve_argmin(out, 2, subpixel, want)
         np.testing.assert_array_equal(got, want)
     assert ((best_k >= 0) == np.isfinite(out).any(axis=1)).all()
 
 
-def test_strip_best_positions_on_a_rendered_pair():
+@pytest.mark.parametrize("path", PATHS)
+def test_strip_best_positions_on_a_rendered_pair(path):
     """The same over an office pair's thousands of curves (float images, the ties and borders that
     real data holds; this frame once caught a tracked minimum that differed from the stored one),
     both search directions, centred and shifted windows."""
@@ -536,33 +571,31 @@ def test_strip_best_positions_on_a_rendered_pair():
     a, b = (np.asarray(im, np.float32) for im in (frame.left, frame.right))
     ys, xs = np.mgrid[2 : a.shape[0] - 2 : 5, 2 : a.shape[1] - 2 : 5]
     px, py = xs.ravel().astype(np.int64), ys.ravel().astype(np.int64)
-    sums = (_kernels.box_sum(a, 3), _kernels.box_sum(b, 3))
+    sums = (windows.box_sum(a, 3), windows.box_sum(b, 3))
     for sign, sx in ((-1, 0), (1, 0), (-1, 3)):
-        _best_positions_match(a, b, sums, px, py, 4, 170, sign, 3, sx)
+        _best_positions_match(path, a, b, sums, px, py, 4, 170, sign, 3, sx)
     # the defaults' 9 x 9 windows on the interest grid (runs of features 4 and 8 px apart)
     ys, xs = np.mgrid[5 : a.shape[0] - 5 : 4, 9 : a.shape[1] - 9 : 4]
     keep = np.random.default_rng(4).random(xs.shape) < 0.6
     px, py = xs[keep].astype(np.int64), ys[keep].astype(np.int64)
-    sums = (_kernels.box_sum_rows(a, 4, np.unique(py)), _kernels.box_sum_rows(b, 4, np.unique(py)))
+    sums = (windows.box_sum_rows(a, 4, np.unique(py)), windows.box_sum_rows(b, 4, np.unique(py)))
     for sign, sx in ((-1, 4), (1, 0)):
-        got = _best_positions_match(a, b, sums, px, py, 9, 48, sign, 4, sx)
+        got = _best_positions_match(path, a, b, sums, px, py, 9, 48, sign, 4, sx)
         assert np.isfinite(got).mean() > 0.9
 
 
-def _best_positions_match(a, b, sums, px, py, d_lo, n_d, sign, h, sx):
+def _best_positions_match(path, a, b, sums, px, py, d_lo, n_d, sign, h, sx):
     """The strip kernel's tracked best positions as disparities equal curve_argmin's over the
     curves it wrote; returns them."""
     src, dst, sm = (a, b, sums) if sign < 0 else (b, a, sums[::-1])
     out = np.empty((px.size, n_d), np.float32)
     best_k = np.empty(px.size, np.int64)
     thr = 0.1 * 255 * (2 * h + 1) ** 2
-    _kernels.match_curves_strip(
-        src, dst, *sm, px, py, d_lo, n_d, sign, h, sx, thr, True, out, True, best_k
-    )
+    strip_kernel(path)(src, dst, *sm, px, py, d_lo, n_d, sign, h, sx, thr, True, out, True, best_k)
     got = np.empty(px.size)
     want = np.empty(px.size)
-    _kernels.argmin_disparity(out, best_k, d_lo, True, got)
-    _kernels.curve_argmin(out, d_lo, True, want)
+    peaks.argmin_disparity(out, best_k, d_lo, True, got)
+    peaks.curve_argmin(out, d_lo, True, want)
     np.testing.assert_array_equal(got, want)
     return got
 
@@ -596,17 +629,18 @@ WIDE_FEATURES = (  # long searches (>= 16 candidates: the vector paths), clipped
 # 7 x 7 and 9 x 9, centred and shifted by h (unrolled), the other sizes (the general chunks)
 @pytest.mark.parametrize("h,sx", [(3, 0), (3, 3), (4, 0), (4, 4), (2, 0), (2, 2), (3, 1)])
 @pytest.mark.parametrize("sign", [-1, 1])
-def test_match_curves_strip_long_searches(kind, n_d, h, sx, sign):
+@pytest.mark.parametrize("path", PATHS)
+def test_match_curves_strip_long_searches(path, kind, n_d, h, sx, sign):
     a, b = _wide_pair(kind)
     src, dst = (a, b) if sign < 0 else (b, a)
     px, py = WIDE_FEATURES
     thr = 0.1 * 255 * (2 * h + 1) ** 2
-    sums = (_kernels.box_sum(src, h), _kernels.box_sum(dst, h))
+    sums = (windows.box_sum(src, h), windows.box_sum(dst, h))
     for adjusted, slide in ((True, True), (False, True), (True, False)):
         want = ref.match_curves(src, dst, px, py, 2, n_d, sign, h, thr, adjusted, sx=sx)
         got = np.empty((px.size, n_d), np.float32)
         best_k = np.empty(px.size, np.int64)
-        counts = _kernels.match_curves_strip(
+        counts = strip_kernel(path)(
             src, dst, *sums, px, py, 2, n_d, sign, h, sx, thr, adjusted, got, slide, best_k
         )
         np.testing.assert_array_equal(np.isnan(got), np.isnan(want))
@@ -616,14 +650,14 @@ def test_match_curves_strip_long_searches(kind, n_d, h, sx, sign):
         np.testing.assert_array_equal(best_k, first)
         if sx == 0:  # the same counts as the plain correlator
             plain = np.empty_like(got)
-            want_counts = _kernels.match_curves(
+            want_counts = match_curves(
                 src, dst, *sums, px, py, 2, n_d, sign, h, thr, adjusted, plain
             )
             assert tuple(counts) == tuple(want_counts)
         # float32 window sums (exact for these integer images) give the same curves
         got32 = np.empty_like(got)
         sums32 = tuple(x.astype(np.float32) for x in sums)
-        _kernels.match_curves_strip(
+        strip_kernel(path)(
             src, dst, *sums32, px, py, 2, n_d, sign, h, sx, thr, adjusted, got32, slide
         )
         np.testing.assert_array_equal(got32, got)
@@ -644,7 +678,8 @@ RUN_FEATURES = (  # rows of features 4 and 8 px apart (runs), 12 apart (no run),
 @pytest.mark.parametrize("n_d", [16, 37, 70])
 @pytest.mark.parametrize("sign", [-1, 1])
 @pytest.mark.parametrize("sx", [4, 0])  # the search's shifted windows, the back-check's centred
-def test_match_curves_strip_runs(kind, n_d, sign, sx):
+@pytest.mark.parametrize("path", PATHS)
+def test_match_curves_strip_runs(path, kind, n_d, sign, sx):
     """Features of a row 4 or 8 px apart go through the 9 x 9 window's chunks together,
     sharing window columns: the same curves, best positions and counts as one at a time (to the
     bit, fractional grey levels included: no reassociation differs between the two), and the
@@ -656,15 +691,15 @@ def test_match_curves_strip_runs(kind, n_d, sign, sx):
     src, dst = (a, b) if sign < 0 else (b, a)
     px, py = RUN_FEATURES
     thr = 0.1 * 255 * 81
-    sums = (_kernels.box_sum(src, 4), _kernels.box_sum(dst, 4))
+    sums = (windows.box_sum(src, 4), windows.box_sum(dst, 4))
     for adjusted in (True, False):
         # a sentinel the kernel must overwrite everywhere (NaN where nothing is computed)
         got, alone = (np.full((px.size, n_d), -5.0, np.float32) for _ in range(2))
         k_got, k_alone = (np.empty(px.size, np.int64) for _ in range(2))
-        counts = _kernels.match_curves_strip(
+        counts = strip_kernel(path)(
             src, dst, *sums, px, py, 2, n_d, sign, 4, sx, thr, adjusted, got, True, k_got, True
         )
-        counts_alone = _kernels.match_curves_strip(
+        counts_alone = strip_kernel(path)(
             src, dst, *sums, px, py, 2, n_d, sign, 4, sx, thr, adjusted, alone, True, k_alone,
             False,
         )  # fmt: skip
@@ -677,14 +712,103 @@ def test_match_curves_strip_runs(kind, n_d, sign, sx):
     assert np.isfinite(got).sum() > (0 if kind == "nan" else 100)
 
 
+def _assert_twin_values(got, want):
+    """The twins do the vector code's float32 operations in its order: the same bits where the
+    target has FMA (the twins' multiply-adds then fuse as the vector code's explicit ones do);
+    without it, the unfused products round once more (a relative 1e-5 covers that)."""
+    if "fma" in simd.target_features() or not simd.is_x86():
+        np.testing.assert_array_equal(got, want)
+    else:
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-3)
+
+
+@pytest.mark.parametrize("kind", ["textured", "nan", "flat", "bright", "fractional"])
+@pytest.mark.parametrize("h,sx", [(3, 0), (3, 3), (4, 0), (4, 4), (2, 2), (3, 1), (2, 0)])
+@pytest.mark.parametrize("sign", [-1, 1])
+def test_strip_twin_gives_the_vector_values(kind, h, sx, sign):
+    """match_curves_strip's portable twin against the vector kernel: curves, best positions and
+    counts, every chunk kind (unrolled, runs, general centred and shifted, sliding or not, the
+    scalar tail of short searches)."""
+    if kind == "fractional":
+        a, b = (im * np.float32(0.7317) + np.float32(0.123) for im in _wide_pair("textured"))
+    else:
+        a, b = _wide_pair(kind)
+    src, dst = (a, b) if sign < 0 else (b, a)
+    px = np.concatenate([RUN_FEATURES[0], WIDE_FEATURES[0]])
+    py = np.concatenate([RUN_FEATURES[1], WIDE_FEATURES[1]])
+    thr = 0.1 * 255 * (2 * h + 1) ** 2
+    sums = (windows.box_sum(src, h), windows.box_sum(dst, h))
+    for n_d, adjusted, slide in ((37, True, True), (70, False, False), (12, True, True)):
+        got, want = (np.full((px.size, n_d), -5.0, np.float32) for _ in PATHS)
+        k_got, k_want = (np.empty(px.size, np.int64) for _ in PATHS)
+        args = (src, dst, *sums, px, py, 2, n_d, sign, h, sx, thr, adjusted)
+        counts = strip_kernel("portable")(*args, got, slide, k_got)
+        want_counts = strip_kernel("vector")(*args, want, slide, k_want)
+        _assert_twin_values(got, want)
+        np.testing.assert_array_equal(k_got, k_want)
+        assert tuple(counts) == tuple(want_counts)
+
+
+def test_strip_twin_on_a_rendered_pair():
+    """The same on an office pair's interest-grid features with the defaults' 9 x 9 windows (the
+    search shifted by 4, the back-check centred), float images."""
+    from stereogrid.camera import open_source
+
+    frame = open_source("sim:office", seed=1)[3]
+    a, b = (np.asarray(im, np.float32) for im in (frame.left, frame.right))
+    ys, xs = np.mgrid[5 : a.shape[0] - 5 : 4, 9 : a.shape[1] - 9 : 4]
+    keep = np.random.default_rng(4).random(xs.shape) < 0.6
+    px, py = xs[keep].astype(np.int64), ys[keep].astype(np.int64)
+    rows = np.unique(py)
+    sums = (windows.box_sum_rows(a, 4, rows), windows.box_sum_rows(b, 4, rows))
+    for sign, sx in ((-1, 4), (1, 0)):
+        src, dst, sm = (a, b, sums) if sign < 0 else (b, a, sums[::-1])
+        out = {p: np.empty((px.size, 48), np.float32) for p in PATHS}
+        best = {p: np.empty(px.size, np.int64) for p in PATHS}
+        search = (9, 48, sign, 4, sx, 0.1 * 255 * 81, True)
+        counts = {
+            p: strip_kernel(p)(src, dst, *sm, px, py, *search, out[p], True, best[p]) for p in PATHS
+        }
+        _assert_twin_values(out["portable"], out["vector"])
+        np.testing.assert_array_equal(best["portable"], best["vector"])
+        assert tuple(counts["portable"]) == tuple(counts["vector"])
+        assert np.isfinite(out["vector"]).mean() > 0.5
+
+
+@pytest.mark.parametrize("n_d", [16, 31, 48, 170])
+def test_extract_peaks_twin_gives_the_vector_values(n_d):
+    """extract_peaks' portable twin against the vector kernel, to the bit (the lanes only compare
+    and pick values): random-walk curves with ties, plateaus, NaN runs, inf, selection on and
+    off."""
+    rng = np.random.default_rng(n_d)
+    F, K = 300, 4
+    c = np.cumsum(rng.normal(0, 2, (F, n_d)), axis=1) + rng.uniform(5, 30, (F, 1))
+    c = (np.round(np.abs(c) * 2) / 2).astype(np.float32)
+    c[rng.random((F, n_d)) < 0.1] = np.nan
+    c[::9, n_d // 2] = np.inf
+    c[::17] = 8.0
+    for rule in (
+        (2.0, 0.02, True, 20.0, 2, -1.0, 1.5, 0.5, 15.0),
+        (0.15, 0.0, False, 30.0, 0, 1.0),
+    ):
+        got = [np.empty((F, K), np.float32) for _ in range(3)] + [np.empty(F, np.int32)]
+        want = [np.empty_like(x) for x in got]
+        kept = peaks_kernel("portable")(c, 3, K, *rule[:3], *got, *rule[3:])
+        want_kept = peaks_kernel("vector")(c, 3, K, *rule[:3], *want, *rule[3:])
+        np.testing.assert_array_equal(kept, want_kept)
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_array_equal(g, w)
+
+
 @pytest.mark.parametrize("h,sx", [(3, 0), (3, 3), (4, 0), (4, 4)])
-def test_match_curves_strip_no_features(h, sx):
+@pytest.mark.parametrize("path", PATHS)
+def test_match_curves_strip_no_features(path, h, sx):
     a, b = _wide_pair("textured")
-    sums = (_kernels.box_sum(a, h), _kernels.box_sum(b, h))
+    sums = (windows.box_sum(a, h), windows.box_sum(b, h))
     none = np.zeros(0, np.int64)
     out = np.empty((0, 40), np.float32)
     best_k = np.empty(0, np.int64)
-    counts = _kernels.match_curves_strip(
+    counts = strip_kernel(path)(
         a, b, *sums, none, none, 2, 40, -1, h, sx, 0.0, True, out, True, best_k
     )
     assert tuple(counts) == (0, 0, 0)
@@ -710,7 +834,7 @@ def test_gather_hypotheses(kind):
             px[3] = (0, 0)
             px[4] = (2**24 - 1, 479)  # beyond float32's exact integers once d is added
         sides += [d, w, m, px]
-    got = _kernels.gather_hypotheses(*sides)
+    got = hypotheses.gather_hypotheses(*sides)
     want = ref.gather_hypotheses(*sides)
     dtypes = (np.uint32, np.float32, np.float32, np.float32, np.float32, np.uint8)
     for g, w_, dt in zip(got, want, dtypes, strict=True):
@@ -737,7 +861,7 @@ def test_triangulate_rows(kind):
     c, s_ = np.cos(0.4), np.sin(0.4)
     T[:3, :3] = [[c, -s_, 0], [s_, c, 0], [0, 0, 1]]
     T[:3, 3] = [1.0, -2.0, 0.5]
-    got = _kernels.triangulate_rows(px, d, 500.0, 510.0, 320.0, 240.0, 0.12, T)
+    got = triangulate.triangulate_rows(px, d, 500.0, 510.0, 320.0, 240.0, 0.12, T)
     want = ref.triangulate_rows(px, d, 500.0, 510.0, 320.0, 240.0, 0.12, T)
     np.testing.assert_array_equal(got[0], want[0])
     for g, w in zip(got[1:], want[1:], strict=True):
@@ -788,25 +912,38 @@ def _remap_maps(kind, H=48, W=72, seed=3):
 REMAP_KINDS = ["identity", "lens", "barrel", "outside", "nan", "random", "zoom", "huge"]
 
 
-@pytest.mark.skipif(not _kernels.host_has_avx512(), reason="the permute kernel needs AVX-512F")
+# The portable remap everywhere; the permute kernel where the target has AVX-512F (elsewhere its
+# cases are not generated: test_remap_avx512_kernel_compiles_for_an_avx512_target builds it).
+REMAP_PATHS = ["portable", *(["avx512"] if simd.has_avx512() else [])]
+
+
+def _remap(path, img, mx, my):
+    """The remap kernel of a path on fresh maps, into an output filled with a sentinel."""
+    H, W = img.shape
+    out = np.full(mx.shape, -1.0, np.float32)
+    if path == "avx512":
+        remap.remap_bilinear_avx512(img, mx, my, *remap.remap_spans(mx, my, W, H), out)
+    else:
+        remap.remap_bilinear(img, mx, my, out)
+    return out
+
+
+@pytest.mark.parametrize("path", REMAP_PATHS)
 @pytest.mark.parametrize("kind", REMAP_KINDS)
 @pytest.mark.parametrize("name,img", IMAGES, ids=[n for n, _ in IMAGES])
-def test_remap_bilinear_avx512(kind, name, img):
+def test_remap_bilinear(path, kind, name, img):
     H, W = img.shape
     for size in ((48, 72), (37, 131), (3, 16)):  # whole chunks, a partial chunk, one chunk row
         mx, my = _remap_maps(kind, *size)
         with np.errstate(over="ignore"):  # "huge": +-3e38 overflows to +-inf, also hostile
             mx = mx * np.float32(W / size[1])
             my = my * np.float32(H / size[0])
-        spans = _kernels.remap_spans(mx, my, W, H)
-        out = np.full(mx.shape, -1.0, np.float32)
-        _kernels.remap_bilinear_avx512(img, mx, my, *spans, out)
-        np.testing.assert_array_equal(out, ref.remap_bilinear(img, mx, my))
+        np.testing.assert_array_equal(_remap(path, img, mx, my), ref.remap_bilinear(img, mx, my))
 
 
-@pytest.mark.skipif(not _kernels.host_has_avx512(), reason="the permute kernel needs AVX-512F")
+@pytest.mark.parametrize("path", REMAP_PATHS)
 @pytest.mark.parametrize("kind", REMAP_KINDS)
-def test_remap_bilinear_avx512_reads_uint8(kind):
+def test_remap_bilinear_reads_uint8(path, kind):
     """A uint8 source (camera images) gives its float32 copy's values, to the bit, with the
     saturated 0 and 255 included."""
     rng = np.random.default_rng(11)
@@ -818,12 +955,36 @@ def test_remap_bilinear_avx512_reads_uint8(kind):
         with np.errstate(over="ignore"):
             mx = mx * np.float32(90 / size[1])
             my = my * np.float32(40 / size[0])
-        spans = _kernels.remap_spans(mx, my, 90, 40)
-        out = np.full(mx.shape, -1.0, np.float32)
-        _kernels.remap_bilinear_avx512(img, mx, my, *spans, out)
         want = ref.remap_bilinear(img.astype(np.float32), mx, my)
-        np.testing.assert_array_equal(out, want)
+        np.testing.assert_array_equal(_remap(path, img, mx, my), want)
         assert np.isfinite(want).any() or kind == "random"
+
+
+def test_remap_avx512_kernel_compiles_for_an_avx512_target():
+    """The permute kernel (and its per-pixel edge path) builds to AVX-512 code on any x86 host:
+    compiled, not run, for skylake-avx512 in a fresh process (the intrinsics' LLVM names are
+    checked by the llvmlite in use)."""
+    import os
+    import subprocess
+    import sys
+
+    if not simd.is_x86():
+        pytest.skip("the permute kernel is x86 code")
+    code = (
+        "import numpy as np\n"
+        "from numba import types\n"
+        "from stereogrid.stereo._kernels import remap\n"
+        "f2 = types.Array(types.float32, 2, 'C')\n"
+        "i2 = types.Array(types.int32, 2, 'C')\n"
+        "for src in (f2, types.Array(types.uint8, 2, 'C')):\n"
+        "    remap.remap_bilinear_avx512.compile((src, f2, f2, i2, i2, types.Array(types.int8, 2, 'C'), f2))\n"
+        "asm = next(iter(remap.remap_bilinear_avx512.inspect_asm().values()))\n"
+        "print('vpermi2ps' in asm or 'vpermt2ps' in asm)\n"
+    )
+    env = {**os.environ, "NUMBA_CPU_NAME": "skylake-avx512"}
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip().splitlines()[-1] == "True"
 
 
 def test_remap_spans_cover_their_chunks():
@@ -833,7 +994,7 @@ def test_remap_spans_cover_their_chunks():
     W, H = 72, 48
     for kind in REMAP_KINDS:
         mx, my = _remap_maps(kind, H, W)
-        sx, sy, rows = _kernels.remap_spans(mx, my, W, H)
+        sx, sy, rows = remap.remap_spans(mx, my, W, H)
         for r, ch in zip(*np.nonzero(rows), strict=True):
             x = np.floor(mx[r, ch * 16 : ch * 16 + 16])
             y = np.floor(my[r, ch * 16 : ch * 16 + 16])
@@ -850,7 +1011,7 @@ def test_remap_spans_cover_their_chunks():
         if kind == "random":
             assert (rows == 0).all()
         assert (rows[:, W // 16 :] == 0).all()  # the partial chunk: pixel by pixel
-    tiny = _kernels.remap_spans(*_remap_maps("identity", 3, 40), 40, 3)
+    tiny = remap.remap_spans(*_remap_maps("identity", 3, 40), 40, 3)
     assert (tiny[2] == 0).all()  # fewer than 4 source rows: no span
 
 
@@ -865,7 +1026,7 @@ def test_matched_best(kind):
     if kind == "hostile":
         disparity[:5, 0] = [np.nan, np.inf, -np.inf, 0.0, -3.5]
         count[:5] = 1
-    got = _kernels.matched_best(count, disparity)
+    got = hypotheses.matched_best(count, disparity)
     want = ref.matched_best(count, disparity)
     for g, w in zip(got, want, strict=True):
         assert g.dtype == w.dtype
@@ -890,7 +1051,7 @@ def test_back_check_pixels_and_drop(kind):
         d_best[7] = 0.4
     inside = None
     for sign in (-1, 1):
-        got = _kernels.back_check_pixels(px, idx, d_best, sign, W)
+        got = hypotheses.back_check_pixels(px, idx, d_best, sign, W)
         want = ref.back_check_pixels(px, idx, d_best, sign, W)
         for g, w in zip(got, want, strict=True):
             np.testing.assert_array_equal(g, w)
@@ -901,7 +1062,7 @@ def test_back_check_pixels_and_drop(kind):
     count = rng.integers(1, K + 1, F).astype(np.int32)
     mine = [a.copy() for a in arrays] + [count.copy()]
     theirs = [a.copy() for a in arrays] + [count.copy()]
-    n = _kernels.back_check_drop(d_back, d_best, inside, 0.5, idx, *mine)
+    n = hypotheses.back_check_drop(d_back, d_best, inside, 0.5, idx, *mine)
     assert n == ref.back_check_drop(d_back, d_best, inside, 0.5, idx, *theirs)
     for g, w in zip(mine, theirs, strict=True):
         np.testing.assert_array_equal(g, w)

@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
+from stereogrid import simd
 from stereogrid.stereo import (
     Rectifier,
     StereoConfig,
@@ -262,15 +263,15 @@ def test_rectifier_with_maps_remaps_and_marks_outside_nan():
     np.testing.assert_allclose(b[:-1, :-1], img[:-1, :-1], atol=1e-3)
 
 
-@pytest.mark.parametrize("backend", ["avx512", "opencv"])
+# the permute kernel's case only where the target has AVX-512F (its twin, portable, everywhere)
+@pytest.mark.parametrize(
+    "backend", [*(["avx512"] if simd.has_avx512() else []), "portable", "opencv"]
+)
 def test_rectifier_backends_remap_a_lens_as_cv2_does(backend):
-    """Both remap backends on EuRoC-like lens maps: cv2.remap's NaN pattern and values (ours to
+    """Every remap backend on EuRoC-like lens maps: cv2.remap's NaN pattern and values (ours to
     float32 rounding), the vertical shift on top, spans shared by with_shift."""
-    from stereogrid.stereo import _kernels
     from stereogrid.stereo.rectify import CameraParams, maps_for
 
-    if backend == "avx512" and not _kernels.host_has_avx512():
-        pytest.skip("the permute kernel needs AVX-512F")
     cam = CameraParams(
         320, 240, 230.0, 230.0, 160.0, 120.0, "radial_tangential", (-0.28, 0.07, 2e-4, 2e-5)
     )
@@ -404,7 +405,7 @@ def test_back_check_first_gives_the_same_hypotheses(shift):
     lo, hi = got.d_range
     cc = c.correlator
     h = cc.window // 2
-    sums = (C._kernels.box_sum(a, h), C._kernels.box_sum(b, h))
+    sums = (C.window_kernels.box_sum(a, h), C.window_kernels.box_sum(b, h))
     want = []
     for src, dst, px, sign, sm in ((a, b, fl.px, -1, sums), (b, a, fr.px, 1, sums[::-1])):
         curves = C._correlate(src, dst, px.astype(np.int64), lo, hi, cc, sign, sm)
@@ -423,6 +424,9 @@ def test_warm_up_compiles_every_kernel_the_schemes_use():
     """After warm_up, matching under any interest scheme and either window, and a raw rig's
     remap, compile nothing more (the node warms up before its first frame, which must not wait
     for the compiler)."""
+    import importlib
+    import pkgutil
+
     import numba
 
     from stereogrid.stereo import _kernels, warm_up
@@ -430,8 +434,9 @@ def test_warm_up_compiles_every_kernel_the_schemes_use():
 
     warm_up()
     kernels = {
-        name: f
-        for name, f in vars(_kernels).items()
+        f"{info.name}.{name}": f
+        for info in pkgutil.iter_modules(_kernels.__path__)
+        for name, f in vars(importlib.import_module(f"{_kernels.__name__}.{info.name}")).items()
         if isinstance(f, numba.core.registry.CPUDispatcher)
     }
     before = {name: len(f.signatures) for name, f in kernels.items()}

@@ -11,7 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.stereo import _kernels, interest
+from stereogrid.stereo import interest
+from stereogrid.stereo._kernels import curves as curve_kernels
+from stereogrid.stereo._kernels import windows as window_kernels
 from stereogrid.stereo.config import StereoConfig, StereoGeometry, search_range
 from stereogrid.stereo.images import check_pair
 
@@ -55,20 +57,16 @@ def check_vertical_alignment(
     thr = cc.mean_reject_fraction * cc.brightness_range * n if cc.mean_reject_fraction > 0 else 0.0
     ndy = 2 * ac.max_dy + 1
     vol = np.empty((len(feats), hi - lo + 1, ndy), np.float32)
-    _kernels.match_volume_2d(
+    search = curve_kernels.make_search(lo, hi - lo + 1, -1, h, thr, cc.measure == "adjusted")
+    curve_kernels.match_volume_2d(
         a,
         b,
-        _kernels.box_sum(a, h),
-        _kernels.box_sum(b, h),
+        window_kernels.box_sum(a, h),
+        window_kernels.box_sum(b, h),
         feats.px[:, 0].astype(np.int64),
         feats.px[:, 1].astype(np.int64),
-        lo,
-        hi - lo + 1,
-        -1,
-        h,
-        ac.max_dy,
-        float(thr),
-        cc.measure == "adjusted",
+        search,
+        int(ac.max_dy),
         vol,
     )
     offsets = subpixel_offsets(vol, ac.max_dy, ac.max_measure)

@@ -383,12 +383,13 @@ def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    from stereogrid import simd
     from stereogrid.cli.common import print_json
     from stereogrid.stereo import evaluate as E
     from stereogrid.stereo.config import StereoGeometry
 
     cfg = _stereo_config(args)
-    out = {"pairs": {}}
+    out = {**simd.describe(), "pairs": {}}  # which kernels ran ("simd") on which CPU ("cpu")
     moto = E.motorcycle_pair()
     geom = StereoGeometry(994.978, 994.978, 311.193, 254.877, 0.193001, 741, 500)
     out["pairs"]["motorcycle"] = bench_pair(

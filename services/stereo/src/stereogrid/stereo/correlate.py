@@ -16,7 +16,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stereogrid.stereo import _kernels, interest
+from stereogrid import simd
+from stereogrid.stereo import interest
+from stereogrid.stereo._kernels import curves as curve_kernels
+from stereogrid.stereo._kernels import hypotheses as hypothesis_kernels
+from stereogrid.stereo._kernels import peaks as peak_kernels
+from stereogrid.stereo._kernels import strip as strip_kernels
+from stereogrid.stereo._kernels import windows as window_kernels
 from stereogrid.stereo.config import CorrelatorConfig, StereoConfig, StereoGeometry, search_range
 from stereogrid.stereo.images import check_pair, checked_pair
 from stereogrid.stereo.interest import Features
@@ -215,37 +221,37 @@ def _correlate_xy(
     h = config.window // 2
     n = float(config.window * config.window)
     if sums is None:
-        sums = (_kernels.box_sum(a, h), _kernels.box_sum(b, h))
+        sums = (window_kernels.box_sum(a, h), window_kernels.box_sum(b, h))
     thr = (
         config.mean_reject_fraction * config.brightness_range * n
         if config.mean_reject_fraction > 0
         else 0.0
     )
     out = np.empty((x.shape[0], hi - lo + 1), np.float32)
-    args = (a, b, sums[0], sums[1], x, y, lo, hi - lo + 1)
+    images = (a, b, sums[0], sums[1], x, y)
     adjusted = config.measure == "adjusted"
     best_k = None
     if config.window_shift_rows <= 0:
         if best:
             best_k = np.empty(x.shape[0], np.int64)
-        computed, rejected, outside = _kernels.match_curves_strip(
-            *args, int(sign), h, window_shift, float(thr), adjusted, out, True, best_k
+        search = curve_kernels.make_search(
+            lo, hi - lo + 1, sign, h, thr, adjusted, sx=window_shift, slide=True
         )
+        strip = (
+            strip_kernels.match_curves_strip
+            if simd.enabled()
+            else strip_kernels.match_curves_strip_portable
+        )
+        computed, rejected, outside = strip(*images, search, out, best_k)
     elif window_shift > 0:
-        computed, rejected, outside = _kernels.match_curves_shiftable(
-            *args,
-            int(sign),
-            h,
-            window_shift,
-            int(min(config.window_shift_rows, window_shift)),
-            float(thr),
-            adjusted,
-            out,
+        sy = min(config.window_shift_rows, window_shift)
+        search = curve_kernels.make_search(
+            lo, hi - lo + 1, sign, h, thr, adjusted, window_shift, sy
         )
+        computed, rejected, outside = curve_kernels.match_curves_shiftable(*images, search, out)
     else:
-        computed, rejected, outside = _kernels.match_curves(
-            *args, int(sign), h, float(thr), adjusted, out
-        )
+        search = curve_kernels.make_search(lo, hi - lo + 1, sign, h, thr, adjusted)
+        computed, rejected, outside = curve_kernels.match_curves(*images, search, out)
     return Curves(out, lo, int(computed), int(rejected), int(outside), best_k)
 
 
@@ -254,9 +260,9 @@ def best_disparity(curves: Curves, subpixel: bool) -> np.ndarray:
     for a curve without one."""
     d = np.empty(curves.values.shape[0], np.float64)
     if curves.best_k is not None:
-        _kernels.argmin_disparity(curves.values, curves.best_k, int(curves.d_lo), subpixel, d)
+        peak_kernels.argmin_disparity(curves.values, curves.best_k, int(curves.d_lo), subpixel, d)
     else:
-        _kernels.curve_argmin(curves.values, int(curves.d_lo), subpixel, d)
+        peak_kernels.curve_argmin(curves.values, int(curves.d_lo), subpixel, d)
     return d
 
 
@@ -272,25 +278,22 @@ def peaks(curves: Curves, config: CorrelatorConfig | None = None) -> Hypotheses:
     w = np.empty((F, K), np.float32)
     m = np.empty((F, K), np.float32)
     npk = np.empty(F, np.int32)
-    kept = _kernels.extract_peaks(
-        values,
-        int(curves.d_lo),
+    rule = peak_kernels.make_peak_rule(
+        curves.d_lo,
         K,
-        float(config.cscale),
-        float(config.min_probability),
-        bool(config.subpixel),
-        d,
-        w,
-        m,
-        npk,
-        float(config.null_measure),
-        int(config.peak_merge_px),
-        float(config.cscale_offset),
-        float(config.uniqueness_ratio),
-        float(config.uniqueness_margin),
-        float(config.max_best_measure),
-        float(config.outlier_probability),
+        config.cscale,
+        config.min_probability,
+        config.subpixel,
+        config.null_measure,
+        config.peak_merge_px,
+        config.cscale_offset,
+        config.uniqueness_ratio,
+        config.uniqueness_margin,
+        config.max_best_measure,
+        config.outlier_probability,
     )
+    extract = peak_kernels.extract_peaks if simd.enabled() else peak_kernels.extract_peaks_portable
+    kept = extract(values, rule, d, w, m, npk)
     unselected = int(np.count_nonzero(kept < 0))
     return Hypotheses(d, w, m, np.maximum(kept, 0, out=kept), npk, unselected)  # kept: int32
 
@@ -299,7 +302,9 @@ def _back_search(src, dst, px, idx, d_best, d_range, cc, sign, sums):
     """The left-right check's search of features idx whose best disparity is d_best (float32):
     the best match's window searched back in the feature's image. Returns (d_back, inside):
     the back search's best disparity, and whether the best match lies inside the image."""
-    xb, y, inside = _kernels.back_check_pixels(px, idx, d_best, int(sign), int(src.shape[1]))
+    xb, y, inside = hypothesis_kernels.back_check_pixels(
+        px, idx, d_best, int(sign), int(src.shape[1])
+    )
     lo, hi = d_range
     back = (sums[1], sums[0])
     curves = _correlate_xy(dst, src, xb, y, lo, hi, cc, -sign, back, shift=cc.cross_check_shift)
@@ -315,12 +320,12 @@ def _back_match_ok(src, dst, px, idx, d_best, d_range, cc, sign, sums) -> np.nda
 
 def _cross_check(src, dst, px, hyp: Hypotheses, d_range, cc, sign, sums) -> int:
     """Drop (in place) the hypotheses of features whose best match does not match back."""
-    idx, d_best = _kernels.matched_best(hyp.count, hyp.disparity)
+    idx, d_best = hypothesis_kernels.matched_best(hyp.count, hyp.disparity)
     if idx.size == 0:
         return 0
     d_back, inside = _back_search(src, dst, px, idx, d_best, d_range, cc, sign, sums)
     return int(
-        _kernels.back_check_drop(
+        hypothesis_kernels.back_check_drop(
             d_back, d_best, inside, float(cc.cross_check_px), idx, hyp.disparity, hyp.weight,
             hyp.measure, hyp.count,
         )
@@ -468,8 +473,8 @@ def _prepared(left_rect, right_rect, geom, config, check_images=True):
 def _row_sums(a, b, fl: Features, fr: Features, config: StereoConfig):
     """Both images' sliding window sums on the feature rows only: every search stays on its row."""
     h = config.correlator.window // 2
-    rows = _kernels.feature_rows(fl.px, fr.px, a.shape[0])
-    return _kernels.box_sum_rows(a, h, rows), _kernels.box_sum_rows(b, h, rows)
+    rows = window_kernels.feature_rows(fl.px, fr.px, a.shape[0])
+    return window_kernels.box_sum_rows(a, h, rows), window_kernels.box_sum_rows(b, h, rows)
 
 
 def _match_features(
@@ -501,7 +506,7 @@ def _match_features(
     feat_source = np.zeros(F_l + len(fr), np.uint8)
     feat_source[F_l:] = 1
     K = cc.max_hypotheses
-    fid, feature_px, d_rows, w_rows, m_rows, rank = _kernels.gather_hypotheses(
+    fid, feature_px, d_rows, w_rows, m_rows, rank = hypothesis_kernels.gather_hypotheses(
         hl.disparity, hl.weight, hl.measure, fl.px, hr.disparity, hr.weight, hr.measure, fr.px
     )
     computed = cl.computed + cr.computed

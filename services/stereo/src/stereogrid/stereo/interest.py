@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.stereo import _kernels
+from stereogrid.stereo._kernels import interest as interest_kernels
 from stereogrid.stereo.config import INTEREST_DIRECTIONS, InterestConfig
 from stereogrid.stereo.images import to_grey
 
@@ -54,7 +54,7 @@ def interest_map(image: np.ndarray, window: int = 8, directions: str = "horizont
     """Raw interest per window, (H // window, W // window) float64 (NaN: window holds unknown pixels)."""
     img = to_grey(image)
     _check(window, directions)
-    return _kernels.interest_raw(img, int(window), directions == "full")
+    return interest_kernels.interest_raw(img, int(window), directions == "full")
 
 
 def highpass(raw: np.ndarray) -> np.ndarray:
@@ -62,7 +62,7 @@ def highpass(raw: np.ndarray) -> np.ndarray:
     raw = np.asarray(raw, dtype=np.float64)
     if raw.ndim != 2:
         raise ValueError(f"interest array has shape {raw.shape}; expected 2D")
-    return _kernels.highpass(np.ascontiguousarray(raw))
+    return interest_kernels.highpass(np.ascontiguousarray(raw))
 
 
 def select(
@@ -106,16 +106,16 @@ def select_grey(
         last = min(img.shape[1] // w, -(-int(x_range[1]) // w) + 1)
         x_off = first * w
         n_windows = max(last - first, 0)
-    raw = _kernels.interest_raw(img, w, directions == "full", x_off, n_windows)
-    hp = _kernels.highpass(raw)
+    raw = interest_kernels.interest_raw(img, w, directions == "full", x_off, n_windows)
+    hp = interest_kernels.highpass(raw)
     if x_range is not None and x_off > 0:
         hp[:, 0] = np.nan  # the crop's edge windows lack neighbours: never chosen
     if x_range is not None and x_off + raw.shape[1] * w < (img.shape[1] // w) * w:
         hp[:, -1] = np.nan
     off = (w - 1) // 2 if centre_offset is None else int(centre_offset)
     x_lo, x_hi = (int(x_range[0]), int(x_range[1])) if x_range is not None else (-(2**62), 2**62)
-    px, strength, rawv = _kernels.chosen_windows(
+    px, strength, rawv = interest_kernels.chosen_windows(
         raw, hp, float(config.min_raw), w, off, x_off, x_lo, x_hi
     )
-    strong = _kernels.strong_windows(strength, float(config.strong_factor))
+    strong = interest_kernels.strong_windows(strength, float(config.strong_factor))
     return Features(px, strength, rawv, strong)

@@ -17,14 +17,18 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from stereogrid.stereo import _kernels
+from stereogrid import simd
+from stereogrid.stereo._kernels import remap as remap_kernels
 from stereogrid.stereo.images import to_grey
 
-REMAP_BACKENDS = ("avx512", "opencv")
+# avx512: the permute kernel (where the target has AVX-512F); portable: its plain twin, the same
+# values on any target; opencv: cv2.remap (its values agree to about 1e-5 grey levels)
+REMAP_BACKENDS = ("avx512", "portable", "opencv")
 
 
 def default_remap_backend() -> str:
-    return "avx512" if _kernels.host_has_avx512() else "opencv"
+    """The permute kernel where the SIMD switch is on and the target has AVX-512F, else OpenCV."""
+    return "avx512" if simd.enabled() and simd.has_avx512() else "opencv"
 
 
 DISTORTION_MODELS = ("none", "radial_tangential", "kannala_brandt")
@@ -187,10 +191,14 @@ class Rectifier:
             key = (side, img.shape)
             spans = self._spans.get(key)
             if spans is None:  # once per map and source size: which chunks take the permutes
-                spans = _kernels.remap_spans(m1, m2, img.shape[1], img.shape[0])
+                spans = remap_kernels.remap_spans(m1, m2, img.shape[1], img.shape[0])
                 self._spans[key] = spans
             out = np.empty(m1.shape, np.float32)
-            _kernels.remap_bilinear_avx512(img, m1, m2, *spans, out)
+            remap_kernels.remap_bilinear_avx512(img, m1, m2, *spans, out)
+            return out
+        if self.backend == "portable":
+            out = np.empty(m1.shape, np.float32)
+            remap_kernels.remap_bilinear(img, m1, m2, out)
             return out
         return cv2.remap(
             img,

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.stereo import _kernels
+from stereogrid.stereo._kernels import triangulate as triangulate_kernels
 from stereogrid.stereo.config import StereoGeometry
 
 
@@ -82,7 +82,7 @@ def triangulate(result, geom: StereoGeometry, T_world_rig: np.ndarray | None = N
         raise ValueError("disparity and feature_px must have the same number of rows")
     px = np.array(px, dtype=np.float64, order="C")  # copies: the evidence owns its arrays
     d = np.array(d, dtype=np.float64)
-    keep, endpoints, depth, depth_bounds = _kernels.triangulate_rows(
+    keep, endpoints, depth, depth_bounds = triangulate_kernels.triangulate_rows(
         px,
         d,
         float(geom.fx),

@@ -912,8 +912,9 @@ def _remap_maps(kind, H=48, W=72, seed=3):
 REMAP_KINDS = ["identity", "lens", "barrel", "outside", "nan", "random", "zoom", "huge"]
 
 
-# The portable remap everywhere; the permute kernel where the target has AVX-512F (elsewhere its
-# cases are not generated: test_remap_avx512_kernel_compiles_for_an_avx512_target builds it).
+# The permute kernel's twin everywhere, the kernel itself where the target has AVX-512F (elsewhere
+# test_remap_avx512_kernel_compiles_for_an_avx512_target builds it); both through the driver's
+# span chunks and its pixel-by-pixel edge path.
 REMAP_PATHS = ["portable", *(["avx512"] if simd.has_avx512() else [])]
 
 
@@ -921,10 +922,8 @@ def _remap(path, img, mx, my):
     """The remap kernel of a path on fresh maps, into an output filled with a sentinel."""
     H, W = img.shape
     out = np.full(mx.shape, -1.0, np.float32)
-    if path == "avx512":
-        remap.remap_bilinear_avx512(img, mx, my, *remap.remap_spans(mx, my, W, H), out)
-    else:
-        remap.remap_bilinear(img, mx, my, out)
+    kernel = remap.remap_bilinear_avx512 if path == "avx512" else remap.remap_bilinear_portable
+    kernel(img, mx, my, remap.remap_spans(mx, my, W, H), out)
     return out
 
 
@@ -960,10 +959,11 @@ def test_remap_bilinear_reads_uint8(path, kind):
         assert np.isfinite(want).any() or kind == "random"
 
 
-def test_remap_avx512_kernel_compiles_for_an_avx512_target():
+def test_remap_avx512_kernel_compiles_for_an_avx512_target(tmp_path):
     """The permute kernel (and its per-pixel edge path) builds to AVX-512 code on any x86 host:
-    compiled, not run, for skylake-avx512 in a fresh process (the intrinsics' LLVM names are
-    checked by the llvmlite in use)."""
+    compiled, not run, for skylake-avx512 in a fresh process with an empty numba cache (cached
+    code has no assembly to inspect; the intrinsics' LLVM names are checked by the llvmlite in
+    use)."""
     import os
     import subprocess
     import sys
@@ -971,20 +971,43 @@ def test_remap_avx512_kernel_compiles_for_an_avx512_target():
     if not simd.is_x86():
         pytest.skip("the permute kernel is x86 code")
     code = (
+        "import numba\n"
         "import numpy as np\n"
-        "from numba import types\n"
         "from stereogrid.stereo._kernels import remap\n"
-        "f2 = types.Array(types.float32, 2, 'C')\n"
-        "i2 = types.Array(types.int32, 2, 'C')\n"
-        "for src in (f2, types.Array(types.uint8, 2, 'C')):\n"
-        "    remap.remap_bilinear_avx512.compile((src, f2, f2, i2, i2, types.Array(types.int8, 2, 'C'), f2))\n"
+        "mx, my = (np.zeros((4, 40), np.float32) for _ in range(2))\n"
+        "spans = numba.typeof(remap.remap_spans(mx, my, 40, 8))\n"
+        "f2 = numba.typeof(mx)\n"
+        "for src in (f2, numba.typeof(np.zeros((8, 40), np.uint8))):\n"
+        "    remap.remap_bilinear_avx512.compile((src, f2, f2, spans, f2))\n"
         "asm = next(iter(remap.remap_bilinear_avx512.inspect_asm().values()))\n"
         "print('vpermi2ps' in asm or 'vpermt2ps' in asm)\n"
     )
-    env = {**os.environ, "NUMBA_CPU_NAME": "skylake-avx512"}
+    env = {**os.environ, "NUMBA_CPU_NAME": "skylake-avx512", "NUMBA_CACHE_DIR": str(tmp_path)}
     done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.strip().splitlines()[-1] == "True"
+
+
+def test_remap_twin_reads_where_the_permutes_do():
+    """The twin reads each tap where the permutes pick it, so spans that do not hold their
+    chunk's taps give wrong values on the twin as on the vector kernel (the tests against the
+    reference catch a span error on any host), the same wrong values where both run."""
+    H, W = 24, 80
+    img = _textured(H, W, seed=3)
+    mx, my = _remap_maps("lens", 20, 64)
+    spans = remap.remap_spans(mx, my, W, H)
+    assert (spans.rows > 0).any()
+    bad = remap.RemapSpans(np.minimum(spans.x + 8, W - 32), spans.y, spans.rows)  # still inside
+    got = {}
+    for path in REMAP_PATHS:
+        out = np.full(mx.shape, -1.0, np.float32)
+        kernel = remap.remap_bilinear_avx512 if path == "avx512" else remap.remap_bilinear_portable
+        kernel(img, mx, my, bad, out)
+        got[path] = out
+    want = ref.remap_bilinear(img, mx, my)
+    assert not np.array_equal(got["portable"], want, equal_nan=True)
+    for out in got.values():
+        np.testing.assert_array_equal(out, got["portable"])
 
 
 def test_remap_spans_cover_their_chunks():

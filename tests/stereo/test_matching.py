@@ -290,10 +290,13 @@ def test_rectifier_backends_remap_a_lens_as_cv2_does(backend):
     shifted_rect = rect.with_shift(1.5)
     b2 = shifted_rect.rectify_right(img)
     np.testing.assert_allclose(b2[:-3], shift_rows(b, 1.5)[:-3], atol=1e-4, equal_nan=True)
-    if backend == "avx512":
+    if backend != "opencv":
         assert shifted_rect._spans is rect._spans and len(rect._spans) == 2
     with pytest.raises(ValueError, match="backend"):
         Rectifier(maps, (320, 240), backend="gpu")
+    if not simd.has_avx512():  # asking for the permute kernel where it cannot compile
+        with pytest.raises(ValueError, match="AVX-512F target"):
+            Rectifier(maps, (320, 240), backend="avx512")
     with pytest.raises(ValueError, match="two 2D tables"):
         Rectifier(((maps[0][0], maps[0][1][:-1]), maps[1]), (320, 240))
 

@@ -22,7 +22,7 @@ from stereogrid.stereo._kernels import remap as remap_kernels
 from stereogrid.stereo.images import to_grey
 
 # avx512: the permute kernel (where the target has AVX-512F); portable: its plain twin, the same
-# values on any target; opencv: cv2.remap (its values agree to about 1e-5 grey levels)
+# values on any target; opencv: cv2.remap (its values agree with ours to about 1e-5 grey levels)
 REMAP_BACKENDS = ("avx512", "portable", "opencv")
 
 
@@ -119,7 +119,13 @@ class Rectifier:
         self.backend = backend or default_remap_backend()
         if self.backend not in REMAP_BACKENDS:
             raise ValueError(f"remap backend {self.backend!r}: expected one of {REMAP_BACKENDS}")
-        self._spans: dict[tuple[int, tuple[int, int]], tuple] = {}  # (side, source shape)
+        if self.backend == "avx512" and not simd.has_avx512():
+            raise ValueError(
+                f"remap backend 'avx512' needs an AVX-512F target; this one is {simd.cpu()}: "
+                "take 'portable' (the same values) or 'opencv'"
+            )
+        # (side, source shape): which chunks of its map take the permutes
+        self._spans: dict[tuple[int, tuple[int, int]], remap_kernels.RemapSpans] = {}
 
     def with_shift(self, vertical_shift_px: float) -> Rectifier:
         """The same maps (and their precomputed spans) with another vertical shift."""
@@ -177,7 +183,7 @@ class Rectifier:
         image = np.asarray(image)
         if (
             self.maps is not None
-            and self.backend == "avx512"
+            and self.backend in ("avx512", "portable")
             and image.dtype == np.uint8
             and image.ndim == 2
             and image.size
@@ -187,18 +193,17 @@ class Rectifier:
 
     def _remap(self, img: np.ndarray, side: int) -> np.ndarray:
         m1, m2 = self.maps[side]
-        if self.backend == "avx512":
+        if self.backend in ("avx512", "portable"):
             key = (side, img.shape)
             spans = self._spans.get(key)
             if spans is None:  # once per map and source size: which chunks take the permutes
                 spans = remap_kernels.remap_spans(m1, m2, img.shape[1], img.shape[0])
                 self._spans[key] = spans
             out = np.empty(m1.shape, np.float32)
-            remap_kernels.remap_bilinear_avx512(img, m1, m2, *spans, out)
-            return out
-        if self.backend == "portable":
-            out = np.empty(m1.shape, np.float32)
-            remap_kernels.remap_bilinear(img, m1, m2, out)
+            if self.backend == "avx512":
+                remap_kernels.remap_bilinear_avx512(img, m1, m2, spans, out)
+            else:
+                remap_kernels.remap_bilinear_portable(img, m1, m2, spans, out)
             return out
         return cv2.remap(
             img,

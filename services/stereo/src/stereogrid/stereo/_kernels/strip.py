@@ -9,7 +9,7 @@ from numba import njit
 
 from stereogrid.stereo._kernels import strip_lanes, strip_twins
 from stereogrid.stereo._kernels.lanes import CHUNK, RUN_MAX, RUN_STEP
-from stereogrid.stereo._kernels.strip_lanes import Feature, Plan
+from stereogrid.stereo._kernels.strip_lanes import Feature, Plan, Strip
 from stereogrid.stereo._kernels.strip_twins import FASTMATH
 
 
@@ -61,6 +61,8 @@ def _make_match_curves_strip(lanes):
         track = best_k is not None  # the chunks keep each lane's running lowest
         thr = np.float32(thr_sum)
         plan = Plan(n_d, sign, h, sx, thr, inv_n, adjusted, track)
+        arrays = Strip(src, dst, sum_src, sum_dst, colq, out, state)
+        run_arrays = Strip(src, dst, sum_src, sum_dst, colq, out, state_run)
         computed = 0
         rejected = 0
         outside = 0
@@ -127,95 +129,17 @@ def _make_match_curves_strip(lanes):
                         t0 = nt - CHUNK
                     first = counted - t0
                     if sx == 0 and n_run == 2:
-                        r = lanes.window_run_4_0_2(
-                            src,
-                            dst,
-                            sum_src,
-                            sum_dst,
-                            colq,
-                            out,
-                            state_run,
-                            feat,
-                            plan,
-                            t0,
-                            first,
-                            wide,
-                        )
+                        r = lanes.window_run_4_0_2(run_arrays, feat, plan, t0, first, wide)
                     elif sx == 0 and n_run == 3:
-                        r = lanes.window_run_4_0_3(
-                            src,
-                            dst,
-                            sum_src,
-                            sum_dst,
-                            colq,
-                            out,
-                            state_run,
-                            feat,
-                            plan,
-                            t0,
-                            first,
-                            wide,
-                        )
+                        r = lanes.window_run_4_0_3(run_arrays, feat, plan, t0, first, wide)
                     elif sx == 0:
-                        r = lanes.window_run_4_0_4(
-                            src,
-                            dst,
-                            sum_src,
-                            sum_dst,
-                            colq,
-                            out,
-                            state_run,
-                            feat,
-                            plan,
-                            t0,
-                            first,
-                            wide,
-                        )
+                        r = lanes.window_run_4_0_4(run_arrays, feat, plan, t0, first, wide)
                     elif n_run == 2:
-                        r = lanes.window_run_4_4_2(
-                            src,
-                            dst,
-                            sum_src,
-                            sum_dst,
-                            colq,
-                            out,
-                            state_run,
-                            feat,
-                            plan,
-                            t0,
-                            first,
-                            wide,
-                        )
+                        r = lanes.window_run_4_4_2(run_arrays, feat, plan, t0, first, wide)
                     elif n_run == 3:
-                        r = lanes.window_run_4_4_3(
-                            src,
-                            dst,
-                            sum_src,
-                            sum_dst,
-                            colq,
-                            out,
-                            state_run,
-                            feat,
-                            plan,
-                            t0,
-                            first,
-                            wide,
-                        )
+                        r = lanes.window_run_4_4_3(run_arrays, feat, plan, t0, first, wide)
                     else:
-                        r = lanes.window_run_4_4_4(
-                            src,
-                            dst,
-                            sum_src,
-                            sum_dst,
-                            colq,
-                            out,
-                            state_run,
-                            feat,
-                            plan,
-                            t0,
-                            first,
-                            wide,
-                        )
+                        r = lanes.window_run_4_4_4(run_arrays, feat, plan, t0, first, wide)
                     rejected += r >> 32
                     computed += r & 0xFFFFFFFF
                     counted = t0 + CHUNK
@@ -277,29 +201,17 @@ def _make_match_curves_strip(lanes):
                         t0 = nt - CHUNK
                     first = counted - t0
                     if h == 3 and sx == 0:
-                        r = lanes.window_chunk_3_0(
-                            src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first
-                        )
+                        r = lanes.window_chunk_3_0(arrays, feat, plan, t0, first)
                     elif h == 3 and sx == 3:
-                        r = lanes.window_chunk_3_3(
-                            src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first
-                        )
+                        r = lanes.window_chunk_3_3(arrays, feat, plan, t0, first)
                     elif h == 4 and sx == 0:
-                        r = lanes.window_chunk_4_0(
-                            src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first
-                        )
+                        r = lanes.window_chunk_4_0(arrays, feat, plan, t0, first)
                     elif h == 4 and sx == 4:
-                        r = lanes.window_chunk_4_4(
-                            src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first
-                        )
+                        r = lanes.window_chunk_4_4(arrays, feat, plan, t0, first)
                     elif sx == 0:
-                        r = lanes.centred_chunk(
-                            src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first
-                        )
+                        r = lanes.centred_chunk(arrays, feat, plan, t0, first)
                     else:
-                        r = lanes.shifted_chunk(
-                            src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first
-                        )
+                        r = lanes.shifted_chunk(arrays, feat, plan, t0, first)
                     rejected += r >> 32
                     computed += r & 0xFFFFFFFF
                     counted = t0 + CHUNK

@@ -1,11 +1,11 @@
 """match_curves_strip's lanes as vector code: CHUNK candidates of a feature's search at a time
 (numba intrinsics over stereogrid.simd.llvm). strip_twins holds their plain twins.
 
-Every chunk takes (src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first): the
-images, their window sums, the column sums colq (read by the general shifted chunk only), the
-curves out, the running lowest per lane state (rows 0: value, 1: its k as float32; ties to the
-lower k), the feature (Feature), the search (Plan), the chunk's first candidate t0 and its first
-lane not counted by an earlier, overlapping chunk.
+Every chunk takes (strip, feat, plan, t0, first): its arrays (Strip: the images, their window
+sums, the column sums colq, read by the general shifted chunk only, the curves out, the running
+lowest per lane state, rows 0: value, 1: its k as float32, ties to the lower k), the feature
+(Feature), the search (Plan), the chunk's first candidate t0 and its first lane not counted by
+an earlier, overlapping chunk.
 """
 
 from __future__ import annotations
@@ -35,6 +35,18 @@ class Plan(NamedTuple):
     track: bool  # keep each lane's running lowest in state
 
 
+class Strip(NamedTuple):
+    """The arrays a strip chunk reads and writes (C-contiguous)."""
+
+    src: np.ndarray  # the feature's image
+    dst: np.ndarray  # the image searched
+    sum_src: np.ndarray  # their window sums (float32 or float64)
+    sum_dst: np.ndarray
+    colq: np.ndarray  # (columns, n_d) float32 column sums (the general shifted chunk's)
+    out: np.ndarray  # (F, n_d) float32 curves
+    state: np.ndarray  # (2, CHUNK) float32 running lowest per lane (runs: one per member)
+
+
 class Feature(NamedTuple):
     """One feature's search, as its chunks read it."""
 
@@ -51,11 +63,24 @@ def _require_rows(*arrays):
     llvm.require_c_contiguous("the strip correlator's vectors", *arrays)
 
 
-def _check_structs(feat, plan):
+def _check_structs(strip, feat, plan):
+    if not (isinstance(strip, types.BaseTuple) and len(strip) == len(Strip._fields)):
+        raise TypingError(f"a strip chunk's arrays must be a Strip, got {strip}")
+    _require_rows(*strip.types)
     if not (isinstance(feat, types.BaseTuple) and len(feat) == len(Feature._fields)):
         raise TypingError(f"a strip chunk's feature must be a Feature, got {feat}")
     if not (isinstance(plan, types.BaseTuple) and len(plan) == len(Plan._fields)):
         raise TypingError(f"a strip chunk's plan must be a Plan, got {plan}")
+
+
+def _strip(context, builder, ty, value):
+    """Strip's array types and arrays, in its order (codegen)."""
+    tys = list(ty.types)
+    arrays = [
+        context.make_array(t)(context, builder, v)
+        for t, v in zip(tys, fields(builder, value, len(tys)), strict=True)
+    ]
+    return tys, arrays
 
 
 def _feature(builder, value):
@@ -178,7 +203,7 @@ def _finish_chunk(context, builder, o_ty, oa_, s_ty, st_, b, sd, e, thr, inv_n, 
 
 
 @intrinsic
-def centred_chunk(typingctx, src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first):
+def centred_chunk(typingctx, strip, feat, plan, t0, first):
     """match_curves_strip's whole work for candidates t0 .. t0 + CHUNK - 1 of a centred window
     (no shift), in vectors: each candidate's (2h+1)^2 squared differences summed per window column
     over the rows and then over the columns (the strip loop's order), the means adjustment, the
@@ -186,20 +211,18 @@ def centred_chunk(typingctx, src, dst, sum_src, sum_dst, colq, out, state, feat,
     running lowest value per lane in state (rows 0: value, 1: its k, as float32; ties to the lower
     k). Returns (rejected << 32) | computed over the lanes m >= first (the others were counted by
     an earlier, overlapping chunk)."""
-    _require_rows(src, dst, sum_src, sum_dst, colq, out, state)
-    _check_structs(feat, plan)
+    _check_structs(strip, feat, plan)
     i8 = types.int64
-    sig = types.int64(src, dst, sum_src, sum_dst, colq, out, state, feat, plan, i8, i8)
+    sig = types.int64(strip, feat, plan, i8, i8)
 
     def codegen(context, builder, signature, args):
         from numba.core import cgutils
 
-        tys = signature.args
-        arrs = [context.make_array(tys[k])(context, builder, args[k]) for k in range(7)]
+        tys, arrs = _strip(context, builder, signature.args[0], args[0])
         sa_, da_, _, ua_, _, oa_, st_ = arrs
-        i, x, y, xs0, t_lo, sa, _ = _feature(builder, args[7])
-        n_d, sign, h, _, thr, inv_n, adjusted, _ = _plan(builder, args[8])
-        t0, first = args[9:]
+        i, x, y, xs0, t_lo, sa, _ = _feature(builder, args[1])
+        n_d, sign, h, _, thr, inv_n, adjusted, _ = _plan(builder, args[2])
+        t0, first = args[3:]
         L = CHUNK
         f32, i64 = ir.FloatType(), ir.IntType(64)
         vec = ir.VectorType(f32, L)
@@ -251,23 +274,21 @@ def centred_chunk(typingctx, src, dst, sum_src, sum_dst, colq, out, state, feat,
 
 
 @intrinsic
-def shifted_chunk(typingctx, src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first):
+def shifted_chunk(typingctx, strip, feat, plan, t0, first):
     """_centred_chunk for windows shifted by -sx .. sx columns, from the column sums colq: each
     shift's window sum (with slide, from the one before: one column in, one out; otherwise its
     ws columns in order), its means adjustment, the lowest over the shifts, then the same end."""
-    _require_rows(src, dst, sum_src, sum_dst, colq, out, state)
-    _check_structs(feat, plan)
+    _check_structs(strip, feat, plan)
     i8 = types.int64
-    sig = types.int64(src, dst, sum_src, sum_dst, colq, out, state, feat, plan, i8, i8)
+    sig = types.int64(strip, feat, plan, i8, i8)
 
     def codegen(context, builder, signature, args):
         from numba.core import cgutils
 
-        tys = signature.args
-        ar = [context.make_array(tys[k])(context, builder, args[k]) for k in range(7)]
-        i, x, y, xs0, t_lo, sa, slide = _feature(builder, args[7])
-        n_d, sign, h, sx, thr, inv_n, adjusted, _ = _plan(builder, args[8])
-        t0, first = args[9:]
+        tys, ar = _strip(context, builder, signature.args[0], args[0])
+        i, x, y, xs0, t_lo, sa, slide = _feature(builder, args[1])
+        n_d, sign, h, sx, thr, inv_n, adjusted, _ = _plan(builder, args[2])
+        t0, first = args[3:]
         L = CHUNK
         vec = ir.VectorType(llvm.F32, L)
         i64 = llvm.I64
@@ -391,22 +412,18 @@ def _make_window_chunk(h, sx):
     cols = 2 * (h + sx) + 1
 
     @intrinsic
-    def window_chunk(
-        typingctx, src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first
-    ):
-        _require_rows(src, dst, sum_src, sum_dst, colq, out, state)
-        _check_structs(feat, plan)
+    def window_chunk(typingctx, strip, feat, plan, t0, first):
+        _check_structs(strip, feat, plan)
         i8 = types.int64
-        sig = types.int64(src, dst, sum_src, sum_dst, colq, out, state, feat, plan, i8, i8)
+        sig = types.int64(strip, feat, plan, i8, i8)
 
         def codegen(context, builder, signature, args):
             from numba.core import cgutils
 
-            tys = signature.args
-            ar = [context.make_array(tys[k])(context, builder, args[k]) for k in range(7)]
-            i, x, y, xs0, t_lo, sa, _ = _feature(builder, args[7])
-            n_d, sign, _, _, thr, inv_n, adjusted, track = _plan(builder, args[8])
-            t0, first = args[9:]
+            tys, ar = _strip(context, builder, signature.args[0], args[0])
+            i, x, y, xs0, t_lo, sa, _ = _feature(builder, args[1])
+            n_d, sign, _, _, thr, inv_n, adjusted, track = _plan(builder, args[2])
+            t0, first = args[3:]
             track = llvm.as_i1(builder, track)
             code = _WindowCode(context, builder, tys, ar, h, sx, adjusted, inv_n)
             L = CHUNK
@@ -473,20 +490,16 @@ def _make_window_run(h, sx, n):
     step = RUN_STEP
 
     @intrinsic
-    def window_run(
-        typingctx, src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first, wide
-    ):
-        _require_rows(src, dst, sum_src, sum_dst, colq, out, state)
-        _check_structs(feat, plan)
+    def window_run(typingctx, strip, feat, plan, t0, first, wide):
+        _check_structs(strip, feat, plan)
         i8 = types.int64
-        sig = types.int64(src, dst, sum_src, sum_dst, colq, out, state, feat, plan, i8, i8, i8)
+        sig = types.int64(strip, feat, plan, i8, i8, i8)
 
         def codegen(context, builder, signature, args):
-            tys = signature.args
-            ar = [context.make_array(tys[k])(context, builder, args[k]) for k in range(7)]
-            i, x, y, xs0, t_lo, _, _ = _feature(builder, args[7])
-            n_d, sign, _, _, thr, inv_n, adjusted, track = _plan(builder, args[8])
-            t0, first, wide = args[9:]
+            tys, ar = _strip(context, builder, signature.args[0], args[0])
+            i, x, y, xs0, t_lo, _, _ = _feature(builder, args[1])
+            n_d, sign, _, _, thr, inv_n, adjusted, track = _plan(builder, args[2])
+            t0, first, wide = args[3:]
             track = llvm.as_i1(builder, track)
             code = _WindowCode(context, builder, tys, ar, h, sx, adjusted, inv_n)
             total = code.const(0)

@@ -1,4 +1,5 @@
-"""strip_lanes' plain twins: the same names, arguments and values (no intrinsics).
+"""strip_lanes' plain twins: the same names, arguments (a Strip of arrays, a Feature, a Plan, the
+chunk's place) and values (no intrinsics).
 
 Each twin does the vector code's float32 operations in its order, candidate by candidate: the
 column sums over the rows as multiply-adds (contracted to the fused multiply-adds the vector code
@@ -126,7 +127,8 @@ def _window_chunk(h, sx, src, dst, sum_src, sum_dst, colq, out, state, feat, pla
 
 def _make_window_chunk(h, sx):
     @njit(cache=True, fastmath=FASTMATH)
-    def window_chunk(src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first):
+    def window_chunk(strip, feat, plan, t0, first):
+        src, dst, sum_src, sum_dst, colq, out, state = strip
         return _window_chunk(
             h, sx, src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first
         )
@@ -139,7 +141,8 @@ def _make_window_run(h, sx, n):
     k + 1 of wide is set), out rows feat.i .. feat.i + n - 1, state[k] feature k's."""
 
     @njit(cache=True, fastmath=FASTMATH)
-    def window_run(src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first, wide):
+    def window_run(strip, feat, plan, t0, first, wide):
+        src, dst, sum_src, sum_dst, colq, out, state = strip
         total = 0
         x, xs0 = feat.x, feat.xs0
         for k in range(n):
@@ -170,9 +173,10 @@ window_run_4_4_4 = _make_window_run(4, 4, 4)
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def centred_chunk(src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first):
+def centred_chunk(strip, feat, plan, t0, first):
     """A centred window of any size: each candidate's squared differences summed per window
     column over the rows, then over the columns in order."""
+    src, dst, sum_dst, out, state = strip.src, strip.dst, strip.sum_dst, strip.out, strip.state
     h = plan.h
     ws = 2 * h + 1
     x, y, xs0 = feat.x, feat.y, feat.xs0
@@ -198,10 +202,11 @@ def centred_chunk(src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, 
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def shifted_chunk(src, dst, sum_src, sum_dst, colq, out, state, feat, plan, t0, first):
+def shifted_chunk(strip, feat, plan, t0, first):
     """Windows shifted by -sx .. sx columns of any size, from the column sums colq: each shift's
     window sum (with feat.slide, from the one before: one column in, one out; otherwise its
     columns in order), its means adjustment, the lowest over the shifts."""
+    sum_src, sum_dst, colq, out, state = strip[2:]
     h, sx = plan.h, plan.sx
     ws = 2 * h + 1
     x, y, xs0 = feat.x, feat.y, feat.xs0

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from stereogrid.grid import EvidenceGrid, GridSpec, SensorModel, plan_model_rays, traverse
-from stereogrid.grid import _kernels as K
+from stereogrid.grid._kernels import fat, thin
+from stereogrid.grid._kernels.plan import ORDER_BINS, ORDER_MIN, ray_order
 from stereogrid.grid.grid import _EMPTY_F64, _EMPTY_I16_2, _EMPTY_I64, _EMPTY_P, _NO_MARK
 
 from . import reference as ref
@@ -66,7 +67,7 @@ def _points_kernel(grid, g0, g1, hit_ok, miss, hit, x_bounds):
     vals = np.array([miss, hit], np.int32)
     n = 0
     for lo, hi in x_bounds:
-        n += K.thin_rays(
+        n += thin.thin_rays(
             grid, _NO_MARK, g0, g1, 0, vals, -32767, 32767, 65536, 0, lo, hi,
             hit_ok, _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64, _EMPTY_F64, _EMPTY_P,
         )  # fmt: skip
@@ -119,7 +120,7 @@ def test_points_saturation_matches_reference():
     ref.insert_points(want, g0, g1, -9000, 20000, None, lo=-30000, hi=25000)
     got = np.zeros(SPEC.dims, np.int16)
     vals = np.array([-9000, 20000], np.int32)
-    K.thin_rays(
+    thin.thin_rays(
         got, _NO_MARK, g0, g1, 0, vals, -30000, 25000, 65536, 0, 0, SPEC.dims[0],
         np.ones(200, bool), _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64, _EMPTY_F64, _EMPTY_P,
     )  # fmt: skip
@@ -128,7 +129,7 @@ def test_points_saturation_matches_reference():
 
 
 def _points(grid, g0, g1, miss, hit, lo=-32767, hi=32767, mark=_NO_MARK, keep=65536, stamp=0):
-    return K.thin_rays(
+    return thin.thin_rays(
         grid, mark, g0, g1, 0, np.array([miss, hit], np.int32), lo, hi, keep, stamp, 0,
         grid.shape[0], np.ones(len(g1), bool), _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64,
         _EMPTY_F64, _EMPTY_P,
@@ -192,18 +193,18 @@ def test_ray_order_is_a_permutation_grouped_by_azimuth():
     rng = np.random.default_rng(13)
     g0 = np.zeros((1, 3))
     g1 = np.concatenate([rng.normal(0, 1, (5000, 3)), np.zeros((3, 3)), [[0, 0, 1.0]]])
-    order = K._ray_order(g0, g1)
+    order = ray_order(g0, g1)
     np.testing.assert_array_equal(order, ref.ray_order(g1))
     np.testing.assert_array_equal(np.sort(order), np.arange(len(g1)))
-    key = ref.ray_bins(g1, K._ORDER_BINS)[order]
-    assert (np.diff(key) >= 0).all() and len(np.unique(key)) == K._ORDER_BINS
+    key = ref.ray_bins(g1, ORDER_BINS)[order]
+    assert (np.diff(key) >= 0).all() and len(np.unique(key)) == ORDER_BINS
     same = np.diff(key) == 0
     assert (np.diff(order)[same] > 0).all()  # stable inside a bin
     # the bins follow the azimuth: each bin's rays lie within its sector (diamond angle
     # is monotone in the angle) and the sectors go round once
     az = np.arctan2(g1[order, 1], g1[order, 0]) % (2 * np.pi)
     moving = np.hypot(g1[order, 0], g1[order, 1]) > 0
-    lo = np.array([az[moving & (key == b)].min() for b in range(K._ORDER_BINS)])
+    lo = np.array([az[moving & (key == b)].min() for b in range(ORDER_BINS)])
     assert (np.diff(lo) > 0).all()
 
 
@@ -244,11 +245,11 @@ def test_fat_rays_in_the_kernels_azimuth_order_equal_reference():
     # From _ORDER_MIN rays on, a call's rays go in azimuth order; a tight clamp makes the order
     # matter, so the reference goes in the same order.
     rng = np.random.default_rng(14)
-    o, p, w, disp = _model_rays(rng, K._ORDER_MIN + 400, SPEC, MODEL)
+    o, p, w, disp = _model_rays(rng, ORDER_MIN + 400, SPEC, MODEL)
     plan = plan_model_rays(SPEC, MODEL, o, p, w, disp)
-    assert len(plan.g0) >= K._ORDER_MIN
+    assert len(plan.g0) >= ORDER_MIN
     order = ref.ray_order(plan.dirs)
-    np.testing.assert_array_equal(K._ray_order(np.zeros((1, 3)), plan.dirs), order)
+    np.testing.assert_array_equal(ray_order(np.zeros((1, 3)), plan.dirs), order)
     want = np.zeros(SPEC.dims, np.int16)
     ref.insert_fat_model(want, plan, lo=-300, hi=300, order=order)
     got = np.zeros(SPEC.dims, np.int16)
@@ -268,7 +269,7 @@ def test_fat_slab_split_equals_one_slab():
     def run(bounds):
         g = np.zeros(SPEC.dims, np.int16)
         for lo, hi in bounds:
-            K.fat_rays(
+            fat.fat_rays(
                 g, _NO_MARK, plan.g0, plan.dirs, plan.lengths, t.fat, plan.level,
                 t.nr_prof, t.r_prefix, t.prof_sq, t.flat_value, t.run_end, plan.row_start,
                 plan.row_len, plan.kd, plan.kr, plan.r_ray, -32767, 32767, 65536, 0, lo, hi,
@@ -325,7 +326,7 @@ def test_parallel_points_equal_serial_on_a_stereo_cloud():
 
 def _run_fat(grid, plan, tables, mark=_NO_MARK, keep=65536, stamp=0, lo=-32767, hi=32767):
     t = tables
-    return K.fat_rays(
+    return fat.fat_rays(
         grid, mark, plan.g0, plan.dirs, plan.lengths, t.fat, plan.level, t.nr_prof, t.r_prefix,
         t.prof_sq, t.flat_value, t.run_end, plan.row_start, plan.row_len, plan.kd, plan.kr,
         plan.r_ray, lo, hi, keep, stamp, 0, grid.shape[0],

@@ -22,7 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.grid import _kernels as K
+from stereogrid.grid._kernels import decay, fat, thin
+from stereogrid.grid._kernels.plan import plan_rays
+from stereogrid.grid._kernels.traverse import traverse_one
 from stereogrid.grid.model import EVIDENCE_SCALE, SensorModel, log_odds_to_units
 from stereogrid.grid.spec import GridSpec
 
@@ -305,14 +307,14 @@ class EvidenceGrid:
             keep = Forgetting.keep(f.unsensed)
             if self._mark is None:
                 self._run_slabs(
-                    threads, bounds, lambda lo, hi: K.decay_all(self.data, keep, lo, hi) or 0
+                    threads, bounds, lambda lo, hi: decay.decay_all(self.data, keep, lo, hi) or 0
                 )
             else:
                 mark, stamp = self._mark, self._stamp
                 self._run_slabs(
                     threads,
                     bounds,
-                    lambda lo, hi: K.decay_unmarked(self.data, mark, stamp, keep, lo, hi),
+                    lambda lo, hi: decay.decay_unmarked(self.data, mark, stamp, keep, lo, hi),
                 )
         if f.blur > 0.0 and f.blur_every > 0 and self.updates % f.blur_every == 0:
             self.blur(f.blur, threads=threads)
@@ -356,7 +358,7 @@ class EvidenceGrid:
             bounds = slab_cuts(self.spec.dims[0], g0, g1, threads, THIN_RESTART_CELLS)
 
             def run(x_lo, x_hi):
-                return K.thin_rays(
+                return thin.thin_rays(
                     self.data, mark, g0_one, g1, 0, values, lo, hi, keep, stamp, x_lo, x_hi,
                     hit_ok, _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64, _EMPTY_F64,
                     _EMPTY_P,
@@ -440,7 +442,7 @@ class EvidenceGrid:
             if rays == "thin":
 
                 def run(x_lo, x_hi):
-                    return K.thin_rays(
+                    return thin.thin_rays(
                         self.data, mark, g0, g1, 1, _EMPTY_I32, lo, hi, keep, stamp, x_lo, x_hi,
                         _EMPTY_B, t.thin, plan.level, plan.row_start, plan.row_len, plan.kd,
                         plan.dirs,
@@ -449,7 +451,7 @@ class EvidenceGrid:
             else:
 
                 def run(x_lo, x_hi):
-                    return K.fat_rays(
+                    return fat.fat_rays(
                         self.data, mark, g0, plan.dirs, plan.lengths, t.fat, plan.level,
                         t.nr_prof, t.r_prefix, t.prof_sq, t.flat_value, t.run_end, plan.row_start,
                         plan.row_len, plan.kd, plan.kr, plan.r_ray, lo, hi, keep, stamp, x_lo, x_hi,
@@ -474,7 +476,7 @@ class EvidenceGrid:
             self._run_slabs(
                 threads,
                 self._even_slabs(threads),
-                lambda lo, hi: K.decay_all(self.data, keep, lo, hi) or 0,
+                lambda lo, hi: decay.decay_all(self.data, keep, lo, hi) or 0,
             )
 
     def blur(self, weight: float, *, threads: int = 1) -> None:
@@ -488,7 +490,7 @@ class EvidenceGrid:
             self._run_slabs(
                 threads,
                 self._even_slabs(threads),
-                lambda lo, hi: K.blur6(src, self.data, w, lo, hi) or 0,
+                lambda lo, hi: decay.blur6(src, self.data, w, lo, hi) or 0,
             )
 
     # ------------------------------------------------------------ queries
@@ -625,7 +627,7 @@ def plan_model_rays(
 ) -> RayPlan:
     """Which pattern, stretch and length each model ray gets; rays with no evidence are dropped."""
     t = model.tables(spec.cell_size)
-    g0, dirs, lengths, row_start, row_len, kd, kr, r_ray, level = K.plan_rays(
+    g0, dirs, lengths, row_start, row_len, kd, kr, r_ray, level = plan_rays(
         origins, endpoints, weights, disparities, model.levels, t.max_disparity,
         t.nominal_range_m, t.row_start, t.row_len, t.r_prefix, float(t.r_bins_per_cell),
         np.asarray(spec.origin, dtype=np.float64), float(spec.cell_size),
@@ -642,7 +644,7 @@ def traverse(spec: GridSpec, origin, endpoint) -> np.ndarray:
     p = spec.to_cell_units(_point("endpoint", endpoint)[None])[0]
     bound = int(np.abs(np.floor(p) - np.floor(o)).sum()) + 4 + sum(spec.dims)
     out = np.zeros((min(bound, 3 * sum(spec.dims) + 4), 3), dtype=np.int64)
-    n = K.traverse_one(o, p, spec.dims[0], spec.dims[1], spec.dims[2], out)
+    n = traverse_one(o, p, spec.dims[0], spec.dims[1], spec.dims[2], out)
     return out[:n].copy()
 
 

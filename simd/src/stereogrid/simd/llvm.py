@@ -152,6 +152,20 @@ def clamp(builder, v: ir.Value, lo: ir.Value, hi: ir.Value, *, cmov: bool = Fals
     return builder.select(builder.icmp_signed(">", v, hi), hi, v)
 
 
+def compiler_barrier(builder, *pointers) -> None:
+    """An empty inline-assembly block that may read and write the memory behind `pointers` (no
+    instruction is emitted): LLVM completes the stores to it before the block and reloads what
+    it reads after, instead of forwarding stored values (e.g. turning loads of a vector stored
+    to memory back into lane extractions)."""
+    global _ASM_READY
+    if not _ASM_READY:
+        _llvm.initialize_native_asmparser()
+        _ASM_READY = True
+    fnty = ir.FunctionType(ir.VoidType(), [p.type for p in pointers])
+    constraints = ",".join(["r"] * len(pointers) + ["~{memory}"])
+    builder.asm(fnty, "", constraints, list(pointers), True)
+
+
 def horizontal_min(builder, v: ir.Value) -> ir.Value:
     """The lowest lane of a float vector holding no NaN (a halving tree of compares and selects:
     exact, whatever the order)."""

@@ -1,4 +1,6 @@
-"""The hand-written LLVM operations of the grid's kernels (numba intrinsics).
+"""The hand-written LLVM operations of the grid's kernels (numba intrinsics, built from
+stereogrid.simd.llvm's helpers). Each has a plain twin of the same name in portable, which gives
+the same values; thin and fat build every kernel that calls them twice, once on each module.
 
 row4: the fat kernel's commonest work is a row of 2-4 consecutive cells (the grid's last axis)
 that all get one value where r2 * kr^2 < thr; row4 does such a row with four-lane vectors: the
@@ -10,18 +12,20 @@ walk_lanes: LANES thin rays at once, one per vector lane (the layout in lanes): 
 merge of the three axes' crossings becomes compares and selects (no branch to mispredict, as the
 one-ray walk's does on about 40 % of cells), with the same IEEE expressions as the one-ray walk,
 so every lane visits exactly the cells that walk visits, and updates them as it goes.
+
+Only generic LLVM vector operations and intrinsics are emitted, lowered for whatever CPU numba
+targets (NUMBA_CPU_NAME included); on x86 walk_lanes adds two pieces of inline assembly (the
+clamp's conditional moves and an empty block that orders its memory).
 """
 
 from __future__ import annotations
 
-import platform
-
-import llvmlite.binding as llvm
 from llvmlite import ir
 from numba import types
 from numba.core import cgutils
 from numba.core.extending import intrinsic
 
+from stereogrid import simd
 from stereogrid.grid._kernels.lanes import (
     F_B,
     F_FS,
@@ -33,23 +37,8 @@ from stereogrid.grid._kernels.lanes import (
     I_REM,
     I_SS,
     LANES,
-)  # fmt: skip
-
-_I32 = ir.IntType(32)
-
-
-def _lanes(builder, values):
-    v = ir.Constant(ir.VectorType(values[0].type, len(values)), ir.Undefined)
-    for i, x in enumerate(values):
-        v = builder.insert_element(v, x, ir.Constant(_I32, i))
-    return v
-
-
-def _declare(builder, name, fnty):
-    try:
-        return builder.module.get_global(name)
-    except KeyError:
-        return ir.Function(builder.module, fnty, name=name)
+)
+from stereogrid.simd import llvm as sl
 
 
 @intrinsic
@@ -59,23 +48,23 @@ def row4(typingctx, flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, h
     r2 * kr2 < thr gets value, saturated to [lo, hi]. Returns how many cells did."""
     f8, i4, i8 = types.float64, types.int32, types.int64
     sig = types.int64(flat, i8, f8, f8, f8, f8, f8, i8, f8, f8, i4, i4, i4)
+    sl.require_c_contiguous("row4", flat)
 
     def codegen(context, builder, signature, args):
         ary = context.make_array(signature.args[0])(context, builder, args[0])
         _, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, hi = args
-        v4d = ir.VectorType(ir.DoubleType(), 4)
-        v16 = ir.VectorType(ir.IntType(16), 4)
-        v32 = ir.VectorType(_I32, 4)
-        v1 = ir.VectorType(ir.IntType(1), 4)
+        v4d = ir.VectorType(sl.F64, 4)
+        v16 = ir.VectorType(sl.I16, 4)
+        v32 = ir.VectorType(sl.I32, 4)
 
         def splat(x):
-            return _lanes(builder, [x] * 4)
+            return sl.splat(builder, x, 4)
 
         # fk0 + m is exact (half-integers), as the scalar loop's fk += 1.0 steps are.
         wc = builder.fsub(
             builder.fadd(splat(fk0), ir.Constant(v4d, [0.0, 1.0, 2.0, 3.0])), splat(gc)
         )
-        lane = ir.Constant(ir.VectorType(ir.IntType(64), 4), [0, 1, 2, 3])
+        lane = ir.Constant(ir.VectorType(sl.I64, 4), [0, 1, 2, 3])
         # Lanes past nk get wc * wc = inf: r2 = inf fails the test (kr2 > 0, thr finite).
         cw = builder.select(
             builder.icmp_signed("<=", lane, splat(nk)),
@@ -85,25 +74,12 @@ def row4(typingctx, flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, h
         dd = builder.fadd(splat(dab), builder.fmul(wc, splat(uc)))
         r2 = builder.fsub(builder.fadd(splat(sab), cw), builder.fmul(dd, dd))
         inside = builder.fcmp_ordered("<", builder.fmul(r2, splat(kr2)), splat(thr))
-        load = _declare(
-            builder, "llvm.masked.load.v4i16.p0",
-            ir.FunctionType(v16, [v16.as_pointer(), _I32, v1, v16]),
-        )  # fmt: skip
-        store = _declare(
-            builder, "llvm.masked.store.v4i16.p0",
-            ir.FunctionType(ir.VoidType(), [v16, v16.as_pointer(), _I32, v1]),
-        )  # fmt: skip
-        ptr = builder.bitcast(builder.gep(ary.data, [idx]), v16.as_pointer())
-        align = ir.Constant(_I32, 2)
-        old = builder.call(load, [ptr, align, inside, ir.Constant(v16, None)])
+        ptr = sl.item_pointer(context, builder, signature.args[0], ary, [idx], v16)
+        old = sl.masked_load(builder, ptr, inside, ir.Constant(v16, None), 2)
         v = builder.add(builder.sext(old, v32), splat(value))
-        lo4, hi4 = splat(lo), splat(hi)
-        v = builder.select(builder.icmp_signed("<", v, lo4), lo4, v)
-        v = builder.select(builder.icmp_signed(">", v, hi4), hi4, v)
-        builder.call(store, [builder.trunc(v, v16), ptr, align, inside])
-        ctpop = builder.module.declare_intrinsic("llvm.ctpop", [ir.IntType(4)])
-        n = builder.call(ctpop, [builder.bitcast(inside, ir.IntType(4))])
-        return builder.zext(n, ir.IntType(64))
+        v = sl.clamp(builder, v, splat(lo), splat(hi))
+        sl.masked_store(builder, builder.trunc(v, v16), ptr, inside, 2)
+        return sl.ctpop(builder, sl.mask_bits(builder, inside))
 
     return sig, codegen
 
@@ -115,13 +91,7 @@ def prefetch(typingctx, arr, idx):
 
     def codegen(context, builder, signature, args):
         ary = context.make_array(signature.args[0])(context, builder, args[0])
-        i8p = ir.IntType(8).as_pointer()
-        ptr = builder.bitcast(builder.gep(ary.data, [args[1]]), i8p)
-        fn = _declare(
-            builder, "llvm.prefetch.p0", ir.FunctionType(ir.VoidType(), [i8p, _I32, _I32, _I32])
-        )
-        # write, high locality, data cache
-        builder.call(fn, [ptr, ir.Constant(_I32, 1), ir.Constant(_I32, 3), ir.Constant(_I32, 1)])
+        sl.prefetch(builder, builder.gep(ary.data, [args[1]]))
         return context.get_dummy_value()
 
     return sig, codegen
@@ -138,30 +108,11 @@ def add_clamped(typingctx, arr, idx, value, lo, hi):
         ary = context.make_array(signature.args[0])(context, builder, args[0])
         _, idx, value, lo, hi = args
         ptr = builder.gep(ary.data, [idx])
-        v = builder.add(builder.sext(builder.load(ptr, align=2), _I32), value)
-        v = builder.select(builder.icmp_signed("<", v, lo), lo, v)
-        v = builder.select(builder.icmp_signed(">", v, hi), hi, v)
-        builder.store(builder.trunc(v, ir.IntType(16)), ptr, align=2)
+        v = builder.add(builder.sext(builder.load(ptr, align=2), sl.I32), value)
+        builder.store(builder.trunc(sl.clamp(builder, v, lo, hi), sl.I16), ptr, align=2)
         return context.get_dummy_value()
 
     return sig, codegen
-
-
-_X86 = platform.machine().lower() in ("x86_64", "amd64")
-if _X86:
-    llvm.initialize_native_asmparser()  # for _clamp's inline assembly
-
-
-def _clamp(builder, v, lo, hi):
-    """min(max(v, lo), hi) of i32 values. On x86 as two conditional moves in inline assembly:
-    LLVM's x86 passes turn a short loop's clamps into branches, which mispredict on cells near
-    saturation."""
-    if _X86:
-        fnty = ir.FunctionType(_I32, [_I32, _I32, _I32])
-        code = "cmpl $1, $0; cmovll $1, $0; cmpl $2, $0; cmovgl $2, $0"
-        return builder.asm(fnty, code, "=r,r,r,0,~{flags}", [lo, hi, v], False)
-    v = builder.select(builder.icmp_signed("<", v, lo), lo, v)
-    return builder.select(builder.icmp_signed(">", v, hi), hi, v)
 
 
 @intrinsic
@@ -179,20 +130,16 @@ def walk_lanes(typingctx, lane_f, lane_i, flat, mark, miss, lo, hi, keep, stamp)
     i4, i8 = types.int32, types.int64
     sig = types.int64(lane_f, lane_i, flat, mark, i4, i4, i4, i8, i8)
     forgetting = mark.ndim == 3
+    x86 = simd.is_x86()
 
     def codegen(context, builder, signature, args):
         fa, ia, ga, ma = (
             context.make_array(signature.args[n])(context, builder, args[n]) for n in range(4)
         )
         miss, lo, hi, keep, stamp = args[4:]
-        i64 = ir.IntType(64)
-        i16 = ir.IntType(16)
-        vd = ir.VectorType(ir.DoubleType(), LANES)
+        i64, i32 = sl.I64, sl.I32
+        vd = ir.VectorType(sl.F64, LANES)
         vi = ir.VectorType(i64, LANES)
-        i8p = ir.IntType(8).as_pointer()
-        prefetch = _declare(
-            builder, "llvm.prefetch.p0", ir.FunctionType(ir.VoidType(), [i8p, _I32, _I32, _I32])
-        )
 
         def at(data, r, vt):
             return builder.bitcast(
@@ -238,32 +185,29 @@ def walk_lanes(typingctx, lane_f, lane_i, flat, mark, miss, lo, hi, keep, stamp)
         # the stores keeps LLVM from turning the loads back into extractions).
         builder.store(idx, builder.bitcast(cells, vi.as_pointer()), align=64)
         builder.store(builder.add(idx, ahead), builder.bitcast(aheads, vi.as_pointer()), align=64)
-        if _X86:
-            builder.asm(ir.FunctionType(ir.VoidType(), [cells.type, aheads.type]), "",
-                        "r,r,~{memory}", [cells, aheads], True)  # fmt: skip
+        if x86:
+            sl.compiler_barrier(builder, cells, aheads)
         for lane in range(LANES):
             k = ir.Constant(i64, lane)
             cell = builder.load(builder.gep(cells, [k]), align=8)
             ahead_cell = builder.load(builder.gep(aheads, [k]), align=8)
-            builder.call(
-                prefetch,
-                [builder.bitcast(builder.gep(ga.data, [ahead_cell]), i8p), ir.Constant(_I32, 1),
-                 ir.Constant(_I32, 3), ir.Constant(_I32, 1)],
-            )  # fmt: skip
+            sl.prefetch(builder, builder.gep(ga.data, [ahead_cell]))
             ptr = builder.gep(ga.data, [cell])
-            v = builder.sext(builder.load(ptr, align=2), _I32)
+            v = builder.sext(builder.load(ptr, align=2), i32)
             if forgetting:
                 mptr = builder.gep(ma.data, [cell])
                 st = builder.trunc(stamp, mptr.type.pointee)  # the mark's width (uint8)
                 fresh = builder.icmp_unsigned("!=", builder.load(mptr), st)
                 builder.store(st, mptr)
-                # _decayed: |v| * keep >> 16 with v's sign
-                neg = builder.icmp_signed("<", v, ir.Constant(_I32, 0))
+                # cells.decayed: |v| * keep >> 16 with v's sign
+                neg = builder.icmp_signed("<", v, ir.Constant(i32, 0))
                 mag = builder.sext(builder.select(neg, builder.neg(v), v), i64)
-                q = builder.trunc(builder.ashr(builder.mul(mag, keep), ir.Constant(i64, 16)), _I32)
+                q = builder.trunc(builder.ashr(builder.mul(mag, keep), ir.Constant(i64, 16)), i32)
                 v = builder.select(fresh, builder.select(neg, builder.neg(q), q), v)
-            v = _clamp(builder, builder.add(v, miss), lo, hi)
-            builder.store(builder.trunc(v, i16), ptr, align=2)
+            # On x86 as two conditional moves: LLVM's x86 passes turn this short loop's clamp
+            # selects into branches, which mispredict on cells near saturation.
+            v = sl.clamp(builder, builder.add(v, miss), lo, hi, cmov=x86)
+            builder.store(builder.trunc(v, sl.I16), ptr, align=2)
         # the one-ray walk's order: x when tx <= ty and tx <= tz, else y when ty <= tz, else z
         x_first = builder.and_(
             builder.fcmp_ordered("<=", t[0], t[1]), builder.fcmp_ordered("<=", t[0], t[2])
@@ -282,7 +226,7 @@ def walk_lanes(typingctx, lane_f, lane_i, flat, mark, miss, lo, hi, keep, stamp)
             t1.append(builder.select(step[a], nt, t[a]))
         rem1 = builder.sub(rem, one)
         ended = builder.icmp_signed("==", rem1, zero)
-        mask = builder.zext(builder.bitcast(ended, ir.IntType(LANES)), i64)
+        mask = sl.mask_bits(builder, ended)
         here = builder.block
         for a in range(3):
             t[a].add_incoming(t1[a], here)
@@ -308,10 +252,6 @@ def lowest_bit(typingctx, mask):
     sig = types.int64(types.int64)
 
     def codegen(context, builder, signature, args):
-        i64 = ir.IntType(64)
-        cttz = builder.module.declare_intrinsic(
-            "llvm.cttz", [i64], ir.FunctionType(i64, [i64, ir.IntType(1)])
-        )
-        return builder.call(cttz, [args[0], ir.Constant(ir.IntType(1), 1)])
+        return sl.cttz(builder, args[0])
 
     return sig, codegen

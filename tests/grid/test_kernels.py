@@ -1,4 +1,5 @@
-"""The ray kernels against the plain numpy references in reference.py: exact equality."""
+"""The ray kernels against the plain numpy references in reference.py: exact equality, on both
+builds of the kernels (kernel_path: the vector operations and their portable twins)."""
 
 from __future__ import annotations
 
@@ -6,9 +7,9 @@ import numpy as np
 import pytest
 
 from stereogrid.grid import EvidenceGrid, GridSpec, SensorModel, plan_model_rays, traverse
-from stereogrid.grid._kernels import fat, thin
+from stereogrid.grid._kernels import arguments, fat, thin
+from stereogrid.grid._kernels.arguments import NO_MARK
 from stereogrid.grid._kernels.plan import ORDER_BINS, ORDER_MIN, ray_order
-from stereogrid.grid.grid import _EMPTY_F64, _EMPTY_I16_2, _EMPTY_I64, _EMPTY_P, _NO_MARK
 
 from . import reference as ref
 
@@ -63,18 +64,19 @@ def test_traversal_axis_aligned_and_tie_cases():
     np.testing.assert_array_equal(traverse(spec, (3.2, 4.7, 9.9), (3.2, 4.7, 9.9)), [[3, 4, 9]])
 
 
-def _points_kernel(grid, g0, g1, hit_ok, miss, hit, x_bounds):
-    vals = np.array([miss, hit], np.int32)
+def _points(path, grid, g0, g1, miss, hit, lo=-32767, hi=32767, mark=NO_MARK, keep=65536,
+            stamp=0, hit_ok=None, x_bounds=None):  # fmt: skip
+    """thin_points of the kernel_path's build, slab after slab (default: one slab)."""
+    cells = arguments.cells(grid, mark, lo, hi, keep, stamp)
+    hit_ok = np.ones(len(g1), bool) if hit_ok is None else hit_ok
+    rays = arguments.point_rays(g0, g1, hit_ok, miss, hit)
     n = 0
-    for lo, hi in x_bounds:
-        n += thin.thin_rays(
-            grid, _NO_MARK, g0, g1, 0, vals, -32767, 32767, 65536, 0, lo, hi,
-            hit_ok, _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64, _EMPTY_F64, _EMPTY_P,
-        )  # fmt: skip
+    for x_lo, x_hi in x_bounds or [(0, grid.shape[0])]:
+        n += thin.POINTS[path](cells, rays, x_lo, x_hi)
     return n
 
 
-def test_points_kernel_equals_reference_and_any_slab_split():
+def test_points_kernel_equals_reference_and_any_slab_split(kernel_path):
     rng = np.random.default_rng(2)
     g0, g1 = random_segments(rng, 300, SPEC)
     hit_ok = rng.random(300) > 0.2
@@ -84,11 +86,11 @@ def test_points_kernel_equals_reference_and_any_slab_split():
     nx = SPEC.dims[0]
     for bounds in ([(0, nx)], [(0, 7), (7, nx)], [(0, 1), (1, 2), (2, 13), (13, 23), (23, nx)]):
         got = np.zeros(SPEC.dims, np.int16)
-        _points_kernel(got, g0, g1, hit_ok, -104, 217, bounds)
+        _points(kernel_path, got, g0, g1, -104, 217, hit_ok=hit_ok, x_bounds=bounds)
         np.testing.assert_array_equal(got, want)
 
 
-def test_one_origin_on_cell_boundaries_equals_reference():
+def test_one_origin_on_cell_boundaries_equals_reference(kernel_path):
     # One (1, 3) origin for every ray, on exact cell boundaries and the grid's corner and faces:
     # rays going down from a boundary start in the cell below.
     rng = np.random.default_rng(4)
@@ -106,12 +108,12 @@ def test_one_origin_on_cell_boundaries_equals_reference():
         want = np.zeros(SPEC.dims, np.int16)
         ref.insert_points(want, np.broadcast_to(o, g1.shape), g1, -104, 217)
         got = np.zeros(SPEC.dims, np.int16)
-        _points_kernel(got, o, g1, np.ones(300, bool), -104, 217, [(0, 9), (9, SPEC.dims[0])])
+        _points(kernel_path, got, o, g1, -104, 217, x_bounds=[(0, 9), (9, SPEC.dims[0])])
         np.testing.assert_array_equal(got, want, err_msg=f"origin {origin}")
         assert (want != 0).sum() > 300
 
 
-def test_points_saturation_matches_reference():
+def test_points_saturation_matches_reference(kernel_path):
     rng = np.random.default_rng(3)
     g0, g1 = random_segments(rng, 200, SPEC)
     g1 = np.ascontiguousarray(g1[rng.integers(0, 10, 200)])  # shared endpoints pile up hits
@@ -119,24 +121,12 @@ def test_points_saturation_matches_reference():
     want = np.zeros(SPEC.dims, np.int16)
     ref.insert_points(want, g0, g1, -9000, 20000, None, lo=-30000, hi=25000)
     got = np.zeros(SPEC.dims, np.int16)
-    vals = np.array([-9000, 20000], np.int32)
-    thin.thin_rays(
-        got, _NO_MARK, g0, g1, 0, vals, -30000, 25000, 65536, 0, 0, SPEC.dims[0],
-        np.ones(200, bool), _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64, _EMPTY_F64, _EMPTY_P,
-    )  # fmt: skip
+    _points(kernel_path, got, g0, g1, -9000, 20000, lo=-30000, hi=25000)
     np.testing.assert_array_equal(got, want)
     assert (got == 25000).any() and (got == -30000).any()
 
 
-def _points(grid, g0, g1, miss, hit, lo=-32767, hi=32767, mark=_NO_MARK, keep=65536, stamp=0):
-    return thin.thin_rays(
-        grid, mark, g0, g1, 0, np.array([miss, hit], np.int32), lo, hi, keep, stamp, 0,
-        grid.shape[0], np.ones(len(g1), bool), _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64,
-        _EMPTY_F64, _EMPTY_P,
-    )  # fmt: skip
-
-
-def test_points_cell_hit_and_crossed_in_one_call_ends_occupied():
+def test_points_cell_hit_and_crossed_in_one_call_ends_occupied(kernel_path):
     # Ray 0 ends in cell (5, 2, 2); ray 1, later, crosses it. The misses come first, so the hit
     # saturates the cell whatever the order (OctoMap's insertPointCloud also lets occupied win).
     g0 = np.array([[0.5, 2.5, 2.5], [0.5, 2.5, 2.5]])
@@ -144,13 +134,13 @@ def test_points_cell_hit_and_crossed_in_one_call_ends_occupied():
     for rays in ([0, 1], [1, 0]):
         got = np.zeros(SPEC.dims, np.int16)
         got[5, 2, 2] = 990
-        _points(got, g0[rays], g1[rays], -104, 217, lo=-1000, hi=1000)
+        _points(kernel_path, got, g0[rays], g1[rays], -104, 217, lo=-1000, hi=1000)
         assert got[5, 2, 2] == 1000
         assert got[6, 2, 2] == -104 and got[12, 2, 2] == 217
 
 
 @pytest.mark.parametrize("n", [40, 5000])  # the lanes alone, and with the azimuth ordering
-def test_points_result_does_not_depend_on_the_rays_order(n):
+def test_points_result_does_not_depend_on_the_rays_order(kernel_path, n):
     rng = np.random.default_rng(11)
     dims = np.array(SPEC.dims, float)
     g0 = rng.uniform(0.1, 0.9, (n, 3)) * dims
@@ -158,14 +148,14 @@ def test_points_result_does_not_depend_on_the_rays_order(n):
     grids = []
     for perm in (np.arange(n), rng.permutation(n)):
         got = np.zeros(SPEC.dims, np.int16)
-        _points(got, np.ascontiguousarray(g0[perm]), np.ascontiguousarray(g1[perm]), -9000, 20000,
-                lo=-30000, hi=25000)  # fmt: skip
+        g0p, g1p = np.ascontiguousarray(g0[perm]), np.ascontiguousarray(g1[perm])
+        _points(kernel_path, got, g0p, g1p, -9000, 20000, lo=-30000, hi=25000)
         grids.append(got)
     np.testing.assert_array_equal(grids[0], grids[1])
     assert (grids[0] == 25000).any() and (grids[0] == -30000).any()
 
 
-def test_points_forgetting_equals_reference():
+def test_points_forgetting_equals_reference(kernel_path):
     """Each touched cell's old evidence is trimmed once, on its first touch, before any addition,
     in the vector lanes as in the one-ray walk."""
     rng = np.random.default_rng(12)
@@ -184,7 +174,7 @@ def test_points_forgetting_equals_reference():
     ref.insert_points(want, np.broadcast_to(o, g1.shape), g1, -104, 217, lo=-6000, hi=6000)
     got = old.copy()
     mark = np.zeros(SPEC.dims, np.uint8)
-    _points(got, o, g1, -104, 217, lo=-6000, hi=6000, mark=mark, keep=keep, stamp=7)
+    _points(kernel_path, got, o, g1, -104, 217, lo=-6000, hi=6000, mark=mark, keep=keep, stamp=7)
     np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(mark == 7, touched)
 
@@ -226,7 +216,7 @@ MODEL = SensorModel(
 
 
 @pytest.mark.parametrize("rays", ["thin", "fat"])
-def test_model_rays_equal_reference(rays):
+def test_model_rays_equal_reference(kernel_path, rays):
     rng = np.random.default_rng(4)
     o, p, w, disp = _model_rays(rng, 150, SPEC, MODEL)
     plan = plan_model_rays(SPEC, MODEL, o, p, w, disp)
@@ -241,7 +231,7 @@ def test_model_rays_equal_reference(rays):
         np.testing.assert_array_equal(grid.data, want)
 
 
-def test_fat_rays_in_the_kernels_azimuth_order_equal_reference():
+def test_fat_rays_in_the_kernels_azimuth_order_equal_reference(kernel_path):
     # From _ORDER_MIN rays on, a call's rays go in azimuth order; a tight clamp makes the order
     # matter, so the reference goes in the same order.
     rng = np.random.default_rng(14)
@@ -253,27 +243,21 @@ def test_fat_rays_in_the_kernels_azimuth_order_equal_reference():
     want = np.zeros(SPEC.dims, np.int16)
     ref.insert_fat_model(want, plan, lo=-300, hi=300, order=order)
     got = np.zeros(SPEC.dims, np.int16)
-    _run_fat(got, plan, plan.tables, lo=-300, hi=300)
+    _run_fat(kernel_path, got, plan, plan.tables, lo=-300, hi=300)
     np.testing.assert_array_equal(got, want)
     plain = np.zeros(SPEC.dims, np.int16)
     ref.insert_fat_model(plain, plan, lo=-300, hi=300)
     assert (plain != want).any()  # the order does matter here
 
 
-def test_fat_slab_split_equals_one_slab():
+def test_fat_slab_split_equals_one_slab(kernel_path):
     rng = np.random.default_rng(5)
     o, p, w, disp = _model_rays(rng, 120, SPEC, MODEL)
     plan = plan_model_rays(SPEC, MODEL, o, p, w, disp)
-    t = plan.tables
 
     def run(bounds):
         g = np.zeros(SPEC.dims, np.int16)
-        for lo, hi in bounds:
-            fat.fat_rays(
-                g, _NO_MARK, plan.g0, plan.dirs, plan.lengths, t.fat, plan.level,
-                t.nr_prof, t.r_prefix, t.prof_sq, t.flat_value, t.run_end, plan.row_start,
-                plan.row_len, plan.kd, plan.kr, plan.r_ray, -32767, 32767, 65536, 0, lo, hi,
-            )  # fmt: skip
+        _run_fat(kernel_path, g, plan, plan.tables, x_bounds=bounds)
         return g
 
     one = run([(0, SPEC.dims[0])])
@@ -298,7 +282,7 @@ def test_fat_ray_covers_every_cell_its_thin_ray_crosses():
         assert not missing, f"ray {r}: fat ray misses thin cells {missing[:3]}"
 
 
-def test_parallel_points_equal_serial_on_a_stereo_cloud():
+def test_parallel_points_equal_serial_on_a_stereo_cloud(kernel_path):
     rng = np.random.default_rng(7)
     spec = GridSpec((-0.1, -1.5, -0.1), 0.03, (110, 100, 60))
     o = np.array([0.0, 0.0, 1.25])
@@ -324,13 +308,15 @@ def test_parallel_points_equal_serial_on_a_stereo_cloud():
         np.testing.assert_array_equal(g, want)
 
 
-def _run_fat(grid, plan, tables, mark=_NO_MARK, keep=65536, stamp=0, lo=-32767, hi=32767):
-    t = tables
-    return fat.fat_rays(
-        grid, mark, plan.g0, plan.dirs, plan.lengths, t.fat, plan.level, t.nr_prof, t.r_prefix,
-        t.prof_sq, t.flat_value, t.run_end, plan.row_start, plan.row_len, plan.kd, plan.kr,
-        plan.r_ray, lo, hi, keep, stamp, 0, grid.shape[0],
-    )  # fmt: skip
+def _run_fat(path, grid, plan, tables, mark=NO_MARK, keep=65536, stamp=0, lo=-32767, hi=32767,
+             x_bounds=None):  # fmt: skip
+    """fat_rays of the kernel_path's build, slab after slab (default: one slab)."""
+    cells = arguments.cells(grid, mark, lo, hi, keep, stamp)
+    rays = arguments.model_rays(plan)
+    n = 0
+    for x_lo, x_hi in x_bounds or [(0, grid.shape[0])]:
+        n += fat.FAT[path](cells, rays, arguments.fat_tables(tables), x_lo, x_hi)
+    return n
 
 
 def test_run_tables_mark_r_constant_runs():
@@ -346,7 +332,7 @@ def test_run_tables_mark_r_constant_runs():
         assert (t.fat[:, i, : t.nr_prof[i]] == t.flat_value[:, i : i + 1]).all()
 
 
-def test_fat_rays_with_r_varying_patterns_equal_reference():
+def test_fat_rays_with_r_varying_patterns_equal_reference(kernel_path):
     """A table whose evidence varies with r has no fast-path runs: the general path, exactly."""
     import dataclasses
 
@@ -364,12 +350,12 @@ def test_fat_rays_with_r_varying_patterns_equal_reference():
     want = np.zeros(SPEC.dims, np.int16)
     ref.insert_fat_model(want, plan)
     got = np.zeros(SPEC.dims, np.int16)
-    _run_fat(got, plan, varying)
+    _run_fat(kernel_path, got, plan, varying)
     np.testing.assert_array_equal(got, want)
     assert len(np.unique(want)) > 10
 
 
-def test_fat_rays_forgetting_equals_reference():
+def test_fat_rays_forgetting_equals_reference(kernel_path):
     """With forgetting, each touched cell's old evidence is trimmed once, before its additions."""
     rng = np.random.default_rng(9)
     o, p, w, disp = _model_rays(rng, 150, SPEC, MODEL)
@@ -386,12 +372,12 @@ def test_fat_rays_forgetting_equals_reference():
     ref.insert_fat_model(want, plan, lo=-6000, hi=6000)
     got = old.copy()
     mark = np.zeros(SPEC.dims, np.uint8)
-    _run_fat(got, plan, plan.tables, mark=mark, keep=keep, stamp=5, lo=-6000, hi=6000)
+    _run_fat(kernel_path, got, plan, plan.tables, mark=mark, keep=keep, stamp=5, lo=-6000, hi=6000)
     np.testing.assert_array_equal(got, want)
     np.testing.assert_array_equal(mark == 5, touched)
 
 
-def test_fat_rays_at_the_grid_edges_touch_nothing_outside():
+def test_fat_rays_at_the_grid_edges_touch_nothing_outside(kernel_path):
     """Rays along the grid's last rows and planes: the vector rows (four lanes, masked) write only
     cells the reference writes, and nothing past the grid's last cell."""
     rng = np.random.default_rng(10)
@@ -414,7 +400,7 @@ def test_fat_rays_at_the_grid_edges_touch_nothing_outside():
     buf = np.full(size + 64, 1234, np.int16)
     got = buf[:size].reshape(spec.dims)
     got[:] = 0
-    _run_fat(got, plan, plan.tables)
+    _run_fat(kernel_path, got, plan, plan.tables)
     np.testing.assert_array_equal(got, want)
     assert (buf[size:] == 1234).all()
     assert (want[-1, -1, :] != 0).any() and (want[:, -1, -1] != 0).any()

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.grid._kernels import decay, fat, thin
+from stereogrid.grid._kernels import arguments, decay, fat, kernel_path, thin
 from stereogrid.grid._kernels.plan import plan_rays
 from stereogrid.grid._kernels.traverse import traverse_one
 from stereogrid.grid.model import EVIDENCE_SCALE, SensorModel, log_odds_to_units
@@ -244,7 +244,7 @@ class EvidenceGrid:
     def _begin_sensing(self) -> tuple[np.ndarray, int, int]:
         f = self.forgetting
         if not f.enabled or (f.per_sensing == 0.0 and f.unsensed == 0.0):
-            return _NO_MARK, 65536, 0
+            return arguments.NO_MARK, 65536, 0
         if self._mark is None:
             self._mark = np.zeros(self.spec.dims, dtype=np.uint8)
         self._stamp += 1
@@ -353,16 +353,13 @@ class EvidenceGrid:
         g1 = np.ascontiguousarray(self.spec.to_cell_units(p))
         with self._lock:
             (mark, keep, stamp), own = self._sensing_state()
-            values = np.array([self.miss, self.hit], dtype=np.int32)
-            lo, hi = self.clamp
+            cells = arguments.cells(self.data, mark, *self.clamp, keep, stamp)
+            rays = arguments.point_rays(g0_one, g1, hit_ok, self.miss, self.hit)
             bounds = slab_cuts(self.spec.dims[0], g0, g1, threads, THIN_RESTART_CELLS)
+            kernel = thin.POINTS[kernel_path()]
 
             def run(x_lo, x_hi):
-                return thin.thin_rays(
-                    self.data, mark, g0_one, g1, 0, values, lo, hi, keep, stamp, x_lo, x_hi,
-                    hit_ok, _EMPTY_I16_2, _EMPTY_I64, _EMPTY_I64, _EMPTY_I64, _EMPTY_F64,
-                    _EMPTY_P,
-                )  # fmt: skip
+                return kernel(cells, rays, x_lo, x_hi)
 
             n = self._run_slabs(threads, bounds, run) if len(p) else 0
             if own:
@@ -433,29 +430,24 @@ class EvidenceGrid:
         plan = plan_model_rays(self.spec, model, o, p, w, disp)
         t = plan.tables
         count = len(plan.g0)
-        g0, g1 = plan.g0, plan.g0 + plan.dirs * plan.lengths[:, None]
+        model_rays = arguments.model_rays(plan)
         with self._lock:
             (mark, keep, stamp), own = self._sensing_state()
-            lo, hi = self.clamp
+            cells = arguments.cells(self.data, mark, *self.clamp, keep, stamp)
             restart = THIN_RESTART_CELLS if rays == "thin" else 0.0
-            bounds = slab_cuts(self.spec.dims[0], g0, g1, threads, restart)
+            bounds = slab_cuts(self.spec.dims[0], model_rays.g0s, model_rays.g1s, threads, restart)
             if rays == "thin":
+                thin_kernel = thin.MODEL[kernel_path()]
 
                 def run(x_lo, x_hi):
-                    return thin.thin_rays(
-                        self.data, mark, g0, g1, 1, _EMPTY_I32, lo, hi, keep, stamp, x_lo, x_hi,
-                        _EMPTY_B, t.thin, plan.level, plan.row_start, plan.row_len, plan.kd,
-                        plan.dirs,
-                    )  # fmt: skip
+                    return thin_kernel(cells, model_rays, t.thin, x_lo, x_hi)
 
             else:
+                fat_kernel = fat.FAT[kernel_path()]
+                tables = arguments.fat_tables(t)
 
                 def run(x_lo, x_hi):
-                    return fat.fat_rays(
-                        self.data, mark, g0, plan.dirs, plan.lengths, t.fat, plan.level,
-                        t.nr_prof, t.r_prefix, t.prof_sq, t.flat_value, t.run_end, plan.row_start,
-                        plan.row_len, plan.kd, plan.kr, plan.r_ray, lo, hi, keep, stamp, x_lo, x_hi,
-                    )  # fmt: skip
+                    return fat_kernel(cells, model_rays, tables, x_lo, x_hi)
 
             total = self._run_slabs(threads, bounds, run) if count else 0
             if own:
@@ -646,12 +638,3 @@ def traverse(spec: GridSpec, origin, endpoint) -> np.ndarray:
     out = np.zeros((min(bound, 3 * sum(spec.dims) + 4), 3), dtype=np.int64)
     n = traverse_one(o, p, spec.dims[0], spec.dims[1], spec.dims[2], out)
     return out[:n].copy()
-
-
-_NO_MARK = np.zeros(1, dtype=np.uint8)  # no forgetting: nothing to mark
-_EMPTY_I16_2 = np.zeros((0, 0), dtype=np.int16)
-_EMPTY_I32 = np.zeros(0, dtype=np.int32)
-_EMPTY_I64 = np.zeros(0, dtype=np.int64)
-_EMPTY_F64 = np.zeros(0, dtype=np.float64)
-_EMPTY_B = np.zeros(0, dtype=np.bool_)
-_EMPTY_P = np.zeros((0, 3), dtype=np.float64)

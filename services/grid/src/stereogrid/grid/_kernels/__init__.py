@@ -17,3 +17,13 @@ it. A thread per slab, each going through all rays in the same order (the kernel
 depends on the rays alone), gives every cell the same sequence of saturating additions as one
 thread over the whole grid: results are identical for any thread count and any slab boundaries.
 """
+
+from stereogrid import simd
+
+PATHS = ("vector", "portable")
+
+
+def kernel_path() -> str:
+    """Which build of the ray kernels runs: "vector" (on vector's hand-written operations) unless
+    the stereogrid.simd switch is off, then "portable" (their plain twins)."""
+    return "vector" if simd.enabled() else "portable"

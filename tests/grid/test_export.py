@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import pytest
 
+from stereogrid import simd
 from stereogrid.grid import EvidenceGrid, GridSpec, export
 
 SPEC = GridSpec((0.0, -1.0, 0.0), 0.05, (40, 40, 20))
@@ -152,6 +153,8 @@ def test_bench_rays_prints_the_issue_keys():
         result["our_thin_rays_per_s"] / result["octomap_rays_per_s"], rel=0.01
     )
     assert result["example_grids_mib"]["report_office"] == 8.0
+    # which kernels ran, on what (the same environment as this process's)
+    assert result["simd"] == simd.path() and result["cpu"] == simd.cpu()
 
 
 def test_bench_rays_refuses_bad_counts():

@@ -44,7 +44,10 @@ def test_named_target_sets_the_path():
         assert out[0] == "avx2" and "target haswell" in out[1]
         out = _run(code, NUMBA_CPU_NAME="skylake-avx512", STEREOGRID_SIMD="auto").splitlines()
         assert out[0] == "avx512"
-        out = _run(code, NUMBA_CPU_NAME="haswell", NUMBA_CPU_FEATURES="+avx2,+avx512f")
+        out = _run(
+            code, NUMBA_CPU_NAME="haswell", NUMBA_CPU_FEATURES="+avx2,+avx512f",
+            STEREOGRID_SIMD="auto",
+        )  # fmt: skip
         assert out.splitlines()[0] == "avx512"
     d = simd.describe()
     assert set(d) == {"simd", "cpu"} and d["cpu"]

@@ -200,7 +200,8 @@ def item_pointer(context, builder, ary_type, ary, indices, pointee: ir.Type | No
 
 
 def require_c_contiguous(what: str, *arrays) -> None:
-    """Vector loads read consecutive elements: refuse (at typing) arrays that are not C-contiguous."""
+    """Vector loads read consecutive elements: refuse (at typing) arrays that are not
+    C-contiguous."""
     from numba import types
     from numba.core.errors import TypingError
 

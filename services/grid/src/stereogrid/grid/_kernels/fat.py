@@ -41,18 +41,20 @@ def _build(ops):
         table per ray; tables: FatTables) into the slab [x_lo, x_hi) of cells.grid; returns the
         number of cell updates.
 
-        With the ray's axes ordered (a, b, c) = dominant first (ties to the lower axis) and w = the
-        cell centre minus g0 in that order: d = (wa*ua + wb*ub) + wc*uc, s = (wa*wa + wb*wb) + wc*wc,
-        r2 = max(s - d*d, 0). The cell is in the beam when 0 <= d, db = floor(d * kd) < row_len and
-        r2 * kr^2 < nr_prof[db]^2; it then gets table2[level, row_start + db, rb] with
-        rb = min(floor(sqrt(r2 * kr^2)), nr_prof[db] - 1). r_prefix (running max of nr_prof along a
-        row) and r_ray (the ray's largest radius, cells) bound the sweep.
+        With the ray's axes ordered (a, b, c) = dominant first (ties to the lower axis) and w =
+        the cell centre minus g0 in that order: d = (wa*ua + wb*ub) + wc*uc,
+        s = (wa*wa + wb*wb) + wc*wc, r2 = max(s - d*d, 0). The cell is in the beam when 0 <= d,
+        db = floor(d * kd) < row_len and r2 * kr^2 < nr_prof[db]^2; it then gets
+        table2[level, row_start + db, rb] with rb = min(floor(sqrt(r2 * kr^2)), nr_prof[db] - 1).
+        r_prefix (running max of nr_prof along a row) and r_ray (the ray's largest radius, cells)
+        bound the sweep.
 
-        Fast path: on a plane whose candidate cells all have d bins inside one run of r-constant bins
-        (run_end, model.run_tables), every cell's value is that run's flat_value and the test reduces
-        to r2 * kr^2 < prof_sq; a run, once found, serves every following plane of the ray it covers
-        (its planes' axis parameter lies in [seg_lo, seg_hi]). The same floating-point expressions
-        decide each cell on both paths, so the results equal the general path's exactly.
+        Fast path: on a plane whose candidate cells all have d bins inside one run of r-constant
+        bins (run_end, model.run_tables), every cell's value is that run's flat_value and the test
+        reduces to r2 * kr^2 < prof_sq; a run, once found, serves every following plane of the ray
+        it covers (its planes' axis parameter lies in [seg_lo, seg_hi]). The same floating-point
+        expressions decide each cell on both paths, so the results equal the general path's
+        exactly.
 
         From ORDER_MIN rays on, the rays go in ray_order's azimuth order (on the bench's stereo
         cloud about 5 % faster than raster order); the order only shows where additions saturate.
@@ -136,15 +138,15 @@ def _build(ops):
                 # x is the b axis in both other orderings
                 b_lo_cap = x_lo
                 b_hi_cap = min(b_hi_cap, x_hi - 1)
-            # Half-extents of a plane's section ellipse per unit radius: sqrt(1 - u_c^2) / |u_a| along
-            # b, sqrt(1 - u_b^2) / |u_a| along c.
+            # Half-extents of a plane's section ellipse per unit radius: sqrt(1 - u_c^2) / |u_a|
+            # along b, sqrt(1 - u_b^2) / |u_a| along c.
             inv_ua = 1.0 / ua
             eb_scale = math.sqrt(max(0.0, 1.0 - uc * uc)) / aua
             ec_scale = math.sqrt(max(0.0, 1.0 - ub * ub)) / aua
             inv_kr = 1.0 / krr
             inv_kd = 1.0 / kdr
-            # A candidate cell of plane p has its centre within (eb, ec) (+ margins) of the axis point,
-            # whose d is tp, so its d lies within delta of tp.
+            # A candidate cell of plane p has its centre within (eb, ec) (+ margins) of the axis
+            # point, whose d is tp, so its d lies within delta of tp.
             delta = (rmax * eb_scale + 1e-6) * abs(ub) + (rmax * ec_scale + 1e-6) * abs(uc) + 1e-6
             klo = 0.0
             khi = 0.0
@@ -156,7 +158,8 @@ def _build(ops):
             ec = 0.0
             eb_lo = eb_hi = ec_lo = ec_hi = 0.0
             # Planes in order of increasing tp (the order of planes within a ray does not matter:
-            # each cell is visited once per ray), so that a run, once found, serves the planes after.
+            # each cell is visited once per ray), so that a run, once found, serves the planes
+            # after.
             p = p_lo if ua > 0.0 else p_hi
             pstep = 1 if ua > 0.0 else -1
             fp = p + 0.5

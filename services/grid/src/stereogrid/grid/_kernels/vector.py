@@ -115,135 +115,149 @@ def add_clamped(typingctx, arr, idx, value, lo, hi):
     return sig, codegen
 
 
-@intrinsic
-def walk_lanes(typingctx, lane_f, lane_i, flat, mark, miss, lo, hi, keep, stamp):
-    """Walk LANES rays at once until one of them reaches its last cell; every cell walked gets
-    miss (saturated to [lo, hi]; with a grid-shaped, C-contiguous mark, trimmed first on its
-    first touch this sensing, as add_forgetting does). Returns the bit mask of the lanes at their
-    last cell.
+def _make_walk_lanes(x86_asm: bool):
+    """walk_lanes, with x86_asm its two pieces of x86 inline assembly (the clamp's conditional
+    moves, the memory barrier), else only generic LLVM (what other targets get)."""
 
-    Per axis a (rows of lane_f): t of the next crossing (F_T + a), its plane (F_B + a), the
-    origin (F_O + a), 1 / direction (F_INV + a), the plane step +-1 (F_FS + a); rows of
-    lane_i: the cell index (I_IDX), its step along each axis (I_SS + a), the prefetch offset
-    (I_AHEAD) and the crossings left (I_REM, all > 0). Cells are updated lane after lane, step
-    after step."""
-    i4, i8 = types.int32, types.int64
-    sig = types.int64(lane_f, lane_i, flat, mark, i4, i4, i4, i8, i8)
-    forgetting = mark.ndim == 3
-    x86 = simd.is_x86()
+    @intrinsic
+    def walk_lanes(typingctx, lane_f, lane_i, flat, mark, miss, lo, hi, keep, stamp):
+        """Walk LANES rays at once until one of them reaches its last cell; every cell walked gets
+        miss (saturated to [lo, hi]; with a grid-shaped, C-contiguous mark, trimmed first on
+        its first touch this sensing, as add_forgetting does). Returns the bit mask of the lanes
+        at their last cell.
 
-    def codegen(context, builder, signature, args):
-        fa, ia, ga, ma = (
-            context.make_array(signature.args[n])(context, builder, args[n]) for n in range(4)
-        )
-        miss, lo, hi, keep, stamp = args[4:]
-        i64, i32 = sl.I64, sl.I32
-        vd = ir.VectorType(sl.F64, LANES)
-        vi = ir.VectorType(i64, LANES)
+        Per axis a (rows of lane_f): t of the next crossing (F_T + a), its plane (F_B + a), the
+        origin (F_O + a), 1 / direction (F_INV + a), the plane step +-1 (F_FS + a); rows of
+        lane_i: the cell index (I_IDX), its step along each axis (I_SS + a), the prefetch offset
+        (I_AHEAD) and the crossings left (I_REM, all > 0). Cells are updated lane after lane, step
+        after step."""
+        i4, i8 = types.int32, types.int64
+        sig = types.int64(lane_f, lane_i, flat, mark, i4, i4, i4, i8, i8)
+        forgetting = mark.ndim == 3
 
-        def at(data, r, vt):
-            return builder.bitcast(
-                builder.gep(data, [ir.Constant(i64, r * LANES)]), vt.as_pointer()
+        def codegen(context, builder, signature, args):
+            fa, ia, ga, ma = (
+                context.make_array(signature.args[n])(context, builder, args[n]) for n in range(4)
             )
+            miss, lo, hi, keep, stamp = args[4:]
+            i64, i32 = sl.I64, sl.I32
+            vd = ir.VectorType(sl.F64, LANES)
+            vi = ir.VectorType(i64, LANES)
 
-        def load(data, r, vt):
-            return builder.load(at(data, r, vt), align=8)
+            def at(data, r, vt):
+                return builder.bitcast(
+                    builder.gep(data, [ir.Constant(i64, r * LANES)]), vt.as_pointer()
+                )
 
-        t0 = [load(fa.data, F_T + a, vd) for a in range(3)]
-        b0 = [load(fa.data, F_B + a, vd) for a in range(3)]
-        o = [load(fa.data, F_O + a, vd) for a in range(3)]
-        inv = [load(fa.data, F_INV + a, vd) for a in range(3)]
-        fs = [load(fa.data, F_FS + a, vd) for a in range(3)]
-        idx0 = load(ia.data, I_IDX, vi)
-        ss = [load(ia.data, I_SS + a, vi) for a in range(3)]
-        ahead = load(ia.data, I_AHEAD, vi)
-        rem0 = load(ia.data, I_REM, vi)
-        one = ir.Constant(vi, [1] * LANES)
-        zero = ir.Constant(vi, [0] * LANES)
-        # (in the function's entry block: the intrinsic is called in a loop)
-        cells = cgutils.alloca_once(builder, i64, size=LANES)
-        cells.align = 64
-        aheads = cgutils.alloca_once(builder, i64, size=LANES)
-        aheads.align = 64
-        entry = builder.block
-        body = builder.append_basic_block("lanes.body")
-        done = builder.append_basic_block("lanes.done")
-        builder.branch(body)
+            def load(data, r, vt):
+                return builder.load(at(data, r, vt), align=8)
 
-        builder.position_at_end(body)
-        t = [builder.phi(vd) for _ in range(3)]
-        b = [builder.phi(vd) for _ in range(3)]
-        idx = builder.phi(vi)
-        rem = builder.phi(vi)
-        for a in range(3):
-            t[a].add_incoming(t0[a], entry)
-            b[a].add_incoming(b0[a], entry)
-        idx.add_incoming(idx0, entry)
-        rem.add_incoming(rem0, entry)
-        # The lanes' cells go through memory to scalar registers: loads are cheap, and vector
-        # element extraction competes for one port (on x86 an empty assembly block that may read
-        # the stores keeps LLVM from turning the loads back into extractions).
-        builder.store(idx, builder.bitcast(cells, vi.as_pointer()), align=64)
-        builder.store(builder.add(idx, ahead), builder.bitcast(aheads, vi.as_pointer()), align=64)
-        if x86:
-            sl.compiler_barrier(builder, cells, aheads)
-        for lane in range(LANES):
-            k = ir.Constant(i64, lane)
-            cell = builder.load(builder.gep(cells, [k]), align=8)
-            ahead_cell = builder.load(builder.gep(aheads, [k]), align=8)
-            sl.prefetch(builder, builder.gep(ga.data, [ahead_cell]))
-            ptr = builder.gep(ga.data, [cell])
-            v = builder.sext(builder.load(ptr, align=2), i32)
-            if forgetting:
-                mptr = builder.gep(ma.data, [cell])
-                st = builder.trunc(stamp, mptr.type.pointee)  # the mark's width (uint8)
-                fresh = builder.icmp_unsigned("!=", builder.load(mptr), st)
-                builder.store(st, mptr)
-                # cells.decayed: |v| * keep >> 16 with v's sign
-                neg = builder.icmp_signed("<", v, ir.Constant(i32, 0))
-                mag = builder.sext(builder.select(neg, builder.neg(v), v), i64)
-                q = builder.trunc(builder.ashr(builder.mul(mag, keep), ir.Constant(i64, 16)), i32)
-                v = builder.select(fresh, builder.select(neg, builder.neg(q), q), v)
-            # On x86 as two conditional moves: LLVM's x86 passes turn this short loop's clamp
-            # selects into branches, which mispredict on cells near saturation.
-            v = sl.clamp(builder, builder.add(v, miss), lo, hi, cmov=x86)
-            builder.store(builder.trunc(v, sl.I16), ptr, align=2)
-        # the one-ray walk's order: x when tx <= ty and tx <= tz, else y when ty <= tz, else z
-        x_first = builder.and_(
-            builder.fcmp_ordered("<=", t[0], t[1]), builder.fcmp_ordered("<=", t[0], t[2])
-        )
-        y_le_z = builder.fcmp_ordered("<=", t[1], t[2])
-        not_x = builder.not_(x_first)
-        step = (x_first, builder.and_(not_x, y_le_z), builder.and_(not_x, builder.not_(y_le_z)))
-        idx1 = builder.add(
-            idx, builder.select(step[0], ss[0], builder.select(step[1], ss[1], ss[2]))
-        )
-        t1, b1 = [], []
-        for a in range(3):
-            nb = builder.fadd(b[a], fs[a])
-            nt = builder.fmul(builder.fsub(nb, o[a]), inv[a])
-            b1.append(builder.select(step[a], nb, b[a]))
-            t1.append(builder.select(step[a], nt, t[a]))
-        rem1 = builder.sub(rem, one)
-        ended = builder.icmp_signed("==", rem1, zero)
-        mask = sl.mask_bits(builder, ended)
-        here = builder.block
-        for a in range(3):
-            t[a].add_incoming(t1[a], here)
-            b[a].add_incoming(b1[a], here)
-        idx.add_incoming(idx1, here)
-        rem.add_incoming(rem1, here)
-        builder.cbranch(builder.icmp_unsigned("!=", mask, ir.Constant(i64, 0)), done, body)
+            t0 = [load(fa.data, F_T + a, vd) for a in range(3)]
+            b0 = [load(fa.data, F_B + a, vd) for a in range(3)]
+            o = [load(fa.data, F_O + a, vd) for a in range(3)]
+            inv = [load(fa.data, F_INV + a, vd) for a in range(3)]
+            fs = [load(fa.data, F_FS + a, vd) for a in range(3)]
+            idx0 = load(ia.data, I_IDX, vi)
+            ss = [load(ia.data, I_SS + a, vi) for a in range(3)]
+            ahead = load(ia.data, I_AHEAD, vi)
+            rem0 = load(ia.data, I_REM, vi)
+            one = ir.Constant(vi, [1] * LANES)
+            zero = ir.Constant(vi, [0] * LANES)
+            # (in the function's entry block: the intrinsic is called in a loop)
+            cells = cgutils.alloca_once(builder, i64, size=LANES)
+            cells.align = 64
+            aheads = cgutils.alloca_once(builder, i64, size=LANES)
+            aheads.align = 64
+            entry = builder.block
+            body = builder.append_basic_block("lanes.body")
+            done = builder.append_basic_block("lanes.done")
+            builder.branch(body)
 
-        builder.position_at_end(done)
-        for a in range(3):
-            builder.store(t1[a], at(fa.data, F_T + a, vd), align=8)
-            builder.store(b1[a], at(fa.data, F_B + a, vd), align=8)
-        builder.store(idx1, at(ia.data, I_IDX, vi), align=8)
-        builder.store(rem1, at(ia.data, I_REM, vi), align=8)
-        return mask
+            builder.position_at_end(body)
+            t = [builder.phi(vd) for _ in range(3)]
+            b = [builder.phi(vd) for _ in range(3)]
+            idx = builder.phi(vi)
+            rem = builder.phi(vi)
+            for a in range(3):
+                t[a].add_incoming(t0[a], entry)
+                b[a].add_incoming(b0[a], entry)
+            idx.add_incoming(idx0, entry)
+            rem.add_incoming(rem0, entry)
+            # The lanes' cells go through memory to scalar registers: loads are cheap, and vector
+            # element extraction competes for one port (on x86 an empty assembly block that may
+            # read the stores keeps LLVM from turning the loads back into extractions).
+            builder.store(idx, builder.bitcast(cells, vi.as_pointer()), align=64)
+            builder.store(
+                builder.add(idx, ahead), builder.bitcast(aheads, vi.as_pointer()), align=64
+            )
+            if x86_asm:
+                sl.compiler_barrier(builder, cells, aheads)
+            for lane in range(LANES):
+                k = ir.Constant(i64, lane)
+                cell = builder.load(builder.gep(cells, [k]), align=8)
+                ahead_cell = builder.load(builder.gep(aheads, [k]), align=8)
+                sl.prefetch(builder, builder.gep(ga.data, [ahead_cell]))
+                ptr = builder.gep(ga.data, [cell])
+                v = builder.sext(builder.load(ptr, align=2), i32)
+                if forgetting:
+                    mptr = builder.gep(ma.data, [cell])
+                    st = builder.trunc(stamp, mptr.type.pointee)  # the mark's width (uint8)
+                    fresh = builder.icmp_unsigned("!=", builder.load(mptr), st)
+                    builder.store(st, mptr)
+                    # cells.decayed: |v| * keep >> 16 with v's sign
+                    neg = builder.icmp_signed("<", v, ir.Constant(i32, 0))
+                    mag = builder.sext(builder.select(neg, builder.neg(v), v), i64)
+                    q = builder.trunc(
+                        builder.ashr(builder.mul(mag, keep), ir.Constant(i64, 16)), i32
+                    )
+                    v = builder.select(fresh, builder.select(neg, builder.neg(q), q), v)
+                # On x86 as two conditional moves: LLVM's x86 passes turn this short loop's clamp
+                # selects into branches, which mispredict on cells near saturation.
+                v = sl.clamp(builder, builder.add(v, miss), lo, hi, cmov=x86_asm)
+                builder.store(builder.trunc(v, sl.I16), ptr, align=2)
+            # the one-ray walk's order: x when tx <= ty and tx <= tz, else y when ty <= tz, else z
+            x_first = builder.and_(
+                builder.fcmp_ordered("<=", t[0], t[1]), builder.fcmp_ordered("<=", t[0], t[2])
+            )
+            y_le_z = builder.fcmp_ordered("<=", t[1], t[2])
+            not_x = builder.not_(x_first)
+            step = (x_first, builder.and_(not_x, y_le_z), builder.and_(not_x, builder.not_(y_le_z)))
+            idx1 = builder.add(
+                idx, builder.select(step[0], ss[0], builder.select(step[1], ss[1], ss[2]))
+            )
+            t1, b1 = [], []
+            for a in range(3):
+                nb = builder.fadd(b[a], fs[a])
+                nt = builder.fmul(builder.fsub(nb, o[a]), inv[a])
+                b1.append(builder.select(step[a], nb, b[a]))
+                t1.append(builder.select(step[a], nt, t[a]))
+            rem1 = builder.sub(rem, one)
+            ended = builder.icmp_signed("==", rem1, zero)
+            mask = sl.mask_bits(builder, ended)
+            here = builder.block
+            for a in range(3):
+                t[a].add_incoming(t1[a], here)
+                b[a].add_incoming(b1[a], here)
+            idx.add_incoming(idx1, here)
+            rem.add_incoming(rem1, here)
+            builder.cbranch(builder.icmp_unsigned("!=", mask, ir.Constant(i64, 0)), done, body)
 
-    return sig, codegen
+            builder.position_at_end(done)
+            for a in range(3):
+                builder.store(t1[a], at(fa.data, F_T + a, vd), align=8)
+                builder.store(b1[a], at(fa.data, F_B + a, vd), align=8)
+            builder.store(idx1, at(ia.data, I_IDX, vi), align=8)
+            builder.store(rem1, at(ia.data, I_REM, vi), align=8)
+            return mask
+
+        return sig, codegen
+
+    return walk_lanes
+
+
+# The generic build runs on x86 too in the tests (the code other targets get).
+walk_lanes = _make_walk_lanes(simd.is_x86())
+walk_lanes_generic = _make_walk_lanes(False)
 
 
 @intrinsic

@@ -53,6 +53,22 @@ def test_named_target_sets_the_path():
     assert set(d) == {"simd", "cpu"} and d["cpu"]
 
 
+@pytest.mark.skipif(not simd.is_x86(), reason="x86 targets named")
+def test_named_cpu_compiles_with_its_own_features():
+    """NUMBA_CPU_NAME=haswell compiles AVX2 code (no zmm register) even on an AVX-512 host: numba
+    alone would keep the host's features (the package's import sees to it)."""
+    code = (
+        "import numpy as np\n"
+        "from stereogrid import simd\n"
+        "from numba import njit\n"
+        "f = njit(lambda a, b: a * b + 1.0)\n"
+        "a = np.ones(1000); f(a, a)\n"
+        "asm = ''.join(f.inspect_asm().values())\n"
+        "print(simd.path(), 'zmm' in asm, 'ymm' in asm)"
+    )
+    assert _run(code, NUMBA_CPU_NAME="haswell", STEREOGRID_SIMD="auto") == "avx2 False True"
+
+
 # ---------------------------------------------------------------- the helpers in small kernels
 
 

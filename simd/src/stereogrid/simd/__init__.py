@@ -12,7 +12,9 @@ plain ``@njit`` twin that gives the same values. Which one runs is chosen in one
 
 ``NUMBA_CPU_NAME`` (numba's own setting) names the CPU numba compiles for: ``haswell`` gives AVX2
 code on an AVX-512 host, so that path can be tested and timed there. ``path()`` and ``cpu()`` say
-what ran, for the benches' JSON.
+what ran, for the benches' JSON. (numba alone would not: with a CPU name and no
+``NUMBA_CPU_FEATURES`` it compiles for the name with the *host's* features, AVX-512 included;
+importing this package gives a named CPU its own features. Import it before anything compiles.)
 
 Kernels must be built as two distinct functions (numba caches compiled code per function; a flag
 read inside one function's code generation would be cached under the first value it saw).
@@ -23,6 +25,21 @@ from __future__ import annotations
 import functools
 import os
 import platform
+
+
+def _named_cpu_gets_its_own_features() -> None:
+    """numba's JIT codegen passes the host's feature list whenever NUMBA_CPU_FEATURES is unset,
+    whatever NUMBA_CPU_NAME names; an empty list makes LLVM take the named CPU's own. Set through
+    the environment, so that numba's config reloads keep it (and child processes inherit it)."""
+    name = os.environ.get("NUMBA_CPU_NAME", "").strip().lower()
+    if name not in ("", "host") and os.environ.get("NUMBA_CPU_FEATURES") is None:
+        os.environ["NUMBA_CPU_FEATURES"] = ""
+        from numba.core import config
+
+        config.reload_config()
+
+
+_named_cpu_gets_its_own_features()
 
 MODES = ("auto", "off")
 ENV = "STEREOGRID_SIMD"

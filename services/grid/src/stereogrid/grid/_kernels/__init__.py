@@ -7,7 +7,9 @@
 - fat: fat rays (a sweep over the cell planes across the ray);
 - plan: ray planning (each model ray's table row and stretch) and the rays' azimuth order;
 - decay: decay and blur of the whole grid (forgetting's per-sensing passes);
-- vector, portable: the hand-written LLVM operations (stereogrid.simd.llvm) and their plain twins.
+- vector, portable: the hand-written LLVM operations (stereogrid.simd.llvm) and their plain twins;
+  thin and fat build each kernel on both, and kernel_path() says which build runs;
+- arguments: the kernels' structured arguments (named tuples of arrays).
 
 Geometry is in cell units: a point g = (x - origin) / cell_size, so cell (i, j, k) spans
 [i, i+1) x [j, j+1) x [k, k+1) and its centre is (i + 0.5, j + 0.5, k + 0.5).

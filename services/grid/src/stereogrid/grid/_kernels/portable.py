@@ -9,7 +9,17 @@ import numpy as np
 from numba import njit
 
 from stereogrid.grid._kernels.cells import add_cell
-from stereogrid.grid._kernels.lanes import I_IDX, I_REM, LANES, lane_step
+from stereogrid.grid._kernels.lanes import (
+    F_B,
+    F_FS,
+    F_INV,
+    F_O,
+    F_T,
+    I_IDX,
+    I_REM,
+    I_SS,
+    LANES,
+)
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -50,23 +60,65 @@ def add_clamped(arr, idx, value, lo, hi):
 
 @njit(cache=True, nogil=True)
 def walk_lanes(lane_f, lane_i, flat, mark, miss, lo, hi, keep, stamp):
-    """vector.walk_lanes: every step updates each lane's cell (lane after lane) and moves every
-    lane on by one crossing, until a lane has no crossing left; returns the bit mask of those."""
+    """vector.walk_lanes: every lane walks as many crossings as the lane with the fewest left
+    (each cell walked gets miss), and the bit mask of the lanes with none left comes back.
+
+    Lane after lane, each in scalar registers: the vector code goes step after step, lane after
+    lane, but every update of a walk is the same (miss, after the first touch's trim), so a
+    cell gets the same sequence of operations in either order."""
     forgetting = mark.ndim == 3
     mflat = mark.reshape(-1)
-    while True:
-        for lane in range(LANES):
-            cell = lane_i[I_IDX * LANES + lane]
-            add_cell(flat, mflat, cell, miss, lo, hi, keep, stamp, forgetting)
-        mask = 0
-        for lane in range(LANES):
-            lane_step(lane_f, lane_i, lane)
-            rem = lane_i[I_REM * LANES + lane] - 1
-            lane_i[I_REM * LANES + lane] = rem
-            if rem == 0:
-                mask |= 1 << lane
-        if mask != 0:
-            return mask
+    k = lane_i[I_REM * LANES]
+    for lane in range(1, LANES):
+        k = min(k, lane_i[I_REM * LANES + lane])
+    mask = 0
+    for lane in range(LANES):
+        tx = lane_f[F_T * LANES + lane]
+        ty = lane_f[(F_T + 1) * LANES + lane]
+        tz = lane_f[(F_T + 2) * LANES + lane]
+        bx = lane_f[F_B * LANES + lane]
+        by = lane_f[(F_B + 1) * LANES + lane]
+        bz = lane_f[(F_B + 2) * LANES + lane]
+        ox = lane_f[F_O * LANES + lane]
+        oy = lane_f[(F_O + 1) * LANES + lane]
+        oz = lane_f[(F_O + 2) * LANES + lane]
+        invx = lane_f[F_INV * LANES + lane]
+        invy = lane_f[(F_INV + 1) * LANES + lane]
+        invz = lane_f[(F_INV + 2) * LANES + lane]
+        fsx = lane_f[F_FS * LANES + lane]
+        fsy = lane_f[(F_FS + 1) * LANES + lane]
+        fsz = lane_f[(F_FS + 2) * LANES + lane]
+        ssx = lane_i[I_SS * LANES + lane]
+        ssy = lane_i[(I_SS + 1) * LANES + lane]
+        ssz = lane_i[(I_SS + 2) * LANES + lane]
+        idx = lane_i[I_IDX * LANES + lane]
+        for _ in range(k):
+            add_cell(flat, mflat, idx, miss, lo, hi, keep, stamp, forgetting)
+            # the one-ray walk's order: x when tx <= ty and tx <= tz, else y when ty <= tz
+            if tx <= ty and tx <= tz:
+                idx += ssx
+                bx += fsx
+                tx = (bx - ox) * invx
+            elif ty <= tz:
+                idx += ssy
+                by += fsy
+                ty = (by - oy) * invy
+            else:
+                idx += ssz
+                bz += fsz
+                tz = (bz - oz) * invz
+        lane_f[F_T * LANES + lane] = tx
+        lane_f[(F_T + 1) * LANES + lane] = ty
+        lane_f[(F_T + 2) * LANES + lane] = tz
+        lane_f[F_B * LANES + lane] = bx
+        lane_f[(F_B + 1) * LANES + lane] = by
+        lane_f[(F_B + 2) * LANES + lane] = bz
+        lane_i[I_IDX * LANES + lane] = idx
+        rem = lane_i[I_REM * LANES + lane] - k
+        lane_i[I_REM * LANES + lane] = rem
+        if rem == 0:
+            mask |= 1 << lane
+    return mask
 
 
 @njit(cache=True, nogil=True, inline="always")

@@ -41,9 +41,11 @@ def row4(flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, hi):
         wc = (fk0 + float(m)) - gc
         dd = dab + wc * uc
         r2 = (sab + wc * wc) - dd * dd
-        if r2 * kr2 < thr:
-            flat[idx + m] = clamp(np.int32(flat[idx + m]) + value, lo, hi)
-            n += 1
+        # branch-free: a cell outside the beam is written back unchanged
+        inside = r2 * kr2 < thr
+        old = np.int32(flat[idx + m])
+        flat[idx + m] = clamp(old + value, lo, hi) if inside else old
+        n += inside
     return n
 
 

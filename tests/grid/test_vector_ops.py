@@ -4,10 +4,16 @@ non-x86 target compiles: the clamp as selects, no inline assembly) and their pla
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 from numba import njit
 
+from stereogrid import simd
 from stereogrid.grid._kernels import portable, vector
 from stereogrid.grid._kernels.arguments import NO_MARK
 from stereogrid.grid._kernels.lanes import F_ROWS, I_IDX, I_REM, I_ROWS, LANES, lane_load
@@ -17,8 +23,8 @@ from . import reference as ref
 
 
 @njit
-def _row4_vector(flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, hi):
-    return vector.row4(flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, hi)
+def _row4_vector(flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, hi, whole):
+    return vector.row4(flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, hi, whole)
 
 
 @njit
@@ -62,7 +68,8 @@ def _row4_reference(flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, h
 @pytest.mark.parametrize("op", ["vector", "portable"])
 def test_row4_equals_reference(op):
     """Rows of 1-4 cells, some ending at the array's last element (the masked lanes past it must
-    touch nothing), values near the clamp, thresholds that take some cells and leave others."""
+    touch nothing), values near the clamp, thresholds that take some cells and leave others;
+    whole (four cells in the array: one vector load and store) where it may be, or not."""
     rng = np.random.default_rng(21)
     size = 37
     for trial in range(400):
@@ -81,7 +88,8 @@ def test_row4_equals_reference(op):
         n_want = _row4_reference(want, *args)
         got = flat.copy()
         gbuf = np.concatenate([got, buf[size:]])
-        n_got = ROW4[op](gbuf[:size], *args)
+        whole = idx + 3 < size and trial % 2 == 0
+        n_got = ROW4[op](gbuf[:size], *args, whole)
         np.testing.assert_array_equal(gbuf[:size], want)
         assert n_got == n_want
         assert (gbuf[size:] == 777).all()
@@ -185,3 +193,23 @@ def test_walk_lanes_equals_reference(op, forgetting):
         here = [int(np.ravel_multi_index(tuple(cells[r][k]), dims)) for r in range(LANES)]
         np.testing.assert_array_equal(lane_i[I_IDX * LANES : (I_IDX + 1) * LANES], here)
         np.testing.assert_array_equal(lane_i[I_REM * LANES : (I_REM + 1) * LANES], steps - k)
+
+
+def test_whole_rows_of_targets_without_avx512bw():
+    """row4 loads and stores whole rows only where the target has no AVX-512BW (in process on
+    such a target, above); on an AVX-512BW target the row tests run again here for an AVX2 one."""
+    if "avx512bw" not in simd.target_features():
+        return  # test_row4_equals_reference and the fat kernel tests took that path already
+    tests = [
+        "tests/grid/test_vector_ops.py::test_row4_equals_reference",
+        "tests/grid/test_kernels.py::test_fat_rays_at_the_grid_edges_touch_nothing_outside",
+        "tests/grid/test_kernels.py::test_fat_rays_in_the_kernels_azimuth_order_equal_reference",
+    ]
+    env = {**os.environ, "NUMBA_CPU_NAME": "haswell", "STEREOGRID_SIMD": "auto"}
+    env.pop("NUMBA_CPU_FEATURES", None)
+    r = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *tests],
+        env=env, capture_output=True, text=True, cwd=Path(__file__).parents[2], timeout=600,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert " passed" in r.stdout and "skipped" not in r.stdout

@@ -219,13 +219,14 @@ def _build(ops):
                         v32 = np.int32(value)
                         lo32 = np.int32(lo)
                         hi32 = np.int32(hi)
+                        whole = kc_lo + 3 < nc  # four cells inside the grid row
                         for _ in range(jb_lo, jb_hi + 1):
                             ops.prefetch(flat, base + ahead)
                             wb = fj - gb
                             fj += 1.0
                             updates += ops.row4(
                                 flat, base, waua + wb * ub, wawa + wb * wb, fk0, gc, uc, nk, kr2,
-                                thr, v32, lo32, hi32,
+                                thr, v32, lo32, hi32, whole,
                             )  # fmt: skip
                             base += sb
                         continue

@@ -33,9 +33,9 @@ def clamp(v, lo, hi):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def row4(flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, hi):
+def row4(flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, hi, whole):
     """vector.row4: cells flat[idx + m], m = 0..nk (nk < 4), each with r2 * kr2 < thr gets value
-    (saturated to [lo, hi]); returns how many did."""
+    (saturated to [lo, hi]); returns how many did. (whole only says how vector may store.)"""
     n = 0
     for m in range(nk + 1):
         wc = (fk0 + float(m)) - gc

@@ -5,8 +5,8 @@ the same values; thin and fat build every kernel that calls them twice, once on 
 row4: the fat kernel's commonest work is a row of 2-4 consecutive cells (the grid's last axis)
 that all get one value where r2 * kr^2 < thr; row4 does such a row with four-lane vectors: the
 same IEEE double operations in the same order as the scalar code (LLVM does not contract or
-reorder them), and a masked load and store, so that only the cells inside are read or written
-(lanes past the row's end touch no memory, whatever lies there).
+reorder them), and one vector load and store where the four cells lie in the grid row, else a
+masked load and store (lanes past the row's end touch no memory, whatever lies there).
 
 walk_lanes: LANES thin rays at once, one per vector lane (the layout in lanes): the traversal's
 merge of the three axes' crossings becomes compares and selects (no branch to mispredict, as the
@@ -42,17 +42,24 @@ from stereogrid.simd import llvm as sl
 
 
 @intrinsic
-def row4(typingctx, flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, hi):
+def row4(typingctx, flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, hi, whole):
     """Cells flat[idx + m], m = 0..nk (nk < 4) of one row, the scalar loop's expressions per cell:
     wc = (fk0 + m) - gc, d = dab + wc * uc, r2 = (sab + wc * wc) - d * d; a cell with
-    r2 * kr2 < thr gets value, saturated to [lo, hi]. Returns how many cells did."""
+    r2 * kr2 < thr gets value, saturated to [lo, hi]. Returns how many cells did.
+
+    whole: the four cells idx..idx+3 all lie in the grid row (the caller's thread owns them).
+    A masked load and store touch only the cells that change (nothing past the row's end); but
+    AVX2 and NEON have no masked 16-bit load or store (LLVM splits them into a branch per lane),
+    so on targets without AVX-512BW a whole row is loaded and stored as one vector, the cells
+    outside the beam written back unchanged. (The target is part of numba's cache key.)"""
     f8, i4, i8 = types.float64, types.int32, types.int64
-    sig = types.int64(flat, i8, f8, f8, f8, f8, f8, i8, f8, f8, i4, i4, i4)
+    sig = types.int64(flat, i8, f8, f8, f8, f8, f8, i8, f8, f8, i4, i4, i4, types.boolean)
     sl.require_c_contiguous("row4", flat)
+    native_masks = "avx512bw" in simd.target_features()
 
     def codegen(context, builder, signature, args):
         ary = context.make_array(signature.args[0])(context, builder, args[0])
-        _, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, hi = args
+        _, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, hi, whole = args
         v4d = ir.VectorType(sl.F64, 4)
         v16 = ir.VectorType(sl.I16, 4)
         v32 = ir.VectorType(sl.I32, 4)
@@ -75,10 +82,24 @@ def row4(typingctx, flat, idx, dab, sab, fk0, gc, uc, nk, kr2, thr, value, lo, h
         r2 = builder.fsub(builder.fadd(splat(sab), cw), builder.fmul(dd, dd))
         inside = builder.fcmp_ordered("<", builder.fmul(r2, splat(kr2)), splat(thr))
         ptr = sl.item_pointer(context, builder, signature.args[0], ary, [idx], v16)
-        old = sl.masked_load(builder, ptr, inside, ir.Constant(v16, None), 2)
-        v = builder.add(builder.sext(old, v32), splat(value))
-        v = sl.clamp(builder, v, splat(lo), splat(hi))
-        sl.masked_store(builder, builder.trunc(v, v16), ptr, inside, 2)
+
+        def updated(old):
+            v = builder.add(builder.sext(old, v32), splat(value))
+            return builder.trunc(sl.clamp(builder, v, splat(lo), splat(hi)), v16)
+
+        def masked_row():
+            old = sl.masked_load(builder, ptr, inside, ir.Constant(v16, None), 2)
+            sl.masked_store(builder, updated(old), ptr, inside, 2)
+
+        if native_masks:
+            masked_row()
+        else:
+            with builder.if_else(sl.as_i1(builder, whole), likely=True) as (full, masked):
+                with full:
+                    old = builder.load(ptr, align=2)
+                    builder.store(builder.select(inside, updated(old), old), ptr, align=2)
+                with masked:
+                    masked_row()
         return sl.ctpop(builder, sl.mask_bits(builder, inside))
 
     return sig, codegen

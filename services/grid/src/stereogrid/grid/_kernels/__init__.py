@@ -2,7 +2,7 @@
 
 - cells: a cell's saturating update and its forgetting trim (the arithmetic every kernel shares);
 - traverse: one thin ray's exact voxel traversal (Amanatides & Woo) and its set-up;
-- lanes: the state of sixteen thin rays walked at once in vector lanes;
+- lanes: the state of LANES (16 or 8) thin rays walked at once in vector lanes;
 - thin: thin rays (plain points rays in lanes, sensor-model rays one at a time);
 - fat: fat rays (a sweep over the cell planes across the ray);
 - plan: ray planning (each model ray's table row and stretch) and the rays' azimuth order;

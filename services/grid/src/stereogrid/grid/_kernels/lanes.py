@@ -11,10 +11,16 @@ from __future__ import annotations
 
 from numba import njit
 
+from stereogrid import simd
 from stereogrid.grid._kernels.cells import add_cell
 from stereogrid.grid._kernels.traverse import ahead_offset
 
-LANES = 16
+# Sixteen where the target has AVX-512F (the walk's 15 rows of state: 30 of 32 zmm registers); eight
+# elsewhere: sixteen float64 lanes are 4 ymm registers a row on AVX2, and the walk's state would
+# spill (on the haswell target the bench cloud's thin rays go about 30 % faster with eight). The
+# values do not depend on it (a walk's misses and a call's hits are each one value); the target
+# is part of numba's cache key, so the cached kernels match.
+LANES = 16 if simd.has_avx512() else 8
 F_T, F_B, F_O, F_INV, F_FS, F_ROWS = 0, 3, 6, 9, 12, 15
 I_IDX, I_SS, I_AHEAD, I_REM, I_ROWS = 0, 1, 4, 5, 6
 # t and plane of an axis the ray does not move along: a crossing that never comes

@@ -1,6 +1,6 @@
 """Thin rays: one cell wide, each cell the ray crosses updated once (traverse's exact walk).
 
-Plain points rays (miss along, hit at the end; thin_points) walk sixteen at a time in vector
+Plain points rays (miss along, hit at the end; thin_points) walk LANES at a time in vector
 lanes (lanes, vector.walk_lanes), in an order of their own; every miss of a call comes before its
 hits, so that order cannot change the result. Sensor-model rays (thin_model) go one at a time,
 each cell taking the pattern's value at its centre's distance along the ray.

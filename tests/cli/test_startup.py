@@ -53,3 +53,22 @@ def test_core_commands_import_no_service():
     assert main.plugins_for(["status", "--connect", "tcp/127.0.0.1:7447"]) == ()
     assert main.plugins_for(["bench", "bus", "--json"]) == ()
     assert main.plugins_for(["--help"]) is None
+
+
+def test_every_bench_names_the_kernels_path_and_the_cpu():
+    """bench bus (the one bench in the cli package) carries simd.describe() in its JSON, set once
+    for every bench by the command line."""
+    import json
+    import subprocess
+    import sys
+
+    from stereogrid import simd
+
+    out = subprocess.run(
+        [sys.executable, "-m", "stereogrid.cli.main", "bench", "bus", "--json", "--count", "20",
+         "--no-shm"],
+        capture_output=True, text=True, timeout=120, check=True,
+    )  # fmt: skip
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    assert result["simd"] == simd.path() and result["cpu"] == simd.cpu()
+    assert result["received"] == 20

@@ -325,6 +325,11 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser(plugins_for(argv)).parse_args(argv)
     setup_logging(args.verbose)
+    if args.command == "bench":  # every bench names the kernels' path and the CPU it ran on
+        from stereogrid import simd
+        from stereogrid.runtime import cli_common
+
+        cli_common.RESULT_FIELDS.update(simd.describe())
     return int(args.func(args) or 0)
 
 

@@ -97,7 +97,13 @@ def add_carpet_arg(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--carpet", choices=CARPETS, default="weak", help="the sim office's floor")
 
 
+# Fields every JSON result of this process carries besides its own: `stereogrid bench` puts the
+# kernels' path and the CPU here (stereogrid.simd.describe()), so that each bench's figures say
+# which code made them, whichever service the bench lives in.
+RESULT_FIELDS: dict = {}
+
+
 def print_json(result: dict) -> None:
     """The last line of every --json command: one JSON object."""
     sys.stdout.flush()
-    print(json.dumps(result, sort_keys=True), flush=True)
+    print(json.dumps({**RESULT_FIELDS, **result}, sort_keys=True), flush=True)

@@ -7,7 +7,8 @@ from pathlib import Path
 import pytest
 
 from stereogrid.calibrate import flatfish
-from stereogrid.camera import fisheye, render_spot_target, render_spot_target_pair, shared_data_dir
+from stereogrid.camera import render_spot_target, render_spot_target_pair, shared_data_dir
+from stereogrid.geometry import fisheye
 
 AIM = (0.3, -0.2)
 DISTANCE = 2.0

@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 
 from stereogrid.calibrate.standard import Target
-from stereogrid.camera.lens import CameraModel
+from stereogrid.geometry import CameraModel
 
 PX = 40  # canvas pixels per target unit
 

@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from stereogrid.calibrate import CalibrationError, calibration, flatfish, maps
-from stereogrid.camera.lens import fisheye, pinhole
+from stereogrid.geometry import fisheye, pinhole, rectify
 from tests.calibrate.conftest import AIM, DISTANCE
 
 
@@ -28,8 +28,12 @@ def test_file_round_trip_keeps_the_geometry(cal90, tmp_path):
     back = calibration.load(p)
     assert back.method == "flatfish"
     a, b = cal90.rig, back.rig
-    assert a.left_model == b.left_model
-    np.testing.assert_allclose(a.R_rect_left, b.R_rect_left)
+    # the file stores what the rig holds (radians, repr floats): it reads back to the last bit
+    assert a.left_model == b.left_model and a.right_model == b.right_model
+    np.testing.assert_array_equal(a.R_rect_left, b.R_rect_left)
+    np.testing.assert_array_equal(a.T_left_right, b.T_left_right)
+    stored = {k: v for k, v in calibration.to_dict(cal90).items() if k != "created"}
+    assert {k: v for k, v in calibration.to_dict(back).items() if k != "created"} == stored
     assert maps.map_key(a) == maps.map_key(b)
     pts = np.array([[10.0, 20.0], [320.0, 240.0], [600.0, 450.0]])
     np.testing.assert_allclose(a.left_model.unproject(pts)[0], b.left_model.unproject(pts)[0])
@@ -110,8 +114,9 @@ def test_stereo_rig_from_cameras_keeps_the_requested_view():
 
 @pytest.mark.parametrize("which", ["euroc", "mynteye"])
 def test_opencv_map_builder_matches_the_generic_lens_path(data_dir, which):
+    """The real lenses' maps (OpenCV's builder) against projecting each rectified ray through the
+    lens model (stereogrid.geometry's generic path)."""
     from stereogrid.calibrate import imports
-    from stereogrid.camera.rectify import rectify_maps
 
     if which == "euroc":
         d = data_dir / "euroc_v101_static"
@@ -123,7 +128,9 @@ def test_opencv_map_builder_matches_the_generic_lens_path(data_dir, which):
         )
     maps._CACHE.clear()
     fast = maps.rectification_maps(cal)
-    lx, ly, rx, ry = rectify_maps(cal.rig)  # stereogrid.camera's generic numpy path
+    rig, rect = cal.rig, cal.rig.rectified_camera("left")
+    lx, ly = rectify._lens_map(rig.left_model, rig.R_rect_left, rect)
+    rx, ry = rectify._lens_map(rig.right_model, rig.R_rect_right, rect)
     for a, b in ((fast.left_x, lx), (fast.left_y, ly), (fast.right_x, rx), (fast.right_y, ry)):
         both = (a >= 0) & (b >= 0)
         assert both.mean() > 0.9
@@ -132,14 +139,3 @@ def test_opencv_map_builder_matches_the_generic_lens_path(data_dir, which):
         assert ((a >= 0) != (b >= 0)).mean() < 0.01
 
 
-def test_flatfish_map_kernel_matches_the_generic_lens_path(cal90):
-    from stereogrid.camera.rectify import rectify_maps
-
-    maps._CACHE.clear()
-    fast = maps.rectification_maps(cal90)
-    lx, ly, _, _ = rectify_maps(cal90.rig)
-    both = (fast.left_x >= 0) & (lx >= 0)
-    assert both.mean() > 0.9
-    assert np.abs(fast.left_x[both] - lx[both]).max() < 1e-3
-    assert np.abs(fast.left_y[both] - ly[both]).max() < 1e-3
-    assert ((fast.left_x >= 0) != (lx >= 0)).mean() < 0.005

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from stereogrid.calibrate import CalibrationError, evaluate, flatfish, rectification_maps
-from stereogrid.camera import fisheye, render_spot_target
+from stereogrid.camera import render_spot_target
+from stereogrid.geometry import fisheye
 from tests.calibrate.conftest import AIM, DISTANCE
 
 

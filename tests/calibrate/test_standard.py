@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from stereogrid.calibrate import CalibrationError, rectification_maps, standard
-from stereogrid.camera.lens import CameraModel, fisheye, pinhole
+from stereogrid.geometry import CameraModel, fisheye, pinhole
 from tests.calibrate.render import poses, render
 
 

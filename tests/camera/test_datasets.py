@@ -14,10 +14,10 @@ from stereogrid.camera import (
     SimSource,
     SourceError,
     open_source,
-    rectify_pair,
     write_folder,
     write_pfm,
 )
+from tests.camera.conftest import rectified_u8
 
 
 def _link(src: Path, dst: Path) -> None:
@@ -196,7 +196,7 @@ def test_euroc_raw_rig_baseline_poses_and_rectification(data_dir):
     forward = pair.T_world_rig[:3, 0]
     assert 15 < math.degrees(-math.asin(forward[2])) < 30
     dy_raw, _ = _orb_dy(pair.left, pair.right)
-    left, right = rectify_pair(rig, pair)
+    left, right = rectified_u8(rig, pair)
     dy, dx = _orb_dy(left, right)
     assert dy_raw > 5 and dy < 0.5 and dx > 0
 
@@ -314,7 +314,7 @@ def test_mynteye_fisheye_pair(data_dir, tmp_path):
     assert rig.baseline_m == pytest.approx(0.12, abs=0.002)
     pair = src[0]
     assert pair.left.shape == (480, 752)
-    left, right = rectify_pair(rig, pair)
+    left, right = rectified_u8(rig, pair)
     dy, dx = _orb_dy(left, right)
     assert dy < 0.75 and dx > 0
     bad = tmp_path / "mynt"

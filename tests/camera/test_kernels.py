@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from stereogrid.camera import _kernels as K
-from stereogrid.camera import geometry, lens
+from stereogrid import geometry
 from stereogrid.camera.scene import Material, SceneBuilder
 
 # ---------------------------------------------------------------------- numpy references
@@ -425,7 +425,7 @@ def _look_at(eye, target):
 
 def test_render_depth_and_ids_match_a_numpy_ray_caster():
     sc = _scene()
-    cam = lens.pinhole(60, 45, 80)
+    cam = geometry.pinhole(60, 45, 80)
     T = _look_at((0.4, -3.2, 2.2), (0.0, 0.0, 0.0))
     z, rad, pid = sc.render(T, cam)
     assert set(np.unique(pid)) >= {0, 1, 2, 3, 4}  # every primitive is in view
@@ -545,7 +545,7 @@ def ref_seen(origin, cell, dims, Rcw, tcw, intr, depth):
 
 def test_seen_cells_match_numpy_reference():
     sc = _grid_scene()
-    cam = lens.pinhole(32, 24, 60)
+    cam = geometry.pinhole(32, 24, 60)
     poses = [
         geometry.transform(geometry.rot_x(-2.3), (0.5, -0.8, 1.0)),
         geometry.transform(geometry.rot_z(0.4) @ geometry.rot_x(-2.0), (1.2, -0.5, 0.8)),

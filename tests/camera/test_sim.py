@@ -9,9 +9,11 @@ import cv2
 import numpy as np
 import pytest
 
-from stereogrid.camera import SimSource, geometry, open_source, rectify_pair
+from stereogrid import geometry
+from stereogrid.camera import SimSource, open_source
 from stereogrid.camera.evaluate import sgbm_errors, textured_mask
 from stereogrid.camera.rig import SourceError
+from tests.camera.conftest import rectified_u8
 
 
 @pytest.fixture(scope="module")
@@ -210,7 +212,7 @@ def test_fisheye_variant_gives_raw_images_that_rectify_to_the_pinhole_view():
     pair = fe[0]
     assert pair.gt.disparity_left is None and np.isfinite(pair.gt.depth_left).mean() > 0.99
     ref = open_source("sim:office", **kw)[0]
-    left, _ = rectify_pair(fe.rig, pair)
+    left, _ = rectified_u8(fe.rig, pair)
     a = left[4:-4, 4:-4].astype(float)
     b = ref.left[4:-4, 4:-4].astype(float)
     assert np.median(np.abs(a - b)) < 3.0

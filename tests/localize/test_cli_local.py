@@ -9,7 +9,8 @@ import pytest
 
 from stereogrid.cli.main import build_parser
 from stereogrid.grid import SensorModel
-from stereogrid.localize import FrameEvidence, LocalGridBuilder, LocalGridConfig, errors, pose
+from stereogrid.geometry import rig_pose
+from stereogrid.localize import FrameEvidence, LocalGridBuilder, LocalGridConfig, errors
 from stereogrid.localize.evaluate import drifting_odometry
 from stereogrid.localize.node import model_from_evidence
 
@@ -38,7 +39,7 @@ def test_eval_refuses_an_unknown_source():
 
 
 def test_drifting_odometry_drifts_as_asked():
-    truth = [pose(0.5 * k, 0.0, 1.0) for k in range(21)]  # 10 m straight
+    truth = [rig_pose(0.5 * k, 0.0, 1.0) for k in range(21)]  # 10 m straight
     odo = drifting_odometry(truth, scale_error=0.02, yaw_deg_per_m=0.5)
     dt, _dang, dyaw = errors(odo[-1], truth[-1])
     assert dyaw == pytest.approx(5.0, abs=1e-6)  # 0.5 deg/m over 10 m
@@ -54,7 +55,7 @@ def test_local_grid_builder_keeps_the_last_frames_in_the_rig_frame():
         b.build()
     rng = np.random.default_rng(0)
     for k in range(3):
-        T = pose(10.0 + 0.2 * k, 5.0, 1.0, yaw=0.1)
+        T = rig_pose(10.0 + 0.2 * k, 5.0, 1.0, yaw=0.1)
         # a wall 3 m ahead of the rig, seen from both cameras
         p_rig = np.stack(
             [np.full(300, 3.0), rng.uniform(-1, 1, 300), rng.uniform(-0.5, 0.5, 300)], 1

@@ -10,7 +10,7 @@ import pytest
 from stereogrid.grid import GridSpec
 from stereogrid.localize import LocalCloud, MapPyramid, score_pose, search_3dof
 from stereogrid.localize import _kernels as K
-from stereogrid.localize.poses import pose
+from stereogrid.geometry import rig_pose
 from stereogrid.localize.pyramid import FieldConfig
 
 from . import reference as ref
@@ -118,7 +118,7 @@ def test_scores_match_reference_including_borders(trilinear):
     occ = rng.random((12, 10, 6)).astype(np.float32)
     free = rng.random((12, 10, 6)).astype(np.float32)
     cloud = _cloud(400, 4)  # many points fall outside the grid and on its faces
-    T = pose(6.0, 5.0, 3.0, 0.1, -0.05, 0.7)
+    T = rig_pose(6.0, 5.0, 3.0, roll=0.1, pitch=-0.05, yaw=0.7)
     R, t = T[:3, :3], T[:3, 3]
     for free_reward in (True, False):
         out = np.zeros(len(cloud))
@@ -143,7 +143,7 @@ def test_gauss_newton_gradient_matches_finite_differences():
     occ = rng.random((14, 14, 8)).astype(np.float32)
     free = rng.random((14, 14, 8)).astype(np.float32)
     cloud = _cloud(300, 6, spread=(4.0, 4.0, 2.0))
-    T = pose(7.1, 6.9, 4.2, 0.02, 0.01, 0.3)
+    T = rig_pose(7.1, 6.9, 4.2, roll=0.02, pitch=0.01, yaw=0.3)
     H = np.zeros((6, 6))
     g = np.zeros(6)
     K.gauss_newton_system(
@@ -151,9 +151,9 @@ def test_gauss_newton_gradient_matches_finite_differences():
     )
 
     def sse(delta):
-        from stereogrid.localize.poses import exp_so3
+        from stereogrid.geometry import rotation_from_vector
 
-        R = exp_so3(delta[3:]) @ T[:3, :3]
+        R = rotation_from_vector(delta[3:]) @ T[:3, :3]
         t = T[:3, 3] + delta[:3]
         _, v = ref.score(occ, free, cloud.points, cloud.weights, cloud.kinds, R, t, 0.5, True)
         return float((cloud.weights * (1 - v) ** 2).sum())
@@ -182,7 +182,7 @@ def test_branch_and_bound_finds_the_brute_force_optimum(seed):
         np.concatenate([np.ones(len(pts), np.int8), np.zeros(len(fpts), np.int8)]),
         np.concatenate([rng.uniform(0.5, 1.5, len(pts)), np.full(len(fpts), 0.3)]),
     )
-    prior = pose(2.0 + 0.13, 1.8 - 0.21, 0.0, yaw=0.05)
+    prior = rig_pose(2.0 + 0.13, 1.8 - 0.21, 0.0, yaw=0.05)
     res = search_3dof(pyr, cloud, prior, window_m=0.5, window_deg=8.0)
     assert res.nodes > 0 and res.leaves > 0
     yaws = res.yaws
@@ -210,11 +210,11 @@ def test_hostile_inputs():
     empty = MapPyramid(spec, np.zeros(spec.dims, np.int16))
     cloud = _cloud(50, 7, spread=(1.0, 1.0, 0.5))
     # all-unknown map: every score is exactly zero, the search still answers
-    assert score_pose(empty, cloud, pose(0.8, 0.8, 0.4)) == 0.0
-    res = search_3dof(empty, cloud, pose(0.8, 0.8, 0.4), window_m=0.2, window_deg=5)
+    assert score_pose(empty, cloud, rig_pose(0.8, 0.8, 0.4)) == 0.0
+    res = search_3dof(empty, cloud, rig_pose(0.8, 0.8, 0.4), window_m=0.2, window_deg=5)
     assert res.score == 0.0
     # NaN and non-rigid poses, NaN points, bad kinds and weights are refused with a reason
-    bad = pose(0.8, 0.8, 0.4)
+    bad = rig_pose(0.8, 0.8, 0.4)
     bad[0, 3] = np.nan
     with pytest.raises(ValueError, match="NaN"):
         score_pose(empty, cloud, bad)
@@ -229,8 +229,8 @@ def test_hostile_inputs():
     # an empty cloud cannot be registered
     none = LocalCloud(np.zeros((0, 3)), np.zeros(0, np.int8), np.zeros(0))
     with pytest.raises(ValueError, match="no occupied"):
-        search_3dof(empty, none, pose())
+        search_3dof(empty, none, rig_pose())
     with pytest.raises(ValueError, match="window"):
-        search_3dof(empty, cloud, pose(), window_m=float("nan"))
+        search_3dof(empty, cloud, rig_pose(), window_m=float("nan"))
     with pytest.raises(ValueError, match="level"):
-        score_pose(empty, cloud, pose(), level=99)
+        score_pose(empty, cloud, rig_pose(), level=99)

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from stereogrid.grid import EvidenceGrid, GridSpec, SensorModel
-from stereogrid.localize import errors, perturb, pose
+from stereogrid.geometry import rig_pose
+from stereogrid.localize import errors, perturb
 from stereogrid.localize.node import LocalizeNode, LocalizeNodeConfig, snapshot_message
 from stereogrid.messages import codec
 from stereogrid.runtime import bus, keys
@@ -102,7 +103,7 @@ def test_node_end_to_end(running):
     assert snaps.wait_for_subscribers(10) and evid.wait_for_subscribers(10)
     time.sleep(0.2)
     rng = np.random.default_rng(0)
-    truth = [pose(1.4 + 0.1 * k, 1.6 + 0.05 * k, 0.6, yaw=0.3 + 0.04 * k) for k in range(4)]
+    truth = [rig_pose(1.4 + 0.1 * k, 1.6 + 0.05 * k, 0.6, yaw=0.3 + 0.04 * k) for k in range(4)]
 
     # evidence before any map: rejected with a reason
     r0 = node.counters.rejected
@@ -234,7 +235,7 @@ def test_rerun_recording_holds_the_stage(tmp_path):
             # a put still be lost under load (one CI run never saw its second frame), send more
             assert pub.wait_for_subscribers(10, settle=0.3)
             for k in range(6):
-                T = pose(1.5 + 0.1 * (k % 2), 1.6, 0.6, yaw=0.3)
+                T = rig_pose(1.5 + 0.1 * (k % 2), 1.6, 0.6, yaw=0.3)
                 pub.put(_evidence_msg(_stereo_like_frame(occ, T, T, model, rng), model, k))
                 if k >= 1 and _wait(lambda: node.frames_done >= 2, 20):
                     break

@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from stereogrid.geometry import rig_pose
 from stereogrid.grid import SensorModel
 from stereogrid.localize import (
     ContinuousConfig,
@@ -21,7 +22,6 @@ from stereogrid.localize import (
     errors,
     global_localize,
     perturb,
-    pose,
     refine_6dof,
     register,
     score_pose,
@@ -46,7 +46,7 @@ def test_register_recovers_pose_from_large_initial_errors(room):
     occ, pyr = room
     rng = np.random.default_rng(0)
     for k in range(6):
-        T = pose(*rng.uniform(1.6, 3.2, 2), 0.6, yaw=rng.uniform(-math.pi, math.pi))
+        T = rig_pose(*rng.uniform(1.6, 3.2, 2), 0.6, yaw=rng.uniform(-math.pi, math.pi))
         cloud = local_cloud_from_truth(occ, T, noise=0.01, seed=k)
         guess = perturb(T, *rng.uniform(-0.5, 0.5, 2), math.radians(rng.uniform(-20, 20)))
         reg = register(pyr, cloud, guess, window_m=0.5, window_deg=20.0)
@@ -65,7 +65,7 @@ def test_without_floor_drops_the_occupied_samples_near_the_plane_only():
     pts = rng.uniform(-2, 2, (500, 3))
     kinds = rng.integers(0, 2, 500).astype(np.int8)
     cloud = LocalCloud(pts, kinds, rng.uniform(0.5, 1.5, 500))
-    T = pose(1.0, 2.0, 0.6, yaw=0.4)
+    T = rig_pose(1.0, 2.0, 0.6, yaw=0.4)
     out = cloud.without_floor(T, 0.1, 0.05)
     zw = pts @ T[:3, :3].T[:, 2] + T[2, 3]
     want = (kinds == 0) | (np.abs(zw - 0.1) > 0.05)  # naive: free samples stay
@@ -91,7 +91,7 @@ def test_a_patchy_floor_filling_the_samples_is_left_out_with_floor_z(room):
     occ = room[0].copy()
     occ[:, :, 0] = _blotches(occ.shape[:2], seed=7)
     pyr = MapPyramid(SPEC, room_evidence(occ), map_id="patchy floor")
-    T = pose(2.4, 2.2, 0.6, yaw=0.3)
+    T = rig_pose(2.4, 2.2, 0.6, yaw=0.3)
     local_occ = occ.copy()
     local_occ[:, :, 0] = _blotches(occ.shape[:2], seed=8)  # the local grid's own patches
     cloud = local_cloud_from_truth(local_occ, T, noise=0.005, seed=4)
@@ -118,7 +118,7 @@ def test_coarse_to_fine_search_agrees_with_the_single_search(room):
     occ, pyr = room
     rng = np.random.default_rng(4)
     for k in range(4):
-        T = pose(*rng.uniform(1.6, 3.2, 2), 0.6, yaw=rng.uniform(-math.pi, math.pi))
+        T = rig_pose(*rng.uniform(1.6, 3.2, 2), 0.6, yaw=rng.uniform(-math.pi, math.pi))
         cloud = local_cloud_from_truth(occ, T, noise=0.01, seed=10 + k)
         guess = perturb(T, *rng.uniform(-0.5, 0.5, 2), math.radians(rng.uniform(-20, 20)))
         c2f = search_3dof(pyr, cloud, guess, config=SearchConfig(coarse_level=1))
@@ -134,7 +134,7 @@ def test_coarse_to_fine_search_agrees_with_the_single_search(room):
 
 def test_refinement_is_sub_cell_and_covariance_is_sane(room):
     occ, pyr = room
-    T = pose(2.4, 2.3, 0.6, 0.0, 0.0, 0.7)
+    T = rig_pose(2.4, 2.3, 0.6, yaw=0.7)
     cloud = local_cloud_from_truth(occ, T)
     start = T.copy()
     start[0, 3] += 0.4 * CELL
@@ -157,20 +157,20 @@ def test_refinement_is_sub_cell_and_covariance_is_sane(room):
 
 def test_wrong_map_region_scores_lower_and_does_not_converge_on_nothing(room):
     occ, pyr = room
-    T = pose(2.4, 2.3, 0.6, yaw=0.3)
+    T = rig_pose(2.4, 2.3, 0.6, yaw=0.3)
     cloud = local_cloud_from_truth(occ, T)
     good = score_pose(pyr, cloud, T)
     assert good > 0.5
     assert score_pose(pyr, cloud, perturb(T, 0.6, -0.4, 0.5)) < good - 0.2
     # entirely outside the map: everything unknown, no agreement, no convergence
-    far = pose(50.0, 50.0, 0.6)
+    far = rig_pose(50.0, 50.0, 0.6)
     r = refine_6dof(pyr, cloud, far)
     assert not r.converged and r.score == 0.0
 
 
 def test_global_localize_finds_a_lost_robot(room):
     occ, pyr = room
-    T = pose(3.1, 1.7, 0.6, yaw=2.2)
+    T = rig_pose(3.1, 1.7, 0.6, yaw=2.2)
     cloud = local_cloud_from_truth(occ, T, radius=2.6, noise=0.005)
     reg = global_localize(pyr, cloud, z=0.6)
     dt, dang, _ = errors(reg.pose, T)
@@ -179,7 +179,7 @@ def test_global_localize_finds_a_lost_robot(room):
 
 def test_score_surfaces_peak_at_the_truth_on_every_level(room):
     occ, pyr = room
-    T = pose(2.4, 2.3, 0.6, yaw=-0.4)
+    T = rig_pose(2.4, 2.3, 0.6, yaw=-0.4)
     cloud = local_cloud_from_truth(occ, T)
     prior = perturb(T, 0.2, -0.1, 0.0)
     surfaces = score_surfaces(pyr, cloud, prior, window_m=0.5, levels=[0, 1, 2, 3])
@@ -221,7 +221,7 @@ def _stereo_like_frame(occ, T_true, T_placed, model, rng, n=1500):
 def test_continuous_localization_beats_drifting_odometry(room):
     occ, pyr = room
     model = SensorModel(focal_px=500.0, baseline_m=0.15, disparity_sigma_px=0.25, max_range_m=5.0)
-    truth = [pose(1.2 + 0.12 * k, 1.5 + 0.06 * k, 0.6, yaw=0.3 + 0.05 * k) for k in range(14)]
+    truth = [rig_pose(1.2 + 0.12 * k, 1.5 + 0.06 * k, 0.6, yaw=0.3 + 0.05 * k) for k in range(14)]
     odo = drifting_odometry(truth, scale_error=0.08, yaw_deg_per_m=6.0)
     # the filter told the odometry's error model (the default is 2 % and 0.5 deg/m)
     cfg = ContinuousConfig(
@@ -248,7 +248,7 @@ def test_continuous_localization_beats_drifting_odometry(room):
 def test_continuous_filter_fuses_gates_a_slip_and_restarts(room):
     occ, pyr = room
     model = SensorModel(focal_px=500.0, baseline_m=0.15, disparity_sigma_px=0.25, max_range_m=5.0)
-    truth = [pose(1.2 + 0.12 * k, 1.5 + 0.06 * k, 0.6, yaw=0.3 + 0.05 * k) for k in range(10)]
+    truth = [rig_pose(1.2 + 0.12 * k, 1.5 + 0.06 * k, 0.6, yaw=0.3 + 0.05 * k) for k in range(10)]
     slip = np.eye(4)
     slip[:3, 3] = (0.12, -0.05, 0.0)  # the wheels slip 13 cm between frames 4 and 5
     odo = [T if k < 5 else slip @ T for k, T in enumerate(truth)]
@@ -258,8 +258,8 @@ def test_continuous_filter_fuses_gates_a_slip_and_restarts(room):
     for k, (T, To) in enumerate(zip(truth, odo, strict=True)):
         if k == 3:  # the prediction is less certain than the estimate, more so the farther
             P = loc.track_covariance
-            near = loc.predict_covariance(loc.last_odometry @ pose(0.05, 0, 0))
-            far = loc.predict_covariance(loc.last_odometry @ pose(0.5, 0, 0))
+            near = loc.predict_covariance(loc.last_odometry @ rig_pose(0.05, 0, 0))
+            far = loc.predict_covariance(loc.last_odometry @ rig_pose(0.5, 0, 0))
             assert np.trace(P) < np.trace(near) < np.trace(far)
         est = loc.step(_stereo_like_frame(occ, T, To, model, rng))
         assert np.isfinite(est.track_covariance).all()

@@ -7,7 +7,7 @@ import numpy as np
 
 from stereogrid.grid import GridSpec
 from stereogrid.localize import LocalCloud
-from stereogrid.localize.poses import invert
+from stereogrid.geometry import invert
 
 SPEC = GridSpec((0.0, 0.0, 0.0), 0.05, (96, 96, 24))  # 4.8 x 4.8 x 1.2 m
 

@@ -6,10 +6,10 @@ import cv2
 import numpy as np
 import pytest
 
+from stereogrid.geometry import StereoRig
 from stereogrid.stereo import (
     Rectifier,
     StereoConfig,
-    StereoGeometry,
     check_vertical_alignment,
     interest_map,
     match_pair,
@@ -302,7 +302,7 @@ def test_validation_errors_say_what_is_wrong():
     with pytest.raises(ValueError, match="must match"):
         match_pair(a, a[:, :70], None, cfg())
     with pytest.raises(ValueError, match="geometry"):
-        match_pair(a, a, StereoGeometry(100, 100, 40, 30, 0.1, 64, 48), cfg())
+        match_pair(a, a, StereoRig(64, 48, 100, 100, 40, 30, 0.1, T_rig_left=np.eye(4)), cfg())
     with pytest.raises(ValueError, match="empty"):
         match_pair(np.zeros((0, 0)), np.zeros((0, 0)), None, cfg())
     with pytest.raises(ValueError, match="infinite"):
@@ -322,8 +322,10 @@ def test_validation_errors_say_what_is_wrong():
     c.correlator.window = 6
     with pytest.raises(ValueError, match="odd"):
         match_pair(a, a, None, c)
+    with pytest.raises(ValueError, match="baseline"):  # a single camera: no depth range
+        search_range(StereoRig(80, 60, 100, 100, 40, 30, 0.0), StereoConfig())
     with pytest.raises(ValueError, match="baseline"):
-        StereoGeometry(100, 100, 40, 30, 0.0, 80, 60)
+        StereoRig(80, 60, 100, 100, 40, 30, -0.1)
 
 
 def test_a_checked_pair_is_taken_as_it_is():
@@ -346,7 +348,7 @@ def test_a_checked_pair_is_taken_as_it_is():
 
 
 def test_search_range_from_geometry_and_depth():
-    g = StereoGeometry(500.0, 500.0, 320, 240, 0.156, 640, 480)
+    g = StereoRig(640, 480, 500.0, 500.0, 320, 240, 0.156, T_rig_left=np.eye(4))
     c = StereoConfig(depth_min_m=1.0, depth_max_m=10.0)
     lo, hi = search_range(g, c)
     assert lo == int(np.floor(500 * 0.156 / 10)) and hi == int(np.ceil(500 * 0.156 / 1.0))

@@ -338,7 +338,8 @@ def test_flatfish_calibration_rectifies_with_the_calibrate_maps():
     from stereogrid.calibrate import flatfish
     from stereogrid.calibrate.maps import rectification_maps
     from stereogrid.calibrate.node import to_message
-    from stereogrid.camera import fisheye, render_spot_target_pair
+    from stereogrid.camera import render_spot_target_pair
+    from stereogrid.geometry import fisheye
     from stereogrid.stereo.node import calibration_from_msg
 
     cam = fisheye(320, 240, 100.0)

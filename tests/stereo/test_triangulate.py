@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stereogrid.stereo import StereoGeometry, points_in_left, triangulate
+from stereogrid.geometry import StereoRig
+from stereogrid.stereo import points_in_left, triangulate
 from stereogrid.stereo.correlate import MatchResult
 
 
@@ -33,7 +34,7 @@ def _result(px, d, w):
 
 
 def test_points_project_back_to_both_cameras():
-    g = StereoGeometry(500.0, 510.0, 320.0, 240.0, 0.156, 640, 480)
+    g = StereoRig(640, 480, 500.0, 510.0, 320.0, 240.0, 0.156, T_rig_left=np.eye(4))
     rng = np.random.default_rng(1)
     P = np.stack([rng.uniform(-1, 1, 50), rng.uniform(-0.5, 0.5, 50), rng.uniform(1, 8, 50)], 1)
     u = g.fx * P[:, 0] / P[:, 2] + g.cx
@@ -48,7 +49,7 @@ def test_points_project_back_to_both_cameras():
 def test_world_frame_origins_and_bounds():
     T_rig_left = np.eye(4)
     T_rig_left[:3, 3] = [0.0, 0.0, 1.25]
-    g = StereoGeometry(400.0, 400.0, 320.0, 240.0, 0.2, 640, 480, T_rig_left)
+    g = StereoRig(640, 480, 400.0, 400.0, 320.0, 240.0, 0.2, T_rig_left=T_rig_left)
     T_world_rig = np.eye(4)
     T_world_rig[:3, :3] = _rot_z(0.3)
     T_world_rig[:3, 3] = [2.0, -1.0, 0.0]
@@ -78,7 +79,7 @@ def test_world_frame_origins_and_bounds():
 
 
 def test_evidence_owns_its_arrays_when_every_row_is_kept():
-    g = StereoGeometry(400.0, 400.0, 320.0, 240.0, 0.2, 640, 480)
+    g = StereoRig(640, 480, 400.0, 400.0, 320.0, 240.0, 0.2, T_rig_left=np.eye(4))
     r = _result([[320, 240], [100, 50]], [10.0, 20.0], [1.0, 0.5])
     r.feature_px = r.feature_px.astype(np.float64)  # already the evidence's dtype
     ev = triangulate(r, g)
@@ -89,9 +90,9 @@ def test_evidence_owns_its_arrays_when_every_row_is_kept():
 
 
 def test_bad_transform_is_refused():
-    g = StereoGeometry(400.0, 400.0, 320.0, 240.0, 0.2, 640, 480)
+    g = StereoRig(640, 480, 400.0, 400.0, 320.0, 240.0, 0.2, T_rig_left=np.eye(4))
     r = _result([[320, 240]], [10.0], [1.0])
     with pytest.raises(ValueError, match="rigid"):
         triangulate(r, g, np.diag([2.0, 1, 1, 1]))
-    with pytest.raises(ValueError, match="4x4"):
+    with pytest.raises(ValueError, match="4 x 4"):
         triangulate(r, g, np.eye(3))

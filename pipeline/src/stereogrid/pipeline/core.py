@@ -16,13 +16,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stereogrid.camera import StereoPair, StereoRig
-from stereogrid.camera.rectify import rectify_maps
-from stereogrid.camera.rectify import rectify_pair as camera_rectify
-from stereogrid.geometry import GridSpec
+from stereogrid.camera import StereoPair
+from stereogrid.geometry import GridSpec, StereoRig
 from stereogrid.grid import EvidenceGrid, SensorModel
 from stereogrid.pipeline.config import PipelineConfig
-from stereogrid.stereo import MatchResult, StereoGeometry, match_pair, triangulate
+from stereogrid.stereo import MatchResult, Rectifier, match_pair, triangulate
 from stereogrid.stereo.triangulate import Evidence3D
 
 STAGES = ("rectify", "match", "triangulate", "grid")
@@ -119,31 +117,23 @@ class Mapper:
         self.rig = rig
         self.spec = spec
         self.config = config
-        self.geom = StereoGeometry.from_rig(rig)
         self.model = sensor_model(rig, config)
         self.model.tables(spec.cell_size)  # build the patterns before the first pair
         self.grid = EvidenceGrid(spec)
-        self._maps = None if rig.rectified else rectify_maps(rig)
+        # the stereo node's rectifier: float32 grey, NaN where a rectified pixel has no source
+        self.rectifier = Rectifier.from_rig(rig)
 
     def rectify(self, pair: StereoPair) -> tuple[np.ndarray, np.ndarray]:
-        if self.rig.rectified:
-            left, right = pair.left, pair.right
-        else:
-            left, right = camera_rectify(self.rig, pair, self._maps)
-        if self.rig.vertical_shift_px:
-            from stereogrid.stereo import shift_rows
-
-            right = shift_rows(right, self.rig.vertical_shift_px)
-        return np.asarray(left), np.asarray(right)
+        return self.rectifier.rectify(pair.left, pair.right)
 
     def add_pair(self, pair: StereoPair, T_world_rig: np.ndarray | None = None) -> Step:
         T = pose_of(pair, self.config.poses) if T_world_rig is None else T_world_rig
         t0 = time.perf_counter()
         left, right = self.rectify(pair)
         t1 = time.perf_counter()
-        result = match_pair(left, right, self.geom, self.config.stereo)
+        result = match_pair(left, right, self.rig, self.config.stereo, check_images=False)
         t2 = time.perf_counter()
-        ev = triangulate(result, self.geom, T)
+        ev = triangulate(result, self.rig, T)
         t3 = time.perf_counter()
         stats = self.insert(ev)
         t4 = time.perf_counter()

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from stereogrid.camera import StereoPair, StereoRig
-from stereogrid.geometry import GridSpec
+from stereogrid.camera import StereoPair
+from stereogrid.geometry import GridSpec, StereoRig
 
 # ---------------------------------------------------------------- scoring
 

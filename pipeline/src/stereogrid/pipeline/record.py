@@ -94,7 +94,8 @@ def log_step(rec, rig, pair, step) -> None:
                 image_plane_distance=0.3,
             ),
         )
-        rec.log(f"world/rig/{side}/image", rr.Image(np.clip(img, 0, 255).astype(np.uint8)))
+        grey = np.nan_to_num(img, nan=0.0)  # NaN: no source pixel, shown black
+        rec.log(f"world/rig/{side}/image", rr.Image(np.clip(grey, 0, 255).astype(np.uint8)))
         sel = result.feat_source == src
         strong = result.feat_strong[sel]
         colours = np.where(strong[:, None], [[255, 40, 40]], [[255, 220, 0]]).astype(np.uint8)

@@ -20,7 +20,7 @@ from stereogrid.pipeline.evaluate import (
     sgbm_points,
 )
 from stereogrid.pipeline.grids import parse_grid
-from stereogrid.stereo import StereoGeometry, search_range
+from stereogrid.stereo import search_range
 
 
 def eval_map(seed: int = 0, poses: str = "odometry", config: PipelineConfig | None = None,
@@ -46,14 +46,13 @@ def eval_map(seed: int = 0, poses: str = "odometry", config: PipelineConfig | No
     occ, free, vis = source.scene.ground_truth_grid(spec.origin, spec.cell_size, spec.dims)
     c = mapper.classes()
     ours = score_map(c == 1, c == -1, occ, free, vis)
-    geom = StereoGeometry.from_rig(source.rig)
     t1 = time.perf_counter()
     base, base_ms = baseline_map(
         pairs,
         source.rig,
         spec,
         [pose_of(p, poses) for p in pairs],
-        search_range(geom, config.stereo),
+        search_range(source.rig, config.stereo),
         config.model.max_range_m,
     )
     bc = base.classes()
@@ -108,8 +107,7 @@ def eval_heldout(source_spec: str, config: PipelineConfig | None = None, every: 
     warm_up()
     mapper = Mapper(source.rig, spec, config)
     run = map_pairs(mapper, mapped)
-    geom = StereoGeometry.from_rig(source.rig)
-    d_range = search_range(geom, config.stereo)
+    d_range = search_range(source.rig, config.stereo)
     max_range = config.model.max_range_m
     base, base_ms = baseline_map(
         mapped, source.rig, spec, [pose_of(p, config.poses) for p in mapped], d_range, max_range

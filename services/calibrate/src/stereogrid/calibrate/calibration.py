@@ -1,6 +1,6 @@
 """The calibration every method yields, and its versioned, human-readable file.
 
-A `Calibration` is a stereogrid.camera StereoRig (the raw lens models, the right camera's pose in
+A `Calibration` is a stereogrid.geometry StereoRig (the raw lens models, the right camera's pose in
 the left camera frame, the rotations into the rectified frames and the common rectified pinhole
 geometry) plus where it came from and how good it is. The node turns it into a StereoCalibration
 message; `save` / `load` write and read the file.
@@ -9,7 +9,6 @@ message; `save` / `load` write and read the file.
 from __future__ import annotations
 
 import datetime as _dt
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,10 +16,8 @@ import numpy as np
 import yaml
 
 from stereogrid.calibrate.errors import CalibrationError
-from stereogrid.camera import geometry
-from stereogrid.camera.datasets import raw_rig
-from stereogrid.camera.lens import CameraModel
-from stereogrid.camera.rig import StereoRig
+from stereogrid import geometry
+from stereogrid.geometry import CameraModel, StereoRig
 
 FORMAT = "stereogrid-calibration"
 VERSION = 1
@@ -75,9 +72,9 @@ def rig_from_cameras(
     rig_id: str = "rig",
     method: str = "",
 ) -> StereoRig:
-    """A raw rig rectified by rotation into a common frame with the baseline along x; the
-    rectified pinhole keeps `hfov_deg` across the width (default: the lenses' own focal length
-    for narrow lenses, a wide view for fish-eyes)."""
+    """geometry.raw_rig, with CalibrationError: a raw rig rectified by rotation into a common frame
+    with the baseline along x; the rectified pinhole keeps `hfov_deg` across the width (default:
+    the lenses' own focal length for narrow lenses, a wide view for fish-eyes)."""
     if (left.width, left.height) != (right.width, right.height):
         raise CalibrationError(
             f"image 2 is {right.width} × {right.height}, image 1 is {left.width} × {left.height}"
@@ -85,96 +82,31 @@ def rig_from_cameras(
     T = np.asarray(T_left_right, dtype=np.float64)
     if T.shape != (4, 4) or not geometry.is_rigid(T, 1e-5):
         raise CalibrationError("T_left_right must be a rigid 4×4 transform")
-    return raw_rig(left, right, T, rig_id, method, hfov_deg)
-
-
-def rig_from_rectification(
-    left: CameraModel,
-    right: CameraModel,
-    R_rect_left: np.ndarray,
-    R_rect_right: np.ndarray,
-    rectified: CameraModel,
-    baseline_m: float,
-    *,
-    rig_id: str = "rig",
-    method: str = "",
-) -> StereoRig:
-    """A raw rig whose rectifying rotations are already known (flatfish); T_left_right follows."""
-    R1 = np.asarray(R_rect_left, dtype=np.float64)
-    R2 = np.asarray(R_rect_right, dtype=np.float64)
-    T = np.eye(4)
-    T[:3, :3] = R1.T @ R2
-    T[:3, 3] = R1.T @ np.array([baseline_m, 0.0, 0.0])
-    return StereoRig(
-        width=rectified.width,
-        height=rectified.height,
-        fx=rectified.fx,
-        fy=rectified.fy,
-        cx=rectified.cx,
-        cy=rectified.cy,
-        baseline_m=float(baseline_m),
-        T_rig_left=geometry.transform(geometry.R_RIG_CAM),
-        rectified=False,
-        left_model=left,
-        right_model=right,
-        T_left_right=T,
-        R_rect_left=R1,
-        R_rect_right=R2,
-        rig_id=rig_id,
-        calibration_id=f"{rig_id}_{method}" if method else rig_id,
-        method=method,
-    )
+    try:
+        return geometry.raw_rig(left, right, T, hfov_deg=hfov_deg, rig_id=rig_id, method=method)
+    except ValueError as exc:
+        raise CalibrationError(str(exc)) from None
 
 
 # ------------------------------------------------------------------------------ the file
 
 
-def _model_dict(m: CameraModel, R_rect: np.ndarray | None) -> dict:
-    d = {
-        "model": m.model,
-        "width": m.width,
-        "height": m.height,
-        "fx": float(m.fx),
-        "fy": float(m.fy),
-        "cx": float(m.cx),
-        "cy": float(m.cy),
-        "skew": float(m.skew),
-        "params": [float(v) for v in m.params],
-        # radians as the model holds them: a degree form would not read back to the last bit
-        "roll_rad": float(m.roll),
-        "max_angle_rad": float(m.max_angle_rad),
-    }
-    if R_rect is not None:
-        d["R_rect"] = [float(v) for v in np.asarray(R_rect).reshape(-1)]
-    return d
+def _camera_dict(m: CameraModel, R_rect: np.ndarray) -> dict:
+    return {**m.to_dict(), "R_rect": [float(v) for v in np.asarray(R_rect).reshape(-1)]}
 
 
-def _angle(d: dict, name: str, default_deg: float) -> float:
-    """An angle stored as name_rad, or as name_deg by files written before radians were kept."""
-    if f"{name}_rad" in d:
-        return float(d[f"{name}_rad"])
-    return math.radians(float(d.get(f"{name}_deg", default_deg)))
-
-
-def _model_from(d: dict, where: str) -> tuple[CameraModel, np.ndarray | None]:
+def _camera_from(d: dict, where: str) -> tuple[CameraModel, np.ndarray]:
     try:
-        m = CameraModel(
-            int(d["width"]),
-            int(d["height"]),
-            float(d["fx"]),
-            float(d["fy"]),
-            float(d["cx"]),
-            float(d["cy"]),
-            str(d.get("model", "pinhole")),
-            tuple(float(v) for v in d.get("params", ())),
-            skew=float(d.get("skew", 0.0)),
-            roll=_angle(d, "roll", 0.0),
-            max_angle_rad=_angle(d, "max_angle", 89.0),
-        )
-        R = np.array(d["R_rect"], dtype=np.float64).reshape(3, 3) if "R_rect" in d else None
-    except (KeyError, TypeError, ValueError) as exc:
+        m = CameraModel.from_dict(d, where)
+    except ValueError as exc:
+        raise CalibrationError(str(exc)) from None
+    if "R_rect" not in d:
+        raise CalibrationError(f"{where}: a raw camera needs its R_rect")
+    try:
+        R = np.array(d["R_rect"], dtype=np.float64).reshape(3, 3)
+    except (TypeError, ValueError) as exc:
         raise CalibrationError(
-            f"{where}: camera is malformed ({type(exc).__name__}: {exc})"
+            f"{where}: R_rect is malformed ({type(exc).__name__}: {exc})"
         ) from None
     return m, R
 
@@ -217,8 +149,8 @@ def to_dict(cal: Calibration) -> dict:
         "vertical_shift_px": float(rig.vertical_shift_px),
     }
     if not rig.rectified:
-        d["left"] = _model_dict(rig.left_model, rig.R_rect_left)
-        d["right"] = _model_dict(rig.right_model, rig.R_rect_right)
+        d["left"] = _camera_dict(rig.left_model, rig.R_rect_left)
+        d["right"] = _camera_dict(rig.right_model, rig.R_rect_right)
         d["T_left_right"] = [float(v) for v in np.asarray(rig.T_left_right).reshape(-1)]
     d["quality"] = _plain(cal.quality)
     d["details"] = _plain(cal.details)
@@ -253,11 +185,9 @@ def from_dict(d: dict, where: str = "calibration") -> Calibration:
         if r.get("already_rectified", False):
             rig = StereoRig(**common, rectified=True)
         else:
-            left, R1 = _model_from(d["left"], f"{where}: left")
-            right, R2 = _model_from(d["right"], f"{where}: right")
+            left, R1 = _camera_from(d["left"], f"{where}: left")
+            right, R2 = _camera_from(d["right"], f"{where}: right")
             T = np.array(d["T_left_right"], dtype=np.float64).reshape(4, 4)
-            if R1 is None or R2 is None:
-                raise CalibrationError(f"{where}: a raw camera needs its R_rect")
             rig = StereoRig(
                 **common,
                 rectified=False,

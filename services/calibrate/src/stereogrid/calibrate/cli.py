@@ -153,7 +153,8 @@ def _cmd_import(args: argparse.Namespace) -> int:
         else:
             import numpy as np
 
-            from stereogrid.calibrate.calibration import Calibration, rig_from_rectification
+            from stereogrid.calibrate.calibration import Calibration
+    from stereogrid.geometry import rig_from_rectification
             from stereogrid.calibrate.flatfish import rectified_pinhole
 
             model, rms, _ = imports.import_ocamcalib(args.files[0])
@@ -250,7 +251,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     # a harder set-up: non-square pixels, an off-centre axis, more roll, vignetting (not gated)
     import dataclasses
 
-    from stereogrid.camera.lens import fisheye as _fisheye
+    from stereogrid.geometry import fisheye as _fisheye
     from stereogrid.camera.targets import render_spot_target as _render
 
     cam = _fisheye(640, 480, 90.0)
@@ -358,7 +359,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     import numpy as np
 
     from stereogrid.calibrate import flatfish, maps
-    from stereogrid.camera.lens import fisheye
+    from stereogrid.geometry import fisheye
     from stereogrid.camera.targets import render_spot_target
     from stereogrid.cli.common import print_json
 
@@ -514,7 +515,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument(
         "--spacing", type=float, default=1.0, help="square or circle spacing (baseline unit)"
     )
-    p.add_argument("--model", default="radtan", choices=["radtan", "fisheye"])
+    p.add_argument("--model", default="radtan", help="radtan or equidistant (fisheye)")
     p.add_argument(
         "--hfov", type=float, default=None, help="rectified field of view (default: automatic)"
     )

@@ -14,7 +14,7 @@ from stereogrid.calibrate import flatfish
 from stereogrid.calibrate.calibration import Calibration
 from stereogrid.calibrate.maps import rectification_maps
 from stereogrid.calibrate.spots import catalogue
-from stereogrid.camera.lens import CameraModel, fisheye
+from stereogrid.geometry import CameraModel, fisheye
 from stereogrid.camera.targets import SpotTarget, render_spot_target, render_spot_target_pair
 
 SIM_LENSES = ((30.0, 30.0), (60.0, 60.0), (90.0, 90.0), (120.0, 100.0))  # (lens, rectified) hfov
@@ -242,7 +242,7 @@ def render_tilted_spot_target(
     """A flatfish pattern whose plane is turned by tilt_deg (about the camera x then y axes, at the
     point `aim` where the optical axis meets it, distance_m away): the set-up error the report's
     first-order corrections face. Same truth fields as camera.targets.render_spot_target."""
-    from stereogrid.camera import geometry
+    from stereogrid import geometry
     from stereogrid.camera.targets import spot_coordinates, spot_truth
 
     coords = spot_coordinates(spacings)

@@ -23,7 +23,7 @@ view. Stages, each kept in the result for the trace:
 
 The aim-point view direction absorbs small azimuth and elevation errors of the camera.
 
-The lens model is lens.CameraModel "flatfish": with r = fx · tan(theta) the ideal pinhole radius,
+The lens model is geometry.CameraModel "flatfish": with r = fx · tan(theta) the ideal pinhole radius,
 the pixel radius is sum_i c_i r^i, c_1 = 1; vertical offsets scale by the aspect fy / fx.
 """
 
@@ -40,7 +40,8 @@ from scipy.spatial import cKDTree
 from stereogrid.calibrate import _kernels as K
 from stereogrid.calibrate.errors import CalibrationError
 from stereogrid.calibrate.spots import SpotCatalogue, Spotness, SpotParams, catalogue
-from stereogrid.camera.lens import CameraModel
+from stereogrid import geometry
+from stereogrid.geometry import CameraModel, pinhole
 
 if TYPE_CHECKING:
     from stereogrid.calibrate.calibration import Calibration
@@ -150,9 +151,7 @@ def _rot(a: float) -> np.ndarray:
 
 def _tilt_matrix(tilt) -> np.ndarray:
     ax, ay = tilt
-    Rx = np.array([[1, 0, 0], [0, math.cos(ax), -math.sin(ax)], [0, math.sin(ax), math.cos(ax)]])
-    Ry = np.array([[math.cos(ay), 0, math.sin(ay)], [0, 1, 0], [-math.sin(ay), 0, math.cos(ay)]])
-    return Ry @ Rx
+    return geometry.rot_y(ay) @ geometry.rot_x(ax)
 
 
 def _ideal(coords, axis_coords, roll, tilt=(0.0, 0.0), k=0.0):
@@ -188,14 +187,9 @@ def camera_pose(fit: RadialFit, distance_m: float, spacing_m: float) -> np.ndarr
     R = np.eye(3)
     R[:2, :2] = R2  # camera = R (target - centre)
     R = _tilt_matrix(fit.tilt) @ R
-    T_cam_target = np.eye(4)
-    T_cam_target[:3, :3] = R
     a = np.array([*fit.axis_coords, 0.0]) * spacing_m
-    T_cam_target[:3, 3] = -R @ a + np.array([0, 0, distance_m])
-    T = np.eye(4)
-    T[:3, :3] = R.T
-    T[:3, 3] = -R.T @ T_cam_target[:3, 3]
-    return T
+    T_cam_target = geometry.transform(R, -R @ a + np.array([0, 0, distance_m]))
+    return geometry.invert(T_cam_target)
 
 
 # ------------------------------------------------------------------------------ centre spot
@@ -722,10 +716,11 @@ def aim_rotation(
 
 
 def rectified_pinhole(width: int, height: int, hfov_deg: float) -> CameraModel:
-    if not 1.0 < hfov_deg < 179.0:
-        raise CalibrationError(f"rectified field of view must be 1 to 179 degrees, got {hfov_deg}")
-    f = (width / 2.0) / math.tan(math.radians(hfov_deg) / 2.0)
-    return CameraModel(width, height, f, f, (width - 1) / 2.0, (height - 1) / 2.0)
+    """geometry.pinhole, with CalibrationError for a field of view it refuses."""
+    try:
+        return pinhole(width, height, hfov_deg)
+    except ValueError as exc:
+        raise CalibrationError(f"rectified {exc}") from None
 
 
 # ------------------------------------------------------------------------------ the program
@@ -846,7 +841,8 @@ def _quality(ff: FlatfishCamera, prefix: str) -> dict[str, float]:
 
 def camera_calibration(ff: FlatfishCamera, rig_id: str = "camera") -> Calibration:
     """One flatfish camera as a Calibration (both sides the same camera, no baseline)."""
-    from stereogrid.calibrate.calibration import Calibration, rig_from_rectification
+    from stereogrid.calibrate.calibration import Calibration
+    from stereogrid.geometry import rig_from_rectification
 
     rig = rig_from_rectification(
         ff.model,
@@ -880,7 +876,8 @@ def calibrate_rig(
     Each rectified camera looks through its aim point with x along the line joining the aim
     points (the baseline), so the rectified rows align; baseline = spacing × aim separation.
     """
-    from stereogrid.calibrate.calibration import Calibration, rig_from_rectification
+    from stereogrid.calibrate.calibration import Calibration
+    from stereogrid.geometry import rig_from_rectification
     from stereogrid.calibrate.errors import check_same_size
 
     check_same_size([np.asarray(left_image), np.asarray(right_image)])

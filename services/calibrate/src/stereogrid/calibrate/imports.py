@@ -15,9 +15,10 @@ import numpy as np
 
 from stereogrid.calibrate.calibration import Calibration, rig_from_cameras
 from stereogrid.calibrate.errors import CalibrationError
-from stereogrid.camera import datasets, geometry
-from stereogrid.camera.lens import CameraModel
-from stereogrid.camera.rig import SourceError, StereoRig
+from stereogrid import geometry
+from stereogrid.camera import datasets
+from stereogrid.camera.rig import SourceError
+from stereogrid.geometry import CameraModel, StereoRig
 
 
 def import_kitti(
@@ -73,8 +74,7 @@ def import_asl(
     except SourceError as exc:
         raise CalibrationError(str(exc)) from None
     T_lr = geometry.invert(T_B0) @ T_B1
-    kind = {"radtan": "radtan", "equidistant": "kannala_brandt"}.get(m0.model, m0.model)
-    method = f"asl_{kind}_import"
+    method = f"asl_{m0.model}_import"
     rig = rig_from_cameras(m0, m1, T_lr, hfov_deg=hfov_deg, rig_id=rig_id, method=method)
     return Calibration(rig, method, {}, {"left": str(left_yaml), "right": str(right_yaml)})
 

@@ -1,10 +1,10 @@
 """Rectification maps: any calibration expanded into image-sized lookup tables.
 
 For each rectified pixel the tables hold the raw-image coordinates it comes from (float32 maps for
-cv2.remap, and OpenCV's fixed-point CV_16SC2 + interpolation-table variant made by cv2.convertMaps,
-a quarter of the memory; which one remaps faster depends on the CPU: on the AVX-512 machine of
-`stereogrid bench calibrate` the float maps were ~10 % faster, so they are the default). Maps are cached in memory by the calibration's content and,
-when given a folder, on disk as .npz.
+cv2.remap, from stereogrid.geometry's rectify_maps, and OpenCV's fixed-point CV_16SC2 +
+interpolation-table variant made by cv2.convertMaps, a quarter of the memory; which one remaps
+faster depends on the CPU, so the float maps are the default). Maps are cached in memory by the
+calibration's content and, when given a folder, on disk as .npz.
 """
 
 from __future__ import annotations
@@ -22,8 +22,7 @@ import numpy as np
 
 from stereogrid.calibrate.calibration import Calibration, to_dict
 from stereogrid.calibrate.errors import CalibrationError
-from stereogrid.camera.rectify import rectify_maps
-from stereogrid.camera.rig import StereoRig
+from stereogrid.geometry import StereoRig, rectify_maps
 
 
 @dataclass
@@ -78,75 +77,8 @@ def map_key(cal: Calibration | StereoRig) -> str:
     return hashlib.sha1(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def _opencv_maps(model, R, rect) -> tuple[np.ndarray, np.ndarray] | None:
-    """Fast map builders: OpenCV's for the models it has (pinhole, radtan, equidistant), a numba
-    kernel for flatfish; the same geometry as stereogrid.camera's generic lens path (checked in
-    the tests), ~100× faster. None when only the generic path applies (skew)."""
-    if model.model == "flatfish" and model.skew == 0.0:
-        from stereogrid.calibrate import _kernels as K
-
-        return K.flatfish_maps(
-            np.ascontiguousarray(R, dtype=np.float64),
-            rect.fx,
-            rect.fy,
-            rect.cx,
-            rect.cy,
-            rect.width,
-            rect.height,
-            model.fx,
-            model.fy,
-            model.cx,
-            model.cy,
-            np.array(model.params, dtype=np.float64),
-            math.tan(model.max_angle_rad),
-            model.width,
-            model.height,
-        )
-    if model.skew != 0.0 or model.model not in ("pinhole", "radtan", "equidistant"):
-        return None
-    K = np.array([[model.fx, 0.0, model.cx], [0.0, model.fy, model.cy], [0.0, 0.0, 1.0]])
-    P = np.array([[rect.fx, 0.0, rect.cx, 0.0], [0.0, rect.fy, rect.cy, 0.0], [0.0, 0.0, 1.0, 0.0]])
-    size = (rect.width, rect.height)
-    R = np.asarray(R, dtype=np.float64)
-    if model.model == "equidistant":
-        D = np.array(model.params, dtype=np.float64).reshape(4, 1)
-        mx, my = cv2.fisheye.initUndistortRectifyMap(K, D, R, P, size, cv2.CV_32FC1)
-        # rays beyond the lens's imaged cone have no source pixel
-        rays, _ = rect.pixel_rays()
-        cos_max = np.cos(model.max_angle_rad)
-        beyond = (rays.reshape(-1, 3) @ R)[:, 2].reshape(rect.height, rect.width) < cos_max
-        mx[beyond] = -1.0
-        my[beyond] = -1.0
-    else:
-        D = np.array(list(model.params) + [0.0] * (5 - len(model.params)), dtype=np.float64)
-        mx, my = cv2.initUndistortRectifyMap(
-            K, D if model.model == "radtan" else None, R, P, size, cv2.CV_32FC1
-        )
-    outside = (mx < -0.5) | (mx > model.width - 0.5) | (my < -0.5) | (my > model.height - 0.5)
-    outside |= ~np.isfinite(mx) | ~np.isfinite(my)
-    mx[outside] = -1.0
-    my[outside] = -1.0
-    return mx, my
-
-
 def _build(rig: StereoRig, key: str) -> RectificationMaps:
-    if rig.rectified:
-        u, v = np.meshgrid(
-            np.arange(rig.width, dtype=np.float32), np.arange(rig.height, dtype=np.float32)
-        )
-        lx, ly, rx, ry = u, v, u.copy(), v + np.float32(rig.vertical_shift_px)
-    else:
-        fast = [
-            _opencv_maps(m, R, rig.rectified_camera(which))
-            for m, R, which in (
-                (rig.left_model, rig.R_rect_left, "left"),
-                (rig.right_model, rig.R_rect_right, "right"),
-            )
-        ]
-        if all(f is not None for f in fast):
-            (lx, ly), (rx, ry) = fast
-        else:
-            lx, ly, rx, ry = rectify_maps(rig)
+    lx, ly, rx, ry = rectify_maps(rig)
     fixed = []
     for mx, my in ((lx, ly), (rx, ry)):
         m1, m2 = cv2.convertMaps(mx, my, cv2.CV_16SC2)
@@ -230,8 +162,6 @@ def rectify(cal: Calibration | StereoRig, left: np.ndarray, right: np.ndarray, *
 def kept_hfov_deg(cal: Calibration | StereoRig, maps: RectificationMaps | None = None) -> float:
     """The horizontal field of view the rectified pair really keeps: the angle across the centre
     row's span where both rectified images have source pixels."""
-    import math
-
     rig = _rig(cal)
     maps = maps or rectification_maps(rig)
     row = rig.height // 2

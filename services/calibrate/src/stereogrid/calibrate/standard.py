@@ -12,10 +12,12 @@ import numpy as np
 
 from stereogrid.calibrate.calibration import Calibration, rig_from_cameras
 from stereogrid.calibrate.errors import CalibrationError, check_same_size
-from stereogrid.camera.lens import CameraModel
+from stereogrid import geometry
+from stereogrid.geometry import CameraModel, model_name
 
 KINDS = ("chessboard", "circle_grid", "asymmetric_circle_grid")
-MODELS = ("radtan", "fisheye")
+# the lens models OpenCV calibrates (any spelling model_name reads, e.g. "fisheye")
+MODELS = ("radtan", "equidistant")
 
 
 @dataclass(frozen=True)
@@ -104,9 +106,19 @@ class MonoResult:
     tvecs: list
 
 
+def _lens_model(model: str) -> str:
+    try:
+        name = model_name(model)
+    except ValueError as exc:
+        raise CalibrationError(str(exc)) from None
+    if name not in MODELS:
+        raise CalibrationError(f"camera model {model!r} is not calibrated here (known: {', '.join(MODELS)})")
+    return name
+
+
 def _model_from_cv(K, D, size, model: str) -> CameraModel:
     w, h = size
-    if model == "fisheye":
+    if model == "equidistant":
         k = tuple(float(v) for v in np.asarray(D).ravel()[:4])
         return CameraModel(
             w,
@@ -137,8 +149,7 @@ def _cv_from_model(m: CameraModel):
 
 def calibrate_views(images, target: Target, model: str = "radtan") -> MonoResult:
     """One camera from several views of a target."""
-    if model not in MODELS:
-        raise CalibrationError(f"camera model {model!r} is unknown (known: {', '.join(MODELS)})")
+    model = _lens_model(model)
     images = [_grey(im) for im in images]
     h, w = check_same_size(images)
     obj = target.object_points()
@@ -182,6 +193,7 @@ def calibrate_stereo_views(
 ) -> Calibration:
     """A stereo rig from pairs of views of a target: each camera alone, then both jointly
     (cv2.stereoCalibrate from the single-camera intrinsics), then our rectification."""
+    model = _lens_model(model)
     if len(lefts) != len(rights):
         raise CalibrationError(f"{len(lefts)} left images but {len(rights)} right images")
     lefts = [_grey(im) for im in lefts]
@@ -226,11 +238,7 @@ def calibrate_stereo_views(
     left = _model_from_cv(K1, D1, (w, h), model)
     right = _model_from_cv(K2, D2, (w, h), model)
     # OpenCV: X_right = Rm X_left + T, so T_left_right = inverse of [Rm | T]
-    T_rl = np.eye(4)
-    T_rl[:3, :3] = Rm
-    T_rl[:3, 3] = np.asarray(T).ravel()
-    T_lr = np.linalg.inv(T_rl)
-    T_lr[:3, :3] = np.linalg.svd(T_lr[:3, :3])[0] @ np.linalg.svd(T_lr[:3, :3])[2]
+    T_lr = geometry.invert(geometry.transform(geometry.orthonormalize(Rm), np.ravel(T)))
     method = f"opencv_{target.kind}"
     rig = rig_from_cameras(left, right, T_lr, hfov_deg=hfov_deg, rig_id=rig_id, method=method)
     quality = {

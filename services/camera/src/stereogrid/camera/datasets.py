@@ -17,9 +17,9 @@ import cv2
 import numpy as np
 import yaml
 
-from stereogrid.camera import geometry
-from stereogrid.camera.lens import CameraModel
-from stereogrid.camera.rig import GroundTruth, SourceError, StereoPair, StereoRig, to_grey
+from stereogrid import geometry
+from stereogrid.camera.rig import GroundTruth, SourceError, StereoPair, to_grey
+from stereogrid.geometry import CameraModel, StereoRig, model_name, raw_rig
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".pgm", ".ppm", ".bmp", ".tif", ".tiff")
 
@@ -205,41 +205,6 @@ def _rectified_rig(w, h, fx, fy, cx, cy, baseline, rig_id, method, T_rig_left=No
     )
 
 
-def raw_rig(
-    left: CameraModel,
-    right: CameraModel,
-    T_left_right: np.ndarray,
-    rig_id: str,
-    method: str,
-    hfov_deg: float | None = None,
-) -> StereoRig:
-    """A raw rig with its default rectification (rectify.stereo_rectification), keeping
-    `hfov_deg` across the rectified width when given."""
-    from stereogrid.camera.rectify import stereo_rectification
-
-    R1, R2, rect, baseline = stereo_rectification(left, right, T_left_right, hfov_deg)
-    # rig frame: the rectified-left camera with its axes renamed; T_rig_left is the rectified one
-    return StereoRig(
-        width=rect.width,
-        height=rect.height,
-        fx=rect.fx,
-        fy=rect.fy,
-        cx=rect.cx,
-        cy=rect.cy,
-        baseline_m=baseline,
-        T_rig_left=geometry.transform(geometry.R_RIG_CAM),
-        rectified=False,
-        left_model=left,
-        right_model=right,
-        T_left_right=T_left_right,
-        R_rect_left=R1,
-        R_rect_right=R2,
-        rig_id=rig_id,
-        calibration_id=f"{rig_id}_{method}" if method else rig_id,
-        method=method,
-    )
-
-
 # ----------------------------------------------------------------------- KITTI odometry
 
 
@@ -413,17 +378,15 @@ def read_asl_yaml(path: Path) -> tuple[CameraModel, np.ndarray]:
         raise SourceError(
             f"{path}: missing or malformed field ({type(exc).__name__}: {exc})"
         ) from None
-    kind = str(y.get("distortion_model", "none")).replace("_", "-")
-    if kind in ("radial-tangential", "radtan", "plumb-bob"):
-        model = CameraModel(w, h, fu, fv, cu, cv, "radtan", tuple(dist))
-    elif kind in ("equidistant", "kannala-brandt", "fisheye"):
-        model = CameraModel(
-            w, h, fu, fv, cu, cv, "equidistant", tuple(dist), max_angle_rad=math.radians(100)
-        )
-    elif kind in ("none", "pinhole"):
-        model = CameraModel(w, h, fu, fv, cu, cv)
-    else:
-        raise SourceError(f"{path}: distortion model {kind!r} is not supported")
+    try:
+        kind = model_name(y.get("distortion_model", "none"))
+        if kind == "flatfish":
+            raise ValueError("flatfish is not an ASL distortion model")
+        extra = {"max_angle_rad": math.radians(100)} if kind == "equidistant" else {}
+        params = () if kind == "pinhole" else tuple(dist)
+        model = CameraModel(w, h, fu, fv, cu, cv, kind, params, **extra)
+    except ValueError as exc:
+        raise SourceError(f"{path}: distortion model: {exc}") from None
     if not geometry.is_rigid(T, 1e-4):
         raise SourceError(f"{path}: T_BS is not a rigid transform")
     T[:3, :3] = geometry.orthonormalize(T[:3, :3])
@@ -470,7 +433,7 @@ def euroc(path: str | Path) -> FileSource:
         if pstamps != stamps:
             raise SourceError(f"{pose_file}: pose stamps do not match the image stamps")
         poses = plist
-    rig = raw_rig(m0, m1, T_left_right, "euroc", "euroc_import")
+    rig = raw_rig(m0, m1, T_left_right, rig_id="euroc", method="euroc_import")
     R_rect = geometry.transform(rig.R_rect_left)
 
     def read(i: int, truth: bool) -> StereoPair:
@@ -505,7 +468,9 @@ def mynteye(path: str | Path) -> FileSource:
         raise SourceError(f"{root}: {len(lefts)} left images but {len(rights)} right images")
     m0, T_B0 = read_asl_yaml(root / "left_sensor_fisheye.yaml")
     m1, T_B1 = read_asl_yaml(root / "right_sensor_fisheye.yaml")
-    rig = raw_rig(m0, m1, geometry.invert(T_B0) @ T_B1, "mynteye", "kimera_import")
+    rig = raw_rig(
+        m0, m1, geometry.invert(T_B0) @ T_B1, rig_id="mynteye", method="kimera_import"
+    )
 
     def read(i: int, truth: bool) -> StereoPair:
         return StereoPair(
@@ -766,41 +731,6 @@ def folder(path: str | Path) -> FileSource:
     return FileSource(f"folder:{root}", rig, n, read)
 
 
-def _model_to_dict(m: CameraModel) -> dict:
-    return {
-        "width": m.width,
-        "height": m.height,
-        "fx": m.fx,
-        "fy": m.fy,
-        "cx": m.cx,
-        "cy": m.cy,
-        "model": m.model,
-        "params": list(m.params),
-        "roll": m.roll,
-        "max_angle_rad": m.max_angle_rad,  # as held: degrees would not read back to the last bit
-    }
-
-
-def _model_from_dict(d: dict, where: str) -> CameraModel:
-    try:
-        return CameraModel(
-            int(d["width"]),
-            int(d["height"]),
-            float(d["fx"]),
-            float(d["fy"]),
-            float(d["cx"]),
-            float(d["cy"]),
-            str(d.get("model", "pinhole")),
-            tuple(float(v) for v in d.get("params", ())),
-            roll=float(d.get("roll", 0.0)),
-            max_angle_rad=float(d["max_angle_rad"])
-            if "max_angle_rad" in d
-            else math.radians(float(d.get("max_angle_deg", 89.0))),
-        )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise SourceError(f"{where}: camera is malformed ({type(exc).__name__}: {exc})") from None
-
-
 def rig_to_dict(rig: StereoRig) -> dict:
     d = {
         "rig_id": rig.rig_id,
@@ -817,8 +747,8 @@ def rig_to_dict(rig: StereoRig) -> dict:
         "T_rig_left": [float(v) for v in rig.T_rig_left.reshape(-1)],
     }
     if not rig.rectified:
-        d["left"] = _model_to_dict(rig.left_model)
-        d["right"] = _model_to_dict(rig.right_model)
+        d["left"] = rig.left_model.to_dict()
+        d["right"] = rig.right_model.to_dict()
         d["T_left_right"] = [float(v) for v in np.asarray(rig.T_left_right).reshape(-1)]
     return d
 
@@ -856,8 +786,8 @@ def read_rig_yaml(path: Path) -> StereoRig:
                 calibration_id=str(d.get("calibration_id", f"{rig_id}_folder")),
                 method="folder",
             )
-        left = _model_from_dict(d["left"], f"{path}: left")
-        right = _model_from_dict(d["right"], f"{path}: right")
+        left = CameraModel.from_dict(d["left"], f"{path}: left")
+        right = CameraModel.from_dict(d["right"], f"{path}: right")
         T_lr = np.array(d["T_left_right"], dtype=np.float64).reshape(4, 4)
     except (KeyError, TypeError, ValueError) as exc:
         raise SourceError(
@@ -865,7 +795,10 @@ def read_rig_yaml(path: Path) -> StereoRig:
         ) from None
     if not geometry.is_rigid(T_lr, 1e-5):
         raise SourceError(f"{path}: T_left_right is not a rigid transform")
-    return raw_rig(left, right, T_lr, rig_id, "folder")
+    try:
+        return raw_rig(left, right, T_lr, rig_id=rig_id, method="folder")
+    except ValueError as exc:
+        raise SourceError(f"{path}: {exc}") from None
 
 
 def write_folder(

@@ -18,11 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereogrid.camera.datasets import FileSource
-from stereogrid.camera.lens import CameraModel
-from stereogrid.camera.rig import SourceError, StereoPair, StereoRig
+from stereogrid.camera.rig import SourceError, StereoPair
 from stereogrid.camera.sources import open_source
 from stereogrid.messages import codec
 from stereogrid.runtime import bus, recording
+from stereogrid.geometry import CameraModel, StereoRig
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import calibration_pb2, geometry_pb2, grid_pb2, stereo_frame_pb2
 

@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stereogrid.camera import _kernels as K
-from stereogrid.camera import geometry
-from stereogrid.camera.lens import CameraModel
+from stereogrid import geometry
+from stereogrid.geometry import CameraModel
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from stereogrid.camera import geometry, lens, worlds
-from stereogrid.camera.rig import GroundTruth, SourceError, StereoPair, StereoRig
+from stereogrid import geometry
+from stereogrid.camera import worlds
+from stereogrid.camera.rig import GroundTruth, SourceError, StereoPair
+from stereogrid.geometry import StereoRig
 from stereogrid.camera.scene import Scene
 
 SCENES = ("office", "lab", "office_moving", "office_fisheye")
@@ -112,12 +114,12 @@ class SimSource:
             T_true = geometry.transform(t=T[:3, 3]) @ E @ geometry.transform(T[:3, :3])
             self.poses_truth.append(T_true)
         # the rig
-        rect = lens.pinhole(cfg.width, cfg.height, cfg.hfov_deg)
+        rect = geometry.pinhole(cfg.width, cfg.height, cfg.hfov_deg)
         T_rig_left = geometry.camera_in_rig(math.radians(tilt))
         rig_id = f"sim_{base}"
         calibration_id = f"sim_{cfg.scene}_{cfg.width}x{cfg.height}_s{cfg.seed}"
         if cfg.fisheye:
-            raw = lens.fisheye(cfg.width, cfg.height, cfg.fisheye_hfov_deg, cfg.fisheye)
+            raw = geometry.fisheye(cfg.width, cfg.height, cfg.fisheye_hfov_deg, cfg.fisheye)
             self._left_model = raw
             self._right_model = raw
             self.rig = StereoRig(

@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.camera import geometry
-from stereogrid.camera.lens import CameraModel
+from stereogrid import geometry
+from stereogrid.geometry import CameraModel
 
 
 @dataclass

@@ -9,7 +9,7 @@ import math
 
 import numpy as np
 
-from stereogrid.camera import geometry
+from stereogrid import geometry
 from stereogrid.camera.scene import (
     BOOKS,
     CARPET,

@@ -17,7 +17,7 @@ Pure numpy/numba; the bus lives in node.py, the commands in cli.py.
 from stereogrid.localize.cloud import FREE, OCCUPIED, LocalCloud, cloud_from_grid
 from stereogrid.localize.continuous import ContinuousConfig, ContinuousLocalizer, Estimate
 from stereogrid.localize.local import FrameEvidence, LocalGridBuilder, LocalGridConfig, local_grid
-from stereogrid.localize.poses import errors, perturb, pose
+from stereogrid.localize.poses import errors, perturb
 from stereogrid.localize.pyramid import FieldConfig, MapPyramid
 from stereogrid.localize.search import (
     RefineConfig,
@@ -79,7 +79,6 @@ __all__ = [
     "global_localize",
     "local_grid",
     "perturb",
-    "pose",
     "refine_6dof",
     "register",
     "score_pose",

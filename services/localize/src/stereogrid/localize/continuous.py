@@ -17,7 +17,7 @@ import numpy as np
 
 from stereogrid.grid import SensorModel
 from stereogrid.localize.local import FrameEvidence, LocalGridBuilder, LocalGridConfig
-from stereogrid.localize.poses import check_pose, invert, rot_z, yaw_of
+from stereogrid.geometry import check_rigid, invert, rot_z, yaw_of
 from stereogrid.localize.pyramid import MapPyramid
 from stereogrid.localize.search import RefineConfig, Registration, SearchConfig, register
 
@@ -136,7 +136,7 @@ class ContinuousLocalizer:
         self.config.validate()
         self.pyramid = pyramid
         self.builder = LocalGridBuilder(model, pyramid.cell_size, self.config.local)
-        self.initial = None if initial is None else check_pose(initial, "initial pose")
+        self.initial = None if initial is None else check_rigid(initial, "initial pose")
         self.initial_covariance = _check_cov3(initial_covariance)
         self.track_covariance: np.ndarray | None = None  # (x, y, yaw) of last_estimate
         self.gated = 0  # frames in a row whose registration failed the gate
@@ -155,7 +155,7 @@ class ContinuousLocalizer:
         """Forget the track and the buffered frames (relocalization); the next frame starts from
         pose (or its odometry), with the (x, y, yaw) covariance given (default: unknown, the first
         registration is taken as it is)."""
-        self.initial = None if pose is None else check_pose(pose, "pose")
+        self.initial = None if pose is None else check_rigid(pose, "pose")
         self.initial_covariance = _check_cov3(covariance)
         self.track_covariance = None
         self.gated = 0

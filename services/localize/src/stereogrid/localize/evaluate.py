@@ -32,7 +32,8 @@ from stereogrid.localize import viz
 from stereogrid.localize.cloud import cloud_from_grid
 from stereogrid.localize.continuous import ContinuousConfig, ContinuousLocalizer
 from stereogrid.localize.local import FrameEvidence, LocalGridConfig, local_grid
-from stereogrid.localize.poses import errors, invert, perturb, rot_z
+from stereogrid.geometry import invert, rot_z
+from stereogrid.localize.poses import errors, perturb
 from stereogrid.localize.pyramid import FieldConfig, MapPyramid
 from stereogrid.localize.search import (
     RefineConfig,
@@ -78,10 +79,10 @@ def stereo_frames(
     """Run the stereo core on a source's frames; evidence placed with the true poses. options go
     to the source (e.g. a sim's carpet)."""
     from stereogrid.camera import open_source
-    from stereogrid.stereo import StereoConfig, StereoGeometry, match_pair, triangulate
+    from stereogrid.stereo import StereoConfig, match_pair, triangulate
 
     src = open_source(spec, seed=seed, **options)
-    geom = StereoGeometry.from_rig(src.rig)
+    geom = src.rig
     cfg = _measured_stereo(StereoConfig(depth_max_m=depth_max_m))
     model = SensorModel(
         focal_px=src.rig.fx,

@@ -12,7 +12,7 @@ import numpy as np
 from stereogrid.geometry import GridSpec
 from stereogrid.grid import EvidenceGrid, SensorModel
 from stereogrid.localize.cloud import LocalCloud, cloud_from_grid
-from stereogrid.localize.poses import check_pose, invert
+from stereogrid.geometry import check_rigid, invert
 
 
 @dataclass
@@ -44,7 +44,7 @@ class FrameEvidence:
             raise ValueError("frame evidence camera origins must be finite")
         self.endpoints, self.weights, self.disparities = p, w, d
         self.left_origin, self.right_origin = lo, ro
-        self.T_world_rig = check_pose(self.T_world_rig, "frame T_world_rig")
+        self.T_world_rig = check_rigid(self.T_world_rig, "frame T_world_rig")
 
     def __len__(self) -> int:
         return len(self.endpoints)
@@ -113,7 +113,7 @@ def local_grid(
 ) -> EvidenceGrid:
     """An evidence grid (spec in the rig frame at T_world_rig) of the frames' evidence, each frame
     one sensing, placed relative to T_world_rig by the poses they were triangulated with."""
-    T = check_pose(T_world_rig, "T_world_rig")
+    T = check_rigid(T_world_rig, "T_world_rig")
     T_rig_world = invert(T)
     grid = EvidenceGrid(spec)
     for f in frames:

@@ -23,7 +23,7 @@ import numpy as np
 
 from stereogrid.localize import _kernels as K
 from stereogrid.localize.cloud import LocalCloud
-from stereogrid.localize.poses import check_pose, exp_so3, log_so3, rot_z
+from stereogrid.geometry import check_rigid, rot_z, rotation_from_vector, rotation_vector
 from stereogrid.localize.pyramid import MapPyramid
 
 
@@ -191,7 +191,7 @@ def score_pose(
     With per_point, also each sample's unweighted value. Without free_reward a free sample only
     counts against occupied map cells (the search's and the refinement's objective)."""
     _check(pyramid, cloud)
-    T = check_pose(T_world_rig, "T_world_rig")
+    T = check_rigid(T_world_rig, "T_world_rig")
     h = _level(pyramid, level)
     if not (math.isfinite(lam) and lam >= 0):
         raise ValueError(f"lam must be a finite number >= 0, got {lam!r}")
@@ -314,7 +314,7 @@ def search_3dof(
     _check(pyramid, cloud)
     cfg = config or SearchConfig()
     cfg.validate()
-    P = check_pose(prior, "prior")
+    P = check_rigid(prior, "prior")
     L = _level(pyramid, leaf_level)
     if not (math.isfinite(window_m) and 0 <= window_m <= 1e4):
         raise ValueError(f"window_m must be a finite number of metres >= 0, got {window_m!r}")
@@ -371,7 +371,7 @@ def score_surfaces(
     """The score of every translation node of each level for one yaw (radians, relative to the
     prior), normalised: {level: (n, n) array over x offsets, y offsets}."""
     _check(pyramid, cloud)
-    P = check_pose(prior, "prior")
+    P = check_rigid(prior, "prior")
     if len(cloud) == 0:
         raise ValueError("the local cloud is empty")
     sub = cloud.subsample(max_points, max_points // 2)
@@ -413,8 +413,8 @@ def refine_6dof(
     _check(pyramid, cloud)
     cfg = config or RefineConfig()
     cfg.validate()
-    T = check_pose(initial, "initial pose").copy()
-    P = T.copy() if prior is None else check_pose(prior, "prior")
+    T = check_rigid(initial, "initial pose").copy()
+    P = T.copy() if prior is None else check_rigid(prior, "prior")
     cloud = _off_floor(cloud, P, cfg)
     if len(cloud) == 0 or cloud.n_occupied == 0:
         raise ValueError("the local cloud has no occupied samples to register")
@@ -436,7 +436,7 @@ def refine_6dof(
         sz = cfg.sigma_z_m / c
         st = math.radians(cfg.sigma_tilt_deg)
         ez = (T[2, 3] - P[2, 3]) / c
-        phi = log_so3(T[:3, :3] @ P[:3, :3].T)
+        phi = rotation_vector(T[:3, :3] @ P[:3, :3].T)
         Hp = H.copy()
         gp = g.copy()
         Hp[2, 2] += kp / sz**2
@@ -450,7 +450,7 @@ def refine_6dof(
     def step(T, delta, level):
         c = pyramid.cell(level)
         out = T.copy()
-        out[:3, :3] = exp_so3(delta[3:]) @ T[:3, :3]
+        out[:3, :3] = rotation_from_vector(delta[3:]) @ T[:3, :3]
         out[:3, 3] = T[:3, 3] + delta[:3] * c
         return out
 
@@ -527,7 +527,7 @@ def register(
     near the prior's)."""
     import time
 
-    P = check_pose(prior, "prior")
+    P = check_rigid(prior, "prior")
     t = time.perf_counter()
     s = search_3dof(pyramid, cloud, P, window_m=window_m, window_deg=window_deg, config=search)
     t1 = time.perf_counter()
@@ -566,7 +566,7 @@ def global_localize(
     base = SearchConfig() if search is None else search
     spec = pyramid.spec
     if hint is not None:
-        P = check_pose(hint, "hint").copy()
+        P = check_rigid(hint, "hint").copy()
         yaw = math.atan2(P[1, 0], P[0, 0])
         P[:3, :3] = rot_z(-yaw) @ P[:3, :3]  # keep roll and pitch, heading searched
     else:

@@ -1,10 +1,11 @@
 """stereogrid stereo service: rectification, vertical alignment, interest operator, multi-peak
 correlator and weighted 3D hypotheses (the 1996 report's crayfish stereo stage).
 
-    from stereogrid.stereo import StereoConfig, StereoGeometry, match_pair, triangulate
-    geom = StereoGeometry(fx, fy, cx, cy, baseline_m, width, height)
-    result = match_pair(left_rect, right_rect, geom, config)
-    ev = triangulate(result, geom, T_world_rig)
+    from stereogrid.geometry import StereoRig
+    from stereogrid.stereo import StereoConfig, match_pair, triangulate
+    rig = StereoRig(width, height, fx, fy, cx, cy, baseline_m)   # its rectified geometry
+    result = match_pair(left_rect, right_rect, rig, config)
+    ev = triangulate(result, rig, T_world_rig)
 
 Pure numpy/numba/OpenCV; the bus lives in node.py and the commands in cli.py.
 """
@@ -15,7 +16,6 @@ from stereogrid.stereo.config import (
     CorrelatorConfig,
     InterestConfig,
     StereoConfig,
-    StereoGeometry,
     search_range,
 )
 from stereogrid.stereo.correlate import (
@@ -40,7 +40,9 @@ def warm_up() -> None:
     left = rng.uniform(0, 255, (48, 64)).astype(np.float32)
     right = np.roll(left, -3, axis=1)
     cfg = StereoConfig(disparity_range=[0, 8])
-    geom = StereoGeometry(50.0, 50.0, 32.0, 24.0, 0.1, 64, 48)
+    from stereogrid.geometry import StereoRig
+
+    geom = StereoRig(64, 48, 50.0, 50.0, 32.0, 24.0, 0.1)
     result = match_pair(left, right, geom, cfg, return_curves=True)
     triangulate(result, geom)
     check_vertical_alignment(left, right, geom, cfg)
@@ -72,7 +74,6 @@ __all__ = [
     "MatchResult",
     "Rectifier",
     "StereoConfig",
-    "StereoGeometry",
     "check_vertical_alignment",
     "correlate",
     "highpass",

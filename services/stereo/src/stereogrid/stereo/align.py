@@ -12,7 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereogrid.stereo import _kernels, interest
-from stereogrid.stereo.config import StereoConfig, StereoGeometry, search_range
+from stereogrid.geometry import StereoRig
+from stereogrid.stereo.config import StereoConfig, search_range
 from stereogrid.stereo.images import check_pair
 
 
@@ -36,7 +37,7 @@ class Alignment:
 def check_vertical_alignment(
     left: np.ndarray,
     right: np.ndarray,
-    geom: StereoGeometry | None,
+    rig: StereoRig | None,
     config: StereoConfig | None = None,
 ) -> Alignment:
     """Estimate the right image's vertical offset from a sample of full-interest features."""
@@ -44,7 +45,7 @@ def check_vertical_alignment(
     config.validate()
     a, b = check_pair(left, right)
     ac, cc = config.alignment, config.correlator
-    lo, hi = search_range(geom, config)
+    lo, hi = search_range(rig, config)
     W = a.shape[1]
     feats = interest.select(a, config.interest, x_range=(W // 2, W), directions="full")
     if len(feats) > ac.sample:

@@ -221,14 +221,12 @@ def _office_eval(
     cfg, count: int, quiet: bool, carpet: str = "weak", supersample: int = OFFICE_SUPERSAMPLE
 ) -> dict:
     from stereogrid.stereo import evaluate as E
-    from stereogrid.stereo.config import StereoGeometry
-
     source, why = _office_source(carpet, supersample)
     if source is None:
         if not quiet:
             print(f"office: skipped: {why}")
         return {"available": False, "reason": why}
-    geom = StereoGeometry.from_rig(source.rig)
+    geom = source.rig
     frames = _office_pairs(source, count)
     scored, per = [], []
     floor = {"adjusted": 0, "ssd": 0}
@@ -316,7 +314,7 @@ def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
     import cv2
 
     from stereogrid.stereo import evaluate as E
-    from stereogrid.stereo.config import StereoGeometry
+    from stereogrid.geometry import StereoRig
     from stereogrid.stereo.correlate import match_pair
     from stereogrid.stereo.rectify import Rectifier
     from stereogrid.stereo.triangulate import triangulate
@@ -325,11 +323,11 @@ def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
     c = dataclasses.replace(cfg, disparity_range=[float(rng[0]), float(rng[1])])
     H, W = left.shape[:2]
     if geom is None:  # disparity-only data: a nominal geometry for the triangulation step
-        geom = StereoGeometry(1000.0, 1000.0, W / 2, H / 2, 0.1, W, H)
+        geom = StereoRig(W, H, 1000.0, 1000.0, W / 2, H / 2, 0.1, T_rig_left=np.eye(4))
     xs, ys = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
     identity_maps = ((xs, ys), (xs.copy(), ys.copy()))
     rectifier = Rectifier(identity_maps, (W, H))
-    # what the node runs for a rectified rig (Rectifier.from_cameras gives the identity: no remap)
+    # what the node runs for a rectified rig (Rectifier.from_rig gives the identity: no remap)
     rectified_rig = Rectifier.identity()
     holder = {}
 
@@ -384,13 +382,13 @@ def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
 
 def _cmd_bench(args: argparse.Namespace) -> int:
     from stereogrid.cli.common import print_json
+    from stereogrid.geometry import StereoRig
     from stereogrid.stereo import evaluate as E
-    from stereogrid.stereo.config import StereoGeometry
 
     cfg = _stereo_config(args)
     out = {"pairs": {}}
     moto = E.motorcycle_pair()
-    geom = StereoGeometry(994.978, 994.978, 311.193, 254.877, 0.193001, 741, 500)
+    geom = StereoRig(741, 500, 994.978, 994.978, 311.193, 254.877, 0.193001, T_rig_left=np.eye(4))
     out["pairs"]["motorcycle"] = bench_pair(
         "motorcycle", moto.left, moto.right, moto.gt, geom, cfg, args.repeat
     )
@@ -402,7 +400,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
             np.asarray(fr.left),
             np.asarray(fr.right),
             np.asarray(fr.gt.disparity_left, dtype=np.float32),
-            StereoGeometry.from_rig(source.rig),
+            source.rig,
             cfg,
             args.repeat,
         )

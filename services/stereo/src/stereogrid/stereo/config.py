@@ -1,4 +1,4 @@
-"""Typed settings of the stereo stage and the rectified pinhole geometry it works in.
+"""Typed settings of the stereo stage, and the disparity search range they give a rig.
 
 The 1996 report's stage (crayfish): the horizontal-only interest operator, the half-image scheme,
 7 x 7 means-adjusted correlation windows, window-mean pre-rejection at 10 % of the brightness range,
@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
+from stereogrid.geometry import StereoRig
 
 INTEREST_DIRECTIONS = ("horizontal", "full")
 INTEREST_SCHEMES = ("half", "full_left", "full_both")
@@ -163,81 +163,19 @@ class StereoConfig:
                 raise ValueError(f"disparity_range {lo} .. {hi} must be finite with min < max")
 
 
-@dataclass(frozen=True)
-class StereoGeometry:
-    """The rectified pinhole geometry both images share (pixels, metres).
-
-    The left rectified camera sits at T_rig_left in the rig; the right one is baseline_m along its x.
-    """
-
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    baseline_m: float
-    width: int
-    height: int
-    T_rig_left: tuple = ()  # 4x4 as nested tuples (or an array); empty = identity
-
-    def __post_init__(self):
-        for name in ("fx", "fy", "cx", "cy", "baseline_m"):
-            value = getattr(self, name)
-            if not math.isfinite(value):
-                raise ValueError(f"StereoGeometry.{name} is {value}; it must be finite")
-        if self.fx <= 0 or self.fy <= 0:
-            raise ValueError(f"focal lengths fx={self.fx}, fy={self.fy} must be positive")
-        if self.baseline_m <= 0:
-            raise ValueError(f"baseline {self.baseline_m} m must be positive")
-        if int(self.width) < 1 or int(self.height) < 1:
-            raise ValueError(f"image size {self.width} x {self.height} is empty")
-        if len(self.T_rig_left):
-            T = np.asarray(self.T_rig_left, dtype=np.float64)
-            if T.shape != (4, 4) or not np.isfinite(T).all():
-                raise ValueError("T_rig_left must be a finite 4x4 matrix")
-            object.__setattr__(self, "T_rig_left", tuple(map(tuple, T)))
-
-    @property
-    def rig_left(self) -> np.ndarray:
-        if not len(self.T_rig_left):
-            return np.eye(4)
-        return np.asarray(self.T_rig_left, dtype=np.float64)
-
-    def disparity_for_depth(self, depth_m: float) -> float:
-        return self.fx * self.baseline_m / depth_m
-
-    def depth_for_disparity(self, disparity_px):
-        d = np.asarray(disparity_px, dtype=np.float64)
-        with np.errstate(divide="ignore"):
-            return np.where(d > 0, self.fx * self.baseline_m / np.where(d > 0, d, 1.0), np.inf)
-
-    @staticmethod
-    def from_rig(rig) -> StereoGeometry:
-        """From any object with fx, fy, cx, cy, baseline_m, width, height (e.g. camera's StereoRig)."""
-        T = getattr(rig, "T_rig_left", None)
-        T_rig_left = () if T is None else tuple(map(tuple, np.asarray(T, dtype=np.float64)))
-        return StereoGeometry(
-            float(rig.fx),
-            float(rig.fy),
-            float(rig.cx),
-            float(rig.cy),
-            float(rig.baseline_m),
-            int(rig.width),
-            int(rig.height),
-            T_rig_left,
-        )
-
-
-def search_range(geom: StereoGeometry | None, config: StereoConfig) -> tuple[int, int]:
-    """Integer disparity search bounds [lo, hi]: explicit, else from the depth range."""
+def search_range(rig: StereoRig | None, config: StereoConfig) -> tuple[int, int]:
+    """Integer disparity search bounds [lo, hi]: explicit, else from the depth range through the
+    rig's rectified geometry."""
     if config.disparity_range:
         lo, hi = config.disparity_range
         return math.floor(lo), math.ceil(hi)
-    if geom is None:
-        raise ValueError("a disparity range or a geometry with a depth range is needed")
-    lo = geom.disparity_for_depth(config.depth_max_m)
-    hi = geom.disparity_for_depth(config.depth_min_m)
+    if rig is None:
+        raise ValueError("a disparity range or a rig with a depth range is needed")
+    rig.check_metric("a disparity search from the depth range")
+    lo = rig.disparity_for_depth(config.depth_max_m)
+    hi = rig.disparity_for_depth(config.depth_min_m)
     lo_i = max(0, math.floor(lo))
-    hi_i = min(math.ceil(hi), int(geom.width) - 1)
+    hi_i = min(math.ceil(hi), rig.width - 1)
     if hi_i <= lo_i:
         raise ValueError(
             f"depth range {config.depth_min_m} .. {config.depth_max_m} m gives an empty "

@@ -17,7 +17,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stereogrid.stereo import _kernels, interest
-from stereogrid.stereo.config import CorrelatorConfig, StereoConfig, StereoGeometry, search_range
+from stereogrid.geometry import StereoRig
+from stereogrid.stereo.config import CorrelatorConfig, StereoConfig, search_range
 from stereogrid.stereo.images import check_pair, checked_pair
 from stereogrid.stereo.interest import Features
 
@@ -394,7 +395,7 @@ def half_image_features(
 def match_pair(
     left_rect: np.ndarray,
     right_rect: np.ndarray,
-    geom: StereoGeometry | None,
+    rig: StereoRig | None,
     config: StereoConfig | None = None,
     *,
     return_curves: bool = False,
@@ -403,12 +404,12 @@ def match_pair(
 ) -> MatchResult:
     """Interest operator + correlator on a rectified pair: features and weighted hypotheses.
 
-    geom bounds the disparity search through config's depth range unless config.disparity_range
-    is set (geom may then be None). features overrides the interest operator's choice.
+    The rig's rectified geometry bounds the disparity search through config's depth range unless
+    config.disparity_range is set (rig may then be None). features overrides the interest operator's choice.
     check_images=False: the pair comes from Rectifier.rectify or check_pair and is not converted
     or scanned again (its form is still checked).
     """
-    config, a, b, d_range = _prepared(left_rect, right_rect, geom, config, check_images)
+    config, a, b, d_range = _prepared(left_rect, right_rect, rig, config, check_images)
     fl, fr = features if features is not None else half_image_features(a, b, config)
     return _match_features(a, b, fl, fr, d_range, config, return_curves)
 
@@ -416,7 +417,7 @@ def match_pair(
 def match_pair_parts(
     left_rect: np.ndarray,
     right_rect: np.ndarray,
-    geom: StereoGeometry | None,
+    rig: StereoRig | None,
     config: StereoConfig | None = None,
     *,
     parts: int,
@@ -435,7 +436,7 @@ def match_pair_parts(
         raise ValueError(f"parts must be a positive integer, got {parts!r}")
     if not 0.0 < taper <= 1.0:
         raise ValueError(f"taper must lie in (0, 1], got {taper!r}")
-    config, a, b, d_range = _prepared(left_rect, right_rect, geom, config, check_images)
+    config, a, b, d_range = _prepared(left_rect, right_rect, rig, config, check_images)
     fl, fr = half_image_features(a, b, config)
     n_left, n = len(fl), len(fl) + len(fr)
     shares = np.cumsum(float(taper) ** np.arange(int(parts)))
@@ -454,15 +455,15 @@ def match_pair_parts(
     return pieces()  # the arguments are checked, and the interest operator run, at the call
 
 
-def _prepared(left_rect, right_rect, geom, config, check_images=True):
+def _prepared(left_rect, right_rect, rig, config, check_images=True):
     config = config or StereoConfig()
     config.validate()
     a, b = (check_pair if check_images else checked_pair)(left_rect, right_rect)
-    if geom is not None and (a.shape[1] != geom.width or a.shape[0] != geom.height):
+    if rig is not None and (a.shape[1] != rig.width or a.shape[0] != rig.height):
         raise ValueError(
-            f"images are {a.shape[1]} x {a.shape[0]} but the geometry is {geom.width} x {geom.height}"
+            f"images are {a.shape[1]} x {a.shape[0]} but the geometry is {rig.width} x {rig.height}"
         )
-    return config, a, b, search_range(geom, config)
+    return config, a, b, search_range(rig, config)
 
 
 def _row_sums(a, b, fl: Features, fr: Features, config: StereoConfig):

@@ -26,10 +26,11 @@ import numpy as np
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
 from stereogrid.runtime import bus, keys, recording
+from stereogrid.geometry import StereoRig
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.stereo import warm_up as compile_kernels
 from stereogrid.stereo.align import Alignment, check_vertical_alignment
-from stereogrid.stereo.config import StereoConfig, StereoGeometry
+from stereogrid.stereo.config import StereoConfig
 from stereogrid.stereo.correlate import RIGHT, MatchResult, match_pair_parts
 from stereogrid.stereo.rectify import CameraParams, Rectifier
 from stereogrid.stereo.triangulate import Evidence3D, triangulate
@@ -72,7 +73,7 @@ class StereoNodeConfig:
 class Calibration:
     calibration_id: str
     rig_id: str
-    geometry: StereoGeometry
+    geometry: StereoRig
     rectifier: Rectifier
     vertical_shift_px: float
 
@@ -129,9 +130,9 @@ def calibration_from_msg(msg: calibration_pb2.StereoCalibration) -> Calibration:
             if msg.HasField("t_rig_left")
             else np.eye(4)
         )
-        geom = StereoGeometry(
-            r.fx, r.fy, r.cx, r.cy, msg.baseline_m, int(r.width), int(r.height), T_rig_left
-        )
+        geom = StereoRig(
+            int(r.width), int(r.height), r.fx, r.fy, r.cx, r.cy, msg.baseline_m, T_rig_left
+        ).check_metric("the stereo node")
     except ValueError as exc:
         raise MessageError(f"calibration: {exc}") from None
     if not np.isfinite(msg.vertical_shift_px) or abs(msg.vertical_shift_px) > 16:
@@ -629,9 +630,8 @@ class StereoNode(Node):
         rec = self.rec
         recording.set_time(rec, frame["stamp_ns"], frame["frame_index"])
         recording.log_pose(rec, "world/rig", T_world_rig)
-        recording.log_pose(rec, "world/rig/left", g.rig_left)
-        T_rig_right = g.rig_left @ _translation(g.baseline_m)
-        recording.log_pose(rec, "world/rig/right", T_rig_right)
+        recording.log_pose(rec, "world/rig/left", g.T_rig_left)
+        recording.log_pose(rec, "world/rig/right", g.T_rig_right)
         for side, img in (("left", left), ("right", right)):
             rec.log(
                 f"world/rig/{side}",
@@ -694,12 +694,6 @@ class StereoNode(Node):
             idx = np.clip(np.round(d - result.d_range[0]).astype(np.int64), 0, prob.size - 1)
             prob[idx] = w
             rec.log(f"{base}/probability", rr.BarChart(prob))
-
-
-def _translation(x: float) -> np.ndarray:
-    T = np.eye(4)
-    T[0, 3] = x
-    return T
 
 
 def _to_u8(img: np.ndarray) -> np.ndarray:

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from stereogrid.geometry import StereoRig, rectify_maps
 from stereogrid.stereo import _kernels
 from stereogrid.stereo.images import to_grey
 
@@ -127,6 +128,15 @@ class Rectifier:
     @staticmethod
     def identity(vertical_shift_px: float = 0.0) -> Rectifier:
         return Rectifier(None, None, vertical_shift_px)
+
+    @staticmethod
+    def from_rig(rig: StereoRig, *, backend: str | None = None) -> Rectifier:
+        """The rectifier of a rig: the identity with the rig's vertical shift when its images
+        need no remap, else geometry.rectify_maps' lens maps (which take the shift out too)."""
+        if rig.images_rectified:
+            return Rectifier(None, None, rig.vertical_shift_px, backend=backend)
+        lx, ly, rx, ry = rectify_maps(rig)  # -1 where no source: remapped as NaN
+        return Rectifier(((lx, ly), (rx, ry)), (rig.width, rig.height), backend=backend)
 
     @staticmethod
     def from_cameras(

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereogrid.stereo import _kernels
-from stereogrid.stereo.config import StereoGeometry
+from stereogrid.geometry import StereoRig, check_rigid
 
 
 @dataclass
@@ -51,31 +51,21 @@ class Evidence3D:
         )
 
 
-def _check_T(T: np.ndarray, name: str) -> np.ndarray:
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all():
-        raise ValueError(f"{name} must be a finite 4x4 matrix, got shape {T.shape}")
-    R = T[:3, :3]
-    if not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or abs(T[3, 3] - 1) > 1e-9:
-        raise ValueError(f"{name} is not a rigid transform")
-    return T
-
-
-def points_in_left(
-    feature_px: np.ndarray, disparity: np.ndarray, geom: StereoGeometry
-) -> np.ndarray:
+def points_in_left(feature_px: np.ndarray, disparity: np.ndarray, rig: StereoRig) -> np.ndarray:
     """(N, 3) points in the rectified left camera frame (x right, y down, z forward)."""
     u = np.asarray(feature_px[:, 0], dtype=np.float64)
     v = np.asarray(feature_px[:, 1], dtype=np.float64)
     d = np.asarray(disparity, dtype=np.float64)
-    z = geom.fx * geom.baseline_m / d
-    return np.stack([(u - geom.cx) * z / geom.fx, (v - geom.cy) * z / geom.fy, z], axis=1)
+    z = rig.fx * rig.baseline_m / d
+    return np.stack([(u - rig.cx) * z / rig.fx, (v - rig.cy) * z / rig.fy, z], axis=1)
 
 
-def triangulate(result, geom: StereoGeometry, T_world_rig: np.ndarray | None = None) -> Evidence3D:
-    """The 3D endpoint of every hypothesis of a MatchResult, in the world frame through T_world_rig."""
-    T_wr = np.eye(4) if T_world_rig is None else _check_T(T_world_rig, "T_world_rig")
-    T_wl = T_wr @ geom.rig_left
+def triangulate(result, rig: StereoRig, T_world_rig: np.ndarray | None = None) -> Evidence3D:
+    """The 3D endpoint of every hypothesis of a MatchResult, in the world frame through T_world_rig
+    (in the rig's rectified geometry; its T_rig_left places the left camera)."""
+    rig.check_metric("triangulation")
+    T_wr = np.eye(4) if T_world_rig is None else check_rigid(T_world_rig, "T_world_rig")
+    T_wl = T_wr @ rig.T_rig_left
     d = np.asarray(result.disparity)
     px = np.asarray(result.feature_px).reshape(-1, 2)
     if d.shape[0] != px.shape[0]:
@@ -85,11 +75,11 @@ def triangulate(result, geom: StereoGeometry, T_world_rig: np.ndarray | None = N
     keep, endpoints, depth, depth_bounds = _kernels.triangulate_rows(
         px,
         d,
-        float(geom.fx),
-        float(geom.fy),
-        float(geom.cx),
-        float(geom.cy),
-        float(geom.baseline_m),
+        float(rig.fx),
+        float(rig.fy),
+        float(rig.cx),
+        float(rig.cy),
+        float(rig.baseline_m),
         np.ascontiguousarray(T_wl, dtype=np.float64),
     )
     weight = np.array(result.weight, dtype=np.float64)
@@ -97,7 +87,7 @@ def triangulate(result, geom: StereoGeometry, T_world_rig: np.ndarray | None = N
     if keep.shape[0] < d.shape[0]:  # some rows without a finite depth (else all kept, in order)
         px, d, weight, feature_id = px[keep], d[keep], weight[keep], feature_id[keep]
     left_origin = T_wl[:3, 3].copy()
-    right_origin = T_wl[:3, :3] @ np.array([geom.baseline_m, 0.0, 0.0]) + T_wl[:3, 3]
+    right_origin = T_wl[:3, :3] @ np.array([rig.baseline_m, 0.0, 0.0]) + T_wl[:3, 3]
     return Evidence3D(
         endpoints=endpoints,
         left_origin=left_origin,

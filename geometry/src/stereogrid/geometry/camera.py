@@ -4,15 +4,21 @@ Pixel centres are at integer coordinates (OpenCV): pixel (u, v) covers [u-0.5, u
 Every model projects camera-frame points (x right, y down, z forward) to pixels and unprojects
 pixels back to unit rays. Pure numpy.
 
-Models and their `params`:
+Models (one name each; `model_name` maps the other spellings files and messages use) and their
+`params`:
 
 - ``pinhole``: none.
-- ``radtan``: k1, k2, p1, p2[, k3] (OpenCV plumb bob, EuRoC "radial-tangential").
+- ``radtan``: k1, k2, p1, p2[, k3[, k4, k5, k6]] (OpenCV's plumb bob and its rational form,
+  EuRoC's "radial-tangential"): radial factor (1 + k1 r^2 + k2 r^4 + k3 r^6) /
+  (1 + k4 r^2 + k5 r^4 + k6 r^6).
 - ``equidistant``: k1..k4, Kannala-Brandt / OpenCV fisheye:
   theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8), pixel radius fx·theta_d.
 - ``flatfish``: c1..cn, the flatfish radial polynomial: with r = fx·tan(theta) the ideal pinhole
   radius in pixels, the pixel radius is sum_i c_i r^i (c1 = 1 and the rest 0 is a pinhole);
   vertical offsets scale by fy/fx (the aspect) and the pattern is turned by `roll`.
+
+A model's dict form (`to_dict` / `from_dict`) is what calibration and rig files store: angles in
+radians as the model holds them, so a file reads back to the last bit.
 """
 
 from __future__ import annotations
@@ -23,6 +29,34 @@ from dataclasses import dataclass, field
 import numpy as np
 
 MODELS = ("pinhole", "radtan", "equidistant", "flatfish")
+
+# Other spellings of the models, as files and messages name them (lower case, "-" read as "_").
+_SPELLINGS = {
+    "none": "pinhole",
+    "radial_tangential": "radtan",
+    "plumb_bob": "radtan",
+    "kannala_brandt": "equidistant",
+    "fisheye": "equidistant",
+}
+
+# How many params each model takes (the lengths allowed).
+_PARAM_COUNTS = {
+    "pinhole": (0,),
+    "radtan": (4, 5, 8),
+    "equidistant": (4,),
+    "flatfish": tuple(range(1, 13)),
+}
+
+
+def model_name(spelling: str) -> str:
+    """The model's one name for any spelling of it (``radial-tangential``, ``plumb_bob``,
+    ``kannala_brandt``, ``fisheye``, ``none``, ...); ValueError for a model not known here."""
+    key = str(spelling).strip().lower().replace("-", "_")
+    name = _SPELLINGS.get(key, key)
+    if name not in MODELS:
+        known = ", ".join((*MODELS, *_SPELLINGS))
+        raise ValueError(f"camera model {spelling!r} is unknown (known: {known})")
+    return name
 
 
 @dataclass(frozen=True)
@@ -41,7 +75,14 @@ class CameraModel:
 
     def __post_init__(self):
         if self.model not in MODELS:
-            raise ValueError(f"camera model {self.model!r} is unknown (known: {', '.join(MODELS)})")
+            hint = ""
+            try:
+                hint = f"; it is spelled {model_name(self.model)!r} here"
+            except ValueError:
+                pass
+            raise ValueError(
+                f"camera model {self.model!r} is unknown (known: {', '.join(MODELS)}){hint}"
+            )
         if self.width <= 0 or self.height <= 0:
             raise ValueError(f"camera size {self.width}×{self.height} is empty")
         vals = (self.fx, self.fy, self.cx, self.cy, *self.params)
@@ -49,14 +90,15 @@ class CameraModel:
             raise ValueError("camera intrinsics and distortion parameters must be finite")
         if self.fx <= 0 or self.fy <= 0:
             raise ValueError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
-        need = {"pinhole": (0, 0), "radtan": (4, 5), "equidistant": (4, 4), "flatfish": (1, 12)}
-        lo, hi = need[self.model]
-        if not lo <= len(self.params) <= hi:
-            raise ValueError(
-                f"{self.model} takes {lo}..{hi} parameters, got {len(self.params)}"
-                if lo != hi
-                else f"{self.model} takes {lo} parameters, got {len(self.params)}"
-            )
+        counts = _PARAM_COUNTS[self.model]
+        if len(self.params) not in counts:
+            if len(counts) == 1:
+                want = str(counts[0])
+            elif counts == tuple(range(counts[0], counts[-1] + 1)):
+                want = f"{counts[0]}..{counts[-1]}"
+            else:
+                want = ", ".join(map(str, counts[:-1])) + f" or {counts[-1]}"
+            raise ValueError(f"{self.model} takes {want} parameters, got {len(self.params)}")
         object.__setattr__(self, "params", tuple(float(p) for p in self.params))
 
     # ------------------------------------------------------------------ basics
@@ -103,12 +145,7 @@ class CameraModel:
                 u = self.fx * xd + self.skew * yd + self.cx
                 v = self.fy * yd + self.cy
             elif self.model == "radtan":
-                k1, k2, p1, p2 = self.params[:4]
-                k3 = self.params[4] if len(self.params) > 4 else 0.0
-                r2 = x * x + y * y
-                radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
-                xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-                yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+                xd, yd = _distort_radtan(self.params, x, y)
                 u = self.fx * xd + self.skew * yd + self.cx
                 v = self.fy * yd + self.cy
             elif self.model == "equidistant":
@@ -205,6 +242,55 @@ class CameraModel:
             roll=self.roll,
             max_angle_rad=self.max_angle_rad,
         )
+
+
+    # ------------------------------------------------------------------ file form
+    def to_dict(self) -> dict:
+        """The model as plain numbers (what calibration and rig files store)."""
+        return {
+            "model": self.model,
+            "width": int(self.width),
+            "height": int(self.height),
+            "fx": float(self.fx),
+            "fy": float(self.fy),
+            "cx": float(self.cx),
+            "cy": float(self.cy),
+            "skew": float(self.skew),
+            "params": [float(v) for v in self.params],
+            "roll_rad": float(self.roll),
+            "max_angle_rad": float(self.max_angle_rad),
+        }
+
+    @staticmethod
+    def from_dict(d: dict, where: str = "camera") -> CameraModel:
+        """The model of `to_dict`'s form (any spelling of the model name; files written before
+        radians were kept: roll_deg, max_angle_deg, and roll in radians). ValueError names where."""
+        try:
+            if not isinstance(d, dict):
+                raise TypeError(f"expected a table of fields, got {type(d).__name__}")
+            return CameraModel(
+                int(d["width"]),
+                int(d["height"]),
+                float(d["fx"]),
+                float(d["fy"]),
+                float(d["cx"]),
+                float(d["cy"]),
+                model_name(d.get("model", "pinhole")),
+                tuple(float(v) for v in d.get("params", ())),
+                skew=float(d.get("skew", 0.0)),
+                roll=_angle(d, "roll", 0.0),
+                max_angle_rad=_angle(d, "max_angle", 89.0),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{where}: camera is malformed ({type(exc).__name__}: {exc})") from None
+
+
+def _angle(d: dict, name: str, default_deg: float) -> float:
+    """An angle stored as name_rad (or as name: radians), or as name_deg by older files."""
+    for key in (f"{name}_rad", name):
+        if key in d:
+            return float(d[key])
+    return math.radians(float(d.get(f"{name}_deg", default_deg)))
 
 
 def pinhole(width: int, height: int, hfov_deg: float) -> CameraModel:
@@ -312,6 +398,9 @@ def _distort_radtan(p, x, y):
     k3 = p[4] if len(p) > 4 else 0.0
     r2 = x * x + y * y
     radial = 1 + k1 * r2 + k2 * r2 * r2 + k3 * r2 * r2 * r2
+    if len(p) == 8:  # OpenCV's rational model
+        k4, k5, k6 = p[5:8]
+        radial = radial / (1 + k4 * r2 + k5 * r2 * r2 + k6 * r2 * r2 * r2)
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
     return xd, yd

@@ -137,5 +137,3 @@ def test_opencv_map_builder_matches_the_generic_lens_path(data_dir, which):
         assert np.abs(a[both] - b[both]).max() < 0.02
         # valid in one and not the other only along the edge of the source image
         assert ((a >= 0) != (b >= 0)).mean() < 0.01
-
-

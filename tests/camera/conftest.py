@@ -23,4 +23,6 @@ def rectified_u8(rig, pair) -> tuple[np.ndarray, np.ndarray]:
     """The pair through the one rectifier (the stereo service's), as uint8 (0 where a rectified
     pixel has no source) for OpenCV's feature matchers."""
     left, right = Rectifier.from_rig(rig).rectify(pair.left, pair.right)
-    return tuple(np.clip(np.nan_to_num(im), 0, 255).round().astype(np.uint8) for im in (left, right))
+    return tuple(
+        np.clip(np.nan_to_num(im), 0, 255).round().astype(np.uint8) for im in (left, right)
+    )

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from stereogrid.camera import _kernels as K
 from stereogrid import geometry
+from stereogrid.camera import _kernels as K
 from stereogrid.camera.scene import Material, SceneBuilder
 
 # ---------------------------------------------------------------------- numpy references

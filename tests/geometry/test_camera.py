@@ -155,7 +155,7 @@ def test_one_name_per_model_and_one_map_for_the_other_spellings():
         CameraModel(10, 10, 5, 5, 5, 5, "plumb_bob", (0.1, 0, 0, 0))
     with pytest.raises(ValueError, match="4, 5 or 8 parameters, got 6"):
         CameraModel(10, 10, 5, 5, 5, 5, "radtan", (0.1,) * 6)
-    with pytest.raises(ValueError, match="1..12 parameters, got 0"):
+    with pytest.raises(ValueError, match=r"1\.\.12 parameters, got 0"):
         CameraModel(10, 10, 5, 5, 5, 5, "flatfish")
 
 
@@ -192,7 +192,7 @@ def test_dict_form_reads_older_files_and_says_what_is_wrong():
     assert CameraModel.from_dict(folder).roll == 0.25
     with pytest.raises(ValueError, match=r"left: camera is malformed \(KeyError: 'fx'\)"):
         CameraModel.from_dict({k: v for k, v in d.items() if k != "fx"}, "left")
-    with pytest.raises(ValueError, match="camera is malformed .*'cubist' is unknown"):
+    with pytest.raises(ValueError, match=r"camera is malformed .*'cubist' is unknown"):
         CameraModel.from_dict(d | {"model": "cubist"})
     with pytest.raises(ValueError, match="expected a table of fields"):
         CameraModel.from_dict([1, 2, 3])

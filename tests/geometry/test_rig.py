@@ -23,7 +23,7 @@ def test_rig_frames_and_validation():
         StereoRig(640, 480, 554.0, 554.0, 319.5, 239.5, 0.156, T_rig_left=np.ones((4, 4)))
     with pytest.raises(ValueError, match="left_model"):
         StereoRig(640, 480, 554.0, 554.0, 319.5, 239.5, 0.156, rectified=False)
-    with pytest.raises(ValueError, match="fx is -1.0; it must be positive"):
+    with pytest.raises(ValueError, match=r"fx is -1\.0; it must be positive"):
         StereoRig(640, 480, -1.0, 554.0, 319.5, 239.5, 0.156)
     with pytest.raises(ValueError, match="cy is nan; it must be finite"):
         StereoRig(640, 480, 554.0, 554.0, 319.5, math.nan, 0.156)
@@ -60,11 +60,11 @@ def test_a_raw_rig_rectifies_by_rotation_with_the_baseline_along_x():
         raw_rig(lens, lens, np.eye(4))
 
 
-def _rig(left, right, R_left=np.eye(3), R_right=np.eye(3), shift=0.0, rect=None):
+def _rig(left, right, R_left=None, R_right=None, shift=0.0, rect=None):
+    R_left = np.eye(3) if R_left is None else R_left
+    R_right = np.eye(3) if R_right is None else R_right
     rect = rect or pinhole(left.width, left.height, 70.0)
-    return rig_from_rectification(
-        left, right, R_left, R_right, rect, 0.1, vertical_shift_px=shift
-    )
+    return rig_from_rectification(left, right, R_left, R_right, rect, 0.1, vertical_shift_px=shift)
 
 
 @pytest.mark.parametrize(

@@ -11,8 +11,10 @@ from stereogrid import geometry as g
 
 
 def _random_rotation(rng) -> np.ndarray:
-    return g.rot_z(rng.uniform(-np.pi, np.pi)) @ g.rot_y(rng.uniform(-1.5, 1.5)) @ g.rot_x(
-        rng.uniform(-np.pi, np.pi)
+    return (
+        g.rot_z(rng.uniform(-np.pi, np.pi))
+        @ g.rot_y(rng.uniform(-1.5, 1.5))
+        @ g.rot_x(rng.uniform(-np.pi, np.pi))
     )
 
 

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from stereogrid.geometry import rig_pose
 from stereogrid.grid import GridSpec
 from stereogrid.localize import LocalCloud, MapPyramid, score_pose, search_3dof
 from stereogrid.localize import _kernels as K
-from stereogrid.geometry import rig_pose
 from stereogrid.localize.pyramid import FieldConfig
 
 from . import reference as ref

@@ -8,9 +8,9 @@ protobuf.
     lx, ly, rx, ry = rectify_maps(rig)                     # rectified pixel -> raw pixel
 """
 
-from stereogrid.geometry.grid_spec import GridSpec as GridSpec
 from stereogrid.geometry import transforms
 from stereogrid.geometry.camera import MODELS, CameraModel, fisheye, model_name, pinhole
+from stereogrid.geometry.grid_spec import GridSpec as GridSpec
 from stereogrid.geometry.rectify import (
     raw_rig,
     rectify_maps,

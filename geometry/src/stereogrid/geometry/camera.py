@@ -23,6 +23,7 @@ radians as the model holds them, so a file reads back to the last bit.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass, field
 
@@ -76,10 +77,8 @@ class CameraModel:
     def __post_init__(self):
         if self.model not in MODELS:
             hint = ""
-            try:
+            with contextlib.suppress(ValueError):
                 hint = f"; it is spelled {model_name(self.model)!r} here"
-            except ValueError:
-                pass
             raise ValueError(
                 f"camera model {self.model!r} is unknown (known: {', '.join(MODELS)}){hint}"
             )
@@ -243,7 +242,6 @@ class CameraModel:
             max_angle_rad=self.max_angle_rad,
         )
 
-
     # ------------------------------------------------------------------ file form
     def to_dict(self) -> dict:
         """The model as plain numbers (what calibration and rig files store)."""
@@ -282,7 +280,9 @@ class CameraModel:
                 max_angle_rad=_angle(d, "max_angle", 89.0),
             )
         except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"{where}: camera is malformed ({type(exc).__name__}: {exc})") from None
+            raise ValueError(
+                f"{where}: camera is malformed ({type(exc).__name__}: {exc})"
+            ) from None
 
 
 def _angle(d: dict, name: str, default_deg: float) -> float:

@@ -121,7 +121,10 @@ class StereoRig:
         if self.rectified:
             return True
         rect = self.rectified_camera("left")
-        for model, R in ((self.left_model, self.R_rect_left), (self.right_model, self.R_rect_right)):
+        for model, R in (
+            (self.left_model, self.R_rect_left),
+            (self.right_model, self.R_rect_right),
+        ):
             same = (
                 model.model == "pinhole"
                 and model.skew == 0.0

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from stereogrid.calibrate.errors import CalibrationError
 from stereogrid import geometry
+from stereogrid.calibrate.errors import CalibrationError
 from stereogrid.geometry import CameraModel, StereoRig
 
 FORMAT = "stereogrid-calibration"

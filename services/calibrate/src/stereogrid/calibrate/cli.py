@@ -26,7 +26,7 @@ def _read_grey(path: str):
 
 def _finish(cal, args, extra: dict | None = None) -> int:
     from stereogrid.calibrate.calibration import save
-    from stereogrid.cli.common import print_json
+    from stereogrid.runtime.cli_common import print_json
 
     if args.out:
         save(cal, args.out)
@@ -154,8 +154,8 @@ def _cmd_import(args: argparse.Namespace) -> int:
             import numpy as np
 
             from stereogrid.calibrate.calibration import Calibration
-    from stereogrid.geometry import rig_from_rectification
             from stereogrid.calibrate.flatfish import rectified_pinhole
+            from stereogrid.geometry import rig_from_rectification
 
             model, rms, _ = imports.import_ocamcalib(args.files[0])
             rect = rectified_pinhole(model.width, model.height, args.hfov or 100.0)
@@ -205,7 +205,7 @@ def _cmd_rectify(args: argparse.Namespace) -> int:
 
 def _cmd_node(args: argparse.Namespace) -> int:
     from stereogrid.calibrate.node import CalibrateConfig, CalibrateNode
-    from stereogrid.cli.common import node_config
+    from stereogrid.runtime.cli_common import node_config
     from stereogrid.runtime.config import resolve
 
     cfg = resolve(CalibrateConfig(), args.config, args.set)
@@ -221,7 +221,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
     from stereogrid.calibrate import evaluate, imports, maps, standard
     from stereogrid.camera.sources import shared_data_dir
-    from stereogrid.cli.common import print_json
+    from stereogrid.runtime.cli_common import print_json
 
     out: dict = {}
     sims = []
@@ -251,8 +251,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     # a harder set-up: non-square pixels, an off-centre axis, more roll, vignetting (not gated)
     import dataclasses
 
-    from stereogrid.geometry import fisheye as _fisheye
     from stereogrid.camera.targets import render_spot_target as _render
+    from stereogrid.geometry import fisheye as _fisheye
 
     cam = _fisheye(640, 480, 90.0)
     cam = dataclasses.replace(cam, fy=cam.fx * 1.03, cx=cam.cx + 7.3, cy=cam.cy - 4.1)
@@ -359,9 +359,9 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     import numpy as np
 
     from stereogrid.calibrate import flatfish, maps
-    from stereogrid.geometry import fisheye
     from stereogrid.camera.targets import render_spot_target
-    from stereogrid.cli.common import print_json
+    from stereogrid.geometry import fisheye
+    from stereogrid.runtime.cli_common import print_json
 
     cam = fisheye(640, 480, 90.0)
     img, truth = render_spot_target(cam, 2.0, roll_rad=0.02)
@@ -469,7 +469,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.cli.common import add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_json_arg, add_node_args
 
     cal = commands.add_parser(
         "calibrate", help="calibrate cameras: flatfish spot patterns, targets, imports"

@@ -14,8 +14,8 @@ from stereogrid.calibrate import flatfish
 from stereogrid.calibrate.calibration import Calibration
 from stereogrid.calibrate.maps import rectification_maps
 from stereogrid.calibrate.spots import catalogue
-from stereogrid.geometry import CameraModel, fisheye
 from stereogrid.camera.targets import SpotTarget, render_spot_target, render_spot_target_pair
+from stereogrid.geometry import CameraModel, fisheye
 
 SIM_LENSES = ((30.0, 30.0), (60.0, 60.0), (90.0, 90.0), (120.0, 100.0))  # (lens, rectified) hfov
 

@@ -37,10 +37,10 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
+from stereogrid import geometry
 from stereogrid.calibrate import _kernels as K
 from stereogrid.calibrate.errors import CalibrationError
 from stereogrid.calibrate.spots import SpotCatalogue, Spotness, SpotParams, catalogue
-from stereogrid import geometry
 from stereogrid.geometry import CameraModel, pinhole
 
 if TYPE_CHECKING:
@@ -877,8 +877,8 @@ def calibrate_rig(
     points (the baseline), so the rectified rows align; baseline = spacing × aim separation.
     """
     from stereogrid.calibrate.calibration import Calibration
-    from stereogrid.geometry import rig_from_rectification
     from stereogrid.calibrate.errors import check_same_size
+    from stereogrid.geometry import rig_from_rectification
 
     check_same_size([np.asarray(left_image), np.asarray(right_image)])
     b = np.asarray(aim_right, dtype=np.float64) - np.asarray(aim_left, dtype=np.float64)

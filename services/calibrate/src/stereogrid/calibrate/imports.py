@@ -13,9 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
+from stereogrid import geometry
 from stereogrid.calibrate.calibration import Calibration, rig_from_cameras
 from stereogrid.calibrate.errors import CalibrationError
-from stereogrid import geometry
 from stereogrid.camera import datasets
 from stereogrid.camera.rig import SourceError
 from stereogrid.geometry import CameraModel, StereoRig

@@ -10,9 +10,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from stereogrid import geometry
 from stereogrid.calibrate.calibration import Calibration, rig_from_cameras
 from stereogrid.calibrate.errors import CalibrationError, check_same_size
-from stereogrid import geometry
 from stereogrid.geometry import CameraModel, model_name
 
 KINDS = ("chessboard", "circle_grid", "asymmetric_circle_grid")
@@ -112,7 +112,9 @@ def _lens_model(model: str) -> str:
     except ValueError as exc:
         raise CalibrationError(str(exc)) from None
     if name not in MODELS:
-        raise CalibrationError(f"camera model {model!r} is not calibrated here (known: {', '.join(MODELS)})")
+        raise CalibrationError(
+            f"camera model {model!r} is not calibrated here (known: {', '.join(MODELS)})"
+        )
     return name
 
 

@@ -468,9 +468,7 @@ def mynteye(path: str | Path) -> FileSource:
         raise SourceError(f"{root}: {len(lefts)} left images but {len(rights)} right images")
     m0, T_B0 = read_asl_yaml(root / "left_sensor_fisheye.yaml")
     m1, T_B1 = read_asl_yaml(root / "right_sensor_fisheye.yaml")
-    rig = raw_rig(
-        m0, m1, geometry.invert(T_B0) @ T_B1, rig_id="mynteye", method="kimera_import"
-    )
+    rig = raw_rig(m0, m1, geometry.invert(T_B0) @ T_B1, rig_id="mynteye", method="kimera_import")
 
     def read(i: int, truth: bool) -> StereoPair:
         return StereoPair(

@@ -20,9 +20,9 @@ import numpy as np
 from stereogrid.camera.datasets import FileSource
 from stereogrid.camera.rig import SourceError, StereoPair
 from stereogrid.camera.sources import open_source
+from stereogrid.geometry import CameraModel, StereoRig
 from stereogrid.messages import codec
 from stereogrid.runtime import bus, recording
-from stereogrid.geometry import CameraModel, StereoRig
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import calibration_pb2, geometry_pb2, grid_pb2, stereo_frame_pb2
 

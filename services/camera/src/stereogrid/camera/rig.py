@@ -8,7 +8,6 @@ from dataclasses import dataclass
 import numpy as np
 
 
-
 class SourceError(ValueError):
     """A source that cannot be opened or read: its text names the file and what is wrong."""
 

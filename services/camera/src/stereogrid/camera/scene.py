@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stereogrid.camera import _kernels as K
 from stereogrid import geometry
+from stereogrid.camera import _kernels as K
 from stereogrid.geometry import CameraModel
 
 

@@ -14,8 +14,8 @@ import numpy as np
 from stereogrid import geometry
 from stereogrid.camera import worlds
 from stereogrid.camera.rig import GroundTruth, SourceError, StereoPair
-from stereogrid.geometry import StereoRig
 from stereogrid.camera.scene import Scene
+from stereogrid.geometry import StereoRig
 
 SCENES = ("office", "lab", "office_moving", "office_fisheye")
 

@@ -30,9 +30,12 @@ from stereogrid.grid.model import EVIDENCE_SCALE, SensorModel
 from stereogrid.grid.persist import CheckpointError
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
+from stereogrid.messages.evidence import msg_to_evidence
+from stereogrid.messages.grid import grid_update_to_msg, msg_to_region_query, snapshot_to_msg
+from stereogrid.messages.pose import msg_to_pose_estimate
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
-from stereogrid.v1 import array_pb2, evidence_pb2, geometry_pb2, grid_pb2, pose_pb2
+from stereogrid.v1 import array_pb2, evidence_pb2, grid_pb2, pose_pb2
 
 log = logging.getLogger("stereogrid.grid")
 
@@ -129,136 +132,6 @@ _COMPRESSION = {
     "zlib": array_pb2.COMPRESSION_ZLIB,
     "none": array_pb2.COMPRESSION_NONE,
 }
-
-
-# ---------------------------------------------------------------- message <-> core
-
-
-def spec_to_msg(spec: GridSpec) -> grid_pb2.GridSpec:
-    return grid_pb2.GridSpec(
-        origin=geometry_pb2.Vector3(x=spec.origin[0], y=spec.origin[1], z=spec.origin[2]),
-        cell_size_m=spec.cell_size,
-        nx=spec.dims[0],
-        ny=spec.dims[1],
-        nz=spec.dims[2],
-    )
-
-
-def msg_to_spec(msg: grid_pb2.GridSpec) -> GridSpec:
-    try:
-        return GridSpec(
-            tuple(codec.msg_to_vector(msg.origin, name="grid origin")),
-            msg.cell_size_m,
-            (msg.nx, msg.ny, msg.nz),
-        )
-    except ValueError as exc:
-        raise MessageError(f"grid spec: {exc}") from None
-
-
-def snapshot_to_msg(
-    spec: GridSpec,
-    evidence: np.ndarray,
-    *,
-    header,
-    updates: int,
-    map_id: str,
-    offset=(0, 0, 0),
-    compression: int = array_pb2.COMPRESSION_ZSTD,
-) -> grid_pb2.GridSnapshot:
-    msg = grid_pb2.GridSnapshot(
-        evidence_scale=EVIDENCE_SCALE,
-        updates=int(updates),
-        map_id=map_id,
-        offset_i=int(offset[0]),
-        offset_j=int(offset[1]),
-        offset_k=int(offset[2]),
-    )
-    msg.header.CopyFrom(header)
-    msg.spec.CopyFrom(spec_to_msg(spec))
-    msg.evidence.CopyFrom(codec.array_to_msg(evidence.astype(np.int16), compression=compression))
-    return msg
-
-
-def msg_to_snapshot(msg: grid_pb2.GridSnapshot) -> tuple[GridSpec, np.ndarray]:
-    """(spec of the region, int16 evidence) of a GridSnapshot, validated."""
-    spec = msg_to_spec(msg.spec)
-    data = codec.msg_to_array(msg.evidence, name="evidence", dtype=np.int16, shape=spec.dims)
-    if msg.evidence_scale != EVIDENCE_SCALE:
-        raise MessageError(f"evidence_scale {msg.evidence_scale} differs from {EVIDENCE_SCALE}")
-    return spec, data
-
-
-@dataclass
-class Evidence:
-    left_origin: np.ndarray
-    right_origin: np.ndarray
-    endpoints: np.ndarray
-    weights: np.ndarray
-    disparities: np.ndarray
-    stamp_ns: int
-    frame_index: int
-
-
-def decode_evidence(msg: evidence_pb2.StereoEvidence) -> Evidence:
-    """Validated arrays of a StereoEvidence, or MessageError saying what is wrong."""
-    if not msg.HasField("endpoint"):
-        raise MessageError("stereo evidence: endpoint array is missing")
-    endpoints = codec.msg_to_array(
-        msg.endpoint, name="endpoint", dtype=np.float32, shape=(None, 3), finite=True
-    )
-    n = endpoints.shape[0]
-    weights = codec.msg_to_array(
-        msg.weight, name="weight", dtype=np.float32, shape=(n,), finite=True
-    )
-    disp = codec.msg_to_array(
-        msg.disparity, name="disparity", dtype=np.float32, shape=(n,), finite=True
-    )
-    if n and ((weights < 0) | (weights > 1)).any():
-        raise MessageError(
-            f"weight: {int(((weights < 0) | (weights > 1)).sum())} values outside [0, 1]"
-        )
-    if n and (disp <= 0).any():
-        raise MessageError(f"disparity: {int((disp <= 0).sum())} values are not positive")
-    if not msg.HasField("left_origin") or not msg.HasField("right_origin"):
-        raise MessageError("stereo evidence: left_origin or right_origin is missing")
-    lo = codec.msg_to_vector(msg.left_origin, name="left_origin")
-    ro = codec.msg_to_vector(msg.right_origin, name="right_origin")
-    return Evidence(
-        lo, ro, endpoints.astype(np.float64), weights.astype(np.float64),
-        disp.astype(np.float64), msg.header.stamp_ns, msg.frame_index,
-    )  # fmt: skip
-
-
-def pose_correction(msg: pose_pb2.PoseEstimate) -> np.ndarray:
-    """T_world_world that moves evidence taken at the prior to where the estimate puts it."""
-    if not msg.HasField("prior") or not msg.HasField("estimate"):
-        raise MessageError("pose estimate: prior or estimate is missing")
-    prior = codec.transform_to_matrix(msg.prior, name="prior")
-    estimate = codec.transform_to_matrix(msg.estimate, name="estimate")
-    return estimate @ np.linalg.inv(prior)
-
-
-def corrected(ev: Evidence, T: np.ndarray) -> Evidence:
-    """The same evidence with its camera centres and endpoints moved by the rigid T."""
-    R, t = T[:3, :3], T[:3, 3]
-    return Evidence(
-        R @ ev.left_origin + t, R @ ev.right_origin + t, ev.endpoints @ R.T + t,
-        ev.weights, ev.disparities, ev.stamp_ns, ev.frame_index,
-    )  # fmt: skip
-
-
-def evidence_to_msg(
-    left_origin, right_origin, endpoints, weights, disparities, *, header, frame_index=0
-) -> evidence_pb2.StereoEvidence:
-    """A StereoEvidence message (for tests, benches and tools that feed the grid)."""
-    msg = evidence_pb2.StereoEvidence(frame_index=frame_index)
-    msg.header.CopyFrom(header)
-    msg.left_origin.CopyFrom(codec.vector_to_msg(left_origin))
-    msg.right_origin.CopyFrom(codec.vector_to_msg(right_origin))
-    msg.endpoint.CopyFrom(codec.array_to_msg(np.asarray(endpoints, np.float32).reshape(-1, 3)))
-    msg.weight.CopyFrom(codec.array_to_msg(np.asarray(weights, np.float32)))
-    msg.disparity.CopyFrom(codec.array_to_msg(np.asarray(disparities, np.float32)))
-    return msg
 
 
 @dataclass
@@ -392,7 +265,7 @@ class GridNode(Node):
                 pose_pb2.PoseEstimate,
                 counters=self.counters,
                 callback=self._on_pose,
-                validate=pose_correction,
+                validate=msg_to_pose_estimate,
             )
         now = time.monotonic()
         self._next_checkpoint = now + self.cfg.checkpoint_period_s
@@ -451,7 +324,7 @@ class GridNode(Node):
 
     # ------------------------------------------------------------ work
     def _on_pose(self, item) -> None:
-        T = pose_correction(item.message)
+        T = msg_to_pose_estimate(item.message).correction
         with self._lock:
             self._correction = T
         self.metrics["pose_correction_m"] = float(np.linalg.norm(T[:3, 3]))
@@ -461,9 +334,7 @@ class GridNode(Node):
         msg = item.message
         parts, part = max(1, msg.parts), msg.part
         try:
-            if part >= parts:
-                raise MessageError(f"part {part} of a pair in {parts} parts")
-            ev = decode_evidence(msg)
+            ev = msg_to_evidence(msg)  # refuses a part beyond the pair's parts
             baseline = float(np.linalg.norm(ev.right_origin - ev.left_origin))
             want = self.model.baseline_m
             if abs(baseline - want) > self.cfg.baseline_tolerance * want:
@@ -492,7 +363,7 @@ class GridNode(Node):
                         msg.frame_published_ns, self._correction,
                     )  # fmt: skip
                 if pair.correction is not None:
-                    ev = corrected(ev, pair.correction)
+                    ev = ev.moved(pair.correction)
                 stats = self.grid.insert_stereo(
                     ev.left_origin, ev.right_origin, ev.endpoints, ev.weights, ev.disparities,
                     self.model, rays=self.cfg.rays, threads=self.cfg.threads,
@@ -555,16 +426,16 @@ class GridNode(Node):
     def _publish_update(self, pair: _OpenPair) -> None:
         """The small per-sensing notice, out before any snapshot is built."""
         sensings = self.grid.updates
-        msg = grid_pb2.GridUpdate(
+        msg = grid_update_to_msg(
+            header=codec.header(pair.stamp_ns, sensings, "world", self.source),
             sensings=sensings,
-            frame_index=int(pair.frame_index),  # a uint32 from the StereoEvidence it came in
+            frame_index=pair.frame_index,  # a uint32 from the StereoEvidence it came in
             rays=pair.rays,
             cell_updates=pair.cell_updates,
             insert_ms=pair.insert_s * 1e3,
             map_id=self.cfg.map_id,
             frame_published_ns=pair.frame_published_ns,
         )
-        msg.header.CopyFrom(codec.header(pair.stamp_ns, sensings, "world", self.source))
         self._update_pub.put(msg)
 
     def checkpoint(self) -> None:
@@ -585,20 +456,18 @@ class GridNode(Node):
     ) -> grid_pb2.GridSnapshot:
         with self._lock:
             if min_corner is None:
-                spec, data, offset = self.spec, self.grid.data.copy(), (0, 0, 0)
+                data, offset = self.grid.data.copy(), (0, 0, 0)
             else:
                 offset, data = self.grid.region_cells(min_corner, max_corner)
-                origin = np.asarray(self.spec.origin) + np.asarray(offset) * self.spec.cell_size
-                dims = tuple(data.shape)
-                if min(dims) == 0:
+                if min(data.shape) == 0:
                     raise bus.BadRequest(
                         f"region {list(min_corner)} .. {list(max_corner)} lies outside the grid"
                     )
-                spec = GridSpec(tuple(origin), self.spec.cell_size, dims)
             updates = self.grid.updates
         header = codec.header(self._last_stamp or time.time_ns(), updates, "world", self.source)
         return snapshot_to_msg(
-            spec, data, header=header, updates=updates, map_id=self.cfg.map_id, offset=offset,
+            self.spec, data, evidence_scale=EVIDENCE_SCALE, header=header, updates=updates,
+            map_id=self.cfg.map_id, offset=offset,
             compression=_COMPRESSION[self.cfg.snapshot_compression] if compression is None else compression,
         )  # fmt: skip
 
@@ -608,19 +477,11 @@ class GridNode(Node):
         self._dirty_snapshot = False
         self.metrics["snapshot_bytes"] = float(len(msg.evidence.data))
 
-    def _on_query(self, query: grid_pb2.GridRegionQuery) -> grid_pb2.GridSnapshot:
-        compression = query.compression or array_pb2.COMPRESSION_ZSTD
-        if compression not in _COMPRESSION.values():
-            raise bus.BadRequest(f"compression {compression} is not supported")
-        lo = codec.msg_to_vector(query.min_corner, name="min_corner")
-        hi = codec.msg_to_vector(query.max_corner, name="max_corner")
-        if not (query.HasField("min_corner") or query.HasField("max_corner")) or (
-            not lo.any() and not hi.any()
-        ):
-            return self._snapshot(compression=compression)
-        if (hi < lo).any():
-            raise bus.BadRequest(f"max_corner {hi.tolist()} is below min_corner {lo.tolist()}")
-        return self._snapshot(lo, hi, compression)
+    def _on_query(self, msg: grid_pb2.GridRegionQuery) -> grid_pb2.GridSnapshot:
+        query = msg_to_region_query(msg)  # a MessageError answers bad_request
+        if query.whole:
+            return self._snapshot(compression=query.compression)
+        return self._snapshot(query.min_corner, query.max_corner, query.compression)
 
     # ------------------------------------------------------------ rerun
     def _log_model_picture(self) -> None:

@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from stereogrid.geometry import check_rigid, invert, rot_z, yaw_of
 from stereogrid.grid import SensorModel
 from stereogrid.localize.local import FrameEvidence, LocalGridBuilder, LocalGridConfig
-from stereogrid.geometry import check_rigid, invert, rot_z, yaw_of
 from stereogrid.localize.pyramid import MapPyramid
 from stereogrid.localize.search import RefineConfig, Registration, SearchConfig, register
 

@@ -26,13 +26,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from stereogrid.geometry import GridSpec
+from stereogrid.geometry import GridSpec, invert, rot_z
 from stereogrid.grid import EvidenceGrid, SensorModel
 from stereogrid.localize import viz
 from stereogrid.localize.cloud import cloud_from_grid
 from stereogrid.localize.continuous import ContinuousConfig, ContinuousLocalizer
 from stereogrid.localize.local import FrameEvidence, LocalGridConfig, local_grid
-from stereogrid.geometry import invert, rot_z
 from stereogrid.localize.poses import errors, perturb
 from stereogrid.localize.pyramid import FieldConfig, MapPyramid
 from stereogrid.localize.search import (

@@ -9,10 +9,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.geometry import GridSpec
+from stereogrid.geometry import GridSpec, check_rigid, invert
 from stereogrid.grid import EvidenceGrid, SensorModel
 from stereogrid.localize.cloud import LocalCloud, cloud_from_grid
-from stereogrid.geometry import check_rigid, invert
 
 
 @dataclass

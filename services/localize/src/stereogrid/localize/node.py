@@ -32,6 +32,9 @@ from stereogrid.localize.pyramid import MapPyramid
 from stereogrid.localize.search import global_localize, register, score_surfaces
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
+from stereogrid.messages.evidence import EvidenceJoiner, StereoEvidence, msg_to_evidence
+from stereogrid.messages.grid import msg_to_snapshot
+from stereogrid.messages.pose import pose_estimate_to_msg
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.bus import BadRequest, RpcError
 from stereogrid.runtime.node import Node, NodeConfig
@@ -54,56 +57,16 @@ class LocalizeNodeConfig:
     surfaces_every: int = 10  # log the score surfaces every this many frames (0 = never)
 
 
-def snapshot_to_arrays(
-    msg: grid_pb2.GridSnapshot,
-) -> tuple[GridSpec, np.ndarray, tuple[int, int, int]]:
-    """(spec of the whole map, region evidence int16, region offset) of a GridSnapshot."""
-    o = msg.spec.origin
-    try:
-        spec = GridSpec(
-            (o.x, o.y, o.z), msg.spec.cell_size_m, (msg.spec.nx, msg.spec.ny, msg.spec.nz)
-        )
-    except ValueError as exc:
-        raise MessageError(f"snapshot spec: {exc}") from None
-    if msg.evidence_scale and abs(msg.evidence_scale - EVIDENCE_SCALE) > 1e-9:
-        raise MessageError(
-            f"snapshot evidence scale is {msg.evidence_scale}, expected {EVIDENCE_SCALE} units per nat"
-        )
-    ev = codec.msg_to_array(
-        msg.evidence, name="snapshot evidence", dtype=np.int16, shape=(None, None, None)
-    )
-    offset = (int(msg.offset_i), int(msg.offset_j), int(msg.offset_k))
-    if any(a + b > d for a, b, d in zip(offset, ev.shape, spec.dims, strict=True)):
-        raise MessageError(
-            f"snapshot region {ev.shape} at {offset} does not fit the map dims {spec.dims}"
-        )
-    return spec, ev, offset
-
-
-def snapshot_message(grid: EvidenceGrid, *, stamp_ns: int = 0, map_id: str = "", source: str = ""):
-    """A whole-grid GridSnapshot (what the grid service publishes), for tests and tools."""
-    msg = grid_pb2.GridSnapshot(
-        evidence_scale=EVIDENCE_SCALE, updates=int(grid.updates), map_id=map_id
-    )
-    msg.header.CopyFrom(codec.header(stamp_ns, 0, "world", source))
-    s = grid.spec
-    msg.spec.origin.CopyFrom(codec.vector_to_msg(s.origin))
-    msg.spec.cell_size_m = s.cell_size
-    msg.spec.nx, msg.spec.ny, msg.spec.nz = s.dims
-    msg.evidence.CopyFrom(
-        codec.array_to_msg(grid.data, compression=codec.array_pb2.COMPRESSION_ZSTD)
-    )
-    return msg
-
-
-def model_from_evidence(ev: dict) -> SensorModel:
+def model_from_evidence(ev: StereoEvidence) -> SensorModel:
     """The stereo sensor model implied by a StereoEvidence: baseline from the camera origins,
     focal length from the depth at disparity + 1 px (depth_bounds[:, 0] = f b / (d + 1))."""
-    b = float(np.linalg.norm(ev["right_origin"] - ev["left_origin"]))
+    b = float(np.linalg.norm(ev.right_origin - ev.left_origin))
     if not (b > 0 and math.isfinite(b)):
         raise MessageError("evidence: left and right camera origins coincide (no baseline)")
-    d = ev["disparity"].astype(np.float64)
-    near = ev["depth_bounds"][:, 0].astype(np.float64)
+    if ev.depth_bounds is None:
+        raise MessageError("evidence: no depth_bounds, so no focal length to read the model from")
+    d = ev.disparities.astype(np.float64)
+    near = ev.depth_bounds[:, 0].astype(np.float64)
     ok = (d > 0) & (near > 0) & np.isfinite(near)
     if not ok.any():
         raise MessageError("evidence: no hypothesis with a positive disparity and depth bound")
@@ -112,17 +75,11 @@ def model_from_evidence(ev: dict) -> SensorModel:
 
 
 def estimate_message(est: Estimate, *, seq: int, source: str, map_id: str) -> pose_pb2.PoseEstimate:
-    msg = pose_pb2.PoseEstimate(
-        score=float(est.score), converged=bool(est.converged), map_id=map_id,
-        frame_index=int(est.frame_index),
+    return pose_estimate_to_msg(
+        est.prior, est.pose, header=codec.header(est.stamp_ns, seq, "world", source),
+        score=est.score, covariance=est.covariance, converged=est.converged, map_id=map_id,
+        frame_index=est.frame_index,
     )  # fmt: skip
-    msg.header.CopyFrom(codec.header(est.stamp_ns, seq, "world", source))
-    msg.prior.CopyFrom(codec.matrix_to_transform(est.prior))
-    msg.estimate.CopyFrom(codec.matrix_to_transform(est.pose))
-    cov = np.asarray(est.covariance, dtype=np.float64)
-    if np.isfinite(cov).all():
-        msg.covariance.extend(cov.reshape(-1).tolist())
-    return msg
 
 
 class LocalizeNode(Node):
@@ -139,8 +96,6 @@ class LocalizeNode(Node):
         self.model: SensorModel | None = None
         self._pending_snapshots: list[grid_pb2.GridSnapshot] = []
         self._evidence: bus.Subscriber | None = None
-        from stereogrid.stereo.node import EvidenceJoiner
-
         self._joiner = EvidenceJoiner()
         self._pairs_incomplete = 0
         self._snapshots: bus.Subscriber | None = None
@@ -198,9 +153,15 @@ class LocalizeNode(Node):
 
     # ------------------------------------------------------------ the map
     def set_map(
-        self, spec: GridSpec, evidence: np.ndarray, offset=(0, 0, 0), map_id: str = ""
+        self,
+        spec: GridSpec,
+        evidence: np.ndarray,
+        offset=(0, 0, 0),
+        map_id: str = "",
+        scale: float = EVIDENCE_SCALE,
     ) -> None:
-        """Fold a map (or a region of it) in; raises ValueError for an empty or mismatched map."""
+        """Fold a map (or a region of it at offset in the map `spec`) in; raises ValueError for an
+        empty or mismatched map."""
         with self._lock:
             if self.pyramid is None:
                 if tuple(offset) != (0, 0, 0) or evidence.shape != spec.dims:
@@ -210,7 +171,7 @@ class LocalizeNode(Node):
                     )
                 if not (evidence != 0).any():
                     raise ValueError("map is empty: every cell holds zero evidence")
-                self.pyramid = MapPyramid(spec, evidence, map_id=map_id)
+                self.pyramid = MapPyramid(spec, evidence, map_id=map_id, scale=scale)
                 self.localizer = (
                     ContinuousLocalizer(self.pyramid, self.model, self.settings.localize)
                     if self.model is not None
@@ -223,6 +184,11 @@ class LocalizeNode(Node):
                 raise ValueError(
                     f"map mismatch: snapshot spec {spec.describe()} at origin {spec.origin} differs "
                     f"from the map's {self.pyramid.spec.describe()} at {self.pyramid.spec.origin}"
+                )
+            if scale != self.pyramid.scale:
+                raise ValueError(
+                    f"map mismatch: snapshot evidence scale {scale} differs from the map's "
+                    f"{self.pyramid.scale} units per nat"
                 )
             self.pyramid.update(evidence, offset)
             if map_id:
@@ -237,8 +203,10 @@ class LocalizeNode(Node):
             pending, self._pending_snapshots = self._pending_snapshots, []
         for msg in pending:
             try:
-                spec, ev, offset = snapshot_to_arrays(msg)
-                self.set_map(spec, ev, offset, msg.map_id)
+                snap = msg_to_snapshot(msg)
+                self.set_map(
+                    snap.spec, snap.evidence, snap.offset, snap.map_id, snap.evidence_scale
+                )
             except (MessageError, ValueError) as exc:
                 self.counters.reject(f"{self.snapshot_key}: {exc}")
         return bool(pending)
@@ -262,19 +230,12 @@ class LocalizeNode(Node):
         return True
 
     def handle_evidence(self, msg: evidence_pb2.StereoEvidence) -> Estimate | None:
-        from stereogrid.stereo.node import msg_to_evidence
-
-        if not msg.HasField("t_world_rig"):
-            raise MessageError("evidence has no t_world_rig (odometry pose)")
-        T_odom = codec.transform_to_matrix(msg.t_world_rig, name="t_world_rig")
         ev = msg_to_evidence(msg)
-        if len(ev["disparity"]) and (ev["disparity"] <= 0).any():
-            raise MessageError("evidence: disparities must be positive")
-        if len(ev["weight"]) and ((ev["weight"] < 0) | (ev["weight"] > 1)).any():
-            raise MessageError("evidence: weights must lie in [0, 1]")
+        if ev.T_world_rig is None:
+            raise MessageError("evidence has no t_world_rig (odometry pose)")
         frame = FrameEvidence(
-            ev["endpoint"], ev["left_origin"], ev["right_origin"], ev["weight"], ev["disparity"],
-            T_odom, msg.header.stamp_ns, msg.frame_index,
+            ev.endpoints, ev.left_origin, ev.right_origin, ev.weights, ev.disparities,
+            ev.T_world_rig, ev.stamp_ns, ev.frame_index,
         )  # fmt: skip
         with self._lock:
             if self.model is None and len(frame):

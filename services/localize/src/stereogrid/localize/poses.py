@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from stereogrid.geometry import rotation_vector, rot_z, yaw_of
+from stereogrid.geometry import rot_z, rotation_vector, yaw_of
 
 
 def errors(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float, float]:

@@ -21,9 +21,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from stereogrid.geometry import check_rigid, rot_z, rotation_from_vector, rotation_vector
 from stereogrid.localize import _kernels as K
 from stereogrid.localize.cloud import LocalCloud
-from stereogrid.geometry import check_rigid, rot_z, rotation_from_vector, rotation_vector
 from stereogrid.localize.pyramid import MapPyramid
 
 

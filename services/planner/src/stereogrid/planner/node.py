@@ -23,9 +23,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from stereogrid.geometry import GridSpec
-from stereogrid.geometry.path2d import Arc, Line, Path
+from stereogrid.geometry.path2d import Line, Path
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
+from stereogrid.messages.grid import msg_to_snapshot
+from stereogrid.messages.path import msg_to_path, pose2_to_msg
 from stereogrid.planner import viz
 from stereogrid.planner.astar import PlanOptions, plan
 from stereogrid.planner.check import Checker
@@ -33,11 +35,9 @@ from stereogrid.planner.cmap import CollisionMap
 from stereogrid.planner.robot import RobotShape, RobotTemplates
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
-from stereogrid.v1 import geometry_pb2, grid_pb2, planner_pb2
+from stereogrid.v1 import grid_pb2, planner_pb2
 
 log = logging.getLogger("stereogrid.planner")
-
-_EVIDENCE_DTYPES = (np.dtype("<i1"), np.dtype("<i2"), np.dtype("<i4"))
 
 
 @dataclass
@@ -64,52 +64,6 @@ class PlannerConfig:
 
 
 # ---------------------------------------------------------------------- messages
-
-
-def spec_from_msg(msg: grid_pb2.GridSpec) -> GridSpec:
-    o = codec.msg_to_vector(msg.origin, name="grid origin")
-    return GridSpec(tuple(o), msg.cell_size_m, (msg.nx, msg.ny, msg.nz))
-
-
-def spec_to_msg(spec: GridSpec) -> grid_pb2.GridSpec:
-    nx, ny, nz = spec.dims
-    return grid_pb2.GridSpec(
-        origin=codec.vector_to_msg(np.asarray(spec.origin)), cell_size_m=spec.cell_size,
-        nx=nx, ny=ny, nz=nz,
-    )  # fmt: skip
-
-
-def snapshot_message(evidence: np.ndarray, spec: GridSpec, scale: float, *, stamp_ns: int = 0,
-                     map_id: str = "", updates: int = 0, source: str = "") -> grid_pb2.GridSnapshot:  # fmt: skip
-    """A whole-grid GridSnapshot (used by tests and tools; the grid node publishes its own)."""
-    return grid_pb2.GridSnapshot(
-        header=codec.header(stamp_ns, 0, "world", source), spec=spec_to_msg(spec),
-        evidence=codec.array_to_msg(np.asarray(evidence)), evidence_scale=scale,
-        updates=updates, map_id=map_id,
-    )  # fmt: skip
-
-
-def decode_snapshot(msg: grid_pb2.GridSnapshot) -> tuple[GridSpec, np.ndarray, float]:
-    """(spec of the cells the evidence covers, evidence, scale); raises MessageError."""
-    try:
-        spec = spec_from_msg(msg.spec)
-    except ValueError as exc:
-        raise MessageError(f"grid spec: {exc}") from None
-    if not (math.isfinite(msg.evidence_scale) and msg.evidence_scale > 0):
-        raise MessageError(f"evidence_scale must be positive, got {msg.evidence_scale!r}")
-    ev = codec.msg_to_array(msg.evidence, name="evidence", dtype=_EVIDENCE_DTYPES)
-    if ev.ndim != 3:
-        raise MessageError(f"evidence must be 3D, got shape {ev.shape}")
-    off = (msg.offset_i, msg.offset_j, msg.offset_k)
-    if ev.shape != spec.dims or any(off):
-        # a region: the spec is the full grid's, the evidence a block of it at the offset
-        if any(o + s > d for o, s, d in zip(off, ev.shape, spec.dims, strict=True)):
-            raise MessageError(
-                f"evidence region {ev.shape} at offset {off} does not fit the grid {spec.dims}"
-            )
-        origin = np.asarray(spec.origin) + np.asarray(off) * spec.cell_size
-        spec = GridSpec(tuple(origin), spec.cell_size, ev.shape)
-    return spec, ev, float(msg.evidence_scale)
 
 
 def robot_from_msg(msg: planner_pb2.RobotModel) -> RobotShape | None:
@@ -141,38 +95,6 @@ def robot_to_msg(shape: RobotShape, robot_id: str = "") -> planner_pb2.RobotMode
         msg.cylinders.add(base_centre=codec.vector_to_msg(c[:3]), radius_m=float(c[3]),
                           height_m=float(c[4]), probability=float(c[5]))  # fmt: skip
     return msg
-
-
-def path_from_msg(msg: planner_pb2.Path) -> Path:
-    start = (msg.start.x, msg.start.y, msg.start.yaw)
-    segs = []
-    for n, s in enumerate(msg.segments):
-        kind = s.WhichOneof("kind")
-        if kind == "line":
-            segs.append(Line((s.line.end.x, s.line.end.y, s.line.end.yaw)))
-        elif kind == "arc":
-            segs.append(Arc(s.arc.length_m, s.arc.turn_rad))
-        else:
-            raise ValueError(f"path segment {n} is neither a line nor an arc")
-    p = Path(start, segs)
-    p.validate()
-    return p
-
-
-def path_to_msg(path: Path) -> planner_pb2.Path:
-    msg = planner_pb2.Path(start=geometry_pb2.Pose2(x=path.start[0], y=path.start[1],
-                                                    yaw=path.start[2]))  # fmt: skip
-    for s in path.segments:
-        if isinstance(s, Line):
-            msg.segments.add(line=planner_pb2.LineSegment(
-                end=geometry_pb2.Pose2(x=s.end[0], y=s.end[1], yaw=s.end[2])))  # fmt: skip
-        else:
-            msg.segments.add(arc=planner_pb2.ArcSegment(length_m=s.length_m, turn_rad=s.turn_rad))
-    return msg
-
-
-def _pose2(p) -> geometry_pb2.Pose2:
-    return geometry_pb2.Pose2(x=float(p[0]), y=float(p[1]), yaw=float(p[2]))
 
 
 # ---------------------------------------------------------------------- the node
@@ -275,7 +197,7 @@ class PlannerNode(Node):
     # ------------------------------------------------------------ maps
     def _on_snapshot(self, item: bus.Received) -> None:
         try:
-            decode_snapshot(item.message)  # reject bad snapshots at once, with their reason
+            msg_to_snapshot(item.message)  # reject bad snapshots at once, with their reason
         except MessageError as exc:
             self.counters.reject(f"{item.key}: {exc}")
             return
@@ -284,13 +206,20 @@ class PlannerNode(Node):
 
     def _install(self, msg: grid_pb2.GridSnapshot) -> None:
         try:
-            spec, ev, scale = decode_snapshot(msg)
+            snap = msg_to_snapshot(msg)
         except MessageError as exc:
             self.counters.reject(f"snapshot: {exc}")
             return
+        spec = snap.region_spec  # a region replaces the map by the block it holds
         with self._lock:
             self._version += 1
-            self._map = (spec, np.array(ev), scale, msg.map_id, self._version)
+            self._map = (
+                spec,
+                np.array(snap.evidence),
+                snap.evidence_scale,
+                msg.map_id,
+                self._version,
+            )
             self._map_msg_stamp = msg.header.stamp_ns
             self._cmaps.clear()
             self._checkers.clear()
@@ -365,7 +294,7 @@ class PlannerNode(Node):
         if not q.HasField("path"):
             raise bus.BadRequest("the query holds no path")
         try:
-            path = path_from_msg(q.path)
+            path = msg_to_path(q.path)
         except ValueError as exc:
             raise bus.BadRequest(f"invalid path: {exc}") from None
         ch = self.checker(q.robot, prior)
@@ -385,7 +314,7 @@ class PlannerNode(Node):
             collision_free=r.collision_free,
         )  # fmt: skip
         reply.probabilities.extend(r.probabilities.tolist())
-        reply.poses.extend(_pose2(p) for p in r.poses)
+        reply.poses.extend(pose2_to_msg(p) for p in r.poses)
         ms = (time.perf_counter() - t0) * 1e3
         self.counters.latency(ms)
         self.metrics["checks"] += 1
@@ -421,7 +350,7 @@ class PlannerNode(Node):
             expanded=r.expanded, reason=r.reason,
         )  # fmt: skip
         if r.found:
-            reply.poses.extend(_pose2(p) for p in r.poses)
+            reply.poses.extend(pose2_to_msg(p) for p in r.poses)
         ms = (time.perf_counter() - t0) * 1e3
         self.counters.latency(ms)
         self.metrics["plans"] += 1

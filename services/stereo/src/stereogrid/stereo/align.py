@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.stereo import _kernels, interest
 from stereogrid.geometry import StereoRig
+from stereogrid.stereo import _kernels, interest
 from stereogrid.stereo.config import StereoConfig, search_range
 from stereogrid.stereo.images import check_pair
 

@@ -12,7 +12,7 @@ import numpy as np
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.cli.common import add_carpet_arg, add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, add_node_args
 
     p = commands.add_parser("stereo", help="run the stereo node: frames + calibration -> evidence")
     add_node_args(p)
@@ -88,7 +88,7 @@ def _stereo_config(args):
 
 
 def _cmd_node(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import node_config
+    from stereogrid.runtime.cli_common import node_config
     from stereogrid.runtime.config import resolve
     from stereogrid.stereo.node import StereoNode, StereoNodeConfig
 
@@ -128,7 +128,7 @@ def _print_table(rows: list[dict], title: str, quiet: bool) -> None:
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import print_json
+    from stereogrid.runtime.cli_common import print_json
     from stereogrid.runtime.config import to_dict, write_resolved
     from stereogrid.stereo import evaluate as E
     from stereogrid.stereo import warm_up
@@ -221,6 +221,7 @@ def _office_eval(
     cfg, count: int, quiet: bool, carpet: str = "weak", supersample: int = OFFICE_SUPERSAMPLE
 ) -> dict:
     from stereogrid.stereo import evaluate as E
+
     source, why = _office_source(carpet, supersample)
     if source is None:
         if not quiet:
@@ -313,8 +314,8 @@ def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
 
     import cv2
 
-    from stereogrid.stereo import evaluate as E
     from stereogrid.geometry import StereoRig
+    from stereogrid.stereo import evaluate as E
     from stereogrid.stereo.correlate import match_pair
     from stereogrid.stereo.rectify import Rectifier
     from stereogrid.stereo.triangulate import triangulate
@@ -381,8 +382,8 @@ def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from stereogrid.cli.common import print_json
     from stereogrid.geometry import StereoRig
+    from stereogrid.runtime.cli_common import print_json
     from stereogrid.stereo import evaluate as E
 
     cfg = _stereo_config(args)

@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stereogrid.stereo import _kernels, interest
 from stereogrid.geometry import StereoRig
+from stereogrid.stereo import _kernels, interest
 from stereogrid.stereo.config import CorrelatorConfig, StereoConfig, search_range
 from stereogrid.stereo.images import check_pair, checked_pair
 from stereogrid.stereo.interest import Features

@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.stereo import _kernels
 from stereogrid.geometry import StereoRig, check_rigid
+from stereogrid.stereo import _kernels
 
 
 @dataclass

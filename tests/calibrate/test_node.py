@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from stereogrid.calibrate import calibration, flatfish
-from stereogrid.calibrate.node import CalibrateConfig, CalibrateNode, from_message
+from stereogrid.calibrate.node import CalibrateConfig, CalibrateNode
 from stereogrid.messages import codec
+from stereogrid.messages.calibration import msg_to_calibration
 from stereogrid.runtime import bus, keys
 from stereogrid.runtime.node import NodeConfig
 from stereogrid.v1 import calibration_pb2
@@ -91,8 +92,8 @@ def test_procedure_calibrates_a_rig_and_publishes_it_latched(node_on_bus, pair90
     assert reply.left.WhichOneof("distortion") == "flatfish"
     assert abs(reply.baseline_m - 0.12) < 1e-6
     assert abs(reply.rectified.hfov_deg - 90.0) < 1e-6
-    cal = from_message(reply)
-    assert abs(cal.rig.left_model.cx - tl.camera.cx) < 0.05
+    rig = msg_to_calibration(reply)
+    assert abs(rig.left_model.cx - tl.camera.cx) < 0.05
     got = sub.get(timeout=5)
     assert got is not None and got.message.calibration_id == reply.calibration_id
     latest = bus.fetch_latest(session, topic, calibration_pb2.StereoCalibration)

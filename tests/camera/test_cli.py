@@ -16,7 +16,7 @@ import pytest
 
 from stereogrid.camera import open_source
 from stereogrid.cli.main import main
-from stereogrid.messages import codec
+from stereogrid.messages.frame import msg_to_stereo_frame
 from stereogrid.runtime import bus, keys
 from stereogrid.v1 import stereo_frame_pb2
 
@@ -200,7 +200,7 @@ def test_camera_command_runs_the_node(tmp_path):
             while len(got) < 3 and time.monotonic() < deadline:
                 item = sub.get(timeout=0.5)
                 if item is not None:
-                    got.append(codec.msg_to_stereo_frame(item.message))
+                    got.append(msg_to_stereo_frame(item.message))
             idx = [g["frame_index"] for g in got]
             assert len(idx) == 3 and all((b - a) % 20 == 1 for a, b in itertools.pairwise(idx))
             assert got[0]["left"].shape == (24, 32)

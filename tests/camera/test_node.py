@@ -4,7 +4,6 @@ calibration a late joiner fetches, and its rerun recording."""
 from __future__ import annotations
 
 import itertools
-import math
 import subprocess
 import threading
 import time
@@ -13,8 +12,9 @@ import numpy as np
 import pytest
 
 from stereogrid.camera import SimSource, SourceError, open_source, write_folder
-from stereogrid.camera.node import CameraConfig, CameraNode, calibration_to_rig, rig_to_calibration
-from stereogrid.messages import codec
+from stereogrid.camera.node import CameraConfig, CameraNode
+from stereogrid.messages.calibration import msg_to_calibration
+from stereogrid.messages.frame import msg_to_stereo_frame
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import NodeConfig
 from stereogrid.runtime.recording import RecordingConfig
@@ -92,7 +92,7 @@ def test_node_publishes_frames_and_a_latched_calibration_for_late_joiners():
             got = _receive(sub, 8)
             assert len(got) == 8 and _consecutive(got, 5)
             for item in got:
-                f = codec.msg_to_stereo_frame(item.message)
+                f = msg_to_stereo_frame(item.message)
                 want = src[f["frame_index"]]
                 assert (f["left"] == want.left).all() and (f["right"] == want.right).all()
                 assert f["stamp_ns"] == want.stamp_ns
@@ -112,7 +112,7 @@ def test_node_publishes_frames_and_a_latched_calibration_for_late_joiners():
                 late, keys.topic(ROBOT, "camera", "calibration"), calibration_pb2.StereoCalibration
             )
             assert list(found) == [keys.topic(ROBOT, "camera", "calibration")]
-            rig = calibration_to_rig(next(iter(found.values())))
+            rig = msg_to_calibration(next(iter(found.values())))
             assert rig.calibration_id == src.rig.calibration_id
             assert (rig.width, rig.height) == (64, 48)
             assert rig.fx == pytest.approx(src.rig.fx) and rig.baseline_m == pytest.approx(0.156)
@@ -282,39 +282,6 @@ def test_bad_source_fails_before_subscribing(tmp_path):
     t.join(20)
     assert isinstance(result.get("error"), SourceError)
     assert node.session is None  # warm_up failed before the bus was opened
-
-
-@pytest.mark.parametrize("spec", ["sim:office_fisheye", "sim:office", "motorcycle"])
-def test_calibration_message_round_trip(spec):
-    src = open_source(
-        spec, **({"width": 64, "height": 48, "frames": 1} if spec.startswith("sim") else {})
-    )
-    rig = src.rig
-    msg = rig_to_calibration(rig, codec.header(5, 0, "rig", "camera/test"))
-    back = calibration_to_rig(codec.decode(calibration_pb2.StereoCalibration, codec.encode(msg)))
-    assert back.rectified == rig.rectified and back.calibration_id == rig.calibration_id
-    assert back.fx == pytest.approx(rig.fx) and back.baseline_m == pytest.approx(rig.baseline_m)
-    if not rig.rectified:
-        assert back.left_model == rig.left_model
-        np.testing.assert_allclose(back.R_rect_left, rig.R_rect_left, atol=1e-9)
-        np.testing.assert_allclose(back.T_left_right, rig.T_left_right, atol=1e-9)
-    flat = SimSource(scene="office", width=64, height=48, frames=1, fisheye="polynomial")
-    back = calibration_to_rig(rig_to_calibration(flat.rig))
-    assert back.left_model.model == "flatfish"
-    assert back.left_model.params == pytest.approx(flat.rig.left_model.params)
-    assert math.isclose(back.left_model.hfov_deg, flat.rig.left_model.hfov_deg, rel_tol=1e-9)
-    empty = calibration_pb2.StereoCalibration()
-    with pytest.raises(codec.MessageError, match="no size"):
-        calibration_to_rig(empty)
-
-
-def test_uncalibrated_rig_round_trips_as_unknown(data_dir):
-    src = open_source(f"middlebury:{data_dir / 'middlebury_2001_2003' / 'venus'}")
-    msg = rig_to_calibration(src.rig)
-    assert msg.rectified.fx == 0.0 and msg.baseline_m == 0.0  # unknown travels as 0
-    back = calibration_to_rig(msg)
-    assert not back.metric and math.isnan(back.fx) and math.isnan(back.baseline_m)
-    assert (back.width, back.height) == (434, 383)
 
 
 def test_an_unreadable_frame_is_skipped_and_counted(tmp_path):

@@ -108,16 +108,6 @@ def test_bad_images_are_rejected():
         codec.msg_to_image(nan)
 
 
-def test_stereo_frame_sizes_must_match():
-    header = codec.header(1, 0, "rig", "test")
-    msg = codec.stereo_frame_to_msg(
-        np.zeros((4, 6), np.uint8), np.zeros((4, 6), np.uint8), header=header
-    )
-    msg.right.CopyFrom(codec.image_to_msg(np.zeros((4, 5), np.uint8)))
-    with pytest.raises(MessageError, match=r"left is \(4, 6\), right is \(4, 5\)"):
-        codec.msg_to_stereo_frame(msg)
-
-
 @settings(max_examples=100, deadline=None)
 @given(
     angles=st.tuples(*[st.floats(-np.pi, np.pi)] * 3),

@@ -8,6 +8,7 @@ import time
 import numpy as np
 
 from stereogrid.messages import codec
+from stereogrid.messages.frame import stereo_frame_to_msg
 from stereogrid.runtime import bus, keys
 from stereogrid.v1 import geometry_pb2, header_pb2, stereo_frame_pb2
 
@@ -18,7 +19,7 @@ def expected_messages(n: int) -> list[tuple[str, type, bytes]]:
     for i in range(n):
         if i % 3 == 0:
             img = np.random.default_rng(i).integers(0, 256, (48, 64), dtype=np.uint8)
-            msg = codec.stereo_frame_to_msg(
+            msg = stereo_frame_to_msg(
                 img, img[:, ::-1].copy(), header=codec.header(1000 + i, i, "rig", "pub")
             )
             out.append(

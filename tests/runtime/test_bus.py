@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from stereogrid.messages import codec
+from stereogrid.messages.frame import msg_to_stereo_frame, stereo_frame_to_msg
 from stereogrid.runtime import bus, keys
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import geometry_pb2, grid_pb2, header_pb2, status_pb2, stereo_frame_pb2
@@ -18,7 +19,7 @@ from tests.conftest import wait_until
 
 def frame(i: int) -> stereo_frame_pb2.StereoFrame:
     img = np.full((8, 10), i % 256, np.uint8)
-    return codec.stereo_frame_to_msg(img, img, header=codec.header(i, i, "rig", "test"))
+    return stereo_frame_to_msg(img, img, header=codec.header(i, i, "rig", "test"))
 
 
 def test_slow_subscriber_keeps_the_newest_and_counts_drops(session_pair):
@@ -90,7 +91,7 @@ def test_malformed_payloads_are_rejected_counted_and_the_subscriber_goes_on(sess
         key,
         stereo_frame_pb2.StereoFrame,
         callback=got.append,
-        validate=codec.msg_to_stereo_frame,
+        validate=msg_to_stereo_frame,
     )
     good = bus.Publisher(a, key, stereo_frame_pb2.StereoFrame)
     assert good.wait_for_subscribers()

@@ -266,16 +266,16 @@ def test_rectifier_with_maps_remaps_and_marks_outside_nan():
 def test_rectifier_backends_remap_a_lens_as_cv2_does(backend):
     """Both remap backends on EuRoC-like lens maps: cv2.remap's NaN pattern and values (ours to
     float32 rounding), the vertical shift on top, spans shared by with_shift."""
+    from stereogrid.geometry import CameraModel, rectify_maps, rig_from_rectification
     from stereogrid.stereo import _kernels
-    from stereogrid.stereo.rectify import CameraParams, maps_for
 
     if backend == "avx512" and not _kernels.host_has_avx512():
         pytest.skip("the permute kernel needs AVX-512F")
-    cam = CameraParams(
-        320, 240, 230.0, 230.0, 160.0, 120.0, "radial_tangential", (-0.28, 0.07, 2e-4, 2e-5)
-    )
-    K = np.array([[220.0, 0, 158.0], [0, 220.0, 121.0], [0, 0, 1]])
-    maps = (maps_for(cam, K, (320, 240)), maps_for(cam, K, (320, 240)))
+    cam = CameraModel(320, 240, 230.0, 230.0, 160.0, 120.0, "radtan", (-0.28, 0.07, 2e-4, 2e-5))
+    rect = CameraModel(320, 240, 220.0, 220.0, 158.0, 121.0)
+    eye = np.eye(3)
+    lx, ly, rx, ry = rectify_maps(rig_from_rectification(cam, cam, eye, eye, rect, 0.1))
+    maps = ((lx, ly), (rx, ry))
     img = texture()
     img[100:104, 50:60] = np.nan  # unknown raw pixels stay unknown
     rect = Rectifier(maps, (320, 240), backend=backend)

@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 
 from stereogrid.messages import codec
+from stereogrid.messages.calibration import calibration_to_msg, msg_to_calibration
 from stereogrid.messages.evidence import EvidenceJoiner, join_evidence, msg_to_evidence
+from stereogrid.messages.frame import stereo_frame_to_msg
 from stereogrid.runtime import bus, keys
 from stereogrid.runtime.node import NodeConfig
-from stereogrid.stereo.node import StereoNode, StereoNodeConfig
+from stereogrid.stereo.node import Calibration, StereoNode, StereoNodeConfig
 from stereogrid.v1 import calibration_pb2, evidence_pb2, status_pb2, stereo_frame_pb2
 from tests.conftest import wait_connected, wait_until
 from tests.stereo.test_matching import shifted, texture
@@ -38,7 +40,7 @@ def frame(index, dy=0.0, calibration_id="cal1"):
     to8 = lambda im: np.clip(np.round(im), 0, 255).astype(np.uint8)  # noqa: E731
     T = np.eye(4)
     T[:3, 3] = [1.0, 2.0, 0.0]
-    return codec.stereo_frame_to_msg(
+    return stereo_frame_to_msg(
         to8(left),
         to8(right),
         header=codec.header(1_000_000_000 + index, index, "rig", "test"),
@@ -294,9 +296,12 @@ def test_rerun_recording_holds_the_stage(bus_port, client, tmp_path):
         assert f"- {entity} -" in printed, entity
 
 
+def calibration_from_msg(msg) -> Calibration:
+    return Calibration.of(msg_to_calibration(msg))
+
+
 def test_calibration_messages_to_rectifiers():
     from stereogrid.messages.codec import MessageError
-    from stereogrid.stereo.node import calibration_from_msg
 
     # a rectified rig: identity, whether the right model carries the residual shift or not
     msg = calibration(shift=0.75)
@@ -338,10 +343,8 @@ def test_flatfish_calibration_rectifies_with_the_calibrate_maps():
     for) is rectified by the stereo node through the calibrate service's own maps."""
     from stereogrid.calibrate import flatfish
     from stereogrid.calibrate.maps import rectification_maps
-    from stereogrid.calibrate.node import to_message
     from stereogrid.camera import render_spot_target_pair
     from stereogrid.geometry import fisheye
-    from stereogrid.stereo.node import calibration_from_msg
 
     cam = fisheye(320, 240, 100.0)
     img_l, img_r, tl, tr = render_spot_target_pair(
@@ -356,7 +359,7 @@ def test_flatfish_calibration_rectifies_with_the_calibrate_maps():
         aim_left=tl.aim,
         aim_right=tr.aim,
     )
-    msg = to_message(cal)
+    msg = calibration_to_msg(cal.rig, method=cal.method)
     assert msg.left.WhichOneof("distortion") == "flatfish"
     stereo_cal = calibration_from_msg(msg)
     assert not stereo_cal.rectifier.is_identity

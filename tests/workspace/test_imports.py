@@ -148,9 +148,6 @@ def test_no_module_imports_form_a_cycle():
 # Imports that break the rule today, each to go when its code moves (a ratchet: the list may only
 # shrink; an entry that no longer breaks the rule fails the test until it is removed).
 KNOWN_NODE_IMPORTS = {
-    # the calibration decoder moves into stereogrid.messages with the one camera model
-    "services/calibrate/src/stereogrid/calibrate/node.py imports stereogrid.camera.node",
-    "services/stereo/src/stereogrid/stereo/node.py imports stereogrid.camera.node",
     # StereoNodeConfig moves into stereogrid.stereo.config with the settings
     "pipeline/src/stereogrid/pipeline/runs.py imports stereogrid.stereo.node",
 }

@@ -60,7 +60,7 @@ class OmnidirectionalPolynomial(_message.Message):
     def __init__(self, world_to_image: _Optional[_Iterable[float]] = ..., image_to_world: _Optional[_Iterable[float]] = ..., center_x_px: _Optional[float] = ..., center_y_px: _Optional[float] = ..., c: _Optional[float] = ..., d: _Optional[float] = ..., e: _Optional[float] = ...) -> None: ...
 
 class CameraModel(_message.Message):
-    __slots__ = ("width", "height", "fx", "fy", "cx", "cy", "skew", "flatfish", "radial_tangential", "kannala_brandt", "omnidirectional")
+    __slots__ = ("width", "height", "fx", "fy", "cx", "cy", "skew", "flatfish", "radial_tangential", "kannala_brandt", "omnidirectional", "max_angle_rad")
     WIDTH_FIELD_NUMBER: _ClassVar[int]
     HEIGHT_FIELD_NUMBER: _ClassVar[int]
     FX_FIELD_NUMBER: _ClassVar[int]
@@ -72,6 +72,7 @@ class CameraModel(_message.Message):
     RADIAL_TANGENTIAL_FIELD_NUMBER: _ClassVar[int]
     KANNALA_BRANDT_FIELD_NUMBER: _ClassVar[int]
     OMNIDIRECTIONAL_FIELD_NUMBER: _ClassVar[int]
+    MAX_ANGLE_RAD_FIELD_NUMBER: _ClassVar[int]
     width: int
     height: int
     fx: float
@@ -83,7 +84,8 @@ class CameraModel(_message.Message):
     radial_tangential: RadialTangential
     kannala_brandt: KannalaBrandt
     omnidirectional: OmnidirectionalPolynomial
-    def __init__(self, width: _Optional[int] = ..., height: _Optional[int] = ..., fx: _Optional[float] = ..., fy: _Optional[float] = ..., cx: _Optional[float] = ..., cy: _Optional[float] = ..., skew: _Optional[float] = ..., flatfish: _Optional[_Union[FlatfishRadial, _Mapping]] = ..., radial_tangential: _Optional[_Union[RadialTangential, _Mapping]] = ..., kannala_brandt: _Optional[_Union[KannalaBrandt, _Mapping]] = ..., omnidirectional: _Optional[_Union[OmnidirectionalPolynomial, _Mapping]] = ...) -> None: ...
+    max_angle_rad: float
+    def __init__(self, width: _Optional[int] = ..., height: _Optional[int] = ..., fx: _Optional[float] = ..., fy: _Optional[float] = ..., cx: _Optional[float] = ..., cy: _Optional[float] = ..., skew: _Optional[float] = ..., flatfish: _Optional[_Union[FlatfishRadial, _Mapping]] = ..., radial_tangential: _Optional[_Union[RadialTangential, _Mapping]] = ..., kannala_brandt: _Optional[_Union[KannalaBrandt, _Mapping]] = ..., omnidirectional: _Optional[_Union[OmnidirectionalPolynomial, _Mapping]] = ..., max_angle_rad: _Optional[float] = ...) -> None: ...
 
 class RectifiedGeometry(_message.Message):
     __slots__ = ("width", "height", "fx", "fy", "cx", "cy", "hfov_deg", "r_rectleft_left", "r_rectright_right")

@@ -17,6 +17,7 @@ import time
 import numpy as np
 
 from stereogrid.messages import codec
+from stereogrid.messages.frame import msg_to_stereo_frame, stereo_frame_to_msg
 from stereogrid.runtime import keys
 from stereogrid.runtime.bus import encoding_for, free_port, loopback, open_session
 from stereogrid.v1 import stereo_frame_pb2
@@ -33,7 +34,7 @@ def bench_frame(width: int = 640, height: int = 480) -> stereo_frame_pb2.StereoF
     right = np.roll(left, -8, axis=1)
     T = np.eye(4)
     T[:3, 3] = (1.0, 2.0, 1.25)
-    return codec.stereo_frame_to_msg(
+    return stereo_frame_to_msg(
         left,
         right,
         header=codec.header(time.time_ns(), 0, "rig", "bench/pub"),
@@ -185,7 +186,7 @@ def main(args: argparse.Namespace) -> int:
     times = []
     for _ in range(200):
         t = time.perf_counter()
-        codec.msg_to_stereo_frame(codec.decode(stereo_frame_pb2.StereoFrame, codec.encode(frame)))
+        msg_to_stereo_frame(codec.decode(stereo_frame_pb2.StereoFrame, codec.encode(frame)))
         times.append((time.perf_counter() - t) * 1e3)
     codec_ms = float(np.median(times))
 

@@ -14,6 +14,7 @@ import numpy as np
 import zstandard
 from google.protobuf.message import DecodeError, Message
 
+from stereogrid.geometry.transforms import quaternion_to_rotation, rotation_to_quaternion
 from stereogrid.v1 import (
     array_pb2,
     calibration_pb2,
@@ -285,38 +286,6 @@ def transform_to_matrix(msg: geometry_pb2.Transform, *, name: str = "transform")
     return T
 
 
-def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
-    """(w, x, y, z) with w ≥ 0 from a rotation matrix (Shepperd's method)."""
-    R = np.asarray(R, dtype=np.float64)
-    tr = np.trace(R)
-    if tr > 0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
-    q = np.array(q)
-    q /= np.linalg.norm(q)
-    return -q if q[0] < 0 else q
-
-
-def quaternion_to_rotation(q: np.ndarray) -> np.ndarray:
-    w, x, y, z = q
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 def vector_to_msg(v: np.ndarray) -> geometry_pb2.Vector3:
     v = np.asarray(v, dtype=np.float64).reshape(3)
     return geometry_pb2.Vector3(x=v[0], y=v[1], z=v[2])
@@ -334,59 +303,3 @@ def msg_to_vector(msg: geometry_pb2.Vector3, *, name: str = "vector") -> np.ndar
 
 def header(stamp_ns: int, seq: int = 0, frame_id: str = "", source: str = "") -> header_pb2.Header:
     return header_pb2.Header(stamp_ns=int(stamp_ns), seq=int(seq), frame_id=frame_id, source=source)
-
-
-def stereo_frame_to_msg(
-    left: np.ndarray,
-    right: np.ndarray,
-    *,
-    header: header_pb2.Header,
-    T_world_rig: np.ndarray | None = None,
-    T_world_rig_truth: np.ndarray | None = None,
-    rig_id: str = "",
-    calibration_id: str = "",
-    frame_index: int = 0,
-) -> stereo_frame_pb2.StereoFrame:
-    msg = stereo_frame_pb2.StereoFrame(
-        rig_id=rig_id, calibration_id=calibration_id, frame_index=frame_index
-    )
-    msg.header.CopyFrom(header)
-    msg.left.CopyFrom(image_to_msg(left, header))
-    msg.right.CopyFrom(image_to_msg(right, header))
-    if T_world_rig is not None:
-        msg.t_world_rig.CopyFrom(matrix_to_transform(T_world_rig))
-    if T_world_rig_truth is not None:
-        msg.t_world_rig_truth.CopyFrom(matrix_to_transform(T_world_rig_truth))
-    return msg
-
-
-def msg_to_stereo_frame(msg: stereo_frame_pb2.StereoFrame) -> dict:
-    """Validated arrays of a StereoFrame: left, right, T_world_rig (None if absent), stamp_ns."""
-    if not msg.HasField("left") or not msg.HasField("right"):
-        raise MessageError("stereo frame: left or right image is missing")
-    left = msg_to_image(msg.left, name="left image")
-    right = msg_to_image(msg.right, name="right image")
-    if left.shape != right.shape:
-        raise MessageError(
-            f"stereo frame: left is {left.shape}, right is {right.shape}; they must match"
-        )
-    T = (
-        transform_to_matrix(msg.t_world_rig, name="t_world_rig")
-        if msg.HasField("t_world_rig")
-        else None
-    )
-    T_truth = (
-        transform_to_matrix(msg.t_world_rig_truth, name="t_world_rig_truth")
-        if msg.HasField("t_world_rig_truth")
-        else None
-    )
-    return {
-        "left": left,
-        "right": right,
-        "T_world_rig": T,
-        "T_world_rig_truth": T_truth,
-        "stamp_ns": msg.header.stamp_ns,
-        "frame_index": msg.frame_index,
-        "rig_id": msg.rig_id,
-        "calibration_id": msg.calibration_id,
-    }

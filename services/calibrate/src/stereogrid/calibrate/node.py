@@ -25,8 +25,8 @@ import numpy as np
 from stereogrid.calibrate import flatfish, standard
 from stereogrid.calibrate.calibration import Calibration, load, save
 from stereogrid.calibrate.errors import CalibrationError, check_same_size
-from stereogrid.camera.node import calibration_to_rig, rig_to_calibration
 from stereogrid.messages import codec
+from stereogrid.messages.calibration import calibration_to_msg
 from stereogrid.runtime import bus
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.v1 import calibration_pb2
@@ -63,16 +63,6 @@ def with_mount(cal: Calibration, T_rig_left: list[float]) -> Calibration:
     if not (np.allclose(R @ R.T, np.eye(3), atol=1e-6) and np.allclose(T[3], (0, 0, 0, 1))):
         raise CalibrationError("T_rig_left is not a rigid transform")
     return dataclasses.replace(cal, rig=dataclasses.replace(cal.rig, T_rig_left=T))
-
-
-def to_message(cal: Calibration, header=None) -> calibration_pb2.StereoCalibration:
-    msg = rig_to_calibration(cal.rig, header)
-    msg.method = cal.method or msg.method
-    return msg
-
-
-def from_message(msg: calibration_pb2.StereoCalibration) -> Calibration:
-    return Calibration(calibration_to_rig(msg), msg.method)
 
 
 def calibrate_request(
@@ -199,7 +189,7 @@ class CalibrateNode(Node):
         with self._lock:
             header = codec.header(time.time_ns(), self._seq, "rig", self.source)
             self._seq += 1
-            msg = to_message(cal, header)
+            msg = calibration_to_msg(cal.rig, header=header, method=cal.method)
             self._latched.put(msg)
             self.current = cal
         return msg

@@ -20,11 +20,13 @@ import numpy as np
 from stereogrid.camera.datasets import FileSource
 from stereogrid.camera.rig import SourceError, StereoPair
 from stereogrid.camera.sources import open_source
-from stereogrid.geometry import CameraModel, StereoRig
+from stereogrid.geometry import StereoRig
 from stereogrid.messages import codec
+from stereogrid.messages.calibration import calibration_to_msg
+from stereogrid.messages.frame import stereo_frame_to_msg
 from stereogrid.runtime import bus, recording
 from stereogrid.runtime.node import Node, NodeConfig
-from stereogrid.v1 import calibration_pb2, geometry_pb2, grid_pb2, stereo_frame_pb2
+from stereogrid.v1 import calibration_pb2, grid_pb2, stereo_frame_pb2
 
 log = logging.getLogger("stereogrid.camera")
 
@@ -65,165 +67,11 @@ class CameraConfig:
     congestion: str = "auto"
 
 
-# ----------------------------------------------------------------------- calibration messages
-
-
-def _model_msg(m: CameraModel) -> calibration_pb2.CameraModel:
-    msg = calibration_pb2.CameraModel(
-        width=m.width, height=m.height, fx=m.fx, fy=m.fy, cx=m.cx, cy=m.cy, skew=m.skew
-    )
-    if m.model == "radtan":
-        msg.radial_tangential.coefficients.extend(m.params)
-    elif m.model == "equidistant":
-        k1, k2, k3, k4 = m.params
-        msg.kannala_brandt.CopyFrom(calibration_pb2.KannalaBrandt(k1=k1, k2=k2, k3=k3, k4=k4))
-    elif m.model == "flatfish":
-        msg.flatfish.CopyFrom(
-            calibration_pb2.FlatfishRadial(
-                axis_x_px=m.cx,
-                axis_y_px=m.cy,
-                aspect=m.fy / m.fx,
-                coefficients=list(m.params),
-                roll_rad=m.roll,
-            )
-        )
-    return msg
-
-
-def _model_from_msg(msg: calibration_pb2.CameraModel) -> CameraModel:
-    kind = msg.WhichOneof("distortion")
-    common = dict(
-        width=msg.width,
-        height=msg.height,
-        fx=msg.fx,
-        fy=msg.fy,
-        cx=msg.cx,
-        cy=msg.cy,
-        skew=msg.skew,
-    )
-    if kind == "radial_tangential":
-        return CameraModel(
-            **common, model="radtan", params=tuple(msg.radial_tangential.coefficients)
-        )
-    if kind == "kannala_brandt":
-        k = msg.kannala_brandt
-        return CameraModel(
-            **common,
-            model="equidistant",
-            params=(k.k1, k.k2, k.k3, k.k4),
-            max_angle_rad=math.radians(100),
-        )
-    if kind == "flatfish":
-        f = msg.flatfish
-        return CameraModel(
-            **common, model="flatfish", params=tuple(f.coefficients), roll=f.roll_rad
-        )
-    if kind is not None:
-        raise codec.MessageError(f"camera model with {kind} distortion is not supported here")
-    return CameraModel(**common)
-
-
-def rig_to_calibration(rig: StereoRig, header=None) -> calibration_pb2.StereoCalibration:
-    """The rig as a StereoCalibration message (rectified geometry, raw models when raw)."""
-    msg = calibration_pb2.StereoCalibration(
-        calibration_id=rig.calibration_id,
-        rig_id=rig.rig_id,
-        baseline_m=rig.baseline_m if math.isfinite(rig.baseline_m) else 0.0,
-        vertical_shift_px=rig.vertical_shift_px,
-        method=rig.method or "import",
-    )
-    if header is not None:
-        msg.header.CopyFrom(header)
-    fx = rig.fx if math.isfinite(rig.fx) else 0.0
-    fy = rig.fy if math.isfinite(rig.fy) else 0.0
-    msg.rectified.CopyFrom(
-        calibration_pb2.RectifiedGeometry(
-            width=rig.width,
-            height=rig.height,
-            fx=fx,
-            fy=fy,
-            cx=rig.cx,
-            cy=rig.cy,
-            hfov_deg=rig.hfov_deg if math.isfinite(rig.fx) else 0.0,
-        )
-    )
-    msg.t_rig_left.CopyFrom(codec.matrix_to_transform(rig.T_rig_left))
-    if rig.rectified:
-        cam = calibration_pb2.CameraModel(
-            width=rig.width, height=rig.height, fx=fx, fy=fy, cx=rig.cx, cy=rig.cy
-        )
-        msg.left.CopyFrom(cam)
-        right = calibration_pb2.CameraModel()
-        right.CopyFrom(cam)
-        right.cy = rig.cy + rig.vertical_shift_px
-        msg.right.CopyFrom(right)
-        T_lr = np.eye(4)
-        T_lr[0, 3] = rig.baseline_m if math.isfinite(rig.baseline_m) else 0.0
-        msg.t_left_right.CopyFrom(codec.matrix_to_transform(T_lr))
-        for field in (msg.rectified.r_rectleft_left, msg.rectified.r_rectright_right):
-            field.CopyFrom(geometry_pb2.Quaternion(w=1.0))
-    else:
-        msg.left.CopyFrom(_model_msg(rig.left_model))
-        msg.right.CopyFrom(_model_msg(rig.right_model))
-        msg.t_left_right.CopyFrom(codec.matrix_to_transform(rig.T_left_right))
-        for field, R in (
-            (msg.rectified.r_rectleft_left, rig.R_rect_left),
-            (msg.rectified.r_rectright_right, rig.R_rect_right),
-        ):
-            q = codec.rotation_to_quaternion(R)
-            field.CopyFrom(geometry_pb2.Quaternion(w=q[0], x=q[1], y=q[2], z=q[3]))
-    return msg
-
-
-def calibration_to_rig(msg: calibration_pb2.StereoCalibration) -> StereoRig:
-    """A StereoRig from a StereoCalibration message (raises codec.MessageError when it is unusable)."""
-    r = msg.rectified
-    if r.width == 0 or r.height == 0:
-        raise codec.MessageError("calibration: rectified geometry has no size")
-    nan = float("nan")
-    common = dict(
-        width=r.width,
-        height=r.height,
-        fx=r.fx or nan,
-        fy=r.fy or nan,
-        cx=r.cx,
-        cy=r.cy,
-        baseline_m=msg.baseline_m or nan,
-        T_rig_left=codec.transform_to_matrix(msg.t_rig_left, name="t_rig_left"),
-        vertical_shift_px=msg.vertical_shift_px,
-        rig_id=msg.rig_id,
-        calibration_id=msg.calibration_id,
-        method=msg.method,
-    )
-    raw = (
-        msg.left.WhichOneof("distortion") is not None
-        or msg.right.WhichOneof("distortion") is not None
-    )
-    if not raw:
-        return StereoRig(**common, rectified=True)
-    try:
-        left, right = _model_from_msg(msg.left), _model_from_msg(msg.right)
-    except ValueError as exc:
-        raise codec.MessageError(f"calibration: {exc}") from None
-    qs = []
-    for q in (r.r_rectleft_left, r.r_rectright_right):
-        qs.append(codec.quaternion_to_rotation(np.array([q.w, q.x, q.y, q.z])))
-    return StereoRig(
-        **common,
-        rectified=False,
-        left_model=left,
-        right_model=right,
-        T_left_right=codec.transform_to_matrix(msg.t_left_right, name="t_left_right"),
-        R_rect_left=qs[0],
-        R_rect_right=qs[1],
-    )
-
-
 def pair_to_frame(
     pair: StereoPair, rig: StereoRig, seq: int, source: str, calibration_id: str = ""
 ) -> stereo_frame_pb2.StereoFrame:
     header = codec.header(pair.stamp_ns, seq, "rig", source)
-    return codec.stereo_frame_to_msg(
+    return stereo_frame_to_msg(
         pair.left,
         pair.right,
         header=header,
@@ -371,7 +219,7 @@ class CameraNode(Node):
                 self.session, self.topic("calibration"), calibration_pb2.StereoCalibration
             )
             header = codec.header(time.time_ns(), 0, "rig", self.source_label)
-            self._calibration.put(rig_to_calibration(self.src.rig, header))
+            self._calibration.put(calibration_to_msg(self.src.rig, header=header))
         self.metrics["frames_published"] = 0.0
         self._wait_deadline = time.monotonic() + self.camera.wait_for_subscriber_s
         if self.camera.pace_topic:

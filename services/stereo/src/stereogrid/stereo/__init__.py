@@ -28,7 +28,7 @@ from stereogrid.stereo.correlate import (
     peaks,
 )
 from stereogrid.stereo.interest import Features, highpass, interest_map, select
-from stereogrid.stereo.rectify import CameraParams, Rectifier, rectify_pair, shift_rows
+from stereogrid.stereo.rectify import Rectifier, rectify_pair, shift_rows
 from stereogrid.stereo.triangulate import Evidence3D, points_in_left, triangulate
 
 
@@ -64,7 +64,6 @@ def warm_up() -> None:
 __all__ = [
     "Alignment",
     "AlignmentConfig",
-    "CameraParams",
     "CorrelatorConfig",
     "Curves",
     "Evidence3D",

@@ -25,15 +25,17 @@ import numpy as np
 
 from stereogrid.geometry import StereoRig
 from stereogrid.messages import codec
+from stereogrid.messages.calibration import msg_to_calibration
 from stereogrid.messages.codec import MessageError
 from stereogrid.messages.evidence import evidence_to_msg
+from stereogrid.messages.frame import msg_to_stereo_frame
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
 from stereogrid.stereo import warm_up as compile_kernels
 from stereogrid.stereo.align import Alignment, check_vertical_alignment
 from stereogrid.stereo.config import StereoConfig
 from stereogrid.stereo.correlate import RIGHT, MatchResult, match_pair_parts
-from stereogrid.stereo.rectify import CameraParams, Rectifier
+from stereogrid.stereo.rectify import Rectifier
 from stereogrid.stereo.triangulate import Evidence3D, triangulate
 from stereogrid.v1 import calibration_pb2, evidence_pb2, status_pb2, stereo_frame_pb2
 
@@ -72,136 +74,22 @@ class StereoNodeConfig:
 
 @dataclass
 class Calibration:
+    """The calibration the node works under: the rig (its rectified geometry places and
+    triangulates the evidence) and the rig's rectifier."""
+
     calibration_id: str
     rig_id: str
     geometry: StereoRig
     rectifier: Rectifier
     vertical_shift_px: float
 
-
-def _rotation(q, name: str) -> tuple:
-    w, x, y, z = q.w, q.x, q.y, q.z
-    norm = float(np.sqrt(w * w + x * x + y * y + z * z))
-    if norm == 0.0:
-        return ()  # unset: identity
-    if not np.isfinite(norm) or abs(norm - 1.0) > 1e-3:
-        raise MessageError(f"{name}: quaternion has norm {norm:.6f}, expected 1")
-    R = codec.quaternion_to_rotation(np.array([w, x, y, z]) / norm)
-    return tuple(map(tuple, R))
-
-
-def _camera(model: calibration_pb2.CameraModel, R: tuple, name: str) -> CameraParams:
-    kind = model.WhichOneof("distortion")
-    if kind is None:
-        kind_name, coeffs = "none", ()
-    elif kind == "radial_tangential":
-        kind_name, coeffs = "radial_tangential", tuple(model.radial_tangential.coefficients)
-    elif kind == "kannala_brandt":
-        kb = model.kannala_brandt
-        kind_name, coeffs = "kannala_brandt", (kb.k1, kb.k2, kb.k3, kb.k4)
-    else:
-        raise MessageError(
-            f"{name}: distortion model {kind} is not supported by the stereo node "
-            "(supported: none, radial_tangential, kannala_brandt)"
+    @staticmethod
+    def of(rig: StereoRig) -> Calibration:
+        """ValueError for a rig without a focal length or a baseline (nothing to triangulate)."""
+        rig.check_metric("the stereo node")
+        return Calibration(
+            rig.calibration_id, rig.rig_id, rig, Rectifier.from_rig(rig), rig.vertical_shift_px
         )
-    values = [model.fx, model.fy, model.cx, model.cy, *coeffs]
-    if not np.isfinite(values).all():
-        raise MessageError(f"{name}: intrinsics or coefficients hold NaN or infinite values")
-    return CameraParams(
-        int(model.width),
-        int(model.height),
-        model.fx,
-        model.fy,
-        model.cx,
-        model.cy,
-        kind_name,
-        coeffs,
-        R,
-    )
-
-
-def calibration_from_msg(msg: calibration_pb2.StereoCalibration) -> Calibration:
-    """The geometry and rectifier of a StereoCalibration; MessageError says what is wrong."""
-    r = msg.rectified
-    if r.width == 0 or r.height == 0:
-        raise MessageError("calibration: rectified geometry is missing (width or height is 0)")
-    try:
-        T_rig_left = (
-            codec.transform_to_matrix(msg.t_rig_left, name="t_rig_left")
-            if msg.HasField("t_rig_left")
-            else np.eye(4)
-        )
-        geom = StereoRig(
-            int(r.width), int(r.height), r.fx, r.fy, r.cx, r.cy, msg.baseline_m, T_rig_left
-        ).check_metric("the stereo node")
-    except ValueError as exc:
-        raise MessageError(f"calibration: {exc}") from None
-    if not np.isfinite(msg.vertical_shift_px) or abs(msg.vertical_shift_px) > 16:
-        raise MessageError(
-            f"calibration: vertical_shift_px {msg.vertical_shift_px} is outside ±16 rows"
-        )
-    size = (int(r.width), int(r.height))
-    rect_K = np.array([[r.fx, 0, r.cx], [0, r.fy, r.cy], [0, 0, 1]], np.float64)
-    has_raw = msg.HasField("left") and msg.HasField("right") and msg.left.width and msg.right.width
-    generic = {msg.left.WhichOneof("distortion"), msg.right.WhichOneof("distortion")} - set(
-        OPENCV_MODELS
-    )
-    if has_raw and generic:
-        rectifier = _lens_table_rectifier(msg, size)
-    elif has_raw:
-        left = _camera(msg.left, _rotation(r.r_rectleft_left, "r_rectleft_left"), "left camera")
-        right = _camera(
-            msg.right, _rotation(r.r_rectright_right, "r_rectright_right"), "right camera"
-        )
-        if (
-            msg.vertical_shift_px
-            and right.model == "none"
-            and abs((right.cy - r.cy) - msg.vertical_shift_px) < 1e-6
-        ):
-            # a rectified rig whose right model carries the residual shift in its cy (as the
-            # camera service writes it): the shift is applied once, by the row correction
-            right = CameraParams(**{**right.__dict__, "cy": r.cy})
-        try:
-            rectifier = Rectifier.from_cameras(left, right, rect_K, size, msg.vertical_shift_px)
-        except ValueError as exc:
-            raise MessageError(f"calibration: {exc}") from None
-    else:
-        rectifier = Rectifier.identity(msg.vertical_shift_px)
-    return Calibration(msg.calibration_id, msg.rig_id, geom, rectifier, msg.vertical_shift_px)
-
-
-# lens models OpenCV's map builders take directly (None: an ideal pinhole)
-OPENCV_MODELS = (None, "radial_tangential", "kannala_brandt")
-
-
-def _lens_table_rectifier(msg: calibration_pb2.StereoCalibration, size) -> Rectifier:
-    """Any other lens model the calibration message holds (flatfish, polynomial, ...): its
-    lookup tables from the calibrate service's map builder, which knows every model."""
-    try:
-        from stereogrid.calibrate.maps import rectification_maps
-        from stereogrid.camera.node import calibration_to_rig
-    except ImportError as exc:  # pragma: no cover - both ship in the workspace
-        raise MessageError(
-            f"calibration: this lens model needs stereogrid-calibrate ({exc})"
-        ) from None
-    full = calibration_pb2.StereoCalibration()
-    full.CopyFrom(msg)
-    # the transforms the maps do not depend on may be left out, as for the other models
-    if not full.HasField("t_rig_left"):
-        full.t_rig_left.rotation.w = 1.0
-    if not full.HasField("t_left_right"):
-        full.t_left_right.rotation.w = 1.0
-        full.t_left_right.translation.x = full.baseline_m
-    for q in (full.rectified.r_rectleft_left, full.rectified.r_rectright_right):
-        if not (q.w or q.x or q.y or q.z):
-            q.w = 1.0
-    try:
-        maps = rectification_maps(calibration_to_rig(full))
-    except Exception as exc:  # CalibrationError, MessageError, ValueError: all say why
-        raise MessageError(f"calibration: no rectification maps: {exc}") from None
-    # -1 marks a rectified pixel without a source: remapped as NaN (outside the raw image)
-    tables = ((maps.left_x, maps.left_y), (maps.right_x, maps.right_y))
-    return Rectifier(tables, size, msg.vertical_shift_px)
 
 
 # ---------------------------------------------------------------- the node
@@ -312,8 +200,8 @@ class StereoNode(Node):
 
     def set_calibration(self, msg: calibration_pb2.StereoCalibration) -> bool:
         try:
-            calib = calibration_from_msg(msg)
-        except MessageError as exc:
+            calib = Calibration.of(msg_to_calibration(msg))
+        except ValueError as exc:  # MessageError, or a rig the node cannot triangulate with
             self.counters.reject(f"{self.calibration_key}: {exc}")
             return False
         with self._lock:
@@ -378,7 +266,7 @@ class StereoNode(Node):
             )
             return False
         try:
-            frame = codec.msg_to_stereo_frame(msg)
+            frame = msg_to_stereo_frame(msg)
         except MessageError as exc:
             self.counters.reject(f"{where}: {exc}")
             return False

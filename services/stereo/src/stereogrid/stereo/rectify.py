@@ -12,7 +12,7 @@ numpy reference in the tests, 1.5-3 x faster than cv2.remap on one thread: 0.38 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -26,49 +26,6 @@ REMAP_BACKENDS = ("avx512", "opencv")
 
 def default_remap_backend() -> str:
     return "avx512" if _kernels.host_has_avx512() else "opencv"
-
-
-DISTORTION_MODELS = ("none", "radial_tangential", "kannala_brandt")
-
-
-@dataclass
-class CameraParams:
-    """One raw camera as plain numbers (what the stereo node reads from a StereoCalibration)."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    model: str = "none"  # "none", "radial_tangential" or "kannala_brandt"
-    coefficients: tuple = ()
-    R_rect_raw: tuple = ()  # 3x3 rotation raw camera -> rectified camera; empty = identity
-
-    def K(self) -> np.ndarray:
-        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1]], np.float64)
-
-
-def maps_for(camera: CameraParams, rect_K: np.ndarray, size: tuple[int, int]):
-    """(map_x, map_y) float32: for each rectified pixel its source pixel in the raw image."""
-    if camera.model not in DISTORTION_MODELS:
-        raise ValueError(
-            f"distortion model {camera.model!r} has no rectification here "
-            f"(supported: {', '.join(DISTORTION_MODELS)})"
-        )
-    R = np.eye(3) if not camera.R_rect_raw else np.asarray(camera.R_rect_raw, np.float64)
-    if R.shape != (3, 3) or not np.isfinite(R).all():
-        raise ValueError("R_rect_raw must be a finite 3x3 rotation")
-    P = np.asarray(rect_K, np.float64)
-    if camera.model == "kannala_brandt":
-        D = np.asarray(camera.coefficients, np.float64).reshape(-1)
-        if D.size != 4:
-            raise ValueError(f"Kannala-Brandt needs 4 coefficients, got {D.size}")
-        return cv2.fisheye.initUndistortRectifyMap(camera.K(), D, R, P, size, cv2.CV_32FC1)
-    D = np.asarray(camera.coefficients or (0.0, 0.0, 0.0, 0.0), np.float64).reshape(-1)
-    if D.size not in (4, 5, 8):
-        raise ValueError(f"radial-tangential needs 4, 5 or 8 coefficients, got {D.size}")
-    return cv2.initUndistortRectifyMap(camera.K(), D, R, P, size, cv2.CV_32FC1)
 
 
 def shift_rows(image: np.ndarray, dy: float) -> np.ndarray:
@@ -131,33 +88,15 @@ class Rectifier:
 
     @staticmethod
     def from_rig(rig: StereoRig, *, backend: str | None = None) -> Rectifier:
-        """The rectifier of a rig: the identity with the rig's vertical shift when its images
-        need no remap, else geometry.rectify_maps' lens maps (which take the shift out too)."""
+        """The rectifier of a rig (what `stereogrid map` and the stereo node both run): the
+        identity when its images need no remap, else geometry.rectify_maps' lens maps; the rig's
+        vertical shift is the row correction on top in both cases, so a correction the node
+        measures later replaces it (with_shift) without new maps."""
+        shift = rig.vertical_shift_px
         if rig.images_rectified:
-            return Rectifier(None, None, rig.vertical_shift_px, backend=backend)
-        lx, ly, rx, ry = rectify_maps(rig)  # -1 where no source: remapped as NaN
-        return Rectifier(((lx, ly), (rx, ry)), (rig.width, rig.height), backend=backend)
-
-    @staticmethod
-    def from_cameras(
-        left: CameraParams,
-        right: CameraParams,
-        rect_K: np.ndarray,
-        size: tuple[int, int],
-        vertical_shift_px: float = 0.0,
-    ) -> Rectifier:
-        """Maps for both cameras; the identity when neither needs any (ideal, aligned pinholes)."""
-
-        def ideal(c: CameraParams) -> bool:
-            no_dist = c.model == "none" or not any(abs(v) > 0 for v in c.coefficients)
-            no_rot = not c.R_rect_raw or np.allclose(np.asarray(c.R_rect_raw), np.eye(3))
-            same_k = np.allclose(c.K(), rect_K) and (c.width, c.height) == tuple(size)
-            return no_dist and no_rot and same_k
-
-        if ideal(left) and ideal(right):
-            return Rectifier.identity(vertical_shift_px)
-        maps = (maps_for(left, rect_K, size), maps_for(right, rect_K, size))
-        return Rectifier(maps, size, vertical_shift_px)
+            return Rectifier(None, None, shift, backend=backend)
+        lx, ly, rx, ry = rectify_maps(replace(rig, vertical_shift_px=0.0))  # -1: no source, NaN
+        return Rectifier(((lx, ly), (rx, ry)), (rig.width, rig.height), shift, backend=backend)
 
     @property
     def is_identity(self) -> bool:

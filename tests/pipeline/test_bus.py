@@ -131,3 +131,40 @@ def test_bench_pipeline_over_the_bus_measures_rounds_in_turn(tmp_path):
     assert 0 < r["bus_flood_pairs_folded"] <= 12
     assert r["bus_flood_pairs_folded"] + r["bus_flood_stereo_dropped"] == 12
     assert r["bus_paced_latency_p50_ms"] > 0 and r["sim_paced_ms_per_pair"] > 0
+
+
+def test_a_raw_rig_maps_to_the_same_grid_over_the_bus(tmp_path):
+    """A raw (fisheye, unrectified) rig: the camera publishes its raw calibration, the stereo node
+    rectifies with Rectifier.from_rig of the decoded rig, as Mapper does in process."""
+    from stereogrid.messages.calibration import calibration_to_msg, msg_to_calibration
+    from stereogrid.stereo import Rectifier
+
+    cfg = PipelineConfig(grid="0.1")
+    spec_src = "sim:office_fisheye"
+    src = open_source(spec_src, seed=0, width=320, height=240, frames=3)
+    assert not src.rig.rectified and not src.rig.images_rectified
+    # the rig the node decodes rectifies as the one in process does (the rotations cross as
+    # quaternions, so the maps agree to float32 rounding, not bit for bit)
+    decoded = msg_to_calibration(calibration_to_msg(src.rig))
+    here, there = Rectifier.from_rig(src.rig), Rectifier.from_rig(decoded)
+    for side in (0, 1):
+        for a, b in zip(here.maps[side], there.maps[side], strict=True):
+            np.testing.assert_allclose(a, b, atol=1e-3)
+    spec = parse_grid(cfg.grid, src, cfg)
+    configs = bus_run.node_configs(cfg, spec, src.rig, count=3, width=320, lockstep=True)
+    configs["camera"]["source"] = spec_src
+    run = bus_run.run_graph(tmp_path / "bus", configs, expected=3, recorder=False, timeout_s=200)
+    logs = {p.name: p.read_text()[-1500:] for p in (tmp_path / "bus" / "run").glob("*.log")}
+    assert run.sensings == 3, logs
+    assert all(code == 0 for code in run.exit_codes.values()), (run.exit_codes, logs)
+    over_bus = _grid_from_snapshot(run.snapshot)
+    local = Mapper(src.rig, spec, cfg)
+    map_pairs(local, src)
+    a = over_bus.classify(cfg.occupied_threshold, cfg.free_threshold)
+    b = local.classes()
+    assert (b == 1).sum() > 100
+    # the evidence itself (int16 units) may differ where a rounding of the maps moves a match;
+    # the classes are required equal, the evidence within a few cells
+    assert np.array_equal(a, b), f"{int((a != b).sum())} of {a.size} cells classed apart"
+    differ = int((over_bus.data != local.grid.data).sum())
+    assert differ <= 0.001 * a.size, f"{differ} cells hold other evidence"

@@ -5,14 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stereogrid.camera import (
-    SimSource,
-    fisheye,
-    pinhole,
-    render_spot_target,
-    render_spot_target_pair,
-)
+from stereogrid.camera import SimSource, render_spot_target, render_spot_target_pair
 from stereogrid.camera.targets import spot_coordinates
+from stereogrid.geometry import fisheye, pinhole
 
 
 def test_spot_layout_follows_the_report():

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from stereogrid import simd
+from stereogrid.geometry import StereoRig
 from stereogrid.stereo import (
     Rectifier,
     StereoConfig,
-    StereoGeometry,
     check_vertical_alignment,
     interest_map,
     match_pair,
@@ -270,13 +270,13 @@ def test_rectifier_with_maps_remaps_and_marks_outside_nan():
 def test_rectifier_backends_remap_a_lens_as_cv2_does(backend):
     """Every remap backend on EuRoC-like lens maps: cv2.remap's NaN pattern and values (ours to
     float32 rounding), the vertical shift on top, spans shared by with_shift."""
-    from stereogrid.stereo.rectify import CameraParams, maps_for
+    from stereogrid.geometry import CameraModel, rectify_maps, rig_from_rectification
 
-    cam = CameraParams(
-        320, 240, 230.0, 230.0, 160.0, 120.0, "radial_tangential", (-0.28, 0.07, 2e-4, 2e-5)
-    )
-    K = np.array([[220.0, 0, 158.0], [0, 220.0, 121.0], [0, 0, 1]])
-    maps = (maps_for(cam, K, (320, 240)), maps_for(cam, K, (320, 240)))
+    cam = CameraModel(320, 240, 230.0, 230.0, 160.0, 120.0, "radtan", (-0.28, 0.07, 2e-4, 2e-5))
+    rect = CameraModel(320, 240, 220.0, 220.0, 158.0, 121.0)
+    eye = np.eye(3)
+    lx, ly, rx, ry = rectify_maps(rig_from_rectification(cam, cam, eye, eye, rect, 0.1))
+    maps = ((lx, ly), (rx, ry))
     img = texture()
     img[100:104, 50:60] = np.nan  # unknown raw pixels stay unknown
     rect = Rectifier(maps, (320, 240), backend=backend)
@@ -306,7 +306,7 @@ def test_validation_errors_say_what_is_wrong():
     with pytest.raises(ValueError, match="must match"):
         match_pair(a, a[:, :70], None, cfg())
     with pytest.raises(ValueError, match="geometry"):
-        match_pair(a, a, StereoGeometry(100, 100, 40, 30, 0.1, 64, 48), cfg())
+        match_pair(a, a, StereoRig(64, 48, 100, 100, 40, 30, 0.1, T_rig_left=np.eye(4)), cfg())
     with pytest.raises(ValueError, match="empty"):
         match_pair(np.zeros((0, 0)), np.zeros((0, 0)), None, cfg())
     with pytest.raises(ValueError, match="infinite"):
@@ -326,8 +326,10 @@ def test_validation_errors_say_what_is_wrong():
     c.correlator.window = 6
     with pytest.raises(ValueError, match="odd"):
         match_pair(a, a, None, c)
+    with pytest.raises(ValueError, match="baseline"):  # a single camera: no depth range
+        search_range(StereoRig(80, 60, 100, 100, 40, 30, 0.0), StereoConfig())
     with pytest.raises(ValueError, match="baseline"):
-        StereoGeometry(100, 100, 40, 30, 0.0, 80, 60)
+        StereoRig(80, 60, 100, 100, 40, 30, -0.1)
 
 
 def test_a_checked_pair_is_taken_as_it_is():
@@ -350,7 +352,7 @@ def test_a_checked_pair_is_taken_as_it_is():
 
 
 def test_search_range_from_geometry_and_depth():
-    g = StereoGeometry(500.0, 500.0, 320, 240, 0.156, 640, 480)
+    g = StereoRig(640, 480, 500.0, 500.0, 320, 240, 0.156, T_rig_left=np.eye(4))
     c = StereoConfig(depth_min_m=1.0, depth_max_m=10.0)
     lo, hi = search_range(g, c)
     assert lo == int(np.floor(500 * 0.156 / 10)) and hi == int(np.ceil(500 * 0.156 / 1.0))

@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from stereogrid import geometry
 from stereogrid.camera import _kernels as K
-from stereogrid.camera import geometry
-from stereogrid.camera.lens import CameraModel
+from stereogrid.geometry import CameraModel
 
 
 @dataclass(frozen=True)

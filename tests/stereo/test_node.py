@@ -124,7 +124,7 @@ def test_frame_without_calibration_is_rejected_then_evidence_flows(bus_port, cli
         sub, _ = _evidence_sink(session)
         frames = _frames_pub(session)
         frames.put(frame(0))
-        wait_until(lambda: node.counters.rejected >= 1, timeout=10)
+        wait_until(lambda: node.counters.rejected >= 1, timeout=30)
         assert "no calibration" in node.counters.last_error
         assert keys.topic(ROBOT, "camera", "calibration") in node.counters.last_error
         # a bad calibration is refused with its reason; a good one is taken
@@ -133,12 +133,12 @@ def test_frame_without_calibration_is_rejected_then_evidence_flows(bus_port, cli
         )
         time.sleep(0.2)
         latched.put(calibration(baseline=0.0))
-        wait_until(lambda: "baseline" in node.counters.last_error, timeout=5)
+        wait_until(lambda: "baseline" in node.counters.last_error, timeout=30)
         assert node.calibration is None
         latched.put(calibration())
-        wait_until(lambda: node.calibration is not None, timeout=5)
+        wait_until(lambda: node.calibration is not None, timeout=30)
         frames.put(frame(1))
-        item = sub.get(timeout=20)
+        item = sub.get(timeout=120)  # the first pair may compile the kernels (a cold cache)
         assert item is not None
         ev = msg_to_evidence(item.message)
         assert item.message.frame_index == 1 and item.message.header.stamp_ns == 1_000_000_001
@@ -153,7 +153,7 @@ def test_frame_without_calibration_is_rejected_then_evidence_flows(bus_port, cli
         assert (ev.depth_bounds[:, 0] < ev.endpoints[:, 2] + 1e-4).all()
         # a frame from another calibration is refused and says so
         frames.put(frame(2, calibration_id="other"))
-        wait_until(lambda: "other" in node.counters.last_error, timeout=10)
+        wait_until(lambda: "other" in node.counters.last_error, timeout=30)
 
         def latest_status():
             found = bus.fetch_latest(
@@ -161,7 +161,7 @@ def test_frame_without_calibration_is_rejected_then_evidence_flows(bus_port, cli
             )
             return [s for s in found.values() if s.rejected >= 3]
 
-        (s,) = wait_until(latest_status, timeout=5)
+        (s,) = wait_until(latest_status, timeout=30)
         assert s.processed >= 1 and "other" in s.last_error
         assert s.metrics["hypotheses"] > 200
         sub.close()

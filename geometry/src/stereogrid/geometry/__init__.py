@@ -11,12 +11,6 @@ protobuf.
 from stereogrid.geometry import transforms
 from stereogrid.geometry.camera import MODELS, CameraModel, fisheye, model_name, pinhole
 from stereogrid.geometry.grid_spec import GridSpec as GridSpec
-from stereogrid.geometry.rectify import (
-    raw_rig,
-    rectify_maps,
-    rig_from_rectification,
-    stereo_rectification,
-)
 from stereogrid.geometry.rig import StereoRig
 from stereogrid.geometry.transforms import (
     R_RIG_CAM,
@@ -37,6 +31,19 @@ from stereogrid.geometry.transforms import (
     transform,
     yaw_of,
 )
+
+# rectification needs OpenCV: its names load on first use, so that what imports geometry for
+# a GridSpec or a transform (the message layer, the core commands) does not load cv2
+_RECTIFY = ("raw_rig", "rectify_maps", "rig_from_rectification", "stereo_rectification")
+
+
+def __getattr__(name: str):
+    if name in _RECTIFY:
+        from stereogrid.geometry import rectify
+
+        return getattr(rectify, name)
+    raise AttributeError(f"module 'stereogrid.geometry' has no attribute {name!r}")
+
 
 __all__ = [
     "MODELS",

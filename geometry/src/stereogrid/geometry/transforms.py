@@ -16,7 +16,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+
+def _rotation():
+    """scipy's Rotation, imported on first use: the message codec imports this module, and
+    commands that only move messages (record, replay, status) should not load scipy."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
+
 
 # Camera axes (x right, y down, z forward) expressed in rig axes (x forward, y left, z up).
 R_RIG_CAM = np.array(
@@ -122,23 +130,25 @@ def orthonormalize(R: np.ndarray) -> np.ndarray:
 
 def rotation_angle(R: np.ndarray) -> float:
     """The angle (radians, 0..pi) of a rotation matrix."""
-    return float(Rotation.from_matrix(np.asarray(R, dtype=np.float64)).magnitude())
+    return float(_rotation().from_matrix(np.asarray(R, dtype=np.float64)).magnitude())
 
 
 def rotation_vector(R: np.ndarray) -> np.ndarray:
     """The axis-angle vector (radians) of a rotation matrix: the log map of SO(3)."""
-    return Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_rotvec()
+    return _rotation().from_matrix(np.asarray(R, dtype=np.float64)).as_rotvec()
 
 
 def rotation_from_vector(w) -> np.ndarray:
     """The rotation matrix of an axis-angle vector (radians): the exp map of SO(3)."""
-    return Rotation.from_rotvec(np.asarray(w, dtype=np.float64).reshape(3)).as_matrix()
+    return _rotation().from_rotvec(np.asarray(w, dtype=np.float64).reshape(3)).as_matrix()
 
 
 def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
     """(w, x, y, z), unit, with w ≥ 0, of a rotation matrix."""
-    q = Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_quat(
-        canonical=True, scalar_first=True
+    q = (
+        _rotation()
+        .from_matrix(np.asarray(R, dtype=np.float64))
+        .as_quat(canonical=True, scalar_first=True)
     )
     return np.asarray(q, dtype=np.float64)
 
@@ -146,7 +156,7 @@ def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
 def quaternion_to_rotation(q) -> np.ndarray:
     """The rotation matrix of a quaternion (w, x, y, z); it is normalised first."""
     q = np.asarray(q, dtype=np.float64).reshape(4)
-    return Rotation.from_quat(q, scalar_first=True).as_matrix()
+    return _rotation().from_quat(q, scalar_first=True).as_matrix()
 
 
 def yaw_of(T: np.ndarray) -> float:

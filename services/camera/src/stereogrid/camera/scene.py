@@ -32,7 +32,7 @@ class Material:
 CARPET = Material(0.42, K.TEX_CARPET, 0.12, 0.012)
 # The carpet of SimConfig(carpet="textured"): a pattern at every scale from 4.8 cm down, at a
 # contrast that gives the floor about the report's number of cells with stereo evidence
-# (~11,000 over the 20 pairs; see the camera README).
+# (~11,000 over the 20 pairs; figures in docs/bench/camera.md).
 CARPET_TEXTURED = Material(0.42, K.TEX_CARPET_TEXTURED, 0.24, 0.012)
 WALL = Material(0.78, K.TEX_PLAIN, 0.012, 0.9)
 CEILING = Material(0.85, K.TEX_PLAIN, 0.008, 1.2)

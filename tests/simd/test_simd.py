@@ -44,10 +44,29 @@ def test_named_target_sets_the_path():
         assert out[0] == "avx2" and "target haswell" in out[1]
         out = _run(code, NUMBA_CPU_NAME="skylake-avx512", STEREOGRID_SIMD="auto").splitlines()
         assert out[0] == "avx512"
-        out = _run(code, NUMBA_CPU_NAME="haswell", NUMBA_CPU_FEATURES="+avx2,+avx512f")
+        out = _run(
+            code, NUMBA_CPU_NAME="haswell", NUMBA_CPU_FEATURES="+avx2,+avx512f",
+            STEREOGRID_SIMD="auto",
+        )  # fmt: skip
         assert out.splitlines()[0] == "avx512"
     d = simd.describe()
     assert set(d) == {"simd", "cpu"} and d["cpu"]
+
+
+@pytest.mark.skipif(not simd.is_x86(), reason="x86 targets named")
+def test_named_cpu_compiles_with_its_own_features():
+    """NUMBA_CPU_NAME=haswell compiles AVX2 code (no zmm register) even on an AVX-512 host: numba
+    alone would keep the host's features (the package's import sees to it)."""
+    code = (
+        "import numpy as np\n"
+        "from stereogrid import simd\n"
+        "from numba import njit\n"
+        "f = njit(lambda a, b: a * b + 1.0)\n"
+        "a = np.ones(1000); f(a, a)\n"
+        "asm = ''.join(f.inspect_asm().values())\n"
+        "print(simd.path(), 'zmm' in asm, 'ymm' in asm)"
+    )
+    assert _run(code, NUMBA_CPU_NAME="haswell", STEREOGRID_SIMD="auto") == "avx2 False True"
 
 
 # ---------------------------------------------------------------- the helpers in small kernels

@@ -6,10 +6,11 @@ import cv2
 import numpy as np
 import pytest
 
+from stereogrid import simd
+from stereogrid.geometry import StereoRig
 from stereogrid.stereo import (
     Rectifier,
     StereoConfig,
-    StereoGeometry,
     check_vertical_alignment,
     interest_map,
     match_pair,
@@ -262,20 +263,20 @@ def test_rectifier_with_maps_remaps_and_marks_outside_nan():
     np.testing.assert_allclose(b[:-1, :-1], img[:-1, :-1], atol=1e-3)
 
 
-@pytest.mark.parametrize("backend", ["avx512", "opencv"])
+# the permute kernel's case only where the target has AVX-512F (its twin, portable, everywhere)
+@pytest.mark.parametrize(
+    "backend", [*(["avx512"] if simd.has_avx512() else []), "portable", "opencv"]
+)
 def test_rectifier_backends_remap_a_lens_as_cv2_does(backend):
-    """Both remap backends on EuRoC-like lens maps: cv2.remap's NaN pattern and values (ours to
+    """Every remap backend on EuRoC-like lens maps: cv2.remap's NaN pattern and values (ours to
     float32 rounding), the vertical shift on top, spans shared by with_shift."""
-    from stereogrid.stereo import _kernels
-    from stereogrid.stereo.rectify import CameraParams, maps_for
+    from stereogrid.geometry import CameraModel, rectify_maps, rig_from_rectification
 
-    if backend == "avx512" and not _kernels.host_has_avx512():
-        pytest.skip("the permute kernel needs AVX-512F")
-    cam = CameraParams(
-        320, 240, 230.0, 230.0, 160.0, 120.0, "radial_tangential", (-0.28, 0.07, 2e-4, 2e-5)
-    )
-    K = np.array([[220.0, 0, 158.0], [0, 220.0, 121.0], [0, 0, 1]])
-    maps = (maps_for(cam, K, (320, 240)), maps_for(cam, K, (320, 240)))
+    cam = CameraModel(320, 240, 230.0, 230.0, 160.0, 120.0, "radtan", (-0.28, 0.07, 2e-4, 2e-5))
+    rect = CameraModel(320, 240, 220.0, 220.0, 158.0, 121.0)
+    eye = np.eye(3)
+    lx, ly, rx, ry = rectify_maps(rig_from_rectification(cam, cam, eye, eye, rect, 0.1))
+    maps = ((lx, ly), (rx, ry))
     img = texture()
     img[100:104, 50:60] = np.nan  # unknown raw pixels stay unknown
     rect = Rectifier(maps, (320, 240), backend=backend)
@@ -289,10 +290,13 @@ def test_rectifier_backends_remap_a_lens_as_cv2_does(backend):
     shifted_rect = rect.with_shift(1.5)
     b2 = shifted_rect.rectify_right(img)
     np.testing.assert_allclose(b2[:-3], shift_rows(b, 1.5)[:-3], atol=1e-4, equal_nan=True)
-    if backend == "avx512":
+    if backend != "opencv":
         assert shifted_rect._spans is rect._spans and len(rect._spans) == 2
     with pytest.raises(ValueError, match="backend"):
         Rectifier(maps, (320, 240), backend="gpu")
+    if not simd.has_avx512():  # asking for the permute kernel where it cannot compile
+        with pytest.raises(ValueError, match="AVX-512F target"):
+            Rectifier(maps, (320, 240), backend="avx512")
     with pytest.raises(ValueError, match="two 2D tables"):
         Rectifier(((maps[0][0], maps[0][1][:-1]), maps[1]), (320, 240))
 
@@ -302,7 +306,7 @@ def test_validation_errors_say_what_is_wrong():
     with pytest.raises(ValueError, match="must match"):
         match_pair(a, a[:, :70], None, cfg())
     with pytest.raises(ValueError, match="geometry"):
-        match_pair(a, a, StereoGeometry(100, 100, 40, 30, 0.1, 64, 48), cfg())
+        match_pair(a, a, StereoRig(64, 48, 100, 100, 40, 30, 0.1, T_rig_left=np.eye(4)), cfg())
     with pytest.raises(ValueError, match="empty"):
         match_pair(np.zeros((0, 0)), np.zeros((0, 0)), None, cfg())
     with pytest.raises(ValueError, match="infinite"):
@@ -322,8 +326,10 @@ def test_validation_errors_say_what_is_wrong():
     c.correlator.window = 6
     with pytest.raises(ValueError, match="odd"):
         match_pair(a, a, None, c)
+    with pytest.raises(ValueError, match="baseline"):  # a single camera: no depth range
+        search_range(StereoRig(80, 60, 100, 100, 40, 30, 0.0), StereoConfig())
     with pytest.raises(ValueError, match="baseline"):
-        StereoGeometry(100, 100, 40, 30, 0.0, 80, 60)
+        StereoRig(80, 60, 100, 100, 40, 30, -0.1)
 
 
 def test_a_checked_pair_is_taken_as_it_is():
@@ -346,7 +352,7 @@ def test_a_checked_pair_is_taken_as_it_is():
 
 
 def test_search_range_from_geometry_and_depth():
-    g = StereoGeometry(500.0, 500.0, 320, 240, 0.156, 640, 480)
+    g = StereoRig(640, 480, 500.0, 500.0, 320, 240, 0.156, T_rig_left=np.eye(4))
     c = StereoConfig(depth_min_m=1.0, depth_max_m=10.0)
     lo, hi = search_range(g, c)
     assert lo == int(np.floor(500 * 0.156 / 10)) and hi == int(np.ceil(500 * 0.156 / 1.0))
@@ -404,7 +410,7 @@ def test_back_check_first_gives_the_same_hypotheses(shift):
     lo, hi = got.d_range
     cc = c.correlator
     h = cc.window // 2
-    sums = (C._kernels.box_sum(a, h), C._kernels.box_sum(b, h))
+    sums = (C.window_kernels.box_sum(a, h), C.window_kernels.box_sum(b, h))
     want = []
     for src, dst, px, sign, sm in ((a, b, fl.px, -1, sums), (b, a, fr.px, 1, sums[::-1])):
         curves = C._correlate(src, dst, px.astype(np.int64), lo, hi, cc, sign, sm)
@@ -423,6 +429,9 @@ def test_warm_up_compiles_every_kernel_the_schemes_use():
     """After warm_up, matching under any interest scheme and either window, and a raw rig's
     remap, compile nothing more (the node warms up before its first frame, which must not wait
     for the compiler)."""
+    import importlib
+    import pkgutil
+
     import numba
 
     from stereogrid.stereo import _kernels, warm_up
@@ -430,8 +439,9 @@ def test_warm_up_compiles_every_kernel_the_schemes_use():
 
     warm_up()
     kernels = {
-        name: f
-        for name, f in vars(_kernels).items()
+        f"{info.name}.{name}": f
+        for info in pkgutil.iter_modules(_kernels.__path__)
+        for name, f in vars(importlib.import_module(f"{_kernels.__name__}.{info.name}")).items()
         if isinstance(f, numba.core.registry.CPUDispatcher)
     }
     before = {name: len(f.signatures) for name, f in kernels.items()}

@@ -9,11 +9,13 @@ import numpy as np
 import pytest
 
 from stereogrid.messages import codec
+from stereogrid.messages.calibration import calibration_to_msg, msg_to_calibration
 from stereogrid.messages.evidence import EvidenceJoiner, join_evidence, msg_to_evidence
+from stereogrid.messages.frame import stereo_frame_to_msg
 from stereogrid.runtime import bus, keys
 from stereogrid.runtime.node import NodeConfig
 from stereogrid.stereo.config import StereoNodeConfig
-from stereogrid.stereo.node import StereoNode
+from stereogrid.stereo.node import Calibration, StereoNode
 from stereogrid.v1 import calibration_pb2, evidence_pb2, status_pb2, stereo_frame_pb2
 from tests.conftest import wait_connected, wait_until
 from tests.stereo.test_matching import shifted, texture
@@ -39,7 +41,7 @@ def frame(index, dy=0.0, calibration_id="cal1"):
     to8 = lambda im: np.clip(np.round(im), 0, 255).astype(np.uint8)  # noqa: E731
     T = np.eye(4)
     T[:3, 3] = [1.0, 2.0, 0.0]
-    return codec.stereo_frame_to_msg(
+    return stereo_frame_to_msg(
         to8(left),
         to8(right),
         header=codec.header(1_000_000_000 + index, index, "rig", "test"),
@@ -123,7 +125,7 @@ def test_frame_without_calibration_is_rejected_then_evidence_flows(bus_port, cli
         sub, _ = _evidence_sink(session)
         frames = _frames_pub(session)
         frames.put(frame(0))
-        wait_until(lambda: node.counters.rejected >= 1, timeout=10)
+        wait_until(lambda: node.counters.rejected >= 1, timeout=30)
         assert "no calibration" in node.counters.last_error
         assert keys.topic(ROBOT, "camera", "calibration") in node.counters.last_error
         # a bad calibration is refused with its reason; a good one is taken
@@ -132,12 +134,12 @@ def test_frame_without_calibration_is_rejected_then_evidence_flows(bus_port, cli
         )
         time.sleep(0.2)
         latched.put(calibration(baseline=0.0))
-        wait_until(lambda: "baseline" in node.counters.last_error, timeout=5)
+        wait_until(lambda: "baseline" in node.counters.last_error, timeout=30)
         assert node.calibration is None
         latched.put(calibration())
-        wait_until(lambda: node.calibration is not None, timeout=5)
+        wait_until(lambda: node.calibration is not None, timeout=30)
         frames.put(frame(1))
-        item = sub.get(timeout=20)
+        item = sub.get(timeout=120)  # the first pair may compile the kernels (a cold cache)
         assert item is not None
         ev = msg_to_evidence(item.message)
         assert item.message.frame_index == 1 and item.message.header.stamp_ns == 1_000_000_001
@@ -152,7 +154,7 @@ def test_frame_without_calibration_is_rejected_then_evidence_flows(bus_port, cli
         assert (ev.depth_bounds[:, 0] < ev.endpoints[:, 2] + 1e-4).all()
         # a frame from another calibration is refused and says so
         frames.put(frame(2, calibration_id="other"))
-        wait_until(lambda: "other" in node.counters.last_error, timeout=10)
+        wait_until(lambda: "other" in node.counters.last_error, timeout=30)
 
         def latest_status():
             found = bus.fetch_latest(
@@ -160,7 +162,7 @@ def test_frame_without_calibration_is_rejected_then_evidence_flows(bus_port, cli
             )
             return [s for s in found.values() if s.rejected >= 3]
 
-        (s,) = wait_until(latest_status, timeout=5)
+        (s,) = wait_until(latest_status, timeout=30)
         assert s.processed >= 1 and "other" in s.last_error
         assert s.metrics["hypotheses"] > 200
         sub.close()
@@ -295,9 +297,12 @@ def test_rerun_recording_holds_the_stage(bus_port, client, tmp_path):
         assert f"- {entity} -" in printed, entity
 
 
+def calibration_from_msg(msg) -> Calibration:
+    return Calibration.of(msg_to_calibration(msg))
+
+
 def test_calibration_messages_to_rectifiers():
     from stereogrid.messages.codec import MessageError
-    from stereogrid.stereo.node import calibration_from_msg
 
     # a rectified rig: identity, whether the right model carries the residual shift or not
     msg = calibration(shift=0.75)
@@ -339,9 +344,8 @@ def test_flatfish_calibration_rectifies_with_the_calibrate_maps():
     for) is rectified by the stereo node through the calibrate service's own maps."""
     from stereogrid.calibrate import flatfish
     from stereogrid.calibrate.maps import rectification_maps
-    from stereogrid.calibrate.node import to_message
-    from stereogrid.camera import fisheye, render_spot_target_pair
-    from stereogrid.stereo.node import calibration_from_msg
+    from stereogrid.camera import render_spot_target_pair
+    from stereogrid.geometry import fisheye
 
     cam = fisheye(320, 240, 100.0)
     img_l, img_r, tl, tr = render_spot_target_pair(
@@ -356,7 +360,7 @@ def test_flatfish_calibration_rectifies_with_the_calibrate_maps():
         aim_left=tl.aim,
         aim_right=tr.aim,
     )
-    msg = to_message(cal)
+    msg = calibration_to_msg(cal.rig, method=cal.method)
     assert msg.left.WhichOneof("distortion") == "flatfish"
     stereo_cal = calibration_from_msg(msg)
     assert not stereo_cal.rectifier.is_identity

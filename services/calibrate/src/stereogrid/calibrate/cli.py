@@ -162,8 +162,9 @@ def _cmd_import(args: argparse.Namespace) -> int:
         else:
             import numpy as np
 
-            from stereogrid.calibrate.calibration import Calibration, rig_from_rectification
+            from stereogrid.calibrate.calibration import Calibration
             from stereogrid.calibrate.flatfish import rectified_pinhole
+            from stereogrid.geometry import rig_from_rectification
 
             model, rms, _ = imports.import_ocamcalib(args.files[0])
             rect = rectified_pinhole(model.width, model.height, args.hfov or 100.0)
@@ -265,8 +266,8 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     # a harder set-up: non-square pixels, an off-centre axis, more roll, vignetting (not gated)
     import dataclasses
 
-    from stereogrid.camera.lens import fisheye as _fisheye
     from stereogrid.camera.targets import render_spot_target as _render
+    from stereogrid.geometry import fisheye as _fisheye
 
     cam = _fisheye(640, 480, 90.0)
     cam = dataclasses.replace(cam, fy=cam.fx * 1.03, cx=cam.cx + 7.3, cy=cam.cy - 4.1)
@@ -373,8 +374,8 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     import numpy as np
 
     from stereogrid.calibrate import flatfish, maps
-    from stereogrid.camera.lens import fisheye
     from stereogrid.camera.targets import render_spot_target
+    from stereogrid.geometry import fisheye
     from stereogrid.runtime.cli_common import print_json
 
     cam = fisheye(640, 480, 90.0)
@@ -530,7 +531,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--cols", type=int)
     p.add_argument("--rows", type=int)
     p.add_argument("--spacing", type=float, help="square or circle spacing (baseline unit)")
-    p.add_argument("--model", choices=["radtan", "fisheye"])
+    p.add_argument("--model", help="radtan or equidistant (fisheye)")
     p.add_argument(
         "--hfov", type=float, default=None, help="rectified field of view (default: automatic)"
     )

@@ -17,7 +17,7 @@ class CalibrateConfig:
     target_rows: Annotated[int, Ge(2)] = 6
     # square or circle spacing (the baseline comes out in this unit)
     target_spacing: Annotated[float, Gt(0)] = 1.0
-    camera_model: Literal["radtan", "fisheye"] = "radtan"  # standard targets
+    camera_model: Literal["radtan", "equidistant", "fisheye"] = "radtan"  # fisheye = equidistant
     initial_calibration: str = ""  # a calibration file published at start ("" = none)
     save_dir: str = ""  # each new calibration is also written here ("" = nowhere)
     trace_dir: str = ""  # flatfish trace PNGs per request ("" = none)

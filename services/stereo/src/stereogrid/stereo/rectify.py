@@ -12,62 +12,24 @@ numpy reference in the tests, 1.5-3 x faster than cv2.remap on one thread: 0.38 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import replace
 
 import cv2
 import numpy as np
 
-from stereogrid.stereo import _kernels
+from stereogrid import simd
+from stereogrid.geometry import StereoRig, rectify_maps
+from stereogrid.stereo._kernels import remap as remap_kernels
 from stereogrid.stereo.images import to_grey
 
-REMAP_BACKENDS = ("avx512", "opencv")
+# avx512: the permute kernel (where the target has AVX-512F); portable: its plain twin, the same
+# values on any target; opencv: cv2.remap (its values agree with ours to about 1e-5 grey levels)
+REMAP_BACKENDS = ("avx512", "portable", "opencv")
 
 
 def default_remap_backend() -> str:
-    return "avx512" if _kernels.host_has_avx512() else "opencv"
-
-
-DISTORTION_MODELS = ("none", "radial_tangential", "kannala_brandt")
-
-
-@dataclass
-class CameraParams:
-    """One raw camera as plain numbers (what the stereo node reads from a StereoCalibration)."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    model: str = "none"  # "none", "radial_tangential" or "kannala_brandt"
-    coefficients: tuple = ()
-    R_rect_raw: tuple = ()  # 3x3 rotation raw camera -> rectified camera; empty = identity
-
-    def K(self) -> np.ndarray:
-        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1]], np.float64)
-
-
-def maps_for(camera: CameraParams, rect_K: np.ndarray, size: tuple[int, int]):
-    """(map_x, map_y) float32: for each rectified pixel its source pixel in the raw image."""
-    if camera.model not in DISTORTION_MODELS:
-        raise ValueError(
-            f"distortion model {camera.model!r} has no rectification here "
-            f"(supported: {', '.join(DISTORTION_MODELS)})"
-        )
-    R = np.eye(3) if not camera.R_rect_raw else np.asarray(camera.R_rect_raw, np.float64)
-    if R.shape != (3, 3) or not np.isfinite(R).all():
-        raise ValueError("R_rect_raw must be a finite 3x3 rotation")
-    P = np.asarray(rect_K, np.float64)
-    if camera.model == "kannala_brandt":
-        D = np.asarray(camera.coefficients, np.float64).reshape(-1)
-        if D.size != 4:
-            raise ValueError(f"Kannala-Brandt needs 4 coefficients, got {D.size}")
-        return cv2.fisheye.initUndistortRectifyMap(camera.K(), D, R, P, size, cv2.CV_32FC1)
-    D = np.asarray(camera.coefficients or (0.0, 0.0, 0.0, 0.0), np.float64).reshape(-1)
-    if D.size not in (4, 5, 8):
-        raise ValueError(f"radial-tangential needs 4, 5 or 8 coefficients, got {D.size}")
-    return cv2.initUndistortRectifyMap(camera.K(), D, R, P, size, cv2.CV_32FC1)
+    """The permute kernel where the SIMD switch is on and the target has AVX-512F, else OpenCV."""
+    return "avx512" if simd.enabled() and simd.has_avx512() else "opencv"
 
 
 def shift_rows(image: np.ndarray, dy: float) -> np.ndarray:
@@ -115,7 +77,13 @@ class Rectifier:
         self.backend = backend or default_remap_backend()
         if self.backend not in REMAP_BACKENDS:
             raise ValueError(f"remap backend {self.backend!r}: expected one of {REMAP_BACKENDS}")
-        self._spans: dict[tuple[int, tuple[int, int]], tuple] = {}  # (side, source shape)
+        if self.backend == "avx512" and not simd.has_avx512():
+            raise ValueError(
+                f"remap backend 'avx512' needs an AVX-512F target; this one is {simd.cpu()}: "
+                "take 'portable' (the same values) or 'opencv'"
+            )
+        # (side, source shape): which chunks of its map take the permutes
+        self._spans: dict[tuple[int, tuple[int, int]], remap_kernels.RemapSpans] = {}
 
     def with_shift(self, vertical_shift_px: float) -> Rectifier:
         """The same maps (and their precomputed spans) with another vertical shift."""
@@ -129,25 +97,16 @@ class Rectifier:
         return Rectifier(None, None, vertical_shift_px)
 
     @staticmethod
-    def from_cameras(
-        left: CameraParams,
-        right: CameraParams,
-        rect_K: np.ndarray,
-        size: tuple[int, int],
-        vertical_shift_px: float = 0.0,
-    ) -> Rectifier:
-        """Maps for both cameras; the identity when neither needs any (ideal, aligned pinholes)."""
-
-        def ideal(c: CameraParams) -> bool:
-            no_dist = c.model == "none" or not any(abs(v) > 0 for v in c.coefficients)
-            no_rot = not c.R_rect_raw or np.allclose(np.asarray(c.R_rect_raw), np.eye(3))
-            same_k = np.allclose(c.K(), rect_K) and (c.width, c.height) == tuple(size)
-            return no_dist and no_rot and same_k
-
-        if ideal(left) and ideal(right):
-            return Rectifier.identity(vertical_shift_px)
-        maps = (maps_for(left, rect_K, size), maps_for(right, rect_K, size))
-        return Rectifier(maps, size, vertical_shift_px)
+    def from_rig(rig: StereoRig, *, backend: str | None = None) -> Rectifier:
+        """The rectifier of a rig (what `stereogrid map` and the stereo node both run): the
+        identity when its images need no remap, else geometry.rectify_maps' lens maps; the rig's
+        vertical shift is the row correction on top in both cases, so a correction the node
+        measures later replaces it (with_shift) without new maps."""
+        shift = rig.vertical_shift_px
+        if rig.images_rectified:
+            return Rectifier(None, None, shift, backend=backend)
+        lx, ly, rx, ry = rectify_maps(replace(rig, vertical_shift_px=0.0))  # -1: no source, NaN
+        return Rectifier(((lx, ly), (rx, ry)), (rig.width, rig.height), shift, backend=backend)
 
     @property
     def is_identity(self) -> bool:
@@ -173,7 +132,7 @@ class Rectifier:
         image = np.asarray(image)
         if (
             self.maps is not None
-            and self.backend == "avx512"
+            and self.backend in ("avx512", "portable")
             and image.dtype == np.uint8
             and image.ndim == 2
             and image.size
@@ -183,14 +142,17 @@ class Rectifier:
 
     def _remap(self, img: np.ndarray, side: int) -> np.ndarray:
         m1, m2 = self.maps[side]
-        if self.backend == "avx512":
+        if self.backend in ("avx512", "portable"):
             key = (side, img.shape)
             spans = self._spans.get(key)
             if spans is None:  # once per map and source size: which chunks take the permutes
-                spans = _kernels.remap_spans(m1, m2, img.shape[1], img.shape[0])
+                spans = remap_kernels.remap_spans(m1, m2, img.shape[1], img.shape[0])
                 self._spans[key] = spans
             out = np.empty(m1.shape, np.float32)
-            _kernels.remap_bilinear_avx512(img, m1, m2, *spans, out)
+            if self.backend == "avx512":
+                remap_kernels.remap_bilinear_avx512(img, m1, m2, spans, out)
+            else:
+                remap_kernels.remap_bilinear_portable(img, m1, m2, spans, out)
             return out
         return cv2.remap(
             img,

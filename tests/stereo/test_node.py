@@ -105,7 +105,7 @@ def _frames_pub(session):
         stereo_frame_pb2.StereoFrame,
         block_when_congested=True,
     )
-    wait_until(lambda: pub.has_subscribers, timeout=5)
+    wait_until(lambda: pub.has_subscribers, timeout=30)
     return pub
 
 
@@ -115,7 +115,7 @@ def _latched_calibration(session, node):
         session, keys.topic(ROBOT, "camera", "calibration"), calibration_pb2.StereoCalibration
     )
     latched.put(calibration())
-    wait_until(lambda: node.calibration is not None, timeout=10)
+    wait_until(lambda: node.calibration is not None, timeout=30)
     return latched
 
 

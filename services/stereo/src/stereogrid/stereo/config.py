@@ -50,7 +50,7 @@ class InterestConfig:
 @dataclass
 class CorrelatorConfig:
     # Side of the square correlation window (odd, pixels). The report's is 7; 9 with shifts of up
-    # to 4 columns meets the goals on teddy, where 7 left it short (README, "The 9 x 9 window").
+    # to 4 columns meets the goals on teddy, where 7 left it short (README, "Beyond the report").
     window: int = 9
     # "adjusted": sum (a-b)^2 - (sum a - sum b)^2 / n (means removed); "ssd": plain sum (a-b)^2.
     measure: Measure = "adjusted"
@@ -63,7 +63,7 @@ class CorrelatorConfig:
     # grey levels^2) or, with cscale_offset > 0, C = cscale * (m_best / n + cscale_offset).
     # Defaults (0.15, 1.0, null_measure 30): offset and no-match term fitted by Brier score on
     # sim:office seed 1; cscale with outlier_probability by ECE on the real pairs, checked
-    # leave-one-out (README, "How the defaults were chosen").
+    # leave-one-out (the sweeps: docs/bench/stereo.md).
     cscale: float = 0.15
     # m/n (grey levels^2) of the "none of the peaks is the true match" term in the normalisation
     # (<= 0: off, the report's normalisation over the peaks alone).

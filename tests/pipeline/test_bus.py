@@ -160,7 +160,7 @@ def test_a_raw_rig_maps_to_the_same_grid_over_the_bus(tmp_path):
     over_bus = _grid_from_snapshot(run.snapshot)
     local = Mapper(src.rig, spec, cfg)
     map_pairs(local, src)
-    a = over_bus.classify(cfg.occupied_threshold, cfg.free_threshold)
+    a = over_bus.classify(cfg.thresholds.occupied, cfg.thresholds.free)
     b = local.classes()
     assert (b == 1).sum() > 100
     # the evidence itself (int16 units) may differ where a rounding of the maps moves a match;

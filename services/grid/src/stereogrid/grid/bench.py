@@ -7,7 +7,7 @@ at a range drawn from 0.5-6 m, or earlier where it meets the floor; endpoints co
 6 m / 256). Thin rays: our insert_points (miss along the ray, hit at the end, like OctoMap).
 Fat rays: the same rays as sensor-model rays (the pattern for each endpoint's disparity, full
 weight), one per endpoint. Timings are the best of REPS interleaved runs on fresh grids / trees.
-The result names the kernels' path and the CPU (stereogrid.simd.describe(): "simd", "cpu").
+`stereogrid bench rays` adds the kernels' path and the CPU to the result ("simd", "cpu").
 """
 
 from __future__ import annotations
@@ -17,7 +17,6 @@ import time
 
 import numpy as np
 
-from stereogrid import simd
 from stereogrid.geometry.grid_spec import EXAMPLES, GridSpec
 from stereogrid.grid.grid import EvidenceGrid
 from stereogrid.grid.model import SensorModel
@@ -77,7 +76,7 @@ def run(n_small: int = 50_000, n_large: int = 200_000, reps: int = REPS) -> dict
     import pyoctomap
 
     model = SensorModel(focal_px=FOCAL_PX, baseline_m=BASELINE_M, window_px=7)
-    result: dict[str, object] = {"threads": 1, **simd.describe()}
+    result: dict[str, object] = {"threads": 1}
     origin, big, depth_big = stereo_cloud(n_large, seed=1)
     spec = bench_spec(big, origin)
     model.tables(spec.cell_size)

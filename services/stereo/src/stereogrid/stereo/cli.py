@@ -389,13 +389,12 @@ def bench_pair(name, left, right, gt, geom, cfg, repeat: int) -> dict:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from stereogrid import simd
     from stereogrid.geometry import StereoRig
     from stereogrid.runtime.cli_common import print_json
     from stereogrid.stereo import evaluate as E
 
     cfg = _stereo_config(args)
-    out = {**simd.describe(), "pairs": {}}  # which kernels ran ("simd") on which CPU ("cpu")
+    out = {"pairs": {}}  # `stereogrid bench` adds which kernels ran ("simd") and the CPU ("cpu")
     moto = E.motorcycle_pair()
     geom = StereoRig(741, 500, 994.978, 994.978, 311.193, 254.877, 0.193001, T_rig_left=np.eye(4))
     out["pairs"]["motorcycle"] = bench_pair(

@@ -238,7 +238,10 @@ def test_run_restarts_a_killed_child_and_shuts_down_cleanly(tmp_path):
         statuses = bus.fetch_all(
             client, keys.status_all("robot1"), status_pb2.NodeStatus, timeout=1
         )
-        assert sorted(s.node_id for _, s in statuses) == ["rec_a", "rec_b"]
+        # the two services, and the host's own status (its link and its supervisor's restarts)
+        assert sorted(s.node_id for _, s in statuses) == ["localhost", "rec_a", "rec_b"]
+        host = next(s for _, s in statuses if s.service == "host")
+        assert host.metrics["services"] == 2 and host.metrics["link_up"] == 0
     finally:
         runner.send_signal(signal.SIGINT)
         out, err = runner.communicate(timeout=30)

@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from stereogrid.v1 import header_pb2 as stereogrid_dot_v1_dot_header__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1astereogrid/v1/status.proto\x12\rstereogrid.v1\x1a\x1astereogrid/v1/header.proto\"\x85\x03\n\nNodeStatus\x12%\n\x06header\x18\x01 \x01(\x0b\x32\x15.stereogrid.v1.Header\x12\x0f\n\x07service\x18\x02 \x01(\t\x12\x0f\n\x07node_id\x18\x03 \x01(\t\x12\'\n\x05state\x18\x04 \x01(\x0e\x32\x18.stereogrid.v1.NodeState\x12\x10\n\x08received\x18\x05 \x01(\x04\x12\x11\n\tprocessed\x18\x06 \x01(\x04\x12\x0f\n\x07\x64ropped\x18\x07 \x01(\x04\x12\x10\n\x08rejected\x18\x08 \x01(\x04\x12\x12\n\nlast_error\x18\t \x01(\t\x12\x16\n\x0elatency_ms_p50\x18\n \x01(\x01\x12\x16\n\x0elatency_ms_max\x18\x0b \x01(\x01\x12\x10\n\x08uptime_s\x18\x0c \x01(\x01\x12\x37\n\x07metrics\x18\r \x03(\x0b\x32&.stereogrid.v1.NodeStatus.MetricsEntry\x1a.\n\x0cMetricsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"+\n\nErrorReply\x12\x0c\n\x04\x63ode\x18\x01 \x01(\t\x12\x0f\n\x07message\x18\x02 \x01(\t\"\x07\n\x05\x45mpty*q\n\tNodeState\x12\x1a\n\x16NODE_STATE_UNSPECIFIED\x10\x00\x12\x17\n\x13NODE_STATE_STARTING\x10\x01\x12\x16\n\x12NODE_STATE_RUNNING\x10\x02\x12\x17\n\x13NODE_STATE_STOPPING\x10\x03\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1astereogrid/v1/status.proto\x12\rstereogrid.v1\x1a\x1astereogrid/v1/header.proto\"\x93\x03\n\nNodeStatus\x12%\n\x06header\x18\x01 \x01(\x0b\x32\x15.stereogrid.v1.Header\x12\x0f\n\x07service\x18\x02 \x01(\t\x12\x0f\n\x07node_id\x18\x03 \x01(\t\x12\'\n\x05state\x18\x04 \x01(\x0e\x32\x18.stereogrid.v1.NodeState\x12\x10\n\x08received\x18\x05 \x01(\x04\x12\x11\n\tprocessed\x18\x06 \x01(\x04\x12\x0f\n\x07\x64ropped\x18\x07 \x01(\x04\x12\x10\n\x08rejected\x18\x08 \x01(\x04\x12\x12\n\nlast_error\x18\t \x01(\t\x12\x16\n\x0elatency_ms_p50\x18\n \x01(\x01\x12\x16\n\x0elatency_ms_max\x18\x0b \x01(\x01\x12\x10\n\x08uptime_s\x18\x0c \x01(\x01\x12\x37\n\x07metrics\x18\r \x03(\x0b\x32&.stereogrid.v1.NodeStatus.MetricsEntry\x12\x0c\n\x04host\x18\x0e \x01(\t\x1a.\n\x0cMetricsEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\"+\n\nErrorReply\x12\x0c\n\x04\x63ode\x18\x01 \x01(\t\x12\x0f\n\x07message\x18\x02 \x01(\t\"\x07\n\x05\x45mpty*q\n\tNodeState\x12\x1a\n\x16NODE_STATE_UNSPECIFIED\x10\x00\x12\x17\n\x13NODE_STATE_STARTING\x10\x01\x12\x16\n\x12NODE_STATE_RUNNING\x10\x02\x12\x17\n\x13NODE_STATE_STOPPING\x10\x03\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -34,14 +34,14 @@ if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_NODESTATUS_METRICSENTRY']._loaded_options = None
   _globals['_NODESTATUS_METRICSENTRY']._serialized_options = b'8\001'
-  _globals['_NODESTATE']._serialized_start=519
-  _globals['_NODESTATE']._serialized_end=632
+  _globals['_NODESTATE']._serialized_start=533
+  _globals['_NODESTATE']._serialized_end=646
   _globals['_NODESTATUS']._serialized_start=74
-  _globals['_NODESTATUS']._serialized_end=463
-  _globals['_NODESTATUS_METRICSENTRY']._serialized_start=417
-  _globals['_NODESTATUS_METRICSENTRY']._serialized_end=463
-  _globals['_ERRORREPLY']._serialized_start=465
-  _globals['_ERRORREPLY']._serialized_end=508
-  _globals['_EMPTY']._serialized_start=510
-  _globals['_EMPTY']._serialized_end=517
+  _globals['_NODESTATUS']._serialized_end=477
+  _globals['_NODESTATUS_METRICSENTRY']._serialized_start=431
+  _globals['_NODESTATUS_METRICSENTRY']._serialized_end=477
+  _globals['_ERRORREPLY']._serialized_start=479
+  _globals['_ERRORREPLY']._serialized_end=522
+  _globals['_EMPTY']._serialized_start=524
+  _globals['_EMPTY']._serialized_end=531
 # @@protoc_insertion_point(module_scope)

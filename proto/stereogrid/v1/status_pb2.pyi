@@ -20,7 +20,7 @@ NODE_STATE_RUNNING: NodeState
 NODE_STATE_STOPPING: NodeState
 
 class NodeStatus(_message.Message):
-    __slots__ = ("header", "service", "node_id", "state", "received", "processed", "dropped", "rejected", "last_error", "latency_ms_p50", "latency_ms_max", "uptime_s", "metrics")
+    __slots__ = ("header", "service", "node_id", "state", "received", "processed", "dropped", "rejected", "last_error", "latency_ms_p50", "latency_ms_max", "uptime_s", "metrics", "host")
     class MetricsEntry(_message.Message):
         __slots__ = ("key", "value")
         KEY_FIELD_NUMBER: _ClassVar[int]
@@ -41,6 +41,7 @@ class NodeStatus(_message.Message):
     LATENCY_MS_MAX_FIELD_NUMBER: _ClassVar[int]
     UPTIME_S_FIELD_NUMBER: _ClassVar[int]
     METRICS_FIELD_NUMBER: _ClassVar[int]
+    HOST_FIELD_NUMBER: _ClassVar[int]
     header: _header_pb2.Header
     service: str
     node_id: str
@@ -54,7 +55,8 @@ class NodeStatus(_message.Message):
     latency_ms_max: float
     uptime_s: float
     metrics: _containers.ScalarMap[str, float]
-    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., service: _Optional[str] = ..., node_id: _Optional[str] = ..., state: _Optional[_Union[NodeState, str]] = ..., received: _Optional[int] = ..., processed: _Optional[int] = ..., dropped: _Optional[int] = ..., rejected: _Optional[int] = ..., last_error: _Optional[str] = ..., latency_ms_p50: _Optional[float] = ..., latency_ms_max: _Optional[float] = ..., uptime_s: _Optional[float] = ..., metrics: _Optional[_Mapping[str, float]] = ...) -> None: ...
+    host: str
+    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., service: _Optional[str] = ..., node_id: _Optional[str] = ..., state: _Optional[_Union[NodeState, str]] = ..., received: _Optional[int] = ..., processed: _Optional[int] = ..., dropped: _Optional[int] = ..., rejected: _Optional[int] = ..., last_error: _Optional[str] = ..., latency_ms_p50: _Optional[float] = ..., latency_ms_max: _Optional[float] = ..., uptime_s: _Optional[float] = ..., metrics: _Optional[_Mapping[str, float]] = ..., host: _Optional[str] = ...) -> None: ...
 
 class ErrorReply(_message.Message):
     __slots__ = ("code", "message")

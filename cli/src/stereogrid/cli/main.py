@@ -131,12 +131,29 @@ def _cmd_validate(args: argparse.Namespace) -> int:
         f"{args.graph}: {len(graph.services)} services on {', '.join(hosts)}; every input has a "
         "producer, every command and its settings resolve"
     )
+    for name, h in graph.hosts.items():
+        ids = ", ".join(s.id for s in graph.for_host(name))
+        dials = f"; dials {', '.join(h.connect)}" if h.connect else ""
+        listens = f"; link on {', '.join(h.listen)}" if h.listen else ""
+        print(f"host {name}: {ids} (router {h.router}{listens}{dials})")
+    crossing = g.crossings(graph)
+    if crossing:
+        link = graph.link
+        how = "mutual TLS" if link.certs else "plain tcp"
+        how += ", access control" if link.access_control else ""
+        print(f"crossing the link ({how}):")
+        for c in crossing:
+            rate = f", at most {link.frames_hz:g} Hz" if c.output == "frames" and link.certs else ""
+            print(
+                f"  {c.source_host} -> {c.target_host}  {c.key(graph.robot)}  "
+                f"{c.message_type.removeprefix('stereogrid.v1.')}  for {', '.join(c.consumers)}{rate}"
+            )
     return 0
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     from stereogrid.runtime import graph as g
-    from stereogrid.runtime.bus import BusConfig, open_session
+    from stereogrid.runtime.host import HostRunner
 
     try:
         graph = g.load(args.graph)
@@ -148,49 +165,56 @@ def _cmd_run(args: argparse.Namespace) -> int:
         for p in problems:
             print(f"problem: {p}", file=sys.stderr)
         return 1
+    host = args.host or (next(iter(graph.hosts)) if len(graph.hosts) == 1 else "localhost")
+    if graph.hosts and host not in graph.hosts:
+        print(
+            f"problem: {args.graph} has no host {host!r}; run it with --host "
+            + " or --host ".join(graph.hosts),
+            file=sys.stderr,
+        )
+        return 1
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    router = None
-    if graph.router and not args.no_router:
-        # The runner is the rendezvous point: every child connects to this endpoint.
-        router = open_session(
-            BusConfig(
-                config_file=graph.zenoh_config or None,
-                mode="router",
-                listen=[graph.router],
-                connect=[],
-                multicast_scouting=False,
-            )
-        )
-    supervisor = g.Supervisor(graph, host=args.host, run_dir=args.run_dir)
-    supervisor.start()
+    try:
+        runner = HostRunner(graph, host, run_dir=args.run_dir, open_router=not args.no_router)
+        runner.start()
+    except (g.GraphError, ValueError) as exc:
+        print(f"problem: {exc}", file=sys.stderr)
+        return 1
+    where = graph.router_for(host)
     print(
-        f"running {len(supervisor.children)} services of {graph.name} on {args.host} "
-        f"(logs in {args.run_dir}); Ctrl-C stops them",
+        f"running {len(runner.supervisor.children)} services of {graph.name} on {host} "
+        f"(router {where}; logs in {args.run_dir}); Ctrl-C stops them",
         flush=True,
     )
-    try:
-        deadline = time.monotonic() + args.duration if args.duration else None
-        while not stop.wait(0.1):
-            supervisor.poll()
-            if deadline and time.monotonic() > deadline:
-                break
-    finally:
-        codes = supervisor.stop()
-        if router is not None:
-            router.close()
+    codes = runner.run(stop, args.duration)
     print("stopped: " + ", ".join(f"{k} exit {v}" for k, v in codes.items()), flush=True)
     return 0
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
-    from stereogrid.runtime import keys
-    from stereogrid.runtime.bus import alive_keys, fetch_all, open_session
+    from stereogrid.runtime import keys, routers
+    from stereogrid.runtime.bus import BusConfig, alive_keys, fetch_all, open_session
     from stereogrid.runtime.cli_common import bus_config
     from stereogrid.v1 import status_pb2
 
-    with open_session(bus_config(args)) as session:
+    config = bus_config(args)
+    flags = args.zenoh or args.connect or args.listen or args.mode or args.multicast
+    if not flags:
+        # the routers `stereogrid run` opened on this machine: through them, every host
+        found = routers.running()
+        if not found:
+            print(
+                "no stereogrid graph runs on this machine (no router registered in "
+                f"{routers.registry_dir()}); give --connect ENDPOINT to ask another one"
+            )
+            return 1
+        config = BusConfig(
+            mode="client", connect=[r.endpoint for r in found], listen=[], multicast_scouting=False
+        )
+        print("through " + ", ".join(f"{r.graph}/{r.host} at {r.endpoint}" for r in found))
+    with open_session(config) as session:
         time.sleep(0.3)
         alive = alive_keys(session, keys.liveliness_all(args.robot or "*"), timeout=args.timeout)
         statuses = fetch_all(
@@ -200,19 +224,38 @@ def _cmd_status(args: argparse.Namespace) -> int:
     if not alive:
         print("no live stereogrid services found")
         return 1
-    print(
-        f"{'robot':10} {'service':10} {'node':18} {'state':9} {'recv':>7} {'done':>7} {'drop':>5} {'rej':>5} {'p50 ms':>7}  last error"
-    )
-    for key in alive:
-        k = keys.parse(key)
-        s = by_node.get((k.service, k.name))
+    rows = [(keys.parse(key), by_node.get(keys.parse(key).service_node)) for key in alive]
+    hosts = [(k, s) for k, s in rows if k.service == "host"]
+    for k, s in sorted(hosts, key=lambda r: r[0].name):
         if s is None:
-            print(f"{k.robot:10} {k.service:10} {k.name:18} {'(no status yet)'}")
+            print(f"host {k.name:8} (no status yet)")
+            continue
+        m = s.metrics
+        link = "up" if m.get("link_up") else "DOWN"
+        if not m.get("link_changes") and not m.get("link_up"):
+            link = "none (one host)" if not m.get("link_down_s") else "DOWN"
+        print(
+            f"host {k.name:8} link {link:5} (changes {m.get('link_changes', 0):.0f}, down "
+            f"{m.get('link_down_s', 0):.1f} s); in from other hosts "
+            f"{m.get('crossing_bytes_per_s', 0) / 1e3:.1f} kB/s, {m.get('crossing_messages', 0):.0f} "
+            f"messages, {m.get('crossing_bytes', 0) / 1e6:.2f} MB; {m.get('services', 0):.0f} "
+            f"services, {m.get('restarts', 0):.0f} restarts"
+        )
+    print(
+        f"{'robot':8} {'host':8} {'service':10} {'node':18} {'state':9} {'recv':>7} {'done':>7} "
+        f"{'drop':>5} {'rej':>5} {'p50 ms':>7}  last error"
+    )
+    for k, s in sorted(rows, key=lambda r: ((r[1].host if r[1] else ""), r[0].service)):
+        if k.service == "host":
+            continue
+        if s is None:
+            print(f"{k.robot:8} {'?':8} {k.service:10} {k.name:18} {'(no status yet)'}")
             continue
         state = status_pb2.NodeState.Name(s.state).removeprefix("NODE_STATE_").lower()
         print(
-            f"{k.robot:10} {k.service:10} {k.name:18} {state:9} {s.received:7d} {s.processed:7d} "
-            f"{s.dropped:5d} {s.rejected:5d} {s.latency_ms_p50:7.2f}  {s.last_error}"
+            f"{k.robot:8} {s.host or '-':8} {k.service:10} {k.name:18} {state:9} {s.received:7d} "
+            f"{s.processed:7d} {s.dropped:5d} {s.rejected:5d} {s.latency_ms_p50:7.2f}  "
+            f"{s.last_error}"
         )
     return 0
 
@@ -275,7 +318,9 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
 
     p = sub.add_parser("run", help="start a deploy graph's services for one host")
     p.add_argument("graph", help="graph file, e.g. deploy/local.json5")
-    p.add_argument("--host", default="localhost")
+    p.add_argument(
+        "--host", default="", help="which of the graph's hosts this machine is (e.g. robot, base)"
+    )
     p.add_argument("--run-dir", default="out/run", help="logs, pids and per-service configs")
     p.add_argument(
         "--duration", type=float, default=0.0, help="stop after this many seconds (0 = never)"

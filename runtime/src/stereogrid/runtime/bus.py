@@ -19,6 +19,7 @@ from typing import Generic, TypeVar
 
 import json5
 import zenoh
+import zenoh.ext
 from google.protobuf.message import Message
 
 from stereogrid.messages import codec
@@ -163,7 +164,14 @@ class Counters:
 
 
 class Publisher(Generic[M]):
-    """Publishes one message type on one key, with the protobuf schema in the encoding."""
+    """Publishes one message type on one key, with the protobuf schema in the encoding.
+
+    `backlog` > 0 keeps the last that many messages for subscribers that ask (a late joiner, or
+    one whose link was cut: Subscriber(recover=True) finds the gap by the publisher's heartbeat and
+    fetches what it missed); past the bound the oldest go first, and the subscriber counts them.
+    `low_priority` sends below every other message (review images), so they never hold back one
+    that a service acts on.
+    """
 
     def __init__(
         self,
@@ -173,25 +181,52 @@ class Publisher(Generic[M]):
         *,
         express: bool = False,
         block_when_congested: bool = False,
+        backlog: int = 0,
+        heartbeat_s: float = 0.5,
+        low_priority: bool = False,
     ):
+        if backlog < 0:
+            raise ValueError(f"backlog must be >= 0, got {backlog}")
         self.key = key
         self.message_cls = message_cls
         self._session = session
         self._encoding = encoding_for(message_cls)
-        self._publisher = session.declare_publisher(
-            key,
-            encoding=self._encoding,
-            express=express,
-            congestion_control=zenoh.CongestionControl.BLOCK
-            if block_when_congested
-            else zenoh.CongestionControl.DROP,
+        congestion = (
+            zenoh.CongestionControl.BLOCK if block_when_congested else zenoh.CongestionControl.DROP
         )
+        priority = zenoh.Priority.DATA_LOW if low_priority else zenoh.Priority.DATA
+        self.backlog = backlog
+        if backlog:
+            self._publisher = zenoh.ext.declare_advanced_publisher(
+                session,
+                key,
+                encoding=self._encoding,
+                express=express,
+                congestion_control=congestion,
+                priority=priority,
+                cache=zenoh.ext.CacheConfig(max_samples=backlog),
+                sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=heartbeat_s),
+                publisher_detection=True,
+            )
+            # an advanced publisher reports no matching status: a plain one beside it, which
+            # never puts, says whether anyone listens
+            self._matcher = session.declare_publisher(key, encoding=self._encoding)
+        else:
+            self._publisher = session.declare_publisher(
+                key,
+                encoding=self._encoding,
+                express=express,
+                congestion_control=congestion,
+                priority=priority,
+            )
+            self._matcher = self._publisher
+        self._block = block_when_congested
         self.sent = 0
 
     @property
     def blocks_when_congested(self) -> bool:
         """A put that meets a congested link waits (True) or is dropped (False)."""
-        return self._publisher.congestion_control == zenoh.CongestionControl.BLOCK
+        return self._block
 
     def put(self, message: M) -> None:
         if not isinstance(message, self.message_cls):
@@ -206,13 +241,13 @@ class Publisher(Generic[M]):
 
     @property
     def has_subscribers(self) -> bool:
-        return bool(self._publisher.matching_status)
+        return bool(self._matcher.matching_status)
 
     def wait_for_subscribers(self, timeout: float = 5.0, settle: float = 0.05) -> bool:
         """Wait until a subscriber matches. zenoh reports the match slightly before its routes
         carry data (measured here: most puts right after the match were lost), hence `settle`."""
         deadline = time.monotonic() + timeout
-        while not self._publisher.matching_status:
+        while not self._matcher.matching_status:
             if time.monotonic() > deadline:
                 return False
             time.sleep(0.005)
@@ -221,6 +256,8 @@ class Publisher(Generic[M]):
 
     def close(self) -> None:
         self._publisher.undeclare()
+        if self._matcher is not self._publisher:
+            self._matcher.undeclare()
 
 
 @dataclass
@@ -240,6 +277,10 @@ class Subscriber(Generic[M]):
     drops; policy "block" holds the publisher back instead (evidence that must not be lost).
     `wake` (a node's Node.wake) is set on every valid message, so an idle node loop starts on it at
     once instead of at its next poll.
+
+    `recover=True` asks publishers with a backlog (Publisher(backlog=N)) for what this subscriber
+    missed: their backlog when it joins late, and any gap their heartbeat shows after a cut link;
+    what a backlog no longer held is counted in `missed` (and as dropped).
     """
 
     def __init__(
@@ -254,6 +295,7 @@ class Subscriber(Generic[M]):
         policy: str = "drop_oldest",
         validate: Callable[[M], None] | None = None,
         wake: threading.Event | None = None,
+        recover: bool = False,
     ):
         if policy not in ("drop_oldest", "block"):
             raise ValueError(f"queue policy {policy!r}: expected drop_oldest or block")
@@ -271,7 +313,26 @@ class Subscriber(Generic[M]):
         self._cond = threading.Condition()
         self._closed = False
         self._schema = codec.schema_name(message_cls)
-        self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
+        self.missed = 0
+        if recover:
+            self._subscriber = zenoh.ext.declare_advanced_subscriber(
+                session,
+                key_expr,
+                self._on_sample,
+                history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+                recovery=zenoh.ext.RecoveryConfig(heartbeat=True),
+                subscriber_detection=True,
+            )
+            self._miss_listener = self._subscriber.sample_miss_listener(self._on_miss)
+        else:
+            self._subscriber = session.declare_subscriber(key_expr, self._on_sample)
+            self._miss_listener = None
+
+    def _on_miss(self, miss) -> None:
+        self.missed += miss.nb
+        self.counters.add(dropped=miss.nb)
+        log.warning("%s: %d messages of %s were gone from its backlog", self.key_expr, miss.nb,
+                    miss.source)  # fmt: skip
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
         recv_ns = time.monotonic_ns()
@@ -333,6 +394,8 @@ class Subscriber(Generic[M]):
         with self._cond:
             self._closed = True
             self._cond.notify_all()
+        if self._miss_listener is not None:
+            self._miss_listener.undeclare()
         self._subscriber.undeclare()
 
 

@@ -8,8 +8,16 @@ service). `simd` ("auto" or "off"), at the top or per service, is handed to each
 `--simd`, which it applies with stereogrid.simd.configure() as it starts; unset, a node follows
 STEREOGRID_SIMD in the runner's environment.
 
-`validate` checks that every input has a producer of the right message type; `Supervisor` starts a
-host's services as processes, restarts a crashed one with back-off and stops them all on request.
+A graph of several machines names them under `hosts`: each host's runner opens a zenoh router that
+its own services connect to (`router`, on loopback), may listen for other hosts' routers (`listen`,
+the link endpoints) and dials the link endpoints of the hosts it names under `connect`. `link`
+holds the link's settings (certificates, access control, lease and retry, what crosses it at which
+rate); stereogrid.runtime.routers turns them into each router's zenoh config. A graph without
+`hosts` is one host whose runner listens on `zenoh.router`.
+
+`validate` checks that every input has a producer of the right message type and that the hosts are
+linked; `crossings` lists what crosses between hosts; `Supervisor` starts a host's services as
+processes, restarts a crashed one with back-off and stops them all on request.
 """
 
 from __future__ import annotations
@@ -51,18 +59,56 @@ class ServiceSpec:
 
 
 @dataclass
+class HostSpec:
+    """One machine of a deployment and its zenoh router."""
+
+    name: str
+    router: str  # the endpoint this host's services connect to (loopback)
+    listen: list[str] = field(default_factory=list)  # link endpoints other hosts' routers dial
+    connect: list[str] = field(default_factory=list)  # hosts whose link endpoints this one dials
+
+
+@dataclass
+class LinkSpec:
+    """The link between hosts' routers."""
+
+    certs: str = ""  # a `stereogrid certs init` folder: mutual TLS on the link ("" = none)
+    access_control: bool = False  # zenoh's ACL, default deny, subjects by certificate name
+    lease_ms: int = 3000  # a silent link is declared down after this
+    retry_init_ms: int = 250  # the dialling router retries from this period ...
+    retry_max_ms: int = 2000  # ... growing to this one
+    # camera frames cross a TLS link for review at most this often (Hz); everything else the
+    # other host subscribes to crosses at its own rate
+    frames_hz: float = 1.0
+
+
+@dataclass
 class Graph:
     name: str
     robot: str
     services: list[ServiceSpec]
-    router: str = ""  # endpoint the runner listens on; every child connects to it
+    router: str = ""  # single-host graphs: the endpoint the runner listens on; children connect
     zenoh_config: str = ""
     rerun_dir: str = ""
     path: Path | None = None
     simd: str = ""  # every node's SIMD setting ("" = the runner's environment)
+    hosts: dict[str, HostSpec] = field(default_factory=dict)
+    link: LinkSpec = field(default_factory=LinkSpec)
 
     def for_host(self, host: str) -> list[ServiceSpec]:
         return [s for s in self.services if s.host == host]
+
+    def host_of(self, service_id: str) -> str:
+        for s in self.services:
+            if s.id == service_id:
+                return s.host
+        raise KeyError(service_id)
+
+    def router_for(self, host: str) -> str:
+        """The endpoint host's services connect to."""
+        if host in self.hosts:
+            return self.hosts[host].router
+        return self.router
 
 
 def _type_name(name: str) -> str:
@@ -162,6 +208,8 @@ def load(path: str | Path) -> Graph:
             )
         )
     zenoh_part = data.get("zenoh") or {}
+    hosts = _hosts(data.get("hosts"), str(path))
+    link = _link(data.get("link"), str(path))
     return Graph(
         name=str(data.get("name", path.stem)),
         robot=str(data.get("robot", "robot1")),
@@ -171,7 +219,77 @@ def load(path: str | Path) -> Graph:
         rerun_dir=str((data.get("rerun") or {}).get("dir", "")),
         path=path,
         simd=_simd(data.get("simd"), str(path)),
+        hosts=hosts,
+        link=link,
     )
+
+
+def _endpoints(value, where: str) -> list[str]:
+    if value in (None, ""):
+        return []
+    items = [value] if isinstance(value, str) else value
+    if not isinstance(items, list) or not all(isinstance(e, str) and "/" in e for e in items):
+        raise GraphError(
+            f"{where}: expected an endpoint like 'tls/10.0.0.1:7448' or a list of them"
+        )
+    return list(items)
+
+
+def _hosts(raw, where: str) -> dict[str, HostSpec]:
+    if raw in (None, {}):
+        return {}
+    if not isinstance(raw, dict):
+        raise GraphError(f"{where}: hosts must be a table of host name -> its router")
+    hosts = {}
+    known = {"router", "listen", "connect"}
+    for name, part in raw.items():
+        at = f"{where}: hosts.{name}"
+        if not isinstance(part, dict):
+            raise GraphError(f"{at}: expected a table with 'router' (and 'listen', 'connect')")
+        unknown = sorted(set(part) - known)
+        if unknown:
+            raise GraphError(
+                f"{at}: unknown setting {unknown[0]!r} (known: {', '.join(sorted(known))})"
+            )
+        router = _endpoints(part.get("router"), f"{at}.router")
+        if len(router) != 1:
+            raise GraphError(f"{at}: 'router' must be one endpoint, e.g. 'tcp/127.0.0.1:7447'")
+        connect = part.get("connect") or []
+        connect = [connect] if isinstance(connect, str) else connect
+        if not isinstance(connect, list) or not all(isinstance(c, str) for c in connect):
+            raise GraphError(f"{at}.connect: expected a host name or a list of host names")
+        hosts[str(name)] = HostSpec(
+            name=str(name),
+            router=router[0],
+            listen=_endpoints(part.get("listen"), f"{at}.listen"),
+            connect=list(connect),
+        )
+    return hosts
+
+
+def _link(raw, where: str) -> LinkSpec:
+    if raw in (None, {}):
+        return LinkSpec()
+    if not isinstance(raw, dict):
+        raise GraphError(f"{where}: link must be a table")
+    known = set(LinkSpec.__dataclass_fields__)
+    unknown = sorted(set(raw) - known)
+    if unknown:
+        raise GraphError(
+            f"{where}: link: unknown setting {unknown[0]!r} (known: {', '.join(sorted(known))})"
+        )
+    link = LinkSpec(**raw)
+    for name in ("lease_ms", "retry_init_ms", "retry_max_ms"):
+        value = getattr(link, name)
+        if not isinstance(value, int) or value <= 0:
+            raise GraphError(
+                f"{where}: link.{name} must be a positive integer of ms, got {value!r}"
+            )
+    if link.retry_max_ms < link.retry_init_ms:
+        raise GraphError(f"{where}: link.retry_max_ms is below link.retry_init_ms")
+    if not isinstance(link.frames_hz, (int, float)) or not link.frames_hz > 0:
+        raise GraphError(f"{where}: link.frames_hz must be > 0, got {link.frames_hz!r}")
+    return link
 
 
 def validate(graph: Graph) -> list[str]:
@@ -202,7 +320,89 @@ def validate(graph: Graph) -> list[str]:
                 problems.append(
                     f"{s.id}: input {source!r} expects {want}, but {producer} produces {produced[(producer, output)]}"
                 )
+    problems += _host_problems(graph)
     return problems
+
+
+def _host_problems(graph: Graph) -> list[str]:
+    if not graph.hosts:
+        return []
+    problems = []
+    for s in graph.services:
+        if s.host not in graph.hosts:
+            problems.append(
+                f"{s.id}: host {s.host!r} is not among the graph's hosts ({', '.join(graph.hosts)})"
+            )
+    for h in graph.hosts.values():
+        for other in h.connect:
+            if other not in graph.hosts:
+                problems.append(f"host {h.name}: connects to {other!r}, which is not a host here")
+            elif not graph.hosts[other].listen:
+                problems.append(
+                    f"host {h.name}: connects to {other}, which listens on no link endpoint"
+                )
+            elif other == h.name:
+                problems.append(f"host {h.name}: connects to itself")
+    # every host must reach every other one over the links (either direction carries traffic)
+    names = list(graph.hosts)
+    linked = {n: set() for n in names}
+    for h in graph.hosts.values():
+        for other in h.connect:
+            if other in linked:
+                linked[h.name].add(other)
+                linked[other].add(h.name)
+    seen, todo = set(), names[:1]
+    while todo:
+        n = todo.pop()
+        if n not in seen:
+            seen.add(n)
+            todo += linked[n] - seen
+    for n in names:
+        if n not in seen:
+            problems.append(f"host {n}: no link joins it to host {names[0]}")
+    if graph.link.certs and any(
+        not e.startswith("tls/") for h in graph.hosts.values() for e in h.listen
+    ):
+        problems.append("link.certs is set, but a link endpoint is not tls/...")
+    if graph.link.access_control and not graph.link.certs:
+        problems.append("link.access_control names subjects by certificate: it needs link.certs")
+    return problems
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """Something that crosses between hosts: a service's output consumed on another host."""
+
+    producer: str
+    output: str
+    message_type: str
+    source_host: str
+    target_host: str
+    consumers: tuple[str, ...]
+
+    def key(self, robot: str) -> str:
+        return keys.topic(robot, self.producer, self.output)
+
+
+def crossings(graph: Graph) -> list[Crossing]:
+    """Every output consumed on a host other than its producer's, with its consumers there (an
+    input "*/*" takes every output of every other host's services)."""
+    by_id = {s.id: s for s in graph.services}
+    found: dict[tuple[str, str, str], list[str]] = {}
+    for consumer in graph.services:
+        for source in consumer.inputs:
+            producer, _, output = source.partition("/")
+            producers = by_id.values() if producer == "*" else [by_id.get(producer)]
+            for p in producers:
+                if p is None or p.host == consumer.host:
+                    continue
+                for out in p.outputs if output == "*" else [output]:
+                    if out in p.outputs:
+                        found.setdefault((p.id, out, consumer.host), []).append(consumer.id)
+    return [
+        Crossing(pid, out, by_id[pid].outputs[out], by_id[pid].host, host, tuple(sorted(c)))
+        for (pid, out, host), c in sorted(found.items())
+    ]
 
 
 def _resolve_command(command: list[str]) -> list[str]:
@@ -258,8 +458,14 @@ class Supervisor:
         env[node.NODE_ID_ENV] = spec.id
         env[node.SUPERVISOR_PID_ENV] = str(os.getpid())
         env[recording.RECORDING_ID_ENV] = self.recording_id
-        if self.graph.router:
-            env[node.CONNECT_ENV] = self.graph.router
+        env[node.HOST_ENV] = self.host
+        router = self.graph.router_for(self.host)
+        if router:
+            env[node.CONNECT_ENV] = router
+        if self.graph.hosts:
+            # clients: a service reaches the others only through its host's router, so nothing
+            # bypasses the link (peers would learn each other's addresses and dial them directly)
+            env[node.MODE_ENV] = "client"
         if self.graph.zenoh_config:
             env[node.ZENOH_CONFIG_ENV] = self.graph.zenoh_config
         if self.graph.rerun_dir:

@@ -62,6 +62,11 @@ class Key:
     kind: str  # "topic", "rpc" or "alive"
     name: str
 
+    @property
+    def service_node(self) -> tuple[str, str]:
+        """(service, node id) of a liveliness key."""
+        return (self.service, self.name)
+
     def __str__(self) -> str:
         if self.kind == "topic":
             return topic(self.robot, self.service, self.name)

@@ -33,6 +33,8 @@ ROBOT_ENV = "SG_ROBOT"
 ZENOH_CONFIG_ENV = "SG_ZENOH_CONFIG"
 CONNECT_ENV = "SG_CONNECT"
 NODE_ID_ENV = "SG_NODE_ID"
+HOST_ENV = "SG_HOST"  # the graph host a supervisor started this node on, reported in its status
+MODE_ENV = "SG_ZENOH_MODE"  # the zenoh mode a supervisor asks its nodes for (peer by default)
 # The pid of the graph supervisor that started this node: the node stops (cleanly, as on SIGTERM)
 # when that process is gone, so a supervisor killed with SIGKILL leaves no orphans on the bus.
 SUPERVISOR_PID_ENV = "SG_SUPERVISOR_PID"
@@ -71,15 +73,12 @@ def node_config_from_env(config: NodeConfig) -> NodeConfig:
     if os.environ.get(ZENOH_CONFIG_ENV) and not bus_cfg.config_file:
         bus_cfg = BusConfig(**{**bus_cfg.__dict__, "config_file": os.environ[ZENOH_CONFIG_ENV]})
     if os.environ.get(CONNECT_ENV) and not bus_cfg.connect:
+        mode = bus_cfg.mode or os.environ.get(MODE_ENV) or "peer"
         bus_cfg = BusConfig(
-            **{
-                **bus_cfg.__dict__,
-                "connect": os.environ[CONNECT_ENV].split(","),
-                "mode": bus_cfg.mode or "peer",
-            }
+            **{**bus_cfg.__dict__, "connect": os.environ[CONNECT_ENV].split(","), "mode": mode}
         )
         if bus_cfg.listen is None:
-            bus_cfg.listen = ["tcp/127.0.0.1:0"]
+            bus_cfg.listen = [] if mode == "client" else ["tcp/127.0.0.1:0"]
     return NodeConfig(
         robot=robot,
         node_id=node_id,
@@ -99,6 +98,7 @@ class Node:
         self.service_config = service_config
         self.node_id = config.node_id or f"{self.service}_{os.getpid()}"
         self.robot = config.robot
+        self.host = os.environ.get(HOST_ENV, "")
         self.counters = Counters()
         self.metrics: dict[str, float] = {}
         self.stop_event = threading.Event()
@@ -139,7 +139,9 @@ class Node:
         return f"{self.service}/{self.node_id}"
 
     def status_message(self) -> status_pb2.NodeStatus:
-        msg = status_pb2.NodeStatus(service=self.service, node_id=self.node_id, state=self._state)
+        msg = status_pb2.NodeStatus(
+            service=self.service, node_id=self.node_id, state=self._state, host=self.host
+        )
         msg.header.CopyFrom(codec.header(time.time_ns(), self._status_seq, "", self.source))
         self._status_seq += 1
         self.counters.fill(msg)

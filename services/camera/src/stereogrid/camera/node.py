@@ -178,6 +178,7 @@ class CameraNode(Node):
             self.topic("frames"),
             stereo_frame_pb2.StereoFrame,
             block_when_congested=block,
+            low_priority=True,  # below evidence on a shared link: frames cross only for review
         )
         if not self.camera.calibration_id:
             self._calibration = bus.Latched(

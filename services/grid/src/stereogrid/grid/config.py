@@ -49,6 +49,9 @@ class GridNodeConfig:
     model: GridModelConfig = field(default_factory=GridModelConfig)
     forgetting: Forgetting = field(default_factory=_live_forgetting)  # on in the live node
     evidence_topic: str = ""  # "" = sg/@v1/{robot}/stereo/evidence
+    # fetch the evidence this node missed from the stereo node's backlog: all of it on joining
+    # late, and a cut link's gap once the link is back
+    recover_evidence: bool = True
     # Accumulate with the localize service's corrected poses: evidence is moved by the latest
     # PoseEstimate's correction (estimate · prior⁻¹) before it is thrown, so the map tightens.
     use_localized_poses: bool = False

@@ -200,6 +200,7 @@ class EvidenceGrid:
         self.miss = log_odds_to_units(miss_log_odds)
         self.data = np.full(spec.dims, 0, dtype=np.int16)  # touched now, not mid-insert
         self.updates = 0  # sensings folded in
+        self.last_stamp_ns = 0  # capture stamp of the newest evidence folded in (0 = unknown)
         self._mark: np.ndarray | None = None
         self._stamp = 0
         self._open: tuple[np.ndarray, int, int] | None = None  # a sensing begun by begin_sensing
@@ -223,12 +224,14 @@ class EvidenceGrid:
         g.hit, g.miss = self.hit, self.miss
         g.data = self.data.copy()
         g.updates = self.updates
+        g.last_stamp_ns = self.last_stamp_ns
         return g
 
     def clear(self) -> None:
         with self._lock:
             self.data.fill(0)
             self.updates = 0
+            self.last_stamp_ns = 0
 
     def close(self) -> None:
         if self._pool is not None:
@@ -608,6 +611,7 @@ class EvidenceGrid:
         grid = cls(spec, clamp=kwargs.pop("clamp", clamp), **kwargs)
         grid.data = data
         grid.updates = int(header.get("updates", 0))
+        grid.last_stamp_ns = int(header.get("last_stamp_ns", 0))
         return grid
 
 

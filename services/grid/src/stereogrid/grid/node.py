@@ -149,7 +149,13 @@ class GridNode(Node):
             return self._new_grid()
         log.info("restored %s from %s (%d sensings)", grid.spec.describe(), path, grid.updates)
         self.metrics["restored_sensings"] = float(grid.updates)
+        # evidence up to the checkpoint's newest is in it: the stereo node's backlog sends it
+        # again to a restarted grid, which must not count it twice
+        self._restored_stamp_ns = grid.last_stamp_ns
         return grid
+
+    _restored_stamp_ns = 0
+    _already_folded = 0
 
     def start(self) -> None:
         topic = self.cfg.evidence_topic or keys.topic(self.robot, "stereo", "evidence")
@@ -171,6 +177,7 @@ class GridNode(Node):
             queue_size=self.cfg.queue_size,
             policy="block",
             wake=self.wake,
+            recover=self.cfg.recover_evidence,
         )
         if self.cfg.use_localized_poses:
             self._pose_sub = bus.Subscriber(
@@ -247,6 +254,10 @@ class GridNode(Node):
         t0 = time.perf_counter()
         msg = item.message
         parts, part = max(1, msg.parts), msg.part
+        if 0 < msg.header.stamp_ns <= self._restored_stamp_ns:
+            self._already_folded += 1
+            self.metrics["evidence_already_in_checkpoint"] = float(self._already_folded)
+            return
         try:
             ev = msg_to_evidence(msg)  # refuses a part beyond the pair's parts
             baseline = float(np.linalg.norm(ev.right_origin - ev.left_origin))
@@ -301,6 +312,7 @@ class GridNode(Node):
         self._rays_total += stats.rays
         self._ray_seconds += dt
         self._last_stamp = ev.stamp_ns
+        self.grid.last_stamp_ns = max(self.grid.last_stamp_ns, ev.stamp_ns)
         if pair.next_part == pair.parts:
             self._close_pair(None, item.recv_ns)
 

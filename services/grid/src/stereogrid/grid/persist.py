@@ -1,7 +1,8 @@
 """Grid checkpoints: one file, written atomically, checksummed; a damaged one is refused.
 
 Layout: the magic line ``SGGRID 1\\n``, an 8-byte little-endian header length, a JSON header (spec,
-scale, clamp, updates, dtype, shape, payload length and the SHA-256 of the payload), then the payload
+scale, clamp, updates, the newest evidence's capture stamp, dtype, shape, payload length and the
+SHA-256 of the payload), then the payload
 (the int16 evidence, zlib-compressed). The file is written to a temporary name beside the target,
 flushed and fsync'd, renamed over the target and the folder fsync'd, so a crash leaves either the
 old file or the new one, never half of one.
@@ -39,6 +40,7 @@ def encode_grid(grid) -> bytes:
         "evidence_scale": EVIDENCE_SCALE,
         "clamp": list(grid.clamp),
         "updates": int(grid.updates),
+        "last_stamp_ns": int(getattr(grid, "last_stamp_ns", 0)),
         "dtype": "<i2",
         "shape": list(grid.data.shape),
         "compression": "zlib",

@@ -216,3 +216,7 @@ class StereoNodeConfig:
     # the features of the one before (1 = equal parts).
     evidence_parts: Annotated[int, Ge(1)] = 4
     evidence_taper: Annotated[float, Interval(gt=0, le=1)] = 0.6
+    # Evidence messages kept for a subscriber that joins late or whose link was cut (it fetches
+    # what it missed; past this bound the oldest go first and it counts them); 0 = none kept.
+    # 2,000 parts of 4 is 50 s of pairs at 10 Hz.
+    evidence_backlog: Annotated[int, Ge(0)] = 2000

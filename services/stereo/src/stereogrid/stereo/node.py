@@ -121,7 +121,11 @@ class StereoNode(Node):
 
     def start(self) -> None:
         self._evidence = bus.Publisher(
-            self.session, self.evidence_key, evidence_pb2.StereoEvidence, block_when_congested=True
+            self.session,
+            self.evidence_key,
+            evidence_pb2.StereoEvidence,
+            block_when_congested=True,
+            backlog=self.settings.evidence_backlog,
         )
         self._calib_sub = bus.Subscriber(
             self.session,

@@ -305,7 +305,7 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
         "eval", help="accuracy against ground truth; last line JSON"
     ).add_subparsers(dest="stage", required=True, metavar="STAGE")
 
-    from stereogrid.cli import bench_bus
+    from stereogrid.cli import bench_bus, certs
 
     p = bench.add_parser("bus", help="a 640×480 StereoFrame between two processes over zenoh")
     add_json_arg(p)
@@ -313,6 +313,7 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     p.add_argument("--rate", type=float, default=30.0, help="paced rate for the latency phase (Hz)")
     p.add_argument("--no-shm", action="store_true", help="skip the shared-memory phase")
     p.set_defaults(func=bench_bus.main)
+    certs.register(sub)
 
     for module in _plugins(PLUGIN_MODULES if plugins is None else plugins):
         module.register(sub, bench, evals)
@@ -352,7 +353,7 @@ PLUGIN_STAGES: dict[str, tuple[str, ...]] = {  # "bench STAGE" and "eval STAGE"
     "stereogrid.planner.cli": ("bench planner", "eval planner"),
     "stereogrid.pipeline.cli": ("bench pipeline", "eval heldout", "eval map"),
 }
-CORE_COMMANDS = ("demo", "record", "replay", "run", "validate", "status")
+CORE_COMMANDS = ("demo", "record", "replay", "run", "validate", "status", "certs")
 
 
 def plugins_for(argv: list[str]) -> tuple[str, ...] | None:

@@ -377,11 +377,15 @@ ALL_MESSAGES = [
     "declare_liveliness_subscriber",
     "liveliness_query",
 ]
-# What a side says for its own services: data, answers, and the declarations behind them.
+# What a side says for its own services: data, answers, and the declarations behind them. Each is
+# needed across the link (measured: without any one of them a test in tests/security fails), but
+# delete, which no service sends yet; it is a service's own key, like put.
 _SPEAKS = ["put", "delete", "declare_queryable", "reply", "liveliness_token"]
 # What a side asks of the other: interest in data, questions, interest in who is alive.
+# Not the liveliness questions (declare_liveliness_subscriber, liveliness_query): each router
+# keeps every token it is told of and answers them itself (measured: status and liveliness
+# subscribers work across the link without them).
 _ASKS_DATA = ["declare_subscriber", "query"]
-_ASKS_ALIVE = ["declare_liveliness_subscriber", "liveliness_query"]
 
 
 def service_key_exprs(robot: str, services: Iterable[str]) -> list[str]:
@@ -422,8 +426,8 @@ def acl_settings(
       conditions must hold), may do anything.
     - `peer`: the other host's router, known by its certificate's common name `peer_cn`, may
       speak (put, delete, reply, declare queryables and liveliness tokens) only for
-      `peer_services`' keys, and ask (subscribe, query, follow liveliness) about the whole key
-      space, including `local_services`' procedures. This router speaks over the link only for
+      `peer_services`' keys, and ask (subscribe, query) about the whole key space, including
+      `local_services`' procedures. This router speaks over the link only for
       `local_services`. Subscriptions and queries may name wildcards (`stereogrid status` asks
       `sg/@v1/*/*/status`); what comes back is checked key by key, so a wide question gets only
       the answers the other side may give.
@@ -445,7 +449,6 @@ def acl_settings(
     mine = service_key_exprs(robot, local_services)
     theirs = service_key_exprs(robot, peer_services)
     prefix = keys.PREFIX
-    alive = [f"{prefix}/*/*/@alive/*"]
     rules: list[dict[str, object]] = [
         {
             "id": f"{role}_local_all",
@@ -470,13 +473,10 @@ def acl_settings(
 
     rule("peer_speaks_in", "ingress", _SPEAKS, theirs)
     rule("we_speak_out", "egress", _SPEAKS, mine)
-    # Questions travel both ways: each side's subscribers and queries reach the other's router.
     # Questions travel both ways: each side's subscribers and queries reach the other's router,
     # and a procedure is asked on its own '@rpc' key.
     rule("peer_asks_in", "ingress", _ASKS_DATA, [f"{prefix}/**", *_procedures(mine)])
     rule("we_ask_out", "egress", _ASKS_DATA, [f"{prefix}/**", *_procedures(theirs)])
-    rule("peer_follows_alive_in", "ingress", _ASKS_ALIVE, alive)
-    rule("we_follow_alive_out", "egress", _ASKS_ALIVE, alive)
     peer_rules = [r["id"] for r in rules[1:]]
     return {
         "access_control": {

@@ -339,3 +339,75 @@ def test_the_textured_carpet_shows_on_the_floor_and_changes_nothing_else():
     np.testing.assert_array_equal(textured.left[upper], weak.left[upper])
     with pytest.raises(SourceError, match="carpet"):
         SimSource(carpet="shag", **kw)
+
+
+# ----------------------------------------------------------------------- odometry drift
+
+DRIFT = "sim:office_moving?odometry_drift_fraction={f}&odometry_drift_deg_per_m={k}"
+
+
+def _drift(f, k, **options):
+    return open_source(DRIFT.format(f=f, k=k), seed=3, width=64, height=48, **options)
+
+
+def _yaw_err(a, b):
+    return math.degrees(
+        (geometry.yaw_of(a) - geometry.yaw_of(b) + math.pi) % (2 * math.pi) - math.pi
+    )
+
+
+def test_zero_drift_leaves_the_odometry_as_it_was_and_exact_without_placement_error():
+    plain = open_source("sim:office_moving", seed=3, width=64, height=48)
+    off = _drift(0, 0)
+    for a, b in zip(plain.poses_odometry, off.poses_odometry, strict=True):
+        assert np.array_equal(a, b)
+    exact = _drift(0, 0, placement_error_m=0.0, placement_error_deg=0.0)
+    for a, b in zip(exact.poses_odometry, exact.poses_truth, strict=True):
+        assert np.array_equal(a, b)
+
+
+def test_drift_grows_with_distance_as_specified():
+    kw = dict(placement_error_m=0.0, placement_error_deg=0.0)
+    s = _drift(0.02, 0, **kw)
+    assert s.distance_m[-1] > 14.0  # the 20-pose route: 4 rows of 2 m and 3 returns of 2.06 m
+    for i, (o, t) in enumerate(zip(s.poses_odometry, s.poses_truth, strict=True)):
+        # every office pose looks north, so the rig-frame drift direction is one world direction
+        assert np.linalg.norm(o[:3, 3] - t[:3, 3]) == pytest.approx(
+            0.02 * s.distance_m[i], abs=1e-9
+        )
+        assert abs(_yaw_err(o, t)) < 1e-9
+    s = _drift(0, 0.5, **kw)
+    signs = set()
+    for i, (o, t) in enumerate(zip(s.poses_odometry, s.poses_truth, strict=True)):
+        e = _yaw_err(o, t)
+        assert abs(e) == pytest.approx(0.5 * s.distance_m[i], abs=1e-9)
+        signs.add(np.sign(e))
+    assert signs - {0.0} in ({1.0}, {-1.0}), "one turning direction for the whole run"
+    # both: the heading error turns later steps, so the position error outgrows 2 % of distance
+    s = _drift(0.02, 0.5, **kw)
+    end = np.linalg.norm(s.poses_odometry[-1][:3, 3] - s.poses_truth[-1][:3, 3])
+    assert end > 0.02 * s.distance_m[-1]
+    # the same seed drifts the same way; another seed another way; the truth never moves
+    again = _drift(0.02, 0.5, **kw)
+    assert all(
+        np.array_equal(a, b) for a, b in zip(s.poses_odometry, again.poses_odometry, strict=True)
+    )
+    other = open_source(DRIFT.format(f=0.02, k=0.5), seed=4, width=64, height=48, **kw)
+    assert not np.allclose(other.poses_odometry[-1], s.poses_odometry[-1])
+    assert all(
+        np.array_equal(a, b)
+        for a, b in zip(s.poses_truth, _drift(0, 0, **kw).poses_truth, strict=True)
+    )
+    # frames carry the drifting odometry and the truth
+    pair = s[5]
+    assert np.array_equal(pair.T_world_rig, s.poses_odometry[5])
+    assert np.array_equal(pair.T_world_rig_truth, s.poses_truth[5])
+
+
+@pytest.mark.parametrize(
+    "spec", [DRIFT.format(f=-0.01, k=0), DRIFT.format(f="nan", k=0), DRIFT.format(f=0, k="inf"),
+             DRIFT.format(f=0, k=-1), DRIFT.format(f="lots", k=0), "sim:office?frames"],
+)  # fmt: skip
+def test_bad_drift_settings_are_refused_with_a_sentence(spec):
+    with pytest.raises(SourceError, match=r"odometry_drift|NAME=VALUE"):
+        open_source(spec, width=64, height=48)

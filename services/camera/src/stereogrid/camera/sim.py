@@ -6,6 +6,7 @@ Everything random (textures, placement errors, noise, gain/offset) comes from th
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, replace
 
@@ -34,6 +35,12 @@ class SimConfig:
     # hand-placement error between the odometry (nominal) pose and the true one
     placement_error_m: float = 0.01
     placement_error_deg: float = 1.0
+    # Odometry drift (0 = off): the published pose is dead reckoning from the nominal route, each
+    # step's translation off by this fraction of its length in one seeded direction of the rig's
+    # xy plane (so the position error grows by that share of the distance travelled) and its
+    # heading turned by this many degrees per metre (sign seeded). The truth is unchanged.
+    odometry_drift_fraction: float = 0.0
+    odometry_drift_deg_per_m: float = 0.0
     # camera effects
     noise_sigma: float = 1.0  # grey levels
     gain_difference: float = 0.04  # right gain = 1 + U(-d, d) relative to the left
@@ -54,6 +61,36 @@ class SimConfig:
 
 def _rng(seed: int, *stream: int) -> np.random.Generator:
     return np.random.default_rng([int(seed) & 0xFFFFFFFF, *stream])
+
+
+def _drifts(cfg: SimConfig) -> bool:
+    return cfg.odometry_drift_fraction > 0 or cfg.odometry_drift_deg_per_m > 0
+
+
+def _distances(poses: list[np.ndarray]) -> np.ndarray:
+    """Distance travelled along the route up to each pose (metres; 0 at the first)."""
+    steps = [np.linalg.norm(b[:3, 3] - a[:3, 3]) for a, b in itertools.pairwise(poses)]
+    return np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def _drifted(nominal: list[np.ndarray], cfg: SimConfig) -> list[np.ndarray]:
+    """Dead reckoning along the nominal route: every increment, measured in the rig frame it
+    starts from, gains frac x its length along a seeded rig-frame direction, and a turn of
+    deg_per_m x its length (seeded sign). Integrating increments, not offsetting poses, keeps
+    the odometry self-consistent the way a real robot's is: the heading error turns every later
+    step."""
+    rng = _rng(cfg.seed, 4)
+    a = rng.uniform(0.0, 2.0 * math.pi)
+    u = np.array([math.cos(a), math.sin(a), 0.0])
+    turn = math.radians(cfg.odometry_drift_deg_per_m) * (1.0 if rng.uniform() < 0.5 else -1.0)
+    out = [nominal[0].copy()]
+    for prev, cur in itertools.pairwise(nominal):
+        D = geometry.invert(prev) @ cur
+        d = float(np.linalg.norm(D[:3, 3]))
+        D[:3, 3] += cfg.odometry_drift_fraction * d * u
+        D[:3, :3] = geometry.rot_z(turn * d) @ D[:3, :3]
+        out.append(out[-1] @ D)
+    return out
 
 
 class SimSource:
@@ -77,6 +114,10 @@ class SimSource:
             raise SourceError(
                 f"sim carpet {cfg.carpet!r} is unknown (known: {', '.join(worlds.CARPETS)})"
             )
+        for name, hi in (("odometry_drift_fraction", 1.0), ("odometry_drift_deg_per_m", 90.0)):
+            v = getattr(cfg, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= hi):
+                raise SourceError(f"sim {name} must be a finite number in [0, {hi:g}], got {v!r}")
         if cfg.scene == "office_fisheye" and not cfg.fisheye:
             cfg = replace(cfg, fisheye="equidistant")
         self.config = cfg
@@ -97,7 +138,8 @@ class SimSource:
         nominal = [n.copy() for n in nominal]
         for n in nominal:
             n[2, 3] = height
-        self.poses_odometry = nominal
+        self.distance_m = _distances(nominal)
+        self.poses_odometry = _drifted(nominal, cfg) if _drifts(cfg) else nominal
         rng = _rng(cfg.seed, 1)
         self.poses_truth = []
         for T in nominal:

@@ -1,6 +1,8 @@
 """open_source: one spec string for every source.
 
     sim:office  sim:lab  sim:office_moving  sim:office_fisheye     (seed=, and SimConfig fields)
+    sim:office_moving?odometry_drift_fraction=0.02&odometry_drift_deg_per_m=0.5&frames=10
+                                        (SimConfig fields in the spec itself, for a node's config)
     kitti:PATH  kitti2015:PATH  euroc:PATH  middlebury:PATH/teddy  motorcycle  mynteye:PATH  folder:PATH
 
 Relative dataset paths are taken as given; `data:NAME` inside a path stands for the shared data
@@ -37,6 +39,27 @@ def _path(text: str) -> Path:
     return Path(text).expanduser()
 
 
+def _value(text: str):
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return {"true": True, "false": False}.get(text.lower(), text)
+
+
+def _query_options(query: str, spec: str) -> dict:
+    """`a=1&b=x` of a sim spec as {a: 1, b: "x"}; numbers stay numbers (NaN is refused later by
+    the field's own check)."""
+    out = {}
+    for part in filter(None, query.split("&")):
+        key, eq, value = part.partition("=")
+        if not eq or not key:
+            raise SourceError(f"source {spec!r}: option {part!r} is not NAME=VALUE")
+        out[key] = _value(value)
+    return out
+
+
 def open_source(spec: str, seed: int = 0, **options):
     """A source from its spec; options go to the loader (e.g. width=, frames= for sim;
     disparity_scale= for middlebury). Raises SourceError with what is wrong."""
@@ -47,6 +70,8 @@ def open_source(spec: str, seed: int = 0, **options):
     kind, _, arg = spec.partition(":")
     kind = kind.lower()
     if kind == "sim":
+        arg, _, query = arg.partition("?")
+        options = {**_query_options(query, spec), **options}
         scene = arg or "office"
         if scene not in SCENES:
             raise SourceError(f"sim scene {scene!r} is unknown (known: {', '.join(SCENES)})")

@@ -8,6 +8,7 @@ from typing import Annotated
 
 from annotated_types import Ge, Gt, Interval
 
+from stereogrid.grid import SensorModelConfig
 from stereogrid.localize.continuous import ContinuousConfig
 
 
@@ -19,6 +20,16 @@ class LocalizeNodeConfig:
     grid_service: str = "grid"
     snapshot_output: str = "snapshot"
     map_file: str = ""  # a .sggrid file instead of snapshots
+    # The local grids' sensor model constants (focal length and baseline come from the evidence).
+    # Set them to the grid service's: a local surface smeared wider along the view than the map's
+    # pulls registrations forward (office loop, 1 px against the map's 0.3 px: 3.7 cells worst
+    # frame, 1.1 with the grid's constants; services/localize/README.md, "The loop").
+    model: SensorModelConfig = field(default_factory=SensorModelConfig)
+    # A map built live from this robot's evidence (snapshots, not map_file) starts where the
+    # odometry put the first frames, so the first frame registered against it has a prior known
+    # to the odometry error model over the distance driven since the first evidence this node
+    # saw. Off: that first registration is taken alone (one frame's map is a weak reference).
+    bootstrap_from_odometry: bool = True
     # messages: a pair's evidence may come in several parts
     queue_size: Annotated[int, Ge(1)] = 16
     # defaults when a request names a prior but no window

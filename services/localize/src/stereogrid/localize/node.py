@@ -23,7 +23,7 @@ import threading
 import numpy as np
 
 from stereogrid.geometry import GridSpec
-from stereogrid.grid import EVIDENCE_SCALE, EvidenceGrid, SensorModel
+from stereogrid.grid import EVIDENCE_SCALE, EvidenceGrid, SensorModel, SensorModelConfig
 from stereogrid.localize import viz
 from stereogrid.localize.config import LocalizeNodeConfig
 from stereogrid.localize.continuous import ContinuousLocalizer, Estimate
@@ -43,9 +43,12 @@ from stereogrid.v1 import evidence_pb2, grid_pb2, pose_pb2
 log = logging.getLogger("stereogrid.localize")
 
 
-def model_from_evidence(ev: StereoEvidence) -> SensorModel:
+def model_from_evidence(
+    ev: StereoEvidence, constants: SensorModelConfig | None = None
+) -> SensorModel:
     """The stereo sensor model implied by a StereoEvidence: baseline from the camera origins,
-    focal length from the depth at disparity + 1 px (depth_bounds[:, 0] = f b / (d + 1))."""
+    focal length from the depth at disparity + 1 px (depth_bounds[:, 0] = f b / (d + 1)); the
+    other constants from `constants` (default: the grid's defaults)."""
     b = float(np.linalg.norm(ev.right_origin - ev.left_origin))
     if not (b > 0 and math.isfinite(b)):
         raise MessageError("evidence: left and right camera origins coincide (no baseline)")
@@ -57,12 +60,15 @@ def model_from_evidence(ev: StereoEvidence) -> SensorModel:
     if not ok.any():
         raise MessageError("evidence: no hypothesis with a positive disparity and depth bound")
     fb = float(np.median(near[ok] * (d[ok] + 1.0)))
-    return SensorModel(focal_px=fb / b, baseline_m=b)
+    return (constants or SensorModelConfig()).for_rig(fb / b, b)
 
 
 def estimate_message(est: Estimate, *, seq: int, source: str, map_id: str) -> pose_pb2.PoseEstimate:
+    # prior = the frame's odometry (the contract's "where odometry put it"), so that the message's
+    # correction, estimate · prior⁻¹, is T_world_odom: what moves odometry-placed evidence onto
+    # the map. The filter's prediction would give only this frame's innovation.
     return pose_estimate_to_msg(
-        est.prior, est.pose, header=codec.header(est.stamp_ns, seq, "world", source),
+        est.odometry, est.pose, header=codec.header(est.stamp_ns, seq, "world", source),
         score=est.score, covariance=est.covariance, converged=est.converged, map_id=map_id,
         frame_index=est.frame_index,
     )  # fmt: skip
@@ -90,6 +96,9 @@ class LocalizeNode(Node):
         self._seq = 0
         self.frames_done = 0
         self.trails: dict[str, list[np.ndarray]] = {"odometry": [], "corrected": []}
+        # distance driven (odometry) since the first evidence seen, for bootstrap_from_odometry
+        self._driven_m = 0.0
+        self._last_odometry: np.ndarray | None = None
         self.last_estimate: Estimate | None = None
 
     # keys
@@ -158,11 +167,7 @@ class LocalizeNode(Node):
                 if not (evidence != 0).any():
                     raise ValueError("map is empty: every cell holds zero evidence")
                 self.pyramid = MapPyramid(spec, evidence, map_id=map_id, scale=scale)
-                self.localizer = (
-                    ContinuousLocalizer(self.pyramid, self.model, self.settings.localize)
-                    if self.model is not None
-                    else None
-                )
+                self.localizer = None  # made at the next frame, with its prior's covariance
                 viz.log_map(self.rec, self.pyramid)
                 log.info("map %s: %s", map_id or "(unnamed)", spec.describe())
                 return
@@ -224,14 +229,20 @@ class LocalizeNode(Node):
             ev.T_world_rig, ev.stamp_ns, ev.frame_index,
         )  # fmt: skip
         with self._lock:
+            if self._last_odometry is not None:
+                self._driven_m += float(
+                    np.linalg.norm(ev.T_world_rig[:3, 3] - self._last_odometry[:3, 3])
+                )
+            self._last_odometry = ev.T_world_rig
             if self.model is None and len(frame):
-                self.model = model_from_evidence(ev)
+                self.model = model_from_evidence(ev, self.settings.model)
             if self.pyramid is None:
                 raise MessageError("no map yet: waiting for a grid snapshot (or a map file)")
             if self.localizer is None:
                 self.localizer = ContinuousLocalizer(
-                    self.pyramid, self.model, self.settings.localize
-                )
+                    self.pyramid, self.model, self.settings.localize,
+                    initial_covariance=self._bootstrap_covariance(),
+                )  # fmt: skip
             est = self.localizer.step(frame)
             map_id = self.pyramid.map_id
         self._pose.put(estimate_message(est, seq=self._seq, source=self.source, map_id=map_id))
@@ -244,6 +255,16 @@ class LocalizeNode(Node):
         self.last_estimate = est
         self._log(est)
         return est
+
+    def _bootstrap_covariance(self) -> np.ndarray | None:
+        """The first prior's (x, y, yaw) covariance on a live map: the odometry error model over
+        the distance driven since the first evidence (None: unknown)."""
+        if self.settings.map_file or not self.settings.bootstrap_from_odometry:
+            return None
+        c = self.settings.localize
+        st = max(c.odom_sigma_frac * self._driven_m, c.odom_floor_m)
+        sy = math.radians(max(c.odom_sigma_deg_per_m * self._driven_m, c.odom_floor_deg))
+        return np.diag([st * st, st * st, sy * sy])
 
     def _log(self, est: Estimate) -> None:
         if self.rec is None:

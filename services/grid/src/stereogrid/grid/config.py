@@ -49,10 +49,17 @@ class GridNodeConfig:
     model: GridModelConfig = field(default_factory=GridModelConfig)
     forgetting: Forgetting = field(default_factory=_live_forgetting)  # on in the live node
     evidence_topic: str = ""  # "" = sg/@v1/{robot}/stereo/evidence
-    # Accumulate with the localize service's corrected poses: evidence is moved by the latest
-    # PoseEstimate's correction (estimate · prior⁻¹) before it is thrown, so the map tightens.
+    # Accumulate with the localize service's corrected poses: evidence is moved by a
+    # PoseEstimate's correction (estimate · prior⁻¹, prior = the odometry: T_world_odom) before it
+    # is thrown, so the map tightens. The pair's own frame's estimate (same stamp) when it comes
+    # within pose_wait_s, else the latest one (counted in pose_waits_timed_out). No wait for the
+    # first sensing (localize has no map before it), nor after two timeouts in a row until an
+    # estimate comes again (a stopped localize does not slow the grid down).
     use_localized_poses: bool = False
     pose_topic: str = ""  # "" = sg/@v1/{robot}/localize/pose
+    # Throwing frame i at frame i-1's correction misplaces it by one step of odometry drift:
+    # office loop F1 0.653 against 0.675 with its own frame's (services/grid/README.md)
+    pose_wait_s: Annotated[float, Ge(0)] = 2.0
     queue_size: int = 16
     map_id: str = "map"
     # at most one GridSnapshot per period (0 = none published)

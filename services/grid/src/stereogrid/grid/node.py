@@ -18,6 +18,7 @@ import logging
 import os
 import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -82,7 +83,11 @@ class GridNode(Node):
         self.grid: EvidenceGrid | None = None
         self._sub = None
         self._pose_sub = None
-        self._correction: np.ndarray | None = None  # latest T_world_world from localize
+        self._correction: np.ndarray | None = None  # latest T_world_odom from localize
+        self._corrections: OrderedDict[int, np.ndarray] = OrderedDict()  # by frame stamp
+        self._held = None  # evidence waiting for its frame's estimate, and since when
+        self._held_since = 0.0
+        self._pose_timeouts_in_row = 0
         self._snap_pub = None
         self._update_pub = None
         self._proc = None
@@ -180,7 +185,9 @@ class GridNode(Node):
                 counters=self.counters,
                 callback=self._on_pose,
                 validate=msg_to_pose_estimate,
+                wake=self.wake,
             )
+            self.metrics.update(pose_waits_timed_out=0.0, poses_applied_own=0.0)
         now = time.monotonic()
         self._next_checkpoint = now + self.cfg.checkpoint_period_s
         self._next_snapshot = now
@@ -189,9 +196,14 @@ class GridNode(Node):
         log.info("grid: %s; evidence from %s", self.spec.describe(), topic)
 
     def step(self) -> bool:
-        item = self._sub.get(timeout=0.005)
+        item, self._held = self._held, None
+        if item is None:
+            item = self._sub.get(timeout=0.005)
+            self._held_since = time.monotonic()
         worked = False
-        if item is not None:
+        if item is not None and self._awaits_pose(item):
+            self._held = item
+        elif item is not None:
             self._handle(item)
             worked = True
         now = time.monotonic()
@@ -223,6 +235,9 @@ class GridNode(Node):
             self._sub.close()
         if self._pose_sub is not None:
             self._pose_sub.close()
+        if self._held is not None:  # evidence that waited for its pose is thrown, not lost
+            item, self._held = self._held, None
+            self._handle(item)
         if self._proc is not None:
             self._proc.close()
         if self._pair is not None:
@@ -238,10 +253,39 @@ class GridNode(Node):
 
     # ------------------------------------------------------------ work
     def _on_pose(self, item) -> None:
-        T = msg_to_pose_estimate(item.message).correction
+        est = msg_to_pose_estimate(item.message)
+        T = est.correction
         with self._lock:
             self._correction = T
+            self._corrections[est.stamp_ns] = T
+            while len(self._corrections) > 64:
+                self._corrections.popitem(last=False)
+            self._pose_timeouts_in_row = 0
         self.metrics["pose_correction_m"] = float(np.linalg.norm(T[:3, 3]))
+
+    def _awaits_pose(self, item) -> bool:
+        """Whether a pair's first part still waits for localize's estimate of its frame."""
+        if not self.cfg.use_localized_poses or self.cfg.pose_wait_s <= 0 or self._pair is not None:
+            return False
+        with self._lock:
+            if item.message.header.stamp_ns in self._corrections:
+                return False
+            if self.grid.updates == 0 or self._pose_timeouts_in_row >= 2:
+                return False
+            if time.monotonic() - self._held_since < self.cfg.pose_wait_s:
+                return True
+            self._pose_timeouts_in_row += 1
+        self.metrics["pose_waits_timed_out"] += 1.0
+        log.info("grid: no pose estimate for frame stamp %d; the latest correction goes",
+                 item.message.header.stamp_ns)  # fmt: skip
+        return False
+
+    def _correction_for(self, stamp_ns: int) -> np.ndarray | None:
+        own = self._corrections.get(stamp_ns)
+        if own is not None:
+            self.metrics["poses_applied_own"] = self.metrics.get("poses_applied_own", 0.0) + 1.0
+            return own
+        return self._correction
 
     def _handle(self, item) -> None:
         t0 = time.perf_counter()
@@ -274,7 +318,7 @@ class GridNode(Node):
                     self.grid.begin_sensing()
                     pair = self._pair = _OpenPair(
                         ev.stamp_ns, ev.frame_index, parts, part, part == 0, time.monotonic(),
-                        msg.frame_published_ns, self._correction,
+                        msg.frame_published_ns, self._correction_for(ev.stamp_ns),
                     )  # fmt: skip
                 if pair.correction is not None:
                     ev = ev.moved(pair.correction)

@@ -121,7 +121,7 @@ class PlanRequest(_message.Message):
     def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., start: _Optional[_Union[_geometry_pb2.Pose2, _Mapping]] = ..., goal: _Optional[_Union[_geometry_pb2.Pose2, _Mapping]] = ..., robot: _Optional[_Union[RobotModel, _Mapping]] = ..., threshold: _Optional[float] = ..., risk_weight: _Optional[float] = ..., unknown_prior: _Optional[float] = ..., timeout_s: _Optional[float] = ...) -> None: ...
 
 class Plan(_message.Message):
-    __slots__ = ("header", "found", "poses", "length_m", "max_probability", "expanded", "reason")
+    __slots__ = ("header", "found", "poses", "length_m", "max_probability", "expanded", "reason", "request")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     FOUND_FIELD_NUMBER: _ClassVar[int]
     POSES_FIELD_NUMBER: _ClassVar[int]
@@ -129,6 +129,7 @@ class Plan(_message.Message):
     MAX_PROBABILITY_FIELD_NUMBER: _ClassVar[int]
     EXPANDED_FIELD_NUMBER: _ClassVar[int]
     REASON_FIELD_NUMBER: _ClassVar[int]
+    REQUEST_FIELD_NUMBER: _ClassVar[int]
     header: _header_pb2.Header
     found: bool
     poses: _containers.RepeatedCompositeFieldContainer[_geometry_pb2.Pose2]
@@ -136,4 +137,5 @@ class Plan(_message.Message):
     max_probability: float
     expanded: int
     reason: str
-    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., found: _Optional[bool] = ..., poses: _Optional[_Iterable[_Union[_geometry_pb2.Pose2, _Mapping]]] = ..., length_m: _Optional[float] = ..., max_probability: _Optional[float] = ..., expanded: _Optional[int] = ..., reason: _Optional[str] = ...) -> None: ...
+    request: PlanRequest
+    def __init__(self, header: _Optional[_Union[_header_pb2.Header, _Mapping]] = ..., found: _Optional[bool] = ..., poses: _Optional[_Iterable[_Union[_geometry_pb2.Pose2, _Mapping]]] = ..., length_m: _Optional[float] = ..., max_probability: _Optional[float] = ..., expanded: _Optional[int] = ..., reason: _Optional[str] = ..., request: _Optional[_Union[PlanRequest, _Mapping]] = ...) -> None: ...

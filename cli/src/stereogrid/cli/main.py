@@ -340,7 +340,7 @@ PLUGIN_COMMANDS: dict[str, tuple[str, ...]] = {
     "stereogrid.stereo.cli": ("stereo",),
     "stereogrid.grid.cli": ("grid", "grid-export", "grid-model"),
     "stereogrid.localize.cli": ("localize",),
-    "stereogrid.planner.cli": ("planner",),
+    "stereogrid.planner.cli": ("planner", "plan", "check-path", "navigate"),
     "stereogrid.pipeline.cli": ("map",),
 }
 PLUGIN_STAGES: dict[str, tuple[str, ...]] = {  # "bench STAGE" and "eval STAGE"

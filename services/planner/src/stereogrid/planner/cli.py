@@ -1,4 +1,6 @@
-"""The planner's commands: `stereogrid planner` (the node), `eval planner`, `bench planner`."""
+"""The planner's commands: `stereogrid planner` (the node), `stereogrid plan` and `stereogrid
+check-path` (ask a running planner over the bus), `stereogrid navigate` (the navigator node),
+`eval planner`, `bench planner`."""
 
 from __future__ import annotations
 
@@ -28,6 +30,95 @@ def _cmd_node(args: argparse.Namespace) -> int:
     from stereogrid.runtime.cli_common import node_config
 
     return PlannerNode(node_config(args), node_settings(args, args.config)).run()
+
+
+def _session(args):
+    from stereogrid.runtime import bus
+    from stereogrid.runtime.cli_common import bus_config
+
+    return bus.open_session(bus_config(args))
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    """Ask the planner for a path; exit 0 when one is found, 1 when not, 2 on an error."""
+    import time
+
+    from stereogrid.planner import client
+    from stereogrid.runtime.bus import RpcError
+    from stereogrid.runtime.cli_common import print_json
+
+    robot = args.robot or "robot1"
+    try:
+        goal = client.parse_pose(args.goal, name="--goal", yaw_default=None)
+        start = client.parse_pose(args.start, name="--start") if args.start else None
+    except ValueError as exc:
+        raise SystemExit(f"plan: {exc}") from None
+    with _session(args) as session:
+        start_from = "--start"
+        if start is None:
+            got = client.latest_pose(session, robot, args.pose_wait)
+            if got is None:
+                raise SystemExit(
+                    f"plan: no --start, and no pose from {robot}'s localize or evidence within "
+                    f"{args.pose_wait:g} s"
+                )
+            start, start_from = client.pose2_of(got[0]), got[1]
+        goal = client.facing(start, goal)
+        t0 = time.perf_counter()
+        try:
+            reply = client.ask_plan(
+                session,
+                robot,
+                client.plan_request(start, goal, threshold=args.threshold, timeout_s=args.timeout),
+                args.rpc_timeout,
+            )
+        except RpcError as exc:
+            print(f"plan: the planner answered {exc.code}: {exc}", file=sys.stderr)
+            return 2
+        d = client.plan_to_dict(reply, start, goal, (time.perf_counter() - t0) * 1e3, start_from)
+    if args.json:
+        print_json(d)
+    else:
+        print(client.format_plan(d))
+    return 0 if d["found"] else 1
+
+
+def _cmd_check_path(args: argparse.Namespace) -> int:
+    """Check a path; exit 0 when collision free, 1 when in conflict, 2 on an error."""
+    import time
+
+    from stereogrid.planner import client
+    from stereogrid.runtime.bus import RpcError
+    from stereogrid.runtime.cli_common import print_json
+
+    try:
+        path = client.parse_path(args.path)
+    except ValueError as exc:
+        raise SystemExit(f"check-path: {exc}") from None
+    with _session(args) as session:
+        t0 = time.perf_counter()
+        try:
+            reply = client.ask_check(session, args.robot or "robot1",
+                                     client.path_query(path, threshold=args.threshold),
+                                     args.rpc_timeout)  # fmt: skip
+        except RpcError as exc:
+            print(f"check-path: the planner answered {exc.code}: {exc}", file=sys.stderr)
+            return 2
+        d = client.check_to_dict(reply, (time.perf_counter() - t0) * 1e3)
+    if args.json:
+        print_json(d)
+    else:
+        print(client.format_check(d))
+    return 0 if d["collision_free"] else 1
+
+
+def _cmd_navigate(args: argparse.Namespace) -> int:
+    from stereogrid.planner.navigator import NavigatorConfig, NavigatorNode
+    from stereogrid.runtime.cli_common import node_config
+    from stereogrid.runtime.config import resolve
+
+    settings = resolve(NavigatorConfig(), args.config, args.set)
+    return NavigatorNode(node_config(args), settings).run()
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
@@ -95,8 +186,64 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _navigator_settings(args, config=None):
+    from stereogrid.planner.navigator import NavigatorConfig
+    from stereogrid.runtime.config import resolve
+
+    return resolve(NavigatorConfig(), config, args.set)
+
+
 def register(commands, bench, evals) -> None:
-    from stereogrid.runtime.cli_common import add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_bus_args, add_json_arg, add_node_args
+
+    p = commands.add_parser(
+        "plan", help="ask the running planner for a path to a goal (start: --start, else the "
+        "robot's latest localize pose, else its odometry)",
+    )  # fmt: skip
+    add_bus_args(p)
+    add_json_arg(p)
+    p.add_argument(
+        "--goal",
+        required=True,
+        metavar="X,Y[,YAW]",
+        help="metres, radians (no yaw: facing the way from the start)",
+    )
+    p.add_argument(
+        "--start",
+        metavar="X,Y[,YAW]",
+        help="default: the robot's latest pose (a negative X: --start=-1,2)",
+    )
+    p.add_argument(
+        "--pose-wait",
+        type=float,
+        default=3.0,
+        metavar="S",
+        help="how long to wait for the robot's pose without --start",
+    )
+    p.add_argument("--threshold", type=float, default=0.0, help="0: the planner's default")
+    p.add_argument("--timeout", type=float, default=0.0, help="search seconds (0: the planner's)")
+    p.add_argument("--rpc-timeout", type=float, default=60.0, help="seconds to wait for the answer")
+    p.set_defaults(func=_cmd_plan)  # fmt: skip
+
+    p = commands.add_parser("check-path", help="ask the running planner to check a path")
+    add_bus_args(p)
+    add_json_arg(p)
+    p.add_argument(
+        "--path",
+        required=True,
+        metavar="X,Y[,YAW];X,Y;...",
+        help="straight lines through the points (no yaw: facing the next point)",
+    )
+    p.add_argument("--threshold", type=float, default=0.0, help="0: the planner's default")
+    p.add_argument("--rpc-timeout", type=float, default=60.0)
+    p.set_defaults(func=_cmd_check_path)  # fmt: skip
+
+    p = commands.add_parser(
+        "navigate", help="the navigator node: follows the robot's pose, asks the planner for a "
+        "path to its goals every N frames, publishes each answer on navigator/plan",
+    )  # fmt: skip
+    add_node_args(p)
+    p.set_defaults(func=_cmd_navigate, settings=_navigator_settings)
 
     p = commands.add_parser(
         "planner", help="the planner node: check_path and plan against the latest grid snapshot"

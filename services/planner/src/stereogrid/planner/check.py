@@ -25,6 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stereogrid.geometry import GridSpec
 from stereogrid.geometry.path2d import Path, sample_path
 from stereogrid.planner import _kernels as K
 from stereogrid.planner.cmap import CollisionMap
@@ -252,3 +253,37 @@ class Checker:
         np.maximum.at(rmax, inv, r)
         np.maximum.at(pmax, inv, q)
         return np.stack(np.unravel_index(uniq, tuple(dims)), axis=1), rmax, pmax
+
+
+@dataclass
+class TruthCheck:
+    """A plan's swept volume against a ground-truth occupancy grid."""
+
+    meets_obstacle: bool  # some sampled pose's robot volume holds a truly occupied cell
+    first_conflict: int  # index into poses of the first such pose, -1 when none
+    max_probability: float  # at the truth's certainty: ~1 where the robot meets an obstacle
+    poses: np.ndarray  # (N, 3) the sampled poses of the path
+
+
+def check_against_truth(waypoints, shape, occupied: np.ndarray, spec: GridSpec, *,
+                        ground_z: float | None = None, n_headings: int = 64,
+                        levels: int = 3) -> TruthCheck:  # fmt: skip
+    """Whether the robot `shape`, driven straight through `waypoints` ((N, 3) x, y, yaw, as a Plan
+    holds them), meets a cell of `occupied` (bool, spec's dims; e.g. a sim scene's exact
+    ground_truth_grid): every other cell, seen or not, is truly free here."""
+    occupied = np.asarray(occupied, dtype=bool)
+    if occupied.shape != tuple(spec.dims):
+        raise ValueError(f"occupied has shape {occupied.shape}, the spec {tuple(spec.dims)}")
+    pts = np.asarray(waypoints, dtype=np.float64).reshape(-1, 3)
+    if len(pts) == 0:
+        raise ValueError("a plan with no poses has no swept volume to check")
+    p = np.where(occupied, np.float32(0.999), np.float32(1e-6)).astype(np.float32)
+    ch = Checker(CollisionMap(p, spec, unknown_prior=0.5, ground_z=ground_z),
+                 shape.templates(spec.cell_size, n_headings, levels))  # fmt: skip
+    if len(pts) == 1:
+        r = ch.check_poses(pts, 0.5, exact=True)
+        return TruthCheck(not r.collision_free, int(r.first_conflict), r.max_probability, pts)
+    r = ch.check_path(Path.through(pts), 0.5, exact=True)
+    return TruthCheck(
+        not r.collision_free, int(r.first_conflict), float(r.max_probability), r.poses
+    )

@@ -43,3 +43,35 @@ class PlannerConfig:
             raise ValueError("n_headings must lie in 1..1024 and levels in 0..8")
         if not math.isfinite(self.ground_z):
             raise ValueError(f"ground_z must be finite, got {self.ground_z!r}")
+
+
+@dataclass
+class NavigatorConfig:
+    """The navigator node's settings (planner/navigator.py)."""
+
+    # Goals in turn, (x, y, yaw) in world metres and radians; the navigator plans to the first
+    # until the robot comes within advance_within_m of it, then to the next.
+    goals: list[tuple[float, float, float]] = field(default_factory=list)
+    advance_within_m: Annotated[float, Ge(0)] = 0.3
+    loop_goals: bool = False  # after the last goal, the first again (else: stop asking)
+    every_frames: Annotated[int, Ge(1)] = 5  # ask for a plan every this many frames (the first too)
+    # Where the robot is: "auto" (localize's estimate; the newest evidence's odometry moved by
+    # localize's last correction while localize is silent for localize_silent_s), "localize"
+    # (its estimates only) or "odometry" (the evidence's, uncorrected)
+    pose_source: str = "auto"
+    localize_silent_s: Annotated[float, Gt(0)] = 2.0
+    planner_robot: str = ""  # whose planner to ask ("" = this node's robot)
+    threshold: Annotated[float, Ge(0)] = 0.0  # 0: the planner's default
+    plan_timeout_s: Annotated[float, Ge(0)] = 0.0  # search seconds (0: the planner's)
+    rpc_timeout_s: Annotated[float, Gt(0)] = 30.0
+
+    def validate(self) -> None:
+        if self.pose_source not in ("auto", "localize", "odometry"):
+            raise ValueError(
+                f"pose_source must be 'auto', 'localize' or 'odometry', got {self.pose_source!r}"
+            )
+        for n, g in enumerate(self.goals):
+            if len(g) != 3 or not all(math.isfinite(float(v)) for v in g):
+                raise ValueError(f"goal {n} {g!r}: expected three finite numbers x, y, yaw")
+        if not 0.0 <= self.threshold < 1.0:
+            raise ValueError(f"threshold must lie in [0, 1), got {self.threshold!r}")

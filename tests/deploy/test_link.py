@@ -99,10 +99,6 @@ def test_a_cut_link_loses_no_evidence_and_restarts_nothing(tmp_path):
         )
         link_back_s = time.monotonic() - t_back
         wait_until(lambda: folded(at_robot, "refbot") >= FRAMES, timeout=60, interval=0.2)
-        for _ in range(20):
-            st = status(at_base, "robot1", "grid")
-            print("DBG", st.received, st.processed, st.dropped, st.rejected, st.last_error, dict(st.metrics).get("queue_pending"))
-            time.sleep(1)
         wait_until(lambda: folded(at_base, "robot1") >= FRAMES, timeout=30, interval=0.2)
         caught_up_s = time.monotonic() - t_back
 

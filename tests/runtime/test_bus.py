@@ -235,3 +235,25 @@ def test_node_lifecycle_status_liveliness_and_rejection(bus_port, tmp_path):
         lambda: gone not in bus.alive_keys(client, keys.liveliness_all(), timeout=0.3), timeout=5
     )
     client.close()
+
+
+def test_a_late_subscriber_gets_the_publishers_backlog_and_only_its_bound(session_pair):
+    a, b = session_pair
+    pub = bus.Publisher(a, "sg/@v1/robot1/test/backlog", status_pb2.NodeStatus, backlog=5)
+    for i in range(12):
+        pub.put(status_pb2.NodeStatus(received=i))
+    late = bus.Subscriber(
+        b, "sg/@v1/robot1/test/backlog", status_pb2.NodeStatus, recover=True, queue_size=64
+    )
+    got = []
+    deadline = time.monotonic() + 10
+    while len(got) < 5 and time.monotonic() < deadline:
+        item = late.get(timeout=0.2)
+        if item is not None:
+            got.append(item.message.received)
+    assert got == [7, 8, 9, 10, 11]  # the newest five, in order; the older ones were let go
+    pub.put(status_pb2.NodeStatus(received=12))
+    item = late.get(timeout=5)
+    assert item is not None and item.message.received == 12
+    late.close()
+    pub.close()

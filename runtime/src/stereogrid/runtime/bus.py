@@ -7,6 +7,7 @@ and validate; a message that fails is rejected with its reason and counted, and 
 from __future__ import annotations
 
 import collections
+import datetime
 import json
 import logging
 import socket
@@ -167,8 +168,8 @@ class Publisher(Generic[M]):
     """Publishes one message type on one key, with the protobuf schema in the encoding.
 
     `backlog` > 0 keeps the last that many messages for subscribers that ask (a late joiner, or
-    one whose link was cut: Subscriber(recover=True) finds the gap by the publisher's heartbeat and
-    fetches what it missed); past the bound the oldest go first, and the subscriber counts them.
+    one whose link was cut: Subscriber(recover=True) asks for what it has not seen); past the
+    bound the oldest go first, and the subscriber counts them.
     `low_priority` sends below every other message (review images), so they never hold back one
     that a service acts on.
     """
@@ -279,8 +280,10 @@ class Subscriber(Generic[M]):
     once instead of at its next poll.
 
     `recover=True` asks publishers with a backlog (Publisher(backlog=N)) for what this subscriber
-    missed: their backlog when it joins late, and any gap their heartbeat shows after a cut link;
-    what a backlog no longer held is counted in `missed` (and as dropped).
+    missed: their backlog when it joins late, and, every `recover_period_s`, whatever it has not
+    seen (after a cut link; measured here, the gap's heartbeat alone did not bring a cut's
+    messages back once the publisher fell silent); what a backlog no longer held is counted in
+    `missed` (and as dropped).
     """
 
     def __init__(
@@ -296,6 +299,7 @@ class Subscriber(Generic[M]):
         validate: Callable[[M], None] | None = None,
         wake: threading.Event | None = None,
         recover: bool = False,
+        recover_period_s: float = 1.0,
     ):
         if policy not in ("drop_oldest", "block"):
             raise ValueError(f"queue policy {policy!r}: expected drop_oldest or block")
@@ -320,7 +324,9 @@ class Subscriber(Generic[M]):
                 key_expr,
                 self._on_sample,
                 history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
-                recovery=zenoh.ext.RecoveryConfig(heartbeat=True),
+                recovery=zenoh.ext.RecoveryConfig(
+                    periodic_queries=datetime.timedelta(seconds=recover_period_s)
+                ),
                 subscriber_detection=True,
             )
             self._miss_listener = self._subscriber.sample_miss_listener(self._on_miss)

@@ -68,6 +68,10 @@ def router_config(graph: Graph, host: str) -> BusConfig:
         # peers never learn each other's addresses through the routers: a service on one host
         # must not dial one on another past the link
         "scouting/gossip/enabled": False,
+        # no shared memory between routers: two hosts on one machine (the demo, the tests) would
+        # hand each other references instead of bytes, so the link would carry nothing to cut
+        # or measure
+        "transport/shared_memory/enabled": False,
     }
     rules = [
         {"key_expr": keys.topic(graph.robot, s.id, out), "freq": link.frames_hz}

@@ -1,5 +1,5 @@
-"""A robot and a base, each a real `stereogrid run` with its own router, linked through a relay the
-test controls: the link is cut mid-run and restored; nothing restarts, the robot's host reports the
+"""A robot and a base, each a real `stereogrid run` with its own router, linked over mutual TLS with
+access control (the shipped link's settings) through a relay the test controls: the link is cut mid-run and restored; nothing restarts, the robot's host reports the
 link down meanwhile, and the evidence sensed during the cut still reaches the base's grid, whose
 map then classifies the cells as a grid beside the stereo node (never cut) does."""
 
@@ -8,7 +8,7 @@ from __future__ import annotations
 import time
 
 from stereogrid.cli.demo import _grid_from_snapshot
-from stereogrid.runtime import bus, keys
+from stereogrid.runtime import bus, keys, security
 from stereogrid.runtime.relay import LinkRelay
 from stereogrid.v1 import grid_pb2
 from tests.conftest import wait_until
@@ -37,19 +37,26 @@ def _graphs(tmp_path, relay: LinkRelay, ports: dict[str, int]):
         "robot": {"router": f"tcp/127.0.0.1:{ports['robot']}", "connect": "base"},
         "base": {
             "router": f"tcp/127.0.0.1:{ports['base']}",
-            "listen": f"tcp/127.0.0.1:{ports['link']}",
+            "listen": f"tls/127.0.0.1:{ports['link']}",
         },
     }
+    security.init_certs(tmp_path / "certs", ["robot", "base"])
     graph = {
         "name": "cut",
         "robot": "robot1",
         "hosts": hosts,
-        "link": {"lease_ms": 2000, "retry_init_ms": 250, "retry_max_ms": 1000},
+        "link": {
+            "certs": str(tmp_path / "certs"),
+            "access_control": True,
+            "lease_ms": 2000,
+            "retry_init_ms": 250,
+            "retry_max_ms": 1000,
+        },
         "services": [camera, stereo, reference, grid],
     }
     base = write(tmp_path / "base.json5", graph)
     # the robot dials the relay, which forwards to the base's link endpoint
-    seen_from_robot = {**hosts, "base": {**hosts["base"], "listen": relay.endpoint()}}
+    seen_from_robot = {**hosts, "base": {**hosts["base"], "listen": relay.endpoint("tls")}}
     robot = write(tmp_path / "robot.json5", {**graph, "hosts": seen_from_robot})
     return robot, base
 

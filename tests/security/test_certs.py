@@ -146,9 +146,11 @@ def test_acl_lets_the_peer_speak_only_for_its_own_services():
         "sg/@v1/robot1/camera/*",
         "sg/@v1/robot1/camera/@rpc/*",
         "sg/@v1/robot1/camera/@alive/*",
+        "sg/@v1/robot1/camera/*/@adv/**",
         "sg/@v1/robot1/stereo/*",
         "sg/@v1/robot1/stereo/@rpc/*",
         "sg/@v1/robot1/stereo/@alive/*",
+        "sg/@v1/robot1/stereo/*/@adv/**",
     ]
     assert all("/grid/" not in e and "/planner/" not in e for e in speaks_in["key_exprs"])
     subjects = {s["id"]: s for s in acl["subjects"]}

@@ -145,7 +145,8 @@ def test_status_on_either_host_lists_both_hosts_services(deployment, capsys, hos
     def both_running():
         cli.main([*argv, "--timeout", "2"])
         rows = capsys.readouterr().out.splitlines()
-        running = {row.split()[1] for row in rows if row.split()[3:4] == ["running"]}
+        # columns: robot, host, service, node, state, ...
+        running = {row.split()[2] for row in rows if row.split()[4:5] == ["running"]}
         return {"grid", "stereo"} <= running
 
     wait_for(both_running, 15, f"status on the {host} did not list both services running")
@@ -238,3 +239,31 @@ def test_an_intruder_with_a_wrong_password_is_refused(certs_dir, tmp_path):
         assert control.connected and control.unauthorised_writes_accepted > 0, control
     finally:
         dep.close()
+
+
+def test_a_late_subscriber_at_the_base_gets_the_robots_backlog_through_the_acl(deployment):
+    """Evidence with a backlog (zenoh's advanced publisher: tokens, heartbeat and cache under the
+    topic's `@adv` keys) reaches a base subscriber that joins late: the rules let its history
+    query and the cache's replies cross, and the local faces carry the `@adv` keys too."""
+    from stereogrid.runtime.bus import Publisher, Subscriber
+
+    key = keys.topic(ROBOT, "stereo", "evidence")
+    pub = Publisher(deployment.robot, key, status_pb2.NodeStatus, backlog=20)
+    sub = None
+    try:
+        for i in range(8):
+            pub.put(status_pb2.NodeStatus(received=i))
+        sub = Subscriber(deployment.base, key, status_pb2.NodeStatus, recover=True, queue_size=64)
+        got = []
+
+        def all_eight():
+            while (item := sub.get(timeout=0.05)) is not None:
+                got.append(item.message.received)
+            return len(got) >= 8
+
+        wait_for(all_eight, 10, f"the backlog did not cross the link (got {got})")
+        assert got == list(range(8))
+    finally:
+        if sub is not None:
+            sub.close()
+        pub.close()

@@ -159,6 +159,10 @@ def main(args: argparse.Namespace) -> int:
     from stereogrid.pipeline.evaluate import score_map
     from stereogrid.runtime import graph
 
+    if not getattr(args, "fisheye", False) and not getattr(args, "graph", None):
+        from stereogrid.cli import deployment
+
+        return deployment.demo_main(args)
     t_start = time.monotonic()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -284,7 +284,8 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     p.add_argument("--frames", type=int, default=20, help="office pairs to map (at most 20)")
     p.add_argument(
         "--graph",
-        help="the graph file to run (default deploy/local.json5, or local_fisheye.json5)",
+        help="run this single-host graph instead (e.g. deploy/local.json5); default: the robot + "
+        "base deployment, deploy/robot_base.json5",
     )
     p.add_argument(
         "--fisheye",
@@ -352,6 +353,18 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
 
     from stereogrid.cli import bench_bus, certs
 
+    p = bench.add_parser(
+        "deploy", help="robot + base over TLS: link bytes per pair, latency, a cut link"
+    )
+    add_json_arg(p)
+    p.add_argument("--out", default="out/bench_deploy")
+    p.add_argument("--frames", type=int, default=20)
+    p.add_argument("--rate", type=float, default=10.0, help="the camera's rate (Hz)")
+    p.add_argument("--cut-s", type=float, default=30.0, help="cut the link this long (0 = no cut)")
+    p.set_defaults(
+        func=lambda a: __import__("stereogrid.cli.deployment").cli.deployment.bench_main(a)
+    )
+
     p = bench.add_parser("bus", help="a 640×480 StereoFrame between two processes over zenoh")
     add_json_arg(p)
     p.add_argument("--count", type=int, default=1000)
@@ -411,7 +424,7 @@ def plugins_for(argv: list[str]) -> tuple[str, ...] | None:
         if len(words) < 2:
             return None
         stage = f"{command} {words[1]}"
-        if stage == "bench bus":
+        if stage in ("bench bus", "bench deploy"):
             return ()
         return tuple(m for m, stages in PLUGIN_STAGES.items() if stage in stages) or None
     if command in CORE_COMMANDS:

@@ -442,7 +442,12 @@ class Supervisor:
         self.graph = graph
         self.host = host
         self.run_dir = Path(run_dir)
-        self.recording_id = recording_id or recording.new_recording_id()
+        # one recording for every process of a run: the caller's, else the environment's
+        self.recording_id = (
+            recording_id
+            or os.environ.get(recording.RECORDING_ID_ENV)
+            or recording.new_recording_id()
+        )
         self.min_backoff_s = min_backoff_s
         self.max_backoff_s = max_backoff_s
         self.stable_s = stable_s

@@ -107,12 +107,20 @@ def _access_control(graph: Graph, host: str) -> dict[str, object]:
         raise GraphError("access control is written for a graph of two hosts (a robot and a base)")
     peer = others[0]
     camera_side = any(s.id == "camera" for s in graph.for_host(host))
+    robot = graph.robot
+
+    def runner_keys(name: str) -> list[str]:
+        # each host's runner speaks as the service "host": its status and its liveliness token
+        return [keys.topic(robot, "host", "status"), keys.liveliness(robot, "host", name)]
+
     return security.acl_settings(
-        robot=graph.robot,
+        robot=robot,
         peer_cn=peer,
         local_services=[s.id for s in graph.for_host(host)],
         peer_services=[s.id for s in graph.for_host(peer)],
         role="robot" if camera_side else "base",
+        local_keys=runner_keys(host),
+        peer_keys=runner_keys(peer),
     )
 
 

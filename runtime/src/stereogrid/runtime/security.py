@@ -386,17 +386,23 @@ _SPEAKS = ["put", "delete", "declare_queryable", "reply", "liveliness_token"]
 # keeps every token it is told of and answers them itself (measured: status and liveliness
 # subscribers work across the link without them).
 _ASKS_DATA = ["declare_subscriber", "query"]
+# the backlogs of publishers (their heartbeats are subscribed to, their caches queried), and the
+# tokens of subscribers that recover from them
+_BACKLOGS = f"{keys.PREFIX}/*/*/*/@adv/**"  # a late joiner asks `{topic}/@adv/**`
+_RECOVERING = f"{keys.PREFIX}/*/*/*/@adv/sub/**"
 
 
 def service_key_exprs(robot: str, services: Iterable[str]) -> list[str]:
     """Every key the given services of `robot` own: topics, procedures and liveliness tokens.
 
-    Spelled out one by one: '@rpc' and '@alive' are verbatim chunks, which no '*' or '**' matches.
+    Spelled out one by one: '@rpc' and '@alive' are verbatim chunks, which no '*' or '**' matches;
+    so is '@adv', under which a topic's publisher with a backlog (zenoh's advanced publisher)
+    keeps its liveliness token, its heartbeat and the queryable of its cache.
     """
     exprs = []
     for service in services:
         topic = keys.topic(robot, service, "x").rsplit("/", 1)[0]  # validates both chunks
-        exprs += [f"{topic}/*", f"{topic}/@rpc/*", f"{topic}/@alive/*"]
+        exprs += [f"{topic}/*", f"{topic}/@rpc/*", f"{topic}/@alive/*", f"{topic}/*/@adv/**"]
     return exprs
 
 
@@ -407,7 +413,13 @@ def _procedures(exprs: list[str]) -> list[str]:
 def _everything() -> list[str]:
     # Every key a local service may use. zenoh's ACL allows a message when an allowed key
     # expression *includes* its key, and '**' includes no '@' chunk: hence the verbatim forms.
-    return ["**", f"{keys.PREFIX}/**", f"{keys.PREFIX}/*/*/@rpc/*", f"{keys.PREFIX}/*/*/@alive/*"]
+    return [
+        "**",
+        f"{keys.PREFIX}/**",
+        f"{keys.PREFIX}/*/*/@rpc/*",
+        f"{keys.PREFIX}/*/*/@alive/*",
+        f"{keys.PREFIX}/*/*/*/@adv/**",
+    ]
 
 
 def acl_settings(
@@ -417,8 +429,13 @@ def acl_settings(
     local_services: Sequence[str],
     peer_services: Sequence[str],
     role: Literal["robot", "base"],
+    local_keys: Sequence[str] = (),
+    peer_keys: Sequence[str] = (),
 ) -> dict[str, object]:
     """zenoh access control for THIS host's router (`{"access_control": table}`).
+
+    `local_keys` and `peer_keys` are single keys each side speaks on besides its services' (each
+    host runner's own status and liveliness token).
 
     - Default deny: a face that matches no subject (another certificate, no certificate, any
       non-tcp link) may send and receive nothing.
@@ -446,8 +463,8 @@ def acl_settings(
         )
     if not local_services and not peer_services:
         raise SecurityError("no services on either host")
-    mine = service_key_exprs(robot, local_services)
-    theirs = service_key_exprs(robot, peer_services)
+    mine = service_key_exprs(robot, local_services) + list(local_keys)
+    theirs = service_key_exprs(robot, peer_services) + list(peer_keys)
     prefix = keys.PREFIX
     rules: list[dict[str, object]] = [
         {
@@ -475,8 +492,11 @@ def acl_settings(
     rule("we_speak_out", "egress", _SPEAKS, mine)
     # Questions travel both ways: each side's subscribers and queries reach the other's router,
     # and a procedure is asked on its own '@rpc' key.
-    rule("peer_asks_in", "ingress", _ASKS_DATA, [f"{prefix}/**", *_procedures(mine)])
-    rule("we_ask_out", "egress", _ASKS_DATA, [f"{prefix}/**", *_procedures(theirs)])
+    rule("peer_asks_in", "ingress", _ASKS_DATA, [f"{prefix}/**", *_procedures(mine), _BACKLOGS])
+    rule("we_ask_out", "egress", _ASKS_DATA, [f"{prefix}/**", *_procedures(theirs), _BACKLOGS])
+    # a subscriber that recovers from a backlog announces itself under the publisher's topic
+    rule("recovering_subscribers", "ingress", ["liveliness_token"], [_RECOVERING])
+    rule("we_recover", "egress", ["liveliness_token"], [_RECOVERING])
     peer_rules = [r["id"] for r in rules[1:]]
     return {
         "access_control": {

@@ -197,6 +197,16 @@ def _checkpoint_updates(path: Path) -> int:
     return int(header.get("updates", 0))
 
 
+def _wait_ready(run_dir: Path, ids: list[str], proc: subprocess.Popen, timeout_s: float) -> None:
+    """Until every service in run_dir has logged that it runs (each node logs "... running on")."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and proc.poll() is None:
+        logs = [run_dir / f"{i}.log" for i in ids]
+        if all(p.exists() and " running on " in p.read_text(errors="replace") for p in logs):
+            return
+        time.sleep(0.5)
+
+
 def _stop(proc: subprocess.Popen, timeout: float = 40.0) -> dict[str, int | None]:
     """SIGINT a host's runner; its children's exit codes from its last line."""
     if proc.poll() is None:
@@ -228,6 +238,7 @@ def run_deployment(
 ) -> Run:
     """Run robot and base until the base's grid has folded every frame; cut the link for cut_s
     seconds once cut_after frames are in (0 = no cut)."""
+    from stereogrid.runtime import graph as g
     from stereogrid.runtime import security
     from stereogrid.runtime.bus import free_port
 
@@ -265,6 +276,11 @@ def run_deployment(
                 stdout=subprocess.PIPE, stderr=open(out / f"{host}.log", "w"),  # noqa: SIM115
                 text=True, env=env,
             )  # fmt: skip
+            if host == "base":
+                # the base is up before the robot comes online: its grid, localize and planner
+                # take the robot's first pairs as they come, not from the backlog afterwards
+                _wait_ready(out / "base", [s.id for s in g.load(graph).for_host("base")],
+                            procs["base"], timeout_s=240)  # fmt: skip
         checkpoint = out / "grid.sggrid"
         deadline = time.monotonic() + timeout_s
         done = 0
@@ -317,6 +333,7 @@ def score(run: Run) -> dict:
     from stereogrid.grid import EvidenceGrid, Forgetting
     from stereogrid.localize.poses import errors
     from stereogrid.messages import codec
+    from stereogrid.messages.codec import MessageError
     from stereogrid.messages.evidence import msg_to_evidence
     from stereogrid.pipeline.evaluate import score_map
     from stereogrid.planner.check import check_against_truth
@@ -356,7 +373,7 @@ def score(run: Run) -> dict:
             continue
         try:
             msg = codec.decode(cls, m.payload, m.schema)
-        except Exception:  # noqa: BLE001 - a bad record is counted as missing, not fatal
+        except MessageError:  # a bad record is counted as missing, not fatal
             continue
         if cls is pose_pb2.PoseEstimate:
             poses[msg.frame_index] = msg

@@ -72,6 +72,9 @@ def router_config(graph: Graph, host: str) -> BusConfig:
         # hand each other references instead of bytes, so the link would carry nothing to cut
         # or measure
         "transport/shared_memory/enabled": False,
+        # the routers compress what they send each other (zenoh's LZ4 on each batch; a link is
+        # compressed only where both ends ask, so a host's own services are not)
+        "transport/unicast/compression/enabled": True,
     }
     rules = [
         {"key_expr": keys.topic(graph.robot, s.id, out), "freq": link.frames_hz}

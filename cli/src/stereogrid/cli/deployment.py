@@ -145,6 +145,7 @@ class Run:
     cut: dict = field(default_factory=dict)
     problems: list[str] = field(default_factory=list)
     recording_id: str = ""
+    during: object = None
 
 
 def _write_graph(out: Path, *, frames: int, rate_hz: float, netns: bool, ports: dict) -> Path:
@@ -235,6 +236,7 @@ def run_deployment(
     timeout_s: float = 600.0,
     progress=None,
     use_netns: bool | None = None,
+    during=None,
 ) -> Run:
     """Run robot and base until the base's grid has folded every frame; cut the link for cut_s
     seconds once cut_after frames are in (0 = no cut)."""
@@ -302,6 +304,8 @@ def run_deployment(
             if done and first is None:
                 first = time.monotonic()
                 run.startup_s = first - run.started
+                if during is not None:  # e.g. the intruders, while the deployment runs
+                    run.during = during(out, ports, link)
             if progress is not None:
                 progress(done)
             if cut_s > 0 and cut_at is None and done >= cut_after:
@@ -312,6 +316,9 @@ def run_deployment(
                 link.restore()
                 run.cut = {"at_pairs": done, "seconds": cut_s, "restored": time.monotonic(),
                            "bytes_before": before}  # fmt: skip
+            elif run.cut and "resume_s" not in run.cut and done > run.cut["at_pairs"]:
+                # the base folds again (seen through its checkpoints, written every second)
+                run.cut["resume_s"] = time.monotonic() - run.cut["restored"]
         run.mapped_s = time.monotonic() - (first or run.started)
         run.bytes_up, run.bytes_down = link.bytes()
     finally:
@@ -572,29 +579,89 @@ def demo_main(args) -> int:
     return 1 if problems else 0
 
 
+def intruders(out: Path, ports: dict, link) -> dict:
+    """Four intruders at the base's link endpoint, each trying to publish evidence the base's
+    services take and to read the robot's camera frames: no certificate, a certificate of another
+    CA, one of ours whose name no rule lists, and (where a password is configured, which the shipped
+    graph does not) a wrong password. Loopback deployments only (the endpoint must be reachable)."""
+    from stereogrid.runtime import keys, security
+    from stereogrid.runtime.bus import BusConfig, open_session
+    from stereogrid.runtime.intrusion import intruder_config, probe_intruder
+
+    endpoint = link.relay.endpoint("tls")
+    ours = security.load_certs(out / "certs", "base")
+    other = security.init_certs(out / "other_ca", ["robot"], force=True)["robot"]
+    named = security.issue_host_cert(out / "certs", "intruder", days=30,
+                                     dns_names=("localhost",), ip_addresses=("127.0.0.1",))  # fmt: skip
+    cases = {
+        "no_certificate": intruder_config(endpoint, ca=ours.ca),
+        "other_ca": intruder_config(endpoint, ca=ours.ca, cert=other),
+        "name_not_in_rules": intruder_config(endpoint, ca=ours.ca, cert=named),
+    }
+
+    def local(port: int):
+        return open_session(BusConfig(mode="client", connect=[f"tcp/127.0.0.1:{port}"], listen=[],
+                                      multicast_scouting=False))  # fmt: skip
+
+    base, robot = local(ports["base"]), local(ports["robot"])
+    reports = {}
+    try:
+        for name, config in cases.items():
+            r = probe_intruder(
+                name, config,
+                write_key=keys.topic("robot1", "stereo", "evidence"), write_observer=base,
+                read_key=keys.topic("robot1", "camera", "frames"), read_source=robot,
+            )  # fmt: skip
+            reports[name] = r.as_dict()
+    finally:
+        base.close()
+        robot.close()
+    return reports
+
+
 def bench_main(args) -> int:
     """`stereogrid bench deploy`: the link's bytes and latency at the camera's rate over TLS, a
     cut, and the intruders."""
     from stereogrid.runtime import cli_common
 
     out = Path(args.out)
-    run = run_deployment(out, frames=args.frames, rate_hz=args.rate, cut_s=args.cut_s,
-                         cut_after=max(1, args.frames // 4), use_netns=None)  # fmt: skip
+    # loopback, so that the intruders reach the link endpoint; the same run without a cut first
+    uncut = run_deployment(out / "uncut", frames=args.frames, rate_hz=args.rate, use_netns=False,
+                           during=intruders)  # fmt: skip
+    f_uncut = score(uncut)
+    run = run_deployment(out / "cut", frames=args.frames, rate_hz=args.rate, cut_s=args.cut_s,
+                         cut_after=max(1, args.frames // 4), use_netns=False)  # fmt: skip
     f = score(run)
+    agree = float("nan")
+    from stereogrid.grid import EvidenceGrid
+
+    a, b = out / "uncut" / "grid.sggrid", out / "cut" / "grid.sggrid"
+    if a.exists() and b.exists():
+        ga, gb = EvidenceGrid.load(a), EvidenceGrid.load(b)
+        agree = float((ga.classify(0.51, 0.3) == gb.classify(0.51, 0.3)).mean())
+    reports = uncut.during or {}
     result = {
         "link": run.link_kind,
         "rate_hz": args.rate,
         "frames": args.frames,
-        "link_bytes_per_pair": f["link_bytes_per_pair"],
-        "link_bytes_per_pair_down": f["link_bytes_per_pair_down"],
+        "link_bytes_per_pair": f_uncut["link_bytes_per_pair"],
+        "link_bytes_per_pair_down": f_uncut["link_bytes_per_pair_down"],
         "frame_bytes": 640 * 480 * 2,
-        "latency_p50_ms": f.get("latency_p50_ms"),
-        "latency_p99_ms": f.get("latency_p99_ms"),
-        "map_f1": f.get("map_f1"),
-        "localize_max_err_cells": f["localize_max_err_cells"],
-        "plans_meeting_obstacles": f["plans_meeting_obstacles"],
+        "latency_p50_ms": f_uncut.get("latency_p50_ms"),
+        "latency_p99_ms": f_uncut.get("latency_p99_ms"),
+        "map_f1": f_uncut.get("map_f1"),
+        "localize_max_err_cells": f_uncut["localize_max_err_cells"],
+        "plans_meeting_obstacles": f_uncut["plans_meeting_obstacles"],
+        "cut_s": args.cut_s,
+        "cut_resume_s": run.cut.get("resume_s"),
+        "cut_cells_agree": agree,
         "restarts_during_cut": sum(f["restarts"].values()),
-        "problems": run.problems,
+        "intruders": sorted(reports),
+        "unauthorised_reads": sum(r["unauthorised_reads"] for r in reports.values()),
+        "unauthorised_writes_accepted": sum(
+            r["unauthorised_writes_accepted"] for r in reports.values()
+        ),
+        "problems": uncut.problems + run.problems,
     }
     cli_common.print_json(result) if getattr(args, "json", False) else print(result)
-    return 1 if run.problems else 0
+    return 1 if result["problems"] else 0

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import re
 import signal
 import subprocess
 import sys
@@ -30,21 +32,40 @@ def write(path: Path, graph: dict) -> Path:
 class Host:
     """`stereogrid run GRAPH --host NAME` as a child process."""
 
-    def __init__(self, graph: Path, name: str, run_dir: Path):
+    def __init__(
+        self,
+        graph: Path,
+        name: str,
+        run_dir: Path,
+        env: dict[str, str] | None = None,
+        tag: str = "",
+    ):
         self.name = name
         self.run_dir = run_dir
-        self.log = open(run_dir.parent / f"{name}.out", "w")  # noqa: SIM115
+        self._out = run_dir.parent / f"{name}{tag}.out"  # tag: a second run of the same host
+        self.log = open(self._out, "w")  # noqa: SIM115
         self.proc = subprocess.Popen(
             [STEREOGRID, "run", str(graph), "--host", name, "--run-dir", str(run_dir)],
             stdout=self.log,
             stderr=subprocess.STDOUT,
+            env={**os.environ, **(env or {})},
         )
 
-    def pids(self) -> dict[str, int]:
+    def supervised(self) -> dict[str, dict]:
+        """pids.json: {service: {pid, restarts}} as the supervisor last wrote it."""
         path = self.run_dir / "pids.json"
-        if not path.exists():
+        try:
+            return json.loads(path.read_text())
+        except (OSError, ValueError):  # not written yet
             return {}
-        return {k: v["pid"] for k, v in json.loads(path.read_text()).items()}
+
+    def pids(self) -> dict[str, int]:
+        return {k: v["pid"] for k, v in self.supervised().items()}
+
+    def exit_codes(self) -> dict[str, str]:
+        """The services' exit codes as the runner printed them at its stop ("stopped: a exit 0")."""
+        found = re.findall(r"^stopped: (.*)$", self.output(), re.MULTILINE)
+        return dict(re.findall(r"(\S+) exit ([^,\s]+)", found[-1])) if found else {}
 
     def stop(self) -> int:
         if self.proc.poll() is None:
@@ -58,13 +79,22 @@ class Host:
         return self.proc.returncode
 
     def output(self) -> str:
-        return (self.run_dir.parent / f"{self.name}.out").read_text()
+        return self._out.read_text()
 
     def logs(self) -> str:
         parts = [self.output()[-1500:]]
         for p in sorted(self.run_dir.glob("*.log")):
             parts.append(f"--- {p.name}\n{p.read_text()[-1500:]}")
         return "\n".join(parts)
+
+
+def alive(pid: int) -> bool:
+    """Whether a process runs (a zombie, dead but not yet reaped, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
 
 
 def client(endpoint: str, timeout: float = 20.0):

@@ -36,12 +36,10 @@ def _build(ops):
     """(thin_points, thin_model) over ops, the module of the low-level operations (vector or
     portable)."""
 
-    @njit(cache=True, nogil=True, inline="always")
-    def miss_cell(flat, mflat, idx, miss, lo, hi, keep, stamp, forgetting):
-        if forgetting:
-            add_forgetting(flat, mflat, idx, miss, lo, hi, keep, stamp)
-        else:
-            ops.add_clamped(flat, idx, miss, lo, hi)
+    # No jitted function of this closure may be called from another one: numba's cache key of
+    # a closure pickles its cells, and a dispatcher pickles with a uuid new in every process, so
+    # the caller would never be found in the cache and would compile again at every start
+    # (10-20 s of a restarted grid's start-up, and a new cache entry each time).
 
     @njit(cache=True, nogil=True)
     def thin_points(cells, rays, x_lo, x_hi):
@@ -111,7 +109,10 @@ def _build(ops):
                         hits[n_hits] = idx
                         n_hits += 1
                     else:
-                        miss_cell(flat, mflat, idx, miss, lo, hi, keep, stamp, forgetting)
+                        if forgetting:
+                            add_forgetting(flat, mflat, idx, miss, lo, hi, keep, stamp)
+                        else:
+                            ops.add_clamped(flat, idx, miss, lo, hi)
                     continue
                 n_free -= 1
                 lane = free[n_free]
@@ -133,7 +134,10 @@ def _build(ops):
                     hits[n_hits] = last
                     n_hits += 1
                 else:
-                    miss_cell(flat, mflat, last, miss, lo, hi, keep, stamp, forgetting)
+                    if forgetting:
+                        add_forgetting(flat, mflat, last, miss, lo, hi, keep, stamp)
+                    else:
+                        ops.add_clamped(flat, last, miss, lo, hi)
                 free[n_free] = lane
                 n_free += 1
         busy = np.ones(LANES, np.bool_)
@@ -149,7 +153,10 @@ def _build(ops):
                     hits[n_hits] = last
                     n_hits += 1
                 else:
-                    miss_cell(flat, mflat, last, miss, lo, hi, keep, stamp, forgetting)
+                    if forgetting:
+                        add_forgetting(flat, mflat, last, miss, lo, hi, keep, stamp)
+                    else:
+                        ops.add_clamped(flat, last, miss, lo, hi)
         for h in range(n_hits):
             if forgetting:
                 add_forgetting(flat, mflat, hits[h], hit, lo, hi, keep, stamp)

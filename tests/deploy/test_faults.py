@@ -290,8 +290,8 @@ def test_each_service_killed_in_turn_is_restarted_and_the_map_loses_nothing(tmp_
     _stopped_cleanly(robot, base)
 
 
-DOWN_FRAMES = 36  # the camera's run while the base goes away and comes back
-DOWN_S = 12.0  # the base's runner is dead this long (the bench takes the full 30 s)
+DOWN_FRAMES = 50  # the camera's run (25 s) while the base goes away and comes back
+DOWN_S = 20.0  # the base's runner is dead this long (the bench takes the full 30 s)
 
 
 def test_the_base_down_the_robot_goes_on_and_the_base_catches_up(tmp_path):

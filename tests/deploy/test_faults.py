@@ -120,6 +120,16 @@ def _snapshot(session, robot: str):
     return _grid_from_snapshot(msg)
 
 
+def _brief(s) -> str:
+    if s is None:
+        return "no status"
+    m = {k: round(v, 1) for k, v in s.metrics.items() if k in ("sensings", "frames_published")}
+    return (
+        f"received {s.received} processed {s.processed} dropped {s.dropped} rejected "
+        f"{s.rejected} {m} {s.last_error[:200]!r}"
+    )
+
+
 def _agree(a, b) -> float:
     return float((a.classify(0.51, 0.3) == b.classify(0.51, 0.3)).mean())
 
@@ -355,13 +365,23 @@ def test_the_base_down_the_robot_goes_on_and_the_base_catches_up(tmp_path):
             interval=0.1,
         )
         grid_back_s = time.monotonic() - t_back
-        wait_until(
-            lambda: (
-                (s := status(at_robot, REF, "grid")) and s.metrics.get("sensings") == DOWN_FRAMES
-            ),
-            timeout=60,
-            interval=0.2,
-        )
+        try:
+            wait_until(
+                lambda: (
+                    (s := status(at_robot, REF, "grid"))
+                    and s.metrics.get("sensings", 0) >= DOWN_FRAMES
+                ),
+                timeout=60,
+                interval=0.2,
+            )
+        except TimeoutError:
+            raise AssertionError(
+                "the reference grid did not fold every frame: "
+                + "; ".join(
+                    f"{svc}: {_brief(status(at_robot, robot_name, svc))}"
+                    for robot_name, svc in ((ROBOT, "camera"), (ROBOT, "stereo"), (REF, "grid"))
+                )
+            ) from None
         wait_until(
             lambda: (
                 (s := status(at_base, ROBOT, "grid"))

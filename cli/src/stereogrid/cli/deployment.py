@@ -361,7 +361,7 @@ def score(run: Run) -> dict:
 
     poses: dict[int, pose_pb2.PoseEstimate] = {}
     plans: list[planner_pb2.Plan] = []
-    updates: list[grid_pb2.GridUpdate] = []
+    updates: list[tuple[int, int]] = []
     evidence: dict[int, list] = {}
     statuses: dict[tuple[str, str], status_pb2.NodeStatus] = {}
     by_type = {
@@ -387,7 +387,9 @@ def score(run: Run) -> dict:
         elif cls is planner_pb2.Plan and m.key.endswith("/navigator/plan"):
             plans.append(msg)
         elif cls is grid_pb2.GridUpdate:
-            updates.append(msg)
+            # the header carries the capture stamp; the put's zenoh timestamp is when the base's
+            # grid had the pair in (wall clock, as the camera's publication time)
+            updates.append((m.publish_time_ns, msg.frame_published_ns))
         elif cls is evidence_pb2.StereoEvidence:
             evidence.setdefault(msg.frame_index, []).append(msg)
         elif cls is status_pb2.NodeStatus:
@@ -450,11 +452,7 @@ def score(run: Run) -> dict:
         plans_meeting_obstacles=sum(r.get("meets_obstacle", False) for r in plan_rows),
         navigator_goals=len(nav.goals) if nav else 0,
     )
-    lat = sorted(
-        (u.header.stamp_ns - u.frame_published_ns) * 1e-6
-        for u in updates
-        if u.frame_published_ns and u.header.stamp_ns > u.frame_published_ns
-    )
+    lat = sorted((done - sent) * 1e-6 for done, sent in updates if sent and done > sent)
     if lat:
         result.update(
             latency_p50_ms=float(np.percentile(lat, 50)),

@@ -1,8 +1,12 @@
-"""`stereogrid demo` end to end: the camera, stereo, grid and recorder as separate processes on a
-real bus, the map scored against ground truth, the bus in MCAP, every stage in one rerun recording."""
+"""`stereogrid demo` end to end. The deployment: robot and base as two supervisors with their own
+routers over mutual TLS, the loop closed, scored against the truth, one recording of both hosts.
+The single-host graph (`--graph deploy/local.json5`): camera, stereo, grid and recorder as separate
+processes on a real bus, the map scored against ground truth, the bus in MCAP, every stage in one
+rerun recording."""
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import sys
@@ -19,11 +23,50 @@ PARTS = StereoNodeConfig().evidence_parts  # evidence messages per pair
 STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
 
 
+def test_the_deployment_demo_runs_robot_and_base_over_tls_and_scores_the_loop(tmp_path):
+    out = tmp_path / "demo"
+    frames = 6
+    result = subprocess.run(
+        [STEREOGRID, "demo", "--out", str(out), "--frames", str(frames)],
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
+    assert result.returncode == 0, result.stdout + result.stderr[-4000:]
+    text = result.stdout
+    assert re.search(r"link\s+(network namespaces|loopback)", text), text
+    f1 = float(re.search(r"F1 ([0-9.]+) in the loop", text).group(1))
+    assert f1 > 0.2, text
+    assert f"{frames} pairs" in text
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["sensings"] == frames and summary["localized_frames"] >= frames - 2
+    assert summary["localize_max_err_cells"] < summary["odometry_max_err_cells"]
+    assert summary["plans_meeting_obstacles"] == 0
+    assert sorted(summary["hosts_seen_at_base"]) == ["base", "robot"]
+    assert 0 < summary["link_bytes_per_pair"] < 2e6 and summary["link_bytes_per_pair_down"] > 0
+    for host in ("robot", "base"):
+        line = next(x for x in text.splitlines() if x.startswith(f"exit codes {host}"))
+        codes = dict(re.findall(r"(\w+) (-?\d+)", line.split(None, 3)[3]))
+        assert codes and all(v == "0" for v in codes.values()), line
+    ids, paths = recording.rrd_contents(out / "demo.rrd")
+    assert len(ids) == 1, f"both hosts' processes share one recording id, got {ids}"
+    assert "/world/grid/occupied" in paths and "/world/rig/left/image" in paths
+
+
 def test_demo_maps_the_office_over_the_bus_into_one_recording(tmp_path):
     out = tmp_path / "demo"
     frames = 3
     result = subprocess.run(
-        [STEREOGRID, "demo", "--out", str(out), "--frames", str(frames)],
+        [
+            STEREOGRID,
+            "demo",
+            "--graph",
+            "deploy/local.json5",
+            "--out",
+            str(out),
+            "--frames",
+            str(frames),
+        ],  # fmt: skip
         capture_output=True,
         text=True,
         timeout=280,

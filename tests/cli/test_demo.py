@@ -66,7 +66,7 @@ def test_demo_maps_the_office_over_the_bus_into_one_recording(tmp_path):
             str(out),
             "--frames",
             str(frames),
-        ],  # fmt: skip
+        ],
         capture_output=True,
         text=True,
         timeout=280,

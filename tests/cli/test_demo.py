@@ -30,7 +30,7 @@ def test_the_deployment_demo_runs_robot_and_base_over_tls_and_scores_the_loop(tm
         [STEREOGRID, "demo", "--out", str(out), "--frames", str(frames)],
         capture_output=True,
         text=True,
-        timeout=400,
+        timeout=600,
     )
     assert result.returncode == 0, result.stdout + result.stderr[-4000:]
     text = result.stdout

@@ -44,3 +44,6 @@ class CameraConfig:
     # it (a live camera: the next frame is fresher), "block" until it goes (a run that maps every
     # frame), or "auto": drop at a fixed rate_hz, block when rate_hz is 0.
     congestion: Congestion = "auto"
+    # Frames kept for a subscriber that joins late or restarts (the stereo node with
+    # recover_frames: it takes them from here); 0 = none. 64 frames of 640 x 480 are 39 MB.
+    frames_backlog: Annotated[int, Ge(0)] = 0

@@ -179,6 +179,7 @@ class CameraNode(Node):
             stereo_frame_pb2.StereoFrame,
             block_when_congested=block,
             low_priority=True,  # below evidence on a shared link: frames cross only for review
+            backlog=self.camera.frames_backlog,
         )
         if not self.camera.calibration_id:
             self._calibration = bus.Latched(

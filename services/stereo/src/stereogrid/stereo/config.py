@@ -220,3 +220,6 @@ class StereoNodeConfig:
     # what it missed; past this bound the oldest go first and it counts them); 0 = none kept.
     # 2,000 parts of 4 is 50 s of pairs at 10 Hz.
     evidence_backlog: Annotated[int, Ge(0)] = 2000
+    # Take the frames this node missed from the camera's backlog (its frames_backlog): on joining
+    # late (a slow start, a restart after a crash) and after a gap
+    recover_frames: bool = False

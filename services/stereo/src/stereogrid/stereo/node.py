@@ -150,6 +150,7 @@ class StereoNode(Node):
             queue_size=max(1, self.settings.queue_size),
             policy="drop_oldest",
             wake=self.wake,
+            recover=self.settings.recover_frames,
         )
         self._align_rpc = bus.Procedure(
             self.session,

@@ -198,6 +198,15 @@ def _checkpoint_updates(path: Path) -> int:
     return int(header.get("updates", 0))
 
 
+def _die_with_parent() -> None:
+    """In a host's runner, before it starts: SIGTERM it when the demo dies (even by SIGKILL), so
+    no deployment outlives its demo (its services then stop with it, as with any supervisor)."""
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
 def _wait_ready(run_dir: Path, ids: list[str], proc: subprocess.Popen, timeout_s: float) -> None:
     """Until every service in run_dir has logged that it runs (each node logs "... running on")."""
     deadline = time.monotonic() + timeout_s
@@ -276,7 +285,7 @@ def run_deployment(
                 [*link.prefix(host), stereogrid, "run", str(path), "--host", host,
                  "--run-dir", str(out / host)],
                 stdout=subprocess.PIPE, stderr=open(out / f"{host}.log", "w"),  # noqa: SIM115
-                text=True, env=env,
+                text=True, env=env, preexec_fn=_die_with_parent,
             )  # fmt: skip
             if host == "base":
                 # the base is up before the robot comes online: its grid, localize and planner

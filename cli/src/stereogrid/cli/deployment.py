@@ -632,6 +632,7 @@ def bench_main(args) -> int:
     from stereogrid.runtime import cli_common
 
     out = Path(args.out)
+    args.frames = max(1, min(int(args.frames), 20))  # the office route has 20 pairs
     # loopback, so that the intruders reach the link endpoint; the same run without a cut first
     uncut = run_deployment(out / "uncut", frames=args.frames, rate_hz=args.rate, use_netns=False,
                            during=intruders)  # fmt: skip

@@ -135,7 +135,6 @@ class Run:
     frames: int
     rate_hz: float
     link_kind: str
-    source: str
     started: float = field(default_factory=time.monotonic)
     startup_s: float = 0.0
     mapped_s: float = 0.0
@@ -273,7 +272,7 @@ def run_deployment(
         robot_graph = _robot_view(graph, link.relay.endpoint("tls"))
     from stereogrid.runtime import recording
 
-    run = Run(out, frames, rate_hz, link.describe, "", recording_id=recording.new_recording_id())
+    run = Run(out, frames, rate_hz, link.describe, recording_id=recording.new_recording_id())
     env = {**os.environ, recording.RECORDING_ID_ENV: run.recording_id}  # one recording, both hosts
     stereogrid = str(Path(sys.executable).with_name("stereogrid"))
     procs: dict[str, subprocess.Popen] = {}

@@ -124,7 +124,8 @@ def test_a_new_service_on_either_host_is_announced_on_the_other(deployment, star
     watcher = deployment.base if starts_on == "robot" else deployment.robot
     token_key = keys.liveliness(ROBOT, service, f"{service}_2")
     seen = []
-    sub = watcher.liveliness().declare_subscriber(ALIVE, seen.append)
+    # history: the token also if it crosses before the subscriber's interest does (a loaded host)
+    sub = watcher.liveliness().declare_subscriber(ALIVE, seen.append, history=True)
     try:
         token = starter.liveliness().declare_token(token_key)
         wait_for(lambda: any(str(s.key_expr) == token_key for s in seen), 10, "no token")
@@ -253,6 +254,13 @@ def test_a_late_subscriber_at_the_base_gets_the_robots_backlog_through_the_acl(d
     try:
         for i in range(8):
             pub.put(status_pb2.NodeStatus(received=i))
+
+        # "Late" means the publisher is already known at the base: its token has crossed the link
+        # (on a loaded host that takes longer than declaring the subscriber does).
+        def publisher_seen_at_base():
+            return list(deployment.base.liveliness().get(f"{key}/@adv/**", timeout=1.0))
+
+        wait_for(publisher_seen_at_base, 10, "the publisher's token did not reach the base")
         sub = Subscriber(deployment.base, key, status_pb2.NodeStatus, recover=True, queue_size=64)
         got = []
 

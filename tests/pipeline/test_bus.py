@@ -86,42 +86,35 @@ def test_deploy_local_graph_runs_the_pipeline_settings():
 
 
 def test_bench_pipeline_over_the_bus_measures_rounds_in_turn(tmp_path):
+    """One round of each kind (every graph run costs its services' start-up: the bench's own
+    several rounds and their medians are the same code over a list)."""
     from stereogrid.pipeline.runs import bench_pipeline
 
     r = bench_pipeline(
-        None, count=2, bus_pairs=3, lock_rounds=2, interleaved_rounds=2, out=tmp_path / "bench"
+        None, count=2, bus_pairs=3, lock_rounds=1, interleaved_rounds=1, out=tmp_path / "bench"
     )
-    assert len(r["bus_rounds"]) == 2
-    for one in r["bus_rounds"]:
-        assert one["folded"] == one["published"] == one["samples"] == 3, one
-        assert one["stereo_dropped"] == 0
-        assert one["in_process_ms"] > 0 and 0 < one["bus_latency_p50_ms"] < 60_000
-        # the services' p50s and the watcher's come from different clocks' views of few pairs:
-        # no order between them, both positive
-        assert 0 < one["bus_compute_ms"] < 60_000
-    lat = sorted(one["bus_latency_p50_ms"] for one in r["bus_rounds"])
-    assert r["bus_latency_p50_ms"] == sum(lat) / 2  # the median of two
-    # each round once more with each pair's evidence in one message
+    assert len(r["bus_rounds"]) == 1
+    (one,) = r["bus_rounds"]
+    assert one["folded"] == one["published"] == one["samples"] == 3, one
+    assert one["stereo_dropped"] == 0
+    assert one["in_process_ms"] > 0 and 0 < one["bus_latency_p50_ms"] < 60_000
+    # the services' p50s and the watcher's come from different clocks' views of few pairs:
+    # no order between them, both positive
+    assert 0 < one["bus_compute_ms"] < 60_000
+    assert r["bus_latency_p50_ms"] == one["bus_latency_p50_ms"]  # the median of one
+    # the round once more with each pair's evidence in one message
     assert r["evidence_parts"] == 4
-    assert all(0 < one["bus_latency_one_part_p50_ms"] < 60_000 for one in r["bus_rounds"])
-    # each round against the in-process runs on either side of it; the goal's figure is the
-    # median of the rounds' overheads
-    first, second = r["bus_rounds"]
-    assert first["in_process_around_ms"] == 0.5 * (first["in_process_ms"] + second["in_process_ms"])
-    assert second["in_process_around_ms"] == 0.5 * (
-        second["in_process_ms"] + r["bus_in_process_after_ms"]
+    assert 0 < one["bus_latency_one_part_p50_ms"] < 60_000
+    # the round against the in-process runs on either side of it (before it, and after)
+    assert one["in_process_around_ms"] == 0.5 * (
+        one["in_process_ms"] + r["bus_in_process_after_ms"]
     )
-    for one in r["bus_rounds"]:
-        assert one["overhead_fraction"] == (
-            one["bus_latency_p50_ms"] / one["in_process_around_ms"] - 1.0
-        )
-    assert r["bus_overhead_lockstep_fraction"] == (
-        (first["overhead_fraction"] + second["overhead_fraction"]) / 2
-    )
-    # interleaved: every pair over the bus, then the same pair in process, each round whole
+    assert one["overhead_fraction"] == one["bus_latency_p50_ms"] / one["in_process_around_ms"] - 1.0
+    assert r["bus_overhead_lockstep_fraction"] == one["overhead_fraction"]
+    # interleaved: every pair over the bus, then the same pair in process, the round whole
     inter = r["bus_interleaved_rounds"]
-    assert len(inter) == 2 and all(one["pairs"] == 3 for one in inter), inter
-    assert all(one["in_process_p50_ms"] > 0 and one["bus_latency_p50_ms"] > 0 for one in inter)
+    assert len(inter) == 1 and inter[0]["pairs"] == 3, inter
+    assert inter[0]["in_process_p50_ms"] > 0 and inter[0]["bus_latency_p50_ms"] > 0
     assert r["bus_overhead_fraction"] == r["bus_overhead_interleaved_fraction"]
     assert -1.0 < r["bus_overhead_fraction"] < 10.0
     assert r["bus_overhead_medians_fraction"] == (

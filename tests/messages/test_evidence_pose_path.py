@@ -160,3 +160,114 @@ def test_paths_round_trip_and_bad_segments_are_refused():
     bad.start.yaw = float("inf")
     with pytest.raises(MessageError, match="path start"):
         msg_to_path(bad)
+
+
+def _rig():
+    from stereogrid.geometry import StereoRig, camera_in_rig
+
+    return StereoRig(640, 480, 420.0, 421.0, 319.5, 241.0, 0.12,
+                     T_rig_left=camera_in_rig(0.2, (0.05, 0.0, 0.3)))  # fmt: skip
+
+
+def _triangulated(n, seed=3):
+    """Hypotheses placed as the stereo stage places them (its own triangulation)."""
+    from stereogrid.stereo.triangulate import triangulate
+
+    rng = np.random.default_rng(seed)
+    rig = _rig()
+
+    class Match:
+        feature_px = np.stack([rng.uniform(0, 639, n), rng.uniform(0, 479, n)], 1)
+        disparity = np.concatenate([[0.6, 1.0, 1.2, 300.0], rng.uniform(0.3, 90, n - 4)])
+        weight = np.concatenate([[0.0, 1.0], rng.uniform(0, 1, n - 2)])
+        feature_id = np.arange(n) // 2
+
+    return rig, triangulate(Match, rig, _pose(1.5, 0.7))
+
+
+def test_the_compact_form_decodes_to_the_full_forms_evidence_within_its_steps():
+    from stereogrid.messages.evidence import DISPARITY_STEP, FAR_CAP_M, FEATURE_PX_STEP
+
+    n = 400
+    rig, ev = _triangulated(n)
+    common = dict(
+        header=codec.header(9, 1, "world", "t"), feature_px=ev.feature_px,
+        feature_id=ev.feature_id, T_world_rig=_pose(1.5, 0.7), frame_index=4,
+    )  # fmt: skip
+    full = evidence_to_msg(ev.left_origin, ev.right_origin, ev.endpoints, ev.weight, ev.disparity,
+                           depth_bounds=np.minimum(ev.depth_bounds, FAR_CAP_M), **common)  # fmt: skip
+    compact = evidence_to_msg(ev.left_origin, ev.right_origin, ev.endpoints, ev.weight,
+                              ev.disparity, compact_rig=rig, **common)  # fmt: skip
+    size_full, size_compact = full.ByteSize(), compact.ByteSize()
+    assert size_compact < 0.3 * size_full, (size_compact, size_full)
+    a = msg_to_evidence(full)
+    b = msg_to_evidence(codec.decode(evidence_pb2.StereoEvidence, compact.SerializeToString()))
+    assert len(b) == n and b.feature_id.dtype == np.uint32
+    np.testing.assert_array_equal(b.feature_id, a.feature_id)
+    np.testing.assert_allclose(b.feature_px, a.feature_px, atol=FEATURE_PX_STEP / 2 + 1e-6)
+    np.testing.assert_allclose(b.disparities, a.disparities, atol=DISPARITY_STEP / 2 + 1e-6)
+    np.testing.assert_allclose(b.weights, a.weights, atol=1e-5)
+    # each endpoint where the stage's own triangulation of the decoded pixel and disparity puts it
+    from stereogrid.stereo.triangulate import triangulate
+
+    class Again:
+        feature_px, disparity, weight = b.feature_px, b.disparities, b.weights
+        feature_id = b.feature_id
+
+    want = triangulate(Again, rig, _pose(1.5, 0.7))
+    np.testing.assert_allclose(b.endpoints, want.endpoints, rtol=1e-5, atol=1e-4)
+    np.testing.assert_allclose(b.depth_bounds, np.minimum(want.depth_bounds, FAR_CAP_M), rtol=1e-5)
+    # and within the steps' error of the full form's
+    depth = a.depth_bounds[:, 0] * (a.disparities + 1) / a.disparities
+    err = np.linalg.norm(b.endpoints - a.endpoints, axis=1)
+    assert (err <= 1e-3 + depth * 0.01).all()
+
+
+def test_the_compact_form_falls_back_to_float_where_a_value_does_not_fit():
+    rig, ev = _triangulated(50)
+    d = ev.disparity.copy()
+    d[5] = 900.0  # beyond 512 px in 1/128 px steps
+    msg = evidence_to_msg(ev.left_origin, ev.right_origin, ev.endpoints, ev.weight, d,
+                          header=codec.header(1), feature_px=ev.feature_px,
+                          T_world_rig=_pose(1.5, 0.7), compact_rig=rig)  # fmt: skip
+    assert msg.disparity.scale == 0 and msg.feature_px.scale > 0
+    assert msg_to_evidence(msg).disparities[5] == 900.0
+
+
+@pytest.mark.parametrize(
+    "breakage, message",
+    [
+        (lambda m: setattr(m.camera.t_world_left.translation, "x", 9.0), "not at left_origin"),
+        (lambda m: m.camera.ClearField("t_world_left"), "quaternion"),
+        (lambda m: setattr(m.camera, "fx", 0.0), "camera fx"),
+        (lambda m: setattr(m.camera, "fy", float("nan")), "camera fx"),
+        (lambda m: m.ClearField("feature_px"), "feature_px"),
+        (lambda m: setattr(m.disparity, "scale", -1.0), "fixed point"),
+        (lambda m: setattr(m.disparity, "dtype", 10), "fixed point"),  # float32 with a scale
+        (lambda m: setattr(m.disparity, "data", b"\x00\x00" * 30), "not positive"),
+        (lambda m: m.feature_px.shape.__setitem__(0, 3), "shape"),
+    ],
+)
+def test_a_broken_compact_form_is_refused_with_a_reason(breakage, message):
+    rig, ev = _triangulated(30)
+    msg = evidence_to_msg(ev.left_origin, ev.right_origin, ev.endpoints, ev.weight, ev.disparity,
+                          header=codec.header(1), feature_px=ev.feature_px,
+                          T_world_rig=_pose(1.5, 0.7), compact_rig=rig)  # fmt: skip
+    breakage(msg)
+    with pytest.raises(MessageError, match=message):
+        msg_to_evidence(msg)
+
+
+def test_compact_parts_join_into_one_full_pair():
+    rig, ev = _triangulated(60)
+    msgs = [
+        evidence_to_msg(ev.left_origin, ev.right_origin, ev.endpoints[s], ev.weight[s],
+                        ev.disparity[s], header=codec.header(3), feature_px=ev.feature_px[s],
+                        T_world_rig=_pose(1.5, 0.7), compact_rig=rig, part=k, parts=2)
+        for k, s in enumerate((slice(0, 25), slice(25, 60)))
+    ]  # fmt: skip
+    joined = join_evidence(msgs)
+    assert not joined.HasField("camera") and joined.HasField("endpoint")
+    one = msg_to_evidence(joined)
+    parts = [msg_to_evidence(m) for m in msgs]
+    np.testing.assert_array_equal(one.endpoints, np.concatenate([p.endpoints for p in parts]))

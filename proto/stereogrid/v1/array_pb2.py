@@ -24,17 +24,17 @@ _sym_db = _symbol_database.Default()
 
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x19stereogrid/v1/array.proto\x12\rstereogrid.v1\"|\n\x07NdArray\x12#\n\x05\x64type\x18\x01 \x01(\x0e\x32\x14.stereogrid.v1.DType\x12\r\n\x05shape\x18\x02 \x03(\x04\x12/\n\x0b\x63ompression\x18\x03 \x01(\x0e\x32\x1a.stereogrid.v1.Compression\x12\x0c\n\x04\x64\x61ta\x18\x04 \x01(\x0c*\xea\x01\n\x05\x44Type\x12\x16\n\x12\x44_TYPE_UNSPECIFIED\x10\x00\x12\x0f\n\x0b\x44_TYPE_BOOL\x10\x01\x12\x10\n\x0c\x44_TYPE_UINT8\x10\x02\x12\x0f\n\x0b\x44_TYPE_INT8\x10\x03\x12\x11\n\rD_TYPE_UINT16\x10\x04\x12\x10\n\x0c\x44_TYPE_INT16\x10\x05\x12\x11\n\rD_TYPE_UINT32\x10\x06\x12\x10\n\x0c\x44_TYPE_INT32\x10\x07\x12\x11\n\rD_TYPE_UINT64\x10\x08\x12\x10\n\x0c\x44_TYPE_INT64\x10\t\x12\x12\n\x0e\x44_TYPE_FLOAT32\x10\n\x12\x12\n\x0e\x44_TYPE_FLOAT64\x10\x0b*l\n\x0b\x43ompression\x12\x1b\n\x17\x43OMPRESSION_UNSPECIFIED\x10\x00\x12\x14\n\x10\x43OMPRESSION_NONE\x10\x01\x12\x14\n\x10\x43OMPRESSION_ZLIB\x10\x02\x12\x14\n\x10\x43OMPRESSION_ZSTD\x10\x03\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x19stereogrid/v1/array.proto\x12\rstereogrid.v1\"\x8b\x01\n\x07NdArray\x12#\n\x05\x64type\x18\x01 \x01(\x0e\x32\x14.stereogrid.v1.DType\x12\r\n\x05shape\x18\x02 \x03(\x04\x12/\n\x0b\x63ompression\x18\x03 \x01(\x0e\x32\x1a.stereogrid.v1.Compression\x12\x0c\n\x04\x64\x61ta\x18\x04 \x01(\x0c\x12\r\n\x05scale\x18\x05 \x01(\x01*\xea\x01\n\x05\x44Type\x12\x16\n\x12\x44_TYPE_UNSPECIFIED\x10\x00\x12\x0f\n\x0b\x44_TYPE_BOOL\x10\x01\x12\x10\n\x0c\x44_TYPE_UINT8\x10\x02\x12\x0f\n\x0b\x44_TYPE_INT8\x10\x03\x12\x11\n\rD_TYPE_UINT16\x10\x04\x12\x10\n\x0c\x44_TYPE_INT16\x10\x05\x12\x11\n\rD_TYPE_UINT32\x10\x06\x12\x10\n\x0c\x44_TYPE_INT32\x10\x07\x12\x11\n\rD_TYPE_UINT64\x10\x08\x12\x10\n\x0c\x44_TYPE_INT64\x10\t\x12\x12\n\x0e\x44_TYPE_FLOAT32\x10\n\x12\x12\n\x0e\x44_TYPE_FLOAT64\x10\x0b*l\n\x0b\x43ompression\x12\x1b\n\x17\x43OMPRESSION_UNSPECIFIED\x10\x00\x12\x14\n\x10\x43OMPRESSION_NONE\x10\x01\x12\x14\n\x10\x43OMPRESSION_ZLIB\x10\x02\x12\x14\n\x10\x43OMPRESSION_ZSTD\x10\x03\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'stereogrid.v1.array_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_DTYPE']._serialized_start=171
-  _globals['_DTYPE']._serialized_end=405
-  _globals['_COMPRESSION']._serialized_start=407
-  _globals['_COMPRESSION']._serialized_end=515
-  _globals['_NDARRAY']._serialized_start=44
-  _globals['_NDARRAY']._serialized_end=168
+  _globals['_DTYPE']._serialized_start=187
+  _globals['_DTYPE']._serialized_end=421
+  _globals['_COMPRESSION']._serialized_start=423
+  _globals['_COMPRESSION']._serialized_end=531
+  _globals['_NDARRAY']._serialized_start=45
+  _globals['_NDARRAY']._serialized_end=184
 # @@protoc_insertion_point(module_scope)

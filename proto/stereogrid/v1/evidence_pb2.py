@@ -27,7 +27,7 @@ from stereogrid.v1 import geometry_pb2 as stereogrid_dot_v1_dot_geometry__pb2
 from stereogrid.v1 import header_pb2 as stereogrid_dot_v1_dot_header__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1cstereogrid/v1/evidence.proto\x12\rstereogrid.v1\x1a\x19stereogrid/v1/array.proto\x1a\x1cstereogrid/v1/geometry.proto\x1a\x1astereogrid/v1/header.proto\"\xa2\x04\n\x0eStereoEvidence\x12%\n\x06header\x18\x01 \x01(\x0b\x32\x15.stereogrid.v1.Header\x12\x0e\n\x06rig_id\x18\x02 \x01(\t\x12-\n\x0bt_world_rig\x18\x03 \x01(\x0b\x32\x18.stereogrid.v1.Transform\x12+\n\x0bleft_origin\x18\x04 \x01(\x0b\x32\x16.stereogrid.v1.Vector3\x12,\n\x0cright_origin\x18\x05 \x01(\x0b\x32\x16.stereogrid.v1.Vector3\x12*\n\nfeature_px\x18\x06 \x01(\x0b\x32\x16.stereogrid.v1.NdArray\x12)\n\tdisparity\x18\x07 \x01(\x0b\x32\x16.stereogrid.v1.NdArray\x12&\n\x06weight\x18\x08 \x01(\x0b\x32\x16.stereogrid.v1.NdArray\x12(\n\x08\x65ndpoint\x18\t \x01(\x0b\x32\x16.stereogrid.v1.NdArray\x12*\n\nfeature_id\x18\n \x01(\x0b\x32\x16.stereogrid.v1.NdArray\x12,\n\x0c\x64\x65pth_bounds\x18\x0b \x01(\x0b\x32\x16.stereogrid.v1.NdArray\x12\x13\n\x0b\x66rame_index\x18\x0c \x01(\x04\x12\x0c\n\x04part\x18\r \x01(\r\x12\r\n\x05parts\x18\x0e \x01(\r\x12\x1a\n\x12\x66rame_published_ns\x18\x0f \x01(\x04\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x1cstereogrid/v1/evidence.proto\x12\rstereogrid.v1\x1a\x19stereogrid/v1/array.proto\x1a\x1cstereogrid/v1/geometry.proto\x1a\x1astereogrid/v1/header.proto\"\xd1\x04\n\x0eStereoEvidence\x12%\n\x06header\x18\x01 \x01(\x0b\x32\x15.stereogrid.v1.Header\x12\x0e\n\x06rig_id\x18\x02 \x01(\t\x12-\n\x0bt_world_rig\x18\x03 \x01(\x0b\x32\x18.stereogrid.v1.Transform\x12+\n\x0bleft_origin\x18\x04 \x01(\x0b\x32\x16.stereogrid.v1.Vector3\x12,\n\x0cright_origin\x18\x05 \x01(\x0b\x32\x16.stereogrid.v1.Vector3\x12*\n\nfeature_px\x18\x06 \x01(\x0b\x32\x16.stereogrid.v1.NdArray\x12)\n\tdisparity\x18\x07 \x01(\x0b\x32\x16.stereogrid.v1.NdArray\x12&\n\x06weight\x18\x08 \x01(\x0b\x32\x16.stereogrid.v1.NdArray\x12(\n\x08\x65ndpoint\x18\t \x01(\x0b\x32\x16.stereogrid.v1.NdArray\x12*\n\nfeature_id\x18\n \x01(\x0b\x32\x16.stereogrid.v1.NdArray\x12,\n\x0c\x64\x65pth_bounds\x18\x0b \x01(\x0b\x32\x16.stereogrid.v1.NdArray\x12\x13\n\x0b\x66rame_index\x18\x0c \x01(\x04\x12\x0c\n\x04part\x18\r \x01(\r\x12\r\n\x05parts\x18\x0e \x01(\r\x12\x1a\n\x12\x66rame_published_ns\x18\x0f \x01(\x04\x12-\n\x06\x63\x61mera\x18\x10 \x01(\x0b\x32\x1d.stereogrid.v1.EvidenceCamera\"p\n\x0e\x45videnceCamera\x12\n\n\x02\x66x\x18\x01 \x01(\x01\x12\n\n\x02\x66y\x18\x02 \x01(\x01\x12\n\n\x02\x63x\x18\x03 \x01(\x01\x12\n\n\x02\x63y\x18\x04 \x01(\x01\x12.\n\x0ct_world_left\x18\x05 \x01(\x0b\x32\x18.stereogrid.v1.Transformb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -35,5 +35,7 @@ _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'stereogrid.v1.evidence_pb2'
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_STEREOEVIDENCE']._serialized_start=133
-  _globals['_STEREOEVIDENCE']._serialized_end=679
+  _globals['_STEREOEVIDENCE']._serialized_end=726
+  _globals['_EVIDENCECAMERA']._serialized_start=728
+  _globals['_EVIDENCECAMERA']._serialized_end=840
 # @@protoc_insertion_point(module_scope)

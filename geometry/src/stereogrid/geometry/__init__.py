@@ -11,7 +11,7 @@ protobuf.
 from stereogrid.geometry import transforms
 from stereogrid.geometry.camera import MODELS, CameraModel, fisheye, model_name, pinhole
 from stereogrid.geometry.grid_spec import GridSpec as GridSpec
-from stereogrid.geometry.rig import StereoRig
+from stereogrid.geometry.rig import StereoRig, back_project
 from stereogrid.geometry.transforms import (
     R_RIG_CAM,
     camera_in_rig,
@@ -50,6 +50,7 @@ __all__ = [
     "R_RIG_CAM",
     "CameraModel",
     "StereoRig",
+    "back_project",
     "camera_in_rig",
     "check_rigid",
     "fisheye",

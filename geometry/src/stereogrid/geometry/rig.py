@@ -146,3 +146,15 @@ class StereoRig:
 
     def with_ids(self, rig_id: str, calibration_id: str) -> StereoRig:
         return replace(self, rig_id=rig_id, calibration_id=calibration_id)
+
+
+def back_project(
+    feature_px: np.ndarray, disparity: np.ndarray, fx: float, fy: float, cx: float, cy: float,
+    baseline_m: float,
+) -> np.ndarray:  # fmt: skip
+    """(N, 3) points in a rectified left camera's frame (x right, y down, z forward) of pixels
+    (N, 2) at disparities (N,): z = fx b / d, x = (u - cx) z / fx, y = (v - cy) z / fy."""
+    u = np.asarray(feature_px[:, 0], dtype=np.float64)
+    v = np.asarray(feature_px[:, 1], dtype=np.float64)
+    z = fx * baseline_m / np.asarray(disparity, dtype=np.float64)
+    return np.stack([(u - cx) * z / fx, (v - cy) * z / fy, z], axis=1)

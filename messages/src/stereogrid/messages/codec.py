@@ -136,6 +136,30 @@ def array_to_msg(
     )
 
 
+def _allowed(dtype) -> list[np.dtype]:
+    if isinstance(dtype, (np.dtype, type, str)):
+        return [np.dtype(dtype)]
+    return [np.dtype(d) for d in dtype]
+
+
+def fixed_point_to_msg(
+    array: np.ndarray, scale: float, dtype=np.uint16
+) -> array_pb2.NdArray | None:
+    """`array` as integers of `dtype` in steps of `scale` (NdArray.scale), rounded to the nearest
+    step; None where a value is not finite or does not fit the dtype (the caller sends it as it
+    is)."""
+    if not (math.isfinite(scale) and scale > 0):
+        raise MessageError(f"fixed-point scale {scale} must be positive and finite")
+    a = np.asarray(array, dtype=np.float64)
+    info = np.iinfo(dtype)
+    q = np.rint(a / scale)
+    if q.size and not (np.isfinite(q).all() and q.min() >= info.min and q.max() <= info.max):
+        return None
+    msg = array_to_msg(q.astype(dtype))
+    msg.scale = float(scale)
+    return msg
+
+
 def msg_to_array(
     msg: array_pb2.NdArray,
     *,
@@ -148,12 +172,25 @@ def msg_to_array(
     if msg.dtype not in _DTYPES:
         raise MessageError(f"{name}: dtype code {msg.dtype} is unspecified or unknown")
     dt = _DTYPES[msg.dtype]
+    scale = float(msg.scale)
+    if scale != 0.0:
+        if not (math.isfinite(scale) and scale > 0 and dt.kind in "ui"):
+            raise MessageError(
+                f"{name}: fixed point needs an integer dtype and a positive finite scale "
+                f"(got {dt}, scale {scale})"
+            )
+        fixed = msg_to_array(
+            array_pb2.NdArray(dtype=msg.dtype, shape=msg.shape, compression=msg.compression,
+                              data=msg.data), name=name, shape=shape,
+        )  # fmt: skip
+        values = fixed.astype(np.float64) * scale
+        want = _allowed(dtype) if dtype is not None else [np.dtype(np.float64)]
+        floats = [a for a in want if a.kind == "f"]
+        if not floats:
+            raise MessageError(f"{name}: fixed point (scale {scale}) where {want[0]} is expected")
+        return values.astype(floats[0], copy=False)
     if dtype is not None:
-        allowed = (
-            [np.dtype(dtype)]
-            if isinstance(dtype, (np.dtype, type, str))
-            else [np.dtype(d) for d in dtype]
-        )
+        allowed = _allowed(dtype)
         if not any(dt == a for a in allowed):
             raise MessageError(
                 f"{name}: dtype is {dt}, expected {' or '.join(str(a) for a in allowed)}"

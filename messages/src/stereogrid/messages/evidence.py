@@ -3,6 +3,11 @@
 A pair's evidence is N hypotheses: endpoint (world frame), weight in [0, 1], disparity > 0 px,
 and optionally the feature's pixel, its id and the depth bounds at disparity ± 1 px. Producers
 that only feed the grid (tests, benches, tools) may leave the optional arrays out.
+
+The compact form (`compact_rig=`, what the stereo node sends over a robot's link) carries the
+rectified left camera instead of endpoint and depth_bounds, which the decoder recomputes from
+feature_px and disparity, and sends feature_px, disparity and weight in fixed point (uint16 in
+FEATURE_PX_STEP, DISPARITY_STEP and WEIGHT_STEP): 10 bytes a hypothesis instead of 40.
 """
 
 from __future__ import annotations
@@ -12,9 +17,18 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stereogrid.geometry import StereoRig, back_project
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
 from stereogrid.v1 import evidence_pb2, header_pb2
+
+FAR_CAP_M = 1.0e6  # depth_bounds' far value where disparity - 1 px <= 0 (an unbounded ray)
+# the compact form's fixed-point steps (uint16: pixels to 2048, disparities to 512 px; a value
+# beyond goes as float32)
+FEATURE_PX_STEP = 1.0 / 32.0
+DISPARITY_STEP = 1.0 / 128.0
+WEIGHT_STEP = 1.0 / 65535.0
+_STEPS = {"feature_px": FEATURE_PX_STEP, "disparity": DISPARITY_STEP, "weight": WEIGHT_STEP}
 
 # (field, columns or None for a vector, dtype, required)
 _ARRAYS = (
@@ -22,7 +36,7 @@ _ARRAYS = (
     ("weight", None, np.float32, True),
     ("disparity", None, np.float32, True),
     ("feature_px", 2, np.float32, False),
-    ("feature_id", None, np.uint32, False),
+    ("feature_id", None, (np.uint32, np.uint16), False),
     ("depth_bounds", 2, np.float32, False),
 )
 # the dataclass's name of each wire array
@@ -104,8 +118,13 @@ def evidence_to_msg(
     part: int = 0,
     parts: int = 1,
     frame_published_ns: int = 0,
+    compact_rig: StereoRig | None = None,
 ) -> evidence_pb2.StereoEvidence:
-    """A StereoEvidence of N hypotheses, part `part` of a pair's `parts`; MessageError if malformed."""
+    """A StereoEvidence of N hypotheses, part `part` of a pair's `parts`; MessageError if malformed.
+
+    With `compact_rig` (the rig whose rectified geometry the hypotheses were triangulated in,
+    placed by T_world_rig) the compact form: endpoints and depth bounds left out, feature_px,
+    disparity and weight in fixed point, feature ids as uint16 where they fit."""
     arrays = {
         "endpoint": endpoints, "weight": weights, "disparity": disparities,
         "feature_px": feature_px, "feature_id": feature_id, "depth_bounds": depth_bounds,
@@ -116,7 +135,7 @@ def evidence_to_msg(
             if required:
                 raise MessageError(f"stereo evidence: {name} is required")
             continue
-        a = np.asarray(a).astype(dtype, copy=False)
+        a = np.asarray(a).astype(dtype if isinstance(dtype, type) else dtype[0], copy=False)
         a = a.reshape(-1) if cols is None else a.reshape(-1, cols)
         if a.dtype.kind == "f" and not np.isfinite(a).all():
             raise MessageError(f"stereo evidence: {name} holds NaN or infinite values")
@@ -136,27 +155,83 @@ def evidence_to_msg(
     )
     if T_world_rig is not None:
         msg.t_world_rig.CopyFrom(codec.matrix_to_transform(T_world_rig))
+    if compact_rig is not None:
+        _compact(msg, arrays, compact_rig, T_world_rig)
+        return msg
     for name, _, _, _ in _ARRAYS:
         if arrays[name] is not None:
             getattr(msg, name).CopyFrom(codec.array_to_msg(arrays[name]))
     return msg
 
 
+def _compact(msg, arrays: dict, rig: StereoRig, T_world_rig) -> None:
+    if T_world_rig is None or arrays["feature_px"] is None:
+        raise MessageError("compact stereo evidence needs T_world_rig and feature_px")
+    T_world_left = np.asarray(T_world_rig, np.float64) @ rig.T_rig_left
+    msg.camera.CopyFrom(
+        evidence_pb2.EvidenceCamera(
+            fx=rig.fx, fy=rig.fy, cx=rig.cx, cy=rig.cy,
+            t_world_left=codec.matrix_to_transform(T_world_left),
+        )
+    )  # fmt: skip
+    for name in ("weight", "disparity", "feature_px"):
+        fixed = codec.fixed_point_to_msg(arrays[name], _STEPS[name])
+        getattr(msg, name).CopyFrom(fixed or codec.array_to_msg(arrays[name]))
+    ids = arrays["feature_id"]
+    if ids is not None:
+        small = len(ids) == 0 or int(ids.max()) <= np.iinfo(np.uint16).max
+        msg.feature_id.CopyFrom(codec.array_to_msg(ids.astype(np.uint16) if small else ids))
+
+
+def _expand(msg, out: dict) -> None:
+    """Endpoints and depth bounds of a compact StereoEvidence, from its camera."""
+    px, d = out["feature_px"], out["disparity"]
+    if px is None or d is None or len(px) != len(d):
+        raise MessageError("compact stereo evidence: feature_px and disparity must have one row "
+                           "per hypothesis")  # fmt: skip
+    if len(d) and (d <= 0).any():
+        raise MessageError(f"stereo evidence: disparity has {int((d <= 0).sum())} values that "
+                           "are not positive")  # fmt: skip
+    cam = msg.camera
+    T = codec.transform_to_matrix(cam.t_world_left, name="camera.t_world_left")
+    left = codec.msg_to_vector(msg.left_origin, name="left_origin")
+    right = codec.msg_to_vector(msg.right_origin, name="right_origin")
+    b = float(np.linalg.norm(right - left))
+    k = np.array([cam.fx, cam.fy, cam.cx, cam.cy], np.float64)
+    if not (np.isfinite(k).all() and cam.fx > 0 and cam.fy > 0 and b > 0):
+        raise MessageError(f"compact stereo evidence: camera fx {cam.fx}, fy {cam.fy}, cx "
+                           f"{cam.cx}, cy {cam.cy} with a baseline of {b} m")  # fmt: skip
+    if np.linalg.norm(T[:3, 3] - left) > 1e-4:
+        raise MessageError("compact stereo evidence: camera.t_world_left is not at left_origin")
+    p = back_project(px, d, cam.fx, cam.fy, cam.cx, cam.cy, b)
+    out["endpoint"] = (p @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+    fb = cam.fx * b
+    d64 = d.astype(np.float64)
+    far = np.full_like(d64, FAR_CAP_M)
+    np.divide(fb, d64 - 1.0, out=far, where=d64 > 1.0)
+    out["depth_bounds"] = np.stack([fb / (d64 + 1.0), np.minimum(far, FAR_CAP_M)], 1).astype(
+        np.float32
+    )
+
+
 def msg_to_evidence(msg: evidence_pb2.StereoEvidence) -> StereoEvidence:
     """The validated content of a StereoEvidence; MessageError says what is wrong."""
     out: dict = {}
+    compact = msg.HasField("camera")
     for name, cols, dtype, required in _ARRAYS:
         if not msg.HasField(name):
-            if required:
+            if required and not (compact and name == "endpoint"):
                 raise MessageError(f"stereo evidence: {name} array is missing")
             out[name] = None
             continue
         shape = (None,) if cols is None else (None, cols)
         a = codec.msg_to_array(getattr(msg, name), name=name, dtype=dtype, shape=shape, finite=True)
-        out[name] = a
-    _check(out, "stereo evidence")
+        out[name] = a if name != "feature_id" else a.astype(np.uint32, copy=False)
     if not msg.HasField("left_origin") or not msg.HasField("right_origin"):
         raise MessageError("stereo evidence: left_origin or right_origin is missing")
+    if compact and out["endpoint"] is None:
+        _expand(msg, out)
+    _check(out, "stereo evidence")
     parts = max(1, int(msg.parts))
     if msg.part >= parts:
         raise MessageError(f"stereo evidence: part {msg.part} of a pair in {parts} parts")
@@ -187,6 +262,7 @@ def join_evidence(msgs: list[evidence_pb2.StereoEvidence]) -> evidence_pb2.Stere
     out = evidence_pb2.StereoEvidence()
     out.CopyFrom(msgs[0])
     out.part, out.parts = 0, 1
+    out.ClearField("camera")  # the joined pair carries its endpoints
     for name, _, _, _ in _ARRAYS:
         parts = [getattr(ev, _NAMES[name]) for ev in decoded]
         if any(p is None for p in parts):

@@ -32,6 +32,10 @@ class LocalizeNodeConfig:
     bootstrap_from_odometry: bool = True
     # messages: a pair's evidence may come in several parts
     queue_size: Annotated[int, Ge(1)] = 16
+    # Take the evidence this node missed from the stereo node's backlog (its evidence_backlog):
+    # on joining late and after a cut link, so that every pair is localized and the grid folds
+    # each at its own estimate. Give it a queue_size that holds the backlog's burst.
+    recover_evidence: bool = False
     # defaults when a request names a prior but no window
     relocalize_window_m: Annotated[float, Gt(0)] = 1.0
     relocalize_window_deg: Annotated[float, Interval(gt=0, le=180)] = 30.0

@@ -130,6 +130,7 @@ class LocalizeNode(Node):
         self._evidence = bus.Subscriber(
             self.session, self.evidence_key, evidence_pb2.StereoEvidence,
             counters=self.counters, queue_size=self.settings.queue_size, wake=self.wake,
+            recover=self.settings.recover_evidence,
         )  # fmt: skip
         if not self.settings.map_file:
             self._snapshots = bus.Subscriber(

@@ -223,3 +223,7 @@ class StereoNodeConfig:
     # Take the frames this node missed from the camera's backlog (its frames_backlog): on joining
     # late (a slow start, a restart after a crash) and after a gap
     recover_frames: bool = False
+    # Evidence in the compact form (the rectified camera instead of endpoints and depth bounds,
+    # pixels, disparities and weights in fixed point): 10 bytes a hypothesis instead of 40, for
+    # a link; consumers decode both forms alike.
+    compact_evidence: bool = False

@@ -27,7 +27,7 @@ from stereogrid.geometry import StereoRig
 from stereogrid.messages import codec
 from stereogrid.messages.calibration import msg_to_calibration
 from stereogrid.messages.codec import MessageError
-from stereogrid.messages.evidence import evidence_to_msg
+from stereogrid.messages.evidence import FAR_CAP_M, evidence_to_msg
 from stereogrid.messages.frame import msg_to_stereo_frame
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
@@ -40,9 +40,6 @@ from stereogrid.stereo.triangulate import Evidence3D, triangulate
 from stereogrid.v1 import calibration_pb2, evidence_pb2, status_pb2, stereo_frame_pb2
 
 log = logging.getLogger("stereogrid.stereo")
-
-FAR_CAP_M = 1.0e6  # depth_bounds' far value where disparity - 1 px <= 0 (an unbounded ray)
-
 
 # ---------------------------------------------------------------- calibration
 
@@ -305,6 +302,7 @@ class StereoNode(Node):
                     part=q,
                     parts=parts,
                     frame_published_ns=published_ns or 0,
+                    compact_rig=g if self.settings.compact_evidence else None,
                 )
             )
             offset += piece.n_features

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stereogrid.geometry import StereoRig, check_rigid
+from stereogrid.geometry import StereoRig, back_project, check_rigid
 from stereogrid.stereo._kernels import triangulate as triangulate_kernels
 
 
@@ -53,11 +53,7 @@ class Evidence3D:
 
 def points_in_left(feature_px: np.ndarray, disparity: np.ndarray, rig: StereoRig) -> np.ndarray:
     """(N, 3) points in the rectified left camera frame (x right, y down, z forward)."""
-    u = np.asarray(feature_px[:, 0], dtype=np.float64)
-    v = np.asarray(feature_px[:, 1], dtype=np.float64)
-    d = np.asarray(disparity, dtype=np.float64)
-    z = rig.fx * rig.baseline_m / d
-    return np.stack([(u - rig.cx) * z / rig.fx, (v - rig.cy) * z / rig.fy, z], axis=1)
+    return back_project(feature_px, disparity, rig.fx, rig.fy, rig.cx, rig.cy, rig.baseline_m)
 
 
 def triangulate(result, rig: StereoRig, T_world_rig: np.ndarray | None = None) -> Evidence3D:

@@ -372,6 +372,9 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     p.add_argument("--no-shm", action="store_true", help="skip the shared-memory phase")
     p.set_defaults(func=bench_bus.main)
     certs.register(sub)
+    from stereogrid.cli.conform.cli import add_parser as add_conform
+
+    add_conform(sub)
 
     for module in _plugins(PLUGIN_MODULES if plugins is None else plugins):
         module.register(sub, bench, evals)
@@ -411,7 +414,7 @@ PLUGIN_STAGES: dict[str, tuple[str, ...]] = {  # "bench STAGE" and "eval STAGE"
     "stereogrid.planner.cli": ("bench planner", "eval planner"),
     "stereogrid.pipeline.cli": ("bench pipeline", "eval heldout", "eval map"),
 }
-CORE_COMMANDS = ("demo", "record", "replay", "run", "validate", "status", "certs")
+CORE_COMMANDS = ("demo", "record", "replay", "run", "validate", "status", "certs", "conform")
 
 
 def plugins_for(argv: list[str]) -> tuple[str, ...] | None:

@@ -399,7 +399,7 @@ PLUGIN_MODULES = (
 PLUGIN_COMMANDS: dict[str, tuple[str, ...]] = {
     "stereogrid.camera.cli": ("camera", "sim"),
     "stereogrid.calibrate.cli": ("calibrate",),
-    "stereogrid.stereo.cli": ("stereo",),
+    "stereogrid.stereo.cli": ("stereo", "stereo-sgbm"),
     "stereogrid.grid.cli": ("grid", "grid-export", "grid-model"),
     "stereogrid.localize.cli": ("localize",),
     "stereogrid.planner.cli": ("planner", "plan", "check-path", "navigate"),

@@ -19,6 +19,13 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--camera", help="service publishing frames and calibration (camera_service)")
     p.set_defaults(func=_cmd_node, settings=node_settings)
 
+    p = commands.add_parser(
+        "stereo-sgbm", help="the stereo contract with OpenCV SGBM: frames + calibration -> evidence"
+    )
+    add_node_args(p)
+    p.add_argument("--camera", help="service publishing frames and calibration (camera_service)")
+    p.set_defaults(func=_cmd_sgbm_node, settings=sgbm_node_settings)
+
     p = evals.add_parser(
         "stereo", help="features, bad-2 against SGBM, truth among hypotheses, weight calibration"
     )
@@ -102,6 +109,24 @@ def _cmd_node(args: argparse.Namespace) -> int:
     from stereogrid.stereo.node import StereoNode
 
     return StereoNode(node_config(args), node_settings(args, args.config)).run()
+
+
+def sgbm_node_settings(args: argparse.Namespace, config=None):
+    """The SGBM stereo node's settings (the stereo node's, plus `sgbm`)."""
+    from stereogrid.runtime.config import resolve
+    from stereogrid.stereo.sgbm_node import SgbmNodeConfig
+
+    overrides = list(args.set)
+    if args.camera is not None:
+        overrides.append(f"camera_service={json.dumps(args.camera)}")
+    return resolve(SgbmNodeConfig(), config, overrides)
+
+
+def _cmd_sgbm_node(args: argparse.Namespace) -> int:
+    from stereogrid.runtime.cli_common import node_config
+    from stereogrid.stereo.sgbm_node import SgbmStereoNode
+
+    return SgbmStereoNode(node_config(args), sgbm_node_settings(args, args.config)).run()
 
 
 # ---------------------------------------------------------------- eval

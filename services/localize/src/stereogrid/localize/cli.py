@@ -80,6 +80,22 @@ def _cmd_node(args: argparse.Namespace) -> int:
     return LocalizeNode(node_config(args), node_settings(args, args.config)).run()
 
 
+def gicp_node_settings(args: argparse.Namespace, config=None):
+    """The small_gicp localize node's settings (the localize node's, plus `gicp`)."""
+    from stereogrid.localize.gicp_node import GicpNodeConfig
+    from stereogrid.runtime.config import resolve
+
+    overrides = ([f"map_file={json.dumps(args.map)}"] if args.map else []) + list(args.set)
+    return resolve(GicpNodeConfig(), config, overrides)
+
+
+def _cmd_gicp_node(args: argparse.Namespace) -> int:
+    from stereogrid.localize.gicp_node import GicpLocalizeNode
+    from stereogrid.runtime.cli_common import node_config
+
+    return GicpLocalizeNode(node_config(args), gicp_node_settings(args, args.config)).run()
+
+
 def register(commands, bench, evals) -> None:
     from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, add_node_args
 
@@ -116,3 +132,10 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--map", help="a map file (.sggrid) instead of the grid service's snapshots")
     add_node_args(p)
     p.set_defaults(func=_cmd_node, settings=node_settings)
+
+    p = commands.add_parser(
+        "localize-gicp", help="the localize contract with small_gicp on the map's occupied cells"
+    )
+    p.add_argument("--map", help="a map file (.sggrid) instead of the grid service's snapshots")
+    add_node_args(p)
+    p.set_defaults(func=_cmd_gicp_node, settings=gicp_node_settings)

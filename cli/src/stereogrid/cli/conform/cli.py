@@ -18,8 +18,8 @@ def add_parser(sub) -> None:
     p.add_argument("service", choices=CONTRACTS)
     p.add_argument(
         "--start", metavar="IMPL",
-        help="start this implementation first: a name the contract knows (ours, sgbm, example, "
-        "octomap, gicp) or a command line; it is given SG_CONNECT and SG_ROBOT",
+        help="start this implementation first: a name the contract knows (ours; stereo: sgbm, example; "
+        "localize: gicp) or a command line; it is given SG_CONNECT and SG_ROBOT",
     )  # fmt: skip
     p.add_argument("--startup-timeout", type=float, default=120.0, metavar="S",
                    help="seconds for the service to announce itself and answer its first input")  # fmt: skip

@@ -36,7 +36,6 @@ class GridContract(Contract):
             "--set",
             "snapshot_period_s=0.5",
         ],
-        "octomap": [*STEREOGRID, "grid-octomap", "--rerun", "off", *OFFICE_GRID],
     }
     frames = 3
 

@@ -17,8 +17,8 @@ def add_parser(sub) -> None:
     )
     p.add_argument("service", choices=CONTRACTS)
     p.add_argument(
-        "--start", metavar="IMPL",
-        help="start this implementation first: a name the contract knows (ours; stereo: sgbm, example; "
+        "--start", metavar="IMPL", nargs="?", const="ours",
+        help="start this implementation first (bare --start: ours): a name the contract knows (ours; stereo: sgbm, example; "
         "localize: gicp) or a command line; it is given SG_CONNECT and SG_ROBOT",
     )  # fmt: skip
     p.add_argument("--startup-timeout", type=float, default=120.0, metavar="S",

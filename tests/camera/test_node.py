@@ -123,6 +123,30 @@ def test_node_publishes_frames_and_a_latched_calibration_for_late_joiners():
         _stop(node, t, result)
 
 
+def test_a_preloaded_camera_publishes_the_frames_it_rendered_before_going_live():
+    src = SimSource(scene="office", width=64, height=48, frames=5)
+    node, port, t, result = _start(
+        CameraConfig(rate_hz=50, count=4, preload=True, wait_for_subscriber_s=10,
+                     exit_at_end=False), src,
+    )  # fmt: skip
+    try:
+        assert sorted(node._preloaded) == [0, 1, 2, 3]  # before the node listened
+        with bus.open_session(bus.loopback(port, listen=False)) as session:
+            sub = _frames_sub(session, queue_size=16)
+            got = _receive(sub, 4)
+            assert got and _consecutive(got, 5)
+            for item in got:
+                f = msg_to_stereo_frame(item.message)
+                want = src[f["frame_index"]]
+                assert (f["left"] == want.left).all() and f["stamp_ns"] == want.stamp_ns
+            sub.close()
+    finally:
+        _stop(node, t, result)
+    with pytest.raises(ValueError, match="preload: 300 frames is over 256"):
+        CameraNode(NodeConfig(robot=ROBOT), CameraConfig(preload=True, count=300),
+                   source=SimSource(scene="office", width=32, height=24, frames=300)).warm_up()  # fmt: skip
+
+
 def test_node_paces_frames_at_the_set_rate():
     src = SimSource(scene="office", width=32, height=24, frames=6)
     node, port, t, result = _start(

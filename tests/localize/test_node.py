@@ -112,11 +112,10 @@ def test_node_end_to_end(running):
     rng = np.random.default_rng(0)
     truth = [rig_pose(1.4 + 0.1 * k, 1.6 + 0.05 * k, 0.6, yaw=0.3 + 0.04 * k) for k in range(4)]
 
-    # evidence before any map: rejected with a reason
-    r0 = node.counters.rejected
+    # evidence before any map: held for it (localized once the map comes, below)
     evid.put(_evidence_msg(_stereo_like_frame(occ, truth[0], truth[0], model, rng), model, 0))
-    assert _wait(lambda: node.counters.rejected > r0)
-    assert "no map yet" in node.counters.last_error
+    assert _wait(lambda: node.metrics.get("pairs_held_for_map") == 1.0)
+    assert not poses
 
     # an empty map is refused
     r0 = node.counters.rejected
@@ -129,6 +128,9 @@ def test_node_end_to_end(running):
     grid.data[:] = room_evidence(occ)
     snaps.put(snapshot_message(grid, map_id="room"))
     assert _wait(lambda: node.pyramid is not None)
+    # the pair held for it is localized now
+    assert _wait(lambda: len(poses) == 1) and poses[0].frame_index == 0
+    assert errors(codec.transform_to_matrix(poses[0].estimate), truth[0])[0] < SPEC.cell_size
 
     # a map of another shape is refused, the map kept
     r0 = node.counters.rejected
@@ -151,7 +153,7 @@ def test_node_end_to_end(running):
     for k, T in enumerate(truth):
         T_odo = perturb(T, 0.03, -0.02, np.radians(1.0))
         evid.put(_evidence_msg(_stereo_like_frame(occ, T, T_odo, model, rng), model, k + 1))
-    assert _wait(lambda: len(poses) >= len(truth), 60), f"{len(poses)} estimates"
+    assert _wait(lambda: len(poses) >= 1 + len(truth), 60), f"{len(poses)} estimates"
     for k, msg in enumerate(poses[-len(truth) :]):
         T_est = codec.transform_to_matrix(msg.estimate)
         assert msg.map_id == "room" and msg.frame_index == k + 1
@@ -266,3 +268,18 @@ def test_rerun_recording_holds_the_stage(tmp_path):
         "/stats/localize/score_surface/level_3",
     ):
         assert f"- {entity} -" in printed, entity
+
+
+def test_pairs_before_the_first_map_are_held_up_to_the_bound_then_refused():
+    node = LocalizeNode(
+        NodeConfig(robot=ROBOT, bus=bus.loopback(bus.free_port(), listen=True)),
+        LocalizeNodeConfig(hold_before_map=2),
+    )
+    occ, model = room_occupancy(), SensorModel(focal_px=500.0, baseline_m=0.15)
+    rng = np.random.default_rng(1)
+    T = rig_pose(1.4, 1.6, 0.6, yaw=0.3)
+    for k in range(3):
+        node._hold(_evidence_msg(_stereo_like_frame(occ, T, T, model, rng), model, k))
+    assert node.metrics["pairs_held_for_map"] == 2.0 and node.counters.rejected == 1
+    assert "frame 0: no map yet after 2 pairs held" in node.counters.last_error
+    assert [m.frame_index for m in node._held] == [1, 2]

@@ -153,7 +153,7 @@ def loop():
 def test_localize_holds_the_drifting_robot_to_about_a_cell(loop):
     src, spec, est = loop["src"], loop["spec"], loop["estimates"]
     cell = spec.cell_size
-    assert set(est) == set(range(1, FRAMES)), "every frame after the first (no map yet)"
+    assert set(est) == set(range(FRAMES)), "every frame (those before the first map held for it)"
     err = {i: errors(codec.transform_to_matrix(m.estimate), src.poses_truth[i])[0] / cell
            for i, m in est.items()}  # fmt: skip
     odo = {i: errors(src.poses_odometry[i], src.poses_truth[i])[0] / cell for i in est}

@@ -47,3 +47,7 @@ class CameraConfig:
     # Frames kept for a subscriber that joins late or restarts (the stereo node with
     # recover_frames: it takes them from here); 0 = none. 64 frames of 640 x 480 are 39 MB.
     frames_backlog: Annotated[int, Ge(0)] = 0
+    # Render or read every frame to publish before going live (at most 256), then publish from
+    # memory: a camera whose capture costs this host nothing, as a real camera's does (the
+    # simulator's rendering, ~0.1-0.5 s a pair, otherwise shares the cores with the pipeline).
+    preload: bool = False

@@ -108,6 +108,9 @@ def log_truth_grid(
 # ----------------------------------------------------------------------- the node
 
 
+PRELOAD_MAX = 256  # frames a camera preloads at most (640 x 480 pairs: 157 MB)
+
+
 class CameraNode(Node):
     service = "camera"
 
@@ -130,6 +133,7 @@ class CameraNode(Node):
         self._awaiting: int | None = None
         self._await_deadline = 0.0
         self._ready: tuple[int, StereoPair] | None = None
+        self._preloaded: dict[int, StereoPair] = {}
 
     @property
     def source_label(self) -> str:
@@ -158,6 +162,8 @@ class CameraNode(Node):
             raise ValueError(f"start frame {self.camera.start} is outside 0..{len(self.src) - 1}")
         # render / read one frame now: compiles the kernels, catches a bad folder before subscribing
         self.src[self.camera.start]
+        if self.camera.preload:
+            self._preload()
         if (
             self.rec is not None
             and self.camera.truth_grid_cell_m > 0
@@ -213,6 +219,20 @@ class CameraNode(Node):
         self._awaiting = None
         return False
 
+    def _preload(self) -> None:
+        end = len(self.src) if self.camera.count == 0 else self.camera.start + self.camera.count
+        end = min(end, len(self.src))
+        if end - self.camera.start > PRELOAD_MAX:
+            raise ValueError(
+                f"preload: {end - self.camera.start} frames is over {PRELOAD_MAX}; set count"
+            )
+        for index in range(self.camera.start, end):
+            try:
+                self._preloaded[index] = self.src[index]
+            except SourceError as exc:  # skipped when its turn comes, as unpreloaded
+                log.warning("camera: frame %d does not preload: %s", index, exc)
+        log.info("camera: %d frames preloaded", len(self._preloaded))
+
     def _read(self, index: int) -> StereoPair | None:
         """The pair at index (read ahead while a lock-step wait is on), or None when unreadable:
         skipped, counted and logged; the camera keeps going."""
@@ -220,6 +240,8 @@ class CameraNode(Node):
             pair = self._ready[1]
             self._ready = None
             return pair
+        if index in self._preloaded:
+            return self._preloaded[index]
         try:
             return self.src[index]
         except SourceError as exc:

@@ -36,6 +36,10 @@ class LocalizeNodeConfig:
     # on joining late and after a cut link, so that every pair is localized and the grid folds
     # each at its own estimate. Give it a queue_size that holds the backlog's burst.
     recover_evidence: bool = False
+    # Pairs that come before the first map (a live map's first snapshot follows the first pair
+    # by the grid's fold and a snapshot) are held, up to this many, and localized once it comes:
+    # the first metres are localized too, not folded at the odometry. 0: refused at once.
+    hold_before_map: Annotated[int, Ge(0)] = 32
     # defaults when a request names a prior but no window
     relocalize_window_m: Annotated[float, Gt(0)] = 1.0
     relocalize_window_deg: Annotated[float, Interval(gt=0, le=180)] = 30.0

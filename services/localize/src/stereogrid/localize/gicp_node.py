@@ -54,6 +54,10 @@ class GicpLocalizeNode(LocalizeNode):
             None  # rig points, T, stamp, index
         )
 
+    @property
+    def has_map(self) -> bool:
+        return self._target is not None
+
     def warm_up(self) -> None:
         import small_gicp  # noqa: F401  (fail at start, not at the first pair)
 

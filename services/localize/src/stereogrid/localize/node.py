@@ -89,6 +89,7 @@ class LocalizeNode(Node):
         self._pending_snapshots: list[grid_pb2.GridSnapshot] = []
         self._evidence: bus.Subscriber | None = None
         self._joiner = EvidenceJoiner()
+        self._held: list[evidence_pb2.StereoEvidence] = []  # pairs before the first map
         self._pairs_incomplete = 0
         self._snapshots: bus.Subscriber | None = None
         self._pose: bus.Publisher | None = None
@@ -148,6 +149,11 @@ class LocalizeNode(Node):
                 h.close()
 
     # ------------------------------------------------------------ the map
+    @property
+    def has_map(self) -> bool:
+        """Whether there is a map to localize against (a subclass may hold it otherwise)."""
+        return self.pyramid is not None
+
     def set_map(
         self,
         spec: GridSpec,
@@ -206,6 +212,8 @@ class LocalizeNode(Node):
     # ------------------------------------------------------------ frames
     def step(self) -> bool:
         worked = self._apply_snapshots()
+        if self._held and self.has_map:
+            self._release_held()
         item = self._evidence.get(timeout=0.0) if self._evidence is not None else None
         if item is None:
             return worked
@@ -216,10 +224,35 @@ class LocalizeNode(Node):
                 self.metrics["pairs_incomplete"] = float(self._pairs_incomplete)
                 log.info("localize: %s", self._joiner.dropped)
             if whole is not None:
-                self.handle_evidence(whole)
+                if not self.has_map and self.settings.hold_before_map:
+                    self._hold(whole)
+                else:
+                    self.handle_evidence(whole)
         except MessageError as exc:
             self.counters.reject(f"{self.evidence_key}: {exc}")
         return True
+
+    def _hold(self, msg: evidence_pb2.StereoEvidence) -> None:
+        """A pair before the first map: kept (the oldest refused past hold_before_map)."""
+        msg_to_evidence(msg)  # refused now if malformed, not when the map comes
+        self._held.append(msg)
+        if len(self._held) > self.settings.hold_before_map:
+            old = self._held.pop(0)
+            self.counters.reject(
+                f"{self.evidence_key}: frame {old.frame_index}: no map yet after "
+                f"{self.settings.hold_before_map} pairs held"
+            )
+        self.metrics["pairs_held_for_map"] = float(len(self._held))
+
+    def _release_held(self) -> None:
+        """The pairs held for the first map, in order, now that it is here."""
+        held, self._held = self._held, []
+        for msg in held:
+            try:
+                self.handle_evidence(msg)
+            except MessageError as exc:
+                self.counters.reject(f"{self.evidence_key}: {exc}")
+        self.metrics["pairs_held_for_map"] = 0.0
 
     def handle_evidence(self, msg: evidence_pb2.StereoEvidence) -> Estimate | None:
         ev = msg_to_evidence(msg)

@@ -400,7 +400,7 @@ PLUGIN_COMMANDS: dict[str, tuple[str, ...]] = {
     "stereogrid.camera.cli": ("camera", "sim"),
     "stereogrid.calibrate.cli": ("calibrate",),
     "stereogrid.stereo.cli": ("stereo", "stereo-sgbm"),
-    "stereogrid.grid.cli": ("grid", "grid-export", "grid-model"),
+    "stereogrid.grid.cli": ("grid", "grid-octomap", "grid-export", "grid-model"),
     "stereogrid.localize.cli": ("localize", "localize-gicp"),
     "stereogrid.planner.cli": ("planner", "plan", "check-path", "navigate"),
     "stereogrid.pipeline.cli": ("map",),

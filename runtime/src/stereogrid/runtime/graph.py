@@ -4,9 +4,11 @@ A graph is a json5 file (see deploy/local.json5). A file may name a `base` graph
 to it) and hold only its changes: top-level keys and each service (matched by id) are merged into
 the base's as a JSON merge patch (RFC 7386: tables merge key by key, null removes a key), and a
 service the base lacks is added (deploy/local_fisheye.json5 is local.json5 with a calibrate
-service). `simd` ("auto" or "off"), at the top or per service, is handed to each node as
-`--simd`, which it applies with stereogrid.simd.configure() as it starts; unset, a node follows
-STEREOGRID_SIMD in the runner's environment.
+service). A service may name an implementation instead of a command, `impl: "sgbm"`
+(stereogrid.runtime.impls: its command; an unknown one is refused, naming the known ones).
+`simd` ("auto" or "off"), at the top or per service, is handed to each node as `--simd`, which it
+applies with stereogrid.simd.configure() as it starts; unset, a node follows STEREOGRID_SIMD in
+the runner's environment.
 
 A graph of several machines names them under `hosts`: each host's runner opens a zenoh router that
 its own services connect to (`router`, on loopback), may listen for other hosts' routers (`listen`,
@@ -35,7 +37,7 @@ from pathlib import Path
 
 from stereogrid import simd
 from stereogrid.messages import codec
-from stereogrid.runtime import keys, node, recording
+from stereogrid.runtime import impls, keys, node, recording
 from stereogrid.runtime.config import ConfigError, read_json5
 
 log = logging.getLogger("stereogrid.graph")
@@ -56,6 +58,7 @@ class ServiceSpec:
     outputs: dict[str, str] = field(default_factory=dict)
     config: dict = field(default_factory=dict)
     simd: str = ""  # the node's SIMD setting ("" = the graph's)
+    impl: str = ""  # the implementation named in the graph (runtime.impls), "" = by its command
 
 
 @dataclass
@@ -178,8 +181,15 @@ def load(path: str | Path) -> Graph:
     services = []
     for i, raw in enumerate(data["services"]):
         where = f"{path}: services[{i}]"
+        if isinstance(raw, dict) and raw.get("impl") not in (None, "") and "id" in raw:
+            # an implementation by name: its command, in place of any command given (a base
+            # graph's own included)
+            try:
+                raw = {**raw, "command": impls.command_for(str(raw["id"]), str(raw["impl"]))}
+            except ValueError as exc:
+                raise GraphError(f"{where} ({raw['id']}): {exc}") from None
         if not isinstance(raw, dict) or "id" not in raw or "command" not in raw:
-            raise GraphError(f"{where}: each service needs an 'id' and a 'command'")
+            raise GraphError(f"{where}: each service needs an 'id' and a 'command' (or an 'impl')")
         command = raw["command"]
         if isinstance(command, str):
             command = shlex.split(command)
@@ -205,6 +215,7 @@ def load(path: str | Path) -> Graph:
                 outputs=outputs,
                 config=dict(raw.get("config") or {}),
                 simd=_simd(raw.get("simd"), f"{where} ({raw['id']})"),
+                impl=str(raw.get("impl") or ""),
             )
         )
     zenoh_part = data.get("zenoh") or {}

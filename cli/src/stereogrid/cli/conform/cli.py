@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def add_parser(sub) -> None:
@@ -19,7 +20,7 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--start", metavar="IMPL", nargs="?", const="ours",
         help="start this implementation first (bare --start: ours): a name the contract knows (ours; stereo: sgbm, example; "
-        "localize: gicp) or a command line; it is given SG_CONNECT and SG_ROBOT",
+        "grid: octomap; localize: gicp) or a command line; it is given SG_CONNECT and SG_ROBOT",
     )  # fmt: skip
     p.add_argument("--startup-timeout", type=float, default=120.0, metavar="S",
                    help="seconds for the service to announce itself and answer its first input")  # fmt: skip
@@ -35,11 +36,15 @@ def main(args: argparse.Namespace) -> int:
 
     from . import run
 
-    report = run(
-        args.service, robot=args.robot or "robot1", start=args.start,
-        bus_config=None if args.start else bus_config(args),
-        startup_s=args.startup_timeout, step_s=args.step_timeout,
-    )  # fmt: skip
+    try:
+        report = run(
+            args.service, robot=args.robot or "robot1", start=args.start,
+            bus_config=None if args.start else bus_config(args),
+            startup_s=args.startup_timeout, step_s=args.step_timeout,
+        )  # fmt: skip
+    except ValueError as exc:
+        print(f"stereogrid conform: {exc}", file=sys.stderr)
+        return 2
     print(report.table(), flush=True)
     if args.json:
         print_json({**report.summary(), "figures": report.figures})

@@ -36,6 +36,15 @@ class GridContract(Contract):
             "--set",
             "snapshot_period_s=0.5",
         ],
+        "octomap": [
+            *STEREOGRID,
+            "grid-octomap",
+            "--rerun",
+            "off",
+            *OFFICE_GRID,
+            "--set",
+            "snapshot_period_s=0.5",
+        ],
     }
     frames = 3
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import collections
 import os
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -288,6 +289,11 @@ def command_for(impl: str, known: dict[str, list[str]]) -> list[str]:
         raise ValueError("--start: an empty command")
     if words[0].endswith(".py"):
         words = [sys.executable, *words]
+    elif len(words) == 1 and shutil.which(words[0]) is None:
+        raise ValueError(
+            f"--start {impl!r}: neither an implementation the kit knows ({', '.join(known)}) "
+            "nor a program on PATH"
+        )
     return words
 
 

@@ -1,6 +1,7 @@
 """The grid service's stereogrid commands.
 
 stereogrid grid [--config FILE] [--set key=value] ...   run the grid node
+stereogrid grid-octomap [--config FILE] [--set key=value] ...   the grid contract on OctoMap
 stereogrid grid-export CHECKPOINT --out DIR [--slices] [--ply] [--bt] [--spotlights FILE]
 stereogrid grid-model --out model.png                    the sensor-model picture (figure 10)
 stereogrid bench rays [--json]                           our rays against OctoMap's
@@ -32,6 +33,27 @@ def _cmd_grid(args: argparse.Namespace) -> int:
         node = GridNode(node_config(args), cfg)
     except (ConfigError, ValueError) as exc:
         print(f"grid: {exc}", file=sys.stderr)
+        return 2
+    return node.run()
+
+
+def octomap_settings(args: argparse.Namespace, config=None):
+    """The OctoMap grid node's settings (the grid node's, plus `octomap`)."""
+    from stereogrid.grid.octomap_node import OctomapNodeConfig
+    from stereogrid.runtime.config import resolve
+
+    return resolve(OctomapNodeConfig(), config, args.set)
+
+
+def _cmd_octomap(args: argparse.Namespace) -> int:
+    from stereogrid.grid.octomap_node import OctomapGridNode
+    from stereogrid.runtime.cli_common import node_config
+    from stereogrid.runtime.config import ConfigError
+
+    try:
+        node = OctomapGridNode(node_config(args), octomap_settings(args, args.config))
+    except (ConfigError, ValueError, RuntimeError) as exc:
+        print(f"grid-octomap: {exc}", file=sys.stderr)
         return 2
     return node.run()
 
@@ -119,6 +141,13 @@ def register(commands, bench, evals) -> None:
     p = commands.add_parser("grid", help="run the grid node: StereoEvidence in, GridSnapshot out")
     add_node_args(p)
     p.set_defaults(func=_cmd_grid, settings=grid_settings)
+
+    p = commands.add_parser(
+        "grid-octomap",
+        help="the grid contract with OctoMap (pyoctomap): evidence in, snapshots out",
+    )
+    add_node_args(p)
+    p.set_defaults(func=_cmd_octomap, settings=octomap_settings)
 
     p = commands.add_parser("grid-export", help="slices (PNG), occupied cells (PLY), OctoMap .bt")
     p.add_argument("checkpoint", help="a grid checkpoint (.sggrid) written by the node or save()")

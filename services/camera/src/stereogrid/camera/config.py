@@ -30,6 +30,13 @@ class CameraConfig:
     height: Annotated[int, Ge(0)] = 0
     # rerun: log the ground-truth occupied cells of a sim scene once, at this cell size (0: off)
     truth_grid_cell_m: Annotated[float, Ge(0)] = 0.0
+    # Ground truth on the bus, for the log (camera/truth.py): each frame's true pose beside its
+    # odometry on camera/truth_pose, and, for a sim scene, the truth grid of the run (the frames
+    # it publishes) latched on camera/truth_grid: cells of truth_grid_cell_m from
+    # truth_grid_origin, truth_grid_dims of them (0, 0, 0: the scene's bounds).
+    truth_topics: bool = False
+    truth_grid_origin: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    truth_grid_dims: tuple[int, int, int] = (0, 0, 0)
     # The calibration the frames are taken under when another service publishes it (e.g. the
     # calibrate service's, for a raw fisheye rig): frames carry this id and the camera publishes
     # no calibration of its own. "" = the source's own, latched on camera/calibration.

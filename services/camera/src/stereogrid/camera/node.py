@@ -27,7 +27,7 @@ from stereogrid.messages.calibration import calibration_to_msg
 from stereogrid.messages.frame import stereo_frame_to_msg
 from stereogrid.runtime import bus, recording
 from stereogrid.runtime.node import Node, NodeConfig
-from stereogrid.v1 import calibration_pb2, grid_pb2, stereo_frame_pb2
+from stereogrid.v1 import calibration_pb2, grid_pb2, pose_pb2, stereo_frame_pb2
 
 log = logging.getLogger("stereogrid.camera")
 
@@ -130,6 +130,9 @@ class CameraNode(Node):
         self._awaiting: int | None = None
         self._await_deadline = 0.0
         self._ready: tuple[int, StereoPair] | None = None
+        self._truth = None  # camera.truth: (GridSpec, codes) of a sim run, and its publishers
+        self._truth_pose: bus.Publisher | None = None
+        self._truth_grid: bus.Latched | None = None
 
     @property
     def source_label(self) -> str:
@@ -148,7 +151,11 @@ class CameraNode(Node):
                     "height": self.camera.height or self.camera.width * 3 // 4,
                 }
             self.src = open_source(self.camera.source, seed=self.camera.seed, **opts)
-            if self.rec is None and isinstance(self.src, FileSource):
+            if (
+                self.rec is None
+                and isinstance(self.src, FileSource)
+                and not self.camera.truth_topics
+            ):
                 # ground truth only goes to the recording: without one, its files are not read
                 # (they can cost ten times the images, on a core the pipeline shares)
                 self.src.truth = False
@@ -170,7 +177,70 @@ class CameraNode(Node):
             occ, _, vis = scene.ground_truth_grid(lo, cell, dims)
             log_truth_grid(self.rec, scene.cell_centers_of(occ & vis, lo, cell), cell)
 
+        if self.camera.truth_topics:
+            self._truth = self._truth_grid_codes()
+
+    def _truth_grid_codes(self):
+        """(spec, codes) of the run's truth grid (a sim scene), None for a source without one."""
+        from stereogrid.camera.truth import truth_grid_for
+        from stereogrid.geometry import GridSpec
+
+        scene = getattr(self.src, "scene", None)
+        poses = getattr(self.src, "poses_truth", None)
+        if scene is None or poses is None:
+            return None
+        cell = self.camera.truth_grid_cell_m
+        if cell <= 0:
+            raise ValueError("truth_topics on a sim scene needs truth_grid_cell_m > 0 (the cells)")
+        if tuple(self.camera.truth_grid_dims) == (0, 0, 0):
+            lo, hi = (np.asarray(b, dtype=np.float64) for b in scene.bounds)
+            spec = GridSpec(tuple(lo), cell, tuple(int(d) for d in np.ceil((hi - lo) / cell)))
+        else:
+            spec = GridSpec(tuple(self.camera.truth_grid_origin), cell,
+                            tuple(self.camera.truth_grid_dims))  # fmt: skip
+        first = self.camera.start
+        last = (
+            len(self.src)
+            if not self.camera.count
+            else min(len(self.src), first + self.camera.count)
+        )
+        t0 = time.perf_counter()
+        codes = truth_grid_for(scene, spec, poses[first:last])
+        log.info("camera: truth grid %s over frames %d..%d in %.1f s",
+                 spec.describe(), first, last - 1, time.perf_counter() - t0)  # fmt: skip
+        return spec, codes
+
+    def _start_truth(self) -> None:
+        from stereogrid.camera.truth import TRUTH_MAP_ID
+        from stereogrid.messages.grid import snapshot_to_msg
+
+        self._truth_pose = bus.Publisher(self.session, self.topic("truth_pose"),
+                                         pose_pb2.PoseEstimate, block_when_congested=True)  # fmt: skip
+        if self._truth is not None:
+            spec, codes = self._truth
+            self._truth_grid = bus.Latched(self.session, self.topic("truth_grid"),
+                                           grid_pb2.GridSnapshot)  # fmt: skip
+            header = codec.header(time.time_ns(), 0, "world", self.source_label)
+            self._truth_grid_msg = snapshot_to_msg(
+                spec, codes, evidence_scale=1.0, header=header, updates=0, map_id=TRUTH_MAP_ID,
+            )  # fmt: skip
+            self._truth_grid.put(self._truth_grid_msg)
+
+    def _put_truth_pose(self, pair: StereoPair, seq: int) -> None:
+        from stereogrid.messages.pose import pose_estimate_to_msg
+
+        if self._truth_pose is None or pair.T_world_rig_truth is None:
+            return
+        odometry = pair.T_world_rig if pair.T_world_rig is not None else pair.T_world_rig_truth
+        self._truth_pose.put(pose_estimate_to_msg(
+            odometry, pair.T_world_rig_truth,
+            header=codec.header(pair.stamp_ns, seq, "world", self.source_label),
+            score=1.0, converged=True, map_id="truth", frame_index=pair.index,
+        ))  # fmt: skip
+
     def start(self) -> None:
+        if self.camera.truth_topics:
+            self._start_truth()
         mode = self.camera.congestion
         block = mode == "block" or (mode == "auto" and self.camera.rate_hz <= 0)
         self._frames = bus.Publisher(
@@ -235,6 +305,10 @@ class CameraNode(Node):
             if self._frames.has_subscribers and self.camera.settle_s > 0:
                 self.stop_event.wait(self.camera.settle_s)
             self._waited = True
+            if self._truth_grid is not None:
+                # again, now that someone listens: the put at start may precede the routes to
+                # a recorder that joined with the frames' subscribers
+                self._truth_grid.put(self._truth_grid_msg)
             self._t_first = time.monotonic()
             self._next_due = self._t_first
         if self.camera.count > 0 and self._published >= self.camera.count:
@@ -272,6 +346,7 @@ class CameraNode(Node):
             self._awaiting = msg.header.stamp_ns
             self._await_deadline = time.monotonic() + self.camera.pace_timeout_s
         self._frames.put(msg)
+        self._put_truth_pose(pair, self._seq)
         self.counters.add(processed=1)
         self.counters.latency((time.perf_counter() - t0) * 1e3)
         log_pair(self.rec, self.src.rig, pair)
@@ -291,6 +366,10 @@ class CameraNode(Node):
         return False
 
     def stop(self) -> None:
+        for closing in ("_truth_pose", "_truth_grid"):
+            if getattr(self, closing) is not None:
+                getattr(self, closing).close()
+                setattr(self, closing, None)
         if self._pace is not None:
             self._pace.close()
             self._pace = None

@@ -403,7 +403,7 @@ PLUGIN_COMMANDS: dict[str, tuple[str, ...]] = {
     "stereogrid.grid.cli": ("grid", "grid-octomap", "grid-export", "grid-model"),
     "stereogrid.localize.cli": ("localize", "localize-gicp"),
     "stereogrid.planner.cli": ("planner", "plan", "check-path", "navigate"),
-    "stereogrid.pipeline.cli": ("map",),
+    "stereogrid.pipeline.cli": ("map", "ab"),
 }
 PLUGIN_STAGES: dict[str, tuple[str, ...]] = {  # "bench STAGE" and "eval STAGE"
     "stereogrid.camera.cli": ("bench sim", "eval sim"),

@@ -1,4 +1,4 @@
-"""The pipeline's commands: `stereogrid map`, `eval map`, `eval heldout`, `bench pipeline`."""
+"""The pipeline's commands: `stereogrid map`, `ab`, `eval map`, `eval heldout`, `bench pipeline`."""
 
 from __future__ import annotations
 
@@ -47,6 +47,27 @@ def _cmd_map(args: argparse.Namespace) -> int:
         return 2
     print(format_summary(summary))
     print(f"took {summary['wall_s']:.1f} s; summary in {out / 'summary.json'}")
+    return 0
+
+
+def _cmd_ab(args: argparse.Namespace) -> int:
+    from stereogrid.pipeline import ab
+    from stereogrid.runtime.cli_common import print_json
+
+    out = Path(args.out)
+    try:
+        figures = ab.run(args.log, args.swap, graph=args.graph, out=out, frames=args.frames,
+                         check_determinism=not args.no_determinism, progress=not args.quiet,
+                         rerun=not args.no_rerun)  # fmt: skip
+    except ab.ABError as exc:
+        print(f"stereogrid ab: {exc}", file=sys.stderr)
+        return 2
+    figures["out"] = str(out)
+    if not args.json:
+        print((out / "report.md").read_text())
+    print(f"report in {out / 'report.md'} ({figures['run_s']:.1f} s)")
+    if args.json:
+        print_json(ab.summary(figures))
     return 0
 
 
@@ -123,6 +144,25 @@ def _add_config_args(p) -> None:
 
 def register(commands, bench, evals) -> None:
     from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg
+
+    p = commands.add_parser(
+        "ab", help="replay a recorded run through variants with one service swapped; a report"
+    )
+    p.add_argument("log", help="an MCAP bus log of a run (e.g. out/demo/bus.mcap)")
+    p.add_argument(
+        "--swap", action="append", default=[], metavar="SERVICE=IMPL[,SERVICE=IMPL]",
+        help="one variant (give two or more): e.g. --swap stereo=ours --swap stereo=sgbm; "
+        "stereo: ours, sgbm; grid: ours, octomap",
+    )  # fmt: skip
+    p.add_argument("--graph", default="deploy/local.json5", help="the services' settings")
+    p.add_argument("--out", default="out/ab", help="report folder")
+    p.add_argument("--frames", type=int, default=0, help="first N inputs only (0: all)")
+    p.add_argument("--no-determinism", action="store_true",
+                   help="skip the second run of the first variant")  # fmt: skip
+    p.add_argument("--no-rerun", action="store_true", help="skip ab.rrd")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_json_arg(p)
+    p.set_defaults(func=_cmd_ab)
 
     p = commands.add_parser(
         "map", help="camera -> stereo -> grid in one process: grid, slices, PLY, .rrd, summary"

@@ -1,0 +1,146 @@
+"""A/B replay: a recorded run through two (or more) variants of the graph, each with one service's
+implementation swapped, compared on the same inputs (`stereogrid ab LOG.mcap --swap ...`).
+
+    from stereogrid.pipeline import ab
+    figures = ab.run("out/demo/bus.mcap", ["stereo=ours", "stereo=sgbm"], out=Path("out/ab"))
+    figures["deterministic"], figures["variants"]["b"]["f1"]
+
+Each variant runs under its own robot name (ab_a, ab_b, ...) on a loopback router of its own, one
+after another, its services as processes with the log's graph's settings (--graph); the inputs
+are replayed in lock-step (replay.py). The report (report.py): per variant, per-stage latency
+p50 / p99, CPU seconds, messages in / out and drops, the map's F1 and free-space accuracy against
+the truth the log carries (after every frame), the cells where the maps disagree, whether the
+first variant gives identical outputs twice; report.json, report.md, PNG plots and ab.rrd.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from .log import ABError, RecordedRun, read_run
+from .variants import Variant, parse_swaps, service_configs, stages_to_run
+
+__all__ = ["ABError", "RecordedRun", "Variant", "parse_swaps", "read_run", "run"]
+
+
+def run(
+    log_path: str | Path,
+    swaps: list[str],
+    *,
+    graph: str | Path = "deploy/local.json5",
+    out: Path = Path("out/ab"),
+    frames: int = 0,
+    check_determinism: bool = True,
+    progress: bool = True,
+    rerun: bool = True,
+) -> dict:
+    """Run the A/B replay and write its report under out; return the report's figures."""
+    from tqdm import tqdm
+
+    from . import report
+    from .replay import run_variant
+
+    t0 = time.monotonic()
+    variants = parse_swaps(list(swaps))
+    configs = service_configs(graph)
+    log = read_run(log_path)
+    if frames < 0:
+        raise ABError(f"--frames must be >= 0, got {frames}")
+    stages = stages_to_run(variants, bool(log.evidence))
+    n_inputs = len(log.frames) if "stereo" in stages else len(log.evidence)
+    n = min(frames, n_inputs) if frames else n_inputs
+    if n == 0:
+        raise ABError(f"{log.describe()}: nothing to replay")
+    truth = log.truth
+    if truth is not None:
+        want = configs["grid"]
+        spec = (tuple(want.get("origin", ())), want.get("cell_size"), tuple(want.get("dims", ())))
+        have = (tuple(truth.spec.origin), truth.spec.cell_size, tuple(truth.spec.dims))
+        if spec != have:
+            raise ABError(f"the log's truth grid is {truth.spec.describe()} at {truth.spec.origin}, "
+                          f"but the graph's grid is {spec}: the maps could not be scored "
+                          "against it")  # fmt: skip
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    score = report.scorer(truth, configs["grid"])
+    plan = [(v, v.robot) for v in variants]
+    if check_determinism:
+        plan.append((variants[0], f"{variants[0].robot}_again"))
+    runs = {}
+    bar = tqdm(total=n * len(plan), unit="frame", disable=not progress, desc="A/B replay")
+    for variant, robot in plan:
+        bar.set_postfix_str(f"{variant.label}: {variant.describe()}")
+        runs[robot] = run_variant(
+            log, variant, stages, configs, out, robot=robot, frames=n, score=score,
+            on_frame=lambda _r: bar.update(1),
+        )  # fmt: skip
+    bar.close()
+    main = [runs[v.robot] for v in variants]
+    figures: dict = {
+        "log": str(log.path),
+        "robot": log.robot,
+        "graph": str(graph),
+        "frames": n,
+        "stages": list(stages),
+        "replayed_from_log": "camera frames + calibration" if "stereo" in stages
+        else "stereo evidence",
+        "truth": None if truth is None else {"grid": truth.spec.describe(),
+                                             "visible_cells": int(truth.visible.sum())},
+        "variants": {r.variant.label: report.variant_figures(r, log, n) for r in main},
+    }  # fmt: skip
+    units = {r.variant.label: r.classify_units
+             or report.classify_units(configs["grid"], r.evidence_scale) for r in main}  # fmt: skip
+    figures["diff"] = {}
+    ref = main[0]
+    for other in main[1:]:
+        if ref.evidence is not None and other.evidence is not None:
+            lab = other.variant.label
+            figures["diff"][lab] = report.grid_diff(
+                ref, other, units[ref.variant.label], units[lab], out / f"diff_{ref.variant.label}_{lab}.png"
+            )  # fmt: skip
+    det = None
+    if check_determinism:
+        det = report.determinism(runs[variants[0].robot], runs[f"{variants[0].robot}_again"])
+    figures["determinism"] = det
+    figures["deterministic"] = bool(det and det["deterministic"])
+    files = ["report.md", "report.json", *report.plots(out, figures)]
+    files += [d["image"] for d in figures["diff"].values() if d["image"]]
+    if rerun:
+        report.write_rerun(out / "ab.rrd", main, truth)
+        files.append("ab.rrd")
+    figures["files"] = files
+    figures["run_s"] = time.monotonic() - t0
+    report.write(out, figures)
+    return figures
+
+
+def summary(figures: dict) -> dict:
+    """The figures `stereogrid ab --json` prints last."""
+    return {
+        "deterministic": figures["deterministic"],
+        "frames": figures["frames"],
+        "stages": figures["stages"],
+        "run_s": round(figures["run_s"], 1),
+        "variants": {
+            k: {
+                "impls": v["impls"],
+                "f1": v["f1"],
+                "free_acc": v["free_acc"],
+                "latency_ms_p50": v["latency_ms"]["total"]["p50"],
+                "latency_ms_p99": v["latency_ms"]["total"]["p99"],
+                "cpu_s": v["cpu_s_total"],
+                "dropped": v["lockstep"]["dropped"],
+                "lockstep_ok": v["lockstep"]["ok"],
+            }
+            for k, v in figures["variants"].items()
+        },
+        "diff": {
+            k: {
+                "occupied_in_a_free_in_b": d["occupied_in_a_free_in_b"],
+                "free_in_a_occupied_in_b": d["free_in_a_occupied_in_b"],
+            }
+            for k, d in figures["diff"].items()
+        },
+        "out": figures.get("out"),
+    }

@@ -1,0 +1,52 @@
+"""A recorded sim run for the A/B tests: the camera node (truth on its keys) and the recorder on a
+real loopback bus, the office's first frames, written to MCAP."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+from stereogrid.camera.config import CameraConfig
+from stereogrid.camera.node import CameraNode
+from stereogrid.recorder import RecorderNode
+from stereogrid.recorder.config import RecorderConfig
+from stereogrid.runtime import bus
+from stereogrid.runtime.node import NodeConfig
+
+# the grid of deploy/local.json5 (the truth is made for it)
+OFFICE_GRID = {"origin": (0.0, 0.0, 0.0), "cell": 0.046875, "dims": (128, 128, 43)}
+
+
+def _thread(node) -> threading.Thread:
+    t = threading.Thread(target=node.run, kwargs={"install_signals": False}, daemon=True)
+    t.start()
+    return t
+
+
+def record_office(path: Path, frames: int, robot: str = "robot1") -> Path:
+    """frames office pairs (640 x 480) with their truth, recorded to path."""
+    port = bus.free_port()
+    router = bus.open_session(bus.loopback(port, listen=True))
+    try:
+        rec = RecorderNode(NodeConfig(robot=robot, bus=bus.loopback(port, listen=False)),
+                           RecorderConfig(output=str(path), flush_period_s=0.2))  # fmt: skip
+        rec_t = _thread(rec)
+        time.sleep(1.0)
+        camera = CameraNode(
+            NodeConfig(robot=robot, bus=bus.loopback(port, listen=False)),
+            CameraConfig(source="sim:office", rate_hz=0, count=frames, wait_for_subscriber_s=10,
+                         settle_s=0.5, truth_topics=True, truth_grid_cell_m=OFFICE_GRID["cell"],
+                         truth_grid_origin=OFFICE_GRID["origin"],
+                         truth_grid_dims=OFFICE_GRID["dims"]),
+        )  # fmt: skip
+        cam_t = _thread(camera)
+        cam_t.join(180)
+        if cam_t.is_alive():
+            raise RuntimeError("the camera did not finish its frames")
+        time.sleep(1.0)
+        rec.request_stop()
+        rec_t.join(20)
+    finally:
+        router.close()
+    return path

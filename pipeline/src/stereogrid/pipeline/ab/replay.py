@@ -155,12 +155,30 @@ class _Outputs:
         now = time.monotonic()
         payload = sample.payload.to_bytes()
         try:
-            stamp = evidence_pb2.StereoEvidence.FromString(payload).header.stamp_ns
+            m = evidence_pb2.StereoEvidence.FromString(payload)
             digest = _digest_evidence(payload)
-        except Exception:
+        except Exception:  # a broken output is the grid's to reject; not timed
             return
         with self.lock:
-            self.parts.setdefault(stamp, []).append((now, digest))
+            self.parts.setdefault(m.header.stamp_ns, []).append(
+                (now, m.part, max(1, m.parts), digest)
+            )
+            self.lock.notify_all()
+
+    def wait_parts(self, stamp: int, timeout: float) -> list[tuple[float, int, int, str]]:
+        """The pair's evidence parts once all of them came here (the grid's update can overtake
+        the last part on its way to this session), in part order."""
+        deadline = time.monotonic() + timeout
+        with self.lock:
+            while True:
+                got = self.parts.get(stamp, [])
+                if got and len({p for _, p, _, _ in got}) >= got[0][2]:
+                    break
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    break
+                self.lock.wait(min(left, 0.1))
+            return sorted(got, key=lambda g: g[1])
 
     def _on_update(self, item) -> None:
         with self.lock:
@@ -284,13 +302,15 @@ def run_variant(
                 if outs.wait_update(stamp, startup_s if i == 0 else step_s):
                     with outs.lock:
                         rec.update_s, update = outs.updates[stamp]
-                        got = outs.parts.get(stamp, [])
                     rec.update_digest = _digest_update(update)
                     if stereo:
+                        got = outs.wait_parts(stamp, 5.0)
                         rec.parts = len(got)
-                        rec.evidence_s = max((t for t, _ in got), default=None)
+                        # the last part's arrival here, bounded by the update it led to
+                        last = max((g[0] for g in got), default=rec.update_s)
+                        rec.evidence_s = min(last, rec.update_s)
                         rec.evidence_digest = hashlib.sha256(
-                            "".join(d for _, d in got).encode()).hexdigest()  # fmt: skip
+                            "".join(g[3] for g in got).encode()).hexdigest()  # fmt: skip
                     snap = msg_to_snapshot(bus.call(session, snap_key, grid_pb2.GridRegionQuery(),
                                                     grid_pb2.GridSnapshot, timeout=60))  # fmt: skip
                     result.evidence, result.spec = snap.evidence, snap.spec

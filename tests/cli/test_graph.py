@@ -126,7 +126,11 @@ def test_the_demo_runs_the_graph_file_as_it_is():
     office = open_source("sim:office", seed=0)
     spec = parse_grid(cfg.grid, office, cfg)
     configs = bus_run.node_configs(cfg, spec, office.rig, rate_hz=2.0)
-    configs["camera"]["truth_grid_cell_m"] = spec.cell_size  # what the demo logs to rerun
+    # what the demo logs to rerun and records as the run's truth (`stereogrid ab` scores it)
+    configs["camera"].update(
+        truth_grid_cell_m=spec.cell_size, truth_topics=True,
+        truth_grid_origin=list(spec.origin), truth_grid_dims=list(spec.dims),
+    )  # fmt: skip
     built = bus_run.local_graph("tcp/127.0.0.1:1", REPO / "out" / "local", configs)
     assert resolved(built, {"recorder": ("output",)}) == resolved(
         shipped, {"recorder": ("output",)}

@@ -304,7 +304,7 @@ def run_variant(
                         rec.update_s, update = outs.updates[stamp]
                     rec.update_digest = _digest_update(update)
                     if stereo:
-                        got = outs.wait_parts(stamp, 5.0)
+                        got = outs.wait_parts(stamp, step_s)  # a loaded host: long
                         rec.parts = len(got)
                         # the last part's arrival here, bounded by the update it led to
                         last = max((g[0] for g in got), default=rec.update_s)

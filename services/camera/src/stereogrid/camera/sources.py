@@ -4,6 +4,8 @@
     sim:office_moving?odometry_drift_fraction=0.02&odometry_drift_deg_per_m=0.5&frames=10
                                         (SimConfig fields in the spec itself, for a node's config)
     kitti:PATH  kitti2015:PATH  euroc:PATH  middlebury:PATH/teddy  motorcycle  mynteye:PATH  folder:PATH
+    ros2bag:PATH?left=/topic&right=/topic[&odom=/topic&sync_ms=0.5&rectified=auto]
+                                        (a ROS 2 bag, MCAP or sqlite3: stereogrid.camera.ros2bag)
 
 Relative dataset paths are taken as given; `data:NAME` inside a path stands for the shared data
 folder (../shared/data beside the repository, or $SG_DATA).
@@ -18,7 +20,17 @@ from stereogrid.camera import datasets
 from stereogrid.camera.rig import SourceError
 from stereogrid.camera.sim import SCENES, SimConfig, SimSource
 
-KINDS = ("sim", "kitti", "kitti2015", "euroc", "middlebury", "motorcycle", "mynteye", "folder")
+KINDS = (
+    "sim",
+    "kitti",
+    "kitti2015",
+    "euroc",
+    "middlebury",
+    "motorcycle",
+    "mynteye",
+    "folder",
+    "ros2bag",
+)
 
 
 def shared_data_dir() -> Path:
@@ -82,6 +94,21 @@ def open_source(spec: str, seed: int = 0, **options):
         return SimSource(SimConfig(scene=scene, seed=seed), **options)
     if kind == "motorcycle":
         return datasets.motorcycle()
+    if kind == "ros2bag":
+        from stereogrid.camera import ros2bag
+
+        arg, _, query = arg.partition("?")
+        options = {**_query_options(query, spec), **options}
+        bad = [k for k in options if k not in ros2bag.OPTIONS]
+        if bad:
+            raise SourceError(
+                f"ros2bag options {bad} are unknown (known: {', '.join(ros2bag.OPTIONS)})"
+            )
+        if not arg:
+            raise SourceError(
+                f"source {spec!r} needs a path: ros2bag:PATH?left=/topic&right=/topic"
+            )
+        return ros2bag.ros2bag(_path(arg), **options)
     loaders = {
         "kitti": datasets.kitti,
         "kitti2015": datasets.kitti2015,

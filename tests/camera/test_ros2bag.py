@@ -491,3 +491,18 @@ def test_bad_specs_and_calibrations_are_refused(small, tmp_path):
                 right_info="/stereo/right/camera_info",
             )
         )
+
+
+def test_the_calibrate_service_imports_a_bags_camera_info(small, kitti):
+    from stereogrid.calibrate.errors import CalibrationError
+    from stereogrid.calibrate.imports import import_ros2bag
+
+    src, _ = kitti
+    cal = import_ros2bag(small(), LEFT, RIGHT)
+    assert cal.method == "camera_info_import" and cal.rig.rectified
+    assert cal.rig.fx == pytest.approx(src.rig.fx) and cal.rig.baseline_m == pytest.approx(
+        src.rig.baseline_m
+    )
+    assert cal.details["left_info"] == "/stereo/left/camera_info"
+    with pytest.raises(CalibrationError, match="no camera_info for the left images"):
+        import_ros2bag(small("none", infos=False), LEFT, RIGHT)

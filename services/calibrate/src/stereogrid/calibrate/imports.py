@@ -1,5 +1,6 @@
 """Calibrations made elsewhere, as the same Calibration: KITTI projection matrices, ASL/EuRoC
-sensor yamls (radial-tangential or equidistant = Kannala-Brandt), OCamCalib polynomial files.
+sensor yamls (radial-tangential or equidistant = Kannala-Brandt), OCamCalib polynomial files,
+the sensor_msgs/CameraInfo topics of a ROS 2 bag.
 
 The file readers of stereogrid.camera.datasets are reused; what they raise (SourceError) is turned
 into CalibrationError with the same text.
@@ -77,6 +78,21 @@ def import_asl(
     method = f"asl_{m0.model}_import"
     rig = rig_from_cameras(m0, m1, T_lr, hfov_deg=hfov_deg, rig_id=rig_id, method=method)
     return Calibration(rig, method, {}, {"left": str(left_yaml), "right": str(right_yaml)})
+
+
+def import_ros2bag(
+    bag: str | Path, left: str, right: str, *, rectified="auto", **topics
+) -> Calibration:
+    """The stereo calibration a ROS 2 bag's camera_info topics carry, beside the image topics
+    `left` and `right` (or left_info=, right_info=): stereogrid.camera.ros2bag's reading of it,
+    a rectified rig from the P matrices or a raw rig from K, D and R/P."""
+    from stereogrid.camera import ros2bag
+
+    try:
+        src = ros2bag.ros2bag(bag, left=left, right=right, rectified=rectified, **topics)
+    except SourceError as exc:
+        raise CalibrationError(str(exc)) from None
+    return Calibration(src.rig, "camera_info_import", {}, {"source": str(bag), **src.topics})
 
 
 # ------------------------------------------------------------------------------ OCamCalib

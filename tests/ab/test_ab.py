@@ -135,7 +135,7 @@ def test_bad_swaps_are_refused_with_a_sentence(ab_run):
         parse_swaps(["stereo=ours", "stereo=psmnet"])
     with pytest.raises(ABError, match="at least two"):
         parse_swaps(["stereo=sgbm"])
-    with pytest.raises(ABError, match="swaps stereo or grid"):
+    with pytest.raises(ABError, match="swaps stereo, grid or localize"):
         parse_swaps(["planner=ours", "stereo=sgbm"])
     result = subprocess.run([STEREOGRID, "ab", str(log), "--swap", "grid=voxblox", "--swap",
                              "grid=ours"], capture_output=True, text=True, timeout=60)  # fmt: skip

@@ -58,7 +58,9 @@ def _cmd_ab(args: argparse.Namespace) -> int:
     try:
         figures = ab.run(args.log, args.swap, graph=args.graph, out=out, frames=args.frames,
                          check_determinism=not args.no_determinism, progress=not args.quiet,
-                         rerun=not args.no_rerun)  # fmt: skip
+                         rerun=not args.no_rerun,
+                         grid_at_localized_poses=args.grid_at_localized_poses,
+                         heldout=args.heldout)  # fmt: skip
     except ab.ABError as exc:
         print(f"stereogrid ab: {exc}", file=sys.stderr)
         return 2
@@ -152,7 +154,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument(
         "--swap", action="append", default=[], metavar="SERVICE=IMPL[,SERVICE=IMPL]",
         help="one variant (give two or more): e.g. --swap stereo=ours --swap stereo=sgbm; "
-        "stereo: ours, sgbm; grid: ours, octomap",
+        "stereo: ours, sgbm; grid: ours, octomap; localize: ours, gicp",
     )  # fmt: skip
     p.add_argument("--graph", default="deploy/local.json5", help="the services' settings")
     p.add_argument("--out", default="out/ab", help="report folder")
@@ -160,6 +162,12 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--no-determinism", action="store_true",
                    help="skip the second run of the first variant")  # fmt: skip
     p.add_argument("--no-rerun", action="store_true", help="skip ab.rrd")
+    p.add_argument("--grid-at-localized-poses", action="store_true",
+                   help="with a localize swap: the grid folds each pair in at localize's "
+                   "estimate (default: the graph's setting, the odometry)")  # fmt: skip
+    p.add_argument("--heldout", type=int, default=0, metavar="N",
+                   help="leave every N-th frame out of the replay and score each map against "
+                   "its SGBM points, as eval heldout does (real logs; 0: off)")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     add_json_arg(p)
     p.set_defaults(func=_cmd_ab)

@@ -15,6 +15,7 @@ first variant gives identical outputs twice; report.json, report.md, PNG plots a
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -34,8 +35,15 @@ def run(
     check_determinism: bool = True,
     progress: bool = True,
     rerun: bool = True,
+    grid_at_localized_poses: bool = False,
+    heldout: int = 0,
 ) -> dict:
-    """Run the A/B replay and write its report under out; return the report's figures."""
+    """Run the A/B replay and write its report under out; return the report's figures.
+    grid_at_localized_poses: with localize in the replay, the grid folds each pair in at
+    localize's estimate (use_localized_poses), so each variant's map is its own; otherwise at the
+    graph's setting (deploy/local.json5: the odometry, one map for every variant).
+    heldout N: every N-th frame is left out of the replay and each map scored against those
+    frames' SGBM points (eval heldout's held-out image agreement; heldout.py)."""
     from tqdm import tqdm
 
     from . import report
@@ -48,8 +56,29 @@ def run(
     if frames < 0:
         raise ABError(f"--frames must be >= 0, got {frames}")
     stages = stages_to_run(variants, bool(log.evidence))
+    if grid_at_localized_poses:
+        if "localize" not in stages:
+            raise ABError("--grid-at-localized-poses needs localize in the replay "
+                          "(e.g. --swap localize=ours --swap localize=gicp)")  # fmt: skip
+        configs["grid"]["use_localized_poses"] = True
+    if "localize" in stages and not log.truth_poses:
+        raise ABError(f"{log.describe()}: no camera/truth_pose messages, so the localize "
+                      "variants' poses could not be scored")  # fmt: skip
     n_inputs = len(log.frames) if "stereo" in stages else len(log.evidence)
     n = min(frames, n_inputs) if frames else n_inputs
+    held_pts = held_info = None
+    replay_log = log
+    if heldout < 0:
+        raise ABError(f"--heldout must be >= 0, got {heldout}")
+    if heldout:
+        from . import heldout as heldout_mod
+
+        if "stereo" not in stages:
+            raise ABError("--heldout leaves camera frames out: it needs stereo in the replay "
+                          "(e.g. --swap stereo=ours --swap stereo=sgbm)")  # fmt: skip
+        kept, held = heldout_mod.split(log, frames, heldout)
+        replay_log = dataclasses.replace(log, frames=kept)
+        n = len(kept)
     if n == 0:
         raise ABError(f"{log.describe()}: nothing to replay")
     truth = log.truth
@@ -63,6 +92,8 @@ def run(
                           "against it")  # fmt: skip
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    if heldout:
+        held_pts, held_info = heldout_mod.points(log, held, configs)
     score = report.scorer(truth, configs["grid"])
     plan = [(v, v.robot) for v in variants]
     if check_determinism:
@@ -72,7 +103,7 @@ def run(
     for variant, robot in plan:
         bar.set_postfix_str(f"{variant.label}: {variant.describe()}")
         runs[robot] = run_variant(
-            log, variant, stages, configs, out, robot=robot, frames=n, score=score,
+            replay_log, variant, stages, configs, out, robot=robot, frames=n, score=score,
             on_frame=lambda _r: bar.update(1),
         )  # fmt: skip
     bar.close()
@@ -83,6 +114,7 @@ def run(
         "graph": str(graph),
         "frames": n,
         "stages": list(stages),
+        "grid_poses": "localized" if configs["grid"].get("use_localized_poses") else "odometry",
         "replayed_from_log": "camera frames + calibration" if "stereo" in stages
         else "stereo evidence",
         "truth": None if truth is None else {"grid": truth.spec.describe(),
@@ -91,6 +123,12 @@ def run(
     }  # fmt: skip
     units = {r.variant.label: r.classify_units
              or report.classify_units(configs["grid"], r.evidence_scale) for r in main}  # fmt: skip
+    if held_pts is not None:
+        figures["heldout"] = {"every": heldout, "points": len(held_pts), **held_info}
+        for r in main:
+            f = figures["variants"][r.variant.label]
+            f["heldout"] = None if r.evidence is None else heldout_mod.score(
+                held_pts, r.evidence, units[r.variant.label], r.spec)  # fmt: skip
     figures["diff"] = {}
     ref = main[0]
     for other in main[1:]:
@@ -132,6 +170,22 @@ def summary(figures: dict) -> dict:
                 "cpu_s": v["cpu_s_total"],
                 "dropped": v["lockstep"]["dropped"],
                 "lockstep_ok": v["lockstep"]["ok"],
+                **(
+                    {
+                        "pose_t_cm_p50": pe["t_cm_p50"],
+                        "pose_t_cm_max": pe["t_cm_max"],
+                        "pose_rot_deg_p50": pe["rot_deg_p50"],
+                        "pose_rot_deg_max": pe["rot_deg_max"],
+                        "poses_estimated": pe["estimated"],
+                    }
+                    if (pe := v.get("pose_error"))
+                    else {}
+                ),
+                **(
+                    {"heldout_hit": ho["hit"], "heldout_contradict": ho["contradict"]}
+                    if (ho := v.get("heldout"))
+                    else {}
+                ),
             }
             for k, v in figures["variants"].items()
         },

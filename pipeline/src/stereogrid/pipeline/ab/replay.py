@@ -8,6 +8,12 @@ output can be timed and scored on its own. Per frame the driver notes when it pu
 when the last evidence part came (stereo's output) and when the grid's update came, on its own
 monotonic clock, and digests every output (volatile fields cleared: publish times, insert times)
 for the determinism check.
+
+With localize in the variant the grid publishes its snapshots (the map localize holds) and input
+i+1 also waits for localize's PoseEstimate of pair i and for the grid's snapshot that folds pair
+i in (seen here, as localize sees it), so each pair is registered against the map of the pairs
+before it (pair 0, held by localize until the first map comes, against its own), whatever the
+machine's speed.
 """
 
 from __future__ import annotations
@@ -24,7 +30,14 @@ import numpy as np
 from stereogrid.messages.grid import msg_to_snapshot
 from stereogrid.runtime import bus, impls, keys
 from stereogrid.runtime.graph import Graph, ServiceSpec, Supervisor
-from stereogrid.v1 import calibration_pb2, evidence_pb2, grid_pb2, status_pb2, stereo_frame_pb2
+from stereogrid.v1 import (
+    calibration_pb2,
+    evidence_pb2,
+    grid_pb2,
+    pose_pb2,
+    status_pb2,
+    stereo_frame_pb2,
+)
 
 from .log import ABError, RecordedRun
 from .variants import Variant
@@ -44,18 +57,30 @@ class FrameRecord:
     update_digest: str = ""
     quality: dict | None = None
     cells: np.ndarray | None = None  # the map's occupied cells after this frame (i, j, k)
+    pose_s: float | None = None  # localize's PoseEstimate of this pair
+    pose_digest: str = ""
+    estimate: np.ndarray | None = None  # its T_world_rig
+    prior: np.ndarray | None = None  # the odometry it started from
 
     @property
     def delivered(self) -> bool:
         return self.update_s is not None
 
     def ms(self, stage: str) -> float | None:
+        """The stage's latency: stereo from the frame put to its last evidence part here, grid
+        and localize from that to the GridUpdate / PoseEstimate, total from the put to the
+        later of those."""
+        after_stereo = self.evidence_s if self.evidence_s is not None else self.put_s
         if stage == "stereo":
             a, b = self.put_s, self.evidence_s
         elif stage == "grid":
-            a, b = self.evidence_s if self.evidence_s is not None else self.put_s, self.update_s
+            a, b = after_stereo, self.update_s
+        elif stage == "localize":
+            a, b = after_stereo, self.pose_s
         else:
-            a, b = self.put_s, self.update_s
+            a = self.put_s
+            b = self.update_s if self.pose_s is None or self.update_s is None \
+                else max(self.update_s, self.pose_s)  # fmt: skip
         return None if b is None or a is None else (b - a) * 1e3
 
 
@@ -75,6 +100,7 @@ class VariantRun:
     startup_s: float = 0.0
     replay_s: float = 0.0
     inputs_put: int = 0
+    resent: int = 0  # inputs put again: none of them reached the first service (replay.py)
     classify_units: tuple[float, float] | None = None  # from the grid's NodeStatus, if it says
     commands: dict[str, list[str]] = field(default_factory=dict)
 
@@ -82,6 +108,10 @@ class VariantRun:
 def _digest_evidence(payload: bytes) -> str:
     m = evidence_pb2.StereoEvidence.FromString(payload)
     m.frame_published_ns = 0
+    return hashlib.sha256(m.SerializeToString(deterministic=True)).hexdigest()
+
+
+def _digest_pose(m: pose_pb2.PoseEstimate) -> str:
     return hashlib.sha256(m.SerializeToString(deterministic=True)).hexdigest()
 
 
@@ -117,12 +147,26 @@ def _status_dict(s: status_pb2.NodeStatus) -> dict:
 def services_of(
     variant: Variant, stages: tuple[str, ...], configs: dict[str, dict]
 ) -> list[ServiceSpec]:
+    from .variants import localize_config
+
     out = []
     for stage in stages:
         command = impls.command_for(stage, variant.impl(stage))
         config = dict(configs.get(stage, {}))
-        if stage == "grid":
+        if stage == "grid" and "localize" in stages:
+            # localize's map: the grid's snapshots, at the graph's period (a small one if it
+            # has none); the driver fetches the whole grid for scoring itself
+            config["snapshot_period_s"] = config.get("snapshot_period_s") or 0.05
+        elif stage == "grid":
             config["snapshot_period_s"] = 0.0  # the driver fetches the grid itself
+        if stage == "localize":
+            out.append(ServiceSpec(
+                id="localize", command=[*command, "--rerun", "off"],
+                config=localize_config(configs),
+                inputs={"stereo/evidence": T + "StereoEvidence", "grid/snapshot": T + "GridSnapshot"},
+                outputs={"pose": T + "PoseEstimate"},
+            ))  # fmt: skip
+            continue
         if stage == "stereo":
             out.append(ServiceSpec(
                 id="stereo", command=[*command, "--rerun", "off"], config=config,
@@ -141,15 +185,46 @@ def services_of(
 class _Outputs:
     """What the variant publishes, noted as it arrives (zenoh's threads)."""
 
-    def __init__(self, session, robot: str, stereo: bool):
+    def __init__(self, session, robot: str, stereo: bool, localize: bool = False):
         self.lock = threading.Condition()
         self.parts: dict[int, list[tuple[float, str]]] = {}
         self.updates: dict[int, tuple[float, grid_pb2.GridUpdate]] = {}
+        self.poses: dict[int, tuple[float, pose_pb2.PoseEstimate]] = {}
+        self.snapshot_updates = 0  # the most pairs a published snapshot folded in
         self._subs = [bus.Subscriber(session, keys.topic(robot, "grid", "updates"),
                                      grid_pb2.GridUpdate, callback=self._on_update)]  # fmt: skip
         if stereo:
             self._subs.append(bus.RawSubscriber(
                 session, keys.topic(robot, "stereo", "evidence"), self._on_evidence))  # fmt: skip
+        if localize:
+            self._subs.append(bus.Subscriber(session, keys.topic(robot, "localize", "pose"),
+                                             pose_pb2.PoseEstimate, callback=self._on_pose))  # fmt: skip
+            self._subs.append(bus.RawSubscriber(
+                session, keys.topic(robot, "grid", "snapshot"), self._on_snapshot))  # fmt: skip
+
+    def _on_pose(self, item) -> None:
+        with self.lock:
+            self.poses.setdefault(item.message.header.stamp_ns, (time.monotonic(), item.message))
+            self.lock.notify_all()
+
+    def _on_snapshot(self, sample) -> None:
+        try:
+            n = int(grid_pb2.GridSnapshot.FromString(sample.payload.to_bytes()).updates)
+        except Exception:  # localize's to reject
+            return
+        with self.lock:
+            self.snapshot_updates = max(self.snapshot_updates, n)
+            self.lock.notify_all()
+
+    def wait_for(self, predicate, timeout: float) -> bool:
+        deadline = time.monotonic() + timeout
+        with self.lock:
+            while not predicate():
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self.lock.wait(min(left, 0.1))
+            return True
 
     def _on_evidence(self, sample) -> None:
         now = time.monotonic()
@@ -200,6 +275,42 @@ class _Outputs:
             s.close()
 
 
+def _statuses_line(session, robot: str) -> str:
+    """Each service's counters, for a sentence on a replay that stalled."""
+    parts = []
+    for _, s in bus.fetch_all(session, keys.status_all(robot), status_pb2.NodeStatus):
+        parts.append(f"{s.service}: received {s.received}, processed {s.processed}, dropped "
+                     f"{s.dropped}, rejected {s.rejected}"
+                     + (f" ({s.last_error})" if s.last_error else ""))  # fmt: skip
+    return "; ".join(parts) or "no service status"
+
+
+def _lost(session, robot: str, service: str, before: int, put_ns: int) -> bool:
+    """Whether the service's NodeStatus, published over a second after the put, still counts
+    exactly the inputs it had before it (none of the put arrived)."""
+    for s in bus.fetch_latest(session, keys.topic(robot, service, "status"),
+                              status_pb2.NodeStatus, timeout=2.0).values():  # fmt: skip
+        if s.header.stamp_ns > put_ns + 1_000_000_000 and s.received == before:
+            return True
+    return False
+
+
+def _await_localize(outs: _Outputs, rec: FrameRecord, i: int, pose_s: float,
+                    step_s: float) -> None:  # fmt: skip
+    """Localize's estimate of pair i, and the grid's snapshot with pair i folded in (localize's
+    map for pair i+1)."""
+    stamp = rec.stamp_ns
+    if outs.wait_for(lambda: stamp in outs.poses, pose_s):
+        with outs.lock:
+            rec.pose_s, msg = outs.poses[stamp]
+        rec.pose_digest = _digest_pose(msg)
+        from stereogrid.messages.pose import msg_to_pose_estimate
+
+        est = msg_to_pose_estimate(msg)
+        rec.estimate, rec.prior = est.estimate, est.prior
+    outs.wait_for(lambda: outs.snapshot_updates >= i + 1, step_s)
+
+
 def run_variant(
     log: RecordedRun,
     variant: Variant,
@@ -213,12 +324,15 @@ def run_variant(
     score=None,
     startup_s: float = 180.0,
     step_s: float = 120.0,
+    pose_s: float = 20.0,
 ) -> VariantRun:
     """Replay the log through one variant. score(evidence, scale, classify_units) -> (quality
     dict or None, occupied cells) scores the whole grid after each frame; on_frame(record)
-    reports progress."""
+    reports progress. With localize, a pair with no PoseEstimate within pose_s (a rejected
+    pair) is recorded without one."""
     robot = robot or variant.robot
     stereo = "stereo" in stages
+    localize = "localize" in stages
     if stereo:
         inputs = log.frames[: frames or None]
         if not inputs:
@@ -252,7 +366,7 @@ def run_variant(
             else:
                 pub = bus.Publisher(session, keys.topic(robot, "stereo", "evidence"),
                                     evidence_pb2.StereoEvidence, block_when_congested=True)  # fmt: skip
-            outs = _Outputs(session, robot, stereo)
+            outs = _Outputs(session, robot, stereo, localize)
             sup = Supervisor(g, run_dir=run_dir)
             sup.start()
             wanted = {s.id for s in services}
@@ -281,17 +395,23 @@ def run_variant(
             cpu0 = {sid: _cpu_s(pid) for sid, pid in pids.items()}
             t_replay = time.monotonic()
             snap_key = keys.procedure(robot, "grid", "snapshot")
+            first = stages[0]
+            received = 0  # what the first service should have received, once every put came
             for i, item in enumerate(inputs):
                 if stereo:
                     stamp, payload = item
+                    payloads = [payload]
                     rec = FrameRecord(i, stamp)
                     rec.put_s = time.monotonic()
+                    put_ns = time.time_ns()
                     pub.put_bytes(payload)
                     result.inputs_put += 1
                 else:
                     stamp, parts = item
+                    payloads = list(parts)
                     rec = FrameRecord(i, stamp)
                     rec.put_s = time.monotonic()
+                    put_ns = time.time_ns()
                     for payload in parts:
                         pub.put_bytes(payload)
                         result.inputs_put += 1
@@ -299,7 +419,20 @@ def run_variant(
                     rec.parts = len(parts)
                     rec.evidence_digest = hashlib.sha256(
                         "".join(_digest_evidence(p) for p in parts).encode()).hexdigest()  # fmt: skip
-                if outs.wait_update(stamp, startup_s if i == 0 else step_s):
+                received += len(payloads)
+                deadline = time.monotonic() + step_s
+                while not (got := outs.wait_update(stamp, min(5.0, step_s))):
+                    if time.monotonic() > deadline:
+                        break
+                    if _lost(session, robot, first, received - len(payloads), put_ns):
+                        # zenoh matched the subscriber before its route carried data (the
+                        # first put of a variant, on a loaded machine): nothing of this input
+                        # came, by the service's own count, so it is put again
+                        put_ns = time.time_ns()
+                        for payload in payloads:
+                            pub.put_bytes(payload)
+                        result.resent += 1
+                if got:
                     with outs.lock:
                         rec.update_s, update = outs.updates[stamp]
                     rec.update_digest = _digest_update(update)
@@ -311,6 +444,8 @@ def run_variant(
                         rec.evidence_s = min(last, rec.update_s)
                         rec.evidence_digest = hashlib.sha256(
                             "".join(g[3] for g in got).encode()).hexdigest()  # fmt: skip
+                    if localize:
+                        _await_localize(outs, rec, i, pose_s, step_s)
                     snap = msg_to_snapshot(bus.call(session, snap_key, grid_pb2.GridRegionQuery(),
                                                     grid_pb2.GridSnapshot, timeout=60))  # fmt: skip
                     result.evidence, result.spec = snap.evidence, snap.spec
@@ -319,6 +454,10 @@ def run_variant(
                         rec.quality, rec.cells = score(
                             snap.evidence, snap.evidence_scale, result.classify_units
                         )
+                else:
+                    raise ABError(f"variant {variant.label} ({variant.describe()}): no grid "
+                                  f"update for input {i} within {step_s:g} s; "
+                                  + _statuses_line(session, robot))  # fmt: skip
                 result.frames.append(rec)
                 if on_frame is not None:
                     on_frame(rec)

@@ -17,7 +17,7 @@ from stereogrid.pipeline.evaluate import score_map
 from .log import RecordedRun, Truth
 from .replay import VariantRun
 
-STAGE_NAMES = ("stereo", "grid", "total")
+STAGE_NAMES = ("stereo", "grid", "localize", "total")
 COLOURS = [(200, 90, 30), (40, 130, 230), (60, 170, 60), (150, 60, 170), (30, 30, 200)]  # BGR
 
 
@@ -57,6 +57,47 @@ def _pct(values: list[float], q: float) -> float | None:
     return float(np.percentile(values, q)) if values else None
 
 
+def _pose_error(T_est: np.ndarray, T_true: np.ndarray) -> tuple[float, float]:
+    """(translation error m, rotation angle error deg)."""
+    from stereogrid.geometry import rotation_angle
+
+    dt = float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3]))
+    return dt, math.degrees(rotation_angle(T_est[:3, :3] @ T_true[:3, :3].T))
+
+
+def pose_errors(run: VariantRun, log: RecordedRun) -> dict | None:
+    """Localize's estimates against the log's recorded truth (camera/truth_pose), per frame and
+    p50 / max, beside the odometry's own error (the estimate's prior); None without localize."""
+    if "localize" not in run.stages:
+        return None
+    per, est_t, est_r, odo_t, odo_r = [], [], [], [], []
+    for r in run.frames:
+        truth = log.truth_poses.get(r.stamp_ns)
+        row = {"index": r.index, "estimated": r.estimate is not None, "t_cm": None,
+               "rot_deg": None, "odometry_t_cm": None}  # fmt: skip
+        if truth is not None and r.estimate is not None:
+            dt, dr = _pose_error(r.estimate, truth[1])
+            ot, orot = _pose_error(r.prior, truth[1])
+            row.update(t_cm=dt * 100, rot_deg=dr, odometry_t_cm=ot * 100, odometry_rot_deg=orot)
+            est_t.append(dt * 100)
+            est_r.append(dr)
+            odo_t.append(ot * 100)
+            odo_r.append(orot)
+        per.append(row)
+    return {
+        "truth": "camera/truth_pose" if log.truth_poses else None,
+        "frames": len(run.frames),
+        "estimated": sum(r.estimate is not None for r in run.frames),
+        "scored": len(est_t),
+        "t_cm_p50": _pct(est_t, 50), "t_cm_max": max(est_t, default=None),
+        "rot_deg_p50": _pct(est_r, 50), "rot_deg_max": max(est_r, default=None),
+        "odometry_t_cm_p50": _pct(odo_t, 50), "odometry_t_cm_max": max(odo_t, default=None),
+        "odometry_rot_deg_p50": _pct(odo_r, 50),
+        "odometry_rot_deg_max": max(odo_r, default=None),
+        "per_frame": per,
+    }  # fmt: skip
+
+
 def variant_figures(run: VariantRun, log: RecordedRun, frames_wanted: int) -> dict:
     recs = run.frames
     latency = {}
@@ -73,11 +114,13 @@ def variant_figures(run: VariantRun, log: RecordedRun, frames_wanted: int) -> di
         services[sid]["exit_code"] = run.exit_codes.get(sid)
     drops = sum((s.get("dropped") or 0) for s in services.values())
     parts = sum(r.parts for r in recs)
-    # every input delivered: an update per input, nothing dropped or rejected on the way, and
-    # stereo (when it ran) received each frame once
+    # every input delivered: an update per input (and a pose per pair, with localize), nothing
+    # dropped or rejected on the way, and stereo (when it ran) received each frame once
     rejected = sum((s.get("rejected") or 0) for s in services.values())
+    posed = sum(r.pose_s is not None for r in recs)
     lockstep_ok = (
         delivered == frames_wanted == len(recs)
+        and ("localize" not in run.stages or posed == frames_wanted)
         and drops == 0
         and rejected == 0
         and all(run.statuses.get(s) for s in run.stages)
@@ -92,8 +135,10 @@ def variant_figures(run: VariantRun, log: RecordedRun, frames_wanted: int) -> di
         "cpu_s_total": float(sum(v for v in run.cpu_s.values() if v is not None)),
         "messages": {
             "inputs_put": run.inputs_put,
+            "resent": run.resent,
             "evidence_parts": parts,
             "grid_updates": delivered,
+            "poses": posed,
             "frames": len(recs),
         },
         "services": services,
@@ -120,7 +165,7 @@ def variant_figures(run: VariantRun, log: RecordedRun, frames_wanted: int) -> di
         },
         "f1": None if last is None else last["f1"],
         "free_acc": None if last is None else last["free_acc"],
-        "pose_error": None,  # no localize service in the replayed chain
+        "pose_error": pose_errors(run, log),
         "classified_by": "the grid's own rule (its NodeStatus)"
         if run.classify_units
         else "the graph's grid thresholds",
@@ -132,12 +177,28 @@ def variant_figures(run: VariantRun, log: RecordedRun, frames_wanted: int) -> di
                 **{f"{s}_ms": r.ms(s) for s in (*run.stages, "total")},
                 "f1": r.quality["f1"] if r.quality else None,
                 "free_acc": r.quality["free_acc"] if r.quality else None,
+                **(
+                    {"pose_t_cm": p["t_cm"], "pose_rot_deg": p["rot_deg"]}
+                    if (p := _pose_row(run, log, r.index))
+                    else {}
+                ),
             }
             for r in recs
         ],
         "startup_s": run.startup_s,
         "replay_s": run.replay_s,
     }
+
+
+def _pose_row(run: VariantRun, log: RecordedRun, index: int) -> dict | None:
+    if "localize" not in run.stages:
+        return None
+    r = run.frames[index]
+    truth = log.truth_poses.get(r.stamp_ns)
+    if truth is None or r.estimate is None:
+        return {"t_cm": None, "rot_deg": None}
+    dt, dr = _pose_error(r.estimate, truth[1])
+    return {"t_cm": dt * 100, "rot_deg": dr}
 
 
 # ---------------------------------------------------------------- determinism
@@ -155,6 +216,8 @@ def determinism(first: VariantRun, again: VariantRun) -> dict:
             mismatch = f"frame {a.index}: the evidence differs ({a.parts} parts against {b.parts})"
         elif a.update_digest != b.update_digest:
             mismatch = f"frame {a.index}: the GridUpdate differs"
+        elif a.pose_digest != b.pose_digest:
+            mismatch = f"frame {a.index}: the PoseEstimate differs"
         elif not a.delivered or not b.delivered:
             mismatch = f"frame {a.index}: no output in one of the runs"
     if mismatch is None and first.snapshot_digest != again.snapshot_digest:
@@ -270,6 +333,12 @@ def plots(out: Path, figures: dict) -> list[str]:
                       metric, {f"{k}: {_impls(v)}": [f[metric] for f in v["per_frame"]]
                                for k, v in variants.items()})  # fmt: skip
             files.append(name)
+    if any((v.get("pose_error") or {}).get("scored") for v in variants.values()):
+        name = "quality_pose_error.png"
+        line_plot(out / name, "localize: translation error against the recorded truth, per frame",
+                  "cm", {f"{k}: {_impls(v)}": [f.get("pose_t_cm") for f in v["per_frame"]]
+                         for k, v in variants.items()})  # fmt: skip
+        files.append(name)
     return files
 
 
@@ -361,6 +430,36 @@ def markdown(figures: dict) -> str:
             f"{f['cpu_s_total']:.2f} | {m['inputs_put']} / {m['grid_updates']} / {ls['dropped']} | "
             f"{'ok' if ls['ok'] else 'NOT OK'} ({ls['delivered']} of {ls['frames']}) |"
         )
+    if figures.get("heldout"):
+        h = figures["heldout"]
+        lines += ["", "## Held-out image agreement", "",
+                  f"Every {h['every']}th frame ({len(h['frames'])}: {h['frames']}) left out of the "
+                  f"replay; their OpenCV SGBM points ({h['points']}, disparities "
+                  f"{h['disparity_range'][0]}-{h['disparity_range'][1]} px, out to "
+                  f"{h['max_range_m']:g} m) at the frames' poses against each final map, scored "
+                  "as `stereogrid eval heldout` scores them (hit: in or next to an occupied "
+                  "cell; contradict: in a cell called empty).", "",
+                  "| variant | implementations | hit | contradict | points in the grid |",
+                  "|---|---|---|---|---|"]  # fmt: skip
+        for k, f in v.items():
+            ho = f.get("heldout")
+            if ho:
+                lines.append(f"| {k} | {_impls(f)} | {ho['hit']:.3f} | {ho['contradict']:.3f} | "
+                             f"{ho['points']} |")  # fmt: skip
+    if any(f.get("pose_error") for f in v.values()):
+        lines += ["", "## Pose error against the recorded truth", "",
+                  "| variant | implementations | estimated | translation p50 / max cm | "
+                  "rotation p50 / max deg | odometry p50 / max cm |", "|---|---|---|---|---|---|"]  # fmt: skip
+        for k, f in v.items():
+            pe = f.get("pose_error")
+            if not pe:
+                continue
+            lines.append(
+                f"| {k} | {_impls(f)} | {pe['estimated']} of {pe['frames']} | "
+                f"{_num(pe['t_cm_p50'], 2)} / {_num(pe['t_cm_max'], 2)} | "
+                f"{_num(pe['rot_deg_p50'], 2)} / {_num(pe['rot_deg_max'], 2)} | "
+                f"{_num(pe['odometry_t_cm_p50'], 2)} / {_num(pe['odometry_t_cm_max'], 2)} |"
+            )
     lines += ["", "Per service (NodeStatus at the end; CPU during the replay):", "",
               "| variant | service | command | received | processed | dropped | rejected | CPU s |",
               "|---|---|---|---|---|---|---|---|"]  # fmt: skip
@@ -383,12 +482,15 @@ def markdown(figures: dict) -> str:
         lines.append(
             f"Variant {det['variant']} run twice ({', '.join(det['robots'])}): "
             + ("identical outputs" if det["deterministic"] else f"DIFFERENT: {det['mismatch']}")
-            + f" over {det['frames_compared']} frames (evidence, grid updates, final grid)."
+            + f" over {det['frames_compared']} frames (evidence, grid updates, "
+            + ("poses, " if "localize" in figures["stages"] else "")
+            + "final grid)."
         )
     else:
         lines.append("Not checked (--no-determinism).")
     lines += ["", "## Files", ""] + [f"- `{p}`" for p in figures["files"]]
-    lines += ["", "Pose error: not measured (no localize service in the replayed chain)."]
+    if not any(f.get("pose_error") for f in v.values()):
+        lines += ["", "Pose error: not measured (no localize service in the replayed chain)."]
     return "\n".join(lines) + "\n"
 
 

@@ -2,9 +2,12 @@
 implementation swapped), `--swap stereo=sgbm,grid=octomap` one with two swapped; every service
 not named runs the log's graph's own (ours). Variants are labelled a, b, c ... in order.
 
-Which services run: the graph file's mapping chain (stereo -> grid). A replay that swaps stereo
-in any variant runs stereo and grid from the log's frames; one that swaps only the grid runs the
-grid from the log's recorded evidence, the rest of the graph being literally the recorded one.
+Which services run: the graph file's mapping chain (stereo -> grid), and localize where a variant
+swaps it. A replay that swaps stereo in any variant runs stereo and grid from the log's frames;
+one that swaps only the grid runs the grid from the log's recorded evidence, the rest of the
+graph being literally the recorded one; one that swaps localize runs stereo, grid and localize
+from the log's frames (localize against the grid's live snapshots), each variant's stereo and
+grid the same.
 """
 
 from __future__ import annotations
@@ -18,7 +21,8 @@ from stereogrid.runtime import impls
 
 from .log import ABError
 
-CHAIN = ("stereo", "grid")  # the stages an A/B replay runs, in order
+CHAIN = ("stereo", "grid")  # the mapping stages an A/B replay runs, in order
+SWAPPABLE = (*CHAIN, "localize")  # localize runs beside the chain, against the grid's snapshots
 LABELS = string.ascii_lowercase
 
 
@@ -35,7 +39,8 @@ class Variant:
         return self.impls.get(service, "ours")
 
     def describe(self) -> str:
-        return ", ".join(f"{s}={self.impl(s)}" for s in CHAIN)
+        shown = [*CHAIN, *(["localize"] if "localize" in self.impls else [])]
+        return ", ".join(f"{s}={self.impl(s)}" for s in shown)
 
 
 def parse_swaps(swaps: list[str]) -> list[Variant]:
@@ -52,9 +57,9 @@ def parse_swaps(swaps: list[str]) -> list[Variant]:
             service, eq, impl = part.partition("=")
             if not eq or not service or not impl:
                 raise ABError(f"--swap {text!r}: expected SERVICE=IMPL[,SERVICE=IMPL]")
-            if service not in CHAIN:
-                raise ABError(f"--swap {text!r}: the A/B replay swaps {' or '.join(CHAIN)}, not "
-                              f"{service!r}")  # fmt: skip
+            if service not in SWAPPABLE:
+                raise ABError(f"--swap {text!r}: the A/B replay swaps {', '.join(CHAIN)} or "
+                              f"localize, not {service!r}")  # fmt: skip
             try:
                 impls.command_for(service, impl)
             except ValueError as exc:
@@ -70,8 +75,10 @@ def parse_swaps(swaps: list[str]) -> list[Variant]:
 
 def stages_to_run(variants: list[Variant], has_evidence: bool) -> tuple[str, ...]:
     """The chain's stages every variant runs (the first swapped stage onward; the stage before
-    it is replayed from the log)."""
+    it is replayed from the log); a localize swap runs the whole chain and localize beside it."""
     swapped = {s for v in variants for s in v.impls}
+    if "localize" in swapped:
+        return (*CHAIN, "localize")
     if "stereo" in swapped or not has_evidence:
         return CHAIN
     return ("grid",)
@@ -90,3 +97,17 @@ def service_configs(graph_path: str | Path) -> dict[str, dict]:
             f"--graph {graph_path}: no {', '.join(missing)} service to take settings from"
         )
     return configs
+
+
+def localize_config(configs: dict[str, dict]) -> dict:
+    """The localize service's settings: the graph's localize service's where it has one; else
+    the localize defaults with the local grids thrown by the grid's sensor model constants (as
+    deploy/robot_base.json5 sets them: a wider local smear than the map's pulls registrations
+    forward, services/localize/README.md "The loop")."""
+    if "localize" in configs:
+        return dict(configs["localize"])
+    from stereogrid.grid import SensorModelConfig
+
+    known = set(SensorModelConfig.__dataclass_fields__)
+    model = {k: v for k, v in (configs["grid"].get("model") or {}).items() if k in known}
+    return {"model": model, "queue_size": 64}

@@ -1,5 +1,7 @@
 """A recorded sim run for the A/B tests: the camera node (truth on its keys) and the recorder on a
-real loopback bus, the office's first frames, written to MCAP."""
+real loopback bus, the office's first frames, written to MCAP; with stereo=True the stereo node
+too (deploy/local.json5's settings), so the log holds each pair's evidence for a grid-only
+replay."""
 
 from __future__ import annotations
 
@@ -12,7 +14,13 @@ from stereogrid.camera.node import CameraNode
 from stereogrid.recorder import RecorderNode
 from stereogrid.recorder.config import RecorderConfig
 from stereogrid.runtime import bus
+from stereogrid.runtime import graph as graph_mod
+from stereogrid.runtime.config import validated
 from stereogrid.runtime.node import NodeConfig
+from stereogrid.stereo.config import StereoNodeConfig
+from stereogrid.stereo.node import StereoNode
+
+REPO = Path(__file__).resolve().parents[2]
 
 # the grid of deploy/local.json5 (the truth is made for it)
 OFFICE_GRID = {"origin": (0.0, 0.0, 0.0), "cell": 0.046875, "dims": (128, 128, 43)}
@@ -24,14 +32,29 @@ def _thread(node) -> threading.Thread:
     return t
 
 
-def record_office(path: Path, frames: int, robot: str = "robot1") -> Path:
-    """frames office pairs (640 x 480) with their truth, recorded to path."""
+def _local_stereo_config() -> StereoNodeConfig:
+    g = graph_mod.load(REPO / "deploy" / "local.json5")
+    [stereo] = [s for s in g.services if s.id == "stereo"]
+    return validated(StereoNodeConfig, dict(stereo.config), "deploy/local.json5 stereo")
+
+
+def record_office(path: Path, frames: int, robot: str = "robot1", stereo: bool = False) -> Path:
+    """frames office pairs (640 x 480) with their truth (and, with stereo, their evidence),
+    recorded to path."""
     port = bus.free_port()
     router = bus.open_session(bus.loopback(port, listen=True))
     try:
         rec = RecorderNode(NodeConfig(robot=robot, bus=bus.loopback(port, listen=False)),
                            RecorderConfig(output=str(path), flush_period_s=0.2))  # fmt: skip
         rec_t = _thread(rec)
+        node = None
+        if stereo:
+            node = StereoNode(NodeConfig(robot=robot, bus=bus.loopback(port, listen=False)),
+                              _local_stereo_config())  # fmt: skip
+            stereo_t = _thread(node)
+            deadline = time.monotonic() + 120
+            while node._frames is None and time.monotonic() < deadline:  # subscribed (warm)
+                time.sleep(0.05)
         time.sleep(1.0)
         camera = CameraNode(
             NodeConfig(robot=robot, bus=bus.loopback(port, listen=False)),
@@ -44,6 +67,13 @@ def record_office(path: Path, frames: int, robot: str = "robot1") -> Path:
         cam_t.join(180)
         if cam_t.is_alive():
             raise RuntimeError("the camera did not finish its frames")
+        if node is not None:  # every pair's evidence out before the recorder stops
+            deadline = time.monotonic() + 120
+            while node.counters.processed < frames and time.monotonic() < deadline:
+                time.sleep(0.05)
+            time.sleep(1.0)
+            node.request_stop()
+            stereo_t.join(20)
         time.sleep(1.0)
         rec.request_stop()
         rec_t.join(20)

@@ -1,0 +1,79 @@
+"""`stereogrid ab` with a grid-only swap on a recorded office run whose log holds each pair's
+stereo evidence (camera and stereo nodes recorded on a real loopback bus, 3 frames): only the
+grid runs, ours against OctoMap, fed the recorded evidence parts in lock-step. Checks that every
+part reached the grid and each pair gave one update, that the maps are scored against the
+recorded truth with eval map's ordering (ours above OctoMap), that the grid diff counts the
+cells where they disagree, and that our grid is deterministic on the same evidence."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from stereogrid.pipeline import ab
+from tests.ab.conftest import record_office
+
+REPO = Path(__file__).resolve().parents[2]
+STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
+FRAMES = 3
+
+
+@pytest.fixture(scope="module")
+def grid_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("ab_grid")
+    log = record_office(tmp / "office.mcap", FRAMES, stereo=True)
+    out = tmp / "report"
+    result = subprocess.run(
+        [STEREOGRID, "ab", str(log), "--swap", "grid=ours", "--swap", "grid=octomap",
+         "--graph", str(REPO / "deploy" / "local.json5"), "--out", str(out), "--json", "--quiet",
+         "--no-rerun"],
+        capture_output=True, text=True, timeout=300, cwd=REPO,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+    return log, out, result.stdout
+
+
+def test_the_recorded_evidence_is_replayed_into_the_grid_alone(grid_run):
+    log, out, _ = grid_run
+    run = ab.read_run(log)
+    assert len(run.evidence) == FRAMES and len(run.frames) == FRAMES
+    parts = sum(len(p) for p in run.evidence.values())
+    assert parts >= FRAMES
+    figures = json.loads((out / "report.json").read_text())
+    assert figures["stages"] == ["grid"] and figures["replayed_from_log"] == "stereo evidence"
+    for label, v in figures["variants"].items():
+        assert v["lockstep"] == {"frames": FRAMES, "delivered": FRAMES, "dropped": 0,
+                                 "rejected": 0, "ok": True}, (label, v["lockstep"])  # fmt: skip
+        assert v["messages"]["inputs_put"] == parts  # every recorded part, once
+        assert v["messages"]["evidence_parts"] == parts and v["messages"]["grid_updates"] == FRAMES
+        assert v["services"]["grid"]["processed"] >= FRAMES
+        assert list(v["services"]) == ["grid"]  # no stereo ran
+        assert v["latency_ms"]["grid"]["n"] == FRAMES
+    assert figures["variants"]["b"]["services"]["grid"]["command"].startswith(
+        "stereogrid grid-octomap"
+    )
+    assert figures["variants"]["b"]["classified_by"].startswith("the grid's own rule")
+
+
+def test_ours_maps_the_same_evidence_better_than_octomap(grid_run):
+    _, out, stdout = grid_run
+    figures = json.loads((out / "report.json").read_text())
+    a, b = figures["variants"]["a"], figures["variants"]["b"]
+    for v in (a, b):
+        assert 0.2 < v["f1"] <= 1 and 0.9 < v["free_acc"] <= 1
+    assert a["f1"] > b["f1"], (a["f1"], b["f1"])  # eval map's ordering
+    d = figures["diff"]["b"]
+    assert d["occupied_in_a_free_in_b"] + d["free_in_a_occupied_in_b"] > 0
+    assert d["occupied_in_both"] > 0
+    last = json.loads(stdout.strip().splitlines()[-1])
+    assert last["stages"] == ["grid"] and last["variants"]["b"]["f1"] == pytest.approx(b["f1"])
+
+
+def test_our_grid_is_deterministic_on_the_same_evidence(grid_run):
+    _, out, _ = grid_run
+    det = json.loads((out / "report.json").read_text())["determinism"]
+    assert det["deterministic"] is True and det["frames_compared"] == FRAMES, det

@@ -12,6 +12,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from stereogrid.pipeline import ab
@@ -77,3 +78,31 @@ def test_our_grid_is_deterministic_on_the_same_evidence(grid_run):
     _, out, _ = grid_run
     det = json.loads((out / "report.json").read_text())["determinism"]
     assert det["deterministic"] is True and det["frames_compared"] == FRAMES, det
+
+
+def test_the_heldout_scoring_of_a_log_against_a_map(grid_run):
+    """ab --heldout's parts on the recorded office log: every 2nd frame held out, their SGBM
+    points (eval heldout's functions) scored against the recorded truth grid as a map, and
+    against the same map moved 4 cells (19 cm) along x, which they must agree with less."""
+    from stereogrid.pipeline.ab import heldout
+
+    log, _, _ = grid_run
+    run = ab.read_run(log)
+    kept, held = heldout.split(run, 0, 2)
+    assert [s for s, _ in held] == [run.frames[0][0], run.frames[2][0]]
+    assert [s for s, _ in kept] == [run.frames[1][0]]
+    pts, info = heldout.points(run, held, {"stereo": {}, "grid": {"model": {"max_range_m": 8}}})
+    assert info["frames"] == [0, 2] and len(pts) > 10_000
+    truth = run.truth
+    evidence = np.zeros(truth.occupied.shape, np.int16)
+    evidence[truth.free & truth.visible] = -1000
+    evidence[truth.occupied] = 1000
+    good = heldout.score(pts, evidence, (10.0, -10.0), truth.spec)
+    moved = heldout.score(pts, np.roll(evidence, 4, axis=0), (10.0, -10.0), truth.spec)
+    assert good["points"] == moved["points"] > 10_000
+    # measured: hit 0.72 / contradict 0.48 (SGBM on the weak carpet) against 0.52 / 0.65
+    assert good["hit"] > moved["hit"] + 0.1 and good["contradict"] < moved["contradict"] - 0.1, (
+        good, moved)  # fmt: skip
+    with pytest.raises(ab.ABError, match="needs stereo in the replay"):
+        ab.run(log, ["grid=ours", "grid=octomap"], out=log.parent / "h", heldout=5,
+               progress=False)  # fmt: skip

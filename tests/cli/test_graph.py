@@ -133,6 +133,35 @@ def test_the_demo_runs_the_graph_file_as_it_is():
     )
 
 
+def test_the_kitti_graph_runs_eval_heldouts_settings():
+    """deploy/kitti.json5's stereo and grid settings are the in-process pipeline's for KITTI
+    (`stereogrid eval heldout`: defaults_for, the automatic grid over the sequence's poses), so an
+    A/B replay of its log scores the maps that eval heldout makes."""
+    from stereogrid.camera import open_source
+    from stereogrid.cli import demo
+    from stereogrid.pipeline import bus_run
+    from stereogrid.pipeline.config import defaults_for
+    from stereogrid.pipeline.grids import parse_grid
+    from stereogrid.runtime.config import to_dict
+
+    shipped = graph.load(REPO / "deploy" / "kitti.json5")
+    source = next(s for s in shipped.services if s.id == "camera").config["source"]
+    assert source == "kitti:../shared/data/kitti_odom_a"
+    cfg = defaults_for(source)
+    kitti = open_source(source)
+    spec = parse_grid(cfg.grid, kitti, cfg)
+    configs = bus_run.node_configs(cfg, spec, kitti.rig, source=source)
+    # the one setting the in-process pipeline has no use for: the node's vertical-alignment
+    # correction, off (the file says why)
+    configs["stereo"]["stereo"]["alignment"]["tolerance_px"] = 50.0
+    built = bus_run.local_graph("tcp/127.0.0.1:1", REPO / "out" / "kitti", configs)
+    want = {k: to_dict(v) for k, v in demo.graph_settings(built).items() if k in ("stereo", "grid")}
+    have = {
+        k: to_dict(v) for k, v in demo.graph_settings(shipped).items() if k in ("stereo", "grid")
+    }
+    assert have == want
+
+
 def write_graph(tmp_path: Path, services: list[dict], router: str = "") -> Path:
     path = tmp_path / "graph.json5"
     path.write_text(

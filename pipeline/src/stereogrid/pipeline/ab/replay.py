@@ -428,9 +428,12 @@ def run_variant(
                         # zenoh matched the subscriber before its route carried data (the
                         # first put of a variant, on a loaded machine): nothing of this input
                         # came, by the service's own count, so it is put again
-                        put_ns = time.time_ns()
+                        # (timed from this put: the one that arrived)
+                        rec.put_s, put_ns = time.monotonic(), time.time_ns()
                         for payload in payloads:
                             pub.put_bytes(payload)
+                        if not stereo:
+                            rec.evidence_s = time.monotonic()
                         result.resent += 1
                 if got:
                     with outs.lock:

@@ -21,6 +21,7 @@ from stereogrid.pipeline.ab import parse_swaps
 from stereogrid.pipeline.ab.replay import FrameRecord, VariantRun
 from stereogrid.pipeline.ab.report import determinism
 from stereogrid.runtime.mcap_log import BusLogWriter, read_bus_log
+from stereogrid.runtime.recording import rrd_contents, verify_rrd
 from tests.ab.conftest import record_office
 
 REPO = Path(__file__).resolve().parents[2]
@@ -36,7 +37,7 @@ def localize_run(tmp_path_factory):
     result = subprocess.run(
         [STEREOGRID, "ab", str(log), "--swap", "localize=ours", "--swap", "localize=gicp",
          "--graph", str(REPO / "deploy" / "local.json5"), "--out", str(out), "--json", "--quiet",
-         "--no-rerun", "--no-determinism"],
+         "--no-determinism"],
         capture_output=True, text=True, timeout=300, cwd=REPO,
     )  # fmt: skip
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
@@ -86,6 +87,11 @@ def test_pose_errors_against_the_recorded_truth(localize_run):
     assert "| a | stereo=ours, grid=ours, localize=ours | 3 of 3 |" in md
     assert "quality_pose_error.png" in figures["files"]
     assert figures["determinism"] is None and figures["deterministic"] is False
+    rrd = out / "ab.rrd"
+    assert verify_rrd(rrd).returncode == 0
+    _, paths = rrd_contents(rrd)
+    for label in ("a", "b"):
+        assert f"/{label}/world/localize/path" in paths and f"/{label}/stats/pose_error_cm" in paths
     last = json.loads(stdout.strip().splitlines()[-1])
     assert last["variants"]["b"]["pose_t_cm_max"] == pytest.approx(b["pose_error"]["t_cm_max"])
 

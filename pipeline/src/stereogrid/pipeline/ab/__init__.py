@@ -145,7 +145,7 @@ def run(
     files = ["report.md", "report.json", *report.plots(out, figures)]
     files += [d["image"] for d in figures["diff"].values() if d["image"]]
     if rerun:
-        report.write_rerun(out / "ab.rrd", main, truth)
+        report.write_rerun(out / "ab.rrd", main, truth, log.truth_poses)
         files.append("ab.rrd")
     figures["files"] = files
     figures["run_s"] = time.monotonic() - t0

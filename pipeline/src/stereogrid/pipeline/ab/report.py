@@ -347,10 +347,13 @@ def _impls(v: dict) -> str:
 
 
 # ---------------------------------------------------------------- rerun
-def write_rerun(path: Path, runs: list[VariantRun], truth: Truth | None) -> None:
+def write_rerun(path: Path, runs: list[VariantRun], truth: Truth | None,
+                truth_poses: dict | None = None) -> None:  # fmt: skip
     """One recording: each variant's map after every frame under /{label}/world/grid/occupied,
-    its latencies and scores under /{label}/stats, the truth under /{label}/world/truth; a
-    blueprint with one 3D column per variant and their curves below."""
+    its latencies and scores under /{label}/stats, the truth under /{label}/world/truth; with
+    localize, its estimated path under /{label}/world/localize/path (the true one beside it) and
+    the translation error under /{label}/stats/pose_error_cm; a blueprint with one 3D column per
+    variant and their curves below."""
     import rerun as rr
     import rerun.blueprint as rrb
 
@@ -374,6 +377,16 @@ def write_rerun(path: Path, runs: list[VariantRun], truth: Truth | None) -> None
                     name="latency (ms)", contents=[f"/{lab}/stats/latency_ms/**" for lab in labels]
                 ),
                 rrb.TimeSeriesView(name="map F1", contents=[f"/{lab}/stats/f1" for lab in labels]),
+                *(
+                    [
+                        rrb.TimeSeriesView(
+                            name="pose error (cm)",
+                            contents=[f"/{lab}/stats/pose_error_cm" for lab in labels],
+                        )
+                    ]
+                    if any("localize" in r.stages for r in runs)
+                    else []
+                ),
             ),
             row_shares=[3, 2],
         ),
@@ -389,8 +402,20 @@ def write_rerun(path: Path, runs: list[VariantRun], truth: Truth | None) -> None
             rec.log(f"{lab}/world/truth/occupied",
                     rr.Points3D(origin + (idx + 0.5) * cell, radii=cell * 0.15,
                                 colors=(120, 200, 120)), static=True)  # fmt: skip
+        path_est, path_true = [], []
         for r in run.frames:
             rec.set_time("frame", sequence=r.index)
+            if r.estimate is not None:
+                path_est.append(r.estimate[:3, 3])
+                rec.log(f"{lab}/world/localize/path", rr.LineStrips3D(
+                    [np.asarray(path_est)], colors=COLOURS[labels.index(lab) % len(COLOURS)][::-1]))  # fmt: skip
+                t = (truth_poses or {}).get(r.stamp_ns)
+                if t is not None:
+                    path_true.append(t[1][:3, 3])
+                    rec.log(f"{lab}/world/localize/truth", rr.LineStrips3D(
+                        [np.asarray(path_true)], colors=(120, 200, 120)))  # fmt: skip
+                    err = float(np.linalg.norm(r.estimate[:3, 3] - t[1][:3, 3])) * 100
+                    rec.log(f"{lab}/stats/pose_error_cm", rr.Scalars(err))
             rec.set_time("capture_time", timestamp=np.datetime64(int(r.stamp_ns), "ns"))
             if r.cells is not None:
                 rec.log(f"{lab}/world/grid/occupied", rr.Boxes3D(

@@ -9,6 +9,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from stereogrid.camera.config import CameraConfig
 from stereogrid.camera.node import CameraNode
 from stereogrid.recorder import RecorderNode
@@ -80,3 +82,10 @@ def record_office(path: Path, frames: int, robot: str = "robot1", stereo: bool =
     finally:
         router.close()
     return path
+
+
+@pytest.fixture(scope="session")
+def office_log(tmp_path_factory) -> Path:
+    """The office's first three pairs with their truth and evidence, recorded once for every A/B
+    test (a stereo swap replays the frames, a grid swap the evidence)."""
+    return record_office(tmp_path_factory.mktemp("office_log") / "office.mcap", 3, stereo=True)

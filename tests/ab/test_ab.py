@@ -19,7 +19,6 @@ from stereogrid.pipeline.ab.log import ABError
 from stereogrid.pipeline.ab.replay import FrameRecord, VariantRun
 from stereogrid.pipeline.ab.report import determinism
 from stereogrid.runtime.recording import rrd_contents, verify_rrd
-from tests.ab.conftest import record_office
 
 REPO = Path(__file__).resolve().parents[2]
 STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
@@ -27,9 +26,9 @@ FRAMES = 3
 
 
 @pytest.fixture(scope="module")
-def ab_run(tmp_path_factory):
+def ab_run(tmp_path_factory, office_log):
     tmp = tmp_path_factory.mktemp("ab")
-    log = record_office(tmp / "office.mcap", FRAMES)
+    log = office_log
     out = tmp / "report"
     result = subprocess.run(
         [STEREOGRID, "ab", str(log), "--swap", "stereo=ours", "--swap", "stereo=sgbm",

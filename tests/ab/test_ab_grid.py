@@ -16,7 +16,6 @@ import numpy as np
 import pytest
 
 from stereogrid.pipeline import ab
-from tests.ab.conftest import record_office
 
 REPO = Path(__file__).resolve().parents[2]
 STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
@@ -24,9 +23,9 @@ FRAMES = 3
 
 
 @pytest.fixture(scope="module")
-def grid_run(tmp_path_factory):
+def grid_run(tmp_path_factory, office_log):
     tmp = tmp_path_factory.mktemp("ab_grid")
-    log = record_office(tmp / "office.mcap", FRAMES, stereo=True)
+    log = office_log
     out = tmp / "report"
     result = subprocess.run(
         [STEREOGRID, "ab", str(log), "--swap", "grid=ours", "--swap", "grid=octomap",

@@ -22,7 +22,6 @@ from stereogrid.pipeline.ab.replay import FrameRecord, VariantRun
 from stereogrid.pipeline.ab.report import determinism
 from stereogrid.runtime.mcap_log import BusLogWriter, read_bus_log
 from stereogrid.runtime.recording import rrd_contents, verify_rrd
-from tests.ab.conftest import record_office
 
 REPO = Path(__file__).resolve().parents[2]
 STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
@@ -30,9 +29,9 @@ FRAMES = 3
 
 
 @pytest.fixture(scope="module")
-def localize_run(tmp_path_factory):
+def localize_run(tmp_path_factory, office_log):
     tmp = tmp_path_factory.mktemp("ab_localize")
-    log = record_office(tmp / "office.mcap", FRAMES)
+    log = office_log
     out = tmp / "report"
     result = subprocess.run(
         [STEREOGRID, "ab", str(log), "--swap", "localize=ours", "--swap", "localize=gicp",

@@ -71,17 +71,7 @@ class GridContract(Contract):
         self._seq += 1
 
     def _update_for(self, stamp: int, start: int, timeout: float):
-        found = {}
-
-        def has(samples):
-            for s in samples[start:]:
-                m, _ = kit.decode_sample(s, grid_pb2.GridUpdate)
-                if m is not None and m.header.stamp_ns == stamp:
-                    found["m"] = m
-                    return True
-            return False
-
-        return found.get("m") if self.updates.wait(has, timeout) else None
+        return self.updates.first_with_stamp(grid_pb2.GridUpdate, stamp, start, timeout)
 
     def expected_processed(self) -> int:
         return self.frames

@@ -117,6 +117,21 @@ class Capture:
                 self._cond.wait(min(left, 0.1))
             return True
 
+    def first_with_stamp(self, message_cls, stamp: int, start: int, timeout: float):
+        """The first message_cls from sample `start` on whose header carries `stamp`, waiting up
+        to timeout; None if none came."""
+        found = {}
+
+        def has(samples):
+            for s in samples[start:]:
+                m, _ = decode_sample(s, message_cls)
+                if m is not None and m.header.stamp_ns == stamp:
+                    found["m"] = m
+                    return True
+            return False
+
+        return found.get("m") if self.wait(has, timeout) else None
+
     def since(self, n: int) -> list[Sample]:
         with self._cond:
             return list(self.samples[n:])

@@ -79,17 +79,7 @@ class LocalizeContract(Contract):
         return self.office.pairs[i].stamp_ns + stamp_offset
 
     def _pose_for(self, stamp: int, start: int, timeout: float):
-        found = {}
-
-        def has(samples):
-            for s in samples[start:]:
-                m, _ = kit.decode_sample(s, pose_pb2.PoseEstimate)
-                if m is not None and m.header.stamp_ns == stamp:
-                    found["m"] = m
-                    return True
-            return False
-
-        return found.get("m") if self.poses.wait(has, timeout) else None
+        return self.poses.first_with_stamp(pose_pb2.PoseEstimate, stamp, start, timeout)
 
     def expected_processed(self) -> int:
         return self.frames

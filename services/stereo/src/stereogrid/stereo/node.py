@@ -212,18 +212,13 @@ class StereoNode(Node):
         return True
 
     # the work
-    def process(
-        self,
-        msg: stereo_frame_pb2.StereoFrame,
-        recv_ns: int | None = None,
-        published_ns: int | None = None,
-    ) -> bool:
-        """One frame (published_ns: when the camera published it, carried on in the evidence)."""
-        recv_ns = recv_ns or time.monotonic_ns()
+    def _admit(self, msg: stereo_frame_pb2.StereoFrame):
+        """(calibration, decoded frame, where) for a frame this node can take, else None with the
+        rejection counted: no calibration yet, another calibration's frame, an undecodable one,
+        or images that are not the calibration's rectified size."""
         where = f"{self.frames_key} frame {msg.frame_index}"
         with self._lock:
             calib = self.calibration
-            correction = self.vertical_correction_px
         if calib is None and self._refetch_calibration():
             with self._lock:
                 calib = self.calibration
@@ -231,7 +226,7 @@ class StereoNode(Node):
             self.counters.reject(
                 f"{where}: no calibration yet (waiting for {self.calibration_key}); frame rejected"
             )
-            return False
+            return None
         if (
             msg.calibration_id
             and calib.calibration_id
@@ -241,12 +236,12 @@ class StereoNode(Node):
                 f"{where}: taken with calibration {msg.calibration_id!r}, but the node holds "
                 f"{calib.calibration_id!r}; frame rejected"
             )
-            return False
+            return None
         try:
             frame = msg_to_stereo_frame(msg)
         except MessageError as exc:
             self.counters.reject(f"{where}: {exc}")
-            return False
+            return None
         g = calib.geometry
         h, w = frame["left"].shape[:2]
         if calib.rectifier.is_identity and (w, h) != (g.width, g.height):
@@ -254,7 +249,24 @@ class StereoNode(Node):
                 f"{where}: images are {w} x {h}, the calibration's rectified size is "
                 f"{g.width} x {g.height}; frame rejected"
             )
+            return None
+        return calib, frame, where
+
+    def process(
+        self,
+        msg: stereo_frame_pb2.StereoFrame,
+        recv_ns: int | None = None,
+        published_ns: int | None = None,
+    ) -> bool:
+        """One frame (published_ns: when the camera published it, carried on in the evidence)."""
+        recv_ns = recv_ns or time.monotonic_ns()
+        admitted = self._admit(msg)
+        if admitted is None:
             return False
+        calib, frame, where = admitted
+        with self._lock:
+            correction = self.vertical_correction_px
+        g = calib.geometry
         T_world_rig = frame["T_world_rig"] if frame["T_world_rig"] is not None else np.eye(4)
         cfg = self.settings.stereo
         t0 = time.perf_counter()

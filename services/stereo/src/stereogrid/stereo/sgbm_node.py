@@ -14,12 +14,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stereogrid.messages import codec
-from stereogrid.messages.codec import MessageError
-from stereogrid.messages.evidence import evidence_to_msg
-from stereogrid.messages.frame import msg_to_stereo_frame
+from stereogrid.messages.evidence import FAR_CAP_M, evidence_to_msg
 from stereogrid.runtime.node import NodeConfig
 from stereogrid.stereo.config import StereoNodeConfig, search_range
-from stereogrid.stereo.node import FAR_CAP_M, StereoNode
+from stereogrid.stereo.node import StereoNode
 from stereogrid.stereo.sgbm import SgbmConfig, match
 from stereogrid.v1 import stereo_frame_pb2
 
@@ -44,36 +42,11 @@ class SgbmStereoNode(StereoNode):
     def process(self, msg: stereo_frame_pb2.StereoFrame, recv_ns: int | None = None,
                 published_ns: int | None = None) -> bool:  # fmt: skip
         recv_ns = recv_ns or time.monotonic_ns()
-        where = f"{self.frames_key} frame {msg.frame_index}"
-        with self._lock:
-            calib = self.calibration
-        if calib is None and self._refetch_calibration():
-            with self._lock:
-                calib = self.calibration
-        if calib is None:
-            self.counters.reject(
-                f"{where}: no calibration yet (waiting for {self.calibration_key}); frame rejected"
-            )
+        admitted = self._admit(msg)
+        if admitted is None:
             return False
-        if (
-            msg.calibration_id
-            and calib.calibration_id
-            and msg.calibration_id != calib.calibration_id
-        ):
-            self.counters.reject(f"{where}: taken with calibration {msg.calibration_id!r}, but the node holds "
-                                 f"{calib.calibration_id!r}; frame rejected")  # fmt: skip
-            return False
-        try:
-            frame = msg_to_stereo_frame(msg)
-        except MessageError as exc:
-            self.counters.reject(f"{where}: {exc}")
-            return False
+        calib, frame, where = admitted
         g = calib.geometry
-        h, w = frame["left"].shape[:2]
-        if calib.rectifier.is_identity and (w, h) != (g.width, g.height):
-            self.counters.reject(f"{where}: images are {w} x {h}, the calibration's rectified size is "
-                                 f"{g.width} x {g.height}; frame rejected")  # fmt: skip
-            return False
         T_world_rig = frame["T_world_rig"] if frame["T_world_rig"] is not None else np.eye(4)
         t0 = time.perf_counter()
         try:

@@ -5,6 +5,8 @@ replay."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -89,3 +91,19 @@ def office_log(tmp_path_factory) -> Path:
     """The office's first three pairs with their truth and evidence, recorded once for every A/B
     test (a stereo swap replays the frames, a grid swap the evidence)."""
     return record_office(tmp_path_factory.mktemp("office_log") / "office.mcap", 3, stereo=True)
+
+
+STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
+
+
+def run_ab(log: Path, out: Path, swaps: list[str], *extra: str, timeout: float = 400) -> str:
+    """`stereogrid ab LOG --swap ... --json --quiet` over deploy/local.json5 into out; its stdout
+    (the command must succeed)."""
+    args = [a for swap in swaps for a in ("--swap", swap)]
+    result = subprocess.run(
+        [STEREOGRID, "ab", str(log), *args, "--graph", str(REPO / "deploy" / "local.json5"),
+         "--out", str(out), "--json", "--quiet", *extra],
+        capture_output=True, text=True, timeout=timeout, cwd=REPO,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
+    return result.stdout

@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
-from pathlib import Path
 
 import cv2
 import pytest
@@ -19,9 +17,8 @@ from stereogrid.pipeline.ab.log import ABError
 from stereogrid.pipeline.ab.replay import FrameRecord, VariantRun
 from stereogrid.pipeline.ab.report import determinism
 from stereogrid.runtime.recording import rrd_contents, verify_rrd
+from tests.ab.conftest import STEREOGRID, run_ab
 
-REPO = Path(__file__).resolve().parents[2]
-STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
 FRAMES = 3
 
 
@@ -30,13 +27,8 @@ def ab_run(tmp_path_factory, office_log):
     tmp = tmp_path_factory.mktemp("ab")
     log = office_log
     out = tmp / "report"
-    result = subprocess.run(
-        [STEREOGRID, "ab", str(log), "--swap", "stereo=ours", "--swap", "stereo=sgbm",
-         "--graph", str(REPO / "deploy" / "local.json5"), "--out", str(out), "--json", "--quiet"],
-        capture_output=True, text=True, timeout=400, cwd=REPO,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
-    return log, out, result.stdout
+    stdout = run_ab(log, out, ["stereo=ours", "stereo=sgbm"], timeout=400)
+    return log, out, stdout
 
 
 def test_every_frame_is_delivered_in_lock_step(ab_run):

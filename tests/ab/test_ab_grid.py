@@ -8,17 +8,13 @@ cells where they disagree, and that our grid is deterministic on the same eviden
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from stereogrid.pipeline import ab
+from tests.ab.conftest import run_ab
 
-REPO = Path(__file__).resolve().parents[2]
-STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
 FRAMES = 3
 
 
@@ -27,14 +23,8 @@ def grid_run(tmp_path_factory, office_log):
     tmp = tmp_path_factory.mktemp("ab_grid")
     log = office_log
     out = tmp / "report"
-    result = subprocess.run(
-        [STEREOGRID, "ab", str(log), "--swap", "grid=ours", "--swap", "grid=octomap",
-         "--graph", str(REPO / "deploy" / "local.json5"), "--out", str(out), "--json", "--quiet",
-         "--no-rerun"],
-        capture_output=True, text=True, timeout=300, cwd=REPO,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
-    return log, out, result.stdout
+    stdout = run_ab(log, out, ["grid=ours", "grid=octomap"], "--no-rerun", timeout=300)
+    return log, out, stdout
 
 
 def test_the_recorded_evidence_is_replayed_into_the_grid_alone(grid_run):

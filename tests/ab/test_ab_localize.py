@@ -10,9 +10,6 @@ skipped to keep the test short; test_ab.py runs it.)"""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
@@ -22,9 +19,8 @@ from stereogrid.pipeline.ab.replay import FrameRecord, VariantRun
 from stereogrid.pipeline.ab.report import determinism
 from stereogrid.runtime.mcap_log import BusLogWriter, read_bus_log
 from stereogrid.runtime.recording import rrd_contents, verify_rrd
+from tests.ab.conftest import run_ab
 
-REPO = Path(__file__).resolve().parents[2]
-STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
 FRAMES = 3
 
 
@@ -33,14 +29,8 @@ def localize_run(tmp_path_factory, office_log):
     tmp = tmp_path_factory.mktemp("ab_localize")
     log = office_log
     out = tmp / "report"
-    result = subprocess.run(
-        [STEREOGRID, "ab", str(log), "--swap", "localize=ours", "--swap", "localize=gicp",
-         "--graph", str(REPO / "deploy" / "local.json5"), "--out", str(out), "--json", "--quiet",
-         "--no-determinism"],
-        capture_output=True, text=True, timeout=300, cwd=REPO,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stdout[-2000:] + result.stderr[-3000:]
-    return log, out, result.stdout
+    stdout = run_ab(log, out, ["localize=ours", "localize=gicp"], "--no-determinism", timeout=300)
+    return log, out, stdout
 
 
 def test_every_pair_is_localized_in_lock_step(localize_run):

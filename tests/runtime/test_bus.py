@@ -242,6 +242,12 @@ def test_a_late_subscriber_gets_the_publishers_backlog_and_only_its_bound(sessio
     pub = bus.Publisher(a, "sg/@v1/robot1/test/backlog", status_pb2.NodeStatus, backlog=5)
     for i in range(12):
         pub.put(status_pb2.NodeStatus(received=i))
+    # "late" means the publisher is already known to b: its token has crossed (on a loaded host
+    # that takes longer than declaring the subscriber does)
+    wait_until(
+        lambda: list(b.liveliness().get("sg/@v1/robot1/test/backlog/@adv/**", timeout=1.0)),
+        timeout=10,
+    )
     late = bus.Subscriber(
         b, "sg/@v1/robot1/test/backlog", status_pb2.NodeStatus, recover=True, queue_size=64
     )

@@ -575,6 +575,11 @@ def demo_main(args) -> int:
         bad = {k: v for k, v in codes.items() if v not in (0, None)}
         if bad:
             problems.append(f"{host}: {bad} (logs in {out / host})")
+            for service in bad:
+                log_path = out / host / f"{service}.log"
+                if log_path.exists():  # what it last did says why it would not stop
+                    tail = log_path.read_text(errors="replace").splitlines()[-3:]
+                    problems.append(f"{service}'s last log lines: " + " | ".join(tail))
     print(f"rerun recording       {merged}: {len(paths)} entity paths, {len(ids)} recording id(s)")
     print(f"recorded at the base  {out / 'bus.mcap'} ({f['messages_recorded']} messages)")
     if f["plans_meeting_obstacles"]:

@@ -50,6 +50,10 @@ def supervisor_pid() -> int | None:
     return pid if pid == os.getppid() else None
 
 
+class _StoppedDuringWarmUp(BaseException):
+    """Raised by the stop signal's handler while warm_up runs (BaseException: no handler eats it)."""
+
+
 @dataclass
 class NodeConfig:
     robot: str = "robot1"
@@ -167,11 +171,17 @@ class Node:
 
     _stop_requested_at = None
 
+    _warming_up = False
+
     def request_stop(self, *_args) -> None:
         if self._stop_requested_at is None:  # no logging here: it may run as a signal handler
             self._stop_requested_at = time.monotonic()
         self.stop_event.set()
         self.wake.set()
+        if self._warming_up and _args:
+            # A signal during warm-up (a cold numba cache compiles for seconds): nothing is
+            # declared or accumulated yet, so end now rather than be killed after the grace.
+            raise _StoppedDuringWarmUp
 
     # ------------------------------------------------------------ the loop
     def run(self, install_signals: bool = True) -> int:
@@ -185,7 +195,18 @@ class Node:
         if self.config.simd:
             simd.configure(self.config.simd)  # before warm_up compiles the chosen kernels
         self.rec = recording.open_recording(self.config.rerun)
-        self.warm_up()
+        self._warming_up = True
+        try:
+            self.warm_up()
+        except _StoppedDuringWarmUp:
+            pass
+        finally:
+            self._warming_up = False
+        if self.stop_event.is_set():
+            log.info("%s: stopped during its warm-up", self.source)
+            if self.rec is not None:
+                self.rec.disconnect()
+            return 0
         self.session = bus.open_session(self.config.bus)
         stopped = False
         try:

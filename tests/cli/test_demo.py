@@ -40,10 +40,10 @@ def test_the_deployment_demo_runs_robot_and_base_over_tls_and_scores_the_loop(tm
     assert f"{frames} pairs" in text
     summary = json.loads((out / "summary.json").read_text())
     assert summary["sensings"] == frames
-    # On a fresh clone localize registered none of six pairs (the cold stereo node's backlog came
-    # in a burst before localize had a map); warm, 4-6. Where it localized, it beat the odometry.
-    if summary["localized_frames"]:
-        assert summary["localize_max_err_cells"] < summary["odometry_max_err_cells"]
+    # Six pairs drift the odometry only about a cell (20 drift it 8), as much as a registration's
+    # own error: the loop must hold within 1.6 cells (a wrong registration is 3 or more).
+    assert summary["localized_frames"] == frames
+    assert summary["localize_max_err_cells"] <= 1.6, summary["localize_err_cells_per_frame"]
     assert summary["plans_meeting_obstacles"] == 0
     assert sorted(summary["hosts_seen_at_base"]) == ["base", "robot"]
     assert 0 < summary["link_bytes_per_pair"] < 2e6 and summary["link_bytes_per_pair_down"] > 0

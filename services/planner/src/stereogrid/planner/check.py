@@ -212,6 +212,19 @@ class Checker:
         s, prob, kind, level, first, thr = self._run(p, threshold, method, exact, stop_at_first)
         return PathCheckResult(p, prob, s, kind, level, thr, first, seg)
 
+    def driven(self, poses) -> Checker:
+        """This robot on the map with its swept body along `poses` ((N, 3) x, y, yaw in the order
+        driven, straight between them) carved free: the volume it has occupied holds nothing."""
+        p = np.asarray(poses, dtype=np.float64).reshape(-1, 3)
+        p = p[np.isfinite(p).all(axis=1)]
+        p = p[self.cmap.inside(p[:, :2])]  # outside the map there is nothing to carve
+        if len(p) == 0:
+            return self
+        sampled = self.sample(Path.through(p))[0] if len(p) > 1 else p
+        sampled = sampled[self.cmap.inside(sampled[:, :2])]
+        cells, occupancy, _ = self.swept_volume(sampled)
+        return Checker(self.cmap.carved(cells[occupancy > 0]), self.t, spacing=self.spacing)
+
     # ------------------------------------------------------------ swept volume
     def swept_volume(self, poses, probabilities=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(cells (M, 3) the robot overlaps along the poses, max robot occupancy per cell, max

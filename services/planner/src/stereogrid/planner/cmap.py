@@ -97,6 +97,19 @@ class CollisionMap:
         self._bands: dict[tuple, Band] = {}
         self._lock = threading.Lock()
 
+    def carved(self, cells: np.ndarray) -> CollisionMap:
+        """A copy with `cells` ((M, 3) indices inside the grid) free: where the robot's own body
+        has been, nothing else stands (its start pose is never in conflict with itself)."""
+        c = np.asarray(cells, dtype=np.int64).reshape(-1, 3)
+        if len(c) and (np.any(c < 0) or np.any(c >= np.asarray(self.dims))):
+            raise ValueError("carved cells must lie inside the grid")
+        p = self.p.copy()
+        unknown = self.unknown.copy()
+        p[c[:, 0], c[:, 1], c[:, 2]] = 0.0
+        unknown[c[:, 0], c[:, 1], c[:, 2]] = False
+        return CollisionMap(p, self.spec, unknown_prior=self.prior, unknown=unknown,
+                            ground_z=self.ground_z)  # fmt: skip
+
     # ------------------------------------------------------------ construction helpers
     @classmethod
     def from_log_odds(cls, log_odds: np.ndarray, spec: GridSpec, **kw) -> CollisionMap:

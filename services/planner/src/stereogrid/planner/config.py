@@ -33,6 +33,12 @@ class PlannerConfig:
     )
     robot_clearance: Annotated[float, Ge(0)] = 0.05
     max_path_poses: Annotated[int, Ge(1)] = 200_000
+    # Carve the robot's body free along the poses it has been at (localize's estimates on
+    # pose_topic): the rig never sees the floor it stands on or has driven over, and there a
+    # map holds unknown cells or range smear that put the start pose "in conflict".
+    free_where_driven: bool = False
+    pose_topic: str = ""  # "" = sg/@v1/{robot}/localize/pose
+    driven_poses_max: Annotated[int, Ge(1)] = 10_000  # the newest kept
     log_swept_volume: bool = True
 
     def validate(self) -> None:

@@ -28,7 +28,7 @@ from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
 from stereogrid.messages.grid import msg_to_snapshot
 from stereogrid.messages.path import msg_to_path, pose2_to_msg
-from stereogrid.planner import viz
+from stereogrid.planner import client, viz
 from stereogrid.planner.astar import PlanOptions, plan
 from stereogrid.planner.check import Checker
 from stereogrid.planner.cmap import CollisionMap
@@ -36,7 +36,7 @@ from stereogrid.planner.config import PlannerConfig
 from stereogrid.planner.robot import RobotShape, RobotTemplates
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
-from stereogrid.v1 import grid_pb2, planner_pb2
+from stereogrid.v1 import grid_pb2, planner_pb2, pose_pb2
 
 log = logging.getLogger("stereogrid.planner")
 
@@ -109,6 +109,8 @@ class PlannerNode(Node):
         self._templates = _LRU(8)
         self._checkers = _LRU(8)
         self._sub = None
+        self._pose_sub = None
+        self._driven: dict[int, tuple[float, float, float]] = {}  # stamp -> (x, y, yaw)
         self._procs = []
         self.cfg.validate()
         self._default_robot = self._load_default_robot()
@@ -138,6 +140,10 @@ class PlannerNode(Node):
         self.snapshot_key = key
         self._sub = bus.Subscriber(self.session, key, grid_pb2.GridSnapshot,
                                    counters=self.counters, callback=self._on_snapshot)  # fmt: skip
+        if self.cfg.free_where_driven:
+            pose_key = self.cfg.pose_topic or keys.topic(self.robot, "localize", "pose")
+            self._pose_sub = bus.Subscriber(self.session, pose_key, pose_pb2.PoseEstimate,
+                                            counters=self.counters, callback=self._on_pose)  # fmt: skip
         self._procs = [
             bus.Procedure(self.session, self.procedure("check_path"), planner_pb2.PathQuery,
                           planner_pb2.PathCheck, self.handle_check_path, counters=self.counters),
@@ -151,6 +157,8 @@ class PlannerNode(Node):
             p.close()
         if self._sub is not None:
             self._sub.close()
+        if self._pose_sub is not None:
+            self._pose_sub.close()
 
     def step(self) -> bool:
         with self._lock:
@@ -159,6 +167,28 @@ class PlannerNode(Node):
             return False
         self._install(msg)
         return True
+
+    def _on_pose(self, item: bus.Received) -> None:
+        msg = item.message
+        try:
+            T = codec.transform_to_matrix(msg.estimate)
+        except MessageError as exc:
+            self.counters.reject(f"{item.key}: {exc}")
+            return
+        pose = client.pose2_of(T)
+        if not all(math.isfinite(v) for v in pose):
+            self.counters.reject(f"{item.key}: a pose estimate that is not finite")
+            return
+        with self._lock:
+            self._driven[msg.header.stamp_ns] = pose
+            while len(self._driven) > self.cfg.driven_poses_max:
+                del self._driven[min(self._driven)]
+            self.metrics["driven_poses"] = float(len(self._driven))
+
+    def driven_poses(self) -> np.ndarray:
+        """The poses the robot has been at, in time order ((N, 3) x, y, yaw)."""
+        with self._lock:
+            return np.array([self._driven[k] for k in sorted(self._driven)]).reshape(-1, 3)
 
     # ------------------------------------------------------------ maps
     def _on_snapshot(self, item: bus.Received) -> None:
@@ -231,10 +261,12 @@ class PlannerNode(Node):
             raise bus.BadRequest(f"robot: {exc}") from None
         with self._lock:
             key = (id(cm), id(t))
-            got = self._checkers.get(key)
-            if got is None or got.cmap is not cm or got.t is not t:  # ids can be reused
-                got = Checker(cm, t)
-                self._checkers[key] = got
+            driven = self.driven_poses() if self.cfg.free_where_driven else np.zeros((0, 3))
+            key = (*key, len(driven), driven[-1].tobytes() if len(driven) else b"")
+            base, got = self._checkers.get(key, (None, None))
+            if got is None or base is not cm or got.t is not t:  # ids can be reused
+                got = Checker(cm, t).driven(driven)
+                self._checkers[key] = (cm, got)
                 while len(self._checkers) > self._checkers.size:
                     self._checkers.popitem(last=False)
             return got

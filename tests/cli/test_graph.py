@@ -132,9 +132,11 @@ def test_the_demo_runs_the_graph_file_as_it_is():
         truth_grid_origin=list(spec.origin), truth_grid_dims=list(spec.dims),
     )  # fmt: skip
     built = bus_run.local_graph("tcp/127.0.0.1:1", REPO / "out" / "local", configs)
-    assert resolved(built, {"recorder": ("output",)}) == resolved(
-        shipped, {"recorder": ("output",)}
-    )
+    mapping = resolved(built, {"recorder": ("output",)})
+    # the planner follows the map; the in-process pipeline has none
+    assert set(resolved(shipped)) - set(mapping) == {"planner"}
+    assert mapping == {k: v for k, v in resolved(shipped, {"recorder": ("output",)}).items()
+                       if k in mapping}  # fmt: skip
 
 
 def test_the_kitti_graph_runs_eval_heldouts_settings():

@@ -9,8 +9,8 @@ Each variant runs under its own robot name (ab_a, ab_b, ...) on a loopback route
 after another, its services as processes with the log's graph's settings (--graph); the inputs
 are replayed in lock-step (replay.py). The report (report.py): per variant, per-stage latency
 p50 / p99, CPU seconds, messages in / out and drops, the map's F1 and free-space accuracy against
-the truth the log carries (after every frame), the cells where the maps disagree, whether the
-first variant gives identical outputs twice; report.json, report.md, PNG plots and ab.rrd.
+the truth the log carries (after every frame), a plan on each final map (planning.py), the
+cells where the maps disagree, whether the first variant gives identical outputs twice; report.json, report.md, PNG plots and ab.rrd.
 """
 
 from __future__ import annotations
@@ -129,6 +129,14 @@ def run(
             f = figures["variants"][r.variant.label]
             f["heldout"] = None if r.evidence is None else heldout_mod.score(
                 held_pts, r.evidence, units[r.variant.label], r.spec)  # fmt: skip
+    from . import planning
+
+    planner_cfg = planning.planner_settings(configs)
+    for r in main:
+        route = planning.route_of(log, [f.stamp_ns for f in r.frames])
+        figures["variants"][r.variant.label]["plan"] = planning.plan_figures(
+            r.evidence, r.evidence_scale, r.spec, route, planner_cfg, truth
+        )
     figures["diff"] = {}
     ref = main[0]
     for other in main[1:]:
@@ -184,6 +192,16 @@ def summary(figures: dict) -> dict:
                 **(
                     {"heldout_hit": ho["hit"], "heldout_contradict": ho["contradict"]}
                     if (ho := v.get("heldout"))
+                    else {}
+                ),
+                **(
+                    {
+                        "plan_found": pl["found"],
+                        "plan_length_m": pl.get("length_m"),
+                        "plan_clearance_m": pl.get("clearance_m"),
+                        "plan_meets_obstacle": pl.get("meets_obstacle"),
+                    }
+                    if (pl := v.get("plan"))
                     else {}
                 ),
             }

@@ -10,7 +10,6 @@ import json
 import subprocess
 
 import cv2
-import numpy as np
 import pytest
 
 from stereogrid.pipeline.ab import parse_swaps
@@ -80,19 +79,17 @@ def test_quality_against_the_recorded_truth_and_the_grid_diff(ab_run):
     assert last["variants"]["b"]["f1"] == pytest.approx(b["f1"])
 
 
-def test_a_plan_on_each_final_map_is_scored_against_the_truth(ab_run):
+def test_the_route_is_planned_again_on_each_final_map_and_checked_against_the_truth(ab_run):
     _, out, stdout = ab_run
     figures = json.loads((out / "report.json").read_text())
     last = json.loads(stdout.strip().splitlines()[-1])
     for label, v in figures["variants"].items():
         pl = v["plan"]
-        start, goal = np.array(pl["start"]), np.array(pl["goal"])
-        assert np.hypot(*(goal[:2] - start[:2])) > 0.5  # the route's first and last poses
-        assert pl["found"], pl
-        assert pl["length_m"] >= np.hypot(*(goal[:2] - start[:2])) - 0.05
-        assert pl["meets_obstacle"] is False and 0 < pl["clearance_m"] <= 0.5
+        assert pl["legs"] == FRAMES - 1 and pl["found"] == FRAMES - 1, pl  # a straight row
+        assert pl["length_m"] >= pl["driven_m"] - 0.05 > 0.5
+        assert pl["meeting_obstacles"] == 0 and 0 < pl["clearance_m"] <= 0.5
         assert last["variants"][label]["plan_length_m"] == pl["length_m"]
-    assert "## A plan on each final map" in (out / "report.md").read_text()
+    assert "## The route planned again on each final map" in (out / "report.md").read_text()
 
 
 def test_the_reports_files(ab_run):

@@ -9,8 +9,9 @@ Each variant runs under its own robot name (ab_a, ab_b, ...) on a loopback route
 after another, its services as processes with the log's graph's settings (--graph); the inputs
 are replayed in lock-step (replay.py). The report (report.py): per variant, per-stage latency
 p50 / p99, CPU seconds, messages in / out and drops, the map's F1 and free-space accuracy against
-the truth the log carries (after every frame), a plan on each final map (planning.py), the
-cells where the maps disagree, whether the first variant gives identical outputs twice; report.json, report.md, PNG plots and ab.rrd.
+the truth the log carries (after every frame), the route planned again on each final map
+(planning.py), the cells where the maps disagree, whether the first variant gives identical
+outputs twice; report.json, report.md, PNG plots and ab.rrd.
 """
 
 from __future__ import annotations
@@ -196,10 +197,11 @@ def summary(figures: dict) -> dict:
                 ),
                 **(
                     {
-                        "plan_found": pl["found"],
+                        "plan_legs_found": pl["found"],
+                        "plan_legs": pl["legs"],
                         "plan_length_m": pl.get("length_m"),
                         "plan_clearance_m": pl.get("clearance_m"),
-                        "plan_meets_obstacle": pl.get("meets_obstacle"),
+                        "plans_meeting_obstacles": pl.get("meeting_obstacles"),
                     }
                     if (pl := v.get("plan"))
                     else {}

@@ -486,23 +486,21 @@ def markdown(figures: dict) -> str:
                 f"{_num(pe['odometry_t_cm_p50'], 2)} / {_num(pe['odometry_t_cm_max'], 2)} |"
             )
     if any(f.get("plan") for f in v.values()):
-        any_plan = next(f["plan"] for f in v.values() if f.get("plan"))
-        lines += ["", "## A plan on each final map", "",
-                  f"From the route's first pose {any_plan.get('start')} to its last "
-                  f"{any_plan.get('goal')}, the robot's body carved free along the route, with "
-                  "the graph's planner settings; the path's swept volume checked against the "
-                  "truth grid (clearance: how far the robot's box could grow on every side and "
-                  "still meet no truly occupied cell).", "",
-                  "| variant | implementations | found | length m | clearance m | meets an obstacle "
-                  "| why not |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+        lines += ["", "## The route planned again on each final map", "",
+                  "Each leg of the replayed route (a pair's pose to the next) planned on the "
+                  "final map, the robot's body carved free along the route, with the graph's "
+                  "planner settings; each planned path's swept volume checked against the truth "
+                  "grid (clearance: how far the robot's box could grow on every side with no "
+                  "path meeting a truly occupied cell).", "",
+                  "| variant | implementations | legs planned | length m (driven) | clearance m | "
+                  "meeting an obstacle | why not |", "|---|---|---|---|---|---|---|"]  # fmt: skip
         for k, f in v.items():
             pl = f.get("plan") or {}
-            meets = pl.get("meets_obstacle")
+            why = "; ".join(f"{n}x {r}" for r, n in (pl.get("why_not") or {}).items())
             lines.append(
-                f"| {k} | {_impls(f)} | {'yes' if pl.get('found') else 'no'} | "
-                f"{_num(pl.get('length_m'), 2)} | {_num(pl.get('clearance_m'), 2)} | "
-                f"{'-' if meets is None else ('YES' if meets else 'no')} | "
-                f"{'' if pl.get('found') else pl.get('reason', '')} |"
+                f"| {k} | {_impls(f)} | {pl.get('found', 0)} of {pl.get('legs', 0)} | "
+                f"{_num(pl.get('length_m'), 2)} ({_num(pl.get('driven_m'), 2)}) | "
+                f"{_num(pl.get('clearance_m'), 2)} | {pl.get('meeting_obstacles', '-')} | {why} |"
             )
     lines += ["", "Per service (NodeStatus at the end; CPU during the replay):", "",
               "| variant | service | command | received | processed | dropped | rejected | CPU s |",

@@ -91,7 +91,8 @@ class VariantRun:
     robot: str
     frames: list[FrameRecord] = field(default_factory=list)
     statuses: dict[str, dict] = field(default_factory=dict)
-    cpu_s: dict[str, float] = field(default_factory=dict)
+    cpu_s: dict[str, float] = field(default_factory=dict)  # the grid's without the fetches
+    fetch_cpu_s: float = 0.0  # the grid's CPU serving the driver's whole-grid fetches
     exit_codes: dict[str, int | None] = field(default_factory=dict)
     evidence: np.ndarray | None = None  # the final whole grid
     evidence_scale: float = 256.0
@@ -449,8 +450,13 @@ def run_variant(
                             "".join(g[3] for g in got).encode()).hexdigest()  # fmt: skip
                     if localize:
                         _await_localize(outs, rec, i, pose_s, step_s)
+                    # the driver's own fetch (for scoring) is not the grid's work: its CPU is
+                    # taken out of the grid's figure (an OctoMap rasterises its tree for it)
+                    fetch0 = _cpu_s(pids["grid"]) if "grid" in pids else 0.0
                     snap = msg_to_snapshot(bus.call(session, snap_key, grid_pb2.GridRegionQuery(),
                                                     grid_pb2.GridSnapshot, timeout=60))  # fmt: skip
+                    if "grid" in pids:
+                        result.fetch_cpu_s += _cpu_s(pids["grid"]) - fetch0
                     result.evidence, result.spec = snap.evidence, snap.spec
                     result.evidence_scale = snap.evidence_scale
                     if score is not None:
@@ -467,6 +473,8 @@ def run_variant(
             result.replay_s = time.monotonic() - t_replay
             cpu1 = {sid: _cpu_s(pid) for sid, pid in pids.items()}
             result.cpu_s = {sid: cpu1[sid] - cpu0[sid] for sid in pids}
+            if "grid" in result.cpu_s:
+                result.cpu_s["grid"] = max(0.0, result.cpu_s["grid"] - result.fetch_cpu_s)
             time.sleep(2.2)  # every service's NodeStatus after its last input
             for _, s in bus.fetch_all(session, keys.status_all(robot), status_pb2.NodeStatus):
                 result.statuses[s.service] = _status_dict(s)

@@ -133,6 +133,7 @@ def variant_figures(run: VariantRun, log: RecordedRun, frames_wanted: int) -> di
         "latency_ms": latency,
         "cpu_s": {s: run.cpu_s.get(s) for s in run.stages},
         "cpu_s_total": float(sum(v for v in run.cpu_s.values() if v is not None)),
+        "grid_fetch_cpu_s": run.fetch_cpu_s,  # serving the driver's fetches, not in cpu_s
         "messages": {
             "inputs_put": run.inputs_put,
             "resent": run.resent,
@@ -502,7 +503,8 @@ def markdown(figures: dict) -> str:
                 f"{_num(pl.get('length_m'), 2)} ({_num(pl.get('driven_m'), 2)}) | "
                 f"{_num(pl.get('clearance_m'), 2)} | {pl.get('meeting_obstacles', '-')} | {why} |"
             )
-    lines += ["", "Per service (NodeStatus at the end; CPU during the replay):", "",
+    lines += ["", "Per service (NodeStatus at the end; CPU during the replay, the grid's without "
+              "serving the driver's whole-grid fetches for scoring):", "",
               "| variant | service | command | received | processed | dropped | rejected | CPU s |",
               "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for k, f in v.items():

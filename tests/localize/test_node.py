@@ -283,3 +283,64 @@ def test_pairs_before_the_first_map_are_held_up_to_the_bound_then_refused():
     assert node.metrics["pairs_held_for_map"] == 2.0 and node.counters.rejected == 1
     assert "frame 0: no map yet after 2 pairs held" in node.counters.last_error
     assert [m.frame_index for m in node._held] == [1, 2]
+
+
+def test_with_wait_for_own_map_each_pair_meets_the_map_that_holds_the_one_before():
+    """Pair k is localized only once a snapshot stamped at or after pair k-1 is in (the grid has
+    folded it); without one it goes on after map_wait_s, counted."""
+    port = bus.free_port()
+    node = LocalizeNode(
+        NodeConfig(robot=ROBOT, bus=bus.loopback(port, listen=True)),
+        LocalizeNodeConfig(wait_for_own_map=True, map_wait_s=1.5),
+    )
+    thread = threading.Thread(target=node.run, kwargs={"install_signals": False}, daemon=True)
+    thread.start()
+    assert _wait(lambda: node._rpc is not None, 120), "the node did not start"
+    session = bus.open_session(bus.loopback(port, listen=False))
+    try:
+        snaps = bus.Publisher(session, keys.topic(ROBOT, "grid", "snapshot"),
+                              grid_pb2.GridSnapshot, block_when_congested=True)  # fmt: skip
+        evid = bus.Publisher(session, keys.topic(ROBOT, "stereo", "evidence"),
+                             evidence_pb2.StereoEvidence, block_when_congested=True)  # fmt: skip
+        poses: list[int] = []
+        sub = bus.Subscriber(session, keys.topic(ROBOT, "localize", "pose"), pose_pb2.PoseEstimate,
+                             callback=lambda r: poses.append(r.message.header.stamp_ns))  # fmt: skip
+        assert snaps.wait_for_subscribers(10) and evid.wait_for_subscribers(10)
+        time.sleep(0.2)
+        occ, model = room_occupancy(), SensorModel(focal_px=500.0, baseline_m=0.15)
+        rng = np.random.default_rng(2)
+        grid = EvidenceGrid(SPEC)
+        grid.data[:] = room_evidence(occ)
+
+        def snapshot(stamp_ns: int) -> grid_pb2.GridSnapshot:
+            msg = snapshot_message(grid, map_id="room")
+            msg.header.stamp_ns = stamp_ns  # the last pair the map folds in
+            return msg
+
+        truth = [rig_pose(1.4 + 0.05 * k, 1.6, 0.6, yaw=0.3) for k in range(3)]
+        msgs = [_evidence_msg(_stereo_like_frame(occ, T, T, model, rng), model, k)
+                for k, T in enumerate(truth)]  # fmt: skip
+        stamps = [m.header.stamp_ns for m in msgs]
+        snaps.put(snapshot(stamps[0]))  # the map with pair 0 in
+        assert _wait(lambda: node.pyramid is not None)
+        for m in msgs:
+            evid.put(m)
+        assert _wait(lambda: len(poses) == 2)  # pairs 0 and 1: their maps are in
+        time.sleep(0.5)
+        assert poses == stamps[:2] and node.metrics["pairs_waiting_for_map"] == 1.0
+        snaps.put(snapshot(stamps[1]))  # pair 1 folded: pair 2 goes
+        assert _wait(lambda: len(poses) == 3, 5)
+        assert node.metrics.get("map_waits_timed_out", 0.0) == 0.0
+
+        # no snapshot of pair 2 comes: pair 3 goes after map_wait_s, counted
+        T = rig_pose(1.55, 1.6, 0.6, yaw=0.3)
+        t0 = time.monotonic()
+        evid.put(_evidence_msg(_stereo_like_frame(occ, T, T, model, rng), model, 3))
+        assert _wait(lambda: len(poses) == 4, 10)
+        assert time.monotonic() - t0 >= 1.4
+        assert node.metrics["map_waits_timed_out"] == 1.0
+        sub.close()
+    finally:
+        session.close()
+        node.request_stop()
+        thread.join(20)

@@ -40,6 +40,13 @@ class LocalizeNodeConfig:
     # by the grid's fold and a snapshot) are held, up to this many, and localized once it comes:
     # the first metres are localized too, not folded at the odometry. 0: refused at once.
     hold_before_map: Annotated[int, Ge(0)] = 32
+    # Register each pair against a map that holds the pair before it (a snapshot stamped at or
+    # after that pair's stamp), waiting up to map_wait_s for it: in a live loop (the grid folding
+    # at these poses) each pair then meets the same map whatever the machine's speed or load,
+    # not whichever snapshot came last (a burst of pairs registered against a map pairs behind
+    # drifted to 3.4 cells where the same run unloaded held 1.4). Off: the newest map there is.
+    wait_for_own_map: bool = False
+    map_wait_s: Annotated[float, Gt(0)] = 2.0
     # defaults when a request names a prior but no window
     relocalize_window_m: Annotated[float, Gt(0)] = 1.0
     relocalize_window_deg: Annotated[float, Interval(gt=0, le=180)] = 30.0

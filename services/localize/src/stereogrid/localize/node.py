@@ -16,9 +16,11 @@ map at every heading, from the newest local grid; the continuous track restarts 
 
 from __future__ import annotations
 
+import collections
 import logging
 import math
 import threading
+import time
 
 import numpy as np
 
@@ -90,6 +92,12 @@ class LocalizeNode(Node):
         self._evidence: bus.Subscriber | None = None
         self._joiner = EvidenceJoiner()
         self._held: list[evidence_pb2.StereoEvidence] = []  # pairs before the first map
+        # pairs waiting for the map that holds the pair before them (wait_for_own_map), each
+        # with the deadline set when it came to the head of the line
+        self._waiting: collections.deque[list] = collections.deque()
+        self._map_stamp_ns = 0  # the newest applied snapshot's stamp: the last pair it folds
+        self._last_pair_stamp_ns = 0  # the last pair localized
+        self._map_waits_timed_out = 0
         self._pairs_incomplete = 0
         self._snapshots: bus.Subscriber | None = None
         self._pose: bus.Publisher | None = None
@@ -205,6 +213,7 @@ class LocalizeNode(Node):
                 self.set_map(
                     snap.spec, snap.evidence, snap.offset, snap.map_id, snap.evidence_scale
                 )
+                self._map_stamp_ns = max(self._map_stamp_ns, msg.header.stamp_ns)
             except (MessageError, ValueError) as exc:
                 self.counters.reject(f"{self.snapshot_key}: {exc}")
         return bool(pending)
@@ -214,6 +223,7 @@ class LocalizeNode(Node):
         worked = self._apply_snapshots()
         if self._held and self.has_map:
             self._release_held()
+        worked |= self._drain_waiting()
         item = self._evidence.get(timeout=0.0) if self._evidence is not None else None
         if item is None:
             return worked
@@ -227,7 +237,7 @@ class LocalizeNode(Node):
                 if not self.has_map and self.settings.hold_before_map:
                     self._hold(whole)
                 else:
-                    self.handle_evidence(whole)
+                    self._localize_in_turn(whole)
         except MessageError as exc:
             self.counters.reject(f"{self.evidence_key}: {exc}")
         return True
@@ -249,10 +259,45 @@ class LocalizeNode(Node):
         held, self._held = self._held, []
         for msg in held:
             try:
-                self.handle_evidence(msg)
+                self._localize_in_turn(msg)
             except MessageError as exc:
                 self.counters.reject(f"{self.evidence_key}: {exc}")
         self.metrics["pairs_held_for_map"] = 0.0
+
+    def _localize_in_turn(self, msg: evidence_pb2.StereoEvidence) -> None:
+        """Localize a whole pair now, or (wait_for_own_map) once the map holds the one before."""
+        if not self.settings.wait_for_own_map or self.settings.map_file:
+            self.handle_evidence(msg)
+            return
+        msg_to_evidence(msg)  # refused now if malformed, not after its wait
+        self._waiting.append([msg, None])
+        self._drain_waiting()
+
+    def _drain_waiting(self) -> bool:
+        """Localize the waiting pairs whose map has come (or whose wait ran out), in order."""
+        worked = False
+        while self._waiting:
+            head = self._waiting[0]
+            behind = self._map_stamp_ns < self._last_pair_stamp_ns
+            if behind:
+                now = time.monotonic()
+                if head[1] is None:
+                    head[1] = now + self.settings.map_wait_s
+                if now < head[1]:
+                    break
+                self._map_waits_timed_out += 1
+                self.metrics["map_waits_timed_out"] = float(self._map_waits_timed_out)
+                log.info("localize: frame %d against a map without the pair before it (no "
+                         "snapshot of it in %.1f s)", head[0].frame_index,
+                         self.settings.map_wait_s)  # fmt: skip
+            self._waiting.popleft()
+            worked = True
+            try:
+                self.handle_evidence(head[0])
+            except MessageError as exc:
+                self.counters.reject(f"{self.evidence_key}: {exc}")
+        self.metrics["pairs_waiting_for_map"] = float(len(self._waiting))
+        return worked
 
     def handle_evidence(self, msg: evidence_pb2.StereoEvidence) -> Estimate | None:
         ev = msg_to_evidence(msg)
@@ -280,6 +325,7 @@ class LocalizeNode(Node):
             est = self.localizer.step(frame)
             map_id = self.pyramid.map_id
         self._pose.put(estimate_message(est, seq=self._seq, source=self.source, map_id=map_id))
+        self._last_pair_stamp_ns = max(self._last_pair_stamp_ns, ev.stamp_ns)
         self._seq += 1
         self.frames_done += 1
         self.counters.add(processed=1)

@@ -22,8 +22,11 @@ def test_the_shipped_splits_validate_and_list_what_crosses(path):
     result = subprocess.run([STEREOGRID, "validate", str(path)], capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
     out = result.stdout
-    robot = "camera, stereo, calibrate" if path == ROBOT_BASE else "camera, stereo, grid, calibrate"
-    assert f"host robot: {robot}" in out
+    robot = {"camera", "stereo", "calibrate"} | (
+        set() if path == ROBOT_BASE else {"grid", "planner"}
+    )
+    line = next(x for x in out.splitlines() if x.startswith("host robot: "))
+    assert set(line.split(": ", 1)[1].split(" (")[0].split(", ")) == robot, line
     assert "crossing the link (mutual TLS, access control):" in out
     assert "robot -> base  sg/@v1/robot1/stereo/evidence  StereoEvidence" in out
     assert "sg/@v1/robot1/camera/frames  StereoFrame  for recorder, at most 1 Hz" in out

@@ -55,7 +55,8 @@ def test_deploy_local_graph_runs_the_pipeline_settings():
     expected = bus_run.node_configs(cfg, spec, full.rig)
     built = bus_run.local_graph("tcp/127.0.0.1:1", REPO / "out", expected)
     by_id = {s.id: s for s in shipped.services}
-    assert set(by_id) == {s.id for s in built.services}
+    # the mapping chain the pipeline builds, and the planner that follows its map
+    assert set(by_id) == {s.id for s in built.services} | {"planner"}
     for service in built.services:
         got = by_id[service.id]
         assert got.inputs == service.inputs, service.id

@@ -43,6 +43,19 @@ def start_recorder(port: int, path: Path, flush: float = 1.0) -> subprocess.Pope
     return proc
 
 
+def stop_recorder(rec: subprocess.Popen, timeout: float = 30.0) -> int:
+    """SIGTERM, then its exit code; its stderr is read meanwhile (a full pipe would block its
+    logging), and on a timeout it is killed and the test fails with what it last logged."""
+    rec.send_signal(signal.SIGTERM)
+    try:
+        _, err = rec.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        rec.kill()
+        _, err = rec.communicate()
+        raise AssertionError(f"the recorder did not stop in {timeout:g} s:\n{err[-3000:]}") from None
+    return rec.returncode
+
+
 def publish_from_another_process(port: int, n: int, period: float = 0.002) -> None:
     subprocess.run(
         [
@@ -85,8 +98,7 @@ def test_record_then_replay_byte_for_byte(tmp_path, bus_port):
     n = 30
     rec = start_recorder(bus_port, path)
     publish_from_another_process(bus_port, n)
-    rec.send_signal(signal.SIGTERM)
-    assert rec.wait(15) == 0
+    assert stop_recorder(rec) == 0
     expected = expected_messages(n)
     got = recorded(path)
     assert [(m.key, m.payload) for m in got] == [(k, p) for k, _, p in expected]
@@ -119,8 +131,7 @@ def test_replay_keeps_the_recorded_spacing(tmp_path, bus_port):
     path = tmp_path / "bus.mcap"
     rec = start_recorder(bus_port, path)
     publish_from_another_process(bus_port, 6, period=0.2)
-    rec.send_signal(signal.SIGTERM)
-    assert rec.wait(15) == 0
+    assert stop_recorder(rec) == 0
     span = lambda ts: (max(ts) - min(ts)) * 1e-9  # noqa: E731
     recorded_span = span([m.log_time_ns for m in recorded(path)])
     assert recorded_span > 0.9
@@ -152,8 +163,7 @@ def test_files_pass_rerun_mcap_check_and_convert(tmp_path, bus_port):
     path = tmp_path / "bus.mcap"
     rec = start_recorder(bus_port, path)
     publish_from_another_process(bus_port, 9)
-    rec.send_signal(signal.SIGTERM)
-    assert rec.wait(15) == 0
+    assert stop_recorder(rec) == 0
     check = subprocess.run(
         [recording.rerun_cli(), "mcap", "check", str(path)], capture_output=True, text=True
     )

@@ -52,7 +52,9 @@ def stop_recorder(rec: subprocess.Popen, timeout: float = 30.0) -> int:
     except subprocess.TimeoutExpired:
         rec.kill()
         _, err = rec.communicate()
-        raise AssertionError(f"the recorder did not stop in {timeout:g} s:\n{err[-3000:]}") from None
+        raise AssertionError(
+            f"the recorder did not stop in {timeout:g} s:\n{err[-3000:]}"
+        ) from None
     return rec.returncode
 
 

@@ -4,9 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-import signal
 import sys
-import threading
 import time
 
 log = logging.getLogger("stereogrid.cli")
@@ -40,10 +38,9 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from stereogrid.recorder import replay
     from stereogrid.runtime.bus import open_session
     from stereogrid.runtime.cli_common import bus_config
+    from stereogrid.runtime.signals import stop_on_signals
 
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    stop = stop_on_signals()
     with open_session(bus_config(args)) as session:
         time.sleep(args.wait)  # let subscribers' declarations arrive before the first message
         result = replay(
@@ -173,9 +170,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 1
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    from stereogrid.runtime.signals import stop_on_signals
+
+    stop = stop_on_signals()
     try:
         runner = HostRunner(graph, host, run_dir=args.run_dir, open_router=not args.no_router)
         runner.start()

@@ -144,7 +144,9 @@ class HostRunner:
             self._status.put(self.status_message())
             self._next_status = now + self.status_period_s
 
-    def run(self, stop: threading.Event, duration_s: float = 0.0) -> dict[str, int | None]:
+    def run(self, stop, duration_s: float = 0.0) -> dict[str, int | None]:
+        """Supervise until stop (a signals.SignalStop or a threading.Event) is set or duration_s
+        runs out; the children's exit codes."""
         deadline = time.monotonic() + duration_s if duration_s else None
         try:
             while not stop.wait(0.1):

@@ -173,15 +173,23 @@ class Node:
 
     _warming_up = False
 
+    _signalled = False
+
     def request_stop(self, *_args) -> None:
         if self._stop_requested_at is None:  # no logging here: it may run as a signal handler
             self._stop_requested_at = time.monotonic()
+        if _args:
+            # As a signal handler this runs on the main thread, perhaps inside an Event's wait
+            # that holds the Event's lock: Event.set here deadlocks (a recorder hung for good on
+            # SIGTERM that way). Only a flag; the loop, which polls it, sets the events.
+            self._signalled = True
+            if self._warming_up:
+                # a cold numba cache compiles for seconds: nothing is declared or accumulated
+                # yet, so end now rather than be killed after the supervisor's grace
+                raise _StoppedDuringWarmUp
+            return
         self.stop_event.set()
         self.wake.set()
-        if self._warming_up and _args:
-            # A signal during warm-up (a cold numba cache compiles for seconds): nothing is
-            # declared or accumulated yet, so end now rather than be killed after the grace.
-            raise _StoppedDuringWarmUp
 
     # ------------------------------------------------------------ the loop
     def run(self, install_signals: bool = True) -> int:
@@ -202,7 +210,7 @@ class Node:
             pass
         finally:
             self._warming_up = False
-        if self.stop_event.is_set():
+        if self._signalled or self.stop_event.is_set():
             log.info("%s: stopped during its warm-up", self.source)
             if self.rec is not None:
                 self.rec.disconnect()
@@ -225,6 +233,9 @@ class Node:
             log.info("%s running on %s", self.source, self.robot)
             next_status = time.monotonic() + self.config.status_period_s
             while not self.stop_event.is_set():
+                if self._signalled:
+                    self.request_stop()  # sets the events the signal handler may not touch
+                    break
                 self.wake.clear()  # before step: a message that comes during it wakes the wait
                 worked = self.step()
                 now = time.monotonic()

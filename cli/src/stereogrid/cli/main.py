@@ -375,6 +375,9 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     from stereogrid.cli.conform.cli import add_parser as add_conform
 
     add_conform(sub)
+    from stereogrid.cli.fuzz.cli import add_parser as add_fuzz
+
+    add_fuzz(sub)
 
     for module in _plugins(PLUGIN_MODULES if plugins is None else plugins):
         module.register(sub, bench, evals)
@@ -414,7 +417,7 @@ PLUGIN_STAGES: dict[str, tuple[str, ...]] = {  # "bench STAGE" and "eval STAGE"
     "stereogrid.planner.cli": ("bench planner", "eval planner"),
     "stereogrid.pipeline.cli": ("bench pipeline", "eval heldout", "eval map"),
 }
-CORE_COMMANDS = ("demo", "record", "replay", "run", "validate", "status", "certs", "conform")
+CORE_COMMANDS = ("demo", "record", "replay", "run", "validate", "status", "certs", "conform", "fuzz")
 
 
 def plugins_for(argv: list[str]) -> tuple[str, ...] | None:

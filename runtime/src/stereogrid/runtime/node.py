@@ -38,6 +38,24 @@ MODE_ENV = "SG_ZENOH_MODE"  # the zenoh mode a supervisor asks its nodes for (pe
 # The pid of the graph supervisor that started this node: the node stops (cleanly, as on SIGTERM)
 # when that process is gone, so a supervisor killed with SIGKILL leaves no orphans on the bus.
 SUPERVISOR_PID_ENV = "SG_SUPERVISOR_PID"
+# How often the node publishes its NodeStatus (seconds) when the config leaves the default: a test
+# kit (`stereogrid fuzz`) that reads a count after every input asks for a short period.
+STATUS_PERIOD_ENV = "SG_STATUS_PERIOD_S"
+
+
+def _status_period(default: float) -> float:
+    text = os.environ.get(STATUS_PERIOD_ENV, "")
+    if not text:
+        return default
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (0.01 <= value <= 3600):
+        log.warning("%s=%r is not a period in [0.01, 3600] s; %g s it is", STATUS_PERIOD_ENV,
+                    text, default)  # fmt: skip
+        return default
+    return value
 
 
 def supervisor_pid() -> int | None:
@@ -86,7 +104,7 @@ def node_config_from_env(config: NodeConfig) -> NodeConfig:
     return NodeConfig(
         robot=robot,
         node_id=node_id,
-        status_period_s=config.status_period_s,
+        status_period_s=_status_period(config.status_period_s),
         bus=bus_cfg,
         rerun=recording.from_env(config.rerun),
         resolved_config_path=config.resolved_config_path,

@@ -132,6 +132,10 @@ def test_node_serves_checks_and_plans(running):
     bad("check_path", q, planner_pb2.PathCheck, "neither")
     bad("check_path", _query(THROUGH, threshold=2.0), planner_pb2.PathCheck, "threshold")
     bad("check_path", planner_pb2.PathQuery(), planner_pb2.PathCheck, "no path")
+    many = _query(THROUGH)  # found by `stereogrid fuzz planner`: it held the node for seconds
+    for _ in range(node.cfg.max_path_segments):
+        many.path.segments.add().line.end.CopyFrom(many.path.segments[0].line.end)
+    bad("check_path", many, planner_pb2.PathCheck, "segments, over the limit")
     broken = planner_pb2.RobotModel(cylinders=[planner_pb2.RobotCylinder(radius_m=-1, height_m=1)])
     bad("check_path", _query(THROUGH, robot=broken), planner_pb2.PathCheck, "radius")
     bad("plan", planner_pb2.PlanRequest(start=geometry_pb2.Pose2(x=0.5, y=1.0),

@@ -39,6 +39,9 @@ class PlannerConfig:
     free_where_driven: bool = False
     pose_topic: str = ""  # "" = sg/@v1/{robot}/localize/pose
     driven_poses_max: Annotated[int, Ge(1)] = 10_000  # the newest kept
+    # A query's path of more segments is refused before it is sampled (100 000 empty segments
+    # held the planner for 5 s).
+    max_path_segments: Annotated[int, Ge(1)] = 10_000
     log_swept_volume: bool = True
 
     def validate(self) -> None:

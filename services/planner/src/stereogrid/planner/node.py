@@ -291,6 +291,11 @@ class PlannerNode(Node):
         prior = self._field("unknown_prior", q.unknown_prior, self.cfg.unknown_prior, 0.0, 1.0)
         if not q.HasField("path"):
             raise bus.BadRequest("the query holds no path")
+        if len(q.path.segments) > self.cfg.max_path_segments:
+            raise bus.BadRequest(
+                f"the path has {len(q.path.segments)} segments, over the limit of "
+                f"{self.cfg.max_path_segments}"
+            )
         try:
             path = msg_to_path(q.path)
         except ValueError as exc:

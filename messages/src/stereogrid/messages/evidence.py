@@ -31,6 +31,10 @@ WEIGHT_STEP = 1.0 / 65535.0
 _STEPS = {"feature_px": FEATURE_PX_STEP, "disparity": DISPARITY_STEP, "weight": WEIGHT_STEP}
 
 # (field, columns or None for a vector, dtype, required)
+# A pair comes in at most this many parts (the stereo node sends a handful); more is a sender's
+# mistake that would keep a consumer's pair open for good.
+MAX_PARTS = 4096
+
 _ARRAYS = (
     ("endpoint", 3, np.float32, True),
     ("weight", None, np.float32, True),
@@ -141,8 +145,9 @@ def evidence_to_msg(
             raise MessageError(f"stereo evidence: {name} holds NaN or infinite values")
         arrays[name] = a
     _check(arrays, "stereo evidence")
-    if not 0 <= part < max(1, parts):
-        raise MessageError(f"stereo evidence: part {part} of a pair in {parts} parts")
+    if not 0 <= part < max(1, parts) or parts > MAX_PARTS:
+        raise MessageError(f"stereo evidence: part {part} of a pair in {parts} parts "
+                           f"(at most {MAX_PARTS})")  # fmt: skip
     msg = evidence_pb2.StereoEvidence(
         header=header,
         rig_id=rig_id,
@@ -233,8 +238,14 @@ def msg_to_evidence(msg: evidence_pb2.StereoEvidence) -> StereoEvidence:
         _expand(msg, out)
     _check(out, "stereo evidence")
     parts = max(1, int(msg.parts))
+    if parts > MAX_PARTS:
+        raise MessageError(f"stereo evidence: a pair in {parts} parts (at most {MAX_PARTS})")
     if msg.part >= parts:
         raise MessageError(f"stereo evidence: part {msg.part} of a pair in {parts} parts")
+    if msg.header.frame_id not in ("", "world"):
+        raise MessageError(
+            f"stereo evidence: header.frame_id is {msg.header.frame_id!r}; evidence is in 'world'"
+        )
     T = (
         codec.transform_to_matrix(msg.t_world_rig, name="t_world_rig")
         if msg.HasField("t_world_rig")
@@ -288,8 +299,8 @@ class EvidenceJoiner:
     def add(self, msg: evidence_pb2.StereoEvidence) -> evidence_pb2.StereoEvidence | None:
         self.dropped = None
         parts, part = max(1, msg.parts), msg.part
-        if part >= parts:
-            raise MessageError(f"part {part} of a pair in {parts} parts")
+        if part >= parts or parts > MAX_PARTS:
+            raise MessageError(f"part {part} of a pair in {parts} parts (at most {MAX_PARTS})")
         key = (msg.header.stamp_ns, msg.frame_index)
         if self._pending:
             first = self._pending[0]

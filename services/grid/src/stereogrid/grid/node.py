@@ -324,6 +324,8 @@ class GridNode(Node):
             elif pair is not None:
                 self._close_pair(f"frame {ev.frame_index} began after part {pair.next_part - 1}")
                 pair = None
+            if pair is None:
+                self._check_new_pair(ev)
             with self._lock:
                 if pair is None:
                     self.grid.begin_sensing()
@@ -360,10 +362,32 @@ class GridNode(Node):
         if pair.next_part == pair.parts:
             self._close_pair(None, item.recv_ns)
 
+    def _check_new_pair(self, ev) -> None:
+        """MessageError for a pair the grid must not fold: a frame_index its GridUpdate cannot
+        carry (uint32), the pair just folded again, or a stamp that runs backwards while the
+        frame_index goes forward (a replay that starts over, both going back, is taken)."""
+        if ev.frame_index > 0xFFFFFFFF:
+            raise MessageError(f"frame_index {ev.frame_index} does not fit the uint32 of GridUpdate")
+        last = self._last_pair_key
+        if last is None or ev.stamp_ns <= 0:
+            return
+        if (ev.stamp_ns, ev.frame_index) == last:
+            raise MessageError(
+                f"frame {ev.frame_index} (stamp {ev.stamp_ns}) again: it was just folded"
+            )
+        if ev.stamp_ns < last[0] and ev.frame_index > last[1]:
+            raise MessageError(
+                f"frame {ev.frame_index} is stamped {ev.stamp_ns}, before frame {last[1]}'s "
+                f"{last[0]}: its stamp runs backwards while its frame_index goes forward"
+            )
+
+    _last_pair_key: tuple[int, int] | None = None
+
     def _close_pair(self, missing: str | None, recv_ns: int | None = None) -> None:
         """End the open pair's sensing and publish its update; missing says why it is cut short
         (None: its last part came, recv_ns when)."""
         pair, self._pair = self._pair, None
+        self._last_pair_key = (pair.stamp_ns, pair.frame_index)
         with self._lock:
             self.grid.end_sensing(threads=self.cfg.threads)
         if missing is not None or not pair.complete:

@@ -303,6 +303,19 @@ class LocalizeNode(Node):
         ev = msg_to_evidence(msg)
         if ev.T_world_rig is None:
             raise MessageError("evidence has no t_world_rig (odometry pose)")
+        last = self._last_pair_key
+        if last is not None and ev.stamp_ns > 0:
+            # the track must not step twice on one pair, nor back in time (a replay that starts
+            # over, stamp and frame_index both going back, is taken)
+            if (ev.stamp_ns, ev.frame_index) == last:
+                raise MessageError(
+                    f"frame {ev.frame_index} (stamp {ev.stamp_ns}) again: it was just localized"
+                )
+            if ev.stamp_ns < last[0] and ev.frame_index > last[1]:
+                raise MessageError(
+                    f"frame {ev.frame_index} is stamped {ev.stamp_ns}, before frame {last[1]}'s "
+                    f"{last[0]}: its stamp runs backwards while its frame_index goes forward"
+                )
         frame = FrameEvidence(
             ev.endpoints, ev.left_origin, ev.right_origin, ev.weights, ev.disparities,
             ev.T_world_rig, ev.stamp_ns, ev.frame_index,
@@ -324,6 +337,7 @@ class LocalizeNode(Node):
                 )  # fmt: skip
             est = self.localizer.step(frame)
             map_id = self.pyramid.map_id
+            self._last_pair_key = (ev.stamp_ns, ev.frame_index)
         self._pose.put(estimate_message(est, seq=self._seq, source=self.source, map_id=map_id))
         self._last_pair_stamp_ns = max(self._last_pair_stamp_ns, ev.stamp_ns)
         self._seq += 1
@@ -335,6 +349,8 @@ class LocalizeNode(Node):
         self.last_estimate = est
         self._log(est)
         return est
+
+    _last_pair_key: tuple[int, int] | None = None
 
     def _bootstrap_covariance(self) -> np.ndarray | None:
         """The first prior's (x, y, yaw) covariance on a live map: the odometry error model over

@@ -108,6 +108,7 @@ class _EvidenceCampaign(Campaign):
 
     frames = 2
     rate_hz = 10.0  # the camera's rated pair rate
+    valid_mutations: tuple[str, ...] = ()  # mutations this service takes (its contract allows)
 
     def _evidence_setup(self) -> None:
         o = self.office = inputs.office(3)
@@ -138,7 +139,8 @@ class _EvidenceCampaign(Campaign):
         key = self.key("stereo", "evidence")
         out = generic_puts("evidence", key, self.fresh, self.key("stereo", "evidence", self.other_robot),
                            self.rate_hz)  # fmt: skip
-        out += _mutations("evidence", key, self.fresh, evm.MUTATIONS)
+        out += _mutations("evidence", key, self.fresh,
+                          [(k, f) for k, f in evm.MUTATIONS if k not in self.valid_mutations])  # fmt: skip
 
         def duplicate(rng):
             return Case("evidence: a duplicate of the last pair", [put_msg(key, self.last_good[-1])])
@@ -223,6 +225,7 @@ class GridCampaign(_EvidenceCampaign):
 class LocalizeCampaign(_EvidenceCampaign):
     service = "localize"
     command = list(LocalizeContract.implementations["ours"])
+    valid_mutations = ("frame_index at uint64 max",)  # PoseEstimate carries a uint64
 
     def prepare(self) -> None:
         self._evidence_setup()

@@ -44,6 +44,10 @@ from stereogrid.v1 import evidence_pb2, grid_pb2, pose_pb2
 
 log = logging.getLogger("stereogrid.localize")
 
+# A pair whose camera centres are further off the sensor model's baseline than this fraction is
+# refused (the grid's default tolerance).
+BASELINE_TOLERANCE = 0.2
+
 
 def model_from_evidence(
     ev: StereoEvidence, constants: SensorModelConfig | None = None
@@ -321,6 +325,16 @@ class LocalizeNode(Node):
             ev.T_world_rig, ev.stamp_ns, ev.frame_index,
         )  # fmt: skip
         with self._lock:
+            if self.model is not None:
+                # the sensor model came from the first pair: a pair from cameras set apart
+                # otherwise would be registered with the wrong geometry
+                b = float(np.linalg.norm(ev.right_origin - ev.left_origin))
+                want = self.model.baseline_m
+                if not abs(b - want) <= BASELINE_TOLERANCE * want:
+                    raise MessageError(
+                        f"camera centres are {b:.4f} m apart; the sensor model's baseline (from "
+                        f"the first pair) is {want:.4f} m"
+                    )
             if self._last_odometry is not None:
                 self._driven_m += float(
                     np.linalg.norm(ev.T_world_rig[:3, 3] - self._last_odometry[:3, 3])

@@ -81,6 +81,11 @@ def test_a_rectified_rig_round_trips_with_its_shift_once():
     bare.rectified.CopyFrom(msg.rectified)
     back = msg_to_calibration(bare)
     assert back.rectified and np.array_equal(back.T_rig_left, np.eye(4))
+    # a rectified rig needs no t_left_right, but one sent broken is refused, not ignored
+    # (found by `stereogrid fuzz stereo`)
+    msg.t_left_right.rotation.w = 2.0
+    with pytest.raises(MessageError, match="t_left_right: rotation quaternion has norm"):
+        msg_to_calibration(msg)
 
 
 def test_a_raw_message_without_rotations_or_pose_derives_them():

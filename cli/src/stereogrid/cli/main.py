@@ -417,7 +417,17 @@ PLUGIN_STAGES: dict[str, tuple[str, ...]] = {  # "bench STAGE" and "eval STAGE"
     "stereogrid.planner.cli": ("bench planner", "eval planner"),
     "stereogrid.pipeline.cli": ("bench pipeline", "eval heldout", "eval map"),
 }
-CORE_COMMANDS = ("demo", "record", "replay", "run", "validate", "status", "certs", "conform", "fuzz")
+CORE_COMMANDS = (
+    "demo",
+    "record",
+    "replay",
+    "run",
+    "validate",
+    "status",
+    "certs",
+    "conform",
+    "fuzz",
+)
 
 
 def plugins_for(argv: list[str]) -> tuple[str, ...] | None:

@@ -172,6 +172,12 @@ def msg_to_calibration(msg: calibration_pb2.StereoCalibration) -> StereoRig:
             f"calibration: vertical_shift_px {shift} is outside ±{MAX_VERTICAL_SHIFT_PX:g} rows"
         )
     nan = float("nan")
+    # checked even where a rectified rig does not need it: a field sent broken is refused
+    T_left_right = (
+        codec.transform_to_matrix(msg.t_left_right, name="calibration: t_left_right")
+        if msg.HasField("t_left_right")
+        else None
+    )
     T_rig_left = (
         codec.transform_to_matrix(msg.t_rig_left, name="calibration: t_rig_left")
         if msg.HasField("t_rig_left")
@@ -208,11 +214,6 @@ def msg_to_calibration(msg: calibration_pb2.StereoCalibration) -> StereoRig:
     rect = CameraModel(int(r.width), int(r.height), r.fx, r.fy, r.cx, r.cy)
     if _ideal(left, R_left, rect, (0.0,)) and _ideal(right, R_right, rect, (0.0, shift)):
         return rectified
-    T_left_right = (
-        codec.transform_to_matrix(msg.t_left_right, name="calibration: t_left_right")
-        if msg.HasField("t_left_right")
-        else None
-    )
     try:
         return rig_from_rectification(
             left,

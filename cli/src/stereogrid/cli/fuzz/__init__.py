@@ -17,6 +17,7 @@ must be what it was before.
 
 from __future__ import annotations
 
+import os
 import random
 import time
 
@@ -36,8 +37,12 @@ def cases_for(campaign, n: int, seed: int) -> list[Case]:
     """n cases: every kind once (in a seeded order), then seeded picks again, varied by rng."""
     rng = random.Random(seed)
     kinds = campaign.kinds()
+    names = [k for k, _ in kinds]
     order = list(range(len(kinds)))
     rng.shuffle(order)
+    # the kinds that found a defect go first, so that a short campaign keeps them checked
+    first = [names.index(k) for k in campaign.regressions if k in names]
+    order = first + [i for i in order if i not in first]
     picks = order[:n] + [rng.randrange(len(kinds)) for _ in range(max(0, n - len(kinds)))]
     return [kinds[i][1](random.Random(rng.getrandbits(64))) for i in picks]
 
@@ -54,10 +59,15 @@ def run(service: str, *, cases: int = 100, seed: int = 0, robot: str = "fuzz",
     report = FuzzReport(service, seed)
     port = bus.free_port()
     session = bus.open_session(bus.loopback(port, listen=True))
-    import os
-
+    saved = os.environ.get("SG_STATUS_PERIOD_S")
     os.environ["SG_STATUS_PERIOD_S"] = str(STATUS_PERIOD_S)  # handed down to the service
-    proc = Process(cls.command, connect=f"tcp/127.0.0.1:{port}", robot=robot, cwd=cwd)
+    try:
+        proc = Process(cls.command, connect=f"tcp/127.0.0.1:{port}", robot=robot, cwd=cwd)
+    finally:
+        if saved is None:
+            os.environ.pop("SG_STATUS_PERIOD_S")
+        else:
+            os.environ["SG_STATUS_PERIOD_S"] = saved
     campaign = cls(session, robot, proc, step_s=step_s)
     try:
         t0 = time.monotonic()

@@ -15,6 +15,7 @@ import random
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import zenoh
 from google.protobuf.message import Message
@@ -105,7 +106,7 @@ def generic_puts(name: str, key: str, good: Callable[[], Message], other_key: st
         return Case(f"{name}: random bytes", [Put(key, rng.randbytes(n), schema())])
 
     def flood(rng):
-        n = max(10, int(round(10 * rate_hz)))  # one second at 10x the rated rate
+        n = max(10, round(10 * rate_hz))  # one second at 10x the rated rate
         puts = [Put(key, b"\xff" + rng.randbytes(rng.randint(8, 256)), schema()) for _ in range(n)]
         return Case(f"{name}: flood of {n} bad messages in 1 s (10x rate)", puts, rejects=n,
                     rate_hz=10 * rate_hz)  # fmt: skip
@@ -226,7 +227,9 @@ class Campaign:
     digest of that state), kinds() (the case makers)."""
 
     service = ""
-    command: list[str] = []
+    command: ClassVar[list[str]] = []
+    # kinds that found a defect in our service (fixed since): every campaign runs them first
+    regressions: tuple[str, ...] = ()
 
     def __init__(self, session, robot: str, proc: kit.Process | None, *, step_s: float = 10.0):
         self.session = session
@@ -278,9 +281,7 @@ class Campaign:
             time.sleep(0.01)
 
     def alive(self) -> bool:
-        if self.proc is not None and self.proc.exited():
-            return False
-        return True
+        return not (self.proc is not None and self.proc.exited())
 
     def put(self, p: Put) -> None:
         self.session.put(p.key, p.payload, encoding=p.encoding(),
@@ -292,7 +293,7 @@ class Campaign:
         replies = self.session.get(c.key, payload=c.payload, encoding=enc, timeout=timeout)
         for r in replies:
             if r.ok is not None:
-                mime, schema = bus.split_encoding(r.ok.encoding)
+                _, schema = bus.split_encoding(r.ok.encoding)
                 try:
                     return "ok", codec.decode(c.reply_cls, r.ok.payload.to_bytes(), schema)
                 except MessageError as exc:

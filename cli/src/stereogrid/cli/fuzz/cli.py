@@ -17,7 +17,9 @@ def add_parser(sub) -> None:
         "alive, the rejection counted, its state unchanged (a pass/fail table)",
     )
     p.add_argument("service", choices=SERVICES)
-    p.add_argument("--cases", type=int, default=100, metavar="N", help="how many cases (default 100)")
+    p.add_argument(
+        "--cases", type=int, default=100, metavar="N", help="how many cases (default 100)"
+    )
     p.add_argument("--seed", type=int, default=0, metavar="S", help="the campaign's seed")
     p.add_argument("--startup-timeout", type=float, default=180.0, metavar="S",
                    help="seconds for the service to start and take its first inputs")  # fmt: skip

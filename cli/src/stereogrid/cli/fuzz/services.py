@@ -4,8 +4,8 @@ the bus, and its hostile cases."""
 
 from __future__ import annotations
 
-import random
 import time
+from typing import ClassVar
 
 import numpy as np
 
@@ -32,8 +32,17 @@ from stereogrid.v1 import (
 )
 
 from . import evidence as evm
-from .campaign import Campaign, Case, FuzzError, call_msg, digest, generic_calls, generic_puts
-from .campaign import mutate, put_msg
+from .campaign import (
+    Campaign,
+    Case,
+    FuzzError,
+    call_msg,
+    digest,
+    generic_calls,
+    generic_puts,
+    mutate,
+    put_msg,
+)
 
 NAN, INF = float("nan"), float("inf")
 
@@ -86,7 +95,9 @@ def _snapshot_mutations(map_msg: grid_pb2.GridSnapshot, with_spec_changes: bool)
 
 def _mutations(name, key, good, mutations):
     def make(kind, fn):
-        return lambda rng: Case(f"{name}: {kind}", [put_msg(key, mutate(good(), lambda m: fn(m, rng)))])
+        return lambda rng: Case(
+            f"{name}: {kind}", [put_msg(key, mutate(good(), lambda m: fn(m, rng)))]
+        )
 
     return [(f"{name}: {k}", make(k, fn)) for k, fn in mutations]
 
@@ -143,7 +154,9 @@ class _EvidenceCampaign(Campaign):
                           [(k, f) for k, f in evm.MUTATIONS if k not in self.valid_mutations])  # fmt: skip
 
         def duplicate(rng):
-            return Case("evidence: a duplicate of the last pair", [put_msg(key, self.last_good[-1])])
+            return Case(
+                "evidence: a duplicate of the last pair", [put_msg(key, self.last_good[-1])]
+            )
 
         def backwards(rng):
             last = self.last_good[-1]
@@ -158,7 +171,14 @@ class _EvidenceCampaign(Campaign):
 
 class GridCampaign(_EvidenceCampaign):
     service = "grid"
-    command = [*GridContract.implementations["ours"], "--set", "snapshot_period_s=0"]
+    command: ClassVar[list[str]] = [
+        *GridContract.implementations["ours"],
+        "--set",
+        "snapshot_period_s=0",
+    ]
+    regressions = ("evidence: frame_index at uint64 max", "evidence: a duplicate of the last pair",
+                   "evidence: timestamp running backwards", "evidence: parts at uint32 max",
+                   "evidence: header frame_id not world")  # fmt: skip
 
     def prepare(self) -> None:
         self._evidence_setup()
@@ -224,8 +244,11 @@ class GridCampaign(_EvidenceCampaign):
 
 class LocalizeCampaign(_EvidenceCampaign):
     service = "localize"
-    command = list(LocalizeContract.implementations["ours"])
+    command: ClassVar[list[str]] = list(LocalizeContract.implementations["ours"])
     valid_mutations = ("frame_index at uint64 max",)  # PoseEstimate carries a uint64
+    regressions = ("evidence: baseline 10x the rig's", "evidence: camera centres coincide",
+                   "evidence: a duplicate of the last pair", "evidence: timestamp running backwards",
+                   "evidence: parts at uint32 max")  # fmt: skip
 
     def prepare(self) -> None:
         self._evidence_setup()
@@ -236,7 +259,9 @@ class LocalizeCampaign(_EvidenceCampaign):
             header=codec.header(o.pairs[0].stamp_ns, 0, "world", "grid/fuzz"), updates=1,
             map_id="office_truth", compression=array_pb2.COMPRESSION_ZSTD,
         )  # fmt: skip
-        self.snap_pub = bus.Publisher(self.session, self.key("grid", "snapshot"), grid_pb2.GridSnapshot)
+        self.snap_pub = bus.Publisher(
+            self.session, self.key("grid", "snapshot"), grid_pb2.GridSnapshot
+        )
         self.snap_pub.wait_for_subscribers(timeout=10, settle=0.3)
         self.snap_pub.put(self.map_msg)
         self.poses = kit.Capture(self.session, self.key("localize", "pose"))
@@ -306,14 +331,17 @@ class LocalizeCampaign(_EvidenceCampaign):
 
 class PlannerCampaign(Campaign):
     service = "planner"
-    command = list(PlannerContract.implementations["ours"])
+    command: ClassVar[list[str]] = list(PlannerContract.implementations["ours"])
+    regressions = ("check_path rpc: 100000 segments",)
     rate_hz = 2.0  # the grid's snapshot rate
 
     def prepare(self) -> None:
         self.map_msg = snapshot_to_msg(WALL_SPEC, wall_map(), evidence_scale=256.0,
                                        header=codec.header(5_000, 0, "world", "grid/fuzz"),
                                        updates=1, map_id="wall")  # fmt: skip
-        self.snap_pub = bus.Publisher(self.session, self.key("grid", "snapshot"), grid_pb2.GridSnapshot)
+        self.snap_pub = bus.Publisher(
+            self.session, self.key("grid", "snapshot"), grid_pb2.GridSnapshot
+        )
         if not self.snap_pub.wait_for_subscribers(timeout=30, settle=0.3):
             raise FuzzError("nobody subscribed to grid/snapshot within 30 s")
         self.snap_pub.put(self.map_msg)
@@ -344,7 +372,9 @@ class PlannerCampaign(Campaign):
         key = self.key("grid", "snapshot")
         out = generic_puts("map", key, lambda: self.map_msg, self.key("grid", "snapshot", self.other_robot),
                            self.rate_hz)  # fmt: skip
-        out += _mutations("map", key, lambda: self.map_msg, _snapshot_mutations(self.map_msg, False))
+        out += _mutations(
+            "map", key, lambda: self.map_msg, _snapshot_mutations(self.map_msg, False)
+        )
         cp, pl = self.procedure("check_path"), self.procedure("plan")
 
         def good_plan():
@@ -389,7 +419,9 @@ class PlannerCampaign(Campaign):
 
             return f
 
-        out += generic_calls("check_path rpc", cp, self._probe, planner_pb2.PathCheck, empty_is_bad=True)
+        out += generic_calls(
+            "check_path rpc", cp, self._probe, planner_pb2.PathCheck, empty_is_bad=True
+        )
         out += _call_mutations("check_path rpc", cp, self._probe, planner_pb2.PathCheck, [
             ("threshold NaN", lambda m, rng: setattr(m, "threshold", NAN)),
             ("threshold negative", lambda m, rng: setattr(m, "threshold", -0.5)),
@@ -442,7 +474,8 @@ class PlannerCampaign(Campaign):
 
 class StereoCampaign(Campaign):
     service = "stereo"
-    command = list(StereoContract.implementations["ours"])
+    command: ClassVar[list[str]] = list(StereoContract.implementations["ours"])
+    regressions = ("calibration: t_left_right quaternion of norm 2",)
     rate_hz = 10.0
 
     def prepare(self) -> None:
@@ -569,5 +602,7 @@ class StereoCampaign(Campaign):
                 getattr(self, x).close()
 
 
-CAMPAIGNS = {c.service: c for c in (StereoCampaign, GridCampaign, LocalizeCampaign, PlannerCampaign)}
+CAMPAIGNS = {
+    c.service: c for c in (StereoCampaign, GridCampaign, LocalizeCampaign, PlannerCampaign)
+}
 SERVICES = tuple(CAMPAIGNS)

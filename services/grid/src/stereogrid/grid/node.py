@@ -367,7 +367,9 @@ class GridNode(Node):
         carry (uint32), the pair just folded again, or a stamp that runs backwards while the
         frame_index goes forward (a replay that starts over, both going back, is taken)."""
         if ev.frame_index > 0xFFFFFFFF:
-            raise MessageError(f"frame_index {ev.frame_index} does not fit the uint32 of GridUpdate")
+            raise MessageError(
+                f"frame_index {ev.frame_index} does not fit the uint32 of GridUpdate"
+            )
         last = self._last_pair_key
         if last is None or ev.stamp_ns <= 0:
             return

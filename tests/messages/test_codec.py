@@ -54,6 +54,10 @@ def test_unsupported_dtype_is_named():
             lambda m: setattr(m, "compression", array_pb2.COMPRESSION_ZLIB),
             "compressed data is corrupt",
         ),
+        # no data, but an axis numpy cannot hold (found by tests/properties: a ValueError, not
+        # a MessageError, came out of numpy)
+        (lambda m: (m.shape.__setitem__(slice(None), [0, 2**40, 2**40]), setattr(m, "data", b"")),
+         "has an axis over"),
     ],
 )
 def test_malformed_arrays_say_what_is_wrong(mutate, message):

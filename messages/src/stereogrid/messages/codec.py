@@ -202,6 +202,8 @@ def msg_to_array(
     ):
         want = "(" + ", ".join("N" if w is None else str(w) for w in shape) + ")"
         raise MessageError(f"{name}: shape is {dims}, expected {want}")
+    if any(d > MAX_ARRAY_BYTES for d in dims):  # numpy refuses such a shape even with a 0 in it
+        raise MessageError(f"{name}: shape {dims} has an axis over {MAX_ARRAY_BYTES} values")
     count = math.prod(dims)
     nbytes = count * dt.itemsize
     if nbytes > MAX_ARRAY_BYTES:

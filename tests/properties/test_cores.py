@@ -23,8 +23,8 @@ any_float = st.one_of(st.floats(-50, 50), st.sampled_from(EXTREMES))
 dims_st = st.one_of(st.integers(-2, 12), st.sampled_from([0, 65536, 2**40]))
 
 
-def points(n_max: int = 20, cols=st.just(3)):
-    shape = st.tuples(st.integers(0, n_max), cols)
+def points(n_max: int = 20):
+    shape = st.tuples(st.integers(0, n_max), st.one_of(st.just(3), st.integers(0, 4)))
     return hnp.arrays(np.float64, shape, elements=any_float)
 
 

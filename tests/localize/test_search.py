@@ -297,3 +297,22 @@ def test_continuous_localizer_refuses_an_empty_map():
         ContinuousLocalizer(
             MapPyramid(SPEC, np.zeros(SPEC.dims, np.int16)), SensorModel(500.0, 0.15)
         )
+
+
+def test_a_cloud_reaching_far_out_is_refused_not_a_crash(room):
+    """Found by tests/properties: points 1e300 m out made the branch and bound's cell indices
+    wrap (a segfault), points 1e8 m out asked for billions of headings (minutes, or an abort)."""
+    from stereogrid.localize.search import MIN_YAW_STEP, _yaw_step
+
+    occ, pyr = room
+    T = rig_pose(2.0, 2.0, 0.6)
+    near = local_cloud_from_truth(occ, T, noise=0.01, seed=0)
+    for far in (1e300, -1e18, 1e8):
+        pts = near.points.copy()
+        pts[: len(pts) // 2 + 1, 0] = far
+        cloud = LocalCloud(pts, near.kinds, near.weights)
+        assert _yaw_step(cloud, CELL) >= MIN_YAW_STEP
+        with pytest.raises(ValueError, match="a search covers at most"):
+            register(pyr, cloud, T, window_m=0.5, window_deg=20.0)
+    with pytest.raises(ValueError, match="a search covers at most"):
+        register(pyr, near, rig_pose(1e12, 0.0, 0.6), window_m=0.5, window_deg=20.0)

@@ -333,7 +333,7 @@ def _level_list(bx, by, bz, kinds, weights, h, hz, occ_only, lx, ly, lz, lk, lw,
     sx = x1 - x0 + 1
     sy = y1 - y0 + 1
     sz = z1 - z0 + 1
-    vol = sx * sy * sz
+    vol = float(sx) * float(sy) * float(sz)  # in floats: an int64 product can wrap negative
     rows = 0
     if h == 0 or 2 * vol > acc.shape[0]:
         for m in range(n):

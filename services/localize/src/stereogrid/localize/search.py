@@ -209,10 +209,21 @@ def score_pose(
 # ---------------------------------------------------------------- the 3-DoF search
 
 
+# The finest heading step a search takes (a cloud reaching 60 m at 5 cm cells needs it): a cloud
+# with points far out (1e8 m, found by tests/properties) asked for billions of headings, which ran
+# for minutes or aborted the process allocating them.
+MIN_YAW_STEP = math.radians(0.05)
+
+
+# How far (in cells, any axis) a search's cloud and prior may reach from the map's origin:
+# 2^19 cells (26 km at 5 cm) keeps the kernel's integer cell arithmetic far from wrapping.
+MAX_REACH_CELLS = 2**19
+
+
 def _yaw_step(cloud: LocalCloud, cell: float) -> float:
     r = np.hypot(cloud.points[:, 0], cloud.points[:, 1])
     r90 = float(np.percentile(r, 90)) if len(r) else 1.0
-    return 2.0 * math.asin(min(1.0, cell / (2.0 * max(r90, cell))))
+    return max(MIN_YAW_STEP, 2.0 * math.asin(min(1.0, cell / (2.0 * max(r90, cell)))))
 
 
 def _search(
@@ -256,6 +267,12 @@ def _search(
     top = max(L, min(pyramid.levels - 1, math.ceil(math.log2(span)) if span > 1 else 0))
     q = sub.points @ P[:3, :3].T / cell  # world-aligned offsets from the rig, cell units
     t0 = (P[:3, 3] - np.asarray(pyramid.spec.origin)) / cell
+    reach = float(np.abs(q).max() + np.abs(t0).max()) + W + 2
+    if not reach < MAX_REACH_CELLS:  # the kernel's cell indices must not wrap (found by
+        raise ValueError(  # tests/properties: points at 1e300 m crashed the process)
+            f"the cloud around the prior reaches {reach * cell:.3g} m from the map's origin; "
+            f"a search covers at most {MAX_REACH_CELLS * cell:.3g} m"
+        )
     best = np.full((cfg.keep, 4), -np.inf)
     stats = np.zeros(3, np.int64)
     K.branch_and_bound(

@@ -56,8 +56,13 @@ def test_unsupported_dtype_is_named():
         ),
         # no data, but an axis numpy cannot hold (found by tests/properties: a ValueError, not
         # a MessageError, came out of numpy)
-        (lambda m: (m.shape.__setitem__(slice(None), [0, 2**40, 2**40]), setattr(m, "data", b"")),
-         "has an axis over"),
+        (
+            lambda m: (
+                m.shape.__setitem__(slice(None), [0, 2**40, 2**40]),
+                setattr(m, "data", b""),
+            ),
+            "has an axis over",
+        ),
     ],
 )
 def test_malformed_arrays_say_what_is_wrong(mutate, message):

@@ -96,3 +96,16 @@ def test_bad_transform_is_refused():
         triangulate(r, g, np.diag([2.0, 1, 1, 1]))
     with pytest.raises(ValueError, match="4 x 4"):
         triangulate(r, g, np.eye(3))
+
+
+def test_a_hypothesis_whose_endpoint_overflows_is_dropped():
+    """Found by tests/properties: a pixel 1e300 off the image at a tiny disparity has a finite
+    depth but an infinite endpoint, which the evidence message then refused."""
+    g = StereoRig(640, 480, 400.0, 400.0, 320.0, 240.0, 0.2, T_rig_left=np.eye(4))
+    r = _result([[320, 240], [0, 0], [100, 50]], [10.0, 1e-30, 20.0], [1.0, 0.5, 0.5])
+    r.feature_px = r.feature_px.astype(np.float64)
+    r.feature_px[1] = (1e300, 0.0)
+    r.disparity = r.disparity.astype(np.float64)
+    ev = triangulate(r, g)
+    assert len(ev) == 2 and ev.dropped == 1 and np.isfinite(ev.endpoints).all()
+    assert list(ev.feature_id) == [0, 2] and len(ev.depth) == len(ev.depth_bounds) == 2

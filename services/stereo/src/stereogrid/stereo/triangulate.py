@@ -82,6 +82,12 @@ def triangulate(result, rig: StereoRig, T_world_rig: np.ndarray | None = None) -
     feature_id = np.array(result.feature_id)
     if keep.shape[0] < d.shape[0]:  # some rows without a finite depth (else all kept, in order)
         px, d, weight, feature_id = px[keep], d[keep], weight[keep], feature_id[keep]
+    finite = np.isfinite(endpoints).all(axis=1)
+    if not finite.all():  # a finite depth whose endpoint overflows (a pixel far off the image,
+        # found by tests/properties): no endpoint, no hypothesis
+        px, d, weight, feature_id = px[finite], d[finite], weight[finite], feature_id[finite]
+        endpoints, depth, depth_bounds = endpoints[finite], depth[finite], depth_bounds[finite]
+        keep = keep[finite]
     left_origin = T_wl[:3, 3].copy()
     right_origin = T_wl[:3, :3] @ np.array([rig.baseline_m, 0.0, 0.0]) + T_wl[:3, 3]
     return Evidence3D(

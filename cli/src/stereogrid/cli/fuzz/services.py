@@ -375,6 +375,8 @@ class PlannerCampaign(Campaign):
         out += _mutations(
             "map", key, lambda: self.map_msg, _snapshot_mutations(self.map_msg, False)
         )
+        out.append(("map: the same map again", lambda rng: Case(
+            "map: the same map again", [put_msg(key, self.map_msg)], reject=False)))  # fmt: skip
         cp, pl = self.procedure("check_path"), self.procedure("plan")
 
         def good_plan():
@@ -561,6 +563,10 @@ class StereoCampaign(Campaign):
             ("t_world_rig quaternion of norm 5", lambda m, rng: setattr(m.t_world_rig.rotation, "w", 5.0)),
             ("right image missing", lambda m, rng: m.ClearField("right")),
         ])  # fmt: skip
+        out.append(("frame: the same frame twice", lambda rng: Case(
+            "frame: the same frame twice", [put_msg(fk, self.good_frame(1))] * 2, reject=False)))  # fmt: skip
+        out.append(("calibration: the same calibration again", lambda rng: Case(
+            "calibration: the same calibration again", [put_msg(ck, self.calib_msg)], reject=False)))  # fmt: skip
         out += generic_puts("calibration", ck, lambda: self.calib_msg,
                             self.key("camera", "calibration", self.other_robot), 1.0)[:6]  # fmt: skip
 

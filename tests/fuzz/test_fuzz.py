@@ -44,3 +44,25 @@ class _Bare:
         obj.map_msg = None
         obj.calib_msg = None
         return obj
+
+
+def test_a_planner_that_validates_nothing_is_found_out():
+    import sys
+
+    broken = [sys.executable, str(REPO / "tests" / "fuzz" / "broken_planner.py")]
+    report = fuzz.run(
+        "planner", cases=20, seed=2, command=broken, cwd=str(REPO), startup_s=30, step_s=0.5
+    )
+    print(report.table())
+    s = report.summary()
+    assert not report.passed and s["crashes"] == 0
+    assert s["state_changes"] > 0  # malformed maps that parse became its map
+    failed = "\n".join(s["failed"])
+    assert "internal error" in failed  # a request that does not parse: not a bad_request
+    assert "expected >=" in failed  # rejections it never counted
+    # what it does keep, the campaign finds kept: another robot's map never reaches it
+    kept = {r.kind for r in report.results if r.passed}
+    assert "map: another robot's key" in kept or "map: another robot's key" not in {
+        r.kind for r in report.results
+    }
+    assert "FAILED" in report.table().splitlines()[-1]

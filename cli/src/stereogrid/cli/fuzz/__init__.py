@@ -48,7 +48,8 @@ def cases_for(campaign, n: int, seed: int) -> list[Case]:
 
 
 def run(service: str, *, cases: int = 100, seed: int = 0, robot: str = "fuzz",
-        startup_s: float = 180.0, step_s: float = 10.0, cwd: str | None = None) -> FuzzReport:  # fmt: skip
+        startup_s: float = 180.0, step_s: float = 10.0, cwd: str | None = None,
+        command: list[str] | None = None) -> FuzzReport:  # fmt: skip
     from .services import CAMPAIGNS
 
     if service not in CAMPAIGNS:
@@ -62,7 +63,9 @@ def run(service: str, *, cases: int = 100, seed: int = 0, robot: str = "fuzz",
     saved = os.environ.get("SG_STATUS_PERIOD_S")
     os.environ["SG_STATUS_PERIOD_S"] = str(STATUS_PERIOD_S)  # handed down to the service
     try:
-        proc = Process(cls.command, connect=f"tcp/127.0.0.1:{port}", robot=robot, cwd=cwd)
+        proc = Process(
+            command or cls.command, connect=f"tcp/127.0.0.1:{port}", robot=robot, cwd=cwd
+        )
     finally:
         if saved is None:
             os.environ.pop("SG_STATUS_PERIOD_S")

@@ -21,6 +21,9 @@ def add_parser(sub) -> None:
         "--cases", type=int, default=100, metavar="N", help="how many cases (default 100)"
     )
     p.add_argument("--seed", type=int, default=0, metavar="S", help="the campaign's seed")
+    p.add_argument("--start", metavar="CMD", default=None,
+                   help="the implementation to start (a command line; default: ours); it is given "
+                   "SG_CONNECT, SG_ROBOT and SG_STATUS_PERIOD_S")  # fmt: skip
     p.add_argument("--startup-timeout", type=float, default=180.0, metavar="S",
                    help="seconds for the service to start and take its first inputs")  # fmt: skip
     p.add_argument("--step-timeout", type=float, default=10.0, metavar="S",
@@ -35,7 +38,12 @@ def main(args: argparse.Namespace) -> int:
     from . import run
 
     try:
-        report = run(args.service, cases=args.cases, seed=args.seed,
+        command = None
+        if args.start:
+            from stereogrid.cli.conform.kit import command_for
+
+            command = command_for(args.start, {})
+        report = run(args.service, cases=args.cases, seed=args.seed, command=command,
                      startup_s=args.startup_timeout, step_s=args.step_timeout)  # fmt: skip
     except ValueError as exc:
         print(f"stereogrid fuzz: {exc}", file=sys.stderr)

@@ -142,5 +142,8 @@ def test_bad_template_requests_are_refused(small_robot):
         small_robot.templates(float("nan"))
     with pytest.raises(ValueError, match="n_headings"):
         small_robot.templates(0.05, n_headings=0)
+    # a denormal cell made the cell counts infinite: an OverflowError (found by tests/properties)
+    with pytest.raises(ValueError, match="too large for cells"):
+        small_robot.templates(2.2250738585e-313)
     with pytest.raises(ValueError, match="does not exist"):
         RobotShape.load("/nonexistent/robot.npz")

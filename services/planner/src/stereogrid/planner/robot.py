@@ -217,6 +217,10 @@ class RobotShape:
         rad, zlo, zhi = self.extent()
         if zlo < 0:
             raise ValueError(f"the robot reaches {zlo:.3f} m, below the ground (z = 0)")
+        if not max(rad, zhi) / cs < 1e6:  # a tiny cell (1e-313 m, found by tests/properties)
+            raise ValueError(  # made the cell counts infinite
+                f"robot of {max(rad, zhi):.3g} m is too large for cells of {cs:.3g} m"
+            )
         R = math.ceil(rad / cs) + 1
         kz0 = math.floor(zlo / cs)
         nzr = max(1, math.ceil(zhi / cs) - kz0)

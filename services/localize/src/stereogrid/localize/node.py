@@ -44,6 +44,10 @@ from stereogrid.v1 import evidence_pb2, grid_pb2, pose_pb2
 
 log = logging.getLogger("stereogrid.localize")
 
+# A pair whose camera centres are further off the sensor model's baseline than this fraction is
+# refused (the grid's default tolerance).
+BASELINE_TOLERANCE = 0.2
+
 
 def model_from_evidence(
     ev: StereoEvidence, constants: SensorModelConfig | None = None
@@ -303,11 +307,34 @@ class LocalizeNode(Node):
         ev = msg_to_evidence(msg)
         if ev.T_world_rig is None:
             raise MessageError("evidence has no t_world_rig (odometry pose)")
+        last = self._last_pair_key
+        if last is not None and ev.stamp_ns > 0:
+            # the track must not step twice on one pair, nor back in time (a replay that starts
+            # over, stamp and frame_index both going back, is taken)
+            if (ev.stamp_ns, ev.frame_index) == last:
+                raise MessageError(
+                    f"frame {ev.frame_index} (stamp {ev.stamp_ns}) again: it was just localized"
+                )
+            if ev.stamp_ns < last[0] and ev.frame_index > last[1]:
+                raise MessageError(
+                    f"frame {ev.frame_index} is stamped {ev.stamp_ns}, before frame {last[1]}'s "
+                    f"{last[0]}: its stamp runs backwards while its frame_index goes forward"
+                )
         frame = FrameEvidence(
             ev.endpoints, ev.left_origin, ev.right_origin, ev.weights, ev.disparities,
             ev.T_world_rig, ev.stamp_ns, ev.frame_index,
         )  # fmt: skip
         with self._lock:
+            if self.model is not None:
+                # the sensor model came from the first pair: a pair from cameras set apart
+                # otherwise would be registered with the wrong geometry
+                b = float(np.linalg.norm(ev.right_origin - ev.left_origin))
+                want = self.model.baseline_m
+                if not abs(b - want) <= BASELINE_TOLERANCE * want:
+                    raise MessageError(
+                        f"camera centres are {b:.4f} m apart; the sensor model's baseline (from "
+                        f"the first pair) is {want:.4f} m"
+                    )
             if self._last_odometry is not None:
                 self._driven_m += float(
                     np.linalg.norm(ev.T_world_rig[:3, 3] - self._last_odometry[:3, 3])
@@ -324,6 +351,7 @@ class LocalizeNode(Node):
                 )  # fmt: skip
             est = self.localizer.step(frame)
             map_id = self.pyramid.map_id
+            self._last_pair_key = (ev.stamp_ns, ev.frame_index)
         self._pose.put(estimate_message(est, seq=self._seq, source=self.source, map_id=map_id))
         self._last_pair_stamp_ns = max(self._last_pair_stamp_ns, ev.stamp_ns)
         self._seq += 1
@@ -335,6 +363,8 @@ class LocalizeNode(Node):
         self.last_estimate = est
         self._log(est)
         return est
+
+    _last_pair_key: tuple[int, int] | None = None
 
     def _bootstrap_covariance(self) -> np.ndarray | None:
         """The first prior's (x, y, yaw) covariance on a live map: the odometry error model over

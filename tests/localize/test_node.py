@@ -339,6 +339,11 @@ def test_with_wait_for_own_map_each_pair_meets_the_map_that_holds_the_one_before
         assert _wait(lambda: len(poses) == 4, 10)
         assert time.monotonic() - t0 >= 1.4
         assert node.metrics["map_waits_timed_out"] == 1.0
+        # the grid is silent: the next pair does not wait again until a snapshot comes
+        t0 = time.monotonic()
+        evid.put(_evidence_msg(_stereo_like_frame(occ, T, T, model, rng), model, 4))
+        assert _wait(lambda: len(poses) == 5, 10)
+        assert time.monotonic() - t0 < 1.0 and node.metrics["map_waits_timed_out"] == 1.0
         sub.close()
     finally:
         session.close()

@@ -102,6 +102,7 @@ class LocalizeNode(Node):
         self._map_stamp_ns = 0  # the newest applied snapshot's stamp: the last pair it folds
         self._last_pair_stamp_ns = 0  # the last pair localized
         self._map_waits_timed_out = 0
+        self._map_stalled = False  # a wait ran out and no snapshot came since
         self._pairs_incomplete = 0
         self._snapshots: bus.Subscriber | None = None
         self._pose: bus.Publisher | None = None
@@ -218,6 +219,7 @@ class LocalizeNode(Node):
                     snap.spec, snap.evidence, snap.offset, snap.map_id, snap.evidence_scale
                 )
                 self._map_stamp_ns = max(self._map_stamp_ns, msg.header.stamp_ns)
+                self._map_stalled = False
             except (MessageError, ValueError) as exc:
                 self.counters.reject(f"{self.snapshot_key}: {exc}")
         return bool(pending)
@@ -282,7 +284,9 @@ class LocalizeNode(Node):
         worked = False
         while self._waiting:
             head = self._waiting[0]
-            behind = self._map_stamp_ns < self._last_pair_stamp_ns
+            # after a wait ran out, none until a snapshot comes again (a stopped grid must not
+            # hold every later pair map_wait_s)
+            behind = self._map_stamp_ns < self._last_pair_stamp_ns and not self._map_stalled
             if behind:
                 now = time.monotonic()
                 if head[1] is None:
@@ -290,6 +294,7 @@ class LocalizeNode(Node):
                 if now < head[1]:
                     break
                 self._map_waits_timed_out += 1
+                self._map_stalled = True
                 self.metrics["map_waits_timed_out"] = float(self._map_waits_timed_out)
                 log.info("localize: frame %d against a map without the pair before it (no "
                          "snapshot of it in %.1f s)", head[0].frame_index,

@@ -129,6 +129,15 @@ def _tf(parent: str, child: str, T, ns: int):
     )
 
 
+def _put_mount(bag) -> None:
+    """The camera's mount on /tf_static: base_link -> the camera link -> the left optical frame."""
+    transforms = [
+        _tf("base_link", CAM_LINK, T_BASE_LINK, BASE),
+        _tf(CAM_LINK, LEFT_OPT, T_LINK_OPT, BASE),
+    ]
+    bag.put("/tf_static", BASE, T_["tf2_msgs/msg/TFMessage"](transforms=transforms))
+
+
 def _odometry(T, ns: int):
     rot, t = _pose_parts(T)
     pose = T_["geometry_msgs/msg/Pose"](
@@ -189,16 +198,7 @@ def write_bag(
     info_kw = info_kw or {}
     with Bag(path, storage) as bag:
         if mount:
-            bag.put(
-                "/tf_static",
-                BASE,
-                T_["tf2_msgs/msg/TFMessage"](
-                    transforms=[
-                        _tf("base_link", CAM_LINK, T_BASE_LINK, BASE),
-                        _tf(CAM_LINK, LEFT_OPT, T_LINK_OPT, BASE),
-                    ]
-                ),
-            )
+            _put_mount(bag)
         for pair in pairs:
             ns = BASE + pair.stamp_ns
             imgs = [pair.left, pair.right]
@@ -369,16 +369,7 @@ def test_odometry_is_interpolated_to_the_pair_stamp(tmp_path, kitti):
     src, pairs = kitti
     bag2 = tmp_path / "interp"
     with Bag(bag2, "mcap") as b:
-        b.put(
-            "/tf_static",
-            BASE,
-            T_["tf2_msgs/msg/TFMessage"](
-                transforms=[
-                    _tf("base_link", CAM_LINK, T_BASE_LINK, BASE),
-                    _tf(CAM_LINK, LEFT_OPT, T_LINK_OPT, BASE),
-                ]
-            ),
-        )
+        _put_mount(b)
         A = np.eye(4)
         B = geometry.transform(geometry.rot_z(math.radians(40)), (2.0, -1.0, 0.2))
         b.put("/odom", BASE, _odometry(A, BASE))

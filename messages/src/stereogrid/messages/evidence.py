@@ -265,6 +265,23 @@ def msg_to_evidence(msg: evidence_pb2.StereoEvidence) -> StereoEvidence:
     )
 
 
+def check_pair_order(last: tuple[int, int] | None, stamp_ns: int, frame_index: int,
+                     taken: str) -> None:  # fmt: skip
+    """MessageError for a pair that must not follow `last` ((stamp_ns, frame_index) of the pair
+    a consumer just took; `taken` says how, e.g. "folded"): the same pair again, or a stamp that
+    runs backwards while the frame_index goes forward. A stream that starts over (both going
+    back) is taken; an unstamped pair (0) is not judged."""
+    if last is None or stamp_ns <= 0:
+        return
+    if (stamp_ns, frame_index) == last:
+        raise MessageError(f"frame {frame_index} (stamp {stamp_ns}) again: it was just {taken}")
+    if stamp_ns < last[0] and frame_index > last[1]:
+        raise MessageError(
+            f"frame {frame_index} is stamped {stamp_ns}, before frame {last[1]}'s "
+            f"{last[0]}: its stamp runs backwards while its frame_index goes forward"
+        )
+
+
 def join_evidence(msgs: list[evidence_pb2.StereoEvidence]) -> evidence_pb2.StereoEvidence:
     """The parts of one pair's evidence, in order, as one message (part 0 of 1)."""
     if not msgs:

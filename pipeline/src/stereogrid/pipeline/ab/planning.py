@@ -12,6 +12,7 @@ import numpy as np
 
 from stereogrid.geometry import GridSpec, yaw_of
 from stereogrid.planner import Checker, CollisionMap, Path, RobotShape, plan
+from stereogrid.planner.check import truth_map
 from stereogrid.planner.config import PlannerConfig
 from stereogrid.runtime.config import validated
 
@@ -49,11 +50,7 @@ class TruthPaths:
     """Paths (each (N, 3) poses) against a truth occupancy grid, for robots grown by a margin."""
 
     def __init__(self, paths: list[np.ndarray], cfg: PlannerConfig, occupied, spec: GridSpec):
-        occupied = np.asarray(occupied, dtype=bool)
-        if occupied.shape != tuple(spec.dims):
-            raise ValueError(f"occupied has shape {occupied.shape}, the spec {tuple(spec.dims)}")
-        p = np.where(occupied, np.float32(0.999), np.float32(1e-6)).astype(np.float32)
-        self.cmap = CollisionMap(p, spec, unknown_prior=0.5, ground_z=cfg.ground_z)
+        self.cmap = truth_map(occupied, spec, ground_z=cfg.ground_z)
         self.paths, self.cfg = paths, cfg
 
     def meets(self, margin: float = 0.0) -> list[bool]:

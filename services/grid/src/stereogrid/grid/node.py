@@ -32,7 +32,7 @@ from stereogrid.grid.model import EVIDENCE_SCALE
 from stereogrid.grid.persist import CheckpointError
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
-from stereogrid.messages.evidence import msg_to_evidence
+from stereogrid.messages.evidence import check_pair_order, msg_to_evidence
 from stereogrid.messages.grid import grid_update_to_msg, msg_to_region_query, snapshot_to_msg
 from stereogrid.messages.pose import msg_to_pose_estimate
 from stereogrid.runtime import bus, keys, recording
@@ -370,18 +370,7 @@ class GridNode(Node):
             raise MessageError(
                 f"frame_index {ev.frame_index} does not fit the uint32 of GridUpdate"
             )
-        last = self._last_pair_key
-        if last is None or ev.stamp_ns <= 0:
-            return
-        if (ev.stamp_ns, ev.frame_index) == last:
-            raise MessageError(
-                f"frame {ev.frame_index} (stamp {ev.stamp_ns}) again: it was just folded"
-            )
-        if ev.stamp_ns < last[0] and ev.frame_index > last[1]:
-            raise MessageError(
-                f"frame {ev.frame_index} is stamped {ev.stamp_ns}, before frame {last[1]}'s "
-                f"{last[0]}: its stamp runs backwards while its frame_index goes forward"
-            )
+        check_pair_order(self._last_pair_key, ev.stamp_ns, ev.frame_index, "folded")
 
     _last_pair_key: tuple[int, int] | None = None
 

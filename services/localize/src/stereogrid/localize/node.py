@@ -34,7 +34,12 @@ from stereogrid.localize.pyramid import MapPyramid
 from stereogrid.localize.search import global_localize, register, score_surfaces
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
-from stereogrid.messages.evidence import EvidenceJoiner, StereoEvidence, msg_to_evidence
+from stereogrid.messages.evidence import (
+    EvidenceJoiner,
+    StereoEvidence,
+    check_pair_order,
+    msg_to_evidence,
+)
 from stereogrid.messages.grid import msg_to_snapshot
 from stereogrid.messages.pose import pose_estimate_to_msg
 from stereogrid.runtime import bus, keys, recording
@@ -312,19 +317,8 @@ class LocalizeNode(Node):
         ev = msg_to_evidence(msg)
         if ev.T_world_rig is None:
             raise MessageError("evidence has no t_world_rig (odometry pose)")
-        last = self._last_pair_key
-        if last is not None and ev.stamp_ns > 0:
-            # the track must not step twice on one pair, nor back in time (a replay that starts
-            # over, stamp and frame_index both going back, is taken)
-            if (ev.stamp_ns, ev.frame_index) == last:
-                raise MessageError(
-                    f"frame {ev.frame_index} (stamp {ev.stamp_ns}) again: it was just localized"
-                )
-            if ev.stamp_ns < last[0] and ev.frame_index > last[1]:
-                raise MessageError(
-                    f"frame {ev.frame_index} is stamped {ev.stamp_ns}, before frame {last[1]}'s "
-                    f"{last[0]}: its stamp runs backwards while its frame_index goes forward"
-                )
+        # the track must not step twice on one pair, nor back in time
+        check_pair_order(self._last_pair_key, ev.stamp_ns, ev.frame_index, "localized")
         frame = FrameEvidence(
             ev.endpoints, ev.left_origin, ev.right_origin, ev.weights, ev.disparities,
             ev.T_world_rig, ev.stamp_ns, ev.frame_index,

@@ -278,21 +278,29 @@ class TruthCheck:
     poses: np.ndarray  # (N, 3) the sampled poses of the path
 
 
+def truth_map(
+    occupied: np.ndarray, spec: GridSpec, *, ground_z: float | None = None
+) -> CollisionMap:
+    """A ground-truth occupancy grid (bool, spec's dims) as a CollisionMap: its occupied cells
+    at the truth's certainty, every other cell, seen or not, truly free."""
+    occupied = np.asarray(occupied, dtype=bool)
+    if occupied.shape != tuple(spec.dims):
+        raise ValueError(f"occupied has shape {occupied.shape}, the spec {tuple(spec.dims)}")
+    p = np.where(occupied, np.float32(0.999), np.float32(1e-6)).astype(np.float32)
+    return CollisionMap(p, spec, unknown_prior=0.5, ground_z=ground_z)
+
+
 def check_against_truth(waypoints, shape, occupied: np.ndarray, spec: GridSpec, *,
                         ground_z: float | None = None, n_headings: int = 64,
                         levels: int = 3) -> TruthCheck:  # fmt: skip
     """Whether the robot `shape`, driven straight through `waypoints` ((N, 3) x, y, yaw, as a Plan
     holds them), meets a cell of `occupied` (bool, spec's dims; e.g. a sim scene's exact
     ground_truth_grid): every other cell, seen or not, is truly free here."""
-    occupied = np.asarray(occupied, dtype=bool)
-    if occupied.shape != tuple(spec.dims):
-        raise ValueError(f"occupied has shape {occupied.shape}, the spec {tuple(spec.dims)}")
+    cmap = truth_map(occupied, spec, ground_z=ground_z)
     pts = np.asarray(waypoints, dtype=np.float64).reshape(-1, 3)
     if len(pts) == 0:
         raise ValueError("a plan with no poses has no swept volume to check")
-    p = np.where(occupied, np.float32(0.999), np.float32(1e-6)).astype(np.float32)
-    ch = Checker(CollisionMap(p, spec, unknown_prior=0.5, ground_z=ground_z),
-                 shape.templates(spec.cell_size, n_headings, levels))  # fmt: skip
+    ch = Checker(cmap, shape.templates(spec.cell_size, n_headings, levels))
     if len(pts) == 1:
         r = ch.check_poses(pts, 0.5, exact=True)
         return TruthCheck(not r.collision_free, int(r.first_conflict), r.max_probability, pts)

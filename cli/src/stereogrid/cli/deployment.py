@@ -16,6 +16,7 @@ updates, statuses of both hosts), the grid's final checkpoint and the simulator'
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
@@ -147,8 +148,18 @@ class Run:
     during: object = None
 
 
-def _write_graph(out: Path, *, frames: int, rate_hz: float, netns: bool, ports: dict) -> Path:
-    """The shipped graph with this run's changes (a `base:` patch beside the outputs)."""
+def _write_graph(
+    out: Path,
+    *,
+    frames: int,
+    rate_hz: float,
+    netns: bool,
+    ports: dict,
+    loop: bool = False,
+    checkpoint_period_s: float = 1.0,
+) -> Path:
+    """The shipped graph with this run's changes (a `base:` patch beside the outputs); `loop`: the
+    camera's route again and again (frames 0: the whole route) until the run is stopped."""
     shipped = SHIPPED.resolve()
     base_ip = BASE_IP if netns else "127.0.0.1"
     source = "sim:office_moving?" + "&".join(f"{k}={v}" for k, v in DRIFT.items())
@@ -164,10 +175,16 @@ def _write_graph(out: Path, *, frames: int, rate_hz: float, netns: bool, ports: 
         "link": {"certs": str(out / "certs")},
         "rerun": {"dir": str(out / "rerun")},
         "services": [
-            {"id": "camera", "config": {"source": source, "count": frames, "rate_hz": rate_hz}},
+            {
+                "id": "camera",
+                "config": {"source": source, "count": frames, "rate_hz": rate_hz, "loop": loop},
+            },
             {
                 "id": "grid",
-                "config": {"checkpoint_path": str(out / "grid.sggrid"), "checkpoint_period_s": 1.0},
+                "config": {
+                    "checkpoint_path": str(out / "grid.sggrid"),
+                    "checkpoint_period_s": checkpoint_period_s,
+                },
             },
             {"id": "recorder", "config": {"output": str(out / "bus.mcap")}},
         ],
@@ -234,22 +251,31 @@ def _stop(proc: subprocess.Popen, timeout: float = 40.0) -> dict[str, int | None
     return codes
 
 
-def run_deployment(
+@dataclass
+class Deployment:
+    """Both hosts of a running deployment (deployed())."""
+
+    run: Run
+    graph: Path
+    ports: dict
+    link: object
+    procs: dict[str, subprocess.Popen]
+
+
+@contextlib.contextmanager
+def deployed(
     out: Path,
     *,
     frames: int,
     rate_hz: float,
-    cut_s: float = 0.0,
-    cut_after: int = 0,
-    timeout_s: float = 600.0,
-    progress=None,
     use_netns: bool | None = None,
-    during=None,
-) -> Run:
-    """Run robot and base until the base's grid has folded every frame; cut the link for cut_s
-    seconds once cut_after frames are in (0 = no cut)."""
+    loop: bool = False,
+    checkpoint_period_s: float = 1.0,
+):
+    """Start the base, wait until its services run, start the robot; stop both on exit (the robot
+    first, so the base records its last statuses; the base then checkpoints)."""
     from stereogrid.runtime import graph as g
-    from stereogrid.runtime import security
+    from stereogrid.runtime import recording, security
     from stereogrid.runtime.bus import free_port
 
     out.mkdir(parents=True, exist_ok=True)
@@ -263,15 +289,14 @@ def run_deployment(
     security.init_certs(
         out / "certs", ["robot", "base"], ip_addresses=("127.0.0.1", BASE_IP, ROBOT_IP), force=True
     )
-    graph = _write_graph(out, frames=frames, rate_hz=rate_hz, netns=netns, ports=ports)
+    graph = _write_graph(out, frames=frames, rate_hz=rate_hz, netns=netns, ports=ports, loop=loop,
+                         checkpoint_period_s=checkpoint_period_s)  # fmt: skip
     if netns:
         link = Namespaces(str(os.getpid() % 100000))
         robot_graph = graph
     else:
         link = LoopbackLink(ports["link"])
         robot_graph = _robot_view(graph, link.relay.endpoint("tls"))
-    from stereogrid.runtime import recording
-
     run = Run(out, frames, rate_hz, link.describe, recording_id=recording.new_recording_id())
     env = {**os.environ, recording.RECORDING_ID_ENV: run.recording_id}  # one recording, both hosts
     stereogrid = str(Path(sys.executable).with_name("stereogrid"))
@@ -291,6 +316,30 @@ def run_deployment(
                 # take the robot's first pairs as they come, not from the backlog afterwards
                 _wait_ready(out / "base", [s.id for s in g.load(graph).for_host("base")],
                             procs["base"], timeout_s=240)  # fmt: skip
+        yield Deployment(run, graph, ports, link, procs)
+    finally:
+        for host in ("robot", "base"):
+            if host in procs:
+                run.exit_codes[host] = _stop(procs[host])
+        link.down()
+
+
+def run_deployment(
+    out: Path,
+    *,
+    frames: int,
+    rate_hz: float,
+    cut_s: float = 0.0,
+    cut_after: int = 0,
+    timeout_s: float = 600.0,
+    progress=None,
+    use_netns: bool | None = None,
+    during=None,
+) -> Run:
+    """Run robot and base until the base's grid has folded every frame; cut the link for cut_s
+    seconds once cut_after frames are in (0 = no cut)."""
+    with deployed(out, frames=frames, rate_hz=rate_hz, use_netns=use_netns) as d:
+        run, link, procs = d.run, d.link, d.procs
         checkpoint = out / "grid.sggrid"
         deadline = time.monotonic() + timeout_s
         done = 0
@@ -313,7 +362,7 @@ def run_deployment(
                 first = time.monotonic()
                 run.startup_s = first - run.started
                 if during is not None:  # e.g. the intruders, while the deployment runs
-                    run.during = during(out, ports, link)
+                    run.during = during(out, d.ports, link)
             if progress is not None:
                 progress(done)
             if cut_s > 0 and cut_at is None and done >= cut_after:
@@ -329,12 +378,6 @@ def run_deployment(
                 run.cut["resume_s"] = time.monotonic() - run.cut["restored"]
         run.mapped_s = time.monotonic() - (first or run.started)
         run.bytes_up, run.bytes_down = link.bytes()
-    finally:
-        # the robot first, so the base records its last statuses; the base then checkpoints
-        for host in ("robot", "base"):
-            if host in procs:
-                run.exit_codes[host] = _stop(procs[host])
-        link.down()
     return run
 
 

@@ -362,6 +362,16 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
         func=lambda a: __import__("stereogrid.cli.deployment").cli.deployment.bench_main(a)
     )
 
+    p = bench.add_parser(
+        "soak", help="robot + base for a long run: memory, descriptors, drops, latency per minute"
+    )
+    add_json_arg(p)
+    p.add_argument("--out", default="out/bench_soak")
+    p.add_argument("--minutes", type=float, default=60.0)
+    p.add_argument("--rate", type=float, default=2.0, help="the camera's rate (Hz)")
+    p.add_argument("--sample-s", type=float, default=10.0, help="seconds between process samples")
+    p.set_defaults(func=lambda a: __import__("stereogrid.cli.soak").cli.soak.bench_main(a))
+
     p = bench.add_parser("bus", help="a 640×480 StereoFrame between two processes over zenoh")
     add_json_arg(p)
     p.add_argument("--count", type=int, default=1000)
@@ -437,7 +447,7 @@ def plugins_for(argv: list[str]) -> tuple[str, ...] | None:
         if len(words) < 2:
             return None
         stage = f"{command} {words[1]}"
-        if stage in ("bench bus", "bench deploy"):
+        if stage in ("bench bus", "bench deploy", "bench soak"):
             return ()
         return tuple(m for m, stages in PLUGIN_STAGES.items() if stage in stages) or None
     if command in CORE_COMMANDS:

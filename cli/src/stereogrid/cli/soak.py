@@ -143,6 +143,7 @@ def soak(
     rate_hz: float,
     sample_s: float = 10.0,
     warmup_min: float | None = None,
+    startup_timeout_s: float = 300.0,
     progress=None,
 ) -> dict:
     """Run the deployment for `minutes` (after it is up) and report its figures."""
@@ -172,6 +173,15 @@ def soak(
         )
         subs = _listen(session, watch, robot)
         try:
+            # the soak's clock starts with the first pair in the base's grid: start-up (the
+            # camera's preload, numba's caches) is not part of it
+            deadline = time.monotonic() + startup_timeout_s
+            while watch.frames_folded == 0 and time.monotonic() < deadline:
+                if any(p.poll() is not None for p in d.procs.values()):
+                    break
+                time.sleep(0.25)
+            if watch.frames_folded == 0:
+                problems.append(f"no pair reached the base's grid in {startup_timeout_s:.0f} s")
             t0 = time.monotonic()
             end = t0 + minutes * 60.0
             next_sample = t0
@@ -181,7 +191,7 @@ def soak(
                 for host, p in d.procs.items():
                     if p.poll() is not None:
                         problems.append(f"the {host} runner exited with {p.returncode}")
-                if problems or now >= end:
+                if problems or now >= end:  # a runner gone, or the time is up
                     break
                 if now >= next_sample:
                     _sample(_processes(out, d.procs), (now - t0) / 60.0, samples)

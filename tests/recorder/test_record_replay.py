@@ -18,7 +18,9 @@ from tests.recorder.publisher_process import expected_messages
 STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
 
 
-def start_recorder(port: int, path: Path, flush: float = 1.0) -> subprocess.Popen:
+def start_recorder(
+    port: int, path: Path, flush: float = 1.0, extra: list[str] = ()
+) -> subprocess.Popen:
     proc = subprocess.Popen(
         [
             STEREOGRID,
@@ -32,6 +34,7 @@ def start_recorder(port: int, path: Path, flush: float = 1.0) -> subprocess.Pope
             str(flush),
             "--robot",
             "robot1",
+            *extra,
         ],
         stderr=subprocess.PIPE,
         text=True,

@@ -6,6 +6,7 @@ import argparse
 import logging
 import sys
 import time
+from pathlib import Path
 
 log = logging.getLogger("stereogrid.cli")
 
@@ -257,6 +258,32 @@ def _cmd_status(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export_foxglove(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from stereogrid.recorder.export import check_log, export_foxglove
+
+    if not Path(args.input).is_file():
+        print(f"export-foxglove: {args.input} is not a file", file=sys.stderr)
+        return 2
+    bar = tqdm(desc="messages", unit="msg")
+    result = export_foxglove(args.input, args.output, ours=not args.views_only,
+                             occupied=args.occupied, progress=lambda n: bar.update(n - bar.n))  # fmt: skip
+    bar.close()
+    print(f"{args.output}: {result.views_out} Foxglove messages from {result.messages_in} of ours")
+    for reason, n in result.skipped.items():
+        print(f"  {n} without a view: {reason}")
+    rows = check_log(args.output)
+    print(f"{'topic':44} {'schema':32} {'messages':>8} {'parsed':>8}")
+    for r in rows:
+        print(f"{r.topic:44} {r.schema:32} {r.messages:8d} {r.decoded:8d}")
+    bad = [r for r in rows if r.decoded != r.messages]
+    if bad:
+        print(f"problem: {len(bad)} channels hold messages their schema does not parse",
+              file=sys.stderr)  # fmt: skip
+    return 1 if bad else 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from stereogrid.cli import demo
 
@@ -313,6 +340,18 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     p.add_argument("--wait", type=float, default=0.5, help="seconds to wait for subscribers first")
     add_bus_args(p)
     p.set_defaults(func=_cmd_replay)
+
+    p = sub.add_parser(
+        "export-foxglove",
+        help="a bus log with Foxglove's well-known schemas beside ours (images, clouds, poses)",
+    )
+    p.add_argument("input", help="a bus log (.mcap) that `stereogrid record` or a demo wrote")
+    p.add_argument("output", help="the .mcap file to write")
+    p.add_argument("--views-only", action="store_true", help="leave our own channels out")
+    p.add_argument(
+        "--occupied", type=float, default=0.7, help="probability from which a grid cell is shown"
+    )
+    p.set_defaults(func=_cmd_export_foxglove)
 
     p = sub.add_parser("run", help="start a deploy graph's services for one host")
     p.add_argument("graph", help="graph file, e.g. deploy/local.json5")
@@ -428,6 +467,7 @@ CORE_COMMANDS = (
     "demo",
     "record",
     "replay",
+    "export-foxglove",
     "run",
     "validate",
     "status",

@@ -22,6 +22,9 @@ from stereogrid.messages import codec
 log = logging.getLogger("stereogrid.mcap")
 
 PROFILE = "stereogrid"
+# Channel metadata of a view: another schema's rendering of our messages (e.g. Foxglove's), which
+# replay and scoring skip: read_bus_log yields our messages only unless asked.
+VIEW = "view"
 
 
 @dataclass
@@ -68,16 +71,26 @@ class BusLogWriter:
         return self._schemas[schema]
 
     def write(
-        self, key: str, schema: str, payload: bytes, log_time_ns: int, publish_time_ns: int
+        self,
+        key: str,
+        schema: str,
+        payload: bytes,
+        log_time_ns: int,
+        publish_time_ns: int,
+        *,
+        view: str = "",
     ) -> None:
         channel_key = (key, schema)
         if channel_key not in self._channels:
             schema_id = self._schema_id(schema)
+            metadata = {"schema": schema} if schema else {}
+            if view:
+                metadata[VIEW] = view
             self._channels[channel_key] = self._writer.register_channel(
                 topic=key,
                 message_encoding="protobuf" if schema_id else "",
                 schema_id=schema_id,
-                metadata={"schema": schema} if schema else {},
+                metadata=metadata,
             )
         channel_id = self._channels[channel_key]
         seq = self._sequence.get(channel_id, 0)
@@ -90,6 +103,17 @@ class BusLogWriter:
             sequence=seq,
         )
         self.messages += 1
+
+    def write_view(
+        self, topic: str, message, log_time_ns: int, publish_time_ns: int, *, view: str
+    ) -> None:
+        """A message of another schema family (e.g. foxglove.PointCloud) on a view channel."""
+        schema = message.DESCRIPTOR.full_name
+        if schema not in self._schemas:
+            data = build_file_descriptor_set(type(message)).SerializeToString()
+            self._schemas[schema] = self._writer.register_schema(schema, "protobuf", data)
+        self.write(topic, schema, message.SerializeToString(), log_time_ns, publish_time_ns,
+                   view=view)  # fmt: skip
 
     def flush(self) -> None:
         """Close the chunk in progress and push it to the file (survives a SIGKILL afterwards)."""
@@ -110,8 +134,11 @@ class BusLogWriter:
         self.close()
 
 
-def read_bus_log(path: str | Path, *, allow_truncated: bool = True) -> Iterator[LoggedMessage]:
-    """Messages in file order. A truncated file (a killed recorder) yields its readable prefix."""
+def read_bus_log(
+    path: str | Path, *, allow_truncated: bool = True, include_views: bool = False
+) -> Iterator[LoggedMessage]:
+    """Messages in file order. A truncated file (a killed recorder) yields its readable prefix.
+    Views (channels marked VIEW) are skipped unless include_views."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path} does not exist")
@@ -127,7 +154,7 @@ def read_bus_log(path: str | Path, *, allow_truncated: bool = True) -> Iterator[
                     channels[record.id] = record
                 elif isinstance(record, Message):
                     channel = channels.get(record.channel_id)
-                    if channel is None:
+                    if channel is None or (VIEW in channel.metadata and not include_views):
                         continue
                     schema = schemas.get(channel.schema_id)
                     yield LoggedMessage(

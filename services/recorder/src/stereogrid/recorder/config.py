@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Annotated, Literal
 
-from annotated_types import Gt
+from annotated_types import Gt, Lt
 
 from stereogrid.runtime import keys
 
@@ -18,3 +18,8 @@ class RecorderConfig:
     flush_period_s: Annotated[float, Gt(0)] = 1.0
     chunk_size: Annotated[int, Gt(0)] = 4 * 1024 * 1024
     compression: Literal["zstd", "lz4", "none"] = "zstd"
+    # Foxglove's well-known schemas beside ours (images, point clouds, poses, paths: see
+    # recorder/foxglove.py), so that Foxglove shows the log as a scene; costs the recorder the
+    # decoding of each frame, evidence and snapshot it records.
+    foxglove: bool = False
+    foxglove_occupied: Annotated[float, Gt(0), Lt(1)] = 0.7  # a grid cell shown from this p

@@ -12,6 +12,8 @@ from pathlib import Path
 
 import zenoh
 
+from stereogrid.messages.codec import MessageError
+from stereogrid.recorder import foxglove
 from stereogrid.recorder.config import RecorderConfig
 from stereogrid.runtime import bus
 from stereogrid.runtime.mcap_log import BusLogWriter, read_bus_log
@@ -60,8 +62,24 @@ class RecorderNode(Node):
             self._pending.clear()
         for key, schema, payload, log_ns, publish_ns in items:
             self._writer.write(key, schema, payload, log_ns, publish_ns)
+            if self.recorder.foxglove:
+                self._write_views(key, schema, payload, log_ns, publish_ns)
         self.counters.add(processed=len(items))
         return len(items)
+
+    def _write_views(self, key, schema, payload, log_ns, publish_ns) -> None:
+        try:
+            views = foxglove.views(key, schema, payload, occupied=self.recorder.foxglove_occupied)
+        except (MessageError, ValueError) as exc:  # recorded as it came; only its view is missing
+            skipped = self.metrics.get("views_skipped", 0.0)
+            self.metrics["views_skipped"] = skipped + 1
+            if not skipped:  # said once; the count goes on in the status
+                self.counters.error(f"no Foxglove view of a {schema} on {key}: {exc}"[:200])
+            return
+        for topic, view in views:
+            self._writer.write_view(topic, view, log_ns, publish_ns, view="foxglove")
+        if views:
+            self.metrics["views_written"] = self.metrics.get("views_written", 0.0) + len(views)
 
     def step(self) -> bool:
         written = self._drain()

@@ -15,8 +15,9 @@ import numpy as np
 import pytest
 from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
 
-from stereogrid.geometry import GridSpec
+from stereogrid.geometry import GridSpec, StereoRig
 from stereogrid.messages import codec
+from stereogrid.messages.calibration import calibration_to_msg
 from stereogrid.messages.evidence import evidence_to_msg
 from stereogrid.messages.frame import stereo_frame_to_msg
 from stereogrid.messages.grid import snapshot_to_msg
@@ -68,8 +69,11 @@ def _messages(stamp: int = 1_000_000_000):
     plan = planner_pb2.Plan(found=True, length_m=2.0)
     plan.header.CopyFrom(h)
     plan.poses.extend(geometry_pb2.Pose2(x=0.5 * i, y=0.1 * i, yaw=0.2) for i in range(5))
+    rig = StereoRig(left.shape[1], left.shape[0], 718.9, 718.9, 607.2, 185.2, 0.54)
+    calibration = calibration_to_msg(rig, header=h)
     k = lambda s, o: keys.topic("robot1", s, o)  # noqa: E731
     return {
+        k("camera", "calibration"): calibration,
         k("camera", "frames"): frame,
         k("stereo", "evidence"): ev,
         k("grid", "snapshot"): snap,
@@ -110,8 +114,13 @@ def test_each_view_holds_what_its_message_holds():
         pytest.approx(math.cos(0.2))
     )
     tf = [t for m in views["/tf"] for t in m.transforms]
-    assert {t.child_frame_id for t in tf} == {"rig_odometry", "rig"}
-    assert all(t.parent_frame_id == "world" for t in tf)
+    assert {t.child_frame_id for t in tf if t.parent_frame_id == "world"} == {"rig_odometry", "rig"}
+    cal = views["/robot1/camera/calibration/right"][0]
+    assert (cal.width, cal.height, cal.frame_id) == (left.shape[1], left.shape[0], "right")
+    assert cal.K[0] == pytest.approx(718.9) and cal.P[3] == pytest.approx(-718.9 * 0.54)
+    cameras = {(t.parent_frame_id, t.child_frame_id): t for m in views["/tf"] for t in m.transforms}
+    assert cameras[("left", "right")].translation.x == pytest.approx(0.54)
+    assert ("rig_odometry", "left") in cameras
     path = views["/robot1/navigator/plan"][0].poses
     assert [p.position.x for p in path] == pytest.approx([0.0, 0.5, 1.0, 1.5, 2.0])
     line = views["/robot1/navigator/plan/scene"][0].entities[0].lines[0]
@@ -147,8 +156,8 @@ def test_an_exported_log_reads_back_through_its_own_schemas(tmp_path):
     result = export_foxglove(src, dst)
     assert result.messages_in == n
     assert sum(result.skipped.values()) == 1  # the record that does not decode
-    # 3 x (2 images + tf, a cloud, a cloud, a pose + tf, a path + a scene)
-    assert result.views_out == 3 * 9
+    # 3 x (2 calibrations + tf, 2 images + tf, a cloud, a cloud, a pose + tf, a path + a scene)
+    assert result.views_out == 3 * 12
     rows = {r.topic: r for r in check_log(dst)}
     evidence = rows.pop("sg/@v1/robot1/stereo/evidence")
     assert (evidence.messages, evidence.decoded) == (4, 3)  # the bad record, copied, is found
@@ -161,7 +170,8 @@ def test_an_exported_log_reads_back_through_its_own_schemas(tmp_path):
         "/robot1/localize/pose": ("foxglove.PoseInFrame", 3),
         "/robot1/navigator/plan": ("foxglove.PosesInFrame", 3),
         "/robot1/navigator/plan/scene": ("foxglove.SceneUpdate", 3),
-        "/tf": ("foxglove.FrameTransforms", 6),
+        "/tf": ("foxglove.FrameTransforms", 9),
+        "/robot1/camera/calibration/left": ("foxglove.CameraCalibration", 3),
         "sg/@v1/robot1/stereo/evidence": ("stereogrid.v1.StereoEvidence", 4),
     }
     for topic, (schema, count) in expect.items():
@@ -169,7 +179,7 @@ def test_an_exported_log_reads_back_through_its_own_schemas(tmp_path):
     # ours, unchanged and in order, is all that replay and scoring read
     ours = list(read_bus_log(dst))
     assert [m.payload for m in ours] == [m.payload for m in read_bus_log(src)]
-    assert len(list(read_bus_log(dst, include_views=True))) == n + 27
+    assert len(list(read_bus_log(dst, include_views=True))) == n + 36
     check = subprocess.run([str(Path(sys.executable).with_name("rerun")), "mcap", "check", str(dst)],
                            capture_output=True, text=True, timeout=120)  # fmt: skip
     assert check.returncode == 0, check.stdout + check.stderr
@@ -211,7 +221,7 @@ def test_the_recorder_writes_the_views_live(tmp_path):
             except FileNotFoundError:
                 return 0
 
-        wait_until(lambda: views_in() >= len(msgs) + 10, timeout=30)
+        wait_until(lambda: views_in() >= len(msgs) + 12, timeout=30)
     assert stop_recorder(rec) == 0
     rows = {r.topic: r for r in check_log(path)}
     assert rows["/robot1/grid/snapshot"].schema == "foxglove.PointCloud"

@@ -8,6 +8,8 @@ marked as views so that replay and scoring skip them.
 
 | our message (key)              | Foxglove view (topic)                                       |
 |--------------------------------|-------------------------------------------------------------|
+| StereoCalibration              | CameraCalibration `/{robot}/camera/calibration/left`, right |
+|                                | (a rectified rig); `/tf` rig_odometry -> left -> right      |
 | StereoFrame (camera/frames)    | RawImage `/{robot}/camera/frames/left` and `.../right`;     |
 |                                | FrameTransforms `/tf` world -> rig_odometry                 |
 | StereoEvidence                 | PointCloud `/{robot}/stereo/evidence` (x, y, z, weight)     |
@@ -26,6 +28,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
 from foxglove_schemas_protobuf.Color_pb2 import Color
 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
@@ -46,10 +49,19 @@ from google.protobuf.timestamp_pb2 import Timestamp
 
 from stereogrid.geometry.transforms import rotation_to_quaternion
 from stereogrid.messages import codec
+from stereogrid.messages.calibration import msg_to_calibration
 from stereogrid.messages.evidence import msg_to_evidence
 from stereogrid.messages.grid import msg_to_snapshot
 from stereogrid.runtime import keys
-from stereogrid.v1 import evidence_pb2, grid_pb2, image_pb2, planner_pb2, pose_pb2, stereo_frame_pb2
+from stereogrid.v1 import (
+    calibration_pb2,
+    evidence_pb2,
+    grid_pb2,
+    image_pb2,
+    planner_pb2,
+    pose_pb2,
+    stereo_frame_pb2,
+)
 
 VIEW_METADATA = {"view": "foxglove"}  # channel metadata: a view, not one of our messages
 TF_TOPIC = "/tf"
@@ -136,6 +148,32 @@ def _frame_views(key: str, msg: stereo_frame_pb2.StereoFrame):
         yield TF_TOPIC, _transform(stamp, "world", "rig_odometry", T)
 
 
+def _calibration_views(key: str, msg: calibration_pb2.StereoCalibration):
+    """A rectified rig's pinhole pair (a raw rig's frames are not rectified: no calibration of
+    Foxglove's pinhole kind fits them) and the cameras' place on the rig."""
+    rig = msg_to_calibration(msg)
+    stamp = _stamp(msg.header.stamp_ns)
+    if rig.rectified:
+        K = [rig.fx, 0.0, rig.cx, 0.0, rig.fy, rig.cy, 0.0, 0.0, 1.0]
+        for side, tx in (("left", 0.0), ("right", -rig.fx * rig.baseline_m)):
+            P = [rig.fx, 0.0, rig.cx, tx, 0.0, rig.fy, rig.cy, 0.0, 0.0, 0.0, 1.0, 0.0]
+            yield _topic(key, side), CameraCalibration(
+                timestamp=stamp, frame_id=side, width=rig.width, height=rig.height,
+                distortion_model="plumb_bob", D=[0.0] * 5, K=K, R=[1, 0, 0, 0, 1, 0, 0, 0, 1], P=P,
+            )  # fmt: skip
+    T_left_right = np.eye(4)
+    T_left_right[0, 3] = rig.baseline_m  # rectified: the right camera along the left's +x
+    yield (
+        TF_TOPIC,
+        FrameTransforms(
+            transforms=[
+                *_transform(stamp, "rig_odometry", "left", rig.T_rig_left).transforms,
+                *_transform(stamp, "left", "right", T_left_right).transforms,
+            ]
+        ),
+    )
+
+
 def _evidence_views(key: str, msg: evidence_pb2.StereoEvidence):
     ev = msg_to_evidence(msg)
     yield _topic(key), _cloud(_stamp(ev.stamp_ns), ev.endpoints, ev.weights, "weight")
@@ -181,6 +219,7 @@ def _plan_views(key: str, msg: planner_pb2.Plan):
 
 _VIEWS = {
     "stereogrid.v1.StereoFrame": (stereo_frame_pb2.StereoFrame, _frame_views),
+    "stereogrid.v1.StereoCalibration": (calibration_pb2.StereoCalibration, _calibration_views),
     "stereogrid.v1.StereoEvidence": (evidence_pb2.StereoEvidence, _evidence_views),
     "stereogrid.v1.GridSnapshot": (grid_pb2.GridSnapshot, _snapshot_views),
     "stereogrid.v1.PoseEstimate": (pose_pb2.PoseEstimate, _pose_views),

@@ -53,6 +53,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             stop=stop,
         )
     print(f"replayed {result.messages} messages on {result.keys} keys in {result.seconds:.2f} s")
+    if result.ended_early is not None:
+        print(f"stopped early: {result.ended_early.describe()}", flush=True)
     return 0
 
 
@@ -272,6 +274,11 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
         prog="stereogrid", description="stereo vision into 3D evidence grids"
     )
     parser.add_argument("-v", "--verbose", action="store_true")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="a traceback instead of the one-line error (also STEREOGRID_DEBUG=1)",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser(
@@ -465,6 +472,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser(plugins_for(argv)).parse_args(argv)
     setup_logging(args.verbose)
+    from stereogrid.cli.errors import command_name
+
+    command = command_name(args)
     if args.command == "bench":  # every bench names the kernels' path and the CPU it ran on
         from stereogrid import simd
         from stereogrid.runtime import cli_common
@@ -472,13 +482,15 @@ def main(argv: list[str] | None = None) -> int:
         cli_common.RESULT_FIELDS.update(simd.describe())
     try:
         return int(args.func(args) or 0)
-    except ValueError as exc:
-        from stereogrid.runtime.config import ConfigError
+    except Exception as exc:
+        # An operator's mistake is one line that says what to do; a bug keeps its traceback.
+        from stereogrid.cli import errors
 
-        if not isinstance(exc, ConfigError):
+        message = None if errors.debug_wanted(argv) else errors.describe(exc, command)
+        if message is None:
             raise
-        print(f"stereogrid {args.command}: {exc}", file=sys.stderr)
-        return 2
+        print(f"stereogrid {command}: error: {message}", file=sys.stderr, flush=True)
+        return errors.EXIT_CODE
 
 
 if __name__ == "__main__":

@@ -145,7 +145,7 @@ def _add_config_args(p) -> None:
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg
+    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, seed
 
     p = commands.add_parser(
         "ab", help="replay a recorded run through variants with one service swapped; a report"
@@ -181,7 +181,7 @@ def register(commands, bench, evals) -> None:
     )
     p.add_argument("--poses", choices=["odometry", "truth", "none"], default=None)
     p.add_argument("--out", default=None, help="output folder (default out/map/SOURCE)")
-    p.add_argument("--seed", type=int, default=0, help="sim scenes: textures, placement, noise")
+    p.add_argument("--seed", type=seed, default=0, help="sim scenes: textures, placement, noise")
     p.add_argument("--frames", type=int, default=0, help="sim scenes: number of poses (0: all)")
     p.add_argument("--width", type=int, default=0, help="sim scenes: image width (0: 640)")
     p.add_argument("--no-rerun", action="store_true", help="skip the .rrd")
@@ -193,7 +193,7 @@ def register(commands, bench, evals) -> None:
         "map", help="office map vs exact ground truth, beside OpenCV SGBM + OctoMap"
     )
     add_json_arg(p)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--poses", choices=["odometry", "truth"], default=None)
     p.add_argument("--frames", type=int, default=0, help="office poses to use (0: all 20)")
     p.add_argument("--width", type=int, default=0, help="image width (0: 640)")

@@ -51,7 +51,62 @@ class BusConfig:
     extra: dict[str, object] = field(default_factory=dict)
 
 
+class BusError(RuntimeError):
+    """A zenoh session that cannot open: a port another process holds, an endpoint nothing answers
+    on, a malformed endpoint or setting. The message names the endpoint and what to do."""
+
+
+_ENDPOINT_FORM = "expected PROTOCOL/ADDRESS:PORT, e.g. tcp/127.0.0.1:7447"
+
+
+def _zenoh_reason(exc: Exception) -> str:
+    # zenoh's messages end with " at /path/to/source.rs:LINE." (sometimes more than once)
+    return str(exc).split(" at /")[0].strip()
+
+
+def _endpoint_in(text: str, candidates: list[str]) -> str:
+    return next((e for e in candidates if e in text), candidates[0] if candidates else "")
+
+
+def bus_error(exc: Exception, bus: BusConfig) -> BusError:
+    """What went wrong opening a session with `bus`, in one sentence with what to do."""
+    reason = _zenoh_reason(exc)
+    listen, connect = list(bus.listen or []), list(bus.connect or [])
+    if "Address already in use" in reason or "os error 98" in reason:
+        where = _endpoint_in(reason, listen) or "its listen endpoint"
+        return BusError(
+            f"{where} is already in use: another `stereogrid run` (or a node or router started "
+            "by hand) may hold it; stop that one (`stereogrid status` lists the graphs running "
+            "here) or listen on another port"
+        )
+    if "Unable to connect to any of" in reason:
+        where = ", ".join(connect) or "its connect endpoints"
+        return BusError(
+            f"nothing answers at {where}: start the router or graph there first "
+            "(`stereogrid run GRAPH`), or check the address and port"
+        )
+    if "Endpoints must be of the form" in reason or "endpoint" in reason.lower():
+        bad = reason.rsplit(": ", 1)[-1].split(" ")[0] if ": " in reason else reason
+        return BusError(f"bad endpoint {bad!r}: {_ENDPOINT_FORM}")
+    if "Can not create a new" in reason and "listener" in reason:
+        where = _endpoint_in(reason, listen) or "its listen endpoint"
+        return BusError(
+            f"cannot listen on {where} ({reason}); listen on an address of this machine "
+            "(e.g. tcp/127.0.0.1:0 for any free port)"
+        )
+    return BusError(
+        f"the zenoh session does not open ({reason}); check --zenoh, --mode, --listen and --connect"
+    )
+
+
 def zenoh_config(bus: BusConfig) -> zenoh.Config:
+    try:
+        return _zenoh_config(bus)
+    except zenoh.ZError as exc:
+        raise bus_error(exc, bus) from None
+
+
+def _zenoh_config(bus: BusConfig) -> zenoh.Config:
     if bus.config_file:
         path = Path(bus.config_file)
         if not path.exists():
@@ -77,7 +132,12 @@ def zenoh_config(bus: BusConfig) -> zenoh.Config:
 
 
 def open_session(bus: BusConfig) -> zenoh.Session:
-    return zenoh.open(zenoh_config(bus))
+    """A zenoh session; BusError (naming the endpoint and what to do) when it cannot open."""
+    config = zenoh_config(bus)
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as exc:
+        raise bus_error(exc, bus) from None
 
 
 def free_port(host: str = "127.0.0.1") -> int:

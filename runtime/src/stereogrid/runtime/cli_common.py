@@ -79,6 +79,17 @@ def node_config(args: argparse.Namespace) -> NodeConfig:
     return resolved
 
 
+def seed(text: str) -> int:
+    """An argparse type for --seed: a whole number 0 .. 2**32 - 1 (what numpy's generators take)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+    if not 0 <= value < 2**32:
+        raise argparse.ArgumentTypeError(f"{value} is out of range: a seed is 0 .. 4294967295")
+    return value
+
+
 def setup_logging(verbose: bool = False) -> None:
     logging.basicConfig(
         level=logging.DEBUG if verbose else logging.INFO,

@@ -22,7 +22,7 @@ from dataclasses import asdict, dataclass
 
 import zenoh
 
-from stereogrid.runtime.bus import BusConfig, zenoh_config
+from stereogrid.runtime.bus import BusConfig, BusError, zenoh_config
 from stereogrid.runtime.security import TLS, HostCerts, usrpwd_settings
 
 
@@ -97,6 +97,8 @@ class _Count:
 def _open(config: BusConfig) -> tuple[zenoh.Session | None, str]:
     try:
         return zenoh.open(zenoh_config(config)), ""
+    except BusError as exc:  # a setting zenoh refuses before it opens anything
+        return None, str(exc)
     except zenoh.ZError as exc:
         return None, str(exc).split(" at ")[0]
 

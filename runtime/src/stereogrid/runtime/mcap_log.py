@@ -7,7 +7,8 @@ afterwards leaves a readable prefix. The reader reads such truncated files up to
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+import struct
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -110,17 +111,61 @@ class BusLogWriter:
         self.close()
 
 
-def read_bus_log(path: str | Path, *, allow_truncated: bool = True) -> Iterator[LoggedMessage]:
-    """Messages in file order. A truncated file (a killed recorder) yields its readable prefix."""
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+@dataclass
+class EndedEarly:
+    """Where a bus log stops short of its end (a recorder killed, or its disk full): the messages
+    before `offset` (the end of the last whole record) were read; the rest is lost."""
+
+    path: str
+    offset: int  # bytes read as whole records
+    size: int  # the file's size
+    messages: int  # messages read before the damage
+    last_log_time_ns: int  # the last one's log time (0: none)
+    reason: str
+
+    def describe(self) -> str:
+        last = f", the last logged at {self.last_log_time_ns} ns" if self.messages else ""
+        return (
+            f"{self.path} ends early at byte {self.offset} of {self.size} ({self.reason}): "
+            f"{self.messages} messages before it{last}; what came after is not in the file"
+        )
+
+
+def read_bus_log(
+    path: str | Path,
+    *,
+    allow_truncated: bool = True,
+    on_ended_early: Callable[[EndedEarly], None] | None = None,
+) -> Iterator[LoggedMessage]:
+    """Messages in file order. A truncated file (a killed recorder, a full disk) yields its
+    readable prefix and reports where it stopped to `on_ended_early` (and the log); a file that is
+    not an MCAP file at all is refused with ValueError."""
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"{path} does not exist")
+    if path.is_dir():
+        raise IsADirectoryError(0, "a folder, not an MCAP file", str(path))
+    size = path.stat().st_size
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
     with open(path, "rb") as f:
+        head = f.read(len(MCAP_MAGIC))
+        if head != MCAP_MAGIC[: len(head)] or (len(head) < len(MCAP_MAGIC) and size > len(head)):
+            raise ValueError(
+                f"{path} is not an MCAP file (it does not begin with MCAP's magic bytes); give a "
+                "bus log that `stereogrid record` wrote"
+            )
+        f.seek(0)
         reader = StreamReader(f, skip_magic=False)
+        messages = 0
+        last_ns = 0
+        whole = 0  # the end of the last whole record
         try:
             for record in reader.records:
+                whole = f.tell()
                 if isinstance(record, Schema):
                     schemas[record.id] = record
                 elif isinstance(record, Channel):
@@ -130,6 +175,8 @@ def read_bus_log(path: str | Path, *, allow_truncated: bool = True) -> Iterator[
                     if channel is None:
                         continue
                     schema = schemas.get(channel.schema_id)
+                    messages += 1
+                    last_ns = record.log_time
                     yield LoggedMessage(
                         key=channel.topic,
                         schema=schema.name if schema else channel.metadata.get("schema", ""),
@@ -138,9 +185,11 @@ def read_bus_log(path: str | Path, *, allow_truncated: bool = True) -> Iterator[
                         publish_time_ns=record.publish_time,
                         sequence=record.sequence,
                     )
-        except (McapError, EOFError, ValueError, OSError) as exc:
+        except (McapError, EOFError, ValueError, OSError, struct.error) as exc:
             if not allow_truncated:
                 raise
-            log.warning(
-                "%s ends early (%s: %s); read its readable prefix", path, type(exc).__name__, exc
-            )
+            reason = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            ended = EndedEarly(str(path), whole, size, messages, last_ns, reason)
+            log.warning("%s", ended.describe())
+            if on_ended_early is not None:
+                on_ended_early(ended)

@@ -7,7 +7,7 @@ import sys
 
 
 def add_parser(sub) -> None:
-    from stereogrid.runtime.cli_common import add_json_arg
+    from stereogrid.runtime.cli_common import add_json_arg, seed
 
     from . import SERVICES
 
@@ -20,7 +20,7 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--cases", type=int, default=100, metavar="N", help="how many cases (default 100)"
     )
-    p.add_argument("--seed", type=int, default=0, metavar="S", help="the campaign's seed")
+    p.add_argument("--seed", type=seed, default=0, metavar="S", help="the campaign's seed")
     p.add_argument("--start", metavar="CMD", default=None,
                    help="the implementation to start (a command line; default: ours); it is given "
                    "SG_CONNECT, SG_ROBOT and SG_STATUS_PERIOD_S")  # fmt: skip

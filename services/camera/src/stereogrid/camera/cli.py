@@ -294,14 +294,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 def register(commands, bench, evals) -> None:
     from stereogrid.camera.sim import SCENES
-    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, add_node_args, seed
 
     p = commands.add_parser(
         "sim", help="render a synthetic scene with exact ground truth to a folder"
     )
     p.add_argument("scene", nargs="?", default="office", choices=SCENES)
     p.add_argument("--out", default="out/sim", help="output folder (the folder:PATH format)")
-    p.add_argument("--seed", type=int, default=0, help="textures, placement errors, noise")
+    p.add_argument("--seed", type=seed, default=0, help="textures, placement errors, noise")
     p.add_argument("--width", type=int, default=0)
     p.add_argument("--height", type=int, default=0)
     p.add_argument("--frames", type=int, default=0, help="number of poses (0: all of the scene's)")
@@ -340,7 +340,7 @@ def register(commands, bench, evals) -> None:
         default=None,
         help="e.g. sim:office, kitti:PATH, folder:PATH (data:NAME = shared data)",
     )
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--seed", type=seed, default=None)
     p.add_argument(
         "--rate",
         type=float,
@@ -364,7 +364,7 @@ def register(commands, bench, evals) -> None:
 
     p = bench.add_parser("sim", help="render speed: one 640×480 pair and the 20-pair office")
     add_json_arg(p)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
     p.add_argument("--repeat", type=int, default=3)
@@ -373,7 +373,7 @@ def register(commands, bench, evals) -> None:
 
     p = evals.add_parser("sim", help="OpenCV SGBM against the office's exact disparity")
     add_json_arg(p)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument(
         "--scene", default="office", choices=[s for s in SCENES if s != "office_fisheye"]
     )

@@ -97,7 +97,7 @@ def _cmd_gicp_node(args: argparse.Namespace) -> int:
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, add_node_args, seed
 
     p = evals.add_parser(
         "localize", help="continuous localization, grid-to-grid vs GICP, KITTI teach and repeat"
@@ -105,10 +105,10 @@ def register(commands, bench, evals) -> None:
     add_json_arg(p)
     p.add_argument("sources", nargs="*", default=[], help="extra real sequences: kitti:PATH")
     p.add_argument("--trials", type=int, default=40, help="random grid-to-grid registrations")
-    p.add_argument("--seed", type=int, default=0, help="draws the pairs and the KITTI guesses")
+    p.add_argument("--seed", type=seed, default=0, help="draws the pairs and the KITTI guesses")
     p.add_argument(
         "--route-seed",
-        type=int,
+        type=seed,
         default=1,
         help="sim:office seed of the driven route (the map is seed 0)",
     )

@@ -194,7 +194,7 @@ def _navigator_settings(args, config=None):
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.runtime.cli_common import add_bus_args, add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_bus_args, add_json_arg, add_node_args, seed
 
     p = commands.add_parser(
         "plan", help="ask the running planner for a path to a goal (start: --start, else the "
@@ -256,7 +256,7 @@ def register(commands, bench, evals) -> None:
     )
     add_json_arg(p)
     p.add_argument("--paths", type=int, default=10_000)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--threshold", type=float, help="default: the planner's (PlanOptions)")
     p.add_argument("--unknown-prior", type=float, help="default: the planner's")
     p.add_argument("--random-plans", type=int, default=8,
@@ -273,6 +273,6 @@ def register(commands, bench, evals) -> None:
     )
     add_json_arg(p)
     p.add_argument("--paths", type=int, default=200)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--repeats", type=int, default=3)
     p.set_defaults(func=_cmd_bench)

@@ -14,7 +14,7 @@ import zenoh
 
 from stereogrid.recorder.config import RecorderConfig
 from stereogrid.runtime import bus
-from stereogrid.runtime.mcap_log import BusLogWriter, read_bus_log
+from stereogrid.runtime.mcap_log import BusLogWriter, EndedEarly, read_bus_log
 from stereogrid.runtime.node import Node, NodeConfig
 
 log = logging.getLogger("stereogrid.recorder")
@@ -86,6 +86,8 @@ class ReplayResult:
     messages: int
     seconds: float
     keys: int
+    # where a truncated file stopped (its messages before that point were replayed); None: whole
+    ended_early: EndedEarly | None = None
 
 
 def replay(
@@ -99,10 +101,13 @@ def replay(
     stop: threading.Event | None = None,
     on_message: Callable[[int], None] | None = None,
 ) -> ReplayResult:
-    """Publish an MCAP bus log back on its keys, with the recorded spacing scaled by 1/rate."""
+    """Publish an MCAP bus log back on its keys, with the recorded spacing scaled by 1/rate. A
+    truncated file replays what it holds; the result says where it stopped."""
     if rate <= 0:
         raise ValueError(f"replay rate must be positive, got {rate}")
-    messages = sorted(read_bus_log(path), key=lambda m: (m.log_time_ns, m.sequence))
+    ended: list[EndedEarly] = []
+    logged = read_bus_log(path, on_ended_early=ended.append)
+    messages = sorted(logged, key=lambda m: (m.log_time_ns, m.sequence))
     if key_expr is not None:
         selector = zenoh.KeyExpr(key_expr)
         messages = [m for m in messages if selector.intersects(zenoh.KeyExpr(m.key))]
@@ -141,4 +146,5 @@ def replay(
             break
     for p in publishers.values():
         p.undeclare()
-    return ReplayResult(sent, time.monotonic() - t0, len({k for k, _ in publishers}))
+    keys = len({k for k, _ in publishers})
+    return ReplayResult(sent, time.monotonic() - t0, keys, ended[0] if ended else None)

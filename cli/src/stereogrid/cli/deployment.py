@@ -509,6 +509,7 @@ def demo_main(args) -> int:
     from stereogrid.runtime.recording import RecordingConfig
 
     out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)  # an unwritable folder is said before anything starts
     frames = max(1, min(int(args.frames), 20))
     rate = float(getattr(args, "rate", 0.0) or 2.0)
     print("stereogrid demo: a robot and a base station on this machine, as deployed")

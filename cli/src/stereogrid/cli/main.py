@@ -268,7 +268,13 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentParser:
     """The whole command line; `plugins` limits which service modules are imported (all by default)."""
     from stereogrid.runtime import keys
-    from stereogrid.runtime.cli_common import add_bus_args, add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import (
+        add_bus_args,
+        add_json_arg,
+        add_node_args,
+        number,
+        whole,
+    )
 
     parser = argparse.ArgumentParser(
         prog="stereogrid", description="stereo vision into 3D evidence grids"
@@ -285,7 +291,9 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
         "demo", help="the main job: the synthetic office mapped by the real services over the bus"
     )
     p.add_argument("--out", default="out/demo", help="output folder")
-    p.add_argument("--frames", type=int, default=20, help="office pairs to map (at most 20)")
+    p.add_argument(
+        "--frames", type=whole(1, 20), default=20, help="office pairs to map (at most 20)"
+    )
     p.add_argument(
         "--graph",
         help="run this single-host graph instead (e.g. deploy/local.json5); default: the robot + "
@@ -312,12 +320,17 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     p.add_argument("input", help="the .mcap file to replay")
     g = p.add_mutually_exclusive_group()
     g.add_argument(
-        "--rate", type=float, default=1.0, help="speed factor against the recorded spacing"
+        "--rate",
+        type=number(0, above=True),
+        default=1.0,
+        help="speed factor against the recorded spacing",
     )
     g.add_argument("--fast", action="store_true", help="as fast as possible")
     p.add_argument("--loop", action="store_true", help="start again at the end")
     p.add_argument("--keys", default=None, help="replay only keys that intersect this expression")
-    p.add_argument("--wait", type=float, default=0.5, help="seconds to wait for subscribers first")
+    p.add_argument(
+        "--wait", type=number(0), default=0.5, help="seconds to wait for subscribers first"
+    )
     add_bus_args(p)
     p.set_defaults(func=_cmd_replay)
 
@@ -328,7 +341,7 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     )
     p.add_argument("--run-dir", default="out/run", help="logs, pids and per-service configs")
     p.add_argument(
-        "--duration", type=float, default=0.0, help="stop after this many seconds (0 = never)"
+        "--duration", type=number(0), default=0.0, help="stop after this many seconds (0 = never)"
     )
     p.add_argument(
         "--no-router", action="store_true", help="do not open the graph's router endpoint here"
@@ -344,7 +357,7 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     p.set_defaults(func=_cmd_validate)
 
     p = sub.add_parser("status", help="list live services and their last NodeStatus")
-    p.add_argument("--timeout", type=float, default=1.0)
+    p.add_argument("--timeout", type=number(0, above=True), default=1.0)
     add_bus_args(p)
     p.set_defaults(func=_cmd_status)
 
@@ -362,17 +375,26 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     )
     add_json_arg(p)
     p.add_argument("--out", default="out/bench_deploy")
-    p.add_argument("--frames", type=int, default=20)
-    p.add_argument("--rate", type=float, default=10.0, help="the camera's rate (Hz)")
-    p.add_argument("--cut-s", type=float, default=30.0, help="cut the link this long (0 = no cut)")
+    p.add_argument("--frames", type=whole(1), default=20)
+    p.add_argument(
+        "--rate", type=number(0, above=True), default=10.0, help="the camera's rate (Hz)"
+    )
+    p.add_argument(
+        "--cut-s", type=number(0), default=30.0, help="cut the link this long (0 = no cut)"
+    )
     p.set_defaults(
         func=lambda a: __import__("stereogrid.cli.deployment").cli.deployment.bench_main(a)
     )
 
     p = bench.add_parser("bus", help="a 640×480 StereoFrame between two processes over zenoh")
     add_json_arg(p)
-    p.add_argument("--count", type=int, default=1000)
-    p.add_argument("--rate", type=float, default=30.0, help="paced rate for the latency phase (Hz)")
+    p.add_argument("--count", type=whole(1), default=1000)
+    p.add_argument(
+        "--rate",
+        type=number(0, above=True),
+        default=30.0,
+        help="paced rate for the latency phase (Hz)",
+    )
     p.add_argument("--no-shm", action="store_true", help="skip the shared-memory phase")
     p.set_defaults(func=bench_bus.main)
     certs.register(sub)

@@ -145,7 +145,7 @@ def _add_config_args(p) -> None:
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, seed
+    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, seed, whole
 
     p = commands.add_parser(
         "ab", help="replay a recorded run through variants with one service swapped; a report"
@@ -158,14 +158,14 @@ def register(commands, bench, evals) -> None:
     )  # fmt: skip
     p.add_argument("--graph", default="deploy/local.json5", help="the services' settings")
     p.add_argument("--out", default="out/ab", help="report folder")
-    p.add_argument("--frames", type=int, default=0, help="first N inputs only (0: all)")
+    p.add_argument("--frames", type=whole(0), default=0, help="first N inputs only (0: all)")
     p.add_argument("--no-determinism", action="store_true",
                    help="skip the second run of the first variant")  # fmt: skip
     p.add_argument("--no-rerun", action="store_true", help="skip ab.rrd")
     p.add_argument("--grid-at-localized-poses", action="store_true",
                    help="with a localize swap: the grid folds each pair in at localize's "
                    "estimate (default: the graph's setting, the odometry)")  # fmt: skip
-    p.add_argument("--heldout", type=int, default=0, metavar="N",
+    p.add_argument("--heldout", type=whole(0), default=0, metavar="N",
                    help="leave every N-th frame out of the replay and score each map against "
                    "its SGBM points, as eval heldout does (real logs; 0: off)")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -182,7 +182,9 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--poses", choices=["odometry", "truth", "none"], default=None)
     p.add_argument("--out", default=None, help="output folder (default out/map/SOURCE)")
     p.add_argument("--seed", type=seed, default=0, help="sim scenes: textures, placement, noise")
-    p.add_argument("--frames", type=int, default=0, help="sim scenes: number of poses (0: all)")
+    p.add_argument(
+        "--frames", type=whole(0), default=0, help="sim scenes: number of poses (0: all)"
+    )
     p.add_argument("--width", type=int, default=0, help="sim scenes: image width (0: 640)")
     p.add_argument("--no-rerun", action="store_true", help="skip the .rrd")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -195,7 +197,7 @@ def register(commands, bench, evals) -> None:
     add_json_arg(p)
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--poses", choices=["odometry", "truth"], default=None)
-    p.add_argument("--frames", type=int, default=0, help="office poses to use (0: all 20)")
+    p.add_argument("--frames", type=whole(0), default=0, help="office poses to use (0: all 20)")
     p.add_argument("--width", type=int, default=0, help="image width (0: 640)")
     add_carpet_arg(p)
     p.add_argument("--grid", default=None, help="grid (default: the office at 4.7 cm cells)")
@@ -207,8 +209,8 @@ def register(commands, bench, evals) -> None:
     )
     add_json_arg(p)
     p.add_argument("source", nargs="?", default=KITTI_DEFAULT, help="e.g. kitti:PATH")
-    p.add_argument("--every", type=int, default=5, help="hold out every N-th frame")
-    p.add_argument("--frames", type=int, default=0, help="first N frames only (0: all)")
+    p.add_argument("--every", type=whole(2), default=5, help="hold out every N-th frame")
+    p.add_argument("--frames", type=whole(0), default=0, help="first N frames only (0: all)")
     p.add_argument("--poses", choices=["odometry", "truth"], default=None)
     p.add_argument("--grid", default=None)
     _add_config_args(p)
@@ -225,13 +227,13 @@ def register(commands, bench, evals) -> None:
         "--no-one-part", action="store_true",
         help="skip the lock-step rounds that send each pair's evidence in one message",
     )  # fmt: skip
-    p.add_argument("--count", type=int, default=10, help="pairs timed in process")
+    p.add_argument("--count", type=whole(1), default=10, help="pairs timed in process")
     p.add_argument(
-        "--rounds", type=int, default=5,
+        "--rounds", type=whole(1), default=5,
         help="lock-step rounds, each beside the in-process runs before and after it",
     )  # fmt: skip
     p.add_argument(
-        "--interleaved-rounds", type=int, default=3,
+        "--interleaved-rounds", type=whole(0), default=3,
         help="rounds in which each pair goes over the bus, then through the cores in process "
         "(the goal's overhead; 0: the lock-step rounds' instead)",
     )  # fmt: skip

@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import collections
 import datetime
+import errno
 import json
 import logging
+import re
 import socket
 import threading
 import time
@@ -68,17 +70,42 @@ def _endpoint_in(text: str, candidates: list[str]) -> str:
     return next((e for e in candidates if e in text), candidates[0] if candidates else "")
 
 
+def _in_use(endpoint: str) -> BusError:
+    return BusError(
+        f"{endpoint} is already in use: another `stereogrid run` (or a node or router started by "
+        "hand) may hold it; stop that one (`stereogrid status` lists the graphs running here) or "
+        "listen on another port"
+    )
+
+
+def check_session_config(bus: BusConfig) -> None:
+    """What opening a session with `bus` would refuse, found now (a node calls this before its
+    warm-up, which may compile for a minute): a malformed endpoint or zenoh file, and a tcp
+    listen port that another process holds. BusError names it and what to do."""
+    zenoh_config(bus)
+    for endpoint in bus.listen or []:
+        match = re.fullmatch(r"tcp/\[?([^\]]+?)\]?:(\d+)", endpoint.split("#")[0].split("?")[0])
+        if match is None or match.group(2) == "0":
+            continue
+        host, port = match.group(1), int(match.group(2))
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET
+        with socket.socket(family, socket.SOCK_STREAM) as probe:
+            # as zenoh's listener does: a port with only closing connections on it is free
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            try:
+                probe.bind((host, port))
+            except OSError as exc:
+                if exc.errno == errno.EADDRINUSE:
+                    raise _in_use(endpoint) from None
+                # another trouble (an address not on this machine): zenoh's own error says it
+
+
 def bus_error(exc: Exception, bus: BusConfig) -> BusError:
     """What went wrong opening a session with `bus`, in one sentence with what to do."""
     reason = _zenoh_reason(exc)
     listen, connect = list(bus.listen or []), list(bus.connect or [])
     if "Address already in use" in reason or "os error 98" in reason:
-        where = _endpoint_in(reason, listen) or "its listen endpoint"
-        return BusError(
-            f"{where} is already in use: another `stereogrid run` (or a node or router started "
-            "by hand) may hold it; stop that one (`stereogrid status` lists the graphs running "
-            "here) or listen on another port"
-        )
+        return _in_use(_endpoint_in(reason, listen) or "its listen endpoint")
     if "Unable to connect to any of" in reason:
         where = ", ".join(connect) or "its connect endpoints"
         return BusError(

@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 
 from stereogrid import simd
@@ -88,6 +89,38 @@ def seed(text: str) -> int:
     if not 0 <= value < 2**32:
         raise argparse.ArgumentTypeError(f"{value} is out of range: a seed is 0 .. 4294967295")
     return value
+
+
+def whole(minimum: int = 0, maximum: int | None = None):
+    """An argparse type: a whole number in [minimum, maximum] (a count, a size, a repeat)."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number") from None
+        if value < minimum or (maximum is not None and value > maximum):
+            most = f" and at most {maximum}" if maximum is not None else ""
+            raise argparse.ArgumentTypeError(f"{value} is out of range: at least {minimum}{most}")
+        return value
+
+    return parse
+
+
+def number(minimum: float = 0.0, *, above: bool = False):
+    """An argparse type: a finite number >= minimum (> minimum with `above`): seconds, rates."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not math.isfinite(value) or value < minimum or (above and value == minimum):
+            bound = f"more than {minimum:g}" if above else f"at least {minimum:g}"
+            raise argparse.ArgumentTypeError(f"{text} is out of range: {bound}")
+        return value
+
+    return parse
 
 
 def setup_logging(verbose: bool = False) -> None:

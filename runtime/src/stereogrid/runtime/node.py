@@ -218,6 +218,8 @@ class Node:
             resolved = {"node": self.config, "service": self.service_config}
             write_resolved(resolved, Path(self.config.resolved_config_path))
         supervisor = supervisor_pid()
+        # a port in use or a malformed endpoint is said now, not after a long warm-up
+        bus.check_session_config(self.config.bus)
         if self.config.simd:
             simd.configure(self.config.simd)  # before warm_up compiles the chosen kernels
         self.rec = recording.open_recording(self.config.rerun)

@@ -484,7 +484,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.runtime.cli_common import add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_json_arg, add_node_args, number, whole
 
     cal = commands.add_parser(
         "calibrate", help="calibrate cameras: flatfish spot patterns, targets, imports"
@@ -574,7 +574,7 @@ def register(commands, bench, evals) -> None:
     p = evals.add_parser("calibrate", help="flatfish on synthetic lenses; rectified real pairs")
     p.add_argument(
         "--noise",
-        type=float,
+        type=number(0),
         nargs="*",
         default=[0.0, 2.0, 4.0, 8.0],
         help="noise sigmas (grey levels)",
@@ -584,6 +584,6 @@ def register(commands, bench, evals) -> None:
     p.set_defaults(func=_cmd_eval)
 
     p = bench.add_parser("calibrate", help="flatfish per 640×480 target; remap per 640×480 pair")
-    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--repeat", type=whole(1), default=3)
     add_json_arg(p)
     p.set_defaults(func=_cmd_bench)

@@ -294,7 +294,13 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 def register(commands, bench, evals) -> None:
     from stereogrid.camera.sim import SCENES
-    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, add_node_args, seed
+    from stereogrid.runtime.cli_common import (
+        add_carpet_arg,
+        add_json_arg,
+        add_node_args,
+        seed,
+        whole,
+    )
 
     p = commands.add_parser(
         "sim", help="render a synthetic scene with exact ground truth to a folder"
@@ -304,7 +310,9 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--seed", type=seed, default=0, help="textures, placement errors, noise")
     p.add_argument("--width", type=int, default=0)
     p.add_argument("--height", type=int, default=0)
-    p.add_argument("--frames", type=int, default=0, help="number of poses (0: all of the scene's)")
+    p.add_argument(
+        "--frames", type=whole(0), default=0, help="number of poses (0: all of the scene's)"
+    )
     p.add_argument(
         "--vertical-shift", type=float, default=0.0, help="right image this many rows lower"
     )
@@ -347,8 +355,8 @@ def register(commands, bench, evals) -> None:
         default=None,
         help="frames per second (0: as fast as subscribers keep up)",
     )
-    p.add_argument("--count", type=int, default=None, help="frames to publish (0: all)")
-    p.add_argument("--start", type=int, default=None)
+    p.add_argument("--count", type=whole(0), default=None, help="frames to publish (0: all)")
+    p.add_argument("--start", type=whole(0), default=None)
     p.add_argument("--width", type=int, default=None, help="sim image width")
     p.add_argument("--loop", action="store_true", help="start again at the end")
     p.add_argument(
@@ -367,7 +375,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
-    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--repeat", type=whole(1), default=3)
     p.add_argument("--grid", action="store_true", help="also time the 256×256×64 ground-truth grid")
     p.set_defaults(func=_cmd_bench)
 
@@ -379,7 +387,7 @@ def register(commands, bench, evals) -> None:
     )
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
-    p.add_argument("--frames", type=int, default=0, help="frames to score (0: all)")
+    p.add_argument("--frames", type=whole(0), default=0, help="frames to score (0: all)")
     p.add_argument("--supersample", type=int, default=1, help="k × k rays per pixel (odd k)")
     add_carpet_arg(p)
     p.set_defaults(func=_cmd_eval)

@@ -136,7 +136,7 @@ def _cmd_bench_rays(args: argparse.Namespace) -> int:
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.runtime.cli_common import add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_json_arg, add_node_args, whole
 
     p = commands.add_parser("grid", help="run the grid node: StereoEvidence in, GridSnapshot out")
     add_node_args(p)
@@ -162,7 +162,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument(
         "--free", type=float, help="free threshold (probability; default: Thresholds.free)"
     )
-    p.add_argument("--scale", type=int, default=2, help="pixels per cell in the slices")
+    p.add_argument("--scale", type=whole(1), default=2, help="pixels per cell in the slices")
     p.set_defaults(func=_cmd_export)
 
     p = commands.add_parser("grid-model", help="the stereo sensor model as a picture (PNG)")

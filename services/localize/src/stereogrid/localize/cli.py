@@ -97,14 +97,20 @@ def _cmd_gicp_node(args: argparse.Namespace) -> int:
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, add_node_args, seed
+    from stereogrid.runtime.cli_common import (
+        add_carpet_arg,
+        add_json_arg,
+        add_node_args,
+        seed,
+        whole,
+    )
 
     p = evals.add_parser(
         "localize", help="continuous localization, grid-to-grid vs GICP, KITTI teach and repeat"
     )
     add_json_arg(p)
     p.add_argument("sources", nargs="*", default=[], help="extra real sequences: kitti:PATH")
-    p.add_argument("--trials", type=int, default=40, help="random grid-to-grid registrations")
+    p.add_argument("--trials", type=whole(1), default=40, help="random grid-to-grid registrations")
     p.add_argument("--seed", type=seed, default=0, help="draws the pairs and the KITTI guesses")
     p.add_argument(
         "--route-seed",
@@ -123,7 +129,7 @@ def register(commands, bench, evals) -> None:
 
     p = bench.add_parser("localize", help="c2f 3-DoF search and 6-DoF refinement vs small_gicp")
     add_json_arg(p)
-    p.add_argument("--repeats", type=int, default=12)
+    p.add_argument("--repeats", type=whole(1), default=12)
     p.set_defaults(func=_cmd_bench)
 
     p = commands.add_parser(

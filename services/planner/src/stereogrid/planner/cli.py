@@ -73,7 +73,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
                 args.rpc_timeout,
             )
         except RpcError as exc:
-            print(f"plan: the planner answered {exc.code}: {exc}", file=sys.stderr)
+            print(f"plan: {_rpc_failure(exc, robot)}", file=sys.stderr)
             return 2
         d = client.plan_to_dict(reply, start, goal, (time.perf_counter() - t0) * 1e3, start_from)
     if args.json:
@@ -81,6 +81,15 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     else:
         print(client.format_plan(d))
     return 0 if d["found"] else 1
+
+
+def _rpc_failure(exc, robot: str) -> str:
+    if exc.code == "timeout":
+        return (
+            f"no planner answered ({exc.message}): is {robot}'s planner running and reachable? "
+            "`stereogrid status` lists the live services"
+        )
+    return f"the planner answered {exc.code}: {exc.message}"
 
 
 def _cmd_check_path(args: argparse.Namespace) -> int:
@@ -91,6 +100,7 @@ def _cmd_check_path(args: argparse.Namespace) -> int:
     from stereogrid.runtime.bus import RpcError
     from stereogrid.runtime.cli_common import print_json
 
+    robot = args.robot or "robot1"
     try:
         path = client.parse_path(args.path)
     except ValueError as exc:
@@ -98,11 +108,11 @@ def _cmd_check_path(args: argparse.Namespace) -> int:
     with _session(args) as session:
         t0 = time.perf_counter()
         try:
-            reply = client.ask_check(session, args.robot or "robot1",
+            reply = client.ask_check(session, robot,
                                      client.path_query(path, threshold=args.threshold),
                                      args.rpc_timeout)  # fmt: skip
         except RpcError as exc:
-            print(f"check-path: the planner answered {exc.code}: {exc}", file=sys.stderr)
+            print(f"check-path: {_rpc_failure(exc, robot)}", file=sys.stderr)
             return 2
         d = client.check_to_dict(reply, (time.perf_counter() - t0) * 1e3)
     if args.json:
@@ -194,7 +204,14 @@ def _navigator_settings(args, config=None):
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.runtime.cli_common import add_bus_args, add_json_arg, add_node_args, seed
+    from stereogrid.runtime.cli_common import (
+        add_bus_args,
+        add_json_arg,
+        add_node_args,
+        number,
+        seed,
+        whole,
+    )
 
     p = commands.add_parser(
         "plan", help="ask the running planner for a path to a goal (start: --start, else the "
@@ -215,14 +232,21 @@ def register(commands, bench, evals) -> None:
     )
     p.add_argument(
         "--pose-wait",
-        type=float,
+        type=number(0),
         default=3.0,
         metavar="S",
         help="how long to wait for the robot's pose without --start",
     )
     p.add_argument("--threshold", type=float, default=0.0, help="0: the planner's default")
-    p.add_argument("--timeout", type=float, default=0.0, help="search seconds (0: the planner's)")
-    p.add_argument("--rpc-timeout", type=float, default=60.0, help="seconds to wait for the answer")
+    p.add_argument(
+        "--timeout", type=number(0), default=0.0, help="search seconds (0: the planner's)"
+    )
+    p.add_argument(
+        "--rpc-timeout",
+        type=number(0, above=True),
+        default=60.0,
+        help="seconds to wait for the answer",
+    )
     p.set_defaults(func=_cmd_plan)  # fmt: skip
 
     p = commands.add_parser("check-path", help="ask the running planner to check a path")
@@ -235,7 +259,7 @@ def register(commands, bench, evals) -> None:
         help="straight lines through the points (no yaw: facing the next point)",
     )
     p.add_argument("--threshold", type=float, default=0.0, help="0: the planner's default")
-    p.add_argument("--rpc-timeout", type=float, default=60.0)
+    p.add_argument("--rpc-timeout", type=number(0, above=True), default=60.0)
     p.set_defaults(func=_cmd_check_path)  # fmt: skip
 
     p = commands.add_parser(
@@ -255,13 +279,13 @@ def register(commands, bench, evals) -> None:
         "planner", help="coarse to fine vs dense on random office paths; the tall-table plans"
     )
     add_json_arg(p)
-    p.add_argument("--paths", type=int, default=10_000)
+    p.add_argument("--paths", type=whole(1), default=10_000)
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--threshold", type=float, help="default: the planner's (PlanOptions)")
     p.add_argument("--unknown-prior", type=float, help="default: the planner's")
-    p.add_argument("--random-plans", type=int, default=8,
+    p.add_argument("--random-plans", type=whole(0), default=8,
                    help="plans between random free poses per robot, for plan_ms_median")  # fmt: skip
-    p.add_argument("--sweep-paths", type=int, default=1000,
+    p.add_argument("--sweep-paths", type=whole(0), default=1000,
                    help="paths per extra (threshold, prior) setting of the no-miss check")  # fmt: skip
     p.add_argument("--no-ray-map", action="store_true", help="skip the ray-inserted office map")
     p.add_argument("--rerun", metavar="SINK", help="file:PATH.rrd or grpc:URL: log the table plans")
@@ -272,7 +296,7 @@ def register(commands, bench, evals) -> None:
         "planner", help="0.5 x 0.5 x 1.2 m box on 3 m office paths against python-fcl's OcTree"
     )
     add_json_arg(p)
-    p.add_argument("--paths", type=int, default=200)
+    p.add_argument("--paths", type=whole(1), default=200)
     p.add_argument("--seed", type=seed, default=0)
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--repeats", type=whole(1), default=3)
     p.set_defaults(func=_cmd_bench)

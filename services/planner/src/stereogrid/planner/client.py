@@ -99,8 +99,11 @@ def _call(session, key: str, request, reply_cls, timeout: float):
             return bus.call(session, key, request, reply_cls, timeout=max(deadline - t0, 0.1))
         except bus.RpcError as exc:
             quick = time.monotonic() - t0 < 0.5
-            if exc.code != "timeout" or not quick or time.monotonic() + 0.2 > deadline:
+            if exc.code != "timeout":
                 raise
+            if not quick or time.monotonic() + 0.2 > deadline:
+                # the whole wait, not the last try's remainder
+                raise bus.RpcError("timeout", f"no reply from {key} within {timeout:g} s") from None
         time.sleep(0.2)
 
 

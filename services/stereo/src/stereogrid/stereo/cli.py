@@ -12,7 +12,7 @@ import numpy as np
 
 
 def register(commands, bench, evals) -> None:
-    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, add_node_args, whole
 
     p = commands.add_parser("stereo", help="run the stereo node: frames + calibration -> evidence")
     add_node_args(p)
@@ -37,7 +37,7 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--gt-scale", type=float, default=1.0, help="png: disparity = value / scale")
     p.add_argument("--disp-range", type=float, nargs=2, metavar=("MIN", "MAX"))
     p.add_argument("--no-office", action="store_true", help="skip the synthetic office")
-    p.add_argument("--office-pairs", type=int, default=20, help="office pairs to evaluate")
+    p.add_argument("--office-pairs", type=whole(1), default=20, help="office pairs to evaluate")
     add_carpet_arg(p)
     _add_supersample_arg(p)
     p.add_argument("--config", metavar="FILE", help="stereo config (json5) over the defaults")
@@ -47,7 +47,7 @@ def register(commands, bench, evals) -> None:
 
     p = bench.add_parser("stereo", help="our stage against OpenCV StereoSGBM (3-way, 2 threads)")
     add_json_arg(p)
-    p.add_argument("--repeat", type=int, default=15, help="timed runs per pair (median)")
+    p.add_argument("--repeat", type=whole(1), default=15, help="timed runs per pair (median)")
     add_carpet_arg(p)
     _add_supersample_arg(p)
     p.add_argument("--config", metavar="FILE")
@@ -167,11 +167,14 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
     cfg = _stereo_config(args)
     quiet = args.json
+    if (args.left or args.right or args.gt) and not (args.left and args.right and args.gt):
+        raise SystemExit("eval stereo: --left, --right and --gt go together: give all three")
+    for given in (args.left, args.right, args.gt):
+        if given and not Path(given).is_file():
+            raise SystemExit(f"eval stereo: {given} does not exist; check the path")
     warm_up()  # our_ms per pair then times the work, not loading the compiled kernels
     pairs = []
-    if args.left or args.right or args.gt:
-        if not (args.left and args.right and args.gt):
-            raise SystemExit("--left, --right and --gt go together")
+    if args.left:
         gt = E.load_gt(args.gt, args.gt_format, args.gt_scale)
         pairs.append(
             E.Pair(Path(args.left).stem, E.read_image(args.left), E.read_image(args.right), gt)

@@ -6,6 +6,7 @@ afterwards leaves a readable prefix. The reader reads such truncated files up to
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import struct
 from collections.abc import Callable, Iterator
@@ -100,9 +101,23 @@ class BusLogWriter:
     def close(self) -> None:
         if self._closed:
             return
+        try:
+            self._writer.finish()
+            self._file.flush()
+        except OSError:
+            self.abandon()  # the file without its summary, readable up to its last whole chunk
+            raise
         self._closed = True
-        self._writer.finish()
         self._file.close()
+
+    def abandon(self) -> None:
+        """Stop writing after a write failed (a full disk): the file keeps its whole chunks, with
+        no summary, as a killed recorder's would; what the failed write left half done is lost."""
+        if self._closed:
+            return
+        self._closed = True
+        with contextlib.suppress(OSError):
+            self._file.close()  # its buffer's flush fails again; the descriptor is closed anyway
 
     def __enter__(self) -> BusLogWriter:
         return self

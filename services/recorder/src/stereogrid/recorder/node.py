@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import errno
 import logging
 import threading
 import time
@@ -31,6 +32,9 @@ class RecorderNode(Node):
         self._writer: BusLogWriter | None = None
         self._subscriber: bus.RawSubscriber | None = None
         self._next_flush = 0.0
+        # why recording stopped (a write failed: a full disk, a removed device); the node stays up
+        # and says so in its status, and what comes afterwards is counted as dropped
+        self.failed = ""
 
     def start(self) -> None:
         self._writer = BusLogWriter(
@@ -40,6 +44,7 @@ class RecorderNode(Node):
         )
         self._subscriber = bus.RawSubscriber(self.session, self.recorder.key_expr, self._on_sample)
         self._next_flush = time.monotonic() + self.recorder.flush_period_s
+        self.metrics.update(recording=1.0, messages_written=0.0)
         log.info("recording %s to %s", self.recorder.key_expr, self.recorder.output)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -49,6 +54,9 @@ class RecorderNode(Node):
             return
         _, schema = bus.split_encoding(sample.encoding)
         publish_ns = bus.timestamp_ns(sample.timestamp) or log_ns
+        if self.failed:
+            self.counters.add(received=1, dropped=1)
+            return
         item = (str(sample.key_expr), schema or "", sample.payload.to_bytes(), log_ns, publish_ns)
         with self._lock:
             self._pending.append(item)
@@ -58,16 +66,44 @@ class RecorderNode(Node):
         with self._lock:
             items = list(self._pending)
             self._pending.clear()
-        for key, schema, payload, log_ns, publish_ns in items:
-            self._writer.write(key, schema, payload, log_ns, publish_ns)
-        self.counters.add(processed=len(items))
-        return len(items)
+        if self.failed:
+            self.counters.add(dropped=len(items))
+            return 0
+        done = 0
+        try:
+            for key, schema, payload, log_ns, publish_ns in items:
+                self._writer.write(key, schema, payload, log_ns, publish_ns)
+                done += 1
+        except OSError as exc:
+            self._fail(exc)
+            self.counters.add(processed=done, dropped=len(items) - done)
+            return done
+        self.counters.add(processed=done)
+        return done
+
+    def _flush(self) -> None:
+        try:
+            self._writer.flush()
+        except OSError as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        """A write failed: stop recording, keep what the file holds, say why in the status."""
+        why = "no space left on its device" if exc.errno == errno.ENOSPC else str(exc)
+        self.failed = (
+            f"recording stopped: writing {self.recorder.output} failed ({why}) after "
+            f"{self._writer.messages} messages; the file holds those up to its last whole chunk "
+            "(`stereogrid replay` reads them); free space or record elsewhere, then restart it"
+        )
+        self._writer.abandon()
+        self.metrics.update(recording=0.0, messages_written=float(self._writer.messages))
+        self.counters.error(self.failed)
 
     def step(self) -> bool:
         written = self._drain()
         now = time.monotonic()
-        if now >= self._next_flush:
-            self._writer.flush()
+        if now >= self._next_flush and not self.failed:
+            self._flush()
             self._next_flush = now + self.recorder.flush_period_s
             self.metrics["messages_written"] = float(self._writer.messages)
         return written > 0
@@ -75,10 +111,19 @@ class RecorderNode(Node):
     def stop(self) -> None:
         if self._subscriber is not None:
             self._subscriber.close()
-        if self._writer is not None:
-            self._drain()
+        if self._writer is None:
+            return
+        self._drain()
+        if self.failed:
+            log.error("%s", self.failed)
+            return
+        try:
             self._writer.close()
-            log.info("wrote %d messages to %s", self._writer.messages, self.recorder.output)
+        except OSError as exc:  # the summary at the end did not fit
+            self._fail(exc)
+            log.error("%s", self.failed)
+            return
+        log.info("wrote %d messages to %s", self._writer.messages, self.recorder.output)
 
 
 @dataclass

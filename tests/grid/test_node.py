@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from stereogrid.grid import EvidenceGrid
+from stereogrid.grid import EvidenceGrid, GridSpec
 from stereogrid.messages import codec
 from stereogrid.messages.evidence import evidence_to_msg, msg_to_evidence
 from stereogrid.messages.grid import msg_to_snapshot
@@ -271,6 +271,67 @@ def test_corrupt_checkpoint_is_reported_never_loaded(loop, tmp_path):
         assert len(aside) == 1 and aside[0].read_bytes() == bytes(blob)
     finally:
         stop(b, signal.SIGKILL)
+
+
+def _another_grid(blob: bytes, ckpt: Path) -> bytes:
+    other = EvidenceGrid(GridSpec((0.0, -1.5, 0.0), 0.05, (30, 30, 30)))
+    other.save(ckpt.with_name("other.sggrid"))
+    return ckpt.with_name("other.sggrid").read_bytes()
+
+
+@pytest.mark.parametrize(
+    ("damage", "reason"),
+    [
+        (lambda blob, _: blob[:-5] + bytes([blob[-5] ^ 0x55]) + blob[-4:], "checksum"),
+        (lambda blob, _: b"\x89PNG\r\n\x1a\n" + blob[8:], "bad magic"),  # another file
+        (_another_grid, "holds a grid 30 x 30 x 30 cells"),  # another map's checkpoint
+    ],
+    ids=["bit-flip", "foreign-file", "another-grid"],
+)
+def test_a_refused_checkpoint_falls_back_to_the_previous_good_one(loop, tmp_path, damage, reason):
+    """The newest checkpoint is damaged or foreign: the node (on_corrupt_checkpoint=fail, the
+    default) starts from the one before it, says so in its status, keeps the refused file aside
+    and goes on checkpointing; the good previous one stays."""
+    from stereogrid.grid.persist import previous_path
+
+    session = loop.session
+    ckpt = tmp_path / "grid.sggrid"
+    good = EvidenceGrid(msg_to_snapshot_spec())
+    good.data[3, 4, 5] = 1234
+    good.updates = 7
+    good.save(ckpt)
+    newer = EvidenceGrid(msg_to_snapshot_spec())
+    newer.data[3, 4, 5] = 999
+    newer.updates = 8
+    newer.save(ckpt, keep_previous=True)  # the good one is now grid.sggrid.prev
+    refused = damage(ckpt.read_bytes(), ckpt)
+    ckpt.write_bytes(refused)
+    node = start_node(loop.port, tmp_path, ckpt, name="fallback")
+    try:
+        snap = wait_ready(session, node)
+        assert snap.updates == 7
+        cells = region_and_evidence(snap)[1]
+        assert cells[3, 4, 5] == 1234 and np.count_nonzero(cells) == 1
+        st = status(session)
+        assert reason in st.last_error and "restored the previous one" in st.last_error
+        assert st.metrics["restored_previous"] == 1.0 and st.metrics["restored_sensings"] == 7
+        aside = [p for p in tmp_path.iterdir() if p.name.startswith("grid.sggrid.corrupt-")]
+        assert len(aside) == 1 and aside[0].read_bytes() == refused
+        # one sensing more, then SIGTERM: its checkpoint holds 8, and the good one stays beside it
+        pub = bus.Publisher(
+            session, keys.topic("robot1", "stereo", "evidence"), evidence_pb2.StereoEvidence,
+            block_when_congested=True,
+        )  # fmt: skip
+        pub.put(evidence(np.random.default_rng(1), 0))
+        deadline = time.monotonic() + 20
+        while snapshot(session).updates != 8 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        stop(node)
+        assert node.returncode == 0, node.log_path.read_text()
+        assert EvidenceGrid.load(ckpt).updates == 8
+        assert EvidenceGrid.load(previous_path(ckpt)).updates == 7  # untouched by that write
+    finally:
+        stop(node, signal.SIGKILL)
 
 
 def region_and_evidence(msg):

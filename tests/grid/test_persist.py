@@ -78,3 +78,32 @@ def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["map.sggrid"]
     EvidenceGrid.load(path)
+
+
+def test_a_checkpoint_write_keeps_the_one_before(tmp_path):
+    from stereogrid.grid.persist import previous_path
+
+    path = tmp_path / "map.sggrid"
+    first, second = filled(), filled()
+    second.data[1, 2, 3] = 4321
+    first.save(path, keep_previous=True)
+    assert not previous_path(path).exists()  # nothing came before the first
+    second.save(path, keep_previous=True)
+    np.testing.assert_array_equal(EvidenceGrid.load(path).data, second.data)
+    np.testing.assert_array_equal(EvidenceGrid.load(previous_path(path)).data, first.data)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["map.sggrid", "map.sggrid.prev"]
+
+
+def test_a_damaged_checkpoint_never_pushes_out_a_good_previous_one(tmp_path):
+    from stereogrid.grid.persist import previous_path
+
+    path = tmp_path / "map.sggrid"
+    first = filled()
+    first.save(path, keep_previous=True)
+    filled().save(path, keep_previous=True)
+    path.write_bytes(path.read_bytes()[:-1] + b"\x00")  # rots on disk
+    third = filled()
+    third.data[0, 0, 0] = 7
+    third.save(path, keep_previous=True)
+    np.testing.assert_array_equal(EvidenceGrid.load(path).data, third.data)
+    np.testing.assert_array_equal(EvidenceGrid.load(previous_path(path)).data, first.data)

@@ -600,8 +600,8 @@ class EvidenceGrid:
         return idx, self.data[idx[:, 0], idx[:, 1], idx[:, 2]]
 
     # ------------------------------------------------------------ persistence
-    def save(self, path) -> None:
-        save_grid(self, path)
+    def save(self, path, *, keep_previous: bool = False) -> None:
+        save_grid(self, path, keep_previous=keep_previous)
 
     @classmethod
     def load(cls, path, **kwargs) -> EvidenceGrid:

@@ -29,7 +29,7 @@ from stereogrid.grid import export
 from stereogrid.grid.config import GridNodeConfig
 from stereogrid.grid.grid import EvidenceGrid, Forgetting
 from stereogrid.grid.model import EVIDENCE_SCALE
-from stereogrid.grid.persist import CheckpointError
+from stereogrid.grid.persist import CheckpointError, previous_path
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
 from stereogrid.messages.evidence import check_pair_order, msg_to_evidence
@@ -131,33 +131,70 @@ class GridNode(Node):
             forgetting=Forgetting(**vars(self.cfg.forgetting)),
         )
 
+    def _load_checkpoint(self, path: Path) -> EvidenceGrid:
+        grid = EvidenceGrid.load(path, forgetting=Forgetting(**vars(self.cfg.forgetting)))
+        if grid.spec != self.spec:
+            raise CheckpointError(
+                f"checkpoint {path} holds a grid {grid.spec.describe()}, but this node is "
+                f"configured for {self.spec.describe()}"
+            )
+        return grid
+
     def _restore(self) -> EvidenceGrid:
+        """The newest sound checkpoint: the current file, else the one before it (kept beside it
+        as NAME.prev); a refused one is set aside with its reason in the status."""
         path = Path(self.cfg.checkpoint_path) if self.cfg.checkpoint_path else None
-        if path is None or not path.exists():
+        if path is None:
             return self._new_grid()
-        try:
-            grid = EvidenceGrid.load(path, forgetting=Forgetting(**vars(self.cfg.forgetting)))
-            if grid.spec != self.spec:
-                raise CheckpointError(
-                    f"checkpoint {path} holds a grid {grid.spec.describe()}, but this node is "
-                    f"configured for {self.spec.describe()}"
-                )
-        except CheckpointError as exc:
+        prev = previous_path(path)
+        if not path.exists() and not prev.exists():
+            return self._new_grid()
+        refused = ""
+        grid = None
+        if path.exists():
+            try:
+                grid = self._load_checkpoint(path)
+            except CheckpointError as exc:
+                refused = str(exc)
+        if grid is None and prev.exists():
+            try:
+                grid = self._load_checkpoint(prev)
+            except CheckpointError as exc:
+                refused = f"{refused}; the previous one too: {exc}" if refused else str(exc)
+        if grid is None:
             if self.cfg.on_corrupt_checkpoint == "fail":
-                log.error("refusing to start: %s", exc)
-                raise SystemExit(f"grid: refusing to start: {exc}") from None
-            aside = path.with_name(f"{path.name}.corrupt-{int(time.time())}")
-            os.replace(path, aside)
-            reason = f"checkpoint not loaded ({exc}); set aside as {aside.name}, starting empty"
+                log.error("refusing to start: %s", refused)
+                raise SystemExit(
+                    f"grid: refusing to start: {refused}; move it away, or set "
+                    "on_corrupt_checkpoint=fresh to start an empty grid"
+                ) from None
+            aside = self._set_aside(path) if path.exists() else self._set_aside(prev)
+            reason = f"checkpoint not loaded ({refused}); set aside as {aside.name}, starting empty"
             self.counters.error(reason)
             self.metrics["checkpoint_rejected"] = 1.0
             return self._new_grid()
-        log.info("restored %s from %s (%d sensings)", grid.spec.describe(), path, grid.updates)
+        if refused:
+            # the newest was damaged or foreign: the one before it is the map now
+            aside = self._set_aside(path) if path.exists() else None
+            kept = f"; the refused file is kept as {aside.name}" if aside else ""
+            self.counters.error(
+                f"checkpoint refused ({refused}); restored the previous one, {prev.name} "
+                f"({grid.updates} sensings){kept}"
+            )
+            self.metrics.update(checkpoint_rejected=1.0, restored_previous=1.0)
+        source = prev if refused else path
+        log.info("restored %s from %s (%d sensings)", grid.spec.describe(), source, grid.updates)
         self.metrics["restored_sensings"] = float(grid.updates)
         # evidence up to the checkpoint's newest is in it: the stereo node's backlog sends it
         # again to a restarted grid, which must not count it twice
         self._restored_stamp_ns = grid.last_stamp_ns
         return grid
+
+    @staticmethod
+    def _set_aside(path: Path) -> Path:
+        aside = path.with_name(f"{path.name}.corrupt-{int(time.time())}")
+        os.replace(path, aside)
+        return aside
 
     _restored_stamp_ns = 0
     _already_folded = 0
@@ -427,7 +464,7 @@ class GridNode(Node):
         t0 = time.perf_counter()
         with self._lock:
             blob_grid = self.grid.copy()
-        blob_grid.save(self.cfg.checkpoint_path)
+        blob_grid.save(self.cfg.checkpoint_path, keep_previous=True)
         self._dirty_checkpoint = False
         self._checkpoints += 1
         self.metrics.update(

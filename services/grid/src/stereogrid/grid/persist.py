@@ -5,7 +5,8 @@ scale, clamp, updates, the newest evidence's capture stamp, dtype, shape, payloa
 SHA-256 of the payload), then the payload
 (the int16 evidence, zlib-compressed). The file is written to a temporary name beside the target,
 flushed and fsync'd, renamed over the target and the folder fsync'd, so a crash leaves either the
-old file or the new one, never half of one.
+old file or the new one, never half of one. The grid node keeps the one before as `NAME.prev`
+(`previous_path`), so a newest checkpoint damaged on disk still leaves a good one to load.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import shutil
 import struct
 import zlib
 from pathlib import Path
@@ -52,7 +54,36 @@ def encode_grid(grid) -> bytes:
     return MAGIC + struct.pack("<Q", len(head)) + head + payload
 
 
-def write_atomic(path: str | Path, data: bytes) -> Path:
+def previous_path(path: str | Path) -> Path:
+    """Where the checkpoint before the current one is kept (`grid.sggrid.prev`)."""
+    path = Path(path)
+    return path.with_name(f"{path.name}.prev")
+
+
+def _keep_previous(path: Path) -> None:
+    """The current checkpoint becomes the previous one, if it is sound (a damaged file must not
+    push out a good previous one); `path` itself stays in place until its successor replaces it."""
+    if not path.exists():
+        return
+    try:
+        decode_grid(path.read_bytes(), str(path))
+    except CheckpointError:
+        return
+    prev = previous_path(path)
+    staged = prev.with_name(f".{prev.name}.tmp-{os.getpid()}")
+    try:
+        try:
+            os.link(path, staged)
+        except OSError:  # a filesystem without hard links
+            shutil.copyfile(path, staged)
+        os.replace(staged, prev)
+    finally:
+        staged.unlink(missing_ok=True)
+
+
+def write_atomic(path: str | Path, data: bytes, *, keep_previous: bool = False) -> Path:
+    """data into path, all or nothing; with keep_previous the file it replaces (when sound) is
+    kept as previous_path(path), for a load to fall back on when the newest is damaged."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
@@ -61,6 +92,8 @@ def write_atomic(path: str | Path, data: bytes) -> Path:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        if keep_previous:
+            _keep_previous(path)
         os.replace(tmp, path)
     finally:
         if tmp.exists():
@@ -73,8 +106,8 @@ def write_atomic(path: str | Path, data: bytes) -> Path:
     return path
 
 
-def save_grid(grid, path: str | Path) -> Path:
-    return write_atomic(path, encode_grid(grid))
+def save_grid(grid, path: str | Path, *, keep_previous: bool = False) -> Path:
+    return write_atomic(path, encode_grid(grid), keep_previous=keep_previous)
 
 
 def decode_grid(blob: bytes, where: str = "checkpoint"):

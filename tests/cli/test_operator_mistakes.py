@@ -11,15 +11,19 @@ from __future__ import annotations
 
 import datetime
 import json
+import signal
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
-from stereogrid.runtime import bus, security
-from tests.conftest import REPO
+from stereogrid.runtime import bus, routers, security
+from tests.conftest import REPO, wait_until
+
+STEREOGRID = str(Path(sys.executable).with_name("stereogrid"))
 
 UNREACHABLE = "tcp/127.0.0.1:1"  # nothing listens on port 1
 
@@ -41,6 +45,7 @@ CASES: list[tuple[str, str, str]] = [
     ("run", "{expired_graph} --host base --run-dir {tmp}/run3", "base.pem expired on"),
     ("run", "{missing}.json5", "does not exist"),
     ("validate", "{typo_graph}", "unknown setting 'rate_hzz'"),
+    ("status", f"--connect {UNREACHABLE}", f"nothing answers at {UNREACHABLE}"),
     ("status", f"--mode client --connect {UNREACHABLE}", f"nothing answers at {UNREACHABLE}"),
     ("bench deploy", "--frames 0", "--frames: 0 is out of range"),
     ("bench bus", "--count 0", "--count: 0 is out of range"),
@@ -241,3 +246,43 @@ def test_debug_keeps_the_traceback(forks, places):
         }
     )
     assert got["rc"] != 0 and "Traceback" in got["stderr"], got
+
+
+def test_a_second_run_of_a_running_graph_names_the_first(forks, tmp_path):
+    """The issue's case: `stereogrid run GRAPH` while one runs. The second says which run holds
+    the router port (from the routers `stereogrid run` registers here) and the first goes on."""
+    endpoint = f"tcp/127.0.0.1:{bus.free_port()}"
+    graph = _graph(
+        tmp_path / "twice.json5",
+        {
+            "name": "twice",
+            "robot": "robot1",
+            "zenoh": {"router": endpoint},
+            "services": [{"id": "sleeper", "command": ["sleep", "60"]}],
+        },
+    )
+    first = subprocess.Popen(
+        [STEREOGRID, "run", graph, "--run-dir", str(tmp_path / "run1")],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        wait_until(
+            lambda: any(r.endpoint == endpoint and r.pid == first.pid for r in routers.running()),
+            timeout=30,
+        )
+        argv = ["run", graph, "--run-dir", str(tmp_path / "run2")]
+        got = forks.ask({"argv": argv, "timeout": 60, "cwd": str(tmp_path)})
+        assert got["rc"] == 2 and "Traceback" not in got["stderr"], got
+        assert _final_line(got["stderr"]) == (
+            f"stereogrid run: error: {endpoint} is held by the `stereogrid run` of graph twice "
+            f"(host localhost, pid {first.pid}); stop that one first (Ctrl-C where it runs), or "
+            "give this graph another router port"
+        )
+        time.sleep(0.5)
+        assert first.poll() is None  # the first run is untouched
+    finally:
+        first.send_signal(signal.SIGINT)
+        _, err = first.communicate(timeout=30)
+    assert first.returncode == 0, err[-2000:]

@@ -172,6 +172,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 1
+    where = graph.router_for(host)
+    if not args.no_router:
+        from stereogrid.runtime import routers
+
+        holder = next((r for r in routers.running() if r.endpoint == where), None)
+        if holder is not None:
+            print(
+                f"stereogrid run: error: {where} is held by the `stereogrid run` of graph "
+                f"{holder.graph} (host {holder.host}, pid {holder.pid}); stop that one first "
+                "(Ctrl-C where it runs), or give this graph another router port",
+                file=sys.stderr,
+            )
+            return 2
     from stereogrid.runtime.signals import stop_on_signals
 
     stop = stop_on_signals()
@@ -181,7 +194,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except (g.GraphError, ValueError) as exc:
         print(f"problem: {exc}", file=sys.stderr)
         return 1
-    where = graph.router_for(host)
     print(
         f"running {len(runner.supervisor.children)} services of {graph.name} on {host} "
         f"(router {where}; logs in {args.run_dir}); Ctrl-C stops them",
@@ -194,7 +206,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_status(args: argparse.Namespace) -> int:
     from stereogrid.runtime import keys, routers
-    from stereogrid.runtime.bus import BusConfig, alive_keys, fetch_all, open_session
+    from stereogrid.runtime.bus import BusConfig, BusError, alive_keys, fetch_all, open_session
     from stereogrid.runtime.cli_common import bus_config
     from stereogrid.v1 import status_pb2
 
@@ -219,7 +231,13 @@ def _cmd_status(args: argparse.Namespace) -> int:
         statuses = fetch_all(
             session, keys.status_all(args.robot or "*"), status_pb2.NodeStatus, timeout=args.timeout
         )
+        linked = list(session.info.peers_zid()) + list(session.info.routers_zid())
     by_node = {(s.service, s.node_id): s for _, s in statuses}
+    if not alive and config.connect and not linked:
+        raise BusError(
+            f"nothing answers at {', '.join(config.connect)}: start the router or graph there "
+            "first (`stereogrid run GRAPH`), or check the address and port"
+        )
     if not alive:
         print("no live stereogrid services found")
         return 1

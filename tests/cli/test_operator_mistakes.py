@@ -31,8 +31,9 @@ UNREACHABLE = "tcp/127.0.0.1:1"  # nothing listens on port 1
 # {missing} a path that does not exist, {blocked} a path under a regular file (no folder can be
 # made there, even as root), {held} a tcp endpoint another socket listens on, {tmp} a scratch
 # folder, {junk_mcap} / {junk_grid} files of the wrong kind, {typo_graph} a graph with a misspelt
-# setting, {expired_graph} a two-host graph whose base certificate has expired, {held_graph} a
-# graph whose router port is {held}.
+# setting, {expired_graph} a two-host graph whose base certificate has expired (and
+# {uncertified_graph} one whose certificates are missing), {held_graph} a graph whose router port
+# is {held}.
 CASES: list[tuple[str, str, str]] = [
     ("demo", "--frames 99", "--frames: 99 is out of range"),
     ("demo", "--graph {missing}.json5", "does not exist"),
@@ -43,6 +44,7 @@ CASES: list[tuple[str, str, str]] = [
     ("run", "{typo_graph} --run-dir {tmp}/run", "unknown setting 'rate_hzz'"),
     ("run", "{held_graph} --run-dir {tmp}/run2 --duration 5", "is already in use"),
     ("run", "{expired_graph} --host base --run-dir {tmp}/run3", "base.pem expired on"),
+    ("run", "{uncertified_graph} --host base --run-dir {tmp}/run4", "stereogrid certs init"),
     ("run", "{missing}.json5", "does not exist"),
     ("validate", "{typo_graph}", "unknown setting 'rate_hzz'"),
     ("status", f"--connect {UNREACHABLE}", f"nothing answers at {UNREACHABLE}"),
@@ -199,6 +201,9 @@ def places(tmp_path_factory, held_port) -> dict[str, str]:
         "typo_graph": _graph(tmp / "typo.json5", local),
         "expired_graph": _graph(tmp / "expired.json5", two_hosts),
         "held_graph": _graph(tmp / "held.json5", held),
+        "uncertified_graph": _graph(
+            tmp / "uncertified.json5", {**two_hosts, "link": {"certs": str(tmp / "no_certs")}}
+        ),
     }
 
 

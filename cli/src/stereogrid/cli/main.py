@@ -54,6 +54,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             stop=stop,
         )
     print(f"replayed {result.messages} messages on {result.keys} keys in {result.seconds:.2f} s")
+    if result.ended_early is not None:
+        print(f"stopped early: {result.ended_early.describe()}", flush=True)
     return 0
 
 
@@ -171,6 +173,19 @@ def _cmd_run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
         return 1
+    where = graph.router_for(host)
+    if not args.no_router:
+        from stereogrid.runtime import routers
+
+        holder = next((r for r in routers.running() if r.endpoint == where), None)
+        if holder is not None:
+            print(
+                f"stereogrid run: error: {where} is held by the `stereogrid run` of graph "
+                f"{holder.graph} (host {holder.host}, pid {holder.pid}); stop that one first "
+                "(Ctrl-C where it runs), or give this graph another router port",
+                file=sys.stderr,
+            )
+            return 2
     from stereogrid.runtime.signals import stop_on_signals
 
     stop = stop_on_signals()
@@ -180,7 +195,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     except (g.GraphError, ValueError) as exc:
         print(f"problem: {exc}", file=sys.stderr)
         return 1
-    where = graph.router_for(host)
     print(
         f"running {len(runner.supervisor.children)} services of {graph.name} on {host} "
         f"(router {where}; logs in {args.run_dir}); Ctrl-C stops them",
@@ -193,7 +207,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_status(args: argparse.Namespace) -> int:
     from stereogrid.runtime import keys, routers
-    from stereogrid.runtime.bus import BusConfig, alive_keys, fetch_all, open_session
+    from stereogrid.runtime.bus import BusConfig, BusError, alive_keys, fetch_all, open_session
     from stereogrid.runtime.cli_common import bus_config
     from stereogrid.v1 import status_pb2
 
@@ -218,7 +232,13 @@ def _cmd_status(args: argparse.Namespace) -> int:
         statuses = fetch_all(
             session, keys.status_all(args.robot or "*"), status_pb2.NodeStatus, timeout=args.timeout
         )
+        linked = list(session.info.peers_zid()) + list(session.info.routers_zid())
     by_node = {(s.service, s.node_id): s for _, s in statuses}
+    if not alive and config.connect and not linked:
+        raise BusError(
+            f"nothing answers at {', '.join(config.connect)}: start the router or graph there "
+            "first (`stereogrid run GRAPH`), or check the address and port"
+        )
     if not alive:
         print("no live stereogrid services found")
         return 1
@@ -266,10 +286,9 @@ def _cmd_export_foxglove(args: argparse.Namespace) -> int:
     if not Path(args.input).is_file():
         print(f"export-foxglove: {args.input} is not a file", file=sys.stderr)
         return 2
-    bar = tqdm(desc="messages", unit="msg")
-    result = export_foxglove(args.input, args.output, ours=not args.views_only,
-                             occupied=args.occupied, progress=lambda n: bar.update(n - bar.n))  # fmt: skip
-    bar.close()
+    with tqdm(desc="messages", unit="msg") as bar:
+        result = export_foxglove(args.input, args.output, ours=not args.views_only,
+                                 occupied=args.occupied, progress=lambda n: bar.update(n - bar.n))  # fmt: skip
     print(f"{args.output}: {result.views_out} Foxglove messages from {result.messages_in} of ours")
     for reason, n in result.skipped.items():
         print(f"  {n} without a view: {reason}")
@@ -293,19 +312,32 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentParser:
     """The whole command line; `plugins` limits which service modules are imported (all by default)."""
     from stereogrid.runtime import keys
-    from stereogrid.runtime.cli_common import add_bus_args, add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import (
+        add_bus_args,
+        add_json_arg,
+        add_node_args,
+        number,
+        whole,
+    )
 
     parser = argparse.ArgumentParser(
         prog="stereogrid", description="stereo vision into 3D evidence grids"
     )
     parser.add_argument("-v", "--verbose", action="store_true")
+    parser.add_argument(
+        "--debug",
+        action="store_true",
+        help="a traceback instead of the one-line error (also STEREOGRID_DEBUG=1)",
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser(
         "demo", help="the main job: the synthetic office mapped by the real services over the bus"
     )
     p.add_argument("--out", default="out/demo", help="output folder")
-    p.add_argument("--frames", type=int, default=20, help="office pairs to map (at most 20)")
+    p.add_argument(
+        "--frames", type=whole(1, 20), default=20, help="office pairs to map (at most 20)"
+    )
     p.add_argument(
         "--graph",
         help="run this single-host graph instead (e.g. deploy/local.json5); default: the robot + "
@@ -332,12 +364,17 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     p.add_argument("input", help="the .mcap file to replay")
     g = p.add_mutually_exclusive_group()
     g.add_argument(
-        "--rate", type=float, default=1.0, help="speed factor against the recorded spacing"
+        "--rate",
+        type=number(0, above=True),
+        default=1.0,
+        help="speed factor against the recorded spacing",
     )
     g.add_argument("--fast", action="store_true", help="as fast as possible")
     p.add_argument("--loop", action="store_true", help="start again at the end")
     p.add_argument("--keys", default=None, help="replay only keys that intersect this expression")
-    p.add_argument("--wait", type=float, default=0.5, help="seconds to wait for subscribers first")
+    p.add_argument(
+        "--wait", type=number(0), default=0.5, help="seconds to wait for subscribers first"
+    )
     add_bus_args(p)
     p.set_defaults(func=_cmd_replay)
 
@@ -360,7 +397,7 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     )
     p.add_argument("--run-dir", default="out/run", help="logs, pids and per-service configs")
     p.add_argument(
-        "--duration", type=float, default=0.0, help="stop after this many seconds (0 = never)"
+        "--duration", type=number(0), default=0.0, help="stop after this many seconds (0 = never)"
     )
     p.add_argument(
         "--no-router", action="store_true", help="do not open the graph's router endpoint here"
@@ -376,7 +413,7 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     p.set_defaults(func=_cmd_validate)
 
     p = sub.add_parser("status", help="list live services and their last NodeStatus")
-    p.add_argument("--timeout", type=float, default=1.0)
+    p.add_argument("--timeout", type=number(0, above=True), default=1.0)
     add_bus_args(p)
     p.set_defaults(func=_cmd_status)
 
@@ -394,9 +431,13 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     )
     add_json_arg(p)
     p.add_argument("--out", default="out/bench_deploy")
-    p.add_argument("--frames", type=int, default=20)
-    p.add_argument("--rate", type=float, default=10.0, help="the camera's rate (Hz)")
-    p.add_argument("--cut-s", type=float, default=30.0, help="cut the link this long (0 = no cut)")
+    p.add_argument("--frames", type=whole(1), default=20)
+    p.add_argument(
+        "--rate", type=number(0, above=True), default=10.0, help="the camera's rate (Hz)"
+    )
+    p.add_argument(
+        "--cut-s", type=number(0), default=30.0, help="cut the link this long (0 = no cut)"
+    )
     p.set_defaults(
         func=lambda a: __import__("stereogrid.cli.deployment").cli.deployment.bench_main(a)
     )
@@ -406,15 +447,24 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     )
     add_json_arg(p)
     p.add_argument("--out", default="out/bench_soak")
-    p.add_argument("--minutes", type=float, default=60.0)
-    p.add_argument("--rate", type=float, default=2.0, help="the camera's rate (Hz)")
-    p.add_argument("--sample-s", type=float, default=10.0, help="seconds between process samples")
+    p.add_argument("--minutes", type=number(0.0, above=True), default=60.0)
+    p.add_argument(
+        "--rate", type=number(0.0, above=True), default=3.0, help="the camera's rate (Hz)"
+    )
+    p.add_argument(
+        "--sample-s", type=number(0.5), default=10.0, help="seconds between process samples"
+    )
     p.set_defaults(func=lambda a: __import__("stereogrid.cli.soak").cli.soak.bench_main(a))
 
     p = bench.add_parser("bus", help="a 640×480 StereoFrame between two processes over zenoh")
     add_json_arg(p)
-    p.add_argument("--count", type=int, default=1000)
-    p.add_argument("--rate", type=float, default=30.0, help="paced rate for the latency phase (Hz)")
+    p.add_argument("--count", type=whole(1), default=1000)
+    p.add_argument(
+        "--rate",
+        type=number(0, above=True),
+        default=30.0,
+        help="paced rate for the latency phase (Hz)",
+    )
     p.add_argument("--no-shm", action="store_true", help="skip the shared-memory phase")
     p.set_defaults(func=bench_bus.main)
     certs.register(sub)
@@ -515,6 +565,9 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = build_parser(plugins_for(argv)).parse_args(argv)
     setup_logging(args.verbose)
+    from stereogrid.cli.errors import command_name
+
+    command = command_name(args)
     if args.command == "bench":  # every bench names the kernels' path and the CPU it ran on
         from stereogrid import simd
         from stereogrid.runtime import cli_common
@@ -522,13 +575,15 @@ def main(argv: list[str] | None = None) -> int:
         cli_common.RESULT_FIELDS.update(simd.describe())
     try:
         return int(args.func(args) or 0)
-    except ValueError as exc:
-        from stereogrid.runtime.config import ConfigError
+    except Exception as exc:
+        # An operator's mistake is one line that says what to do; a bug keeps its traceback.
+        from stereogrid.cli import errors
 
-        if not isinstance(exc, ConfigError):
+        message = None if errors.debug_wanted(argv) else errors.describe(exc, command)
+        if message is None:
             raise
-        print(f"stereogrid {args.command}: {exc}", file=sys.stderr)
-        return 2
+        print(f"stereogrid {command}: error: {message}", file=sys.stderr, flush=True)
+        return errors.EXIT_CODE
 
 
 if __name__ == "__main__":

@@ -294,17 +294,25 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 def register(commands, bench, evals) -> None:
     from stereogrid.camera.sim import SCENES
-    from stereogrid.runtime.cli_common import add_carpet_arg, add_json_arg, add_node_args
+    from stereogrid.runtime.cli_common import (
+        add_carpet_arg,
+        add_json_arg,
+        add_node_args,
+        seed,
+        whole,
+    )
 
     p = commands.add_parser(
         "sim", help="render a synthetic scene with exact ground truth to a folder"
     )
     p.add_argument("scene", nargs="?", default="office", choices=SCENES)
     p.add_argument("--out", default="out/sim", help="output folder (the folder:PATH format)")
-    p.add_argument("--seed", type=int, default=0, help="textures, placement errors, noise")
+    p.add_argument("--seed", type=seed, default=0, help="textures, placement errors, noise")
     p.add_argument("--width", type=int, default=0)
     p.add_argument("--height", type=int, default=0)
-    p.add_argument("--frames", type=int, default=0, help="number of poses (0: all of the scene's)")
+    p.add_argument(
+        "--frames", type=whole(0), default=0, help="number of poses (0: all of the scene's)"
+    )
     p.add_argument(
         "--vertical-shift", type=float, default=0.0, help="right image this many rows lower"
     )
@@ -340,15 +348,15 @@ def register(commands, bench, evals) -> None:
         default=None,
         help="e.g. sim:office, kitti:PATH, folder:PATH (data:NAME = shared data)",
     )
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--seed", type=seed, default=None)
     p.add_argument(
         "--rate",
         type=float,
         default=None,
         help="frames per second (0: as fast as subscribers keep up)",
     )
-    p.add_argument("--count", type=int, default=None, help="frames to publish (0: all)")
-    p.add_argument("--start", type=int, default=None)
+    p.add_argument("--count", type=whole(0), default=None, help="frames to publish (0: all)")
+    p.add_argument("--start", type=whole(0), default=None)
     p.add_argument("--width", type=int, default=None, help="sim image width")
     p.add_argument("--loop", action="store_true", help="start again at the end")
     p.add_argument(
@@ -364,22 +372,22 @@ def register(commands, bench, evals) -> None:
 
     p = bench.add_parser("sim", help="render speed: one 640×480 pair and the 20-pair office")
     add_json_arg(p)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
-    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--repeat", type=whole(1), default=3)
     p.add_argument("--grid", action="store_true", help="also time the 256×256×64 ground-truth grid")
     p.set_defaults(func=_cmd_bench)
 
     p = evals.add_parser("sim", help="OpenCV SGBM against the office's exact disparity")
     add_json_arg(p)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument(
         "--scene", default="office", choices=[s for s in SCENES if s != "office_fisheye"]
     )
     p.add_argument("--width", type=int, default=640)
     p.add_argument("--height", type=int, default=480)
-    p.add_argument("--frames", type=int, default=0, help="frames to score (0: all)")
+    p.add_argument("--frames", type=whole(0), default=0, help="frames to score (0: all)")
     p.add_argument("--supersample", type=int, default=1, help="k × k rays per pixel (odd k)")
     add_carpet_arg(p)
     p.set_defaults(func=_cmd_eval)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import collections
+import errno
 import logging
 import threading
 import time
@@ -16,7 +17,7 @@ from stereogrid.messages.codec import MessageError
 from stereogrid.recorder import foxglove
 from stereogrid.recorder.config import RecorderConfig
 from stereogrid.runtime import bus
-from stereogrid.runtime.mcap_log import BusLogWriter, read_bus_log
+from stereogrid.runtime.mcap_log import BusLogWriter, EndedEarly, read_bus_log
 from stereogrid.runtime.node import Node, NodeConfig
 
 log = logging.getLogger("stereogrid.recorder")
@@ -33,6 +34,9 @@ class RecorderNode(Node):
         self._writer: BusLogWriter | None = None
         self._subscriber: bus.RawSubscriber | None = None
         self._next_flush = 0.0
+        # why recording stopped (a write failed: a full disk, a removed device); the node stays up
+        # and says so in its status, and what comes afterwards is counted as dropped
+        self.failed = ""
 
     def start(self) -> None:
         self._writer = BusLogWriter(
@@ -42,6 +46,7 @@ class RecorderNode(Node):
         )
         self._subscriber = bus.RawSubscriber(self.session, self.recorder.key_expr, self._on_sample)
         self._next_flush = time.monotonic() + self.recorder.flush_period_s
+        self.metrics.update(recording=1.0, messages_written=0.0)
         log.info("recording %s to %s", self.recorder.key_expr, self.recorder.output)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
@@ -51,6 +56,9 @@ class RecorderNode(Node):
             return
         _, schema = bus.split_encoding(sample.encoding)
         publish_ns = bus.timestamp_ns(sample.timestamp) or log_ns
+        if self.failed:
+            self.counters.add(received=1, dropped=1)
+            return
         item = (str(sample.key_expr), schema or "", sample.payload.to_bytes(), log_ns, publish_ns)
         with self._lock:
             self._pending.append(item)
@@ -60,12 +68,40 @@ class RecorderNode(Node):
         with self._lock:
             items = list(self._pending)
             self._pending.clear()
-        for key, schema, payload, log_ns, publish_ns in items:
-            self._writer.write(key, schema, payload, log_ns, publish_ns)
-            if self.recorder.foxglove:
-                self._write_views(key, schema, payload, log_ns, publish_ns)
-        self.counters.add(processed=len(items))
-        return len(items)
+        if self.failed:
+            self.counters.add(dropped=len(items))
+            return 0
+        done = 0
+        try:
+            for key, schema, payload, log_ns, publish_ns in items:
+                self._writer.write(key, schema, payload, log_ns, publish_ns)
+                if self.recorder.foxglove:
+                    self._write_views(key, schema, payload, log_ns, publish_ns)
+                done += 1
+        except OSError as exc:
+            self._fail(exc)
+            self.counters.add(processed=done, dropped=len(items) - done)
+            return done
+        self.counters.add(processed=done)
+        return done
+
+    def _flush(self) -> None:
+        try:
+            self._writer.flush()
+        except OSError as exc:
+            self._fail(exc)
+
+    def _fail(self, exc: OSError) -> None:
+        """A write failed: stop recording, keep what the file holds, say why in the status."""
+        why = "no space left on its device" if exc.errno == errno.ENOSPC else str(exc)
+        self.failed = (
+            f"recording stopped: writing {self.recorder.output} failed ({why}) after "
+            f"{self._writer.messages} messages; the file holds those up to its last whole chunk "
+            "(`stereogrid replay` reads them); free space or record elsewhere, then restart it"
+        )
+        self._writer.abandon()
+        self.metrics.update(recording=0.0, messages_written=float(self._writer.messages))
+        self.counters.error(self.failed)
 
     def _write_views(self, key, schema, payload, log_ns, publish_ns) -> None:
         try:
@@ -84,8 +120,8 @@ class RecorderNode(Node):
     def step(self) -> bool:
         written = self._drain()
         now = time.monotonic()
-        if now >= self._next_flush:
-            self._writer.flush()
+        if now >= self._next_flush and not self.failed:
+            self._flush()
             self._next_flush = now + self.recorder.flush_period_s
             self.metrics["messages_written"] = float(self._writer.messages)
         return written > 0
@@ -93,10 +129,19 @@ class RecorderNode(Node):
     def stop(self) -> None:
         if self._subscriber is not None:
             self._subscriber.close()
-        if self._writer is not None:
-            self._drain()
+        if self._writer is None:
+            return
+        self._drain()
+        if self.failed:
+            log.error("%s", self.failed)
+            return
+        try:
             self._writer.close()
-            log.info("wrote %d messages to %s", self._writer.messages, self.recorder.output)
+        except OSError as exc:  # the summary at the end did not fit
+            self._fail(exc)
+            log.error("%s", self.failed)
+            return
+        log.info("wrote %d messages to %s", self._writer.messages, self.recorder.output)
 
 
 @dataclass
@@ -104,6 +149,8 @@ class ReplayResult:
     messages: int
     seconds: float
     keys: int
+    # where a truncated file stopped (its messages before that point were replayed); None: whole
+    ended_early: EndedEarly | None = None
 
 
 def replay(
@@ -117,10 +164,13 @@ def replay(
     stop: threading.Event | None = None,
     on_message: Callable[[int], None] | None = None,
 ) -> ReplayResult:
-    """Publish an MCAP bus log back on its keys, with the recorded spacing scaled by 1/rate."""
+    """Publish an MCAP bus log back on its keys, with the recorded spacing scaled by 1/rate. A
+    truncated file replays what it holds; the result says where it stopped."""
     if rate <= 0:
         raise ValueError(f"replay rate must be positive, got {rate}")
-    messages = sorted(read_bus_log(path), key=lambda m: (m.log_time_ns, m.sequence))
+    ended: list[EndedEarly] = []
+    logged = read_bus_log(path, on_ended_early=ended.append)
+    messages = sorted(logged, key=lambda m: (m.log_time_ns, m.sequence))
     if key_expr is not None:
         selector = zenoh.KeyExpr(key_expr)
         messages = [m for m in messages if selector.intersects(zenoh.KeyExpr(m.key))]
@@ -159,4 +209,5 @@ def replay(
             break
     for p in publishers.values():
         p.undeclare()
-    return ReplayResult(sent, time.monotonic() - t0, len({k for k, _ in publishers}))
+    keys = len({k for k, _ in publishers})
+    return ReplayResult(sent, time.monotonic() - t0, keys, ended[0] if ended else None)

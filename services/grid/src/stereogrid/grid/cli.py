@@ -2,7 +2,8 @@
 
 stereogrid grid [--config FILE] [--set key=value] ...   run the grid node
 stereogrid grid-octomap [--config FILE] [--set key=value] ...   the grid contract on OctoMap
-stereogrid grid-export CHECKPOINT --out DIR [--slices] [--ply] [--bt] [--spotlights FILE]
+stereogrid grid-export CHECKPOINT --out DIR [--slices] [--ply] [--bt] [--ot]
+                       [--pgm --z-band ZMIN,ZMAX] [--spotlights FILE]
 stereogrid grid-model --out model.png                    the sensor-model picture (figure 10)
 stereogrid bench rays [--json]                           our rays against OctoMap's
 """
@@ -72,6 +73,16 @@ def _cmd_export(args: argparse.Namespace) -> int:
         print(f"grid-export: {exc}", file=sys.stderr)
         return 2
     occ, free = thresholds.occupied, thresholds.free
+    z_band = None
+    if args.pgm or args.z_band is not None:
+        if args.z_band is None:
+            print("grid-export: --pgm needs the height band, --z-band ZMIN,ZMAX", file=sys.stderr)
+            return 2
+        try:
+            z_band = export.parse_z_band(args.z_band)
+        except ValueError as exc:
+            print(f"grid-export: {exc}", file=sys.stderr)
+            return 2
 
     try:
         grid = EvidenceGrid.load(args.checkpoint)
@@ -80,7 +91,8 @@ def _cmd_export(args: argparse.Namespace) -> int:
         return 1
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    everything = not (args.slices or args.ply or args.bt)
+    # no format named: the slices, the PLY and the .bt (and the 2D map when a band is given)
+    everything = not (args.slices or args.ply or args.bt or args.ot or args.pgm)
     spotlights = export.load_spotlights(args.spotlights) if args.spotlights else None
     report: dict[str, object] = {"grid": grid.spec.describe(), "sensings": grid.updates}
     report.update(grid.counts(occ, free))
@@ -93,6 +105,17 @@ def _cmd_export(args: argparse.Namespace) -> int:
     if args.bt or everything:
         report["octomap"] = str(out / "grid.bt")
         report["octomap_cells"] = export.export_octomap(grid, out / "grid.bt", occ, free)
+    if args.ot:
+        report["octomap_color"] = str(out / "grid.ot")
+        report["octomap_color_cells"] = export.export_octomap_color(
+            grid, out / "grid.ot", occ, free, spotlights
+        )
+    if z_band is not None:
+        try:
+            report["map2d"] = export.export_occupancy_map(grid, out / "map.yaml", z_band, occ, free)
+        except ValueError as exc:
+            print(f"grid-export: {exc}", file=sys.stderr)
+            return 2
     print(json.dumps(report, sort_keys=True))
     return 0
 
@@ -149,12 +172,29 @@ def register(commands, bench, evals) -> None:
     add_node_args(p)
     p.set_defaults(func=_cmd_octomap, settings=octomap_settings)
 
-    p = commands.add_parser("grid-export", help="slices (PNG), occupied cells (PLY), OctoMap .bt")
+    p = commands.add_parser(
+        "grid-export",
+        help="slices (PNG), occupied cells (PLY), OctoMap .bt / .ot, a ROS 2D map (PGM + YAML)",
+    )
     p.add_argument("checkpoint", help="a grid checkpoint (.sggrid) written by the node or save()")
     p.add_argument("--out", default="out/grid_export")
     p.add_argument("--slices", action="store_true", help="X, Y and Z slice montages")
     p.add_argument("--ply", action="store_true", help="occupied cells as coloured points")
-    p.add_argument("--bt", action="store_true", help="OctoMap binary tree")
+    p.add_argument("--bt", action="store_true", help="OctoMap binary tree (grid.bt)")
+    p.add_argument(
+        "--ot", action="store_true",
+        help="OctoMap full tree with colours (grid.ot, a ColorOcTree: log-odds and PLY colours)",
+    )  # fmt: skip
+    p.add_argument(
+        "--pgm", action="store_true",
+        help="a ROS 2D map of a height band (map.pgm + map.yaml, as map_server loads); "
+        "needs --z-band",
+    )  # fmt: skip
+    p.add_argument(
+        "--z-band", metavar="ZMIN,ZMAX",
+        help="the heights (m, world z) the 2D map projects: a column is occupied if any cell "
+        "centre in the band is",
+    )  # fmt: skip
     p.add_argument("--spotlights", help="json5 list of {name, min, max, color} boxes for the PLY")
     p.add_argument(
         "--occ", type=float, help="occupied threshold (probability; default: Thresholds.occupied)"

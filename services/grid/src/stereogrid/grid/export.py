@@ -1,5 +1,5 @@
 """Exports and pictures (the report's wrapfish): slice montages with metre ticks, coloured PLY,
-spotlight boxes, OctoMap .bt files.
+spotlight boxes, OctoMap .bt and .ot files, ROS 2D maps (PGM + YAML) of a height band.
 
 Slice images: white = occupied, black = empty, grey = unknown; each grey level is the occupancy
 probability (0 black, 1/2 mid grey, 1 white).
@@ -16,6 +16,7 @@ import numpy as np
 
 from stereogrid.geometry.grid_spec import GridSpec
 from stereogrid.grid.grid import EvidenceGrid, Thresholds
+from stereogrid.grid.model import EVIDENCE_SCALE
 
 AXES = "xyz"
 
@@ -271,3 +272,148 @@ def read_octomap(path: str | Path):
     if not tree.readBinary(str(path)):
         raise ValueError(f"{path} is not a readable OctoMap .bt file")
     return tree
+
+
+def export_octomap_color(
+    grid: EvidenceGrid,
+    path: str | Path,
+    occ_thresh: float = Thresholds.occupied,
+    free_thresh: float = Thresholds.free,
+    spotlights: list[Spotlight] | None = None,
+) -> dict[str, int]:
+    """An OctoMap .ot (the full format: a ColorOcTree) of the grid's classified cells, via
+    pyoctomap. Unlike the .bt's one bit per cell, each node keeps the cell's own log-odds
+    (evidence units / EVIDENCE_SCALE: OctoMap's natural-log odds, unclamped), so a reader's
+    getOccupancy() is our probability, and each occupied cell carries the PLY's colour (evidence,
+    or its spotlight's). Free cells carry no colour. Cells between the thresholds are left out
+    (unknown), as in the .bt; cell centres land in the OctoMap voxels containing them."""
+    try:
+        import pyoctomap
+    except ImportError as exc:  # pragma: no cover - the bench group installs it
+        raise RuntimeError(
+            "the OctoMap export needs pyoctomap (the 'bench' dependency group)"
+        ) from exc
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tree = pyoctomap.ColorOcTree(grid.spec.cell_size)
+    xyz_occ, rgb, units = occupied_points(grid, occ_thresh, spotlights)
+    free_cells = np.argwhere(grid.classify(occ_thresh, free_thresh) == -1)
+    xyz_free = grid.spec.cell_to_world(free_cells)
+    free_units = grid.data[free_cells[:, 0], free_cells[:, 1], free_cells[:, 2]]
+    for xyz, values, colours in ((xyz_free, free_units, None), (xyz_occ, units, rgb)):
+        xyz = np.ascontiguousarray(xyz, dtype=np.float64)
+        values = np.asarray(values, dtype=np.float64) / EVIDENCE_SCALE
+        for k in range(len(xyz)):
+            node = tree.updateNode(xyz[k], 0.0, lazy_eval=True)
+            node.setLogOdds(float(values[k]))
+            if colours is not None:
+                node.setColor(int(colours[k, 0]), int(colours[k, 1]), int(colours[k, 2]))
+    tree.updateInnerOccupancy()
+    if not tree.write(str(path)):
+        raise OSError(f"OctoMap could not write {path}")
+    return {"occupied": len(xyz_occ), "free": len(free_cells)}
+
+
+def read_octomap_color(path: str | Path):
+    """The ColorOcTree of an .ot file (pyoctomap reads the tree type from the file)."""
+    import pyoctomap
+
+    tree = pyoctomap.ColorOcTree(0.1).read(str(path))
+    if tree is None:
+        raise ValueError(f"{path} is not a readable OctoMap .ot file")
+    return tree
+
+
+# ---------------------------------------------------------------- 2D occupancy map (ROS)
+
+# The values ROS's map_saver writes and map_server reads back (trinary): occupied black, free
+# near-white, unknown grey; with its thresholds, each value falls clearly on one side of each.
+MAP_OCCUPIED, MAP_FREE, MAP_UNKNOWN = 0, 254, 205
+MAP_OCCUPIED_THRESH, MAP_FREE_THRESH = 0.65, 0.196
+
+
+def parse_z_band(text: str) -> tuple[float, float]:
+    """'ZMIN,ZMAX' (metres) as two floats; ValueError with what is wrong."""
+    parts = str(text).split(",")
+    try:
+        lo, hi = (float(v) for v in parts)
+    except ValueError:
+        raise ValueError(f"z band {text!r}: expected ZMIN,ZMAX in metres, e.g. 0.1,1.5") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"z band {text!r}: needs finite ZMIN < ZMAX")
+    return lo, hi
+
+
+def project_band(
+    grid: EvidenceGrid,
+    z_band: tuple[float, float],
+    occ_thresh: float = Thresholds.occupied,
+    free_thresh: float = Thresholds.free,
+) -> np.ndarray:
+    """int8 (nx, ny): a column is occupied (1) if any of its cells whose centre lies in the
+    height band is occupied, else free (-1) if any of them is free, else unknown (0)."""
+    lo, hi = (float(v) for v in z_band)
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"z band {z_band!r}: needs finite ZMIN < ZMAX")
+    z = grid.spec.axis_coords(2)
+    inside = (z >= lo) & (z <= hi)
+    if not inside.any():
+        z0 = grid.spec.origin[2]
+        z1 = z0 + grid.spec.dims[2] * grid.spec.cell_size
+        raise ValueError(
+            f"z band {lo:g}..{hi:g} m holds no cell centre of the grid (its cells span "
+            f"{z0:g}..{z1:g} m, centres {z[0]:g}..{z[-1]:g} m)"
+        )
+    classes = grid.classify(occ_thresh, free_thresh)[:, :, inside]
+    out = np.zeros(classes.shape[:2], dtype=np.int8)
+    out[(classes == -1).any(axis=2)] = -1
+    out[(classes == 1).any(axis=2)] = 1
+    return out
+
+
+def export_occupancy_map(
+    grid: EvidenceGrid,
+    yaml_path: str | Path,
+    z_band: tuple[float, float],
+    occ_thresh: float = Thresholds.occupied,
+    free_thresh: float = Thresholds.free,
+) -> dict:
+    """A ROS map (nav_msgs/OccupancyGrid as map_server and nav2's map_server load it): a PGM
+    beside a YAML (image, mode trinary, resolution, origin [x, y, yaw], negate 0,
+    occupied_thresh, free_thresh). The height band's columns (project_band): occupied 0, free
+    254, unknown 205. The image's bottom row is the grid's y index 0 and its left column x index
+    0; origin is the corner of cell (0, 0), the map_server convention (the pose of the lower-left
+    pixel). Returns the cell counts and the two paths."""
+    import yaml
+
+    yaml_path = Path(yaml_path)
+    if yaml_path.suffix not in (".yaml", ".yml"):
+        raise ValueError(f"{yaml_path}: a ROS map's description is a .yaml file")
+    yaml_path.parent.mkdir(parents=True, exist_ok=True)
+    columns = project_band(grid, z_band, occ_thresh, free_thresh)
+    img = np.full(columns.shape, MAP_UNKNOWN, dtype=np.uint8)
+    img[columns == 1] = MAP_OCCUPIED
+    img[columns == -1] = MAP_FREE
+    img = np.ascontiguousarray(img.T[::-1])  # rows: y down from the top; columns: x
+    pgm = yaml_path.with_suffix(".pgm")
+    header = f"P5\n# stereogrid occupancy map, z {z_band[0]:g}..{z_band[1]:g} m\n"
+    pgm.write_bytes(f"{header}{img.shape[1]} {img.shape[0]}\n255\n".encode() + img.tobytes())
+    meta = {
+        "image": pgm.name,
+        "mode": "trinary",
+        "resolution": float(grid.spec.cell_size),
+        "origin": [float(grid.spec.origin[0]), float(grid.spec.origin[1]), 0.0],
+        "negate": 0,
+        "occupied_thresh": MAP_OCCUPIED_THRESH,
+        "free_thresh": MAP_FREE_THRESH,
+    }
+    yaml_path.write_text(yaml.safe_dump(meta, sort_keys=False, default_flow_style=None))
+    return {
+        "yaml": str(yaml_path),
+        "pgm": str(pgm),
+        "width": int(img.shape[1]),
+        "height": int(img.shape[0]),
+        "occupied": int((columns == 1).sum()),
+        "free": int((columns == -1).sum()),
+        "unknown": int((columns == 0).sum()),
+    }

@@ -17,10 +17,13 @@ import yaml
 
 from stereogrid import geometry
 from stereogrid.calibrate.errors import CalibrationError
+from stereogrid.camera import datasets
+from stereogrid.camera.rig import SourceError
 from stereogrid.geometry import CameraModel, StereoRig
 
-FORMAT = "stereogrid-calibration"
-VERSION = 1
+# the file's rig is read by stereogrid.camera.datasets (every source can take a calibration file)
+FORMAT = datasets.CALIBRATION_FORMAT
+VERSION = datasets.CALIBRATION_VERSION
 
 HEADER = """\
 # stereogrid calibration file (format {format}, version {version}).
@@ -95,22 +98,6 @@ def _camera_dict(m: CameraModel, R_rect: np.ndarray) -> dict:
     return {**m.to_dict(), "R_rect": [float(v) for v in np.asarray(R_rect).reshape(-1)]}
 
 
-def _camera_from(d: dict, where: str) -> tuple[CameraModel, np.ndarray]:
-    try:
-        m = CameraModel.from_dict(d, where)
-    except ValueError as exc:
-        raise CalibrationError(str(exc)) from None
-    if "R_rect" not in d:
-        raise CalibrationError(f"{where}: a raw camera needs its R_rect")
-    try:
-        R = np.array(d["R_rect"], dtype=np.float64).reshape(3, 3)
-    except (TypeError, ValueError) as exc:
-        raise CalibrationError(
-            f"{where}: R_rect is malformed ({type(exc).__name__}: {exc})"
-        ) from None
-    return m, R
-
-
 def _plain(v):
     """numpy values → plain python for yaml."""
     if isinstance(v, dict):
@@ -158,51 +145,10 @@ def to_dict(cal: Calibration) -> dict:
 
 
 def from_dict(d: dict, where: str = "calibration") -> Calibration:
-    if not isinstance(d, dict) or d.get("format") != FORMAT:
-        raise CalibrationError(f"{where}: not a {FORMAT} file (format field missing or different)")
-    version = d.get("version")
-    if version != VERSION:
-        raise CalibrationError(
-            f"{where}: format version {version} is not supported (this reads {VERSION})"
-        )
     try:
-        r = d["rectified"]
-        rig_id = str(d.get("rig_id", "rig"))
-        common = dict(
-            width=int(r["width"]),
-            height=int(r["height"]),
-            fx=float(r["fx"]),
-            fy=float(r["fy"]),
-            cx=float(r["cx"]),
-            cy=float(r["cy"]),
-            baseline_m=float(d["baseline_m"]),
-            T_rig_left=geometry.transform(geometry.R_RIG_CAM),
-            vertical_shift_px=float(d.get("vertical_shift_px", 0.0)),
-            rig_id=rig_id,
-            calibration_id=str(d.get("calibration_id", rig_id)),
-            method=str(d.get("method", "")),
-        )
-        if r.get("already_rectified", False):
-            rig = StereoRig(**common, rectified=True)
-        else:
-            left, R1 = _camera_from(d["left"], f"{where}: left")
-            right, R2 = _camera_from(d["right"], f"{where}: right")
-            T = np.array(d["T_left_right"], dtype=np.float64).reshape(4, 4)
-            rig = StereoRig(
-                **common,
-                rectified=False,
-                left_model=left,
-                right_model=right,
-                T_left_right=T,
-                R_rect_left=R1,
-                R_rect_right=R2,
-            )
-    except (KeyError, TypeError, ValueError) as exc:
-        if isinstance(exc, CalibrationError):
-            raise
-        raise CalibrationError(
-            f"{where}: missing or malformed field ({type(exc).__name__}: {exc})"
-        ) from None
+        rig = datasets.calibration_file_rig(d, where)
+    except SourceError as exc:
+        raise CalibrationError(str(exc)) from None
     return Calibration(
         rig, str(d.get("method", "")), dict(d.get("quality", {})), dict(d.get("details", {}))
     )

@@ -799,6 +799,102 @@ def read_rig_yaml(path: Path) -> StereoRig:
         raise SourceError(f"{path}: {exc}") from None
 
 
+# ----------------------------------------------------------------------- calibration files
+
+# The calibrate service's file (stereogrid.calibrate.calibration writes it, with its header and
+# quality); its rig is read here, where every source can use it (calibrate builds on this package,
+# so this package cannot import it).
+CALIBRATION_FORMAT = "stereogrid-calibration"
+CALIBRATION_VERSION = 1
+
+
+def _raw_camera(d, where: str) -> tuple[CameraModel, np.ndarray]:
+    if not isinstance(d, dict):
+        raise SourceError(f"{where}: expected a table of camera fields")
+    try:
+        m = CameraModel.from_dict(d, where)
+    except ValueError as exc:
+        raise SourceError(str(exc)) from None
+    if "R_rect" not in d:
+        raise SourceError(f"{where}: a raw camera needs its R_rect")
+    try:
+        R = np.array(d["R_rect"], dtype=np.float64).reshape(3, 3)
+    except (TypeError, ValueError) as exc:
+        raise SourceError(f"{where}: R_rect is malformed ({type(exc).__name__}: {exc})") from None
+    return m, R
+
+
+def calibration_file_rig(d, where: str = "calibration") -> StereoRig:
+    """The rig of a calibrate-service file's fields (its format and version checked)."""
+    if not isinstance(d, dict) or d.get("format") != CALIBRATION_FORMAT:
+        raise SourceError(
+            f"{where}: not a {CALIBRATION_FORMAT} file (format field missing or different)"
+        )
+    version = d.get("version")
+    if version != CALIBRATION_VERSION:
+        raise SourceError(
+            f"{where}: format version {version} is not supported (this reads {CALIBRATION_VERSION})"
+        )
+    try:
+        r = d["rectified"]
+        rig_id = str(d.get("rig_id", "rig"))
+        common = dict(
+            width=int(r["width"]),
+            height=int(r["height"]),
+            fx=float(r["fx"]),
+            fy=float(r["fy"]),
+            cx=float(r["cx"]),
+            cy=float(r["cy"]),
+            baseline_m=float(d["baseline_m"]),
+            T_rig_left=geometry.transform(geometry.R_RIG_CAM),
+            vertical_shift_px=float(d.get("vertical_shift_px", 0.0)),
+            rig_id=rig_id,
+            calibration_id=str(d.get("calibration_id", rig_id)),
+            method=str(d.get("method", "")),
+        )
+        if r.get("already_rectified", False):
+            return StereoRig(**common, rectified=True)
+        left, R1 = _raw_camera(d["left"], f"{where}: left")
+        right, R2 = _raw_camera(d["right"], f"{where}: right")
+        T = np.array(d["T_left_right"], dtype=np.float64).reshape(4, 4)
+        return StereoRig(
+            **common,
+            rectified=False,
+            left_model=left,
+            right_model=right,
+            T_left_right=T,
+            R_rect_left=R1,
+            R_rect_right=R2,
+        )
+    except SourceError:
+        raise
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise SourceError(
+            f"{where}: missing or malformed field ({type(exc).__name__}: {exc})"
+        ) from None
+
+
+def read_calibration(path: str | Path) -> StereoRig:
+    """The rig in a calibration file: the calibrate service's (`stereogrid calibrate ... --out
+    rig.yaml`) or the folder format's rig.yaml."""
+    path = Path(path)
+    if not path.is_file():
+        raise SourceError(f"{path}: calibration file is missing")
+    try:
+        d = yaml.safe_load(path.read_text())
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise SourceError(f"{path}: not valid yaml: {exc}") from None
+    if isinstance(d, dict) and "format" in d:
+        return calibration_file_rig(d, str(path))
+    if isinstance(d, dict) and ("fx" in d or "left" in d):
+        return read_rig_yaml(path)
+    raise SourceError(
+        f"{path}: not a calibration file (expected the calibrate service's, format "
+        f"{CALIBRATION_FORMAT}, or a folder rig.yaml with width, height, fx, fy, cx, cy, "
+        "baseline_m)"
+    )
+
+
 def write_folder(
     source, path: str | Path, *, frames=None, progress: Callable[[int, int], None] | None = None
 ) -> Path:

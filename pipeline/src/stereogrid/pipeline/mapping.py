@@ -78,9 +78,12 @@ def run_map(
     config.validate()
     out.mkdir(parents=True, exist_ok=True)
     source = open_source(source_spec, seed=seed, frames=frames, width=width)
-    first = source[0] if len(source) else None
-    if first is not None and first.T_world_rig is None and first.T_world_rig_truth is None:
-        # a source without poses (a single stereo pair): map it in the rig frame
+    stream = getattr(source, "stream", False)  # a camera or a video file, read in order once
+    first = None if stream or not len(source) else source[0]
+    if stream or (
+        first is not None and first.T_world_rig is None and first.T_world_rig_truth is None
+    ):
+        # a source without poses (a single stereo pair, a camera): map it in the rig frame
         config = dataclasses.replace(config, poses="none")
     spec = parse_grid(config.grid, source, config)
     warm_up()
@@ -97,7 +100,8 @@ def run_map(
     if progress:
         from tqdm import tqdm
 
-        bar = tqdm(total=len(source), desc=f"mapping {source_spec}", unit="pair")
+        bar = tqdm(total=None if stream else len(source), desc=f"mapping {source_spec}",
+                   unit="pair")  # fmt: skip
 
     last = {}
 
@@ -127,6 +131,8 @@ def run_map(
         outputs["rerun"] = str(rrd)
     summary = summarize(source_spec, source, spec, run, counts, quality, config)
     summary["outputs"] = outputs
+    if stream:
+        summary["source_stats"] = source.stats.as_dict()  # pairs read, drops, camera losses
     summary["wall_s"] = time.perf_counter() - t_start
     write_resolved(
         {"source": source_spec, "seed": seed, "grid": spec.to_dict(), "pipeline": config},

@@ -1,4 +1,5 @@
-"""The camera service's commands: `stereogrid sim`, `stereogrid camera`, `bench sim`, `eval sim`."""
+"""The camera service's commands: `stereogrid sim`, `stereogrid camera`, `bench sim`,
+`bench camera`, `eval sim`."""
 
 from __future__ import annotations
 
@@ -259,6 +260,72 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def bench_video(folder: Path, kitti: str, frames: int, fourcc: str) -> str:
+    """A 640 × 480 side-by-side video (1280 × 480 frames) of a KITTI sequence's first frames,
+    resized, with its rig.yaml: the spec that reads it."""
+    import yaml
+
+    from stereogrid.camera import open_source
+    from stereogrid.camera.capture import resized_pair, resized_rig, write_video
+    from stereogrid.camera.datasets import rig_to_dict
+
+    src = open_source(kitti)
+    n = len(src) if not frames else min(frames, len(src))
+    suffix = ".avi" if fourcc == "MJPG" else ".mkv"
+    video = write_video(folder / f"sbs{suffix}", (resized_pair(src[i], 640, 480) for i in range(n)),
+                        fps=10.0, fourcc=fourcc)[0]  # fmt: skip
+    rig = resized_rig(src.rig, 640, 480)
+    (folder / "rig.yaml").write_text(yaml.safe_dump(rig_to_dict(rig), sort_keys=False))
+    return f"video:{video}?calib={folder / 'rig.yaml'}"
+
+
+def _cmd_bench_camera(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from stereogrid.camera import SourceError, open_source
+    from stereogrid.runtime.cli_common import print_json
+
+    if args.repeat < 1:
+        print(f"bench camera: --repeat {args.repeat} must be at least 1", file=sys.stderr)
+        return 2
+    with tempfile.TemporaryDirectory(prefix="sg_bench_camera_") as tmp:
+        try:
+            spec = args.source or bench_video(Path(tmp), args.kitti, args.frames, args.fourcc)
+            runs = []
+            for _ in range(args.repeat):
+                src = open_source(spec)
+                if not getattr(src, "stream", False):
+                    raise SourceError(
+                        f"{spec}: bench camera reads a stream (video:FILE?calib=..., "
+                        "v4l2:/dev/videoN?calib=...)"
+                    )
+                t = time.perf_counter()
+                n = sum(1 for _ in src)
+                runs.append((time.perf_counter() - t, n, src))
+                src.close()
+        except SourceError as exc:
+            print(f"bench camera: {exc}", file=sys.stderr)
+            return 2
+    wall, n, src = min(runs, key=lambda r: r[0] / max(r[1], 1))
+    result = {
+        "source": spec if args.source else f"KITTI ({args.kitti}) as a {args.fourcc} video",
+        "layout": src.layout,
+        "width": src.rig.width,
+        "height": src.rig.height,
+        "file_fps": src.fps,
+        "pairs": n,
+        "read_s": wall,
+        "pairs_per_s": n / wall if wall > 0 else None,
+        "repeats": args.repeat,
+        **{k: v for k, v in src.stats.as_dict().items() if k != "pairs"},
+    }
+    if not args.json:
+        for k, v in result.items():
+            print(f"{k:28} {v}")
+    print_json(result)
+    return 0
+
+
 def _cmd_eval(args: argparse.Namespace) -> int:
     from stereogrid.camera import SimSource
     from stereogrid.camera.evaluate import evaluate_sgbm
@@ -338,7 +405,8 @@ def register(commands, bench, evals) -> None:
     p.add_argument(
         "--source",
         default=None,
-        help="e.g. sim:office, kitti:PATH, folder:PATH (data:NAME = shared data)",
+        help="e.g. sim:office, kitti:PATH, folder:PATH, video:FILE?calib=rig.yaml, "
+        "v4l2:/dev/video0?calib=rig.yaml (data:NAME = shared data)",
     )
     p.add_argument("--seed", type=int, default=None)
     p.add_argument(
@@ -370,6 +438,22 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--grid", action="store_true", help="also time the 256×256×64 ground-truth grid")
     p.set_defaults(func=_cmd_bench)
+
+    p = bench.add_parser(
+        "camera",
+        help="a stream source's pairs per second and drops (default: a 640×480 side-by-side "
+        "MJPG video of KITTI frames)",
+    )  # fmt: skip
+    add_json_arg(p)
+    p.add_argument("--source", default=None,
+                   help="a stream: video:FILE?calib=rig.yaml or v4l2:/dev/videoN?calib=...&frames=N "
+                   "(default: the KITTI video, written to a temporary folder)")  # fmt: skip
+    p.add_argument("--kitti", default="kitti:data:kitti_odom_a", help="frames of the default video")
+    p.add_argument("--frames", type=int, default=0, help="KITTI frames in the video (0: all)")
+    p.add_argument("--fourcc", choices=["MJPG", "FFV1"], default="MJPG",
+                   help="the default video's codec (MJPG: what UVC cameras send)")  # fmt: skip
+    p.add_argument("--repeat", type=int, default=3, help="reads of the stream; the best counts")
+    p.set_defaults(func=_cmd_bench_camera)
 
     p = evals.add_parser("sim", help="OpenCV SGBM against the office's exact disparity")
     add_json_arg(p)

@@ -3,9 +3,12 @@ sg/@v1/{robot}/camera/frames, and the source's StereoCalibration, latched, on
 sg/@v1/{robot}/camera/calibration (a late joiner fetches it with bus.fetch_latest).
 
 rate_hz > 0 paces the frames; rate_hz = 0 publishes as fast as the slowest subscriber keeps up
-(congestion control BLOCK: a full transport queue holds the publisher back). pace_topic (a grid's
-updates) steps the camera in lock-step with the map: each frame goes out once the one before it
-is in the grid, the next pair read while it waits.
+(congestion control BLOCK: a full transport queue holds the publisher back). A stream (a live
+camera, a video file: stereogrid.camera.capture) is read in order: a camera is read as fast as it
+delivers and rate_hz > 0 publishes only the frames that are due (the rest are counted as
+frames_skipped); its drops, losses and reopens are the metrics frames_dropped, camera_lost and
+camera_reopens. pace_topic (a grid's updates) steps the camera in lock-step with the map: each
+frame goes out once the one before it is in the grid, the next pair read while it waits.
 """
 
 from __future__ import annotations
@@ -118,6 +121,7 @@ class CameraNode(Node):
         super().__init__(config, camera)
         self.camera = camera
         self.src = source
+        self._owns_src = False  # opened here (closed at stop: a camera device is released)
         self._frames: bus.Publisher | None = None
         self._calibration: bus.Latched | None = None
         self._next_index = camera.start
@@ -155,6 +159,7 @@ class CameraNode(Node):
                     "height": self.camera.height or self.camera.width * 3 // 4,
                 }
             self.src = open_source(self.camera.source, seed=self.camera.seed, **opts)
+            self._owns_src = True
             if (
                 self.rec is None
                 and isinstance(self.src, FileSource)
@@ -163,6 +168,9 @@ class CameraNode(Node):
                 # ground truth only goes to the recording: without one, its files are not read
                 # (they can cost ten times the images, on a core the pipeline shares)
                 self.src.truth = False
+        if getattr(self.src, "stream", False):
+            self._warm_up_stream()
+            return
         if len(self.src) == 0:
             raise ValueError(f"source {self.camera.source} has no frames")
         if not 0 <= self.camera.start < len(self.src):
@@ -185,6 +193,19 @@ class CameraNode(Node):
 
         if self.camera.truth_topics:
             self._truth = self._truth_grid_codes()
+
+    def _warm_up_stream(self) -> None:
+        """A stream opened (its first pair read and checked at open): what it cannot do is
+        refused here, before subscribing."""
+        for name, bad in (("start", self.camera.start), ("preload", self.camera.preload),
+                          ("loop", self.camera.loop)):  # fmt: skip
+            if bad:
+                raise ValueError(
+                    f"{name}: source {self.camera.source} is a stream, read in order once; "
+                    f"it has no frames to {'start at' if name == 'start' else name}"
+                )
+        if self.camera.truth_topics:
+            raise ValueError(f"truth_topics: source {self.camera.source} has no ground truth")
 
     def _truth_grid_codes(self):
         """(spec, codes) of the run's truth grid (a sim scene), None for a source without one."""
@@ -318,21 +339,29 @@ class CameraNode(Node):
             self.counters.reject(f"frame {index}: {exc}")
             return None
 
+    def _wait_for_subscribers(self) -> bool:
+        """Before the first frame: True once a subscriber is matched and settled (or the wait
+        ran out), False while still waiting."""
+        if not self._frames.has_subscribers and time.monotonic() < self._wait_deadline:
+            return False
+        if self._frames.has_subscribers and self.camera.settle_s > 0:
+            self.stop_event.wait(self.camera.settle_s)
+        self._waited = True
+        if self._truth_grid is not None:
+            # again, now that someone listens: the put at start may precede the routes to
+            # a recorder that joined with the frames' subscribers
+            self._truth_grid.put(self._truth_grid_msg)
+        self._t_first = time.monotonic()
+        self._next_due = self._t_first
+        return True
+
     def step(self) -> bool:
         if self._frames is None:
             return False
-        if not self._waited:
-            if not self._frames.has_subscribers and time.monotonic() < self._wait_deadline:
-                return False
-            if self._frames.has_subscribers and self.camera.settle_s > 0:
-                self.stop_event.wait(self.camera.settle_s)
-            self._waited = True
-            if self._truth_grid is not None:
-                # again, now that someone listens: the put at start may precede the routes to
-                # a recorder that joined with the frames' subscribers
-                self._truth_grid.put(self._truth_grid_msg)
-            self._t_first = time.monotonic()
-            self._next_due = self._t_first
+        if not self._waited and not self._wait_for_subscribers():
+            return False
+        if getattr(self.src, "stream", False):
+            return self._step_stream()
         if self.camera.count > 0 and self._published >= self.camera.count:
             return self._finish()
         if self._next_index >= len(self.src):
@@ -361,6 +390,49 @@ class CameraNode(Node):
         if pair is None:
             self._next_index += 1
             return True
+        self._publish(pair, t0)
+        self._next_index += 1
+        return True
+
+    def _step_stream(self) -> bool:
+        """One read of a stream: a camera as fast as it delivers (publishing the frames rate_hz
+        makes due), a video file paced by rate_hz like a dataset."""
+        src = self.src
+        if self.camera.count > 0 and self._published >= self.camera.count:
+            return self._finish()
+        if self._paced_out():
+            return False
+        rate = self.camera.rate_hz
+        if rate > 0 and not src.live:
+            now = time.monotonic()
+            if now < self._next_due:
+                self.stop_event.wait(min(self._next_due - now, 0.05))
+                return True
+            self._next_due = max(self._next_due + 1.0 / rate, now - 1.0 / rate)
+        t0 = time.perf_counter()
+        pair = src.poll()
+        stats = src.stats
+        self.metrics["frames_dropped"] = float(stats.dropped)
+        self.metrics["camera_lost"] = float(stats.lost)
+        self.metrics["camera_reopens"] = float(stats.reopens)
+        if pair is None:
+            if src.ended:
+                if src.error:
+                    self.counters.reject(src.error)
+                return self._finish()
+            if src.wait_s > 0:
+                self.stop_event.wait(src.wait_s)
+            return True
+        if rate > 0 and src.live:
+            now = time.monotonic()
+            if now < self._next_due:  # a fresher frame comes before this one is due
+                self.metrics["frames_skipped"] = self.metrics.get("frames_skipped", 0.0) + 1.0
+                return True
+            self._next_due = max(self._next_due + 1.0 / rate, now - 1.0 / rate)
+        self._publish(pair, t0)
+        return True
+
+    def _publish(self, pair: StereoPair, t0: float) -> None:
         msg = pair_to_frame(
             pair, self.src.rig, self._seq, self.source_label, self.camera.calibration_id
         )
@@ -374,12 +446,10 @@ class CameraNode(Node):
         log_pair(self.rec, self.src.rig, pair)
         self._seq += 1
         self._published += 1
-        self._next_index += 1
         elapsed = time.monotonic() - self._t_first
         self.metrics["frames_published"] = float(self._published)
         if elapsed > 0:
             self.metrics["publish_hz"] = self._published / elapsed
-        return True
 
     def _finish(self) -> bool:
         if self.camera.exit_at_end and not self.stop_event.is_set():
@@ -401,6 +471,8 @@ class CameraNode(Node):
         if self._calibration is not None:
             self._calibration.close()
             self._calibration = None
+        if self._owns_src and hasattr(self.src, "close"):
+            self.src.close()
 
     @property
     def published(self) -> int:

@@ -6,6 +6,10 @@
     kitti:PATH  kitti2015:PATH  euroc:PATH  middlebury:PATH/teddy  motorcycle  mynteye:PATH  folder:PATH
     ros2bag:PATH?left=/topic&right=/topic[&odom=/topic&sync_ms=0.5&rectified=auto]
                                         (a ROS 2 bag, MCAP or sqlite3: stereogrid.camera.ros2bag)
+    v4l2:/dev/videoN[,/dev/videoM]?calib=rig.yaml[&layout=sbs|pair&fps=30&fourcc=MJPG]
+    video:FILE[,RIGHT]?calib=rig.yaml[&layout=sbs|pair&fps=30&frames=100]
+                                        (live cameras and video files, read in order:
+                                        stereogrid.camera.capture)
 
 Relative dataset paths are taken as given; `data:NAME` inside a path stands for the shared data
 folder (../shared/data beside the repository, or $SG_DATA).
@@ -30,6 +34,8 @@ KINDS = (
     "mynteye",
     "folder",
     "ros2bag",
+    "v4l2",
+    "video",
 )
 
 
@@ -109,6 +115,16 @@ def open_source(spec: str, seed: int = 0, **options):
                 f"source {spec!r} needs a path: ros2bag:PATH?left=/topic&right=/topic"
             )
         return ros2bag.ros2bag(_path(arg), **options)
+    if kind in ("v4l2", "video"):
+        from stereogrid.camera import capture
+
+        arg, _, query = arg.partition("?")
+        options = {**_query_options(query, spec), **options}
+        if "calib" in options:
+            options["calib"] = str(_path(str(options["calib"])))
+        if kind == "video":
+            arg = ",".join(str(_path(p)) if p else p for p in arg.split(","))
+        return capture.open_capture(kind, arg, options, datasets.read_calibration)
     loaders = {
         "kitti": datasets.kitti,
         "kitti2015": datasets.kitti2015,

@@ -143,7 +143,9 @@ def test_a_camera_that_vanishes_is_reported_reopened_and_goes_on(videos, tmp_pat
         pair = src.poll()
         if pair is not None:
             got.append(pair)
-    assert len(got) == N and src.stats.unreadable == 5  # the 5 reads that found it gone
+    # the frame read at open to check the size is not delivered (stale by the first read)
+    assert len(got) == N - 1 and src.stats.unreadable == 5  # the 5 reads that found it gone
+    np.testing.assert_array_equal(got[0].left, pairs[1].left)
     assert all(t_open <= p.stamp_ns <= time.time_ns() for p in got)  # the host clock
     assert "the camera is gone" in caplog.text
     cam.unlink()
@@ -161,7 +163,7 @@ def test_a_camera_that_vanishes_is_reported_reopened_and_goes_on(videos, tmp_pat
         else:
             time.sleep(src.wait_s)
     assert len(got) == 2 * N + 3 and src.stats.lost == 2 and "is back after" in caplog.text
-    np.testing.assert_array_equal(got[N].left, pairs[0].left)  # from the start again
+    np.testing.assert_array_equal(got[N - 1].left, pairs[0].left)  # from the start again
     assert [p.index for p in got] == list(range(2 * N + 3))
     assert src.stats.gap_frames == 0  # the time away is not counted as dropped frames
     assert src.poll() is None and src.ended
@@ -180,7 +182,7 @@ def test_a_camera_gone_longer_than_retry_s_ends_the_stream_with_a_reason(videos,
     while not src.ended and time.monotonic() < deadline:
         assert src.poll() is None
         time.sleep(src.wait_s)
-    assert n == N and src.ended and "gone for" in src.error and "no such device" in src.error
+    assert n == N - 1 and src.ended and "gone for" in src.error and "no such device" in src.error
 
 
 def test_bad_specs_say_what_is_wrong(videos, tmp_path):
@@ -245,8 +247,9 @@ def test_the_camera_node_publishes_a_videos_pairs_and_ends_with_it(videos):
     root, pairs, rig, files = videos
     port = bus.free_port()
     spec = _spec("video", [files["sbs"]], root)
-    node, t, result = _run_node(CameraConfig(source=spec, rate_hz=0, wait_for_subscriber_s=30),
-                                port)  # fmt: skip
+    node, t, result = _run_node(
+        CameraConfig(source=spec, rate_hz=0, wait_for_subscriber_s=30, settle_s=1.0), port
+    )
     got = []
     try:
         with bus.open_session(bus.loopback(port, listen=False)) as session:
@@ -257,18 +260,71 @@ def test_the_camera_node_publishes_a_videos_pairs_and_ends_with_it(videos):
                 item = sub.get(timeout=0.5)
                 if item is not None:
                     got.append(msg_to_stereo_frame(item.message))
+                elif not t.is_alive():
+                    break
             sub.close()
         t.join(30)
     finally:
         node.request_stop()
         t.join(10)
     assert not t.is_alive() and result.get("rc") == 0
-    assert [g["frame_index"] for g in got] == list(range(N))
-    assert [g["stamp_ns"] for g in got] == [k * 100_000_000 for k in range(N)]
-    for g, want in zip(got, pairs, strict=True):
+    # frames sent while the subscriber's routes came up may be missing at the start, none after
+    first = got[0]["frame_index"] if got else N
+    assert first <= N - 3 and [g["frame_index"] for g in got] == list(range(first, N))
+    assert [g["stamp_ns"] for g in got] == [k * 100_000_000 for k in range(first, N)]
+    for g, want in zip(got, pairs[first:], strict=True):
         np.testing.assert_array_equal(g["left"], want.left)
         assert g["calibration_id"] == rig.calibration_id
     assert node.metrics["frames_published"] == N and node.metrics["frames_dropped"] == 0
+
+
+def test_the_node_publishes_a_cameras_due_frames_and_rides_out_its_loss(videos, tmp_path):
+    """A camera (the camera path over a 10-frame file, read far faster than 20 Hz): the frames
+    between two due ones are skipped, and the file's end, a camera gone, is reopened while the
+    node keeps publishing."""
+    root, _, _, files = videos
+    shutil.copy(files["mjpg"], tmp_path / "cam.avi")  # MJPG: decoded in a few ms a frame
+    spec = _spec("v4l2", [tmp_path / "cam.avi"], root, api="any")
+    port = bus.free_port()
+    node, t, result = _run_node(
+        CameraConfig(
+            source=spec,
+            rate_hz=20,
+            count=12,
+            wait_for_subscriber_s=30,
+            settle_s=1.0,
+            congestion="block",
+        ),
+        port,
+    )
+    got = []
+    try:
+        with bus.open_session(bus.loopback(port, listen=False)) as session:
+            sub = bus.Subscriber(session, keys.topic("robot1", "camera", "frames"),
+                                 stereo_frame_pb2.StereoFrame, queue_size=32)  # fmt: skip
+            deadline = time.monotonic() + 60
+            while len(got) < 12 and time.monotonic() < deadline:
+                item = sub.get(timeout=0.5)
+                if item is not None:
+                    got.append((item.message.header.seq, msg_to_stereo_frame(item.message)))
+                elif not t.is_alive():
+                    break
+            sub.close()
+        t.join(30)
+    finally:
+        node.request_stop()
+        t.join(10)
+    assert not t.is_alive() and result.get("rc") == 0
+    # frames sent while the subscriber's routes came up may be missing at the start, none after
+    seqs = [seq for seq, _ in got]
+    assert len(got) >= 3 and seqs == list(range(seqs[0], 12))
+    stamps = [g["stamp_ns"] for _, g in got]
+    steps = np.diff(stamps) / 1e9
+    # no faster than 20 Hz on average, no catch-up bursts (slower is the shared machine's load)
+    assert steps.min() > 0.02 and steps.mean() > 0.045
+    m = node.metrics
+    assert m["frames_published"] == 12 and m["frames_skipped"] > 0
+    assert m["camera_lost"] >= 1 and m["camera_reopens"] >= 1
 
 
 def test_a_stream_refuses_what_it_cannot_do_before_subscribing(videos):

@@ -23,7 +23,8 @@ Options (query or keyword):
   keep trying).
 
 Stamps: a file's frames carry the container's presentation time (CAP_PROP_POS_MSEC); a camera's
-the host clock (time.time_ns) when its frame is grabbed.
+the host clock (time.time_ns) when its frame is grabbed. A camera's first frame, read at open to
+check its size, is not delivered (it would be stale by the first read).
 
 Drops (``source.stats``): ``unreadable`` counts frames that did not read or decode (on either
 side of a pair; for a file also the frames its container lists but never delivered), and
@@ -141,11 +142,14 @@ class CaptureSource:
             self.fps = 0.0  # unknown: no gap rule
         counts = [int(c.get(cv2.CAP_PROP_FRAME_COUNT) or 0) for c in self._caps]
         self.frame_count = 0 if live or min(counts) <= 0 else max(counts)
-        # the first pair now: a wrong size or an empty file fails at open, not mid-run
+        # the first pair now: a wrong size or an empty file fails at open, not mid-run. A file
+        # delivers it first; a camera's is stale by the time anyone reads, and is not delivered
         self._first = self._next_pair(check=True)
         if self._first is None:
             self.close()
             raise SourceError(f"{name}: no frame could be read ({self._what()})")
+        if live:
+            self._first = None
 
     # ------------------------------------------------------------------ opening
 

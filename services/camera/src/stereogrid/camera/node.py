@@ -128,6 +128,7 @@ class CameraNode(Node):
         self._published = 0
         self._seq = 0
         self._next_due = 0.0
+        self._next_capture_due: float | None = None  # a live camera's next frame to publish
         self._waited = False
         self._t_first = 0.0
         # lock-step pacing: the stamp of the frame whose update we wait for, and the next pair,
@@ -424,11 +425,15 @@ class CameraNode(Node):
                 self.stop_event.wait(src.wait_s)
             return True
         if rate > 0 and src.live:
-            now = time.monotonic()
-            if now < self._next_due:  # a fresher frame comes before this one is due
+            # chosen by capture stamp (the host clock's): a frame captured before the next is
+            # due is skipped; on time, the next is due a period after this one was; late (the
+            # camera was away), at least half a period after it: no burst to catch up
+            t = pair.stamp_ns / 1e9
+            due = t if self._next_capture_due is None else self._next_capture_due
+            if t < due:
                 self.metrics["frames_skipped"] = self.metrics.get("frames_skipped", 0.0) + 1.0
                 return True
-            self._next_due = max(self._next_due + 1.0 / rate, now - 1.0 / rate)
+            self._next_capture_due = max(due + 1.0 / rate, t + 0.5 / rate)
         self._publish(pair, t0)
         return True
 

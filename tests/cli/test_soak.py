@@ -35,8 +35,8 @@ def test_the_report_names_the_worst_process_and_whether_it_kept_up(tmp_path):
     }
     samples["robot/stereo"][-1].fds = 40  # a descriptor leak
     rows = [
-        {"t_end_min": 1.0, "latency_p50_ms": 100.0, "rss_mb_total": 600.0},
-        {"t_end_min": 2.0, "latency_p50_ms": 120.0, "rss_mb_total": 660.0},
+        {"t_end_min": 1.0, "latency_p50_ms": 100.0, "rss_mb_total": 600.0, "log_mb": 50.0},
+        {"t_end_min": 2.0, "latency_p50_ms": 120.0, "rss_mb_total": 660.0, "log_mb": 80.0},
     ]
 
     class Run:
@@ -46,6 +46,7 @@ def test_the_report_names_the_worst_process_and_whether_it_kept_up(tmp_path):
     assert json.loads((tmp_path / "soak.json").read_text())["rss_growth_worst"] == "robot/stereo"
     assert r["rss_growth_max"] == pytest.approx(360 / 300 - 1)
     assert r["fds_flat"] is False and r["threads_flat"] is True
+    assert r["log_mb_per_min"] == pytest.approx(30.0)
     # no camera status was heard: nothing published, 100 folded; nothing dropped: kept up
     assert r["sustained"] is True
     rows[-1]["latency_p50_ms"] = 900.0  # the latency climbs: the rate is not sustained
@@ -77,3 +78,4 @@ def test_a_short_soak_of_the_deployment_samples_every_process(tmp_path):
     assert r["fds_flat"] and r["threads_flat"], r["per_process"]
     assert r["per_minute"] and all("latency_p50_ms" in row for row in r["per_minute"]), r
     assert 0 < r["latency_p50_ms"] < 5000, r
+    assert r["per_minute"][-1]["log_mb"] > 0, r

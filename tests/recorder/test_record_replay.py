@@ -182,3 +182,33 @@ def test_files_pass_rerun_mcap_check_and_convert(tmp_path, bus_port):
     )
     assert convert.returncode == 0, convert.stderr
     assert recording.verify_rrd(rrd).returncode == 0
+
+
+def test_a_throttled_key_is_recorded_at_most_once_per_period(tmp_path, bus_port):
+    """min_period_s {'grid/snapshot': 1}: 30 snapshots over ~0.6 s give one or two; every other
+    key is recorded in full."""
+    path = tmp_path / "bus.mcap"
+    rec = start_recorder(bus_port, path, extra=["--set", 'min_period_s={"grid/snapshot": 1.0}'])
+    snapshot, update = keys.topic("robot1", "grid", "snapshot"), keys.topic("robot1", "grid", "x")
+    with bus.open_session(bus.loopback(bus_port, listen=False)) as s:
+        pubs = [s.declare_publisher(k) for k in (snapshot, update)]
+        time.sleep(0.5)
+        for i in range(30):
+            for p in pubs:
+                p.put(bytes([i]))
+            time.sleep(0.02)
+        time.sleep(0.5)
+    assert stop_recorder(rec) == 0
+    got = recorded(path)
+    snaps = [m for m in got if m.key == snapshot]
+    assert 1 <= len(snaps) <= 2 and snaps[0].payload == bytes([0]), [m.payload for m in snaps]
+    assert [m.payload for m in got if m.key == update] == [bytes([i]) for i in range(30)]
+
+
+def test_a_throttle_that_names_no_service_output_is_refused(tmp_path):
+    out = subprocess.run(
+        [STEREOGRID, "record", str(tmp_path / "x.mcap"), "--set", 'min_period_s={"snapshot": 1}'],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert out.returncode != 0 and "not a 'service/output' pair" in out.stderr, out.stderr
+    assert "Traceback" not in out.stderr

@@ -43,6 +43,7 @@ class _Watch:
     updates: list[tuple[float, float]] = field(default_factory=list)  # (t, latency ms)
     frames_folded: int = 0
     statuses: dict = field(default_factory=dict)  # (service, node) -> NodeStatus
+    log_path: Path | None = None  # the base recorder's file
 
 
 def _processes(out: Path, procs: dict) -> dict[str, int]:
@@ -163,6 +164,7 @@ def soak(
         out, frames=0, rate_hz=rate_hz, use_netns=False, loop=True, checkpoint_period_s=5.0
     ) as d:
         robot = g.load(d.graph).robot
+        watch.log_path = out / "bus.mcap"
         session = open_session(
             BusConfig(
                 mode="client",
@@ -218,17 +220,28 @@ def _minute(watch: _Watch, samples, start: float, now: float, before: dict, t0: 
         lat = [ms for t, ms in watch.updates if start <= t < now + 1e-9]
     counts = _counts(watch)
     rss = sum(s[-1].rss for s in samples.values() if s) / 2**20
+    log_path = watch.log_path
+    log_mb = log_path.stat().st_size / 2**20 if log_path and log_path.exists() else 0.0
     row = {
         "t_end_min": round((now - t0) / 60.0, 3),
         "published": counts["published"] - before["published"],
         "folded": counts["folded"] - before["folded"],
         "dropped": counts["dropped"] - before["dropped"],
         "rss_mb_total": round(rss, 1),
+        "log_mb": round(log_mb, 1),  # the base's recording so far
     }
     if lat:
         row["latency_p50_ms"] = round(float(np.percentile(lat, 50)), 1)
         row["latency_p99_ms"] = round(float(np.percentile(lat, 99)), 1)
     return row
+
+
+def _log_rate(rows: list[dict]) -> float:
+    """MB a minute the base's recording grows by, from the first row's end to the last's."""
+    if len(rows) < 2:
+        return rows[0]["log_mb"] / max(rows[0]["t_end_min"], 1e-9) if rows else float("nan")
+    a, b = rows[0], rows[-1]
+    return (b["log_mb"] - a["log_mb"]) / max(b["t_end_min"] - a["t_end_min"], 1e-9)
 
 
 def _report(out, run, samples, rows, watch, warm, rate_hz, minutes, problems) -> dict:
@@ -260,6 +273,7 @@ def _report(out, run, samples, rows, watch, warm, rate_hz, minutes, problems) ->
         "rss_growth_max": per_process[worst]["rss_growth"] if worst else float("nan"),
         "rss_growth_worst": worst,
         "rss_mb_total_end": rows[-1]["rss_mb_total"] if rows else float("nan"),
+        "log_mb_per_min": _log_rate(rows),
         "published": counts["published"],
         "folded": counts["folded"],
         # published frames the base's grid never folded (those in flight at the end included)
@@ -300,7 +314,8 @@ def bench_main(args) -> int:
                 f"minute {row['t_end_min']:6.2f}  published {row['published']:4d}  folded "
                 f"{row['folded']:4d}  dropped {row['dropped']:3d}  latency p50 "
                 f"{row.get('latency_p50_ms', float('nan')):7.0f} ms  p99 "
-                f"{row.get('latency_p99_ms', float('nan')):7.0f} ms  rss {row['rss_mb_total']:.0f} MB"
+                f"{row.get('latency_p99_ms', float('nan')):7.0f} ms  rss {row['rss_mb_total']:.0f} MB  "
+                f"log {row['log_mb']:.0f} MB"
             )
     cli_common.print_json({k: v for k, v in result.items() if k != "per_process"} | {
         "per_process": {k: round(v["rss_growth"], 4) for k, v in result["per_process"].items()}

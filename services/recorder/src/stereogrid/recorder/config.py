@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated, Literal
 
 from annotated_types import Gt, Lt
@@ -23,3 +23,15 @@ class RecorderConfig:
     # decoding of each frame, evidence and snapshot it records.
     foxglove: bool = False
     foxglove_occupied: Annotated[float, Gt(0), Lt(1)] = 0.7  # a grid cell shown from this p
+    # Keys ending in a "{service}/{output}" named here are recorded at most once per so many
+    # seconds (e.g. {"grid/snapshot": 5.0}: whole maps four times a second are most of a log's
+    # bytes, and the map is the evidence and poses folded, which the log holds in full).
+    min_period_s: dict[str, Annotated[float, Gt(0)]] = field(default_factory=dict)
+
+    def validate(self) -> None:
+        for suffix in self.min_period_s:
+            parts = suffix.split("/")
+            if len(parts) != 2 or not all(parts):
+                raise ValueError(
+                    f"min_period_s: {suffix!r} is not a 'service/output' pair (e.g. 'grid/snapshot')"
+                )

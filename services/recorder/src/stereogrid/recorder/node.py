@@ -34,6 +34,7 @@ class RecorderNode(Node):
         self._writer: BusLogWriter | None = None
         self._subscriber: bus.RawSubscriber | None = None
         self._next_flush = 0.0
+        self._last_recorded: dict[str, int] = {}  # key -> log time of its last recorded message
         # why recording stopped (a write failed: a full disk, a removed device); the node stays up
         # and says so in its status, and what comes afterwards is counted as dropped
         self.failed = ""
@@ -59,10 +60,28 @@ class RecorderNode(Node):
         if self.failed:
             self.counters.add(received=1, dropped=1)
             return
-        item = (str(sample.key_expr), schema or "", sample.payload.to_bytes(), log_ns, publish_ns)
+        key = str(sample.key_expr)
+        if self._throttled(key, log_ns):
+            self.counters.add(received=1)
+            self.metrics["throttled"] = self.metrics.get("throttled", 0.0) + 1
+            return
+        item = (key, schema or "", sample.payload.to_bytes(), log_ns, publish_ns)
         with self._lock:
             self._pending.append(item)
         self.counters.add(received=1)
+
+    def _throttled(self, key: str, log_ns: int) -> bool:
+        """A key under min_period_s whose last recorded message is more recent than its period."""
+        if not self.recorder.min_period_s:
+            return False
+        period = self.recorder.min_period_s.get("/".join(key.rsplit("/", 2)[-2:]))
+        if period is None:
+            return False
+        last = self._last_recorded.get(key)
+        if last is not None and log_ns - last < period * 1e9:
+            return True
+        self._last_recorded[key] = log_ns
+        return False
 
     def _drain(self) -> int:
         with self._lock:

@@ -129,20 +129,6 @@ def test_eval_map_reports_ours_and_the_baseline(tmp_path):
     assert r["f1_margin"] == pytest.approx(r["f1"] - r["baseline_f1"])
 
 
-def test_eval_heldout_on_kitti():
-    require_pyoctomap()
-    assert KITTI.is_dir(), f"the shared KITTI sequence is missing at {KITTI}"
-    result = run_cli("eval", "heldout", "--json", f"kitti:{KITTI}", "--frames", "11")
-    r = last_json(result.stdout)
-    assert r["heldout"] == 3 and r["mapped"] == 8
-    assert r["heldout_points"] > 10_000
-    # the map explains the unseen frames: more of their points land on occupied cells than in
-    # cells it calls empty
-    assert r["heldout_hit"] > r["heldout_contradict"]
-    assert 0 <= r["baseline_hit"] <= 1 and 0 <= r["baseline_contradict"] <= 1
-    assert r["ms_per_frame"] > 0
-
-
 def test_bench_pipeline_in_process():
     result = run_cli("bench", "pipeline", "--json", "--no-bus", "--count", "2", "--kitti",
                      f"kitti:{KITTI}")  # fmt: skip
@@ -166,3 +152,30 @@ def test_bench_pipeline_refuses_bad_round_counts(flag, value, message):
     )  # fmt: skip
     assert result.returncode == 2
     assert message in result.stderr
+
+
+@pytest.mark.timeout(400)
+def test_eval_heldout_on_kitti_and_on_a_ros2_bag_of_its_frames(tmp_path):
+    """The bag (tests/camera/test_ros2bag.py's: real ROS 2 messages, a mount that is not the
+    identity, odometry on /odom) of KITTI's first 6 frames, evaluated at road scale on the same
+    grid: the same held-out figures as the kitti: source's, to 0.01."""
+    from tests.camera.test_ros2bag import LEFT, RIGHT, write_bag
+
+    require_pyoctomap()
+    assert KITTI.is_dir(), f"the shared KITTI sequence is missing at {KITTI}"
+    src = open_source(f"kitti:{KITTI}")
+    bag = write_bag(tmp_path / "bag", src.rig, [src[i] for i in range(6)])
+    grid = "--grid=-20,-20,-3:0.2:200,120,35"
+    common = ["eval", "heldout", "--json", "--poses", "odometry", "--every", "3", grid]
+    k = last_json(run_cli(*common, f"kitti:{KITTI}", "--frames", "6").stdout)
+    b = last_json(run_cli(*common, "--scale", "road",
+                          f"ros2bag:{bag}?left={LEFT}&right={RIGHT}&odom=/odom").stdout)  # fmt: skip
+    assert (b["mapped"], b["heldout"]) == (k["mapped"], k["heldout"]) == (4, 2)
+    assert k["heldout_points"] > 10_000 and b["heldout_points"] > 10_000
+    # the map explains the unseen frames: more of their points land on occupied cells than in
+    # cells it calls empty
+    assert k["heldout_hit"] > k["heldout_contradict"]
+    assert 0 <= k["baseline_hit"] <= 1 and 0 <= k["baseline_contradict"] <= 1
+    assert k["ms_per_frame"] > 0
+    for name in ("heldout_hit", "heldout_contradict"):
+        assert b[name] == pytest.approx(k[name], abs=0.01), (name, b[name], k[name])

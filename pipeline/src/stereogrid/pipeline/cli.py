@@ -13,7 +13,8 @@ def _config(args, source: str):
     from stereogrid.pipeline.config import defaults_for
     from stereogrid.runtime.config import resolve
 
-    cfg = resolve(defaults_for(source), getattr(args, "config", None), getattr(args, "set", []))
+    start = defaults_for(source, getattr(args, "scale", "auto"))
+    cfg = resolve(start, getattr(args, "config", None), getattr(args, "set", []))
     if getattr(args, "grid", None):
         cfg.grid = args.grid
     if getattr(args, "poses", None):
@@ -140,6 +141,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _add_config_args(p) -> None:
+    p.add_argument(
+        "--scale", choices=["auto", "road", "room"], default="auto",
+        help="the settings to start from: road (KITTI's: 0.2 m cells, 4-40 m depth), room (the "
+        "office's); auto: road for kitti: sources, room for the rest (a ros2bag: of a car: road)",
+    )  # fmt: skip
     p.add_argument("--config", metavar="FILE", help="pipeline config (json5) over the defaults")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
 

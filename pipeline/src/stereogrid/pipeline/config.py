@@ -102,15 +102,22 @@ class PipelineConfig:
             raise ValueError("dataset_cell_m must be positive")
 
 
-def defaults_for(source_spec: str) -> PipelineConfig:
+SCALES = ("auto", "road", "room")
+
+
+def defaults_for(source_spec: str, scale: str = "auto") -> PipelineConfig:
     """The starting config for a source: the office tuning for sim scenes; for road-scale
     datasets (KITTI) 0.2 m cells, a 4-40 m depth range, evidence out to 40 m, the report's
     half-image interest scheme (the speed budget is 10 pairs/s on 1226 x 370 images) with the
     office's every-hypothesis, centred-window correlator, and weaker empty evidence per cell
-    (-0.2: a 40 m ray crosses 200 cells; README)."""
+    (-0.2: a 40 m ray crosses 200 cells; README). `scale` "road" or "room" names the one to
+    start from whatever the source (a ROS 2 bag of a car is road scale); "auto" goes by the
+    source's kind."""
+    if scale not in SCALES:
+        raise ValueError(f"scale {scale!r}: expected one of {', '.join(SCALES)}")
     kind = source_spec.partition(":")[0].lower()
     cfg = PipelineConfig()
-    if kind in ("kitti", "kitti2015"):
+    if scale == "road" or (scale == "auto" and kind in ("kitti", "kitti2015")):
         stereo = _map_weights(StereoConfig())
         stereo.depth_min_m = 4.0
         stereo.depth_max_m = 40.0

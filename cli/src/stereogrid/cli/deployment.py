@@ -157,6 +157,8 @@ def _write_graph(
     ports: dict,
     loop: bool = False,
     checkpoint_period_s: float = 1.0,
+    rerun: bool = True,
+    rerun_period_s: float | None = None,
 ) -> Path:
     """The shipped graph with this run's changes (a `base:` patch beside the outputs); `loop`: the
     camera's route again and again (frames 0: the whole route) until the run is stopped."""
@@ -173,7 +175,11 @@ def _write_graph(
             },
         },
         "link": {"certs": str(out / "certs")},
-        "rerun": {"dir": str(out / "rerun")},
+        "rerun": {
+            "dir": str(out / "rerun") if rerun else "",
+            # None: the shipped graph's period
+            **({} if rerun_period_s is None else {"period_s": rerun_period_s}),
+        },
         "services": [
             {
                 "id": "camera",
@@ -271,6 +277,8 @@ def deployed(
     use_netns: bool | None = None,
     loop: bool = False,
     checkpoint_period_s: float = 1.0,
+    rerun: bool = True,
+    rerun_period_s: float | None = None,
 ):
     """Start the base, wait until its services run, start the robot; stop both on exit (the robot
     first, so the base records its last statuses; the base then checkpoints)."""
@@ -290,7 +298,8 @@ def deployed(
         out / "certs", ["robot", "base"], ip_addresses=("127.0.0.1", BASE_IP, ROBOT_IP), force=True
     )
     graph = _write_graph(out, frames=frames, rate_hz=rate_hz, netns=netns, ports=ports, loop=loop,
-                         checkpoint_period_s=checkpoint_period_s)  # fmt: skip
+                         checkpoint_period_s=checkpoint_period_s, rerun=rerun,
+                         rerun_period_s=rerun_period_s)  # fmt: skip
     if netns:
         link = Namespaces(str(os.getpid() % 100000))
         robot_graph = graph
@@ -335,10 +344,12 @@ def run_deployment(
     progress=None,
     use_netns: bool | None = None,
     during=None,
+    rerun_period_s: float | None = None,
 ) -> Run:
     """Run robot and base until the base's grid has folded every frame; cut the link for cut_s
     seconds once cut_after frames are in (0 = no cut)."""
-    with deployed(out, frames=frames, rate_hz=rate_hz, use_netns=use_netns) as d:
+    with deployed(out, frames=frames, rate_hz=rate_hz, use_netns=use_netns,
+                  rerun_period_s=rerun_period_s) as d:  # fmt: skip
         run, link, procs = d.run, d.link, d.procs
         checkpoint = out / "grid.sggrid"
         deadline = time.monotonic() + timeout_s
@@ -561,8 +572,9 @@ def demo_main(args) -> int:
     print("over mutual TLS with access control. The scene: the office with a moving chair, the")
     print("odometry drifting 2 % of distance and 0.5 deg per metre.\n")
     bar = tqdm(total=frames, desc="pairs in the base's grid", unit="pair")
-    run = run_deployment(out, frames=frames, rate_hz=rate, progress=lambda n: bar.update(
-        max(0, min(n, frames) - bar.n)))  # fmt: skip
+    # every one of the demo's few frames in its recording (the shipped graph logs one a second)
+    run = run_deployment(out, frames=frames, rate_hz=rate, rerun_period_s=0.0,
+                         progress=lambda n: bar.update(max(0, min(n, frames) - bar.n)))  # fmt: skip
     bar.close()
     print(f"link                  {run.link_kind}")
     figures = score(run)

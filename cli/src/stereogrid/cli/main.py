@@ -454,6 +454,7 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     p.add_argument(
         "--sample-s", type=number(0.5), default=10.0, help="seconds between process samples"
     )
+    p.add_argument("--no-rerun", action="store_true", help="the services log nothing to rerun")
     p.set_defaults(func=lambda a: __import__("stereogrid.cli.soak").cli.soak.bench_main(a))
 
     p = bench.add_parser("bus", help="a 640×480 StereoFrame between two processes over zenoh")

@@ -133,6 +133,12 @@ def _growth(series: list[_Sample], after: float) -> dict:
         "rss_growth": max(s.rss for s in late) / max(base.rss, 1) - 1.0,
         "fds": [min(s.fds for s in late), max(s.fds for s in late)],
         "threads": [min(s.threads for s in late), max(s.threads for s in late)],
+        # the resident size at each whole minute (the last sample before it), for a plot
+        "rss_mb_by_minute": [
+            round(max((s for s in series if s.t <= m), key=lambda s: s.t).rss / 2**20, 1)
+            for m in range(1, int(series[-1].t) + 1)
+            if any(s.t <= m for s in series)
+        ],
     }
     return out
 
@@ -145,6 +151,7 @@ def soak(
     sample_s: float = 10.0,
     warmup_min: float | None = None,
     startup_timeout_s: float = 300.0,
+    rerun: bool = True,
     progress=None,
 ) -> dict:
     """Run the deployment for `minutes` (after it is up) and report its figures."""
@@ -161,7 +168,13 @@ def soak(
     watch = _Watch()
     problems: list[str] = []
     with deployment.deployed(
-        out, frames=0, rate_hz=rate_hz, use_netns=False, loop=True, checkpoint_period_s=5.0
+        out,
+        frames=0,
+        rate_hz=rate_hz,
+        use_netns=False,
+        loop=True,
+        checkpoint_period_s=5.0,
+        rerun=rerun,
     ) as d:
         robot = g.load(d.graph).robot
         watch.log_path = out / "bus.mcap"
@@ -305,6 +318,7 @@ def bench_main(args) -> int:
         minutes=float(args.minutes),
         rate_hz=float(args.rate),
         sample_s=float(args.sample_s),
+        rerun=not args.no_rerun,
         progress=lambda t: bar.update(max(0, min(round(t), bar.total) - bar.n)),
     )
     bar.close()

@@ -38,7 +38,7 @@ from pathlib import Path
 from stereogrid import simd
 from stereogrid.messages import codec
 from stereogrid.runtime import impls, keys, node, recording
-from stereogrid.runtime.config import ConfigError, read_json5
+from stereogrid.runtime.config import ConfigError, read_json5, unknown_key_message
 
 log = logging.getLogger("stereogrid.graph")
 
@@ -93,6 +93,9 @@ class Graph:
     router: str = ""  # single-host graphs: the endpoint the runner listens on; children connect
     zenoh_config: str = ""
     rerun_dir: str = ""
+    # each service logs one frame's views to rerun per this many seconds (0: every frame): an hour
+    # at 3 Hz of every frame's images was 40 GB of .rrd, and rerun's SDK grew every service
+    rerun_period_s: float = 0.0
     path: Path | None = None
     simd: str = ""  # every node's SIMD setting ("" = the runner's environment)
     hosts: dict[str, HostSpec] = field(default_factory=dict)
@@ -167,6 +170,20 @@ def _read(path: Path, chain: tuple[Path, ...] = ()) -> dict:
     return out
 
 
+def _rerun_period(rerun: dict, where: str) -> float:
+    unknown = set(rerun) - {"dir", "period_s"}
+    if unknown:
+        raise GraphError(
+            f"{where}: rerun: {unknown_key_message(sorted(unknown)[0], ['dir', 'period_s'])}"
+        )
+    value = rerun.get("period_s", 0.0)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < 1e6:
+        raise GraphError(
+            f"{where}: rerun.period_s is {value!r}; give seconds >= 0 (0: every frame)"
+        )
+    return float(value)
+
+
 def _simd(value, where: str) -> str:
     if value in (None, ""):
         return ""
@@ -228,6 +245,7 @@ def load(path: str | Path) -> Graph:
         router=str(zenoh_part.get("router", "")),
         zenoh_config=str(zenoh_part.get("config", "")),
         rerun_dir=str((data.get("rerun") or {}).get("dir", "")),
+        rerun_period_s=_rerun_period(data.get("rerun") or {}, str(path)),
         path=path,
         simd=_simd(data.get("simd"), str(path)),
         hosts=hosts,
@@ -486,6 +504,8 @@ class Supervisor:
             env[node.ZENOH_CONFIG_ENV] = self.graph.zenoh_config
         if self.graph.rerun_dir:
             env[recording.RERUN_ENV] = f"file:{Path(self.graph.rerun_dir) / (spec.id + '.rrd')}"
+            if self.graph.rerun_period_s:
+                env[recording.RERUN_PERIOD_ENV] = repr(self.graph.rerun_period_s)
         return env
 
     def _spawn(self, child: _Child) -> None:

@@ -7,8 +7,11 @@ Timelines: capture_time (from the header's stamp_ns) and frame.
 
 from __future__ import annotations
 
+import dataclasses
+import logging
 import os
 import subprocess
+import time
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,9 +22,12 @@ import numpy as np
 if TYPE_CHECKING:  # rerun takes about a second to import; only processes that log pay for it
     import rerun as rr
 
+log = logging.getLogger("stereogrid.recording")
+
 APPLICATION_ID = "stereogrid"
 RECORDING_ID_ENV = "SG_RECORDING_ID"
 RERUN_ENV = "SG_RERUN"  # "off", "file:PATH" or "grpc:URL"
+RERUN_PERIOD_ENV = "SG_RERUN_PERIOD_S"  # a graph's rerun.period_s (ThrottledRecording)
 
 
 @dataclass
@@ -30,6 +36,8 @@ class RecordingConfig:
     path: str = ""  # .rrd path for the file sink
     url: str = "rerun+http://127.0.0.1:9876/proxy"
     recording_id: str = ""  # empty: from SG_RECORDING_ID, else a new one
+    # one frame's views per this many seconds (0: every frame; ThrottledRecording)
+    period_s: float = 0.0
 
 
 def new_recording_id() -> str:
@@ -46,7 +54,49 @@ def from_env(default: RecordingConfig | None = None) -> RecordingConfig:
         config = RecordingConfig("grpc", config.path, spec[5:], config.recording_id)
     elif spec == "off":
         config = RecordingConfig("off", config.path, config.url, config.recording_id)
+    period = os.environ.get(RERUN_PERIOD_ENV, "")
+    if period:
+        try:
+            config = dataclasses.replace(config, period_s=max(0.0, float(period)))
+        except ValueError:
+            log.warning("%s=%r is not a number of seconds; every frame is logged", RERUN_PERIOD_ENV,
+                        period)  # fmt: skip
     return config
+
+
+class ThrottledRecording:
+    """A recording stream that keeps one frame's views in every `period_s` seconds.
+
+    A node logs a frame's views after setting the "capture_time" timeline; what it logs until it
+    next sets it is kept when this process's clock has moved on by period_s since the last kept
+    frame, else dropped: the bytes a long run writes are bounded by the period, not by the
+    camera's rate (capture stamps are not the measure: a simulated route's are a second apart
+    whatever the rate). Static logs always go through; every other call is the stream's own."""
+
+    def __init__(self, rec: rr.RecordingStream, period_s: float, clock=time.monotonic):
+        self._rec = rec
+        self._period_s = float(period_s)
+        self._clock = clock
+        self._kept_at: float | None = None
+        self.keep = True
+        self.dropped_frames = 0
+
+    def set_time(self, timeline: str, **kwargs) -> None:
+        if timeline == "capture_time":
+            now = self._clock()
+            self.keep = self._kept_at is None or now - self._kept_at >= self._period_s
+            if self.keep:
+                self._kept_at = now
+            else:
+                self.dropped_frames += 1
+        self._rec.set_time(timeline, **kwargs)
+
+    def log(self, path, *args, static: bool = False, **kwargs) -> None:
+        if static or self.keep:
+            self._rec.log(path, *args, static=static, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self._rec, name)
 
 
 def open_recording(config: RecordingConfig) -> rr.RecordingStream | None:
@@ -66,6 +116,8 @@ def open_recording(config: RecordingConfig) -> rr.RecordingStream | None:
         rec.connect_grpc(config.url)
     else:
         raise ValueError(f"rerun sink {config.sink!r}: expected off, file or grpc")
+    if config.period_s > 0:
+        return ThrottledRecording(rec, config.period_s)
     return rec
 
 

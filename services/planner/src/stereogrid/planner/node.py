@@ -105,6 +105,7 @@ class PlannerNode(Node):
         self._map_msg_stamp = 0
         self._map = None  # (spec, evidence, scale, map_id, version)
         self._version = 0
+        self._last_described = ""  # the map extent last logged
         self._cmaps = _LRU(4)
         self._templates = _LRU(8)
         self._checkers = _LRU(8)
@@ -222,7 +223,11 @@ class PlannerNode(Node):
         self.cmap(self.cfg.unknown_prior)  # prepare the default map now, not at the first query
         self.counters.add(processed=1)
         self.metrics["maps"] += 1
-        log.info("map %s: %s", msg.map_id or self._version, spec.describe())
+        # said when the map's extent changes; each snapshot (four a second) is counted, not logged
+        described = spec.describe()
+        if described != self._last_described:
+            log.info("map %s: %s", msg.map_id or self._version, described)
+            self._last_described = described
 
     def install_snapshot(self, msg: grid_pb2.GridSnapshot) -> None:
         """Use a snapshot directly (without the bus)."""

@@ -126,7 +126,9 @@ def test_node_publishes_frames_and_a_latched_calibration_for_late_joiners():
 def test_a_preloaded_camera_publishes_the_frames_it_rendered_before_going_live():
     src = SimSource(scene="office", width=64, height=48, frames=5)
     node, port, t, result = _start(
-        CameraConfig(rate_hz=50, count=4, preload=True, wait_for_subscriber_s=10,
+        # its four frames go out in 80 ms: settle 2 s once the subscriber is matched, so that
+        # its routes are up under a loaded host's scheduling too (0.25 s lost them all, once)
+        CameraConfig(rate_hz=50, count=4, preload=True, wait_for_subscriber_s=10, settle_s=2.0,
                      exit_at_end=False), src,
     )  # fmt: skip
     try:

@@ -506,7 +506,7 @@ PLUGIN_COMMANDS: dict[str, tuple[str, ...]] = {
     "stereogrid.pipeline.cli": ("map", "ab"),
 }
 PLUGIN_STAGES: dict[str, tuple[str, ...]] = {  # "bench STAGE" and "eval STAGE"
-    "stereogrid.camera.cli": ("bench sim", "eval sim"),
+    "stereogrid.camera.cli": ("bench sim", "bench camera", "eval sim"),
     "stereogrid.calibrate.cli": ("bench calibrate", "eval calibrate"),
     "stereogrid.stereo.cli": ("bench stereo", "eval stereo"),
     "stereogrid.grid.cli": ("bench rays",),

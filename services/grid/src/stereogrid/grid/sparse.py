@@ -62,7 +62,7 @@ class Bricks:
         size = 1 << max(4, (2 * cap - 1).bit_length())
         self.store = bricks.Store(
             np.zeros(cap * self.b3, np.int16),
-            np.zeros(cap * self.b3 if forgetting else 1, np.uint8),
+            np.zeros((cap, self.b3) if forgetting else 1, np.uint8),
             np.zeros(cap, np.int64),
             np.zeros(cap, np.uint8),
             np.full(size, bricks.EMPTY, np.int64),
@@ -89,8 +89,8 @@ class Bricks:
             pool = np.zeros(cap * self.b3, np.int16)
             pool[: n * self.b3] = st.pool[: n * self.b3]
             if self.forgetting:
-                mark = np.zeros(cap * self.b3, np.uint8)
-                mark[: n * self.b3] = st.mark[: n * self.b3]
+                mark = np.zeros((cap, self.b3), np.uint8)
+                mark[:n] = st.mark[:n]
             slot_keys = np.zeros(cap, np.int64)
             slot_keys[:n] = st.slot_keys[:n]
             dirty = np.zeros(cap, np.uint8)
@@ -239,7 +239,7 @@ class SparseEvidenceGrid:
             b = self.bricks
             b.forgetting = True
             st = b.store
-            b.store = st._replace(mark=np.zeros(st.pool.size, np.uint8))
+            b.store = st._replace(mark=np.zeros((b.capacity, b.b3), np.uint8))
         self._stamp += 1
         if self._stamp > 255:
             self.bricks.store.mark.fill(0)
@@ -287,7 +287,7 @@ class SparseEvidenceGrid:
             st, b = self.bricks.store, self.bricks
             marked = b.forgetting and self._stamp > 0
             bricks.decay_bricks(
-                st.pool, st.mark, st.dirty, b.n, b.shift, Forgetting.keep(f.unsensed),
+                st.pool, st.mark.reshape(-1), st.dirty, b.n, b.shift, Forgetting.keep(f.unsensed),
                 self._stamp, marked,
             )  # fmt: skip
         if f.blur > 0.0 and f.blur_every > 0 and self.updates % f.blur_every == 0:
@@ -427,7 +427,9 @@ class SparseEvidenceGrid:
                 st.pool[: b.n * b.b3] = 0
                 st.dirty[: b.n] = 1
                 return
-            bricks.decay_bricks(st.pool, st.mark, st.dirty, b.n, b.shift, keep, 0, False)
+            bricks.decay_bricks(
+                st.pool, st.mark.reshape(-1), st.dirty, b.n, b.shift, keep, 0, False
+            )
 
     def blur(self, weight: float, *, threads: int = 1) -> None:
         """Blend every cell toward the mean of its six face neighbours by `weight` in [0, 1]."""

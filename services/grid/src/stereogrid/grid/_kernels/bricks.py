@@ -39,7 +39,9 @@ class Store(NamedTuple):
     """The bricks (numba passes it as a record)."""
 
     pool: np.ndarray  # (capacity * B^3,) int16 evidence
-    mark: np.ndarray  # (capacity * B^3,) uint8 forgetting's sensing stamps, or (1,) without
+    # (capacity, B^3) uint8 forgetting's sensing stamps, or (1,) without: the kernels compile
+    # each case on its own (mark.ndim), so the plain one has no per-cell branch
+    mark: np.ndarray
     slot_keys: np.ndarray  # (capacity,) int64 the key of each slot's brick
     dirty: np.ndarray  # (capacity,) uint8 1 = written since the last dirty snapshot
     keys: np.ndarray  # (table size,) int64 brick keys, EMPTY where free
@@ -53,7 +55,7 @@ class Update(NamedTuple):
     lo: np.int32
     hi: np.int32
     keep: np.int64
-    stamp: np.int64  # 0: no forgetting
+    stamp: np.int64  # this sensing's stamp (0 without forgetting)
 
 
 def update(lo=-32767, hi=32767, keep=65536, stamp=0) -> Update:
@@ -117,6 +119,17 @@ def get_slot(keys, vals, slot_keys, dirty, meta, key):
     return s
 
 
+@njit(cache=True, nogil=True, inline="always")
+def slot_of(keys, vals, slot_keys, dirty, meta, key):
+    """get_slot, with the lookup of a brick already there inlined (the common case: a call
+    costs as much as the lookup)."""
+    s = find(keys, vals, key)
+    if s < 0:
+        return get_slot(keys, vals, slot_keys, dirty, meta, key)
+    dirty[s] = 1
+    return s
+
+
 @njit(cache=True, nogil=True)
 def rehash(slot_keys, n, keys, vals):
     """Fill an empty table (keys all EMPTY) with the first n slots' keys."""
@@ -167,6 +180,7 @@ def local(i, j, k, m, s, s2):
 
 @njit(cache=True, nogil=True, inline="always")
 def put(pool, mark, idx, value, upd, forgetting):
+    """Add value to cell idx (mark: the flat marks)."""
     lo, hi, keep, stamp = upd
     if forgetting:
         add_forgetting(pool, mark, idx, value, lo, hi, keep, stamp)
@@ -187,7 +201,8 @@ def points(store, upd, rays, dims, order, q0, hits, counters):
     pool, mark, slot_keys, dirty, keys, vals, meta = store
     g0s, g1s, hit_ok, miss, hit = rays
     nx, ny, nz = dims
-    forgetting = upd.stamp > 0
+    forgetting = mark.ndim == 2
+    mark = mark.reshape(-1)
     sh = meta[1]
     m = (1 << sh) - 1
     s2 = 2 * sh
@@ -221,7 +236,7 @@ def points(store, upd, rays, dims, order, q0, hits, counters):
                 key = pack(ci >> sh, cj >> sh, ck >> sh)
                 if key != cur:
                     cur = key
-                    base = get_slot(keys, vals, slot_keys, dirty, meta, key) << s3
+                    base = slot_of(keys, vals, slot_keys, dirty, meta, key) << s3
                 hits[n_hits] = base + local(ci, cj, ck, m, sh, s2)
                 n_hits += 1
                 updates += 1
@@ -245,12 +260,24 @@ def points(store, upd, rays, dims, order, q0, hits, counters):
         tx = (bx - ox) * invx if dx != 0.0 else INF
         ty = (by - oy) * invy if dy != 0.0 else INF
         tz = (bz - oz) * invz if dz != 0.0 else INF
+        # The cell's pool index moves with the walk; a step that leaves the brick (its local
+        # coordinate wraps) looks the next one up.
+        dix = sx << s2
+        diy = sy << sh
+        diz = sz
+        wx = 0 if sx > 0 else m
+        wy = 0 if sy > 0 else m
+        wz = 0 if sz > 0 else m
+        stale = True
+        idx = np.int64(0)
         for s in range(steps + 1):
-            key = pack(i >> sh, j >> sh, k >> sh)
-            if key != cur:
-                cur = key
-                base = get_slot(keys, vals, slot_keys, dirty, meta, key) << s3
-            idx = base + local(i, j, k, m, sh, s2)
+            if stale:
+                key = pack(i >> sh, j >> sh, k >> sh)
+                if key != cur:
+                    cur = key
+                    base = slot_of(keys, vals, slot_keys, dirty, meta, key) << s3
+                idx = base + local(i, j, k, m, sh, s2)
+                stale = False
             if s == steps:
                 if hit_here and ok_hit:
                     hits[n_hits] = idx
@@ -263,14 +290,20 @@ def points(store, upd, rays, dims, order, q0, hits, counters):
                 i += sx
                 bx += sx
                 tx = (bx - ox) * invx
+                idx += dix
+                stale = (i & m) == wx
             elif ty <= tz:
                 j += sy
                 by += sy
                 ty = (by - oy) * invy
+                idx += diy
+                stale = (j & m) == wy
             else:
                 k += sz
                 bz += sz
                 tz = (bz - oz) * invz
+                idx += diz
+                stale = (k & m) == wz
     for h in range(n_hits):
         put(pool, mark, hits[h], hit, upd, forgetting)
     counters[0] = updates
@@ -292,7 +325,8 @@ def thin_model(store, upd, rays, table, dims, q0, counters):
     row_len = rays.row_len
     kd = rays.kd
     nx, ny, nz = dims
-    forgetting = upd.stamp > 0
+    forgetting = mark.ndim == 2
+    mark = mark.reshape(-1)
     sh = meta[1]
     m = (1 << sh) - 1
     s2 = 2 * sh
@@ -337,6 +371,14 @@ def thin_model(store, upd, rays, table, dims, q0, counters):
         px = (i + 0.5 - ox) * ux
         py = (j + 0.5 - oy) * uy
         pz = (k + 0.5 - oz) * uz
+        dix = sx << s2
+        diy = sy << sh
+        diz = sz
+        wx = 0 if sx > 0 else m
+        wy = 0 if sy > 0 else m
+        wz = 0 if sz > 0 else m
+        stale = True  # idx is the cell's pool index unless the walk left its brick since
+        idx = np.int64(0)
         for s in range(steps + 1):
             dd = px + py + pz
             if dd >= 0.0:
@@ -344,11 +386,14 @@ def thin_model(store, upd, rays, table, dims, q0, counters):
                 if db < rl:
                     value = table[q, rs + db]
                     if value != 0:
-                        key = pack(i >> sh, j >> sh, k >> sh)
-                        if key != cur:
-                            cur = key
-                            base = get_slot(keys, vals, slot_keys, dirty, meta, key) << s3
-                        put(pool, mark, base + local(i, j, k, m, sh, s2), value, upd, forgetting)
+                        if stale:
+                            key = pack(i >> sh, j >> sh, k >> sh)
+                            if key != cur:
+                                cur = key
+                                base = slot_of(keys, vals, slot_keys, dirty, meta, key) << s3
+                            idx = base + local(i, j, k, m, sh, s2)
+                            stale = False
+                        put(pool, mark, idx, value, upd, forgetting)
                         updates += 1
             if s == steps:
                 break
@@ -357,16 +402,22 @@ def thin_model(store, upd, rays, table, dims, q0, counters):
                 bx += sx
                 tx = (bx - ox) * invx
                 px = (i + 0.5 - ox) * ux
+                idx += dix
+                stale = stale or (i & m) == wx
             elif ty <= tz:
                 j += sy
                 by += sy
                 ty = (by - oy) * invy
                 py = (j + 0.5 - oy) * uy
+                idx += diy
+                stale = stale or (j & m) == wy
             else:
                 k += sz
                 bz += sz
                 tz = (bz - oz) * invz
                 pz = (k + 0.5 - oz) * uz
+                idx += diz
+                stale = stale or (k & m) == wz
     counters[0] = updates
     return n
 
@@ -404,7 +455,8 @@ def fat(store, upd, rays, tables, dims, order, q0, counters):
     r_ray = rays.r_ray
     table2, nr_prof, r_prefix, prof_sq, flat_value, run_end = tables
     nx, ny, nz = dims
-    forgetting = upd.stamp > 0
+    forgetting = mark.ndim == 2
+    mark = mark.reshape(-1)
     sh = meta[1]
     bsz = 1 << sh
     m = bsz - 1
@@ -437,6 +489,7 @@ def fat(store, upd, rays, tables, dims, order, q0, counters):
             ua, ub, uc = uz, ux, uy
             na, nb, nc = nz, nx, ny
             perm = 2
+        cstride = bsz if perm == 2 else 1  # the c axis's step in a brick's cells
         aua = abs(ua)
         rs = row_start[r]
         rl = row_len[r]
@@ -537,20 +590,28 @@ def fat(store, upd, rays, tables, dims, order, q0, counters):
                     dab = waua + wb * ub
                     sab = wawa + wb * wb
                     fk = kc_lo + 0.5
+                    # along the row, the pool index steps by cstride until the row leaves the
+                    # brick (stale: look the next one up at its first cell in the beam)
+                    stale = True
+                    idx = np.int64(0)
                     for kc in range(kc_lo, kc_hi + 1):
                         wc = fk - gc
                         fk += 1.0
                         dd = dab + wc * uc
                         r2 = (sab + wc * wc) - dd * dd
                         if r2 * kr2 < thr:
-                            i, j, k = cell_of(perm, p, jb, kc)
-                            key = pack(i >> sh, j >> sh, k >> sh)
-                            if key != cur:
-                                cur = key
-                                base = get_slot(keys, vals, slot_keys, dirty, meta, key) << s3
-                            put(pool, mark, base + local(i, j, k, m, sh, s2), value, upd,
-                                forgetting)  # fmt: skip
+                            if stale:
+                                i, j, k = cell_of(perm, p, jb, kc)
+                                key = pack(i >> sh, j >> sh, k >> sh)
+                                if key != cur:
+                                    cur = key
+                                    base = slot_of(keys, vals, slot_keys, dirty, meta, key) << s3
+                                idx = base + local(i, j, k, m, sh, s2)
+                                stale = False
+                            put(pool, mark, idx, value, upd, forgetting)
                             updates += 1
+                        idx += cstride
+                        stale = stale or ((kc + 1) & m) == 0
                 continue
             two = False
             bnd = 0.0
@@ -635,7 +696,7 @@ def fat(store, upd, rays, tables, dims, order, q0, counters):
                         key = pack(i >> sh, j >> sh, k >> sh)
                         if key != cur:
                             cur = key
-                            base = get_slot(keys, vals, slot_keys, dirty, meta, key) << s3
+                            base = slot_of(keys, vals, slot_keys, dirty, meta, key) << s3
                         put(pool, mark, base + local(i, j, k, m, sh, s2), val, upd, forgetting)
                         updates += 1
     counters[0] = updates

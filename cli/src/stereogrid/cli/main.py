@@ -458,7 +458,7 @@ PLUGIN_STAGES: dict[str, tuple[str, ...]] = {  # "bench STAGE" and "eval STAGE"
     "stereogrid.camera.cli": ("bench sim", "eval sim"),
     "stereogrid.calibrate.cli": ("bench calibrate", "eval calibrate"),
     "stereogrid.stereo.cli": ("bench stereo", "eval stereo"),
-    "stereogrid.grid.cli": ("bench rays",),
+    "stereogrid.grid.cli": ("bench rays", "bench sparse"),
     "stereogrid.localize.cli": ("bench localize", "eval localize"),
     "stereogrid.planner.cli": ("bench planner", "eval planner"),
     "stereogrid.pipeline.cli": ("bench pipeline", "eval heldout", "eval map"),

@@ -5,6 +5,7 @@ stereogrid grid-octomap [--config FILE] [--set key=value] ...   the grid contrac
 stereogrid grid-export CHECKPOINT --out DIR [--slices] [--ply] [--bt] [--spotlights FILE]
 stereogrid grid-model --out model.png                    the sensor-model picture (figure 10)
 stereogrid bench rays [--json]                           our rays against OctoMap's
+stereogrid bench sparse [--json]                         the sparse grid against dense and OctoMap
 """
 
 from __future__ import annotations
@@ -135,6 +136,22 @@ def _cmd_bench_rays(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_sparse(args: argparse.Namespace) -> int:
+    from stereogrid.grid import bench_sparse
+    from stereogrid.runtime.cli_common import print_json
+
+    try:
+        result = bench_sparse.run(args.rays, reps=args.reps, views=args.views)
+    except ValueError as exc:
+        print(f"stereogrid bench sparse: {exc}", file=sys.stderr)
+        return 2
+    if not args.json:
+        for key in sorted(result):
+            print(f"{key:40} {result[key]}")
+    print_json(result)
+    return 0
+
+
 def register(commands, bench, evals) -> None:
     from stereogrid.runtime.cli_common import add_json_arg, add_node_args
 
@@ -185,3 +202,10 @@ def register(commands, bench, evals) -> None:
         help="interleaved repetitions of every contender, each figure its best (0: the default, 7)",
     )  # fmt: skip
     p.set_defaults(func=_cmd_bench_rays)
+
+    p = bench.add_parser("sparse", help="the sparse grid's rays against the dense grid and OctoMap")
+    add_json_arg(p)
+    p.add_argument("--rays", type=int, default=50_000)
+    p.add_argument("--reps", type=int, default=5, help="interleaved repetitions, best of each")
+    p.add_argument("--views", type=int, default=8, help="clouds of the look round (memory)")
+    p.set_defaults(func=_cmd_bench_sparse)

@@ -358,3 +358,18 @@ def test_exports_take_the_sparse_grid(tmp_path):
     )
     a = export.slice_montage(sparse, 2)
     np.testing.assert_array_equal(a, export.slice_montage(dense, 2))
+
+
+def test_bench_sparse_reports_its_figures():
+    from stereogrid.grid import bench_sparse
+    from tests.conftest import require_pyoctomap
+
+    require_pyoctomap()
+    r = bench_sparse.run(600, reps=1, views=2)
+    assert r["identical"] is True
+    for key in ("sparse_vs_dense", "sparse_vs_octomap", "bytes_per_observed_cell"):
+        assert r[key] > 0, key
+    assert r["sparse_vs_dense"] == r["sparse_vs_dense_thin_8"]
+    assert r["bytes_per_observed_cell_thin_8"] >= 2.0  # 2 bytes a cell, and the hash
+    with pytest.raises(ValueError, match="rays >= 100"):
+        bench_sparse.run(10)

@@ -20,6 +20,7 @@ from stereogrid.grid.model import SensorModel, SensorModelConfig
 Rays = Literal["fat", "thin"]
 Compression = Literal["zstd", "zlib", "none"]
 OnCorruptCheckpoint = Literal["fail", "fresh"]
+GridKind = Literal["dense", "sparse"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -44,6 +45,8 @@ class GridNodeConfig:
     cell_size: float = 6.0 / 256
     dims: tuple[int, int, int] = (256, 256, 64)
     rays: Rays = "fat"
+    # dense: the whole box in memory (rooms); sparse: bricks where rays wrote (SparseEvidenceGrid)
+    kind: GridKind = "dense"
     threads: int = 1
     clamp: tuple[int, int] = (-32767, 32767)
     model: GridModelConfig = field(default_factory=GridModelConfig)
@@ -85,6 +88,7 @@ class GridNodeConfig:
     def validate(self) -> None:
         for name, kind in (
             ("rays", Rays),
+            ("kind", GridKind),
             ("snapshot_compression", Compression),
             ("on_corrupt_checkpoint", OnCorruptCheckpoint),
         ):

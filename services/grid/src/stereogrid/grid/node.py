@@ -109,7 +109,7 @@ class GridNode(Node):
         # Compile every kernel on a scratch grid before subscribing.
         cs = self.spec.cell_size
         for forgetting in (Forgetting(), Forgetting(enabled=True, unsensed=0.01)):
-            scratch = EvidenceGrid(GridSpec((0, 0, 0), cs, (4, 4, 4)), forgetting=forgetting)
+            scratch = self._grid_class()(GridSpec((0, 0, 0), cs, (4, 4, 4)), forgetting=forgetting)
             pts = np.array([[3.5, 2.5, 1.5]]) * cs
             scratch.insert_points((0.01, 0.01, 0.01), pts)
             d = self.model.fb / self.model.min_range_m * 0.9
@@ -124,8 +124,15 @@ class GridNode(Node):
             checkpoints_written=0.0,
         )
 
+    def _grid_class(self):
+        if self.cfg.kind == "sparse":
+            from stereogrid.grid.sparse import SparseEvidenceGrid
+
+            return SparseEvidenceGrid
+        return EvidenceGrid
+
     def _new_grid(self) -> EvidenceGrid:
-        return EvidenceGrid(
+        return self._grid_class()(
             self.spec,
             clamp=tuple(self.cfg.clamp),
             forgetting=Forgetting(**vars(self.cfg.forgetting)),
@@ -136,7 +143,7 @@ class GridNode(Node):
         if path is None or not path.exists():
             return self._new_grid()
         try:
-            grid = EvidenceGrid.load(path, forgetting=Forgetting(**vars(self.cfg.forgetting)))
+            grid = self._grid_class().load(path, forgetting=Forgetting(**vars(self.cfg.forgetting)))
             if grid.spec != self.spec:
                 raise CheckpointError(
                     f"checkpoint {path} holds a grid {grid.spec.describe()}, but this node is "

@@ -252,6 +252,13 @@ def test_queries_equal_dense():
     np.testing.assert_array_equal(sparse.classify(), dense.classify())
     np.testing.assert_array_equal(sparse.classify(0.6, 0.45), dense.classify(0.6, 0.45))
     assert sparse.counts() == dense.counts()
+    # thresholds that take p = 0.5 count cells of no brick as the dense grid does
+    for occ, free in ((0.5, 0.3), (0.7, 0.5), (0.45, 0.4)):
+        assert sparse.counts(occ, free) == dense.counts(occ, free)
+        for a, b in zip(sparse.occupied_cells(occ), dense.occupied_cells(occ), strict=True):
+            np.testing.assert_array_equal(a, b)
+        got, classes = sparse.classified_cells(occ, free), dense.classify(occ, free)
+        np.testing.assert_array_equal(got[-1], np.argwhere(classes == -1))
     for a, b in zip(sparse.occupied_cells(), dense.occupied_cells(), strict=True):
         np.testing.assert_array_equal(a, b)
     classes = dense.classify()

@@ -503,6 +503,10 @@ class SparseEvidenceGrid:
 
     def _cells_where(self, test) -> tuple[np.ndarray, np.ndarray]:
         """(cells (M, 3) in C order, units (M,)) of the cells whose evidence passes test."""
+        if test(np.zeros(1, np.int16))[0]:  # a threshold that takes 0: cells of no brick too
+            data = self.to_dense()
+            cells = np.argwhere(test(data))
+            return cells, data[cells[:, 0], cells[:, 1], cells[:, 2]]
         with self._lock:
             b = self.bricks
             v = b.cells()
@@ -531,6 +535,10 @@ class SparseEvidenceGrid:
         Thresholds(occ_thresh, free_thresh)
         occ_u = self.probability_to_units(occ_thresh)
         free_u = self.probability_to_units(free_thresh)
+        if occ_u <= 0 or free_u >= 0:  # thresholds that take 0 count the cells of no brick
+            c = self.classify(occ_thresh, free_thresh)
+            occ, free = int((c == 1).sum()), int((c == -1).sum())
+            return {"occupied": occ, "free": free, "unknown": int(c.size - occ - free)}
         with self._lock:
             v = self.bricks.cells()  # cells beyond the grid in edge bricks stay 0 (unknown)
             occ = int(np.count_nonzero(v >= occ_u))

@@ -109,6 +109,9 @@ def get_slot(keys, vals, slot_keys, dirty, meta, key):
             break
         if k == EMPTY:
             s = meta[0]
+            if s >= slot_keys.size or 2 * (s + 1) > keys.size:
+                # a kernel's room bound fell short: refuse rather than write past the pool
+                raise RuntimeError("sparse grid: brick pool full (a room bound fell short)")
             meta[0] = s + 1
             keys[h] = key
             vals[h] = s

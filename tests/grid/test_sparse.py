@@ -376,7 +376,7 @@ def test_bench_sparse_reports_its_figures():
     assert r["identical"] is True
     for key in ("sparse_vs_dense", "sparse_vs_octomap", "bytes_per_observed_cell"):
         assert r[key] > 0, key
-    assert r["sparse_vs_dense"] == r["sparse_vs_dense_thin_8"]
+    assert r["sparse_vs_dense"] == r[f"sparse_vs_dense_thin_{bench_sparse.CHOSEN}"]
     assert r["bytes_per_observed_cell_thin_8"] >= 2.0  # 2 bytes a cell, and the hash
     with pytest.raises(ValueError, match="rays >= 100"):
         bench_sparse.run(10)

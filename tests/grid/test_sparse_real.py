@@ -42,8 +42,9 @@ def test_office_sim_evidence_is_identical(forgetting):
     assert (got > 0).sum() > 2000 and (got < 0).sum() > 20000
     np.testing.assert_array_equal(got, dense.data)
     assert sparse.counts() == dense.counts()
-    # the sparse grid holds a fraction of the box
-    assert sparse.memory_bytes < dense.memory_bytes
+    # a room seen all round fills most of its bricks (the dense grid stays for rooms): the
+    # sparse grid costs about the box, its hash and the edge bricks' cells past the box
+    assert sparse.memory_bytes < 1.25 * dense.memory_bytes
 
 
 def test_kitti_pairs_through_the_pipeline_are_identical():

@@ -28,7 +28,7 @@ from stereogrid.grid.model import SensorModel
 from stereogrid.grid.sparse import BRICKS, SparseEvidenceGrid
 
 REPS = 5
-CHOSEN = 8  # the default brick (sparse.SparseEvidenceGrid), whose figures are the headline
+CHOSEN = 16  # the default brick (sparse.SparseEvidenceGrid), whose figures are the headline
 
 
 def look_round(n: int, views: int, seed: int = 0) -> list[tuple[np.ndarray, np.ndarray]]:

@@ -1,8 +1,8 @@
 """SparseEvidenceGrid: the evidence grid in bricks, allocated where rays put evidence.
 
 The grid covers the same GridSpec as a dense EvidenceGrid (origin, cell size, dims: rays are
-clipped to it exactly as there), but stores only bricks of B^3 int16 cells (B = 8 by default, or
-16) that some ray has written, in one pool found through a hash of brick coordinates
+clipped to it exactly as there), but stores only bricks of B^3 int16 cells (B = 16 by default, or
+8) that some ray has written, in one pool found through a hash of brick coordinates
 (_kernels.bricks). The evidence scale, the sensor model, thin and fat rays, forgetting, the
 queries and the exports are the dense grid's, and so is the evidence: on the same calls both
 grids hold the same int16 value in every cell (a cell of no brick reads 0).
@@ -158,7 +158,7 @@ class SparseEvidenceGrid:
         forgetting: Forgetting | None = None,
         hit_log_odds: float = 0.85,
         miss_log_odds: float = -0.4,
-        brick: int = 8,
+        brick: int = 16,
     ):
         if not isinstance(spec, GridSpec):
             raise ValueError(f"spec must be a GridSpec, got {type(spec).__name__}")
@@ -652,7 +652,7 @@ class SparseEvidenceGrid:
         return decode_any(path.read_bytes(), str(path), sparse=True, **kwargs)
 
     @classmethod
-    def from_dense(cls, grid: EvidenceGrid, *, brick: int = 8, **kwargs) -> SparseEvidenceGrid:
+    def from_dense(cls, grid: EvidenceGrid, *, brick: int = 16, **kwargs) -> SparseEvidenceGrid:
         """A sparse grid holding a dense grid's evidence (its nonzero bricks)."""
         g = cls(grid.spec, clamp=kwargs.pop("clamp", grid.clamp), brick=brick, **kwargs)
         g._take_dense(grid.data)

@@ -60,13 +60,14 @@ def previous_path(path: str | Path) -> Path:
     return path.with_name(f"{path.name}.prev")
 
 
-def _keep_previous(path: Path) -> None:
-    """The current checkpoint becomes the previous one, if it is sound (a damaged file must not
-    push out a good previous one); `path` itself stays in place until its successor replaces it."""
+def _keep_previous(path: Path, check=None) -> None:
+    """The current checkpoint becomes the previous one, if it is sound (`check(bytes, where)`
+    decodes it or raises CheckpointError; default the dense format's): a damaged file must not
+    push out a good previous one. `path` itself stays in place until its successor replaces it."""
     if not path.exists():
         return
     try:
-        decode_grid(path.read_bytes(), str(path))
+        (check or decode_grid)(path.read_bytes(), str(path))
     except CheckpointError:
         return
     prev = previous_path(path)
@@ -81,7 +82,7 @@ def _keep_previous(path: Path) -> None:
         staged.unlink(missing_ok=True)
 
 
-def write_atomic(path: str | Path, data: bytes, *, keep_previous: bool = False) -> Path:
+def write_atomic(path: str | Path, data: bytes, *, keep_previous: bool = False, check=None) -> Path:
     """data into path, all or nothing; with keep_previous the file it replaces (when sound) is
     kept as previous_path(path), for a load to fall back on when the newest is damaged."""
     path = Path(path)
@@ -93,7 +94,7 @@ def write_atomic(path: str | Path, data: bytes, *, keep_previous: bool = False) 
             f.flush()
             os.fsync(f.fileno())
         if keep_previous:
-            _keep_previous(path)
+            _keep_previous(path, check)
         os.replace(tmp, path)
     finally:
         if tmp.exists():

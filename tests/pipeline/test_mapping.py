@@ -141,8 +141,8 @@ def test_bench_pipeline_in_process():
 @pytest.mark.parametrize(
     ("flag", "value", "message"),
     [
-        ("--rounds", "0", "--rounds 0 must be at least 1"),
-        ("--interleaved-rounds", "-1", "--interleaved-rounds -1 at least 0"),
+        ("--rounds", "0", "--rounds: 0 is out of range: at least 1"),
+        ("--interleaved-rounds", "-1", "--interleaved-rounds: -1 is out of range: at least 0"),
     ],
 )
 def test_bench_pipeline_refuses_bad_round_counts(flag, value, message):

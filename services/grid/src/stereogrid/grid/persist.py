@@ -32,9 +32,75 @@ class CheckpointError(ValueError):
     """A checkpoint that is missing, truncated, damaged or of another format."""
 
 
+def pack(header: dict, raw: bytes) -> bytes:
+    """A checkpoint file's bytes: the magic, the header (with the payload's length and the
+    checksums of the payload and of `raw` added) and `raw`, zlib-compressed. Every format
+    (dense here, the sparse grid's in sparse.py) is framed this way."""
+    payload = zlib.compress(raw, 1)
+    header = {
+        **header,
+        "compression": "zlib",
+        "payload_bytes": len(payload),
+        "payload_sha256": hashlib.sha256(payload).hexdigest(),
+        "raw_sha256": hashlib.sha256(raw).hexdigest(),
+    }
+    head = json.dumps(header, sort_keys=True).encode()
+    return MAGIC + struct.pack("<Q", len(head)) + head + payload
+
+
+def read_header(blob: bytes, where: str) -> tuple[dict, int]:
+    """(the JSON header, where the payload starts); CheckpointError for a foreign or cut file."""
+    if not blob.startswith(MAGIC):
+        raise CheckpointError(f"{where}: not a stereogrid grid checkpoint (bad magic)")
+    pos = len(MAGIC)
+    if len(blob) < pos + 8:
+        raise CheckpointError(f"{where}: truncated before its header length")
+    (hlen,) = struct.unpack_from("<Q", blob, pos)
+    pos += 8
+    if hlen > MAX_HEADER or len(blob) < pos + hlen:
+        raise CheckpointError(f"{where}: truncated or damaged header ({hlen} bytes claimed)")
+    try:
+        header = json.loads(blob[pos : pos + hlen])
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CheckpointError(f"{where}: header is not valid JSON: {exc}") from None
+    if not isinstance(header, dict):
+        raise CheckpointError(f"{where}: header is not a JSON object")
+    return header, pos + hlen
+
+
+def check_payload(blob: bytes, pos: int, header: dict, where: str) -> bytes:
+    """The compressed payload after the header, its length and checksum as the header says."""
+    payload = blob[pos:]
+    if len(payload) != header.get("payload_bytes"):
+        raise CheckpointError(
+            f"{where}: payload is {len(payload)} bytes, header says {header.get('payload_bytes')} "
+            "(truncated or appended to)"
+        )
+    if hashlib.sha256(payload).hexdigest() != header.get("payload_sha256"):
+        raise CheckpointError(f"{where}: payload checksum does not match (the file is damaged)")
+    return payload
+
+
+def check_scale(header: dict, where: str) -> None:
+    if header.get("evidence_scale") != EVIDENCE_SCALE:
+        raise CheckpointError(
+            f"{where}: evidence scale {header.get('evidence_scale')} differs from {EVIDENCE_SCALE}"
+        )
+
+
+def inflate(payload: bytes, header: dict, where: str, raw_bytes: int) -> bytes:
+    """The payload decompressed: raw_bytes of it, matching the header's checksum."""
+    try:
+        raw = zlib.decompress(payload)
+    except zlib.error as exc:
+        raise CheckpointError(f"{where}: payload does not decompress: {exc}") from None
+    if len(raw) != raw_bytes or hashlib.sha256(raw).hexdigest() != header.get("raw_sha256"):
+        raise CheckpointError(f"{where}: evidence does not match its checksum")
+    return raw
+
+
 def encode_grid(grid) -> bytes:
     raw = np.ascontiguousarray(grid.data, dtype="<i2").tobytes()
-    payload = zlib.compress(raw, 1)
     header = {
         "format": "stereogrid.grid",
         "version": 1,
@@ -45,13 +111,8 @@ def encode_grid(grid) -> bytes:
         "last_stamp_ns": int(getattr(grid, "last_stamp_ns", 0)),
         "dtype": "<i2",
         "shape": list(grid.data.shape),
-        "compression": "zlib",
-        "payload_bytes": len(payload),
-        "payload_sha256": hashlib.sha256(payload).hexdigest(),
-        "raw_sha256": hashlib.sha256(raw).hexdigest(),
     }
-    head = json.dumps(header, sort_keys=True).encode()
-    return MAGIC + struct.pack("<Q", len(head)) + head + payload
+    return pack(header, raw)
 
 
 def previous_path(path: str | Path) -> Path:
@@ -113,32 +174,12 @@ def save_grid(grid, path: str | Path, *, keep_previous: bool = False) -> Path:
 
 def decode_grid(blob: bytes, where: str = "checkpoint"):
     """(header, evidence array) from checkpoint bytes, or CheckpointError saying what is wrong."""
-    if not blob.startswith(MAGIC):
-        raise CheckpointError(f"{where}: not a stereogrid grid checkpoint (bad magic)")
-    pos = len(MAGIC)
-    if len(blob) < pos + 8:
-        raise CheckpointError(f"{where}: truncated before its header length")
-    (hlen,) = struct.unpack_from("<Q", blob, pos)
-    pos += 8
-    if hlen > MAX_HEADER or len(blob) < pos + hlen:
-        raise CheckpointError(f"{where}: truncated or damaged header ({hlen} bytes claimed)")
-    try:
-        header = json.loads(blob[pos : pos + hlen])
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CheckpointError(f"{where}: header is not valid JSON: {exc}") from None
-    pos += hlen
+    header, pos = read_header(blob, where)
     if header.get("format") != "stereogrid.grid" or header.get("version") != 1:
         raise CheckpointError(
             f"{where}: unknown format {header.get('format')!r} v{header.get('version')!r}"
         )
-    payload = blob[pos:]
-    if len(payload) != header.get("payload_bytes"):
-        raise CheckpointError(
-            f"{where}: payload is {len(payload)} bytes, header says {header.get('payload_bytes')} "
-            "(truncated or appended to)"
-        )
-    if hashlib.sha256(payload).hexdigest() != header.get("payload_sha256"):
-        raise CheckpointError(f"{where}: payload checksum does not match (the file is damaged)")
+    payload = check_payload(blob, pos, header, where)
     try:
         spec = GridSpec.from_dict(header["spec"])
         shape = tuple(int(s) for s in header["shape"])
@@ -148,16 +189,8 @@ def decode_grid(blob: bytes, where: str = "checkpoint"):
         raise CheckpointError(
             f"{where}: shape {shape} / dtype {header.get('dtype')} do not fit the spec"
         )
-    if header.get("evidence_scale") != EVIDENCE_SCALE:
-        raise CheckpointError(
-            f"{where}: evidence scale {header.get('evidence_scale')} differs from {EVIDENCE_SCALE}"
-        )
-    try:
-        raw = zlib.decompress(payload)
-    except zlib.error as exc:
-        raise CheckpointError(f"{where}: payload does not decompress: {exc}") from None
-    if len(raw) != spec.n_cells * 2 or hashlib.sha256(raw).hexdigest() != header.get("raw_sha256"):
-        raise CheckpointError(f"{where}: evidence does not match its checksum")
+    check_scale(header, where)
+    raw = inflate(payload, header, where, spec.n_cells * 2)
     data = np.frombuffer(raw, dtype="<i2").reshape(shape).astype(np.int16)
     return header, spec, data
 

@@ -17,12 +17,8 @@ dense grid's signature).
 
 from __future__ import annotations
 
-import hashlib
-import json
 import math
-import struct
 import threading
-import zlib
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -30,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from stereogrid.geometry.grid_spec import GridSpec
+from stereogrid.grid import persist
 from stereogrid.grid._kernels import arguments, bricks
 from stereogrid.grid._kernels.plan import ORDER_MIN, ORIGIN, ray_order
 from stereogrid.grid.grid import (
@@ -44,7 +41,7 @@ from stereogrid.grid.grid import (
     plan_model_rays,
 )
 from stereogrid.grid.model import EVIDENCE_SCALE, SensorModel, log_odds_to_units
-from stereogrid.grid.persist import MAGIC, MAX_HEADER, CheckpointError, decode_grid, write_atomic
+from stereogrid.grid.persist import CheckpointError, decode_grid, write_atomic
 
 BRICKS = (8, 16)
 SPARSE_FORMAT = "stereogrid.grid.sparse"
@@ -694,7 +691,6 @@ def encode_sparse(grid: SparseEvidenceGrid) -> bytes:
         coords = np.ascontiguousarray(b.coords(), dtype="<i4").tobytes()
         cells = np.ascontiguousarray(b.cells(), dtype="<i2").tobytes()
     raw = coords + cells
-    payload = zlib.compress(raw, 1)
     header = {
         "format": SPARSE_FORMAT,
         "version": 1,
@@ -706,38 +702,14 @@ def encode_sparse(grid: SparseEvidenceGrid) -> bytes:
         "dtype": "<i2",
         "brick": grid.brick,
         "bricks": b.n,
-        "compression": "zlib",
-        "payload_bytes": len(payload),
-        "payload_sha256": hashlib.sha256(payload).hexdigest(),
-        "raw_sha256": hashlib.sha256(raw).hexdigest(),
     }
-    head = json.dumps(header, sort_keys=True).encode()
-    return MAGIC + struct.pack("<Q", len(head)) + head + payload
-
-
-def _header(blob: bytes, where: str) -> tuple[dict, int]:
-    if not blob.startswith(MAGIC):
-        raise CheckpointError(f"{where}: not a stereogrid grid checkpoint (bad magic)")
-    pos = len(MAGIC)
-    if len(blob) < pos + 8:
-        raise CheckpointError(f"{where}: truncated before its header length")
-    (hlen,) = struct.unpack_from("<Q", blob, pos)
-    pos += 8
-    if hlen > MAX_HEADER or len(blob) < pos + hlen:
-        raise CheckpointError(f"{where}: truncated or damaged header ({hlen} bytes claimed)")
-    try:
-        header = json.loads(blob[pos : pos + hlen])
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CheckpointError(f"{where}: header is not valid JSON: {exc}") from None
-    if not isinstance(header, dict):
-        raise CheckpointError(f"{where}: header is not a JSON object")
-    return header, pos + hlen
+    return persist.pack(header, raw)
 
 
 def decode_any(blob: bytes, where: str = "checkpoint", *, sparse: bool = False, **kwargs):
     """The grid in checkpoint bytes: a SparseEvidenceGrid from a sparse checkpoint (or, with
     sparse, from a dense one too), an EvidenceGrid from a dense one."""
-    header, pos = _header(blob, where)
+    header, pos = persist.read_header(blob, where)
     if header.get("format") != SPARSE_FORMAT:
         h, spec, data = decode_grid(blob, where)  # dense, or refused with its own reason
         clamp = tuple(int(v) for v in h.get("clamp", (-32767, 32767)))
@@ -756,14 +728,7 @@ def decode_any(blob: bytes, where: str = "checkpoint", *, sparse: bool = False, 
         raise CheckpointError(
             f"{where}: unknown format {SPARSE_FORMAT!r} v{header.get('version')!r}"
         )
-    payload = blob[pos:]
-    if len(payload) != header.get("payload_bytes"):
-        raise CheckpointError(
-            f"{where}: payload is {len(payload)} bytes, header says {header.get('payload_bytes')} "
-            "(truncated or appended to)"
-        )
-    if hashlib.sha256(payload).hexdigest() != header.get("payload_sha256"):
-        raise CheckpointError(f"{where}: payload checksum does not match (the file is damaged)")
+    payload = persist.check_payload(blob, pos, header, where)
     try:
         spec = GridSpec.from_dict(header["spec"])
         brick = int(header["brick"])
@@ -772,18 +737,8 @@ def decode_any(blob: bytes, where: str = "checkpoint", *, sparse: bool = False, 
         raise CheckpointError(f"{where}: bad spec or bricks in header: {exc}") from None
     if brick not in BRICKS or n < 0 or header.get("dtype") != "<i2":
         raise CheckpointError(f"{where}: brick {brick} / dtype {header.get('dtype')} not supported")
-    if header.get("evidence_scale") != EVIDENCE_SCALE:
-        raise CheckpointError(
-            f"{where}: evidence scale {header.get('evidence_scale')} differs from {EVIDENCE_SCALE}"
-        )
-    try:
-        raw = zlib.decompress(payload)
-    except zlib.error as exc:
-        raise CheckpointError(f"{where}: payload does not decompress: {exc}") from None
-    if len(raw) != n * (12 + 2 * brick**3) or hashlib.sha256(raw).hexdigest() != header.get(
-        "raw_sha256"
-    ):
-        raise CheckpointError(f"{where}: evidence does not match its checksum")
+    persist.check_scale(header, where)
+    raw = persist.inflate(payload, header, where, n * (12 + 2 * brick**3))
     coords = np.frombuffer(raw[: 12 * n], dtype="<i4").reshape(n, 3).astype(np.int64)
     limit = -(-np.array(spec.dims) // brick)
     if n and ((coords < 0).any() or (coords >= limit).any()):

@@ -81,6 +81,26 @@ class InsertStats:
     cell_updates: int = 0
 
 
+def model_ray_inputs(origins, endpoints, weights, disparities, model, rays: str):
+    """(origins, endpoints, weights, disparities) of insert_rays, validated: ValueError says what
+    is wrong. One origin (3,) stands for every ray."""
+    if rays not in ("fat", "thin"):
+        raise ValueError(f"rays must be 'fat' or 'thin', got {rays!r}")
+    if not isinstance(model, SensorModel):
+        raise ValueError(f"model must be a SensorModel, got {type(model).__name__}")
+    p = _points("endpoints", endpoints)
+    n = len(p)
+    o = np.asarray(origins, dtype=np.float64)
+    o = _points("origins", np.broadcast_to(o, p.shape) if o.shape == (3,) else o, n)
+    w = _vector("weights", weights, n)
+    disp = _vector("disparities", disparities, n)
+    if ((w < 0) | (w > 1)).any():
+        raise ValueError("weights must lie in [0, 1]")
+    if (disp <= 0).any():
+        raise ValueError(f"disparities must be positive, {int((disp <= 0).sum())} of {n} are not")
+    return o, p, w, disp
+
+
 def _points(name: str, value, n: int | None = None) -> np.ndarray:
     a = np.asarray(value, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 3:
@@ -431,22 +451,7 @@ class EvidenceGrid:
         """Sensor-model rays, one per row: origin (N, 3) or one (3,) -> endpoint. One sensing (or
         part of the one begin_sensing opened)."""
         threads = self._threads(threads)
-        if rays not in ("fat", "thin"):
-            raise ValueError(f"rays must be 'fat' or 'thin', got {rays!r}")
-        if not isinstance(model, SensorModel):
-            raise ValueError(f"model must be a SensorModel, got {type(model).__name__}")
-        p = _points("endpoints", endpoints)
-        n = len(p)
-        o = np.asarray(origins, dtype=np.float64)
-        o = _points("origins", np.broadcast_to(o, p.shape) if o.shape == (3,) else o, n)
-        w = _vector("weights", weights, n)
-        disp = _vector("disparities", disparities, n)
-        if ((w < 0) | (w > 1)).any():
-            raise ValueError("weights must lie in [0, 1]")
-        if (disp <= 0).any():
-            raise ValueError(
-                f"disparities must be positive, {int((disp <= 0).sum())} of {n} are not"
-            )
+        o, p, w, disp = model_ray_inputs(origins, endpoints, weights, disparities, model, rays)
         plan = plan_model_rays(self.spec, model, o, p, w, disp)
         t = plan.tables
         count = len(plan.g0)
@@ -472,7 +477,7 @@ class EvidenceGrid:
             total = self._run_slabs(threads, bounds, run) if count else 0
             if own:
                 self._end_sensing(threads)
-        return InsertStats(rays=count, skipped=n - count, cell_updates=int(total))
+        return InsertStats(rays=count, skipped=len(p) - count, cell_updates=int(total))
 
     # ------------------------------------------------------------ forgetting by hand
     def decay(self, fraction: float, *, threads: int = 1) -> None:

@@ -38,6 +38,7 @@ from stereogrid.grid.grid import (
     _point,
     _points,
     _vector,
+    model_ray_inputs,
     plan_model_rays,
 )
 from stereogrid.grid.model import EVIDENCE_SCALE, SensorModel, log_odds_to_units
@@ -364,22 +365,7 @@ class SparseEvidenceGrid:
     ) -> InsertStats:  # fmt: skip
         """As EvidenceGrid.insert_rays: sensor-model rays, one per row."""
         self._threads(threads)
-        if rays not in ("fat", "thin"):
-            raise ValueError(f"rays must be 'fat' or 'thin', got {rays!r}")
-        if not isinstance(model, SensorModel):
-            raise ValueError(f"model must be a SensorModel, got {type(model).__name__}")
-        p = _points("endpoints", endpoints)
-        n = len(p)
-        o = np.asarray(origins, dtype=np.float64)
-        o = _points("origins", np.broadcast_to(o, p.shape) if o.shape == (3,) else o, n)
-        w = _vector("weights", weights, n)
-        disp = _vector("disparities", disparities, n)
-        if ((w < 0) | (w > 1)).any():
-            raise ValueError("weights must lie in [0, 1]")
-        if (disp <= 0).any():
-            raise ValueError(
-                f"disparities must be positive, {int((disp <= 0).sum())} of {n} are not"
-            )
+        o, p, w, disp = model_ray_inputs(origins, endpoints, weights, disparities, model, rays)
         plan = plan_model_rays(self.spec, model, o, p, w, disp)
         t = plan.tables
         count = len(plan.g0)
@@ -408,7 +394,7 @@ class SparseEvidenceGrid:
                         self.bricks.grow()
             if own:
                 self._end_sensing()
-        return InsertStats(rays=count, skipped=n - count, cell_updates=int(counters[0]))
+        return InsertStats(rays=count, skipped=len(p) - count, cell_updates=int(counters[0]))
 
     # ------------------------------------------------------------ forgetting by hand
     def decay(self, fraction: float, *, threads: int = 1) -> None:

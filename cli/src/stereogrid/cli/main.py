@@ -281,14 +281,16 @@ def _cmd_status(args: argparse.Namespace) -> int:
 def _cmd_export_foxglove(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from stereogrid.recorder import foxglove
     from stereogrid.recorder.export import check_log, export_foxglove
 
     if not Path(args.input).is_file():
         print(f"export-foxglove: {args.input} is not a file", file=sys.stderr)
         return 2
+    occupied = foxglove.OCCUPIED if args.occupied is None else args.occupied
     with tqdm(desc="messages", unit="msg") as bar:
         result = export_foxglove(args.input, args.output, ours=not args.views_only,
-                                 occupied=args.occupied, progress=lambda n: bar.update(n - bar.n))  # fmt: skip
+                                 occupied=occupied, progress=lambda n: bar.update(n - bar.n))  # fmt: skip
     print(f"{args.output}: {result.views_out} Foxglove messages from {result.messages_in} of ours")
     for reason, n in result.skipped.items():
         print(f"  {n} without a view: {reason}")
@@ -386,7 +388,10 @@ def build_parser(plugins: tuple[str, ...] | None = None) -> argparse.ArgumentPar
     p.add_argument("output", help="the .mcap file to write")
     p.add_argument("--views-only", action="store_true", help="leave our own channels out")
     p.add_argument(
-        "--occupied", type=float, default=0.7, help="probability from which a grid cell is shown"
+        "--occupied",
+        type=float,
+        default=None,
+        help="probability from which a grid cell is shown (default: the grid's, 0.7)",
     )
     p.set_defaults(func=_cmd_export_foxglove)
 

@@ -9,6 +9,9 @@ from annotated_types import Gt, Lt
 
 from stereogrid.runtime import keys
 
+# Foxglove's views show a grid cell from this probability: the grid's default occupied threshold.
+OCCUPIED = 0.7
+
 
 @dataclass
 class RecorderConfig:
@@ -22,7 +25,7 @@ class RecorderConfig:
     # recorder/foxglove.py), so that Foxglove shows the log as a scene; costs the recorder the
     # decoding of each frame, evidence and snapshot it records.
     foxglove: bool = False
-    foxglove_occupied: Annotated[float, Gt(0), Lt(1)] = 0.7  # a grid cell shown from this p
+    foxglove_occupied: Annotated[float, Gt(0), Lt(1)] = OCCUPIED  # a grid cell shown from this p
     # Keys ending in a "{service}/{output}" named here are recorded at most once per so many
     # seconds (e.g. {"grid/snapshot": 5.0}: whole maps four times a second are most of a log's
     # bytes, and the map is the evidence and poses folded, which the log holds in full).

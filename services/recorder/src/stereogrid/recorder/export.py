@@ -42,6 +42,8 @@ def export_foxglove(
     with BusLogWriter(dst) as writer:
         for m in read_bus_log(src):
             result.messages_in += 1
+            if progress is not None:
+                progress(result.messages_in)
             if ours:
                 writer.write(m.key, m.schema, m.payload, m.log_time_ns, m.publish_time_ns)
             try:
@@ -51,10 +53,8 @@ def export_foxglove(
                 continue
             for topic, view in views:
                 writer.write_view(topic, view, m.log_time_ns, m.publish_time_ns,
-                                  view=foxglove.VIEW_METADATA["view"])  # fmt: skip
+                                  view=foxglove.VIEW)  # fmt: skip
                 result.views_out += 1
-            if progress is not None:
-                progress(result.messages_in)
     for reason, n in result.skipped.items():
         log.warning("%d messages without a view: %s", n, reason)
     return result

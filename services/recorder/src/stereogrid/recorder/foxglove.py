@@ -44,7 +44,6 @@ from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
 from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
-from google.protobuf.message import Message
 from google.protobuf.timestamp_pb2 import Timestamp
 
 from stereogrid.geometry.transforms import rotation_to_quaternion
@@ -52,6 +51,7 @@ from stereogrid.messages import codec
 from stereogrid.messages.calibration import msg_to_calibration
 from stereogrid.messages.evidence import msg_to_evidence
 from stereogrid.messages.grid import msg_to_snapshot
+from stereogrid.recorder.config import OCCUPIED
 from stereogrid.runtime import keys
 from stereogrid.v1 import (
     calibration_pb2,
@@ -63,9 +63,8 @@ from stereogrid.v1 import (
     stereo_frame_pb2,
 )
 
-VIEW_METADATA = {"view": "foxglove"}  # channel metadata: a view, not one of our messages
+VIEW = "foxglove"  # a view channel's mark (mcap_log.VIEW in its metadata): not one of ours
 TF_TOPIC = "/tf"
-OCCUPIED = 0.7  # the grid's default occupied threshold (grid.Thresholds)
 
 _ENCODINGS = {  # our pixel formats as Foxglove's (ROS) encodings, with bytes per pixel
     image_pb2.PIXEL_FORMAT_MONO8: ("mono8", 1),
@@ -225,7 +224,6 @@ _VIEWS = {
     "stereogrid.v1.PoseEstimate": (pose_pb2.PoseEstimate, _pose_views),
     "stereogrid.v1.Plan": (planner_pb2.Plan, _plan_views),
 }
-SCHEMAS_WITH_VIEWS = frozenset(_VIEWS)
 
 
 def views(key: str, schema: str, payload: bytes, *, occupied: float = OCCUPIED):
@@ -238,7 +236,3 @@ def views(key: str, schema: str, payload: bytes, *, occupied: float = OCCUPIED):
     if schema == "stereogrid.v1.GridSnapshot":
         return list(convert(key, msg, occupied))
     return list(convert(key, msg))
-
-
-def is_view(message: Message) -> bool:
-    return message.DESCRIPTOR.full_name.startswith("foxglove.")

@@ -132,7 +132,7 @@ class RecorderNode(Node):
                 self.counters.error(f"no Foxglove view of a {schema} on {key}: {exc}"[:200])
             return
         for topic, view in views:
-            self._writer.write_view(topic, view, log_ns, publish_ns, view="foxglove")
+            self._writer.write_view(topic, view, log_ns, publish_ns, view=foxglove.VIEW)
         if views:
             self.metrics["views_written"] = self.metrics.get("views_written", 0.0) + len(views)
 

@@ -164,6 +164,23 @@ def test_latched_value_reaches_a_late_joiner(session_pair):
     latched.close()
 
 
+def test_latched_put_again_reaches_a_subscriber_that_joined_after_the_put(session_pair):
+    a, b = session_pair
+    key = keys.topic("robot1", "camera", "calibration")
+    latched = bus.Latched(a, key, status_pb2.NodeStatus)
+    latched.put_again()  # nothing yet: nothing sent
+    latched.put(status_pb2.NodeStatus(service="camera", node_id="n1"))
+    sub = bus.Subscriber(b, key, status_pb2.NodeStatus)
+    time.sleep(0.3)
+    assert sub.get(timeout=0) is None  # the first put went before the subscriber existed
+    latched.put_again()
+    item = sub.get(timeout=2.0)
+    assert item is not None and item.message.node_id == "n1"
+    assert sub.get(timeout=0.3) is None  # once
+    sub.close()
+    latched.close()
+
+
 class EchoNode(Node):
     service = "echo"
 

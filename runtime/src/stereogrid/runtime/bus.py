@@ -625,6 +625,13 @@ class Latched(Generic[M]):
             self._latest = payload
         self._publisher.put_bytes(payload)
 
+    def put_again(self) -> None:
+        """The latest value once more, for subscribers whose routes arrived after its put."""
+        with self._lock:
+            latest = self._latest
+        if latest is not None:
+            self._publisher.put_bytes(latest)
+
     def _on_query(self, query: zenoh.Query) -> None:
         with self._lock:
             latest = self._latest

@@ -249,10 +249,9 @@ class CameraNode(Node):
             self._truth_grid = bus.Latched(self.session, self.topic("truth_grid"),
                                            grid_pb2.GridSnapshot)  # fmt: skip
             header = codec.header(time.time_ns(), 0, "world", self.source_label)
-            self._truth_grid_msg = snapshot_to_msg(
+            self._truth_grid.put(snapshot_to_msg(
                 spec, codes, evidence_scale=1.0, header=header, updates=0, map_id=TRUTH_MAP_ID,
-            )  # fmt: skip
-            self._truth_grid.put(self._truth_grid_msg)
+            ))  # fmt: skip
 
     def _put_truth_pose(self, pair: StereoPair, seq: int) -> None:
         from stereogrid.messages.pose import pose_estimate_to_msg
@@ -348,10 +347,13 @@ class CameraNode(Node):
         if self._frames.has_subscribers and self.camera.settle_s > 0:
             self.stop_event.wait(self.camera.settle_s)
         self._waited = True
+        # the latched values again, now that someone listens: the puts at start may precede
+        # the routes to a recorder that joined with the frames' subscribers (a repeat is
+        # harmless: the same calibration id, the same truth)
+        if self._calibration is not None:
+            self._calibration.put_again()
         if self._truth_grid is not None:
-            # again, now that someone listens: the put at start may precede the routes to
-            # a recorder that joined with the frames' subscribers
-            self._truth_grid.put(self._truth_grid_msg)
+            self._truth_grid.put_again()
         self._t_first = time.monotonic()
         self._next_due = self._t_first
         return True

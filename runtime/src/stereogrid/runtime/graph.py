@@ -94,8 +94,11 @@ class Graph:
     zenoh_config: str = ""
     rerun_dir: str = ""
     # each service logs one frame's views to rerun per this many seconds (0: every frame): an hour
-    # at 3 Hz of every frame's images was 40 GB of .rrd, and rerun's SDK grew every service
+    # at 3 Hz of every frame's images was 40 GB of .rrd
     rerun_period_s: float = 0.0
+    # each service starts a new .rrd part per this many seconds (0: one file): rerun's SDK holds
+    # memory for what a stream wrote until the stream closes (RotatingRecording)
+    rerun_rotate_s: float = 0.0
     path: Path | None = None
     simd: str = ""  # every node's SIMD setting ("" = the runner's environment)
     hosts: dict[str, HostSpec] = field(default_factory=dict)
@@ -170,17 +173,16 @@ def _read(path: Path, chain: tuple[Path, ...] = ()) -> dict:
     return out
 
 
-def _rerun_period(rerun: dict, where: str) -> float:
-    unknown = set(rerun) - {"dir", "period_s"}
+RERUN_KEYS = ("dir", "period_s", "rotate_s")
+
+
+def _rerun_seconds(rerun: dict, key: str, where: str, zero_means: str) -> float:
+    unknown = set(rerun) - set(RERUN_KEYS)
     if unknown:
-        raise GraphError(
-            f"{where}: rerun: {unknown_key_message(sorted(unknown)[0], ['dir', 'period_s'])}"
-        )
-    value = rerun.get("period_s", 0.0)
+        raise GraphError(f"{where}: rerun: {unknown_key_message(sorted(unknown)[0], RERUN_KEYS)}")
+    value = rerun.get(key, 0.0)
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value < 1e6:
-        raise GraphError(
-            f"{where}: rerun.period_s is {value!r}; give seconds >= 0 (0: every frame)"
-        )
+        raise GraphError(f"{where}: rerun.{key} is {value!r}; give seconds >= 0 (0: {zero_means})")
     return float(value)
 
 
@@ -245,7 +247,10 @@ def load(path: str | Path) -> Graph:
         router=str(zenoh_part.get("router", "")),
         zenoh_config=str(zenoh_part.get("config", "")),
         rerun_dir=str((data.get("rerun") or {}).get("dir", "")),
-        rerun_period_s=_rerun_period(data.get("rerun") or {}, str(path)),
+        rerun_period_s=_rerun_seconds(
+            data.get("rerun") or {}, "period_s", str(path), "every frame"
+        ),
+        rerun_rotate_s=_rerun_seconds(data.get("rerun") or {}, "rotate_s", str(path), "one file"),
         path=path,
         simd=_simd(data.get("simd"), str(path)),
         hosts=hosts,
@@ -506,6 +511,8 @@ class Supervisor:
             env[recording.RERUN_ENV] = f"file:{Path(self.graph.rerun_dir) / (spec.id + '.rrd')}"
             if self.graph.rerun_period_s:
                 env[recording.RERUN_PERIOD_ENV] = repr(self.graph.rerun_period_s)
+            if self.graph.rerun_rotate_s:
+                env[recording.RERUN_ROTATE_ENV] = repr(self.graph.rerun_rotate_s)
         return env
 
     def _spawn(self, child: _Child) -> None:

@@ -28,6 +28,7 @@ APPLICATION_ID = "stereogrid"
 RECORDING_ID_ENV = "SG_RECORDING_ID"
 RERUN_ENV = "SG_RERUN"  # "off", "file:PATH" or "grpc:URL"
 RERUN_PERIOD_ENV = "SG_RERUN_PERIOD_S"  # a graph's rerun.period_s (ThrottledRecording)
+RERUN_ROTATE_ENV = "SG_RERUN_ROTATE_S"  # a graph's rerun.rotate_s (RotatingRecording)
 
 
 @dataclass
@@ -38,6 +39,8 @@ class RecordingConfig:
     recording_id: str = ""  # empty: from SG_RECORDING_ID, else a new one
     # one frame's views per this many seconds (0: every frame; ThrottledRecording)
     period_s: float = 0.0
+    # a new file part per this many seconds (0: one file; RotatingRecording)
+    rotate_s: float = 0.0
 
 
 def new_recording_id() -> str:
@@ -54,13 +57,16 @@ def from_env(default: RecordingConfig | None = None) -> RecordingConfig:
         config = RecordingConfig("grpc", config.path, spec[5:], config.recording_id)
     elif spec == "off":
         config = RecordingConfig("off", config.path, config.url, config.recording_id)
-    period = os.environ.get(RERUN_PERIOD_ENV, "")
-    if period:
-        try:
-            config = dataclasses.replace(config, period_s=max(0.0, float(period)))
-        except ValueError:
-            log.warning("%s=%r is not a number of seconds; every frame is logged", RERUN_PERIOD_ENV,
-                        period)  # fmt: skip
+    for env, field_name, zero in (
+        (RERUN_PERIOD_ENV, "period_s", "every frame is logged"),
+        (RERUN_ROTATE_ENV, "rotate_s", "one file is written"),
+    ):
+        value = os.environ.get(env, "")
+        if value:
+            try:
+                config = dataclasses.replace(config, **{field_name: max(0.0, float(value))})
+            except ValueError:
+                log.warning("%s=%r is not a number of seconds; %s", env, value, zero)
     return config
 
 
@@ -99,6 +105,52 @@ class ThrottledRecording:
         return getattr(self._rec, name)
 
 
+class RotatingRecording:
+    """A file recording that starts a new part every `rotate_s` seconds, at a frame's start.
+
+    rerun's SDK (0.41) holds memory for what a stream has written until the stream is closed
+    (about 56 KB per logged pair of images and depths, measured: an hour-long run's camera grew
+    by 70 MB): closing the stream now and then bounds it. Part 0 is PATH, part k PATH.k.rrd, all
+    one recording id, so merge_rrd joins them; each part gets the static logs again and so
+    opens on its own."""
+
+    def __init__(self, open_part, rotate_s: float, clock=time.monotonic):
+        self._open_part = open_part  # part number -> a stream saving to that part's file
+        self._rotate_s = float(rotate_s)
+        self._clock = clock
+        self.part = 0
+        self._rec = open_part(0)
+        self._opened_at = clock()
+        self._static: dict[str, tuple[tuple, dict]] = {}  # path -> its latest static log
+
+    @staticmethod
+    def part_path(path: Path, part: int) -> Path:
+        return path if part == 0 else path.with_name(f"{path.stem}.{part}{path.suffix}")
+
+    def set_time(self, timeline: str, **kwargs) -> None:
+        if timeline == "capture_time" and self._clock() - self._opened_at >= self._rotate_s:
+            self._rotate()
+        self._rec.set_time(timeline, **kwargs)
+
+    def _rotate(self) -> None:
+        old = self._rec
+        self.part += 1
+        self._rec = self._open_part(self.part)
+        self._opened_at = self._clock()
+        for path, (args, kwargs) in self._static.items():
+            self._rec.log(path, *args, static=True, **kwargs)
+        old.flush()
+        old.disconnect()
+
+    def log(self, path, *args, static: bool = False, **kwargs) -> None:
+        if static:
+            self._static[str(path)] = (args, kwargs)
+        self._rec.log(path, *args, static=static, **kwargs)
+
+    def __getattr__(self, name):
+        return getattr(self._rec, name)
+
+
 def open_recording(config: RecordingConfig) -> rr.RecordingStream | None:
     """A recording stream for this process, or None when logging is off."""
     if config.sink == "off":
@@ -106,13 +158,20 @@ def open_recording(config: RecordingConfig) -> rr.RecordingStream | None:
     import rerun as rr
 
     recording_id = config.recording_id or os.environ.get(RECORDING_ID_ENV) or new_recording_id()
-    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
     if config.sink == "file":
         if not config.path:
             raise ValueError("rerun file sink needs a path")
-        Path(config.path).parent.mkdir(parents=True, exist_ok=True)
-        rec.save(config.path)
+        path = Path(config.path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+
+        def open_part(part: int) -> rr.RecordingStream:
+            stream = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+            stream.save(RotatingRecording.part_path(path, part))
+            return stream
+
+        rec = RotatingRecording(open_part, config.rotate_s) if config.rotate_s > 0 else open_part(0)
     elif config.sink == "grpc":
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
         rec.connect_grpc(config.url)
     else:
         raise ValueError(f"rerun sink {config.sink!r}: expected off, file or grpc")

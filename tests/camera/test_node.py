@@ -281,6 +281,17 @@ def test_node_ends_with_its_source_and_records_to_rerun(tmp_path):
         "stats/camera/processed",
     ):
         assert path in printed, path
+    assert "world/rig/right/image/depth_truth" not in printed  # the left eye's is enough
+
+
+def test_true_depth_is_logged_in_millimetres_with_0_where_unknown():
+    from stereogrid.camera.node import depth_mm
+
+    depth = np.array([[1.2344, 0.0005, np.nan], [-1.0, 70.0, np.inf]])
+    got = depth_mm(depth)
+    assert got.dtype == np.uint16
+    np.testing.assert_array_equal(got, [[1234, 0, 0], [0, 0, 0]])
+    assert depth_mm(np.full((2, 2), 65.534))[0, 0] == 65534
 
 
 def test_node_reads_ground_truth_files_only_when_it_records(tmp_path):

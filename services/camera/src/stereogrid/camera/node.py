@@ -65,9 +65,11 @@ def log_pair(rec, rig: StereoRig, pair: StereoPair) -> None:
         recording.log_pose(rec, "world/rig", pair.T_world_rig)
     if pair.T_world_rig_truth is not None:
         recording.log_pose(rec, "world/rig_truth", pair.T_world_rig_truth)
+    # the left eye's true depth only, in millimetres (a fifth of both eyes' float32 maps: these
+    # were most of a long run's .rrd)
     for which, img, depth in (
         ("left", pair.left, None if pair.gt is None else pair.gt.depth_left),
-        ("right", pair.right, None if pair.gt is None else pair.gt.depth_right),
+        ("right", pair.right, None),
     ):
         T = rig.T_rig_left if which == "left" else rig.T_rig_right
         recording.log_pose(rec, f"world/rig/{which}", T)
@@ -89,9 +91,15 @@ def log_pair(rec, rig: StereoRig, pair: StereoPair) -> None:
         recording.log_image(rec, f"world/rig/{which}/image", img)
         if depth is not None:
             rec.log(
-                f"world/rig/{which}/image/depth_truth",
-                rr.DepthImage(np.nan_to_num(depth, nan=0.0), meter=1.0),
+                f"world/rig/{which}/image/depth_truth", rr.DepthImage(depth_mm(depth), meter=1000.0)
             )
+
+
+def depth_mm(depth_m: np.ndarray) -> np.ndarray:
+    """Depth in metres as uint16 millimetres; 0 where unknown (NaN, <= 0) or past 65.534 m."""
+    d = np.asarray(depth_m, np.float64) * 1000.0
+    ok = np.isfinite(d) & (d > 0) & (d < 65534.5)
+    return np.where(ok, np.rint(np.where(ok, d, 0.0)), 0).astype(np.uint16)
 
 
 def log_truth_grid(

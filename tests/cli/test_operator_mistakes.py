@@ -60,6 +60,7 @@ CASES: list[tuple[str, str, str]] = [
     ("bench stereo", "--repeat 0", "--repeat: 0 is out of range"),
     ("bench rays", "--rays -1", "rays >= 1"),
     ("bench sparse", "--rays 0", "rays >= 100"),
+    ("bench window", "--route 30 --margin 12", "window margin_m must lie in"),
     ("bench localize", "--repeats 0", "--repeats: 0 is out of range"),
     ("bench planner", "--paths -1", "--paths: -1 is out of range"),
     ("bench pipeline", "--count 0", "--count: 0 is out of range"),

@@ -514,7 +514,7 @@ PLUGIN_STAGES: dict[str, tuple[str, ...]] = {  # "bench STAGE" and "eval STAGE"
     "stereogrid.camera.cli": ("bench sim", "bench camera", "eval sim"),
     "stereogrid.calibrate.cli": ("bench calibrate", "eval calibrate"),
     "stereogrid.stereo.cli": ("bench stereo", "eval stereo"),
-    "stereogrid.grid.cli": ("bench rays", "bench sparse"),
+    "stereogrid.grid.cli": ("bench rays", "bench sparse", "bench window"),
     "stereogrid.localize.cli": ("bench localize", "eval localize"),
     "stereogrid.planner.cli": ("bench planner", "eval planner"),
     "stereogrid.pipeline.cli": ("bench pipeline", "eval heldout", "eval map"),

@@ -7,6 +7,7 @@ stereogrid grid-export CHECKPOINT --out DIR [--slices] [--ply] [--bt] [--ot]
 stereogrid grid-model --out model.png                    the sensor-model picture (figure 10)
 stereogrid bench rays [--json]                           our rays against OctoMap's
 stereogrid bench sparse [--json]                         the sparse grid against dense and OctoMap
+stereogrid bench window [--json]                         the robot's rolling window on a 200 m route
 """
 
 from __future__ import annotations
@@ -175,8 +176,27 @@ def _cmd_bench_sparse(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_window(args: argparse.Namespace) -> int:
+    from stereogrid.grid import bench_window
+    from stereogrid.runtime.cli_common import print_json
+
+    try:
+        result = bench_window.run(
+            args.route, step_m=args.step, rays=args.rays, cell_size=args.cell,
+            size_m=(args.size, args.size, args.height), margin_m=args.margin,
+        )  # fmt: skip
+    except ValueError as exc:
+        print(f"stereogrid bench window: {exc}", file=sys.stderr)
+        return 2
+    if not args.json:
+        for key in sorted(result):
+            print(f"{key:32} {result[key]}")
+    print_json(result)
+    return 0
+
+
 def register(commands, bench, evals) -> None:
-    from stereogrid.runtime.cli_common import add_json_arg, add_node_args, whole
+    from stereogrid.runtime.cli_common import add_json_arg, add_node_args, number, whole
 
     p = commands.add_parser("grid", help="run the grid node: StereoEvidence in, GridSnapshot out")
     add_node_args(p)
@@ -249,3 +269,19 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--reps", type=int, default=5, help="interleaved repetitions, best of each")
     p.add_argument("--views", type=int, default=8, help="clouds of the look round (memory)")
     p.set_defaults(func=_cmd_bench_sparse)
+
+    p = bench.add_parser(
+        "window", help="the robot's rolling window against a plain sparse grid on a long route"
+    )
+    add_json_arg(p)
+    p.add_argument("--route", type=number(0, above=True), default=200.0, help="route length, m")
+    p.add_argument("--step", type=number(0, above=True), default=0.25, help="m between poses")
+    p.add_argument("--rays", type=whole(10), default=2000, help="thin rays a pose")
+    p.add_argument("--cell", type=number(0, above=True), default=0.05, help="cell size, m")
+    p.add_argument("--size", type=number(0, above=True), default=20.0, help="window side, m")
+    p.add_argument("--height", type=number(0, above=True), default=3.0, help="window height, m")
+    p.add_argument(
+        "--margin", type=number(0), default=6.0,
+        help="re-centre when the robot is this close to the window's edge, m",
+    )  # fmt: skip
+    p.set_defaults(func=_cmd_bench_window)

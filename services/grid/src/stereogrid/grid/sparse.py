@@ -107,6 +107,30 @@ class Bricks:
         """Room for what a kernel that stopped asked for (store.meta[2]), and then some."""
         self.reserve(max(int(self.store.meta[2]), 64, self.capacity // 2))
 
+    def remove(self, slots: np.ndarray) -> None:
+        """Free the bricks of slots: the others move down to the pool's front in their order,
+        the freed room is zeroed (a brick is allocated zeroed) and the table is rebuilt."""
+        st = self.store
+        n = self.n
+        gone = np.zeros(n, dtype=bool)
+        gone[np.asarray(slots, dtype=np.int64)] = True
+        kept = np.nonzero(~gone)[0]
+        k = len(kept)
+        if k == n:
+            return
+        cells = st.pool[: n * self.b3].reshape(n, self.b3)
+        cells[:k] = cells[kept]  # fancy indexing copies first: moving down is safe
+        st.pool[k * self.b3 : n * self.b3] = 0
+        if self.forgetting:
+            st.mark[:k] = st.mark[kept]
+            st.mark[k:n] = 0
+        st.slot_keys[:k] = st.slot_keys[kept]
+        st.dirty[:k] = st.dirty[kept]
+        st.dirty[k:n] = 0
+        st.keys.fill(bricks.EMPTY)
+        bricks.rehash(st.slot_keys, k, st.keys, st.vals)
+        st.meta[0] = k
+
     def clear(self) -> None:
         st = self.store
         st.pool.fill(0)
@@ -595,31 +619,75 @@ class SparseEvidenceGrid:
             slots = np.nonzero(br.store.dirty[:n])[0]
             if clear:
                 br.store.dirty[:n] = 0
-            if len(slots) == 0:
-                return []
-            c = br.coords(slots)
-            order = np.lexsort((c[:, 2], c[:, 1], c[:, 0]))
-            c, slots = c[order], slots[order]
-            # a new run where (bi, bj) changes or bk does not follow
-            new = np.ones(len(c), dtype=bool)
-            new[1:] = (
-                (c[1:, 0] != c[:-1, 0]) | (c[1:, 1] != c[:-1, 1]) | (c[1:, 2] != c[:-1, 2] + 1)
-            )
-            starts = np.nonzero(new)[0]
-            ends = np.append(starts[1:], len(c))
-            dims = np.array(self.spec.dims)
-            out = []
-            for s0, s1 in zip(starts, ends, strict=True):
-                a = c[s0] * br.brick
-                b = np.minimum(np.array([c[s0, 0] + 1, c[s0, 1] + 1, c[s1 - 1, 2] + 1]) * br.brick,
-                               dims)  # fmt: skip
-                block = np.zeros(tuple(b - a), dtype=np.int16)
-                bricks.fill_box(
-                    br.store.pool, br.store.slot_keys, slots[s0:s1].astype(np.int64), br.shift,
-                    a.astype(np.int64), block,
-                )  # fmt: skip
-                out.append(((int(a[0]), int(a[1]), int(a[2])), block))
-            return out
+            return self._blocks(slots)
+
+    def _blocks(self, slots: np.ndarray) -> list[tuple[tuple[int, int, int], np.ndarray]]:
+        """(offset, evidence) blocks covering the bricks of slots, runs along the last axis
+        merged, clipped to the grid (the caller holds the lock)."""
+        br = self.bricks
+        if len(slots) == 0:
+            return []
+        c = br.coords(slots)
+        order = np.lexsort((c[:, 2], c[:, 1], c[:, 0]))
+        c, slots = c[order], slots[order]
+        # a new run where (bi, bj) changes or bk does not follow
+        new = np.ones(len(c), dtype=bool)
+        new[1:] = (c[1:, 0] != c[:-1, 0]) | (c[1:, 1] != c[:-1, 1]) | (c[1:, 2] != c[:-1, 2] + 1)
+        starts = np.nonzero(new)[0]
+        ends = np.append(starts[1:], len(c))
+        dims = np.array(self.spec.dims)
+        out = []
+        for s0, s1 in zip(starts, ends, strict=True):
+            a = c[s0] * br.brick
+            b = np.minimum(np.array([c[s0, 0] + 1, c[s0, 1] + 1, c[s1 - 1, 2] + 1]) * br.brick,
+                           dims)  # fmt: skip
+            block = np.zeros(tuple(b - a), dtype=np.int16)
+            bricks.fill_box(
+                br.store.pool, br.store.slot_keys, slots[s0:s1].astype(np.int64), br.shift,
+                a.astype(np.int64), block,
+            )  # fmt: skip
+            out.append(((int(a[0]), int(a[1]), int(a[2])), block))
+        return out
+
+    # ------------------------------------------------------------ adding evidence
+    def add_block(self, offset, block) -> dict[str, int]:
+        """Add the int16 log-odds block whose first cell is cell `offset` of this grid (a
+        GridSnapshot region, e.g. a windowed grid's hand-off) to the evidence, cell by cell,
+        saturating at the clamp: evidence independent of what the grid holds. The part of the
+        block outside the grid is left out (counted). A brick is allocated only where the block
+        holds evidence. Returns {cells_changed, bricks_allocated, cells_outside}."""
+        blk = np.asarray(block)
+        if blk.ndim != 3 or blk.dtype.kind != "i":
+            raise ValueError(f"block must be a 3D integer array, got {blk.shape} of {blk.dtype}")
+        if (
+            blk.dtype.itemsize > 2
+            and blk.size
+            and (blk.min() < -INT16_LIMIT or blk.max() > INT16_LIMIT)
+        ):
+            raise ValueError("block holds values outside the int16 evidence range (+-32767)")
+        off = np.asarray(offset, dtype=np.int64).reshape(-1)
+        if off.shape != (3,):
+            raise ValueError(f"offset must be three integers, got {offset!r}")
+        dims = np.array(self.spec.dims, dtype=np.int64)
+        a = np.clip(off, 0, dims)
+        b = np.clip(off + np.array(blk.shape), 0, dims)
+        b = np.maximum(a, b)
+        inner = blk[tuple(slice(int(x - o), int(y - o)) for x, y, o in zip(a, b, off, strict=True))]
+        outside = int(np.count_nonzero(blk)) - int(np.count_nonzero(inner))
+        counters = np.zeros(2, np.int64)
+        if inner.size:
+            inner = np.ascontiguousarray(inner, dtype=np.int16)
+            sh = self.bricks.shift
+            span = ((b - 1) >> sh) - (a >> sh) + 1
+            with self._lock:
+                self.bricks.reserve(int(np.prod(span)))
+                bricks.add_box(self.bricks.store, a, inner, np.int32(self.clamp[0]),
+                               np.int32(self.clamp[1]), counters)  # fmt: skip
+        return {
+            "cells_changed": int(counters[0]),
+            "bricks_allocated": int(counters[1]),
+            "cells_outside": outside,
+        }
 
     # ------------------------------------------------------------ persistence
     def save(self, path, *, keep_previous: bool = False) -> Path:

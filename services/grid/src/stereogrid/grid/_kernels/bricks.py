@@ -912,3 +912,76 @@ def fill_box(pool, slot_keys, slots, shift, lo, out):
                 row = s * b3 + (li << s2) + (lj << shift)
                 for lk in range(max(0, -k0), min(bsz, nk - k0)):
                     out[i0 + li, j0 + lj, k0 + lk] = pool[row + lk]
+
+
+# ---------------------------------------------------------------- adding evidence
+
+
+@njit(cache=True, nogil=True)
+def add_box(store, lo, block, clamp_lo, clamp_hi, counters):
+    """Add block (int16, its first cell at lo, inside the grid) cell by cell into the bricks,
+    saturating at [clamp_lo, clamp_hi] (independent evidence: log-odds add). A brick is allocated
+    (the caller made room for every brick the block overlaps) only where the block holds a
+    nonzero cell, and marked dirty where a cell changed. counters: [cells changed, bricks
+    allocated]."""
+    pool, slot_keys, dirty, keys, vals, meta = (
+        store.pool,
+        store.slot_keys,
+        store.dirty,
+        store.keys,
+        store.vals,
+        store.meta,
+    )
+    sh = meta[1]
+    bsz = np.int64(1) << sh
+    s2 = 2 * sh
+    s3 = 3 * sh
+    ni, nj, nk = block.shape
+    for bi in range(lo[0] >> sh, ((lo[0] + ni - 1) >> sh) + 1):
+        i0 = max(bi << sh, lo[0])
+        i1 = min((bi + 1) << sh, lo[0] + ni)
+        for bj in range(lo[1] >> sh, ((lo[1] + nj - 1) >> sh) + 1):
+            j0 = max(bj << sh, lo[1])
+            j1 = min((bj + 1) << sh, lo[1] + nj)
+            for bk in range(lo[2] >> sh, ((lo[2] + nk - 1) >> sh) + 1):
+                k0 = max(bk << sh, lo[2])
+                k1 = min((bk + 1) << sh, lo[2] + nk)
+                nonzero = False
+                for i in range(i0, i1):
+                    for j in range(j0, j1):
+                        for k in range(k0, k1):
+                            if block[i - lo[0], j - lo[1], k - lo[2]] != 0:
+                                nonzero = True
+                                break
+                        if nonzero:
+                            break
+                    if nonzero:
+                        break
+                if not nonzero:
+                    continue
+                key = pack(bi, bj, bk)
+                s = find(keys, vals, key)
+                if s < 0:
+                    s = get_slot(keys, vals, slot_keys, dirty, meta, key)
+                    counters[1] += 1
+                base = s << s3
+                changed = False
+                for i in range(i0, i1):
+                    for j in range(j0, j1):
+                        row = base + ((i & (bsz - 1)) << s2) + ((j & (bsz - 1)) << sh)
+                        for k in range(k0, k1):
+                            b = np.int32(block[i - lo[0], j - lo[1], k - lo[2]])
+                            if b == 0:
+                                continue
+                            idx = row + (k & (bsz - 1))
+                            v = np.int32(pool[idx]) + b
+                            if v < clamp_lo:
+                                v = clamp_lo
+                            elif v > clamp_hi:
+                                v = clamp_hi
+                            if v != pool[idx]:
+                                pool[idx] = v
+                                changed = True
+                                counters[0] += 1
+                if changed:
+                    dirty[s] = 1

@@ -21,6 +21,26 @@ Rays = Literal["fat", "thin"]
 Compression = Literal["zstd", "zlib", "none"]
 OnCorruptCheckpoint = Literal["fail", "fresh"]
 GridKind = Literal["dense", "sparse"]
+Outside = Literal["clip", "handoff"]
+
+
+@dataclass
+class WindowConfig:
+    """The robot's rolling window (grid.window.WindowedEvidenceGrid; needs kind = "sparse"): the
+    grid holds only a box of size_m (whole bricks) around the robot, across x and y and from the
+    grid's floor up; it is re-centred when the robot (each pair's left camera) comes within
+    margin_m of its x or y edge, and the bricks it leaves are handed off on grid/handoff
+    (GridSnapshot regions, the grid's spec) and freed."""
+
+    enabled: bool = False
+    size_m: tuple[float, float, float] = (20.0, 20.0, 3.0)
+    margin_m: Annotated[float, Ge(0)] = 6.0
+    # evidence a pair put outside the window: "clip" drops it (counted), "handoff" sends it on
+    outside: Outside = "clip"
+    # at stop every brick held is handed off (the base's map then holds the whole route; the
+    # checkpoint written after it is empty): off keeps the window in the checkpoint instead
+    handoff_at_stop: bool = True
+    handoff_backlog: Annotated[int, Ge(1)] = 2000  # hand-offs kept for a base that was cut off
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -52,6 +72,14 @@ class GridNodeConfig:
     model: GridModelConfig = field(default_factory=GridModelConfig)
     forgetting: Forgetting = field(default_factory=_live_forgetting)  # on in the live node
     evidence_topic: str = ""  # "" = sg/@v1/{robot}/stereo/evidence
+    window: WindowConfig = field(default_factory=WindowConfig)
+    # The base's map of a windowed robot grid: a key (e.g. sg/@v1/robot1/grid/handoff) whose
+    # GridSnapshot hand-offs this node adds (saturating int16 log-odds: independent evidence)
+    # into its own sparse grid of the same lattice, instead of throwing stereo evidence.
+    handoff_from: str = ""
+    # the service part of this node's keys: a second grid on one bus (the base's map beside a
+    # robot's grid) takes another name, e.g. "map" (sg/@v1/{robot}/map/snapshot)
+    key_service: str = "grid"
     # fetch the evidence this node missed from the stereo node's backlog: all of it on joining
     # late, and a cut link's gap once the link is back
     recover_evidence: bool = True
@@ -102,3 +130,24 @@ class GridNodeConfig:
             raise ValueError(f"grid.part_timeout_s must be positive, got {self.part_timeout_s}")
         self.forgetting.validate()
         self.spec()
+        w = self.window
+        if w.outside not in get_args(Outside):
+            raise ValueError(
+                f"grid.window.outside must be one of {get_args(Outside)}, got {w.outside!r}"
+            )
+        if w.enabled and self.kind != "sparse":
+            raise ValueError('grid.window needs grid.kind = "sparse" (the window is a sparse grid)')
+        if self.handoff_from and (self.kind != "sparse" or w.enabled):
+            raise ValueError(
+                'grid.handoff_from needs grid.kind = "sparse" and no window of its own (the '
+                "base's map adds what a windowed robot grid hands off)"
+            )
+        if not self.key_service or "/" in self.key_service:
+            raise ValueError(f"grid.key_service must be one key chunk, got {self.key_service!r}")
+        if w.enabled:
+            from stereogrid.grid.window import WindowedEvidenceGrid
+
+            try:  # the window checks its own settings
+                WindowedEvidenceGrid(self.spec(), size_m=w.size_m, margin_m=w.margin_m)
+            except ValueError as exc:
+                raise ValueError(f"grid.{exc}") from None

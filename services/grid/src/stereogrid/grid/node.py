@@ -10,6 +10,13 @@ comes for part_timeout_s) is closed with what came, and counted in pairs_incompl
     sg/@v1/{robot}/grid/snapshot        GridSnapshot     out, at most every snapshot_period_s
     sg/@v1/{robot}/grid/@rpc/snapshot   GridRegionQuery -> GridSnapshot
     sg/@v1/{robot}/grid/status          NodeStatus (metrics: rays_per_s, sensings, ...)
+    sg/@v1/{robot}/grid/handoff         GridSnapshot     out, with a window: the bricks it left
+
+With `window.enabled` the grid is the robot's rolling window (grid.window): each pair's left
+camera moves it, and the bricks it leaves go out on grid/handoff as GridSnapshot regions (the
+grid's spec, a backlog for a base that was cut off). With `handoff_from` the node is the base's
+map of such a robot: it takes no stereo evidence; each hand-off on that key is added to its
+sparse grid (saturating int16 addition), and its own keys use `key_service` (e.g. "map").
 """
 
 from __future__ import annotations
@@ -33,7 +40,12 @@ from stereogrid.grid.persist import CheckpointError, previous_path
 from stereogrid.messages import codec
 from stereogrid.messages.codec import MessageError
 from stereogrid.messages.evidence import check_pair_order, msg_to_evidence
-from stereogrid.messages.grid import grid_update_to_msg, msg_to_region_query, snapshot_to_msg
+from stereogrid.messages.grid import (
+    grid_update_to_msg,
+    msg_to_region_query,
+    msg_to_snapshot,
+    snapshot_to_msg,
+)
 from stereogrid.messages.pose import msg_to_pose_estimate
 from stereogrid.runtime import bus, keys, recording
 from stereogrid.runtime.node import Node, NodeConfig
@@ -76,6 +88,7 @@ class GridNode(Node):
 
     def __init__(self, config: NodeConfig, grid_config: GridNodeConfig):
         grid_config.validate()
+        self.service = grid_config.key_service
         super().__init__(config, grid_config)
         self.cfg = grid_config
         self.spec = grid_config.spec()
@@ -103,6 +116,10 @@ class GridNode(Node):
         self._pair: _OpenPair | None = None
         self._incomplete = 0
         self._lock = threading.Lock()
+        self._windowed = grid_config.window.enabled
+        self._handoff_pub = None
+        self._handoffs_out = 0
+        self._handoffs_in = 0
 
     # ------------------------------------------------------------ lifecycle
     def warm_up(self) -> None:
@@ -117,6 +134,9 @@ class GridNode(Node):
                 scratch.insert_stereo(
                     (0.01, 0.01, 0.01), (0.02, 0.01, 0.01), pts, [1.0], [d], self.model, rays=rays
                 )
+        if self.cfg.handoff_from:
+            scratch = self._grid_class()(GridSpec((0, 0, 0), cs, (4, 4, 4)))
+            scratch.add_block((0, 0, 0), np.ones((2, 2, 2), np.int16))
         self.grid = self._restore()
         self.metrics.update(
             grid_cells=float(self.spec.n_cells),
@@ -131,15 +151,27 @@ class GridNode(Node):
             return SparseEvidenceGrid
         return EvidenceGrid
 
+    def _window_settings(self) -> dict:
+        w = self.cfg.window
+        return {"size_m": tuple(w.size_m), "margin_m": w.margin_m, "outside": w.outside}
+
     def _new_grid(self) -> EvidenceGrid:
-        return self._grid_class()(
-            self.spec,
-            clamp=tuple(self.cfg.clamp),
-            forgetting=Forgetting(**vars(self.cfg.forgetting)),
-        )
+        kwargs = {
+            "clamp": tuple(self.cfg.clamp),
+            "forgetting": Forgetting(**vars(self.cfg.forgetting)),
+        }
+        if self._windowed:
+            from stereogrid.grid.window import WindowedEvidenceGrid
+
+            return WindowedEvidenceGrid(self.spec, **kwargs, **self._window_settings())
+        return self._grid_class()(self.spec, **kwargs)
 
     def _load_checkpoint(self, path: Path) -> EvidenceGrid:
         grid = self._grid_class().load(path, forgetting=Forgetting(**vars(self.cfg.forgetting)))
+        if self._windowed and grid.spec == self.spec:
+            from stereogrid.grid.window import WindowedEvidenceGrid
+
+            grid = WindowedEvidenceGrid.from_sparse(grid, **self._window_settings())
         if grid.spec != self.spec:
             raise CheckpointError(
                 f"checkpoint {path} holds a grid {grid.spec.describe()}, but this node is "
@@ -208,7 +240,16 @@ class GridNode(Node):
 
     def start(self) -> None:
         topic = self.cfg.evidence_topic or keys.topic(self.robot, "stereo", "evidence")
+        message_cls = evidence_pb2.StereoEvidence
+        if self.cfg.handoff_from:
+            topic, message_cls = self.cfg.handoff_from, grid_pb2.GridSnapshot
         self._snap_pub = bus.Publisher(self.session, self.topic("snapshot"), grid_pb2.GridSnapshot)
+        if self._windowed:
+            self._handoff_pub = bus.Publisher(
+                self.session, self.topic("handoff"), grid_pb2.GridSnapshot,
+                block_when_congested=True, backlog=self.cfg.window.handoff_backlog,
+            )  # fmt: skip
+            self.metrics.update(handoffs_published=0.0, window_recentres=0.0)
         self._update_pub = bus.Publisher(self.session, self.topic("updates"), grid_pb2.GridUpdate)
         self._proc = bus.Procedure(
             self.session,
@@ -221,7 +262,7 @@ class GridNode(Node):
         self._sub = bus.Subscriber(
             self.session,
             topic,
-            evidence_pb2.StereoEvidence,
+            message_cls,
             counters=self.counters,
             queue_size=self.cfg.queue_size,
             policy="block",
@@ -252,7 +293,10 @@ class GridNode(Node):
             item = self._sub.get(timeout=0.005)
             self._held_since = time.monotonic()
         worked = False
-        if item is not None and self._awaits_pose(item):
+        if item is not None and self.cfg.handoff_from:
+            self._add_handoff(item)
+            worked = True
+        elif item is not None and self._awaits_pose(item):
             self._held = item
         elif item is not None:
             self._handle(item)
@@ -293,12 +337,19 @@ class GridNode(Node):
             self._proc.close()
         if self._pair is not None:
             self._close_pair("the node stopped before its last part")
+        if self._handoff_pub is not None:
+            if self.cfg.window.handoff_at_stop and self.grid.n_bricks:
+                self._publish_handoff(self.grid.handoff_all())
+                self._dirty_checkpoint = True
+            self._publish_handoff()  # what is left pending
         if self.grid is not None and self.cfg.checkpoint_path and self._dirty_checkpoint:
             self.checkpoint()
         if self._snap_pub is not None:
             self._snap_pub.close()
         if self._update_pub is not None:
             self._update_pub.close()
+        if self._handoff_pub is not None:
+            self._handoff_pub.close()
         if self.grid is not None:
             self.grid.close()
 
@@ -372,10 +423,14 @@ class GridNode(Node):
                 self._check_new_pair(ev)
             with self._lock:
                 if pair is None:
+                    correction = self._correction_for(ev.stamp_ns)
+                    if self._windowed:  # the window follows the pair's left camera
+                        moved = ev.moved(correction) if correction is not None else ev
+                        self.grid.follow(moved.left_origin)
                     self.grid.begin_sensing()
                     pair = self._pair = _OpenPair(
                         ev.stamp_ns, ev.frame_index, parts, part, part == 0, time.monotonic(),
-                        msg.frame_published_ns, self._correction_for(ev.stamp_ns),
+                        msg.frame_published_ns, correction,
                     )  # fmt: skip
                 if pair.correction is not None:
                     ev = ev.moved(pair.correction)
@@ -433,6 +488,8 @@ class GridNode(Node):
             )  # fmt: skip
         self._dirty_snapshot = self._dirty_checkpoint = self._dirty_rerun = True
         self._publish_update(pair)
+        if self._handoff_pub is not None:
+            self._publish_handoff()
         self.counters.add(processed=1)
         if recv_ns is not None:
             self.counters.latency((time.monotonic_ns() - recv_ns) * 1e-6)
@@ -467,6 +524,63 @@ class GridNode(Node):
         )
         self._update_pub.put(msg)
 
+    # ------------------------------------------------------------ the window's hand-offs
+    def _publish_handoff(self, blocks=None) -> None:
+        """The blocks the window handed off (default: those pending), one GridSnapshot region
+        each, numbered by header.seq."""
+        with self._lock:
+            blocks = self.grid.take_handoff() if blocks is None else blocks
+            updates = self.grid.updates
+        for offset, block in blocks:
+            self._handoffs_out += 1
+            header = codec.header(self._last_stamp or time.time_ns(), self._handoffs_out,
+                                  "world", self.source)  # fmt: skip
+            self._handoff_pub.put(snapshot_to_msg(
+                self.spec, block, evidence_scale=EVIDENCE_SCALE, header=header, updates=updates,
+                map_id=self.cfg.map_id, offset=offset,
+                compression=_COMPRESSION[self.cfg.snapshot_compression],
+            ))  # fmt: skip
+        g = self.grid
+        self.metrics.update(
+            handoffs_published=float(self._handoffs_out),
+            window_recentres=float(g.recentres),
+            window_bricks=float(g.n_bricks),
+            handed_off_bricks=float(g.handed_off_bricks),
+            clipped_cells=float(g.clipped_cells),
+            grid_bytes=float(g.memory_bytes),
+        )
+
+    def _add_handoff(self, item) -> None:
+        """A robot's hand-off (GridSnapshot region) added to this base's map."""
+        from stereogrid.grid.window import lattice_offset
+
+        try:
+            snap = msg_to_snapshot(item.message)
+            if snap.evidence_scale != EVIDENCE_SCALE:
+                raise MessageError(
+                    f"evidence_scale {snap.evidence_scale:g}, this map's is {EVIDENCE_SCALE}"
+                )
+            shift = lattice_offset(snap.spec, self.spec)
+        except (MessageError, ValueError) as exc:
+            self.counters.reject(f"{item.key}: hand-off refused: {exc}")
+            return
+        t0 = time.perf_counter()
+        with self._lock:
+            got = self.grid.add_block(np.asarray(snap.offset) + shift, snap.evidence)
+            self.grid.updates += 1
+            self.grid.last_stamp_ns = max(self.grid.last_stamp_ns, snap.stamp_ns)
+        self._handoffs_in += 1
+        self._last_stamp = max(self._last_stamp, snap.stamp_ns)
+        self._dirty_snapshot = self._dirty_checkpoint = self._dirty_rerun = True
+        self.counters.add(processed=1)
+        m = self.metrics
+        m["handoffs_added"] = float(self._handoffs_in)
+        m["handoff_cells_changed"] = m.get("handoff_cells_changed", 0.0) + got["cells_changed"]
+        m["handoff_cells_outside"] = m.get("handoff_cells_outside", 0.0) + got["cells_outside"]
+        m["handoff_ms"] = (time.perf_counter() - t0) * 1e3
+        m["grid_bytes"] = float(self.grid.memory_bytes)
+        m["sensings"] = float(self.grid.updates)
+
     def checkpoint(self) -> None:
         t0 = time.perf_counter()
         with self._lock:
@@ -484,7 +598,9 @@ class GridNode(Node):
         self, min_corner=None, max_corner=None, compression=None
     ) -> grid_pb2.GridSnapshot:
         with self._lock:
-            if min_corner is None:
+            if min_corner is None and self._windowed:  # the whole window: what the robot holds
+                offset, data = self.grid.window_region()
+            elif min_corner is None:
                 data, offset = self.grid.data.copy(), (0, 0, 0)
             else:
                 offset, data = self.grid.region_cells(min_corner, max_corner)

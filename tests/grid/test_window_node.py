@@ -66,6 +66,13 @@ def wait_ready(session, proc, service: str, timeout=60.0):
     raise AssertionError(f"{service} not ready in {timeout} s:\n{proc.log_path.read_text()}")
 
 
+def status_msg(session, service: str):
+    found = bus.fetch_latest(
+        session, keys.topic("robot1", service, "status"), status_pb2.NodeStatus, timeout=2.0
+    )
+    return next(iter(found.values())) if found else None
+
+
 def metrics(session, service: str) -> dict:
     found = bus.fetch_latest(
         session, keys.topic("robot1", service, "status"), status_pb2.NodeStatus, timeout=2.0
@@ -91,6 +98,24 @@ def test_base_map_of_the_robot_windows_handoffs_equals_one_grid_of_every_pair(lo
     robot = None
     try:
         wait_ready(session, base, "map")
+        # a hand-off of another lattice, or that is not protobuf, is refused with its reason
+        from stereogrid.messages.grid import snapshot_to_msg
+
+        raw = session.declare_publisher(HANDOFF)
+        raw.put(b"\x08\x96\x01 junk", encoding=bus.encoding_for(grid_pb2.GridSnapshot))
+        time.sleep(0.3)
+        bad = bus.Publisher(session, HANDOFF, grid_pb2.GridSnapshot, block_when_congested=True)
+        other = GridSpec((0.05, -4.0, 0.0), 0.1, (200, 80, 25))  # half a cell off
+        bad.put(snapshot_to_msg(other, np.ones((4, 4, 4), np.int16), evidence_scale=256.0,
+                                header=codec.header(1, 1, "world", "test")))  # fmt: skip
+        deadline = time.monotonic() + 10
+        while (st := status_msg(session, "map")) is None or st.rejected < 2:
+            assert time.monotonic() < deadline, st
+            time.sleep(0.2)
+        assert "is not a whole number of cells" in st.last_error, st
+        bad.close()
+        raw.undeclare()
+        seen.clear()  # those were ours
         robot_ckpt = tmp_path / "robot.sggrid"
         robot = start_node(
             loop.port, tmp_path, robot_ckpt, "--set", "kind=sparse", *spec_args(ROBOT_SPEC),

@@ -6,7 +6,11 @@ camera `CAMERA_HEIGHT_M` above the floor every `step_m`, each pose throwing `ray
 floor and its ceiling (2.6 m), cut at `MAX_RANGE_M`. The same rays go into a WindowedEvidenceGrid
 (following the camera) and into a SparseEvidenceGrid of the same GridSpec. Every `sample_every`
 poses both grids' resident bytes (memory_bytes: the bricks in use and the hash table) and bricks
-are sampled; growth = (mean of the last quarter's samples) / (mean of the first quarter's) - 1.
+are sampled; growth = (mean of the last quarter's samples) / (mean of the first quarter's) - 1
+(the first quarter includes the window filling from empty: growth_after_first_quarter compares
+the last quarter with the second). The base's map (a SparseEvidenceGrid adding every hand-off)
+is compared with the plain grid cell for cell (base_cells_differing; only cells at the clamp,
+plain_cells_saturated, can differ, as saturating additions do not commute).
 The windowed figure adds the hand-offs not yet taken (none: they are taken after every pose, and
 their bytes are reported as handoff_bytes_max). rays/s: each grid's inserts alone (the window's
 follow and hand-off included in its own).
@@ -192,6 +196,10 @@ def run(
         # the same of each quarter's largest sample (the route's start fills an empty window)
         "growth_of_max": round(_quarter_max(w_bytes) - 1, 4),
         "bytes_by_quarter": _by_quarter(w_bytes),
+        # last quarter against the second: the route's first quarter begins with an empty window
+        "growth_after_first_quarter": round(
+            _by_quarter(w_bytes)[3] / _by_quarter(w_bytes)[1] - 1, 4
+        ),
         "allocated_bytes": window.allocated_bytes,
         "handoff_bytes_max": handoff_bytes_max,
         "handed_off_bricks": window.handed_off_bricks,
@@ -202,6 +210,9 @@ def run(
         "plain_growth": round(pl / pf - 1, 4),
         "plain_growth_of_max": round(_quarter_max(p_bytes) - 1, 4),
         "plain_bytes_by_quarter": _by_quarter(p_bytes),
+        "plain_growth_after_first_quarter": round(
+            _by_quarter(p_bytes)[3] / _by_quarter(p_bytes)[1] - 1, 4
+        ),
         "plain_bytes_end": plain.memory_bytes,
         # the base's map of every hand-off against the plain grid, cell by cell: equal but
         # where a cell saturated (the clamp's additions do not commute) or a ray was clipped

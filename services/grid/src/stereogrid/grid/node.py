@@ -120,6 +120,7 @@ class GridNode(Node):
         self._handoff_pub = None
         self._handoffs_out = 0
         self._handoffs_in = 0
+        self._recentres_checkpointed = 0
 
     # ------------------------------------------------------------ lifecycle
     def warm_up(self) -> None:
@@ -489,7 +490,13 @@ class GridNode(Node):
         self._dirty_snapshot = self._dirty_checkpoint = self._dirty_rerun = True
         self._publish_update(pair)
         if self._handoff_pub is not None:
+            moved = self.grid.recentres != self._recentres_checkpointed
             self._publish_handoff()
+            if moved and self.cfg.checkpoint_path:
+                # the bricks the window left are the base's now: a checkpoint that still held
+                # them would hand them off again after a crash (the base would count them twice)
+                self.checkpoint()
+                self._recentres_checkpointed = self.grid.recentres
         self.counters.add(processed=1)
         if recv_ns is not None:
             self.counters.latency((time.monotonic_ns() - recv_ns) * 1e-6)

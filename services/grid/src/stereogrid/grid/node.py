@@ -138,6 +138,15 @@ class GridNode(Node):
         if self.cfg.handoff_from:
             scratch = self._grid_class()(GridSpec((0, 0, 0), cs, (4, 4, 4)))
             scratch.add_block((0, 0, 0), np.ones((2, 2, 2), np.int16))
+        if self._windowed:  # a move: the hand-off's blocks, the removal and the rehash
+            from stereogrid.grid.window import WindowedEvidenceGrid
+
+            spec = GridSpec((0, 0, 0), cs, (96, 32, 16))  # bricks of 16: a window of 2 x 2
+            scratch = WindowedEvidenceGrid(spec, size_m=(32 * cs, 32 * cs, 16 * cs),
+                                           margin_m=0.0, centre=(16 * cs, 16 * cs, 0))  # fmt: skip
+            scratch.insert_points((cs, cs, cs), [[3 * cs, 2 * cs, 2 * cs]])
+            scratch.follow((90 * cs, 16 * cs, cs))
+            scratch.take_handoff()
         self.grid = self._restore()
         self.metrics.update(
             grid_cells=float(self.spec.n_cells),

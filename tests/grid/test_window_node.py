@@ -168,3 +168,70 @@ def test_base_map_of_the_robot_windows_handoffs_equals_one_grid_of_every_pair(lo
     np.testing.assert_array_equal(got.evidence, want)
     # the robot handed everything off at stop: its last checkpoint holds nothing
     assert SparseEvidenceGrid.load(robot_ckpt).n_bricks == 0
+
+
+def test_a_base_that_joins_late_takes_the_handoffs_from_the_robots_backlog(loop, tmp_path):
+    """The base's map starts only after the robot's window has moved (hand-offs with no
+    subscriber): it fetches them from the robot's backlog, and its map is still exactly the
+    grid of every pair."""
+    session = loop.session
+    rng = np.random.default_rng(8)
+    route = [*np.arange(1.0, 14.0, 1.0)]
+    msgs = [pair_at(rng, x, seq) for seq, x in enumerate(route, start=1)]
+    pub = bus.Publisher(session, keys.topic("robot1", "stereo", "evidence"),
+                        evidence_pb2.StereoEvidence, block_when_congested=True)  # fmt: skip
+    robot = start_node(
+        loop.port, tmp_path, tmp_path / "robot.sggrid", "--set", "kind=sparse",
+        *spec_args(ROBOT_SPEC), "--set", "window.enabled=true", "--set", "window.margin_m=2",
+        "--set", "window.size_m=[8,8,2.5]", "--set", "window.outside=handoff",
+        "--set", "forgetting.enabled=false", name="robot",
+    )  # fmt: skip
+    base = None
+    try:
+        wait_ready(session, robot, "grid")
+        for m in msgs:
+            pub.put(m)
+        deadline = time.monotonic() + 30
+        while msg_to_snapshot(call(session, "grid")).updates < len(msgs):
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+        deadline = time.monotonic() + 10
+        while (before := metrics(session, "grid")).get("sensings", 0) < len(msgs):
+            assert time.monotonic() < deadline, before
+            time.sleep(0.2)
+        assert before["handoffs_published"] >= 10, before  # all before the base exists
+        base = start_node(
+            loop.port, tmp_path, tmp_path / "base.sggrid", "--set", "kind=sparse",
+            "--set", f"handoff_from={HANDOFF}", "--set", "key_service=map",
+            *spec_args(BASE_SPEC), name="base",
+        )  # fmt: skip
+        wait_ready(session, base, "map")
+        deadline = time.monotonic() + 20
+        while metrics(session, "map").get("handoffs_added", 0) < before["handoffs_published"]:
+            assert time.monotonic() < deadline, metrics(session, "map")
+            time.sleep(0.2)
+        stop(robot)  # hands off the rest, live
+        assert robot.returncode == 0, robot.log_path.read_text()
+        deadline = time.monotonic() + 20
+        want_n = None
+        while True:  # settled: the count stops rising
+            n = metrics(session, "map").get("handoffs_added", 0)
+            if n == want_n and n > before["handoffs_published"]:
+                break
+            assert time.monotonic() < deadline, (n, want_n)
+            want_n = n
+            time.sleep(1.2)
+        got = msg_to_snapshot(call(session, "map", timeout=5.0))
+    finally:
+        stop(robot)
+        if base is not None:
+            stop(base)
+    twin = SparseEvidenceGrid(ROBOT_SPEC)
+    model = GridNodeConfig().model.build()
+    for m in msgs:
+        ev = msg_to_evidence(m)
+        twin.insert_stereo(ev.left_origin, ev.right_origin, ev.endpoints, ev.weights,
+                           ev.disparities, model, rays="fat")  # fmt: skip
+    want = np.zeros(BASE_SPEC.dims, np.int16)
+    want[16:216, 10:90, :] = twin.to_dense()
+    np.testing.assert_array_equal(got.evidence, want)

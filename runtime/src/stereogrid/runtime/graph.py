@@ -96,8 +96,7 @@ class Graph:
     # each service logs one frame's views to rerun per this many seconds (0: every frame): an hour
     # at 3 Hz of every frame's images was 40 GB of .rrd
     rerun_period_s: float = 0.0
-    # each service starts a new .rrd part per this many seconds (0: one file): rerun's SDK holds
-    # memory for what a stream wrote until the stream closes (RotatingRecording)
+    # each service starts a new .rrd part per this many seconds (0: one file; RotatingRecording)
     rerun_rotate_s: float = 0.0
     path: Path | None = None
     simd: str = ""  # every node's SIMD setting ("" = the runner's environment)

@@ -108,11 +108,12 @@ class ThrottledRecording:
 class RotatingRecording:
     """A file recording that starts a new part every `rotate_s` seconds, at a frame's start.
 
-    rerun's SDK (0.41) holds memory for what a stream has written until the stream is closed
-    (about 56 KB per logged pair of images and depths, measured: an hour-long run's camera grew
-    by 70 MB): closing the stream now and then bounds it. Part 0 is PATH, part k PATH.k.rrd, all
-    one recording id, so merge_rrd joins them; each part gets the static logs again and so
-    opens on its own."""
+    Long runs get files of a bounded size. rerun's SDK (0.41) holds memory for what a stream has
+    written until the stream is closed (about 56 KB per logged pair of images and depth maps in
+    a one-process test, given back at each rotation); in an hour of the robot + base graph it did
+    not stop the services' growth, and each service's threads rose once, from ~20 to ~80, so the
+    shipped graph does not rotate. Part 0 is PATH, part k PATH.k.rrd, all one recording id, so
+    merge_rrd joins them; each part gets the static logs again and so opens on its own."""
 
     def __init__(self, open_part, rotate_s: float, clock=time.monotonic):
         self._open_part = open_part  # part number -> a stream saving to that part's file

@@ -74,6 +74,7 @@ CASES: list[tuple[str, str, str]] = [
     ("eval localize", "kitti:{missing} --skip-office", "KITTI folder is missing"),
     ("eval planner", "--paths 0", "--paths: 0 is out of range"),
     ("eval map", "--seed -5", "--seed: -5 is out of range"),
+    ("eval floor", "--cell 0", "--cell: 0 is out of range"),
     ("eval heldout", "kitti:{missing}", "KITTI folder is missing"),
     ("certs init", "{blocked}/certs", "is a file"),
     ("conform", f"grid --mode client --connect {UNREACHABLE}", "nothing answers at"),

@@ -517,7 +517,7 @@ PLUGIN_STAGES: dict[str, tuple[str, ...]] = {  # "bench STAGE" and "eval STAGE"
     "stereogrid.grid.cli": ("bench rays", "bench sparse"),
     "stereogrid.localize.cli": ("bench localize", "eval localize"),
     "stereogrid.planner.cli": ("bench planner", "eval planner"),
-    "stereogrid.pipeline.cli": ("bench pipeline", "eval heldout", "eval map"),
+    "stereogrid.pipeline.cli": ("bench pipeline", "eval heldout", "eval map", "eval floor"),
 }
 CORE_COMMANDS = (
     "demo",

@@ -1,4 +1,5 @@
-"""The pipeline's commands: `stereogrid map`, `ab`, `eval map`, `eval heldout`, `bench pipeline`."""
+"""The pipeline's commands: `stereogrid map`, `ab`, `eval map`, `eval heldout`, `eval floor`,
+`bench pipeline`."""
 
 from __future__ import annotations
 
@@ -97,6 +98,33 @@ def _cmd_eval_map(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_eval_floor(args: argparse.Namespace) -> int:
+    from stereogrid.pipeline.floor import eval_floor
+    from stereogrid.runtime.cli_common import print_json
+
+    cfg = _config(args, "sim:floor")
+    result = eval_floor(
+        cell_m=args.cell, merge_cell_m=args.merge_cell, seeds=args.seeds,
+        f1_seeds=args.f1_seeds, frames=args.frames, robot_frames=args.robot_frames,
+        width=args.width, merge_width=args.merge_width, robot_step_m=args.robot_step,
+        f1_tiles=args.f1_tiles, config=cfg, single=not args.no_single, progress=not args.quiet,
+    )  # fmt: skip
+    if not args.json:
+        lines = []
+        if "f1" in result:
+            lines.append(f"floor, long route, sparse grid at {args.cell} m: map "
+                         f"{result['map_rss_mb']:.1f} MB, F1 {result['f1']:.3f}")  # fmt: skip
+        if "merge_success" in result:
+            lines.append(f"two robots over {result['seeds']} seeds: merge success "
+                         f"{result['merge_success']:.2f}, residual "
+                         f"{result['merge_residual_cells']:.2f} cells"
+                         + (f", merged F1 {result['merged_f1']:.3f} vs best single "
+                            f"{result['best_single_f1']:.3f}" if "merged_f1" in result else ""))  # fmt: skip
+        print("\n".join(lines))
+    print_json(result)
+    return 0
+
+
 def _cmd_eval_heldout(args: argparse.Namespace) -> int:
     from stereogrid.pipeline.runs import eval_heldout
     from stereogrid.runtime.cli_common import print_json
@@ -148,6 +176,23 @@ def _add_config_args(p) -> None:
     )  # fmt: skip
     p.add_argument("--config", metavar="FILE", help="pipeline config (json5) over the defaults")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+
+
+def _metres(lo: float, hi: float):
+    """An argparse type: a number of metres in [lo, hi]."""
+
+    def parse(text: str) -> float:
+        import math
+
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number of metres") from None
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise argparse.ArgumentTypeError(f"{text} is out of range ({lo:g} to {hi:g} m)")
+        return v
+
+    return parse
 
 
 def register(commands, bench, evals) -> None:
@@ -209,6 +254,42 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--grid", default=None, help="grid (default: the office at 4.7 cm cells)")
     _add_config_args(p)
     p.set_defaults(func=_cmd_eval_map)
+
+    p = evals.add_parser(
+        "floor", help="the multi-room floor in the sparse grid (memory, F1) and two robots' "
+        "maps merged from unknown start poses, over seeds",
+    )  # fmt: skip
+    add_json_arg(p)
+    p.add_argument("--cell", type=_metres(0.005, 0.5), default=0.02,
+                   help="the long route's cell size in metres (default 0.02)")  # fmt: skip
+    p.add_argument("--merge-cell", type=_metres(0.01, 0.5), default=0.04,
+                   help="the two robots' maps' cell size (default 0.04)")  # fmt: skip
+    p.add_argument("--seeds", type=whole(0), default=10, help="two-robot seeds (0: none)")
+    p.add_argument("--frames", type=whole(0), default=0,
+                   help="the long route's first N poses (0: all)")  # fmt: skip
+    p.add_argument("--robot-frames", type=whole(0), default=0,
+                   help="each robot route's first N poses (0: all)")  # fmt: skip
+    p.add_argument("--robot-step", type=_metres(0.05, 5.0), default=0.0,
+                   help="the robot routes' pose step in metres (default the sim's 0.5)")  # fmt: skip
+    p.add_argument("--width", type=whole(0), default=0, help="long route image width (0: 640)")
+    p.add_argument("--merge-width", type=whole(0), default=320,
+                   help="robot routes' image width (default 320)")  # fmt: skip
+    p.add_argument("--no-single", action="store_true", help="skip the long route")
+    p.add_argument(
+        "--f1-seeds",
+        type=whole(0),
+        default=3,
+        help="score the merged and single maps' F1 on the first N seeds (default 3)",
+    )
+    p.add_argument(
+        "--f1-tiles",
+        type=whole(0),
+        default=0,
+        help="score the long route's F1 on N random tiles of 128^2 cells (0: all)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    _add_config_args(p)
+    p.set_defaults(func=_cmd_eval_floor)
 
     p = evals.add_parser(
         "heldout", help="a real sequence: held-out frames' SGBM points against the map"

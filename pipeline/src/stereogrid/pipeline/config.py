@@ -18,7 +18,7 @@ from typing import Annotated, Literal, get_args
 from annotated_types import Ge
 
 from stereogrid.grid import SensorModelConfig, Thresholds
-from stereogrid.grid.config import Rays
+from stereogrid.grid.config import GridKind, Rays
 from stereogrid.stereo import StereoConfig
 
 
@@ -83,6 +83,9 @@ class PipelineConfig:
     # Cell size "auto" uses for a dataset (metres), and the margin around its poses.
     dataset_cell_m: float = 0.2
     dataset_margin_m: Annotated[float, Ge(0)] = 20.0
+    # "dense" (the whole box in memory: rooms) or "sparse" (bricks where rays wrote: floors and
+    # streets; stereogrid.grid.sparse.SparseEvidenceGrid, the same evidence)
+    grid_kind: GridKind = "dense"
     rays: Rays = "thin"  # "thin" (one cell wide) or "fat" (the model's cone)
     thresholds: Thresholds = field(default_factory=_office_thresholds)
     threads: int = 1
@@ -92,6 +95,8 @@ class PipelineConfig:
         self.stereo.validate()
         if self.rays not in get_args(Rays):
             raise ValueError(f"rays {self.rays!r}: expected one of {get_args(Rays)}")
+        if self.grid_kind not in get_args(GridKind):
+            raise ValueError(f"grid_kind {self.grid_kind!r}: expected one of {get_args(GridKind)}")
         if self.poses not in POSES:
             raise ValueError(f"poses {self.poses!r}: expected one of {', '.join(POSES)}")
         if self.threads < 1:

@@ -106,7 +106,12 @@ class Mapper:
         self.config = config
         self.model = sensor_model(rig, config)
         self.model.tables(spec.cell_size)  # build the patterns before the first pair
-        self.grid = EvidenceGrid(spec)
+        if config.grid_kind == "sparse":
+            from stereogrid.grid.sparse import SparseEvidenceGrid
+
+            self.grid = SparseEvidenceGrid(spec)
+        else:
+            self.grid = EvidenceGrid(spec)
         # the stereo node's rectifier: float32 grey, NaN where a rectified pixel has no source
         self.rectifier = Rectifier.from_rig(rig)
 

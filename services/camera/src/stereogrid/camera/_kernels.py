@@ -508,9 +508,10 @@ def occupied_cells(p, aabb, origin, cell, dims):
 
 
 @njit(cache=True)
-def seen_cells(origin, cell, dims, R_cam_world, t_cam_world, intr, depth):
-    """visible: a cell centre is in some camera's image and not behind its first surface by more
-    than half a cell diagonal; free: it is in front of that surface by more than that margin."""
+def seen_cells(origin, cell, dims, R_cam_world, t_cam_world, intr, depth, max_depth=np.inf):
+    """visible: a cell centre is in some camera's image, at most max_depth in front of it, and not
+    behind its first surface by more than half a cell diagonal; free: it is in front of that
+    surface by more than that margin."""
     nx, ny, nz = dims[0], dims[1], dims[2]
     visible = np.zeros((nx, ny, nz), dtype=np.bool_)
     free = np.zeros((nx, ny, nz), dtype=np.bool_)
@@ -530,7 +531,7 @@ def seen_cells(origin, cell, dims, R_cam_world, t_cam_world, intr, depth):
                         + R_cam_world[k, 2, 2] * z
                         + t_cam_world[k, 2]
                     )
-                    if zc <= 1e-3:
+                    if zc <= 1e-3 or zc > max_depth:
                         continue
                     xc = (
                         R_cam_world[k, 0, 0] * x

@@ -263,36 +263,20 @@ class Scene:
         origin, cell_size, dims = _check_grid(origin, cell_size, dims)
         return K.occupied_cells(self.prims, self._cache["aabb"], origin, cell_size, dims)
 
-    def ground_truth_grid(
-        self, origin, cell_size: float, dims, poses=None, rig=None, scale: float = 0.5
-    ):
-        """(occupied, free, visible) bool arrays of shape dims for the grid whose cell (0,0,0) has its
-        corner at origin (or of the GridSpec-like object passed as `origin`).
-
-        occupied: cells a surface passes through (all geometry, seen or not); visible: cells whose
-        centre is in the image of at least one camera (left and right of every pose in `poses`,
-        default the scene's true rig poses) and not hidden behind the first surface by more than
-        half a cell diagonal; free: visible, not occupied, and in front of that surface by more
-        than the margin. Visibility uses the rig's rectified pinhole cameras rendered at `scale`
-        × the image size.
-        """
-        origin, cell_size, dims = _check_grid(origin, cell_size, dims)
-        rig = rig if rig is not None else self.rig
-        poses = self.poses if poses is None else poses
-        occ = self.occupied(origin, cell_size, dims)
-        if rig is None or len(poses) == 0:
-            z = np.zeros(tuple(dims), dtype=bool)
-            return occ, z, z.copy()
+    def truth_views(self, rig, poses, scale: float = 0.5) -> TruthViews:
+        """The first-surface depth of the left and right rectified cameras of every rig pose
+        (rendered at scale x the image size): what ground_truth_grid's visibility reads. Made once,
+        they serve any number of grids (a big scene's truth is built tile by tile)."""
         cams = []
         for which, T_rig_cam in (("left", rig.T_rig_left), ("right", rig.T_rig_right)):
-            cam = rig.rectified_camera(which).scaled(scale)
-            cams.append((cam, T_rig_cam))
+            cams.append((rig.rectified_camera(which).scaled(scale), T_rig_cam))
         n = len(poses) * 2
         H, W = cams[0][0].height, cams[0][0].width
         Rcw = np.empty((n, 3, 3))
         tcw = np.empty((n, 3))
         intr = np.empty((n, 4))
         depth = np.empty((n, H, W), dtype=np.float32)
+        centres = np.empty((n, 3))
         k = 0
         for T_world_rig in poses:
             for cam, T_rig_cam in cams:
@@ -302,14 +286,73 @@ class Scene:
                 Rcw[k], tcw[k] = T_cam_world[:3, :3], T_cam_world[:3, 3]
                 intr[k] = (cam.fx, cam.fy, cam.cx, cam.cy)
                 depth[k] = z
+                centres[k] = T_world_cam[:3, 3]
                 k += 1
-        visible, free = K.seen_cells(origin, cell_size, dims, Rcw, tcw, intr, depth)
+        return TruthViews(Rcw, tcw, intr, depth, centres)
+
+    def ground_truth_grid(
+        self, origin, cell_size: float, dims, poses=None, rig=None, scale: float = 0.5,
+        *, views: TruthViews | None = None, max_depth_m: float = math.inf,
+    ):  # fmt: skip
+        """(occupied, free, visible) bool arrays of shape dims for the grid whose cell (0,0,0) has its
+        corner at origin (or of the GridSpec-like object passed as `origin`).
+
+        occupied: cells a surface passes through (all geometry, seen or not); visible: cells whose
+        centre is in the image of at least one camera (left and right of every pose in `poses`,
+        default the scene's true rig poses) and not hidden behind the first surface by more than
+        half a cell diagonal; free: visible, not occupied, and in front of that surface by more
+        than the margin. Visibility uses the rig's rectified pinhole cameras rendered at `scale`
+        × the image size, or the `views` given (truth_views), and only cells at most max_depth_m
+        in front of a camera (default: any depth).
+        """
+        origin, cell_size, dims = _check_grid(origin, cell_size, dims)
+        rig = rig if rig is not None else self.rig
+        poses = self.poses if poses is None else poses
+        occ = self.occupied(origin, cell_size, dims)
+        if views is not None and len(views) == 0:
+            z = np.zeros(tuple(dims), dtype=bool)
+            return occ, z, z.copy()
+        if views is None and (rig is None or len(poses) == 0):
+            z = np.zeros(tuple(dims), dtype=bool)
+            return occ, z, z.copy()
+        if views is None:
+            views = self.truth_views(rig, poses, scale)
+        if not (max_depth_m > 0):
+            raise ValueError(
+                f"max_depth_m must be a positive number of metres, got {max_depth_m!r}"
+            )
+        visible, free = K.seen_cells(
+            origin, cell_size, dims, views.R_cam_world, views.t_cam_world, views.intrinsics,
+            views.depth, float(max_depth_m),
+        )  # fmt: skip
         free &= ~occ
         return occ, free, visible
 
     def cell_centers_of(self, mask: np.ndarray, origin, cell_size: float) -> np.ndarray:
         idx = np.argwhere(mask)
         return np.asarray(origin, dtype=np.float64) + (idx + 0.5) * float(cell_size)
+
+
+@dataclass(frozen=True, eq=False)
+class TruthViews:
+    """Cameras and their first-surface depth maps (Scene.truth_views): per camera its
+    T_cam_world rotation and translation, fx, fy, cx, cy, depth (H, W) and centre in world."""
+
+    R_cam_world: np.ndarray  # (n, 3, 3)
+    t_cam_world: np.ndarray  # (n, 3)
+    intrinsics: np.ndarray  # (n, 4)
+    depth: np.ndarray  # (n, H, W) float32, NaN = no surface
+    centres: np.ndarray  # (n, 3)
+
+    def __len__(self) -> int:
+        return len(self.centres)
+
+    def subset(self, index) -> TruthViews:
+        i = np.asarray(index, dtype=np.int64)
+        return TruthViews(np.ascontiguousarray(self.R_cam_world[i]),
+                          np.ascontiguousarray(self.t_cam_world[i]),
+                          np.ascontiguousarray(self.intrinsics[i]),
+                          np.ascontiguousarray(self.depth[i]), self.centres[i])  # fmt: skip
 
 
 @functools.lru_cache(maxsize=16)

@@ -18,19 +18,22 @@ from stereogrid.camera.rig import GroundTruth, SourceError, StereoPair
 from stereogrid.camera.scene import Scene
 from stereogrid.geometry import StereoRig
 
-SCENES = ("office", "lab", "office_moving", "office_fisheye")
+SCENES = ("office", "lab", "office_moving", "office_fisheye", "floor")
 
 
 @dataclass(frozen=True)
 class SimConfig:
-    scene: str = "office"  # office, lab, office_moving, office_fisheye
+    scene: str = "office"  # office, lab, office_moving, office_fisheye, floor
+    # the floor's route (worlds.FLOOR_ROUTES: long, robot1, robot2; "" = long) and its pose step
+    route: str = ""
+    route_step_m: float = worlds.FLOOR_STEP_M
     seed: int = 0
     width: int = 640
     height: int = 480
     hfov_deg: float = 60.0
     baseline_m: float = 0.156
-    camera_height_m: float | None = None  # None: the scene's (office 1.25, lab 0.75)
-    tilt_deg: float | None = None  # None: the scene's (office 14 down, lab 0)
+    camera_height_m: float | None = None  # None: the scene's (office and floor 1.25, lab 0.75)
+    tilt_deg: float | None = None  # None: the scene's (office 14 down, lab 0, floor 8)
     frames: int | None = None  # None: every pose of the scene
     # hand-placement error between the odometry (nominal) pose and the true one
     placement_error_m: float = 0.01
@@ -120,17 +123,32 @@ class SimSource:
                 raise SourceError(f"sim {name} must be a finite number in [0, {hi:g}], got {v!r}")
         if cfg.scene == "office_fisheye" and not cfg.fisheye:
             cfg = replace(cfg, fisheye="equidistant")
+        if cfg.route and (cfg.scene != "floor" or cfg.route not in worlds.FLOOR_ROUTES):
+            known = ", ".join(worlds.FLOOR_ROUTES)
+            raise SourceError(
+                f"sim route {cfg.route!r} is unknown (the floor scene has routes: {known}; "
+                "the other scenes have one route each)"
+            )
+        if not (isinstance(cfg.route_step_m, (int, float)) and 0.05 <= cfg.route_step_m <= 5):
+            raise SourceError(f"sim route_step_m must lie in [0.05, 5] m, got {cfg.route_step_m!r}")
         self.config = cfg
-        base = "lab" if cfg.scene == "lab" else "office"
+        base = cfg.scene if cfg.scene in ("lab", "floor") else "office"
         self.name = f"sim:{cfg.scene}"
-        scene = worlds.lab(cfg.seed) if base == "lab" else worlds.office(cfg.seed, cfg.carpet)
-        nominal = worlds.lab_poses() if base == "lab" else worlds.office_poses()
+        if base == "lab":
+            scene, nominal = worlds.lab(cfg.seed), worlds.lab_poses()
+        elif base == "floor":
+            scene = worlds.floor(cfg.seed)
+            nominal = worlds.floor_route(cfg.route or "long", cfg.seed, cfg.route_step_m)
+        else:
+            scene, nominal = worlds.office(cfg.seed, cfg.carpet), worlds.office_poses()
         height = (
             cfg.camera_height_m
             if cfg.camera_height_m is not None
             else (0.75 if base == "lab" else 1.25)
         )
-        tilt = cfg.tilt_deg if cfg.tilt_deg is not None else (0.0 if base == "lab" else 14.0)
+        tilt = (
+            cfg.tilt_deg if cfg.tilt_deg is not None else {"lab": 0.0, "floor": 8.0}.get(base, 14.0)
+        )
         if cfg.frames is not None:
             if cfg.frames < 1:
                 raise SourceError("sim frames must be at least 1")

@@ -1,10 +1,13 @@
 """The report's two scenes, built from primitives: the 6 × 6 × 2 m office and the 8 × 8 m lab,
-with their rig poses. World: x east, y north, z up; the office's region of interest is
-[0, 6] × [0, 6] × [0, 2] m, the lab's [0, 8] × [0, 8] × [0, 2] m.
+with their rig poses, and a multi-room floor of a building (50 × 30 × 3 m) with routes for one
+and two robots. World: x east, y north, z up; the office's region of interest is
+[0, 6] × [0, 6] × [0, 2] m, the lab's [0, 8] × [0, 8] × [0, 2] m, the floor's
+[0, 50] × [0, 30] × [0, 3] m.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -370,3 +373,237 @@ def lab_poses() -> list[np.ndarray]:
         poses.append(geometry.rig_pose(4.0, 4.0, 0.75, math.radians(90.0 + h)))
     assert len(poses) == 59
     return poses
+
+
+# ----------------------------------------------------------------------- the floor
+
+# A floor of a building, 50 x 30 m, ceiling at 2.9 m: a 4 m corridor along x (y 13-17) with five
+# rooms south of it and four north, every room with a door onto the corridor and the south rooms
+# with doors between them; furniture, boxes and posters differ from room to room, so that no two
+# rooms look alike (the merge search must not confuse them). Walls are 10 cm thick, plastered
+# with a visible texture (CONCRETE), so stereo sees them; rooms are carpeted (the office's weak
+# carpet), the corridor tiled. The layout is fixed; the seed changes the textures and what stands
+# on the shelves, as in the office.
+FLOOR_BOUNDS = np.array([[0.0, 0.0, 0.0], [50.0, 30.0, 3.0]])
+FLOOR_CEILING = 2.9
+FLOOR_CORRIDOR = (13.0, 17.0)  # y extent of the corridor
+FLOOR_DOOR_H = 2.1
+FLOOR_DOOR_W = 1.6
+# Rooms and doorways, irregular so that no shift along the corridor lines them up again (a
+# building's regular bays make a map alias with itself; these do not): the x edges of the rooms
+# south and north of the corridor, the x at which each room's corridor doorway starts, and the y
+# at which the doorway in each wall between two south rooms starts.
+FLOOR_SOUTH_EDGES = (0.0, 8.5, 19.0, 28.0, 40.5, 50.0)
+FLOOR_NORTH_EDGES = (0.0, 11.0, 24.5, 34.0, 50.0)
+FLOOR_SOUTH_DOORS = (3.1, 12.3, 24.6, 31.0, 46.2)
+FLOOR_NORTH_DOORS = (6.3, 15.2, 29.8, 36.9)
+FLOOR_SIDE_DOORS = (5.2, 2.4, 8.1, 4.0)
+FLOOR_WALL = CONCRETE
+
+
+def _wall(b: SceneBuilder, axis: int, line: float, a0: float, a1: float, doors=(), label="wall"):
+    """A wall 10 cm thick centred on x = line (axis 0) or y = line (axis 1), from a0 to a1 along
+    the other axis, floor to ceiling, with doorways (start, end) and a lintel over each."""
+    T = 0.05
+    top = FLOOR_CEILING
+
+    def box(s0, s1, z0, z1):
+        if axis == 0:
+            b.box_between((line - T, s0, z0), (line + T, s1, z1), FLOOR_WALL, label=label)
+        else:
+            b.box_between((s0, line - T, z0), (s1, line + T, z1), FLOOR_WALL, label=label)
+
+    cur = a0
+    for d0, d1 in sorted(doors):
+        if d0 > cur:
+            box(cur, d0, 0.0, top)
+        box(d0, d1, FLOOR_DOOR_H, top)
+        cur = d1
+    if a1 > cur:
+        box(cur, a1, 0.0, top)
+
+
+def _poster(b: SceneBuilder, axis: int, line: float, side: float, s0, s1, z0, z1):
+    """A poster 1 cm proud of the wall face at line, on the side of sign `side`."""
+    f = line + side * 0.05
+    if axis == 0:
+        lo, hi = (min(f, f + side * 0.01), s0, z0), (max(f, f + side * 0.01), s1, z1)
+    else:
+        lo, hi = (s0, min(f, f + side * 0.01), z0), (s1, max(f, f + side * 0.01), z1)
+    b.box_between(lo, hi, POSTER, label="poster")
+
+
+def _floor_room(
+    b: SceneBuilder, name: str, x0, y0, x1, y1, k: int, seed: int, south: bool, door_x: float
+):
+    """Furniture of one room; k (the room's number) places it, so every room differs."""
+    rng = np.random.default_rng(1000 + k)
+    w = x1 - x0
+    # the back wall is the one away from the corridor; cabinets stand with their back to a wall
+    # at y1 (front facing -y), so in south rooms they go against the corridor wall's south face
+    # and in north rooms against the outer north wall
+    wall_y = y1 - 0.05 if south else y1
+    cx = x0 + 0.6 + float(rng.uniform(0, 1.0))
+    if abs(cx - door_x) < 2.2 or abs(cx + 1.0 - door_x) < 2.2:
+        cx = door_x + 2.4 if door_x + 3.6 < x1 else door_x - 3.4
+    cabinet(b, f"{name}_cabinet", cx, wall_y - 0.5, cx + 1.0, wall_y, 1.7 + 0.1 * (k % 3),
+            open_door=bool(k % 2), shelves=(0.45, 0.9) if k % 2 else (), coat=k % 4 == 1,
+            seed=seed + 17 * k)  # fmt: skip
+    # tables: one to three, sizes and places from the room's number
+    for t in range(1 + k % 3):
+        tx = x0 + 1.2 + float(rng.uniform(0, w - 3.5))
+        ty = y0 + 1.5 + float(rng.uniform(0, (y1 - y0) - 5.0))
+        tw, td = float(rng.uniform(0.8, 1.8)), float(rng.uniform(0.6, 1.0))
+        th = float(rng.uniform(0.72, 1.05))
+        table(b, f"{name}_table{t}", tx, ty, tx + tw, ty + td, th)
+        office_chair(b, f"{name}_chair{t}", tx + tw / 2, ty - 0.55,
+                     float(rng.uniform(-math.pi, math.pi)))  # fmt: skip
+        b.begin(f"{name}_on_table{t}")
+        bx = tx + float(rng.uniform(0.05, tw - 0.4))
+        b.box_between((bx, ty + 0.1, th), (bx + 0.3, ty + 0.35, th + float(rng.uniform(0.1, 0.3))),
+                      BOOKS, label="box")  # fmt: skip
+        b.end()
+    # boxes on the floor along the back wall, a stack in one corner
+    b.begin(f"{name}_boxes")
+    back = y0 + 0.1 if south else y1 - 0.1
+    for _ in range(2 + k % 3):
+        s = float(rng.uniform(0.35, 0.7))
+        bx = x0 + 0.3 + float(rng.uniform(0, w - 1.2))
+        by0 = back if south else back - s
+        h = s * float(rng.uniform(0.6, 1.3))
+        b.box_between((bx, by0, 0.0), (bx + s, by0 + s * 0.9, h), BOOKS, label="box")
+    b.end()
+    if k % 3 == 0:
+        b.begin(f"{name}_pillar")
+        px = x0 + w * float(rng.uniform(0.35, 0.65))
+        py = (y0 + y1) / 2 + float(rng.uniform(-1.5, 1.5))
+        b.cylinder((px, py, FLOOR_CEILING / 2), 0.2, FLOOR_CEILING / 2, CONCRETE, label="pillar")
+        b.end()
+    if k % 2 == 0:
+        b.begin(f"{name}_bin")
+        b.cylinder((x1 - 0.6, y0 + 0.6, 0.3), 0.2 + 0.03 * (k % 4), 0.3, METAL, label="bin")
+        b.end()
+
+
+def floor(seed: int = 0) -> Scene:
+    """The multi-room floor (FLOOR_BOUNDS): see the constants above."""
+    b = SceneBuilder(seed)
+    X, Y = FLOOR_BOUNDS[1, 0], FLOOR_BOUNDS[1, 1]
+    c0, c1 = FLOOR_CORRIDOR
+    b.begin("floor")
+    b.box_between((-0.1, -0.1, -0.1), (X + 0.1, c0, 0.0), CARPET, label="floor/south")
+    b.box_between((-0.1, c0, -0.1), (X + 0.1, c1, 0.0), TILES, label="floor/corridor")
+    b.box_between((-0.1, c1, -0.1), (X + 0.1, Y + 0.1, 0.0), CARPET, label="floor/north")
+    b.begin("ceiling")
+    b.box_between((-0.1, -0.1, FLOOR_CEILING), (X + 0.1, Y + 0.1, FLOOR_CEILING + 0.1), CEILING,
+                  label="ceiling")  # fmt: skip
+    # outer walls, outside the region of interest as in the office
+    b.begin("walls_outer")
+    b.box_between((-0.1, -0.1, 0.0), (0.0, Y + 0.1, FLOOR_CEILING), FLOOR_WALL, label="wall/west")
+    b.box_between((X, -0.1, 0.0), (X + 0.1, Y + 0.1, FLOOR_CEILING), FLOOR_WALL, label="wall/east")
+    b.box_between((0.0, -0.1, 0.0), (X, 0.0, FLOOR_CEILING), FLOOR_WALL, label="wall/south")
+    b.box_between((0.0, Y, 0.0), (X, Y + 0.1, FLOOR_CEILING), FLOOR_WALL, label="wall/north")
+    # the corridor's walls with their doorways, one group per room's stretch (render culling)
+    S, N = FLOOR_SOUTH_EDGES, FLOOR_NORTH_EDGES
+    for k, xa in enumerate(FLOOR_SOUTH_DOORS):
+        b.begin(f"walls_south_{k}")
+        _wall(b, 1, c0, S[k], S[k + 1], [(xa, xa + FLOOR_DOOR_W)], "wall/corridor")
+        if k:
+            ya = FLOOR_SIDE_DOORS[k - 1]
+            _wall(b, 0, S[k], 0.0, c0 - 0.05, [(ya, ya + FLOOR_DOOR_W)], "wall/room")
+    for k, xa in enumerate(FLOOR_NORTH_DOORS):
+        b.begin(f"walls_north_{k}")
+        _wall(b, 1, c1, N[k], N[k + 1], [(xa, xa + FLOOR_DOOR_W)], "wall/corridor")
+        if k:
+            _wall(b, 0, N[k], c1 + 0.05, Y, (), "wall/room")
+    b.end()
+    # posters: along the corridor (both faces, irregularly spaced) and in the rooms
+    b.begin("posters_corridor")
+    prng = np.random.default_rng(77)
+    for line, side, doors in ((c0, 1.0, FLOOR_SOUTH_DOORS), (c1, -1.0, FLOOR_NORTH_DOORS)):
+        x = 1.0 + float(prng.uniform(0, 1.5))
+        while x < X - 1.5:
+            w = float(prng.uniform(0.5, 1.1))
+            if not any(d - w - 0.2 < x < d + FLOOR_DOOR_W + 0.2 for d in doors):
+                z0 = float(prng.uniform(0.8, 1.3))
+                _poster(b, 1, line, side, x, x + w, z0, z0 + float(prng.uniform(0.5, 0.9)))
+            x += w + float(prng.uniform(1.2, 4.0))
+    b.end()
+    for k in range(5):
+        x0, x1 = S[k], S[k + 1]
+        w = x1 - x0
+        b.begin(f"posters_s{k}")
+        _poster(b, 1, 0.05, 1.0, x0 + 0.1 * w * (1 + k), x0 + 0.1 * w * (1 + k) + 1.2, 1.0, 1.7)
+        _poster(b, 1, c0, -1.0, x0 + 0.65 * w, x0 + 0.65 * w + 0.8 + 0.3 * (k % 3), 1.1,
+                1.8 - 0.1 * k)  # fmt: skip
+        b.end()
+        _floor_room(b, f"s{k}", x0, 0.0, x1, c0, k, seed, True, FLOOR_SOUTH_DOORS[k])
+    for k in range(4):
+        x0, x1 = N[k], N[k + 1]
+        w = x1 - x0
+        b.begin(f"posters_n{k}")
+        _poster(b, 1, Y - 0.05, -1.0, x0 + 0.15 * w * (1 + k), x0 + 0.15 * w * (1 + k) + 1.0,
+                0.9, 1.6)  # fmt: skip
+        _poster(b, 1, c1, 1.0, x0 + 0.7 * w, x0 + 0.7 * w + 1.0 + 0.4 * k, 1.0 + 0.1 * k, 1.7)
+        b.end()
+        _floor_room(b, f"n{k}", x0, c1, x1, Y, 5 + k, seed, False, FLOOR_NORTH_DOORS[k])
+    lights = [(x, y, 2.8, 0.7) for x in np.arange(5.0, X, 10.0) for y in (6.5, 15.0, 23.5)]
+    return b.build(lights, ambient=0.38, name="floor", bounds=FLOOR_BOUNDS)
+
+
+# Routes through the floor: waypoints (x, y) the rig drives through, looking where it goes.
+# "long": one robot from room s0 along the corridor, into room n1 and out, on into room s3 and
+# through its side door into s2 (about 75 m). "robot1" and "robot2": two robots whose routes share
+# the corridor between x = 11 and 30.6 m and room n2, robot1 from the corridor's west end east
+# into n2, robot2 from room s2 out, west along the corridor, back east and into n2.
+FLOOR_ROUTES = {
+    "long": ((3.9, 4.0), (3.9, 15.0), (16.0, 15.0), (16.0, 23.0), (16.0, 15.0), (31.8, 15.0),
+             (31.8, 8.9), (25.0, 8.9), (25.0, 4.0)),
+    "robot1": ((6.0, 15.0), (30.6, 15.0), (30.6, 23.0)),
+    "robot2": ((25.4, 5.0), (25.4, 15.0), (11.0, 15.0), (30.6, 15.3), (30.6, 21.0)),
+}  # fmt: skip
+FLOOR_STEP_M = 0.5  # distance between poses along a leg
+FLOOR_TURN_DEG = 20.0  # largest heading change between poses (turns are made in place)
+
+
+def floor_route(
+    name: str = "long", seed: int = 0, step_m: float = FLOOR_STEP_M
+) -> list[np.ndarray]:
+    """The rig poses (z = 0; the source sets the height) of a route of FLOOR_ROUTES. The seed
+    moves where the robot starts and the whole route a little: the first 0-3 poses are left out,
+    and the route is shifted by up to 0.25 m and turned by up to 1 degree about its middle, so
+    two robots' relative start pose differs from seed to seed."""
+    if name not in FLOOR_ROUTES:
+        raise ValueError(f"floor route {name!r} is unknown (known: {', '.join(FLOOR_ROUTES)})")
+    if not (math.isfinite(step_m) and 0.05 <= step_m <= 5.0):
+        raise ValueError(f"floor route step must lie in [0.05, 5] m, got {step_m!r}")
+    pts = np.asarray(FLOOR_ROUTES[name], dtype=np.float64)
+    poses: list[tuple[float, float, float]] = []
+    turn = math.radians(FLOOR_TURN_DEG)
+    for a, b in itertools.pairwise(pts):
+        d = b - a
+        length = float(np.hypot(*d))
+        yaw = math.atan2(d[1], d[0])
+        if poses:  # turn in place from the last heading
+            last = poses[-1][2]
+            dy = (yaw - last + math.pi) % (2 * math.pi) - math.pi
+            n = math.ceil(abs(dy) / turn - 1e-9)
+            for i in range(1, n):
+                poses.append((poses[-1][0], poses[-1][1], last + dy * i / n))
+        n = max(1, round(length / step_m))
+        start = 1 if poses else 0
+        for i in range(start, n + 1):
+            p = a + d * (i / n)
+            poses.append((float(p[0]), float(p[1]), yaw))
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 5, sum(map(ord, name))])
+    skip = int(rng.integers(0, 4))
+    shift = rng.uniform(-0.25, 0.25, 2)
+    rot = math.radians(float(rng.uniform(-1.0, 1.0)))
+    xy = np.array([(x, y) for x, y, _ in poses])
+    mid = xy.mean(axis=0)
+    c, s = math.cos(rot), math.sin(rot)
+    out = []
+    for x, y, yaw in poses[skip:]:
+        q = mid + np.array([[c, -s], [s, c]]) @ (np.array([x, y]) - mid) + shift
+        out.append(geometry.rig_pose(float(q[0]), float(q[1]), 0.0, yaw + rot))
+    return out

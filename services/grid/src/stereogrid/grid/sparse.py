@@ -431,6 +431,17 @@ class SparseEvidenceGrid:
             bricks.blur_bricks(src, self.bricks.store, self.dims, w)
 
     # ------------------------------------------------------------ queries
+    def cell_units(self, cells) -> np.ndarray:
+        """int16 evidence of integer cells (N, 3); 0 for cells outside the grid or in no brick."""
+        c = np.asarray(cells, dtype=np.int64)
+        if c.ndim != 2 or c.shape[1] != 3:
+            raise ValueError(f"cells must be an (N, 3) integer array, got shape {c.shape}")
+        inside = self.spec.contains_cell(c)
+        out = np.zeros(len(c), dtype=np.int16)
+        with self._lock:
+            out[inside] = self._gather(c[inside])
+        return out
+
     def _gather(self, cells: np.ndarray) -> np.ndarray:
         return bricks.gather(self.bricks.store, np.ascontiguousarray(cells, dtype=np.int64))
 

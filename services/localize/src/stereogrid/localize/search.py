@@ -572,13 +572,16 @@ def global_localize(
     keep: int = 8,
     search: SearchConfig | None = None,
     refine: RefineConfig | None = None,
+    window_m: float | None = None,
 ) -> Registration:
     """The lost robot: every position of the map and every heading. A branch-and-bound search with
     leaves at coarse_level keeps the `keep` best coarse poses; each is searched again at full
     resolution in a small window and refined; the best refined pose wins.
 
     z (rig height in world) comes from `z`, else from `hint` (a pose whose roll, pitch and z are
-    kept), else the middle of the map."""
+    kept), else the middle of the map. window_m: half the side of the square of rig positions
+    searched about the map's middle (default half the map's longest side; a cloud that may sit
+    partly off the map, such as another robot's whole map, needs more)."""
     _check(pyramid, cloud)
     base = SearchConfig() if search is None else search
     spec = pyramid.spec
@@ -603,6 +606,10 @@ def global_localize(
         yaw_step_deg=None, keep=max(1, keep), seed=base.seed,
     )  # fmt: skip
     half = float(max(size[0], size[1])) / 2
+    if window_m is not None:
+        if not (math.isfinite(window_m) and window_m > 0):
+            raise ValueError(f"window_m must be a positive number of metres, got {window_m!r}")
+        half = float(window_m)
     coarse = search_3dof(pyramid, cloud, P, window_m=half, leaf_level=L, config=cfg, full_turn=True)
     best = None
     fine_cfg = SearchConfig(

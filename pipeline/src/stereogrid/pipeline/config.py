@@ -86,6 +86,7 @@ class PipelineConfig:
     # "dense" (the whole box in memory: rooms) or "sparse" (bricks where rays wrote: floors and
     # streets; stereogrid.grid.sparse.SparseEvidenceGrid, the same evidence)
     grid_kind: GridKind = "dense"
+    grid_brick: int = 16  # the sparse grid's bricks: 16^3 or 8^3 cells
     rays: Rays = "thin"  # "thin" (one cell wide) or "fat" (the model's cone)
     thresholds: Thresholds = field(default_factory=_office_thresholds)
     threads: int = 1
@@ -95,6 +96,8 @@ class PipelineConfig:
         self.stereo.validate()
         if self.rays not in get_args(Rays):
             raise ValueError(f"rays {self.rays!r}: expected one of {get_args(Rays)}")
+        if self.grid_brick not in (8, 16):
+            raise ValueError(f"grid_brick {self.grid_brick!r}: expected 8 or 16")
         if self.grid_kind not in get_args(GridKind):
             raise ValueError(f"grid_kind {self.grid_kind!r}: expected one of {get_args(GridKind)}")
         if self.poses not in POSES:

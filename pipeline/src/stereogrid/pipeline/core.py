@@ -109,7 +109,7 @@ class Mapper:
         if config.grid_kind == "sparse":
             from stereogrid.grid.sparse import SparseEvidenceGrid
 
-            self.grid = SparseEvidenceGrid(spec)
+            self.grid = SparseEvidenceGrid(spec, brick=config.grid_brick)
         else:
             self.grid = EvidenceGrid(spec)
         # the stereo node's rectifier: float32 grey, NaN where a rectified pixel has no source

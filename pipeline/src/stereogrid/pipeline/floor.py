@@ -254,6 +254,7 @@ def eval_single(cell_m: float, seed: int, config: PipelineConfig, *, width: int 
         "map_used_mb": grid.memory_bytes / 1e6,
         "map_dense_mb": spec.n_cells * 2 / 1e6,
         "bricks": grid.n_bricks,
+        "brick": grid.brick,
         "observed_cells": grid.observed_cells(),
         "process_max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3,
         "f1": q["f1"],
@@ -290,12 +291,23 @@ def eval_merge(seed: int, cell_m: float, config: PipelineConfig, *, width: int =
     t2 = time.perf_counter()
     T_true = invert(T_world_start[0]) @ T_world_start[1]
     t_err, r_err = pose_error(result.T_map1_map2, T_true)
+    # the merged map's residual: how far map2's occupied cells land from where they belong
+    cells, _ = maps[1].occupied_cells(config.thresholds.occupied)
+    p = maps[1].spec.cell_to_world(cells)
+    moved = p @ (result.T_map1_map2[:3, :3] - T_true[:3, :3]).T + (
+        result.T_map1_map2[:3, 3] - T_true[:3, 3]
+    )
+    shift = np.linalg.norm(moved, axis=1)
     out = {
         "seed": seed,
         "pairs": [len(s) for s in srcs],
         "translation_error_m": t_err,
         "rotation_error_deg": r_err,
         "translation_error_cells": t_err / cell_m,
+        "map2_cells_residual_median_cells": float(np.median(shift)) / cell_m,
+        "map2_cells_residual_max_cells": float(shift.max()) / cell_m,
+        "T_map1_map2": result.T_map1_map2.round(6).tolist(),
+        "T_map1_map2_truth": T_true.round(6).tolist(),
         "success": bool(t_err <= 2 * cell_m and r_err <= 2.0),
         "score": result.relative.score,
         "fine_cell_m": result.relative.fine_cell_m,
@@ -379,6 +391,9 @@ def eval_floor(*, cell_m: float = 0.02, merge_cell_m: float = 0.04, seeds: int =
         out["merge_success"] = float(np.mean([r["success"] for r in runs]))
         out["merge_residual_cells"] = float(np.median([r["translation_error_cells"] for r in runs]))
         out["merge_rotation_deg_median"] = float(np.median([r["rotation_error_deg"] for r in runs]))
+        out["merged_map_residual_cells"] = float(
+            np.median([r["map2_cells_residual_median_cells"] for r in runs])
+        )
         scored = [r for r in runs if "merged_f1" in r]
         if scored:
             out["f1_seeds"] = len(scored)

@@ -193,7 +193,7 @@ def score_tiles(grids: dict, scene, views_of: dict, max_depth_m: float, threshol
             ev = np.zeros(tdims, np.int16)
             lo = np.maximum(a_h, 0)
             hi = np.minimum(b_h, dims)
-            box = grid._box(lo, hi) if hasattr(grid, "_box") else grid.data[
+            box = grid.cell_box(lo, hi) if hasattr(grid, "cell_box") else grid.data[
                 lo[0] : hi[0], lo[1] : hi[1], lo[2] : hi[2]]  # fmt: skip
             o = lo - a_h
             ev[o[0] : o[0] + box.shape[0], o[1] : o[1] + box.shape[1],

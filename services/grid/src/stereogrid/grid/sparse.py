@@ -431,6 +431,33 @@ class SparseEvidenceGrid:
             bricks.blur_bricks(src, self.bricks.store, self.dims, w)
 
     # ------------------------------------------------------------ queries
+    def add_bricks(self, coords, values) -> None:
+        """Add values (n, brick^3 cells in C order, integers) to the bricks at brick coordinates
+        coords (n, 3), allocating the new ones; each sum saturates at the grid's clamp."""
+        c = np.asarray(coords, dtype=np.int64).reshape(-1, 3)
+        v = np.asarray(values).reshape(len(c), -1)
+        if v.shape[1] != self.bricks.b3 or not np.issubdtype(v.dtype, np.integer):
+            raise ValueError(f"values must be integer ({len(c)}, {self.bricks.b3}) brick cells")
+        limit = -(-np.array(self.spec.dims) // self.brick)
+        if len(c) and ((c < 0).any() or (c >= limit).any()):
+            raise ValueError("a brick lies outside the grid")
+        with self._lock:
+            self.bricks.reserve(len(c))
+            slots = bricks.allocate(self.bricks.store, brick_keys(c))
+            view = self.bricks.cells()
+            cur = view[slots].reshape(len(slots), -1).astype(np.int32)
+            new = np.clip(cur + v, self.clamp[0], self.clamp[1]).astype(np.int16)
+            view[slots] = new.reshape(view[slots].shape)
+
+    def cell_box(self, lo, hi) -> np.ndarray:
+        """Evidence (a dense copy) of the cell box [lo, hi) (cell indices, inside the grid)."""
+        a = np.asarray(lo, dtype=np.int64)
+        b = np.asarray(hi, dtype=np.int64)
+        if (a < 0).any() or (b > np.array(self.spec.dims)).any() or (b < a).any():
+            raise ValueError(f"cell box {tuple(a)}..{tuple(b)} is not inside {self.spec.dims}")
+        with self._lock:
+            return self._box(a, b)
+
     def cell_units(self, cells) -> np.ndarray:
         """int16 evidence of integer cells (N, 3); 0 for cells outside the grid or in no brick."""
         c = np.asarray(cells, dtype=np.int64)

@@ -361,7 +361,7 @@ def _cell_map(ts: GridSpec, ss: GridSpec, T: np.ndarray):
 
 def _add_into(target, part, add, Bt, lo_c, hi_c) -> None:
     if isinstance(target, SparseEvidenceGrid):
-        _add_bricks(target, part, add, lo_c, hi_c)
+        target.add_bricks(part, add)
         return
     local = np.stack(np.meshgrid(*(np.arange(Bt),) * 3, indexing="ij"), -1).reshape(-1, 3)
     dims_t = np.asarray(target.spec.dims)
@@ -373,19 +373,6 @@ def _add_into(target, part, add, Bt, lo_c, hi_c) -> None:
     d[cc[:, 0], cc[:, 1], cc[:, 2]] = np.clip(
         d[cc[:, 0], cc[:, 1], cc[:, 2]].astype(np.int32) + a, lo_c, hi_c
     ).astype(np.int16)
-
-
-def _add_bricks(target: SparseEvidenceGrid, coords, add, lo_c, hi_c) -> None:
-    from stereogrid.grid._kernels import bricks
-
-    with target._lock:
-        keys = (coords[:, 0] << 42) | (coords[:, 1] << 21) | coords[:, 2]
-        target.bricks.reserve(len(keys))
-        slots = bricks.allocate(target.bricks.store, keys.astype(np.int64))
-        B = target.brick
-        view = target.bricks.cells()
-        cur = view[slots].reshape(len(slots), -1).astype(np.int32)
-        view[slots] = np.clip(cur + add, lo_c, hi_c).astype(np.int16).reshape(-1, B, B, B)
 
 
 # ---------------------------------------------------------------- the merge

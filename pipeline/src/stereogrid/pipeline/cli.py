@@ -272,8 +272,9 @@ def register(commands, bench, evals) -> None:
     p.add_argument("--robot-step", type=_metres(0.05, 5.0), default=0.0,
                    help="the robot routes' pose step in metres (default the sim's 0.5)")  # fmt: skip
     p.add_argument("--width", type=whole(0), default=0, help="long route image width (0: 640)")
-    p.add_argument("--merge-width", type=whole(0), default=320,
-                   help="robot routes' image width (default 320)")  # fmt: skip
+    p.add_argument("--merge-width", type=whole(0), default=640,
+                   help="robot routes' image width (default 640; 320 is 4x faster and merges "
+                   "less well: pipeline README)")  # fmt: skip
     p.add_argument("--no-single", action="store_true", help="skip the long route")
     p.add_argument(
         "--f1-seeds",

@@ -353,7 +353,7 @@ def _join_views(views):
 
 def eval_floor(*, cell_m: float = 0.02, merge_cell_m: float = 0.04, seeds: int = 10,
                f1_seeds: int = 3, frames: int = 0, robot_frames: int = 0, width: int = 0,
-               merge_width: int = 320, robot_step_m: float = 0.0, f1_tiles: int = 0,
+               merge_width: int = 640, robot_step_m: float = 0.0, f1_tiles: int = 0,
                config: PipelineConfig | None = None, single: bool = True,
                progress: bool = True) -> dict:  # fmt: skip
     """The whole evaluation: the long route (unless not single; F1 over f1_tiles tiles drawn at

@@ -286,7 +286,7 @@ def add_resampled(target, source, T_target_source, *, chunk_bricks: int = 256) -
     """Add source's evidence into target (a SparseEvidenceGrid or an EvidenceGrid) at the pose
     T_target_source: every target cell whose centre falls in a source cell (nearest, no
     interpolation) gains that cell's evidence, the sum saturated at the target's clamp. Returns
-    the number of target cells changed."""
+    the number of target cells that received nonzero evidence."""
     T = check_rigid(T_target_source, "T_target_source")
     if not isinstance(target, (SparseEvidenceGrid, EvidenceGrid)):
         raise ValueError(f"target must be an EvidenceGrid or a SparseEvidenceGrid, got "

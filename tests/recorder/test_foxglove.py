@@ -211,6 +211,8 @@ def test_the_recorder_writes_the_views_live(tmp_path):
         pubs = {
             k: s.declare_publisher(k, encoding=bus.encoding_for(type(m))) for k, m in msgs.items()
         }
+        # every key routed to the recorder before its one put (a put before that is lost)
+        wait_until(lambda: all(p.matching_status.matching for p in pubs.values()), timeout=30)
         time.sleep(0.5)
         for k, m in msgs.items():
             pubs[k].put(codec.encode(m))
@@ -224,5 +226,6 @@ def test_the_recorder_writes_the_views_live(tmp_path):
         wait_until(lambda: views_in() >= len(msgs) + 12, timeout=30)
     assert stop_recorder(rec) == 0
     rows = {r.topic: r for r in check_log(path)}
+    assert set(msgs) <= set(rows), sorted(set(msgs) - set(rows))  # every message recorded
     assert rows["/robot1/grid/snapshot"].schema == "foxglove.PointCloud"
     assert all(r.decoded == r.messages for r in rows.values()), rows

@@ -160,39 +160,36 @@ def _cmd_bench_rays(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_bench_sparse(args: argparse.Namespace) -> int:
-    from stereogrid.grid import bench_sparse
+def _report(stage: str, run, width: int, as_json: bool) -> int:
+    """`stereogrid bench STAGE`: run() a dict of figures; a ValueError is one line and exit 2."""
     from stereogrid.runtime.cli_common import print_json
 
     try:
-        result = bench_sparse.run(args.rays, reps=args.reps, views=args.views)
+        result = run()
     except ValueError as exc:
-        print(f"stereogrid bench sparse: {exc}", file=sys.stderr)
+        print(f"stereogrid bench {stage}: {exc}", file=sys.stderr)
         return 2
-    if not args.json:
+    if not as_json:
         for key in sorted(result):
-            print(f"{key:40} {result[key]}")
+            print(f"{key:{width}} {result[key]}")
     print_json(result)
     return 0
+
+
+def _cmd_bench_sparse(args: argparse.Namespace) -> int:
+    from stereogrid.grid import bench_sparse
+
+    return _report("sparse", lambda: bench_sparse.run(args.rays, reps=args.reps, views=args.views),
+                   40, args.json)  # fmt: skip
 
 
 def _cmd_bench_window(args: argparse.Namespace) -> int:
     from stereogrid.grid import bench_window
-    from stereogrid.runtime.cli_common import print_json
 
-    try:
-        result = bench_window.run(
-            args.route, step_m=args.step, rays=args.rays, cell_size=args.cell,
-            size_m=(args.size, args.size, args.height), margin_m=args.margin,
-        )  # fmt: skip
-    except ValueError as exc:
-        print(f"stereogrid bench window: {exc}", file=sys.stderr)
-        return 2
-    if not args.json:
-        for key in sorted(result):
-            print(f"{key:32} {result[key]}")
-    print_json(result)
-    return 0
+    return _report("window", lambda: bench_window.run(
+        args.route, step_m=args.step, rays=args.rays, cell_size=args.cell,
+        size_m=(args.size, args.size, args.height), margin_m=args.margin,
+    ), 32, args.json)  # fmt: skip
 
 
 def register(commands, bench, evals) -> None:
